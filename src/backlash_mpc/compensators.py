@@ -1,0 +1,88 @@
+"""Backlash compensators that sit between a controller and the valves.
+
+:class:`BacklashInverse` is the classical nonlinear inverse (the paper's §3, after Chow
+and Clarke): on an upward move send ``c = u + d̂``, on a downward move ``c = u − d̂``, and on
+a zero move hold the previous command. It cannot see the command limits: near
+saturation the clip eats the ``d̂`` it adds, which is the failure the MIQP avoids.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from typing import Any, Protocol
+
+import numpy as np
+
+from ._validation import FloatArray, as_scalar, as_vector
+from .mpc import StepResult
+
+
+class Controller(Protocol):
+    """What the simulator needs from a controller."""
+
+    n_inputs: int
+    n_outputs: int
+
+    def reset(self, u0: Any = None, command0: Any = None) -> None: ...
+
+    def step(self, measurement: Any, setpoint: Any = None) -> StepResult: ...
+
+
+class BacklashInverse:
+    """The nonlinear backlash inverse, per input.
+
+    Parameters
+    ----------
+    backlash_estimate : array_like, shape (m,)
+        ``d̂ ≥ 0`` per input (0 = no compensation on that input).
+    command_min, command_max : array_like, shape (m,)
+        The valves' command limits; the compensated command is clipped to them.
+    tolerance : float
+        Moves with ``|Δu| ≤ tolerance`` count as zero moves (hold the command).
+    """
+
+    def __init__(
+        self, backlash_estimate: Any, command_min: Any, command_max: Any, tolerance: float = 1e-9
+    ) -> None:
+        self.d = as_vector("backlash_estimate", backlash_estimate, None, minimum=0.0)
+        m = len(self.d)
+        self.command_min = as_vector("command_min", command_min, m, finite=False)
+        self.command_max = as_vector("command_max", command_max, m, finite=False)
+        self.tolerance = as_scalar("tolerance", tolerance, minimum=0.0)
+        self.reset()
+
+    def reset(self, command0: Any = None) -> None:
+        m = len(self.d)
+        self._c = np.zeros(m) if command0 is None else as_vector("command0", command0, m)
+        self._s = np.zeros(m)  # +1 after an up move, −1 after a down move, 0 before any
+
+    def apply(self, u: FloatArray, du: FloatArray) -> FloatArray:
+        up = du > self.tolerance
+        down = du < -self.tolerance
+        self._s = np.where(up, 1.0, np.where(down, -1.0, self._s))
+        c = np.where(up | down, u + self.d * self._s, self._c)
+        c = np.clip(c, self.command_min, self.command_max)
+        self._c = c
+        return c.copy()
+
+    def hold(self) -> FloatArray:
+        return self._c.copy()
+
+
+class CompensatedController:
+    """A controller followed by a compensator, seen by the simulator as one controller."""
+
+    def __init__(self, controller: Any, compensator: BacklashInverse) -> None:
+        self.controller = controller
+        self.compensator = compensator
+        self.n_inputs = controller.n_inputs
+        self.n_outputs = controller.n_outputs
+
+    def reset(self, u0: Any = None, command0: Any = None) -> None:
+        self.controller.reset(u0, command0)
+        self.compensator.reset(self.controller.last_command if command0 is None else command0)
+
+    def step(self, measurement: Any, setpoint: Any = None) -> StepResult:
+        res = self.controller.step(measurement, setpoint)
+        c = self.compensator.apply(res.intended, res.moves[0]) if res.success else self.compensator.hold()
+        return replace(res, command=c)

@@ -1,0 +1,303 @@
+"""The MIQP MPC: backlash folded into the MPC's own constraints (the paper's §4).
+
+For every input ``j`` with a backlash estimate ``d̂_j > 0`` and every move ``i < M`` the
+move is either zero or at least ``d̂_j`` in magnitude::
+
+    Δu ∈ {0} ∪ [d̂, Δ_max] ∪ [−Δ_max, −d̂]           (Δ_max: move limit, else the input range)
+
+and the command sent to the valve is the compensated one, ``c = u + d̂ (2σ − 1)``, where the
+direction ``σ`` is 1 after an upward move, 0 after a downward one and unchanged by a zero
+move. The command limits are imposed on ``c`` — this is what lets the controller see the
+saturation that defeats a plain inverse. A zero move holds the last command exactly, also
+at start-up when no direction is engaged yet (``σ = ½``, no offset).
+
+Two encodings of the same feasible set:
+
+``"paper"``
+    The paper's one-hot binaries ``δ1`` (up), ``δ2`` (down), ``δ3`` (hold), inequalities
+    (10) applied to the moves, ``δ1 + δ2 + δ3 = 1``, and a binary direction ``σ`` chained
+    over the moves: four binaries per backlash input per move.
+``"tight"`` (default)
+    Two binaries, ``δ1 + δ2 ≤ 1`` and ``d̂ δ1 − Δ_max δ2 ≤ Δu ≤ Δ_max δ1 − d̂ δ2`` (the convex
+    hull of the three intervals), and a continuous ``σ ∈ [0, 1]`` that the chain
+    ``σ ≥ δ1``, ``σ ≤ 1 − δ2``, ``σ(i) − σ(i−1) ≤ δ1``, ``σ(i−1) − σ(i) ≤ δ2`` forces to the
+    right value whenever the ``δ`` are integral.
+
+The binaries carry no cost; DAQP needs a positive definite Hessian, so each regularised
+variable ``x`` gets ``ε (x² − x)``, which is zero at 0 and 1 and so leaves the optimum over
+the integer points unchanged (the reported objective subtracts it).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ._validation import FloatArray, as_vector
+from .errors import ValidationError
+from .models import LinearModel
+from .mpc import MPC, MPCSettings
+from .solvers import BINARY, EQUALITY, INEQUALITY
+from .strategies import Strategy, backlash_estimate_for, controller_settings, register_strategy
+from .valves import Valve
+
+ENCODINGS = ("tight", "paper")
+
+
+class MIQPMPC(MPC):
+    """MPC whose moves of backlash inputs skip the dead band, with saturation-aware commands.
+
+    Parameters
+    ----------
+    model : LinearModel
+        Internal model, driven by the intended positions ``u``.
+    settings : MPCSettings, optional
+        Common tuning (keyword arguments override fields).
+    backlash : array_like, shape (m,)
+        ``d̂ ≥ 0`` per input; inputs with 0 are handled exactly as in the standard MPC.
+    encoding : {"tight", "paper"}
+        Mixed-integer encoding (same feasible set, same optimum).
+    regularisation : float
+        Relative size of ``ε`` (scaled by the largest diagonal entry of the move Hessian).
+    """
+
+    def __init__(
+        self,
+        model: LinearModel,
+        settings: MPCSettings | None = None,
+        *,
+        backlash: Any,
+        encoding: str = "tight",
+        regularisation: float = 1e-7,
+        **overrides: Any,
+    ) -> None:
+        if encoding not in ENCODINGS:
+            raise ValidationError("encoding", f"one of {ENCODINGS}", encoding)
+        self.encoding = encoding
+        self.d_hat = as_vector("backlash", backlash, model.n_inputs, minimum=0.0)
+        self._bl = np.flatnonzero(self.d_hat > 0)
+        self._reg_rel = float(regularisation)
+        super().__init__(model, settings, **overrides)
+
+    # --- layout of the extra variables -----------------------------------------------------
+
+    def _delta_max(self) -> FloatArray:
+        dmax = np.where(np.isfinite(self.move_max), self.move_max, self.input_max - self.input_min)
+        for j in self._bl:
+            if not np.isfinite(dmax[j]):
+                raise ValidationError(
+                    f"move_max[{j}]",
+                    "a finite move limit or finite input limits for a backlash input",
+                    float(self.move_max[j]),
+                )
+            if dmax[j] < self.d_hat[j]:
+                raise ValidationError(
+                    f"backlash[{j}]", f"a value <= the largest move ({dmax[j]:g})", float(self.d_hat[j])
+                )
+        return dmax
+
+    def _extra_variables(self) -> dict[str, Any]:
+        nb, M = len(self._bl), self.M
+        self._nblocks = 4 if self.encoding == "paper" else 3  # δ1, δ2, (δ3), σ
+        per = nb * M
+        n = self._nblocks * per
+        hz = self._H_moves_scale()
+        eps = self._reg_rel * hz
+        self._eps = eps
+        h = np.full(n, 2 * eps)
+        f = np.full(n, -eps)
+        lower = np.zeros(n)
+        upper = np.ones(n)
+        kind = np.full(n, BINARY, dtype=np.int8)
+        if self.encoding == "tight":
+            kind[2 * per :] = INEQUALITY  # σ continuous in [0, 1]
+        return {"n": n, "h": h, "f": f, "lower": lower, "upper": upper, "kind": kind}
+
+    def _H_moves_scale(self) -> float:
+        # diagonal scale of the move Hessian, computed the same way the base class does
+        G = self._G
+        w = np.tile(self.Q, self.P)
+        diag = 2 * np.einsum("ij,i,ij->j", G, w, G) + 2 * np.tile(self.R, self.M)
+        return float(max(1e-12, np.max(diag))) if diag.size else 1.0
+
+    def _var(self, block: int, i: int, b: int) -> int:
+        """Index of block (0 δ1, 1 δ2, 2 δ3 | σ, 3 σ) for move i and backlash input b."""
+        nb = len(self._bl)
+        return self._nz + self._ns + block * nb * self.M + i * nb + b
+
+    def _sigma(self, i: int, b: int) -> int:
+        return self._var(self._nblocks - 1, i, b)
+
+    def _extra_rows(self, nv: int) -> dict[str, Any]:
+        m, M = self._m, self.M
+        dmax = self._delta_max()
+        rows: list[np.ndarray] = []
+        lo: list[float] = []
+        hi: list[float] = []
+        kind: list[int] = []
+        inf = np.inf
+        self._chain_rows: list[tuple[int, int, int, str]] = []  # (row, i=0 only, b, which)
+        self._cmd_rows: list[tuple[int, int, int]] = []  # (row, i, b)
+
+        def add(coefs: dict[int, float], low: float, high: float, k: int = INEQUALITY) -> int:
+            row = np.zeros(nv)
+            for idx, val in coefs.items():
+                row[idx] += val
+            rows.append(row)
+            lo.append(low)
+            hi.append(high)
+            kind.append(k)
+            return len(rows) - 1
+
+        for i in range(M):
+            for b, j_np in enumerate(self._bl):
+                j = int(j_np)
+                du = i * m + j
+                d = float(self.d_hat[j])
+                Dmax = float(dmax[j])
+                Dmin = -Dmax
+                d1, d2 = self._var(0, i, b), self._var(1, i, b)
+                sg = self._sigma(i, b)
+                if self.encoding == "tight":
+                    add({du: 1.0, d1: -d, d2: Dmax}, 0.0, inf)  # Δu ≥ d δ1 − Δmax δ2
+                    add({du: 1.0, d1: -Dmax, d2: d}, -inf, 0.0)  # Δu ≤ Δmax δ1 − d δ2
+                    add({d1: 1.0, d2: 1.0}, -inf, 1.0)
+                    add({sg: 1.0, d1: -1.0}, 0.0, inf)  # σ ≥ δ1
+                    add({sg: 1.0, d2: 1.0}, -inf, 1.0)  # σ ≤ 1 − δ2
+                    if i == 0:
+                        r1 = add({sg: 1.0, d1: -1.0}, -inf, 0.0)  # σ − δ1 ≤ s
+                        r2 = add({sg: -1.0, d2: -1.0}, -inf, 0.0)  # −σ − δ2 ≤ −s
+                        self._chain_rows += [(r1, 0, b, "up"), (r2, 0, b, "down")]
+                    else:
+                        sp = self._sigma(i - 1, b)
+                        add({sg: 1.0, sp: -1.0, d1: -1.0}, -inf, 0.0)
+                        add({sp: 1.0, sg: -1.0, d2: -1.0}, -inf, 0.0)
+                else:
+                    d3 = self._var(2, i, b)
+                    # the paper's (10), applied to the move Δu
+                    add({du: 1.0, d1: Dmin - d}, Dmin, inf)  # Δu − d ≥ (Δmin − d)(1 − δ1)
+                    add({du: 1.0, d1: -(Dmax - d)}, -inf, d)  # Δu − d ≤ (Δmax − d) δ1
+                    add({du: 1.0, d2: -(Dmin + d)}, -d, inf)  # Δu + d ≥ (Δmin + d) δ2
+                    add({du: 1.0, d2: Dmax + d}, -inf, Dmax)  # Δu + d ≤ (Δmax + d)(1 − δ2)
+                    add({du: 1.0, d3: Dmin}, Dmin, inf)  # Δu ≥ Δmin (1 − δ3)
+                    add({du: 1.0, d3: Dmax}, -inf, Dmax)  # Δu ≤ Δmax (1 − δ3)
+                    add({d1: 1.0, d2: 1.0, d3: 1.0}, 1.0, 1.0, EQUALITY)
+                    add({sg: 1.0, d1: -1.0}, 0.0, inf)  # σ ≥ δ1
+                    add({sg: 1.0, d2: 1.0}, -inf, 1.0)  # σ ≤ 1 − δ2
+                    if i == 0:  # −(1 − δ3) ≤ σ(0) − s ≤ 1 − δ3, bounds set per step
+                        r1 = add({sg: 1.0, d3: -1.0}, -inf, inf)
+                        r2 = add({sg: 1.0, d3: 1.0}, -inf, inf)
+                        self._chain_rows += [(r1, 0, b, "paper_low"), (r2, 0, b, "paper_high")]
+                    else:
+                        sp = self._sigma(i - 1, b)
+                        add({sg: 1.0, sp: -1.0, d3: -1.0}, -1.0, inf)
+                        add({sg: 1.0, sp: -1.0, d3: 1.0}, -inf, 1.0)
+                # command limits on c = u_prev + T_i z + d (2σ − 1); bounds set per step
+                coefs = {l_ * m + j: 1.0 for l_ in range(i + 1)}
+                coefs[sg] = 2 * d
+                r = add(coefs, -inf, inf)
+                self._cmd_rows.append((r, i, b))
+        if rows:
+            A = np.vstack(rows)
+        else:
+            A = np.zeros((0, nv))
+        return {"A": A, "lower": np.array(lo), "upper": np.array(hi), "kind": np.array(kind, dtype=np.int8)}
+
+    # --- per step ------------------------------------------------------------------------
+
+    def reset(self, u0: Any = None, command0: Any = None) -> None:
+        super().reset(u0, command0)
+        # direction per backlash input: 1 up, 0 down, 0.5 not engaged yet (valve centred)
+        self._s = np.full(len(self._bl), 0.5)
+
+    @property
+    def direction(self) -> FloatArray:
+        """Engaged direction per backlash input: 1 up, 0 down, 0.5 none yet."""
+        return self._s.copy()
+
+    def _extra_bounds(self, lower: FloatArray, upper: FloatArray, offset: int) -> None:
+        base = offset + self._extra_row_slice.start
+        u = self._u
+        for row, _i, b, which in self._chain_rows:
+            s = float(self._s[b])
+            k = base + row
+            if which == "up":
+                upper[k] = s
+            elif which == "down":
+                upper[k] = -s
+            elif s == 0.5:  # paper encoding at start-up: σ(0) free on a zero move
+                lower[k], upper[k] = -np.inf, np.inf
+            elif which == "paper_low":
+                lower[k], upper[k] = -1.0 + s, np.inf
+            else:
+                lower[k], upper[k] = -np.inf, 1.0 + s
+        for (
+            row,
+            _i,
+            b,
+        ) in self._cmd_rows:
+            j = self._bl[b]
+            d = self.d_hat[j]
+            k = base + row
+            lower[k] = self.command_min[j] - u[j] + d
+            upper[k] = self.command_max[j] - u[j] + d
+
+    def _regularisation(self, z: FloatArray) -> float:
+        x = z[self._nz + self._ns :]
+        return float(self._eps * np.sum(x * x - x))
+
+    def _command_from_solution(self, u_new: FloatArray, du: FloatArray, z: FloatArray) -> FloatArray:
+        command = u_new.copy()
+        for b, j in enumerate(self._bl):
+            up = z[self._var(0, 0, b)] > 0.5
+            down = z[self._var(1, 0, b)] > 0.5
+            if up:
+                command[j] = u_new[j] + self.d_hat[j]
+            elif down:
+                command[j] = u_new[j] - self.d_hat[j]
+            else:  # zero move: hold exactly
+                u_new[j] = self._u[j]
+                du[j] = 0.0
+                command[j] = self._c[j]
+        return command
+
+    def _advance(self, u_new: FloatArray, command: FloatArray, z: FloatArray | None) -> None:
+        if z is not None:
+            for b in range(len(self._bl)):
+                if z[self._var(0, 0, b)] > 0.5:
+                    self._s[b] = 1.0
+                elif z[self._var(1, 0, b)] > 0.5:
+                    self._s[b] = 0.0
+        super()._advance(u_new, command, z)
+
+    @property
+    def n_binaries(self) -> int:
+        """Binary variables in the MIQP."""
+        return self._problem.n_binary
+
+
+@register_strategy("miqp")
+def build_miqp(
+    model: LinearModel,
+    valve: Valve,
+    settings: MPCSettings,
+    *,
+    backlash_estimate: Any = None,
+    encoding: str = "tight",
+    **_: Any,
+) -> Strategy:
+    """MIQP MPC on the backlash valves, with ``d̂`` = the true backlash unless estimated."""
+    s = controller_settings(settings, valve)
+    d_hat = backlash_estimate_for(valve, backlash_estimate)
+    ctrl = MIQPMPC(model, s, backlash=d_hat, encoding=encoding)
+    return Strategy(
+        "miqp",
+        ctrl,
+        valve,
+        {
+            "move_weight": as_vector("move_weight", s.move_weight, model.n_inputs).tolist(),
+            "backlash_estimate": d_hat.tolist(),
+            "encoding": encoding,
+        },
+    )

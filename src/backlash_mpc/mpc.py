@@ -1,0 +1,741 @@
+"""Standard MPC in velocity form, condensed into one QP per step.
+
+Decision ``z = [Δu(k); …; Δu(k+M−1)]`` (plus one slack per soft-limited output).
+``u(k+i) = u(k−1) + Σ_{l ≤ min(i, M−1)} Δu(k+l)``, held after the control horizon. The cost
+is::
+
+    J = Σ_{j=1..P} ‖ŷ(k+j|k) − r‖²_Q + Σ_{i<M} ( ‖Δu(k+i)‖²_R + ‖u(k+i) − u_irv‖²_S )
+        + ‖x̂(k+P|k) − x_ss(u(k+M−1))‖²_{Q_f} + ρ₁ 1ᵀε + ρ₂ ‖ε‖²
+
+with hard input and move limits and soft output limits
+``y_min − ε ≤ ŷ(k+j|k) ≤ y_max + ε``. ``x_ss(u) = (I − A)⁻¹ B u`` is the equilibrium of the
+final input. The Hessian is constant: it is built, and the solver workspace set up, once;
+each step rewrites only the linear term and the bounds.
+
+The estimator is the DMC output bias: the internal model runs open loop on the
+controller's own intended positions ``u`` and ``b = y − C x̂`` is held over the horizon,
+which gives offset-free control of asymptotically constant disturbances.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from ._validation import FloatArray, as_int, as_matrix, as_scalar, as_vector
+from .errors import ModelError, ValidationError, ValidationTypeError
+from .models import LinearModel
+from .solvers import (
+    BINARY,
+    EQUALITY,
+    INEQUALITY,
+    QPProblem,
+    QPSolver,
+    SolverOptions,
+    SolveStatus,
+    make_solver,
+)
+
+STATUS_HELD_BAD_MEASUREMENT = "bad_measurement"
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """What one controller step decided.
+
+    Attributes
+    ----------
+    command : ndarray, shape (m,)
+        Sent to the valves; always finite and within the command limits.
+    intended : ndarray, shape (m,)
+        ``u(k)``, the intended valve positions (drives the internal model).
+    moves : ndarray, shape (M, m)
+        The planned moves ``Δu(k) … Δu(k+M−1)`` (zeros when the step held).
+    status : str
+        ``"optimal"``, ``"feasible"`` (time limit, best point not proven optimal),
+        ``"infeasible"``, ``"time_limit"``, ``"failed"`` or ``"bad_measurement"``.
+    success : bool
+        True when the solution was applied; False when the step held its last command.
+    objective : float
+        The cost ``J`` of the applied plan (NaN when the step held).
+    solve_time : float
+        Seconds of wall time inside the solver call.
+    message : str
+        Human-readable account, saying what was held and why on failure.
+    nodes : int
+        Branch-and-bound nodes explored (0 for a plain QP).
+    iterations : int
+        Active-set iterations.
+    """
+
+    command: FloatArray
+    intended: FloatArray
+    moves: FloatArray
+    status: str
+    success: bool
+    objective: float
+    solve_time: float
+    message: str = ""
+    nodes: int = 0
+    iterations: int = 0
+
+
+@dataclass(frozen=True)
+class MPCSettings:
+    """Tuning of a standard (or MIQP) MPC; every field a plain keyword.
+
+    Scalars broadcast over inputs or outputs. ``None`` limits mean unbounded (input
+    limits default to the command limits when those are given).
+    """
+
+    prediction_horizon: int = 20
+    control_horizon: int = 1
+    output_weight: Any = 1.0  # Q diagonal, per output
+    move_weight: Any = 0.1  # R diagonal, per input
+    irv_weight: Any = 0.0  # S diagonal, per input
+    irv: Any = 0.0  # ideal resting values, per input
+    input_min: Any = None
+    input_max: Any = None
+    move_max: Any = None
+    command_min: Any = None  # valve command limits; default: input limits
+    command_max: Any = None
+    output_min: Any = None  # soft limits, per output (use -inf/inf for none)
+    output_max: Any = None
+    soft_linear_penalty: float = 1e3  # ρ₁
+    soft_quadratic_penalty: float = 1e4  # ρ₂
+    terminal_weight: Any = 0.0  # Q_f: scalar (× I) or n × n over the model's states
+    setpoint: Any = 0.0  # default setpoint, per output
+    terminal: str = "none"  # "none", "output" (steady state at setpoint) or "state" (x̂(k+N) = x_ss)
+    terminal_step: int | None = None  # N for terminal = "state"; default P
+    solver: str = "daqp"
+    solver_options: SolverOptions = field(default_factory=SolverOptions)
+
+    def replace(self, **changes: Any) -> MPCSettings:
+        """A copy with some fields changed."""
+        return replace(self, **changes)
+
+
+def _reachable_states(A: FloatArray, B: FloatArray) -> np.ndarray:
+    """Indices of states structurally reachable from the inputs."""
+    reached = np.any(B != 0, axis=1)
+    while True:
+        new = reached | np.any(A[:, reached] != 0, axis=1)
+        if np.array_equal(new, reached):
+            return np.flatnonzero(reached)
+        reached = new
+
+
+class MPC:
+    """Standard MPC with move suppression, IRVs, input/move limits and soft output limits.
+
+    Parameters
+    ----------
+    model : LinearModel
+        Internal model (discrete time). Disturbance channels are ignored (unmeasured);
+        only the states reachable from the inputs are kept.
+    settings : MPCSettings, optional
+        Tuning; keyword arguments override single fields.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from backlash_mpc import TransferMatrix, MPC
+    >>> plant = TransferMatrix([[2.0]], [[10.0]], [[1.0]]).discretize(1.0)
+    >>> mpc = MPC(plant, prediction_horizon=10, move_weight=0.1, input_min=-1, input_max=1)
+    >>> res = mpc.step(np.array([0.0]), setpoint=np.array([0.5]))
+    >>> bool(res.success), res.command.shape
+    (True, (1,))
+    """
+
+    def __init__(self, model: LinearModel, settings: MPCSettings | None = None, **overrides: Any) -> None:
+        if not isinstance(model, LinearModel):
+            raise ValidationTypeError(
+                "model", "a LinearModel (use TransferMatrix.discretize)", type(model).__name__
+            )
+        settings = settings or MPCSettings()
+        if overrides:
+            unknown = sorted(set(overrides) - set(MPCSettings.__dataclass_fields__))
+            if unknown:
+                raise ValidationError(unknown[0], "one of the MPCSettings fields", unknown[0])
+            settings = settings.replace(**overrides)
+        self.settings = settings
+        if np.any(model.D != 0):
+            raise ModelError(
+                "the controller needs a strictly proper model, but some element has direct "
+                "feedthrough (a pure gain with zero delay); give it a delay or a time constant"
+            )
+        keep = _reachable_states(model.A, model.B)
+        self.model = model
+        self._A = model.A[np.ix_(keep, keep)]
+        self._B = model.B[keep]
+        self._C = model.C[:, keep]
+        self._states_kept = keep
+        self.n_inputs = m = model.n_inputs
+        self.n_outputs = p = model.n_outputs
+        n = self._A.shape[0]
+        s = settings
+        self.P = as_int("prediction_horizon", s.prediction_horizon, minimum=1)
+        self.M = as_int("control_horizon", s.control_horizon, minimum=1, maximum=self.P)
+        self.Q = as_vector("output_weight", s.output_weight, p, minimum=0.0)
+        self.R = as_vector("move_weight", s.move_weight, m, minimum=0.0)
+        self.S = as_vector("irv_weight", s.irv_weight, m, minimum=0.0)
+        self.irv = as_vector("irv", s.irv, m)
+        inf = np.inf
+        self.input_min = as_vector("input_min", -inf if s.input_min is None else s.input_min, m, finite=False)
+        self.input_max = as_vector("input_max", inf if s.input_max is None else s.input_max, m, finite=False)
+        if s.command_min is not None:
+            self.command_min = as_vector("command_min", s.command_min, m, finite=False)
+            if s.input_min is None:
+                self.input_min = self.command_min.copy()
+        else:
+            self.command_min = self.input_min.copy()
+        if s.command_max is not None:
+            self.command_max = as_vector("command_max", s.command_max, m, finite=False)
+            if s.input_max is None:
+                self.input_max = self.command_max.copy()
+        else:
+            self.command_max = self.input_max.copy()
+        for j in range(m):
+            if not self.input_min[j] < self.input_max[j]:
+                raise ValidationError(
+                    f"input_max[{j}]",
+                    f"a value > input_min[{j}] = {self.input_min[j]:g}",
+                    float(self.input_max[j]),
+                )
+            if not self.command_min[j] < self.command_max[j]:
+                raise ValidationError(
+                    f"command_max[{j}]",
+                    f"a value > command_min[{j}] = {self.command_min[j]:g}",
+                    float(self.command_max[j]),
+                )
+        self.move_max = as_vector(
+            "move_max",
+            inf if s.move_max is None else s.move_max,
+            m,
+            finite=False,
+            minimum=0.0,
+            strict_minimum=True,
+        )
+        self.output_min = as_vector(
+            "output_min", -inf if s.output_min is None else s.output_min, p, finite=False
+        )
+        self.output_max = as_vector(
+            "output_max", inf if s.output_max is None else s.output_max, p, finite=False
+        )
+        for i in range(p):
+            if not self.output_min[i] <= self.output_max[i]:
+                raise ValidationError(
+                    f"output_max[{i}]",
+                    f"a value >= output_min[{i}] = {self.output_min[i]:g}",
+                    float(self.output_max[i]),
+                )
+        self.rho1 = as_scalar("soft_linear_penalty", s.soft_linear_penalty, minimum=0.0)
+        self.rho2 = as_scalar(
+            "soft_quadratic_penalty", s.soft_quadratic_penalty, minimum=0.0, strict_minimum=True
+        )
+        if np.ndim(s.terminal_weight) == 0:
+            qf = as_scalar("terminal_weight", s.terminal_weight, minimum=0.0)
+            self.Qf = qf * np.eye(n)
+        else:
+            Qf = as_matrix("terminal_weight", s.terminal_weight, (model.n_states, model.n_states))
+            Qf = Qf[np.ix_(keep, keep)]
+            if np.any(np.linalg.eigvalsh((Qf + Qf.T) / 2) < -1e-12):
+                raise ValidationError(
+                    "terminal_weight", "a positive semidefinite matrix", "<indefinite matrix>"
+                )
+            self.Qf = (Qf + Qf.T) / 2
+        self.default_setpoint = as_vector("setpoint", s.setpoint, p)
+        if s.terminal not in ("none", "output", "state"):
+            raise ValidationError("terminal", "one of 'none', 'output', 'state'", s.terminal)
+        self.terminal = s.terminal
+        self.terminal_step = (
+            self.P
+            if s.terminal_step is None
+            else as_int("terminal_step", s.terminal_step, minimum=1, maximum=self.P)
+        )
+        if not np.any(self.Q > 0) and not np.any(np.isfinite(self.output_min) | np.isfinite(self.output_max)):
+            pass  # a pure IRV/move problem is allowed (it simply holds or parks the inputs)
+        self._n, self._m, self._p = n, m, p
+        self._build_prediction()
+        self._build_problem()
+        self._solver: QPSolver = make_solver(s.solver, s.solver_options)
+        self._solver.setup(self._problem)
+        self.reset()
+
+    # --- construction ------------------------------------------------------------------
+
+    def _build_prediction(self) -> None:
+        n, m, p, P, M = self._n, self._m, self._p, self.P, self.M
+        A, B, C = self._A, self._B, self._C
+        powers = [np.eye(n)]
+        for _ in range(P):
+            powers.append(A @ powers[-1])
+        S = [np.zeros((n, m))]  # S_j = Σ_{l<j} A^l B
+        for j in range(1, P + 1):
+            S.append(S[-1] + powers[j - 1] @ B)
+        Phi = np.vstack([powers[j] for j in range(1, P + 1)])  # (P n, n)
+        Gu = np.vstack([S[j] for j in range(1, P + 1)])  # (P n, m)
+        Gz = np.zeros((P * n, M * m))
+        for j in range(1, P + 1):
+            for i in range(min(j, M)):
+                Gz[(j - 1) * n : j * n, i * m : (i + 1) * m] = S[j - i]
+        Cbar = np.kron(np.eye(P), C)
+        self._Phi, self._Gu, self._Gz = Phi, Gu, Gz
+        self._CPhi = Cbar @ Phi  # (P p, n)
+        self._CGu = Cbar @ Gu  # (P p, m)
+        self._G = Cbar @ Gz  # (P p, M m): output response to the moves
+        self._AP, self._SP = powers[P], S[P]
+        self._GzP = Gz[(P - 1) * n :, :]
+        Nt = self.terminal_step
+        self._ANt, self._SNt, self._GzNt = powers[Nt], S[Nt], Gz[(Nt - 1) * n : Nt * n, :]
+        # T_i maps z to Σ_{l ≤ i} Δu_l
+        T = np.kron(np.tril(np.ones((M, M))), np.eye(m))
+        self._T = T
+        if np.any(self.Qf != 0) or self.terminal != "none":
+            try:
+                self._Xss = np.linalg.solve(np.eye(n) - A, B)
+            except np.linalg.LinAlgError:
+                raise ModelError(
+                    "a terminal weight or constraint needs a model without integrators (I − A singular)"
+                ) from None
+        else:
+            self._Xss = np.zeros((n, m))
+        del p
+
+    def _parameter_layout(self) -> dict[str, slice]:
+        """Layout of θ = [x̂; u_prev; b; r; extra; 1] that the linear term is affine in."""
+        n, m, p = self._n, self._m, self._p
+        sizes = [("x", n), ("u", m), ("b", p), ("r", p), ("extra", self._n_extra_params()), ("one", 1)]
+        out: dict[str, slice] = {}
+        pos = 0
+        for name, size in sizes:
+            out[name] = slice(pos, pos + size)
+            pos += size
+        return out
+
+    def _n_extra_params(self) -> int:
+        return 0
+
+    def _build_problem(self) -> None:
+        n, m, p, P, M = self._n, self._m, self._p, self.P, self.M
+        nz = M * m
+        soft = np.isfinite(self.output_min) | np.isfinite(self.output_max)
+        self._soft_outputs = np.flatnonzero(soft)
+        ns = len(self._soft_outputs)
+        lay = self._parameter_layout()
+        self._lay = lay
+        nth = lay["one"].stop
+        # residual blocks r = L z + Mθ θ with weights W; cost = Σ rᵀ W r
+        blocks: list[tuple[Any, Any, Any]] = []
+        # tracking
+        Mt = np.zeros((P * p, nth))
+        Mt[:, lay["x"]] = self._CPhi
+        Mt[:, lay["u"]] = self._CGu
+        Mt[:, lay["b"]] = np.tile(np.eye(p), (P, 1))
+        Mt[:, lay["r"]] = -np.tile(np.eye(p), (P, 1))
+        blocks.append((self._G, Mt, np.tile(self.Q, P)))
+        # move suppression
+        blocks.append((np.eye(nz), np.zeros((nz, nth)), np.tile(self.R, M)))
+        # IRVs
+        Mi = np.zeros((nz, nth))
+        Mi[:, lay["u"]] = np.tile(np.eye(m), (M, 1))
+        Mi[:, lay["one"]] = -np.tile(self.irv, M)[:, None]
+        blocks.append((self._T, Mi, np.tile(self.S, M)))
+        # terminal
+        if np.any(self.Qf != 0):
+            last = np.kron(np.ones((1, M)), np.eye(m))
+            Lf = self._GzP - self._Xss @ last
+            Mf = np.zeros((n, nth))
+            Mf[:, lay["x"]] = self._AP
+            Mf[:, lay["u"]] = self._SP - self._Xss
+            self._terminal_blocks: tuple[Any, Any] | None = (Lf, Mf)
+        else:
+            self._terminal_blocks = None
+        Hz = np.zeros((nz, nz))
+        Fz = np.zeros((nz, nth))
+        Kc = np.zeros((nth, nth))
+        for L, Mth, w in blocks:
+            WL = w[:, None] * L
+            Hz += 2 * L.T @ WL
+            Fz += 2 * WL.T @ Mth
+            Kc += Mth.T @ (w[:, None] * Mth)
+        if self._terminal_blocks is not None:
+            Lf, Mf = self._terminal_blocks
+            Hz += 2 * Lf.T @ self.Qf @ Lf
+            Fz += 2 * Lf.T @ self.Qf @ Mf
+            Kc += Mf.T @ self.Qf @ Mf
+        # a little curvature on the moves keeps H positive definite when R = 0
+        Hz += 1e-10 * np.eye(nz) * max(1.0, float(np.max(np.abs(np.diag(Hz)))) if nz else 1.0)
+        self._Kc = Kc
+        # extras from subclasses (binaries etc.)
+        extra = self._extra_variables()
+        ne = extra["n"]
+        nv = nz + ns + ne
+        self._nz, self._ns, self._ne, self._nv = nz, ns, ne, nv
+        H = np.zeros((nv, nv))
+        H[:nz, :nz] = Hz
+        H[nz : nz + ns, nz : nz + ns] = 2 * self.rho2 * np.eye(ns)
+        H[nz + ns :, nz + ns :] = np.diag(extra["h"])
+        F = np.zeros((nv, nth))
+        F[:nz] = Fz
+        F[nz : nz + ns, lay["one"]] = self.rho1
+        F[nz + ns :, lay["one"]] = extra["f"][:, None]
+        self._H, self._F = (H + H.T) / 2, F
+        # simple bounds
+        lo = np.concatenate([np.tile(-self.move_max, M), np.zeros(ns), extra["lower"]])
+        hi = np.concatenate([np.tile(self.move_max, M), np.full(ns, np.inf), extra["upper"]])
+        kinds = [np.zeros(nz + ns, dtype=np.int8), extra["kind"]]
+        rows: list[FloatArray] = []
+        rlo: list[FloatArray] = []
+        rhi: list[FloatArray] = []
+        rkind: list[np.ndarray] = []
+        # input limits for moves i ≥ 1 (i = 0 is folded into the simple bounds)
+        self._row_input = slice(0, (M - 1) * m)
+        if M > 1:
+            Ain = np.zeros(((M - 1) * m, nv))
+            Ain[:, :nz] = self._T[m:]
+            rows.append(Ain)
+            rlo.append(np.zeros((M - 1) * m))
+            rhi.append(np.zeros((M - 1) * m))
+            rkind.append(np.zeros((M - 1) * m, dtype=np.int8))
+        # soft output limits: G_j z − ε ≤ y_max − F_j and G_j z + ε ≥ y_min − F_j
+        start = (M - 1) * m
+        sel = []
+        for k_s, i in enumerate(self._soft_outputs):
+            for side, finite in (
+                (1.0, np.isfinite(self.output_max[i])),
+                (-1.0, np.isfinite(self.output_min[i])),
+            ):
+                if not finite:
+                    continue
+                idx = np.arange(P) * p + i
+                Ar = np.zeros((P, nv))
+                Ar[:, :nz] = self._G[idx]
+                Ar[:, nz + k_s] = -side
+                rows.append(Ar)
+                rlo.append(np.zeros(P))
+                rhi.append(np.zeros(P))
+                rkind.append(np.zeros(P, dtype=np.int8))
+                sel.append((side, i, idx))
+        self._soft_rows = []
+        pos = start
+        for side, i, idx in sel:
+            self._soft_rows.append((slice(pos, pos + P), side, i, idx))
+            pos += P
+        # terminal equality: steady state of the final input at the setpoint, or x̂(k+N) = x_ss
+        last = np.kron(np.ones((1, M)), np.eye(m))
+        if self.terminal == "output":
+            tracked = np.flatnonzero(self.Q > 0)
+            At = np.zeros((len(tracked), nv))
+            At[:, :nz] = (self._C @ self._Xss @ last)[tracked]
+            self._terminal_outputs = tracked
+        elif self.terminal == "state":
+            At = np.zeros((n, nv))
+            At[:, :nz] = self._GzNt - self._Xss @ last
+        else:
+            At = np.zeros((0, nv))
+        self._terminal_rows = slice(pos, pos + At.shape[0])
+        if At.shape[0]:
+            rows.append(At)
+            rlo.append(np.zeros(At.shape[0]))
+            rhi.append(np.zeros(At.shape[0]))
+            rkind.append(np.full(At.shape[0], EQUALITY, dtype=np.int8))
+            pos += At.shape[0]
+        # subclass rows
+        xr = self._extra_rows(nv)
+        self._extra_row_slice = slice(pos, pos + xr["A"].shape[0])
+        if xr["A"].shape[0]:
+            rows.append(xr["A"])
+            rlo.append(xr["lower"])
+            rhi.append(xr["upper"])
+            rkind.append(xr["kind"])
+        A = np.vstack(rows) if rows else np.zeros((0, nv))
+        self._lower0 = np.concatenate([lo] + rlo)
+        self._upper0 = np.concatenate([hi] + rhi)
+        kind = np.concatenate(kinds + rkind).astype(np.int8)
+        self._problem = QPProblem(
+            self._H, self._F[:, lay["one"]].ravel().copy(), A, self._lower0.copy(), self._upper0.copy(), kind
+        )
+        self._n_rows_offset = nv  # general rows start after the simple bounds
+        self._theta = np.zeros(nth)
+        self._theta[lay["one"]] = 1.0
+
+    def _extra_variables(self) -> dict[str, Any]:
+        """Hook: extra decision variables (for the MIQP). Standard MPC has none."""
+        return {
+            "n": 0,
+            "h": np.zeros(0),
+            "f": np.zeros(0),
+            "lower": np.zeros(0),
+            "upper": np.zeros(0),
+            "kind": np.zeros(0, dtype=np.int8),
+        }
+
+    def _extra_rows(self, nv: int) -> dict[str, Any]:
+        """Hook: extra constraint rows over the full variable vector."""
+        return {
+            "A": np.zeros((0, nv)),
+            "lower": np.zeros(0),
+            "upper": np.zeros(0),
+            "kind": np.zeros(0, dtype=np.int8),
+        }
+
+    # --- running -----------------------------------------------------------------------
+
+    def reset(self, u0: Any = None, command0: Any = None) -> None:
+        """Start again with the plant at rest: intended positions ``u0`` (default: clipped
+        0), last command ``command0`` (default ``u0``), internal model at the steady state
+        of ``u0``."""
+        m = self._m
+        u = np.zeros(m) if u0 is None else as_vector("u0", u0, m)
+        self._u = np.clip(u, self.input_min, self.input_max)
+        c = self._u.copy() if command0 is None else as_vector("command0", command0, m)
+        self._c = np.clip(c, self.command_min, self.command_max)
+        n = self._n
+        if np.any(self._u != 0):
+            try:
+                self._x = np.linalg.solve(np.eye(n) - self._A, self._B @ self._u)
+            except np.linalg.LinAlgError:
+                self._x = np.zeros(n)
+        else:
+            self._x = np.zeros(n)
+        self._k = 0
+
+    @property
+    def last_command(self) -> FloatArray:
+        return self._c.copy()
+
+    @property
+    def last_intended(self) -> FloatArray:
+        return self._u.copy()
+
+    def _bounds(self, theta: FloatArray, free: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Constraint bounds for this step; ``free`` is the predicted output with z = 0."""
+        m, M = self._m, self.M
+        lower = self._lower0.copy()
+        upper = self._upper0.copy()
+        u = self._u
+        np.maximum(-self.move_max, self.input_min - u, out=lower[:m])
+        np.minimum(self.move_max, self.input_max - u, out=upper[:m])
+        # guard against u outside the limits (e.g. after a manual reset): keep the box non-empty
+        bad = lower[:m] > upper[:m]
+        if bad.any():
+            # below the range: move up as far as allowed; above it: down as far as allowed
+            mid = np.where(u < self.input_min, upper[:m], lower[:m])
+            lower[:m] = np.where(bad, mid, lower[:m])
+            upper[:m] = np.where(bad, mid, upper[:m])
+        off = self._nv
+        if M > 1:
+            sl = slice(off, off + (M - 1) * m)
+            lower[sl] = np.tile(self.input_min - u, M - 1)
+            upper[sl] = np.tile(self.input_max - u, M - 1)
+        for rs, side, i, idx in self._soft_rows:
+            sl = slice(off + rs.start, off + rs.stop)
+            if side > 0:
+                upper[sl] = self.output_max[i] - free[idx]
+            else:
+                lower[sl] = self.output_min[i] - free[idx]
+        if self.terminal != "none":
+            sl = slice(off + self._terminal_rows.start, off + self._terminal_rows.stop)
+            if self.terminal == "output":
+                b = theta[self._lay["b"]]
+                r = theta[self._lay["r"]]
+                t = self._terminal_outputs
+                rhs = (r - b - self._C @ self._Xss @ u)[t]
+            else:
+                x = theta[self._lay["x"]]
+                rhs = -(self._ANt @ x + self._SNt @ u - self._Xss @ u)
+            lower[sl] = rhs
+            upper[sl] = rhs
+        self._extra_bounds(lower, upper, off)
+        return lower, upper
+
+    def _extra_bounds(self, lower: FloatArray, upper: FloatArray, offset: int) -> None:
+        """Hook: per-step bounds of the subclass's variables and rows."""
+
+    def _extra_theta(self) -> FloatArray:
+        return np.zeros(0)
+
+    def step(self, measurement: Any, setpoint: Any = None) -> StepResult:
+        """One control step: measurement ``y(k)`` (shape (p,)) → command ``c(k)``.
+
+        ``setpoint`` (shape (p,)) defaults to the settings' setpoint. A non-finite
+        measurement holds the last command and reports ``"bad_measurement"``.
+        """
+        p = self._p
+        y = np.asarray(measurement, dtype=float)
+        if y.shape != (p,):
+            y = as_vector("measurement", measurement, p, finite=False, allow_nan=True)
+        if setpoint is None:
+            r = self.default_setpoint
+        else:
+            r = np.asarray(setpoint, dtype=float)
+            if r.shape != (p,) or not np.all(np.isfinite(r)):
+                r = as_vector("setpoint", setpoint, p)
+        if not np.all(np.isfinite(y)):
+            return self._hold(
+                STATUS_HELD_BAD_MEASUREMENT, "measurement is not finite; held the last command", 0.0
+            )
+        x = self._x
+        b = y - self._C @ x
+        lay = self._lay
+        theta = self._theta
+        theta[lay["x"]] = x
+        theta[lay["u"]] = self._u
+        theta[lay["b"]] = b
+        theta[lay["r"]] = r
+        theta[lay["extra"]] = self._extra_theta()
+        f = self._F @ theta
+        free = self._CPhi @ x + self._CGu @ self._u + np.tile(b, self.P)
+        lower, upper = self._bounds(theta, free)
+        self._solver.update(f=f, lower=lower, upper=upper)
+        out = self._solver.solve()
+        if not out.status.usable:
+            return self._hold(
+                out.status.value,
+                f"solver: {out.message}; held the last command",
+                out.solve_time,
+                nodes=out.nodes,
+                iterations=out.iterations,
+            )
+        z = out.x
+        nz = self._nz
+        moves = z[:nz].reshape(self.M, self._m)
+        du = moves[0]
+        u_new = self._u + du
+        command = self._command_from_solution(u_new, du, z)
+        objective = out.objective + float(theta @ self._Kc @ theta) - self._regularisation(z)
+        ok_cmd = np.all(np.isfinite(command))
+        if not ok_cmd:
+            return self._hold(
+                SolveStatus.FAILED.value,
+                "solution gave a non-finite command; held",
+                out.solve_time,
+                nodes=out.nodes,
+                iterations=out.iterations,
+            )
+        command = np.clip(command, self.command_min, self.command_max)
+        u_new = np.clip(u_new, self.input_min, self.input_max)
+        self._advance(u_new, command, z)
+        status = out.status.value
+        msg = out.message if out.status is not SolveStatus.OPTIMAL else ""
+        return StepResult(
+            command.copy(),
+            u_new.copy(),
+            moves.copy(),
+            status,
+            True,
+            objective,
+            out.solve_time,
+            msg,
+            out.nodes,
+            out.iterations,
+        )
+
+    def _regularisation(self, z: FloatArray) -> float:
+        return 0.0
+
+    def _command_from_solution(self, u_new: FloatArray, du: FloatArray, z: FloatArray) -> FloatArray:
+        """Standard MPC sends the intended position itself."""
+        return u_new
+
+    def _advance(self, u_new: FloatArray, command: FloatArray, z: FloatArray | None) -> None:
+        self._x = self._A @ self._x + self._B @ u_new
+        self._u = u_new
+        self._c = command
+        self._k += 1
+
+    def _hold(
+        self, status: str, message: str, solve_time: float, nodes: int = 0, iterations: int = 0
+    ) -> StepResult:
+        """Keep the last command and intended position; advance the internal model."""
+        u = self._u.copy()
+        self._advance(u, self._c.copy(), None)
+        return StepResult(
+            self._c.copy(),
+            u,
+            np.zeros((self.M, self._m)),
+            status,
+            False,
+            float("nan"),
+            solve_time,
+            message,
+            nodes,
+            iterations,
+        )
+
+    # --- introspection used by tests and benchmarks ----------------------------------------
+
+    @property
+    def problem(self) -> QPProblem:
+        """The QP as set up (H, constant part of f, A, bounds at rest, kinds)."""
+        return self._problem
+
+    def current_problem(self, measurement: Any, setpoint: Any = None) -> tuple[QPProblem, float]:
+        """The QP this step would solve, and the constant ``c`` such that
+        ``½zᵀHz + fᵀz + c`` is the cost ``J`` (before regularisation of binaries).
+
+        Does not change the controller's state.
+        """
+        y = as_vector("measurement", measurement, self._p)
+        r = self.default_setpoint if setpoint is None else as_vector("setpoint", setpoint, self._p)
+        x = self._x
+        b = y - self._C @ x
+        lay = self._lay
+        theta = self._theta.copy()
+        theta[lay["x"]] = x
+        theta[lay["u"]] = self._u
+        theta[lay["b"]] = b
+        theta[lay["r"]] = r
+        theta[lay["extra"]] = self._extra_theta()
+        f = self._F @ theta
+        free = self._CPhi @ x + self._CGu @ self._u + np.tile(b, self.P)
+        lower, upper = self._bounds(theta, free)
+        prob = QPProblem(self._H.copy(), f, self._problem.A.copy(), lower, upper, self._problem.kind.copy())
+        return prob, float(theta @ self._Kc @ theta)
+
+    def predict(self, moves: Any, measurement: Any) -> tuple[FloatArray, FloatArray]:
+        """Simulate the internal model directly over the horizon for given moves.
+
+        Returns ``(y_pred, u_pred)`` of shapes (P, p) and (P, m): ``ŷ(k+j|k)`` for
+        ``j = 1 … P`` (with the output bias) and ``u(k+j−1)``. Used to check the
+        condensed QP against the cost computed by plain simulation.
+        """
+        mv = as_matrix("moves", moves, (self.M, self._m))
+        y = as_vector("measurement", measurement, self._p)
+        x = self._x.copy()
+        b = y - self._C @ x
+        u = self._u.copy()
+        ys = np.zeros((self.P, self._p))
+        us = np.zeros((self.P, self._m))
+        for j in range(self.P):
+            if j < self.M:
+                u = u + mv[j]
+            us[j] = u
+            x = self._A @ x + self._B @ u
+            ys[j] = self._C @ x + b
+        return ys, us
+
+    def cost(self, moves: Any, measurement: Any, setpoint: Any = None, slack: Any = None) -> float:
+        """The cost ``J`` of a plan, computed by plain simulation (no condensed matrices)."""
+        mv = as_matrix("moves", moves, (self.M, self._m))
+        r = self.default_setpoint if setpoint is None else as_vector("setpoint", setpoint, self._p)
+        ys, us = self.predict(mv, measurement)
+        J = float(np.sum(self.Q * (ys - r) ** 2))
+        J += float(np.sum(self.R * mv**2))
+        J += float(np.sum(self.S * (us[: self.M] - self.irv) ** 2))
+        if np.any(self.Qf != 0):
+            x = self._x.copy()
+            for j in range(self.P):
+                x = self._A @ x + self._B @ us[j]
+            e = x - self._Xss @ us[-1]
+            J += float(e @ self.Qf @ e)
+        if slack is not None:
+            eps = as_vector("slack", slack, len(self._soft_outputs))
+            J += self.rho1 * float(np.sum(eps)) + self.rho2 * float(eps @ eps)
+        return J
+
+
+__all__ = ["MPC", "MPCSettings", "StepResult", "BINARY", "EQUALITY", "INEQUALITY"]

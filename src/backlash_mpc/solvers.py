@@ -1,0 +1,238 @@
+"""Solver adapters: one small interface between the controllers and QP/MIQP engines.
+
+A controller describes its problem once as a :class:`QPProblem`::
+
+    minimise   ½ zᵀ H z + fᵀ z
+    subject to lower[:n] ≤ z ≤ upper[:n]                 (simple bounds)
+               lower[n:] ≤ A z ≤ upper[n:]               (general rows)
+               kind[i] = EQUALITY  →  lower[i] = upper[i] holds
+               kind[i] = BINARY    →  the value sits at lower[i] or at upper[i]
+
+then per step changes only ``f`` and the bounds and calls :meth:`QPSolver.solve`. A
+backend is registered in :data:`SOLVERS` only when it imports, and :func:`make_solver`
+says how to install a missing one. No backend's own exception reaches the caller.
+"""
+
+from __future__ import annotations
+
+import enum
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+from ._validation import FloatArray
+from .errors import SolverError, ValidationError
+
+INEQUALITY = 0
+EQUALITY = 1
+BINARY = 2
+
+
+class SolveStatus(enum.Enum):
+    """What a solve ended with."""
+
+    OPTIMAL = "optimal"
+    FEASIBLE = "feasible"  # a feasible point, optimality not proven (time or node limit)
+    INFEASIBLE = "infeasible"
+    TIME_LIMIT = "time_limit"  # stopped on time with no feasible point
+    FAILED = "failed"  # iteration limit, cycling, numerical trouble, solver exception
+
+    @property
+    def usable(self) -> bool:
+        """True when the solution may be applied to the plant."""
+        return self in (SolveStatus.OPTIMAL, SolveStatus.FEASIBLE)
+
+
+@dataclass(frozen=True)
+class QPProblem:
+    """A (mixed-binary) QP in the layout described in the module docstring."""
+
+    H: FloatArray
+    f: FloatArray
+    A: FloatArray
+    lower: FloatArray
+    upper: FloatArray
+    kind: np.ndarray  # int8 per bound/row: INEQUALITY, EQUALITY or BINARY
+
+    @property
+    def n(self) -> int:
+        return int(self.H.shape[0])
+
+    @property
+    def n_binary(self) -> int:
+        return int(np.count_nonzero(self.kind == BINARY))
+
+
+@dataclass(frozen=True)
+class SolveOutcome:
+    """One solve: the point, its QP objective ``½zᵀHz + fᵀz`` and the status."""
+
+    x: FloatArray
+    objective: float
+    status: SolveStatus
+    solve_time: float
+    nodes: int = 0
+    iterations: int = 0
+    message: str = ""
+    raw_status: int | None = None
+
+
+@dataclass
+class SolverOptions:
+    """Settings every adapter understands (each maps them to its own)."""
+
+    time_limit: float | None = None  # seconds per solve; None = no limit
+    rel_subopt: float = 0.0  # relative suboptimality accepted by branch and bound
+    abs_subopt: float = 0.0
+    iter_limit: int | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+class QPSolver(Protocol):
+    """What a controller needs from a QP/MIQP engine."""
+
+    name: str
+
+    def setup(self, problem: QPProblem) -> None: ...
+
+    def update(
+        self, f: FloatArray | None = None, lower: FloatArray | None = None, upper: FloatArray | None = None
+    ) -> None: ...
+
+    def solve(self) -> SolveOutcome: ...
+
+
+# --- DAQP --------------------------------------------------------------------------------
+
+_DAQP_SENSE = {INEQUALITY: 0, EQUALITY: 5, BINARY: 16}
+_DAQP_STATUS = {
+    1: (SolveStatus.OPTIMAL, "optimal"),
+    2: (SolveStatus.OPTIMAL, "optimal (a soft constraint is violated)"),
+    -1: (SolveStatus.INFEASIBLE, "the problem is infeasible"),
+    -2: (SolveStatus.FAILED, "the active-set iterations cycled"),
+    -3: (SolveStatus.FAILED, "the problem is unbounded"),
+    -4: (SolveStatus.FAILED, "iteration limit reached"),
+    -5: (SolveStatus.FAILED, "the Hessian is not positive definite"),
+    -6: (SolveStatus.FAILED, "overdetermined initial working set"),
+    -7: (SolveStatus.TIME_LIMIT, "time limit reached"),
+    -8: (SolveStatus.FAILED, "unsupported problem"),
+}
+
+
+class DaqpSolver:
+    """DAQP (dual active-set QP, with branch and bound for binary constraints).
+
+    The workspace is built once in :meth:`setup`; :meth:`update` rewrites vectors only,
+    and DAQP warm-starts each solve from the previous working set.
+    """
+
+    name = "daqp"
+
+    def __init__(self, options: SolverOptions | None = None) -> None:
+        import daqp  # noqa: F401  (fails here, not mid-run, when DAQP is missing)
+
+        self.options = options or SolverOptions()
+        self._model: Any = None
+        self._n = 0
+        self._has_binary = False
+
+    def setup(self, problem: QPProblem) -> None:
+        import daqp
+
+        self._n = problem.n
+        self._has_binary = problem.n_binary > 0
+        sense = np.array([_DAQP_SENSE[int(k)] for k in problem.kind], dtype=np.int32)
+        self._model = daqp.Model()
+        settings: dict[str, Any] = {}
+        if self.options.time_limit is not None:
+            settings["time_limit"] = float(self.options.time_limit)
+        if self.options.rel_subopt:
+            settings["rel_subopt"] = float(self.options.rel_subopt)
+        if self.options.abs_subopt:
+            settings["abs_subopt"] = float(self.options.abs_subopt)
+        if self.options.iter_limit is not None:
+            settings["iter_limit"] = int(self.options.iter_limit)
+        settings.update(self.options.extra)
+        self._lower = np.ascontiguousarray(problem.lower, dtype=float)
+        self._upper = np.ascontiguousarray(problem.upper, dtype=float)
+        try:
+            flag, _ = self._model.setup(
+                np.ascontiguousarray(problem.H),
+                np.ascontiguousarray(problem.f),
+                np.ascontiguousarray(problem.A),
+                self._upper,
+                self._lower,
+                sense,
+            )
+            if settings:
+                self._model.settings = settings
+        except Exception as exc:  # noqa: BLE001 - wrap whatever the backend raises
+            raise SolverError(f"DAQP setup failed: {exc}") from exc
+        if flag < 0:
+            raise SolverError(f"DAQP setup failed with exit flag {flag} (is H positive definite?)")
+
+    def update(
+        self, f: FloatArray | None = None, lower: FloatArray | None = None, upper: FloatArray | None = None
+    ) -> None:
+        self._model.update(f=f, bupper=upper, blower=lower)
+
+    def solve(self) -> SolveOutcome:
+        t0 = time.perf_counter()
+        try:
+            x, fval, flag, info = self._model.solve()
+        except Exception as exc:  # noqa: BLE001
+            return SolveOutcome(
+                np.zeros(self._n),
+                float("nan"),
+                SolveStatus.FAILED,
+                time.perf_counter() - t0,
+                message=f"DAQP raised: {exc}",
+            )
+        status, message = _DAQP_STATUS.get(int(flag), (SolveStatus.FAILED, f"DAQP exit flag {flag}"))
+        nodes = int(info.get("nodes", 0)) if self._has_binary else 0
+        x = np.asarray(x, dtype=float)
+        if (
+            status is SolveStatus.TIME_LIMIT
+            and self._has_binary
+            and np.all(np.isfinite(x))
+            and np.isfinite(fval)
+            and fval < 1e29
+        ):
+            status, message = SolveStatus.FEASIBLE, "time limit reached; best point found, not proven optimal"
+        if status.usable and not np.all(np.isfinite(x)):
+            status, message = SolveStatus.FAILED, "solver returned a non-finite point"
+        return SolveOutcome(
+            x,
+            float(fval),
+            status,
+            float(info.get("solve_time", time.perf_counter() - t0)),
+            nodes=nodes,
+            iterations=int(info.get("iterations", 0)),
+            message=message,
+            raw_status=int(flag),
+        )
+
+
+SOLVERS: dict[str, Callable[[SolverOptions | None], QPSolver]] = {}
+
+try:  # registered only when the backend imports
+    import daqp as _daqp  # noqa: F401
+
+    SOLVERS["daqp"] = DaqpSolver
+except ImportError:  # pragma: no cover
+    pass
+
+_INSTALL_HINT = {"daqp": "pip install daqp"}
+
+
+def make_solver(name: str = "daqp", options: SolverOptions | None = None) -> QPSolver:
+    """Create a registered solver adapter by name."""
+    if name not in SOLVERS:
+        hint = _INSTALL_HINT.get(name)
+        if hint:
+            raise SolverError(f"solver {name!r} is not installed: {hint}")
+        raise ValidationError("solver", f"one of {sorted(SOLVERS)}", name)
+    return SOLVERS[name](options)

@@ -1,0 +1,201 @@
+"""Control valves: command limits, backlash (the play operator) and stroke limits.
+
+Per input ``j`` and sample, in this order::
+
+    c ← clip(c, c_min, c_max)                                  command limits
+    v(k) = max(c(k) − d, min(c(k) + d, v(k−1)))                backlash, half-width d
+    v ← clip(v, v_min, v_max)                                  stroke (position) limits
+
+The play operator is the paper's three-case backlash model written in one line: the
+position follows the command at a distance ``d`` once the command has crossed the dead
+band, and holds otherwise.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ._validation import FloatArray, as_vector
+from .errors import ValidationError
+
+
+class Valve:
+    """A bank of ``m`` valves with backlash and saturation, stepped together.
+
+    Parameters
+    ----------
+    backlash : float or array_like, shape (m,)
+        Half-width ``d ≥ 0`` of each valve's dead band (the band is ``2d`` wide), in
+        input units. Must satisfy ``d < (command_max − command_min) / 2``.
+    command_min, command_max : float or array_like, shape (m,)
+        Limits of the command signal; ``command_min < command_max``.
+    position_min, position_max : float or array_like, shape (m,), optional
+        Stroke limits on the position; by default the command limits.
+    initial : float or array_like, shape (m,), optional
+        Initial command, and position unless ``initial_position`` is given. Default 0
+        (clipped into the command limits).
+    initial_position : float or array_like, shape (m,), optional
+        Initial position, within ``[initial − d, initial + d]``.
+    n_inputs : int, optional
+        Number of valves, when every other argument is a scalar.
+    """
+
+    def __init__(
+        self,
+        backlash: Any = 0.0,
+        command_min: Any = -np.inf,
+        command_max: Any = np.inf,
+        *,
+        position_min: Any = None,
+        position_max: Any = None,
+        initial: Any = None,
+        initial_position: Any = None,
+        n_inputs: int | None = None,
+    ) -> None:
+        m = n_inputs
+        for value in (backlash, command_min, command_max, position_min, position_max, initial):
+            if value is not None and np.ndim(value) == 1:
+                m = len(value)
+                break
+        if m is None:
+            m = 1
+        self.backlash: FloatArray = as_vector("backlash", backlash, m, minimum=0.0)
+        self.command_min: FloatArray = as_vector("command_min", command_min, m, finite=False)
+        self.command_max: FloatArray = as_vector("command_max", command_max, m, finite=False)
+        for j in range(m):
+            if not self.command_min[j] < self.command_max[j]:
+                raise ValidationError(
+                    f"command_max[{j}]",
+                    f"a value > command_min[{j}] = {self.command_min[j]:g}",
+                    float(self.command_max[j]),
+                )
+            half_range = (self.command_max[j] - self.command_min[j]) / 2
+            if not self.backlash[j] < half_range:
+                raise ValidationError(
+                    f"backlash[{j}]",
+                    f"a value < half the command range ({half_range:g})",
+                    float(self.backlash[j]),
+                )
+        self.position_min: FloatArray = (
+            self.command_min.copy()
+            if position_min is None
+            else as_vector("position_min", position_min, m, finite=False)
+        )
+        self.position_max: FloatArray = (
+            self.command_max.copy()
+            if position_max is None
+            else as_vector("position_max", position_max, m, finite=False)
+        )
+        for j in range(m):
+            if not self.position_min[j] < self.position_max[j]:
+                raise ValidationError(
+                    f"position_max[{j}]",
+                    f"a value > position_min[{j}] = {self.position_min[j]:g}",
+                    float(self.position_max[j]),
+                )
+        self.n_inputs = m
+        self._initial = initial
+        self._initial_position = initial_position
+        self.command: FloatArray = np.zeros(m)
+        self.position: FloatArray = np.zeros(m)
+        self.reset(initial, initial_position)
+
+    def reset(self, initial: Any = None, initial_position: Any = None) -> FloatArray:
+        """Put the valves back at rest: command ``initial`` (default: the constructor's,
+        else 0) and position ``initial_position`` (default: equal to the command).
+
+        Returns the position.
+        """
+        m = self.n_inputs
+        if initial is None:
+            initial = self._initial
+        if initial_position is None:
+            initial_position = self._initial_position
+        c0 = np.zeros(m) if initial is None else as_vector("initial", initial, m)
+        c0 = np.clip(c0, self.command_min, self.command_max)
+        if initial_position is None:
+            v0 = c0.copy()
+        else:
+            v0 = as_vector("initial_position", initial_position, m)
+            gap = np.abs(v0 - c0) - self.backlash
+            if np.any(gap > 1e-12):
+                j = int(np.argmax(gap))
+                raise ValidationError(
+                    f"initial_position[{j}]",
+                    f"a position within the dead band, [{c0[j] - self.backlash[j]:g}, "
+                    f"{c0[j] + self.backlash[j]:g}]",
+                    float(v0[j]),
+                )
+        self.command = c0
+        self.position = np.clip(v0, self.position_min, self.position_max)
+        return self.position.copy()
+
+    def step(self, command: Any) -> FloatArray:
+        """Apply one command per valve; return the new positions, shape (m,)."""
+        c = np.asarray(command, dtype=float)
+        if c.shape != (self.n_inputs,):
+            c = as_vector("command", command, self.n_inputs, finite=False, allow_nan=True)
+        c = np.clip(c, self.command_min, self.command_max)
+        # A NaN command never reaches the valve: hold the previous command instead.
+        bad = np.isnan(c)
+        if bad.any():
+            c = np.where(bad, self.command, c)
+        v = np.maximum(c - self.backlash, np.minimum(c + self.backlash, self.position))
+        np.clip(v, self.position_min, self.position_max, out=v)
+        self.command = c
+        self.position = v
+        return v.copy()
+
+    def without_backlash(self) -> Valve:
+        """The same valves with zero backlash (for the ``ideal`` strategy)."""
+        return Valve(
+            np.zeros(self.n_inputs),
+            self.command_min,
+            self.command_max,
+            position_min=self.position_min,
+            position_max=self.position_max,
+            initial=self._initial,
+        )
+
+    def with_backlash(self, backlash: Any) -> Valve:
+        """The same valves with another backlash."""
+        return Valve(
+            backlash,
+            self.command_min,
+            self.command_max,
+            position_min=self.position_min,
+            position_max=self.position_max,
+            initial=self._initial,
+        )
+
+    def __repr__(self) -> str:
+        return (
+            f"Valve(backlash={self.backlash.tolist()}, command_min={self.command_min.tolist()}, "
+            f"command_max={self.command_max.tolist()})"
+        )
+
+
+def backlash_three_case(command: FloatArray, d: float, c0: float, v0: float) -> FloatArray:
+    """The paper's three-case backlash model (§3), for one valve and slope 1.
+
+    ``u_p(t) = u_I(t) − d`` if ``Δu_I(t) > d_p(t−1)``; ``u_I(t) + d`` if
+    ``Δu_I(t) < d_n(t−1)``; else ``u_p(t−1)``, with ``d_p = u_p + d − u_I`` and
+    ``d_n = u_p − d − u_I``. Kept as an executable reference for the play operator.
+    """
+    out = np.empty(len(command))
+    prev_c, prev_v = c0, v0
+    for k, c in enumerate(command):
+        dp = prev_v + d - prev_c
+        dn = prev_v - d - prev_c
+        du = c - prev_c
+        if du > dp:
+            v = c - d
+        elif du < dn:
+            v = c + d
+        else:
+            v = prev_v
+        out[k] = v
+        prev_c, prev_v = c, v
+    return out
