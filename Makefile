@@ -20,7 +20,7 @@ $(VENV)/.installed-test: pyproject.toml | $(BIN)/python
 	touch $@
 
 demo: $(VENV)/.installed-run
-	$(BIN)/backlash-mpc demo --out $(OUT)
+	$(BIN)/backlash-mpc reproduce --out $(OUT)/reproduce --force
 
 lint: $(VENV)/.installed-test
 	$(BIN)/ruff check src tests

@@ -397,8 +397,8 @@ class MPC:
             Ain = np.zeros(((M - 1) * m, nv))
             Ain[:, :nz] = self._T[m:]
             rows.append(Ain)
-            rlo.append(np.zeros((M - 1) * m))
-            rhi.append(np.zeros((M - 1) * m))
+            rlo.append(np.full((M - 1) * m, -np.inf))  # both sides set per step in _bounds
+            rhi.append(np.full((M - 1) * m, np.inf))
             rkind.append(np.zeros((M - 1) * m, dtype=np.int8))
         # soft output limits: G_j z − ε ≤ y_max − F_j and G_j z + ε ≥ y_min − F_j
         start = (M - 1) * m
@@ -415,8 +415,8 @@ class MPC:
                 Ar[:, :nz] = self._G[idx]
                 Ar[:, nz + k_s] = -side
                 rows.append(Ar)
-                rlo.append(np.zeros(P))
-                rhi.append(np.zeros(P))
+                rlo.append(np.full(P, -np.inf))  # one-sided: _bounds sets only the limited side
+                rhi.append(np.full(P, np.inf))
                 rkind.append(np.zeros(P, dtype=np.int8))
                 sel.append((side, i, idx))
         self._soft_rows = []

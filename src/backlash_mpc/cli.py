@@ -1,0 +1,146 @@
+"""The ``backlash-mpc`` command line.
+
+Exit codes: 0 success, 2 bad input (one line naming the field), 1 anything unexpected.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from .errors import BacklashMPCError
+
+
+def _progress(total: int, description: str) -> Any:
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    return Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TextColumn("{task.fields[now]}"),
+        transient=False,
+        disable=not sys.stderr.isatty(),
+        console=None,
+    )
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from .runner import atomic_directory, run_scenario, write_run
+    from .scenario import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    with _progress(len(scenario.strategies), scenario.name) as bar:
+        task = bar.add_task(scenario.name, total=len(scenario.strategies), now="")
+
+        def tick(name: str) -> None:
+            bar.update(task, advance=0 if name == scenario.strategies[0] else 1, now=name)
+
+        run = run_scenario(scenario, progress=tick)
+        bar.update(task, completed=len(scenario.strategies), now="done")
+        with atomic_directory(Path(args.out), force=args.force) as tmp:
+            write_run(run, tmp)
+    from .runner import metrics_table
+
+    print(metrics_table(run))
+    print(f"wrote {args.out}/metrics.json, trajectories.csv, trajectories.png, report.md")
+    return 0
+
+
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    from .experiments import EXPERIMENTS, PLANTS, run_experiments, write_experiments
+    from .runner import atomic_directory
+
+    plants = list(PLANTS) if args.case == "all" else [args.case]
+    total = len(plants) * len(EXPERIMENTS)
+    with _progress(total, "reproduce") as bar:
+        task = bar.add_task("reproduce", total=total, now="")
+        seen: set[tuple[str, str]] = set()
+
+        def tick(label: str) -> None:
+            plant, exp, _ = label.split(" ", 2)
+            if (plant, exp) not in seen:
+                if seen:
+                    bar.update(task, advance=1)
+                seen.add((plant, exp))
+            bar.update(task, now=label)
+
+        runs = run_experiments(plants, quick=args.quick, progress=tick)
+        bar.update(task, completed=total, now="writing")
+        with atomic_directory(Path(args.out), force=args.force) as tmp:
+            claims = write_experiments(runs, tmp)
+    for plant, exps in claims.items():
+        for exp, c in exps.items():
+            print(f"{plant:11s} {exp.upper()}  held={'yes' if c['held'] else 'no ':3s}  {c['evidence']}")
+    print(f"wrote {args.out}/report.md")
+    return 0
+
+
+def cmd_cases(args: argparse.Namespace) -> int:
+    from .experiments import EXPERIMENTS, PLANTS
+    from .scenario import case_names, load_scenario
+
+    print("Shipped cases (use the name wherever a scenario path is expected):")
+    for name in case_names():
+        sc = load_scenario(name)
+        first = sc.description.split(":")[0] if sc.description else ""
+        print(f"  {name:16s} {first}")
+    print("\nExperiments run by `backlash-mpc reproduce`:")
+    for exp, text in EXPERIMENTS.items():
+        print(f"  {exp.upper()}  {text}  (cases: {', '.join(f'{p}-{exp}' for p in PLANTS)})")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from .experiments import PLANTS
+
+    parser = argparse.ArgumentParser(
+        prog="backlash-mpc",
+        description="MPC for plants whose valves have "
+        "backlash and saturation: simulate scenarios, reproduce the paper.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser(
+        "simulate",
+        help="run every strategy of a scenario file",
+        description="Run every strategy in a scenario file and write metrics.json, "
+        "trajectories.csv, a figure and report.md into --out (completely or not at all).",
+    )
+    p.add_argument("scenario", help="scenario TOML file, or the name of a shipped case")
+    p.add_argument("--out", required=True, help="output directory (must be empty unless --force)")
+    p.add_argument("--force", action="store_true", help="replace a non-empty output directory")
+    p.set_defaults(func=cmd_simulate)
+    p = sub.add_parser(
+        "reproduce",
+        help="run the paper's experiments E1–E3 on the shipped plants",
+        description="Run E1–E3 on the shipped cases and write figures, metrics and one combined report.md.",
+    )
+    p.add_argument("--out", required=True, help="output directory (must be empty unless --force)")
+    p.add_argument("--case", default="all", choices=["all", *PLANTS], help="which plant (default: all)")
+    p.add_argument("--quick", action="store_true", help="shorter runs (what the test suite uses)")
+    p.add_argument("--force", action="store_true", help="replace a non-empty output directory")
+    p.set_defaults(func=cmd_reproduce)
+    p = sub.add_parser("cases", help="list the shipped cases and experiments")
+    p.set_defaults(func=cmd_cases)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args))
+    except BacklashMPCError as exc:
+        print(f"backlash-mpc: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("backlash-mpc: interrupted; nothing was written", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

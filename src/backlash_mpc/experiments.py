@@ -1,0 +1,143 @@
+"""The paper's experiments E1–E3 on the shipped plants, and the combined report.
+
+Each experiment is a shipped scenario file (``<plant>-e1.toml`` …), so what runs is
+exactly what a user can read, copy and change. Whether the paper's claim held is decided
+from the measured metrics by the rules in :data:`CLAIMS`, never written by hand.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from .runner import ScenarioRun, metrics_table, run_scenario, write_json, write_run, write_text
+from .scenario import Scenario, load_scenario
+
+PLANTS = {"wood-berry": "Wood–Berry distillation column", "shell": "Shell heavy-oil fractionator"}
+EXPERIMENTS = {
+    "e1": "Effect of backlash: standard MPC with and without backlash",
+    "e2": "MIQP against re-tuned move suppression",
+    "e3": "MIQP against the nonlinear inverse near saturation",
+}
+
+
+def _total_iae(me: dict[str, Any]) -> float:
+    return float(sum(me["iae"].values()))
+
+
+def _claim_e1(m: dict[str, dict[str, Any]]) -> tuple[bool, str]:
+    std, ideal = m["standard"], m["ideal"]
+    held = bool(std["oscillating"]) and not ideal["oscillating"]
+    ptp = max(std["tail_peak_to_peak_output"].values())
+    text = (
+        f"standard MPC with backlash {'cycles' if std['oscillating'] else 'does not cycle'} "
+        f"(largest tail peak-to-peak {ptp:.3g}); total IAE {_total_iae(std):.3g} against "
+        f"{_total_iae(ideal):.3g} without backlash"
+    )
+    return held, text
+
+
+def _claim_e2(m: dict[str, dict[str, Any]]) -> tuple[bool, str]:
+    mi, rt, std = m["miqp"], m["retuned"], m["standard"]
+    held = bool(std["oscillating"]) and (not mi["oscillating"]) and _total_iae(mi) < _total_iae(rt)
+    text = ("" if std["oscillating"] else "no cycle to remove (standard MPC does not cycle here); ") + (
+        f"MIQP {'cycles' if mi['oscillating'] else 'does not cycle'}, total IAE {_total_iae(mi):.3g}; "
+        f"re-tuned {'cycles' if rt['oscillating'] else 'does not cycle'}, total IAE {_total_iae(rt):.3g} "
+        f"(ideal {_total_iae(m['ideal']):.3g})"
+    )
+    return held, text
+
+
+def _claim_e3(m: dict[str, dict[str, Any]]) -> tuple[bool, str]:
+    mi, inv = m["miqp"], m["inverse"]
+    held = (not mi["oscillating"]) and _total_iae(mi) < _total_iae(inv)
+    text = (
+        f"MIQP total IAE {_total_iae(mi):.3g} ({'cycles' if mi['oscillating'] else 'no cycle'}); "
+        f"inverse {_total_iae(inv):.3g} ({'cycles' if inv['oscillating'] else 'no cycle'}); "
+        f"standard {_total_iae(m['standard']):.3g}"
+    )
+    return held, text
+
+
+#: The paper's claim per experiment, and the rule that decides it from the metrics.
+CLAIMS: dict[str, tuple[str, Callable[[dict[str, dict[str, Any]]], tuple[bool, str]]]] = {
+    "e1": ("backlash makes the standard MPC cycle", _claim_e1),
+    "e2": ("MIQP removes the cycle with better disturbance rejection than re-tuning", _claim_e2),  # noqa: E501
+    "e3": ("near saturation the inverse fails and MIQP does not (lower IAE, no cycle)", _claim_e3),
+}
+
+
+def case_file(plant: str, experiment: str) -> str:
+    return f"{plant}-{experiment}"
+
+
+def quick_version(scenario: Scenario) -> Scenario:
+    """A shorter run of the same scenario for tests (half the samples, at least 80)."""
+    return dataclasses.replace(scenario, steps=max(80, scenario.steps // 2))
+
+
+def _prefixed(progress: Callable[[str], None], prefix: str) -> Callable[[str], None]:
+    def tick(name: str) -> None:
+        progress(f"{prefix} {name}")
+
+    return tick
+
+
+def run_experiments(
+    plants: list[str], quick: bool = False, progress: Callable[[str], None] | None = None
+) -> dict[str, dict[str, ScenarioRun]]:
+    """Run E1–E3 for each plant; returns ``{plant: {experiment: run}}``."""
+    out: dict[str, dict[str, ScenarioRun]] = {}
+    for plant in plants:
+        out[plant] = {}
+        for exp in EXPERIMENTS:
+            sc = load_scenario(case_file(plant, exp))
+            if quick:
+                sc = quick_version(sc)
+            tick = None if progress is None else _prefixed(progress, f"{plant} {exp}")
+            out[plant][exp] = run_scenario(sc, progress=tick)
+    return out
+
+
+def write_experiments(runs: dict[str, dict[str, ScenarioRun]], directory: Path) -> dict[str, Any]:
+    """Write every experiment's files, ``claims.json`` and the combined ``report.md``."""
+    claims: dict[str, Any] = {}
+    lines = [
+        "# The paper's experiments on public plants",
+        "",
+        "Produced by `backlash-mpc reproduce`. Each experiment is a shipped scenario file; "
+        "the verdicts below are computed from the metrics by the rules in "
+        "`backlash_mpc.experiments.CLAIMS`.",
+        "",
+    ]
+    for plant, exps in runs.items():
+        lines += [f"## {PLANTS.get(plant, plant)} (`{plant}`)", ""]
+        claims[plant] = {}
+        for exp, run in exps.items():
+            sub = directory / plant / exp
+            write_run(
+                run,
+                sub,
+                figure_name=f"{plant}-{exp}.png",
+                title=f"{PLANTS.get(plant, plant)} — {exp.upper()}: {EXPERIMENTS[exp]}",
+            )
+            claim, rule = CLAIMS[exp]
+            held, text = rule(run.metrics)
+            claims[plant][exp] = {"claim": claim, "held": held, "evidence": text, "steps": run.scenario.steps}
+            lines += [
+                f"### {exp.upper()}: {EXPERIMENTS[exp]}",
+                "",
+                run.scenario.description,
+                "",
+                f"**Paper's claim:** {claim}. **Held here:** {'yes' if held else 'no'} — {text}.",
+                "",
+                metrics_table(run),
+                "",
+                f"![{plant} {exp}]({plant}/{exp}/{plant}-{exp}.png)",
+                "",
+            ]
+    write_json(directory / "claims.json", claims)
+    write_text(directory / "report.md", "\n".join(lines))
+    return claims

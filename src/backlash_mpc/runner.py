@@ -1,0 +1,265 @@
+"""Run a scenario's strategies, and write the results completely or not at all."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import metrics as mt
+from .errors import BacklashMPCError
+from .results import SimulationResult
+from .scenario import Scenario
+from .strategies import build_strategy
+
+
+class OutputExistsError(BacklashMPCError, FileExistsError):
+    """The output directory is not empty and overwriting was not asked for."""
+
+
+@dataclass
+class ScenarioRun:
+    """The results of every strategy of one scenario, with their metrics."""
+
+    scenario: Scenario
+    results: dict[str, SimulationResult] = field(default_factory=dict)
+    metrics: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+    def metrics_document(self) -> dict[str, Any]:
+        """The content of ``metrics.json``."""
+        sc = self.scenario
+        return {
+            "scenario": sc.name,
+            "description": sc.description,
+            "inputs": list(sc.input_names),
+            "outputs": list(sc.output_names),
+            "sample_time": sc.sample_time,
+            "steps": sc.steps,
+            "strategies": self.metrics,
+        }
+
+
+def _simulate(scenario: Scenario, name: str, **options: Any) -> SimulationResult:
+    model = scenario.model()
+    strategy = build_strategy(
+        name,
+        model,
+        scenario.valve(),
+        scenario.settings,
+        backlash_estimate=scenario.backlash_estimate,
+        encoding=scenario.encoding,
+        **options,
+    )
+    return strategy.run(
+        model,
+        scenario.steps,
+        disturbances=scenario.disturbances,
+        setpoint=scenario.settings.setpoint,
+        setpoint_changes=scenario.setpoint_changes,
+        noise_std=scenario.noise_std,
+        seed=scenario.seed,
+    )
+
+
+def _summary(scenario: Scenario, result: SimulationResult) -> dict[str, Any]:
+    out = mt.summary(
+        result,
+        oscillation_threshold=scenario.oscillation_threshold,
+        reversal_deadband=scenario.reversal_deadband,
+        tail_fraction=scenario.tail_fraction,
+    )
+    weights = result.info.get("move_weight")
+    if weights is not None:
+        out["move_weight"] = dict(zip(result.input_names, (float(w) for w in weights), strict=True))
+    return out
+
+
+def retune_search(scenario: Scenario) -> tuple[np.ndarray, list[dict[str, Any]]]:
+    """The ``retuned`` move weights: the backlash inputs' move weight times the smallest
+    multiplier of the grid that removes the oscillation (else the largest tried).
+
+    Returns the weights and a record of every multiplier tried.
+    """
+    m = len(scenario.input_names)
+    base = np.broadcast_to(np.asarray(scenario.settings.move_weight, dtype=float), (m,)).copy()
+    tried: list[dict[str, Any]] = []
+    chosen = None
+    for mult in scenario.retune_grid:
+        weights = np.where(scenario.backlash > 0, base * mult, base)
+        res = _simulate(scenario, "retuned", retuned_move_weight=weights)
+        osc = mt.oscillating(res, scenario.oscillation_threshold, scenario.tail_fraction)
+        ptp = mt.tail_peak_to_peak_output(res, scenario.tail_fraction)
+        tried.append(
+            {
+                "multiplier": mult,
+                "oscillating": bool(osc),
+                "tail_peak_to_peak_output_max": float(np.max(ptp)),
+                "iae_total": float(np.sum(mt.iae(res))),
+            }
+        )
+        chosen = weights
+        if not osc:
+            break
+    assert chosen is not None  # the grid is never empty (validated)
+    return chosen, tried
+
+
+def run_scenario(
+    scenario: Scenario, strategies: list[str] | None = None, progress: Callable[[str], None] | None = None
+) -> ScenarioRun:
+    """Run every strategy of the scenario (or the given subset) and compute the metrics."""
+    run = ScenarioRun(scenario)
+    for name in strategies or list(scenario.strategies):
+        if progress:
+            progress(name)
+        extra: dict[str, Any] = {}
+        search = None
+        if name == "retuned":
+            if scenario.retuned_move_weight is not None:
+                extra["retuned_move_weight"] = scenario.retuned_move_weight
+            else:
+                extra["retuned_move_weight"], search = retune_search(scenario)
+        res = _simulate(scenario, name, **extra)
+        run.results[name] = res
+        summary = _summary(scenario, res)
+        if search is not None:
+            summary["retune_search"] = search
+        run.metrics[name] = summary
+    return run
+
+
+# --- writing ----------------------------------------------------------------------------------
+
+
+@contextmanager
+def atomic_directory(out: Path, force: bool = False) -> Iterator[Path]:
+    """Yield a fresh temporary directory beside ``out``; on success it replaces ``out``.
+
+    An interrupted or failed run leaves ``out`` as it was (the complete previous result or
+    nothing). A non-empty ``out`` is refused unless ``force``.
+    """
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise OutputExistsError(f"{out}: exists and is not a directory")
+    if out.exists() and any(out.iterdir()) and not force:
+        raise OutputExistsError(f"{out}: directory is not empty (use --force to replace it)")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+    try:
+        yield tmp
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    old = None
+    if out.exists():
+        old = out.with_name(f".{out.name}.old-{os.getpid()}")
+        os.replace(out, old)
+    os.replace(tmp, out)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def write_json(path: Path, data: Any) -> None:
+    """Write JSON (strict: no NaN) through a temporary file renamed into place."""
+    text = json.dumps(data, indent=2, allow_nan=False, default=_json_default)
+    write_text(path, text + "\n")
+
+
+def write_text(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, path)
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+def trajectories_frame(run: ScenarioRun) -> Any:
+    """All strategies' trajectories in one table: ``strategy, k, time, y.*, r.*, u.*, c.*, v.*``."""
+    import pandas as pd
+
+    frames = []
+    for name, res in run.results.items():
+        df = res.to_pandas()
+        cols = (
+            ["k", "time"]
+            + [f"{s}.{n}" for s in ("y", "r") for n in res.output_names]
+            + [f"{s}.{n}" for s in ("u", "c", "v") for n in res.input_names]
+        )
+        df = df[cols]
+        df.insert(0, "strategy", name)
+        frames.append(df)
+    return pd.concat(frames, ignore_index=True)
+
+
+def metrics_table(run: ScenarioRun) -> str:
+    """A Markdown table of the headline metrics per strategy."""
+    sc = run.scenario
+    outs, ins = sc.output_names, sc.input_names
+    head = (
+        ["strategy"]
+        + [f"IAE {o}" for o in outs]
+        + [f"tail p-p {o}" for o in outs]
+        + [f"reversals {i}" for i in ins]
+        + ["oscillating", "fallbacks", "max solve ms"]
+    )
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for name, me in run.metrics.items():
+        row = (
+            [name]
+            + [f"{me['iae'][o]:.4g}" for o in outs]
+            + [f"{me['tail_peak_to_peak_output'][o]:.3g}" for o in outs]
+            + [str(me["valve_reversals"][i]) for i in ins]
+            + [
+                "yes" if me["oscillating"] else "no",
+                str(me["fallbacks"]),
+                f"{1e3 * (me['solve_time_max_s'] or 0.0):.2f}",
+            ]
+        )
+        lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines)
+
+
+def write_run(
+    run: ScenarioRun, directory: Path, *, figure_name: str = "trajectories.png", title: str | None = None
+) -> list[Path]:
+    """Write ``metrics.json``, ``trajectories.csv``, a figure and ``report.md`` into
+    ``directory`` (which should be a fresh directory from :func:`atomic_directory`)."""
+    from .plotting import plot_results
+
+    directory.mkdir(parents=True, exist_ok=True)
+    write_json(directory / "metrics.json", run.metrics_document())
+    df = trajectories_frame(run)
+    tmp = directory / ".trajectories.csv.tmp"
+    df.to_csv(tmp, index=False, float_format="%.10g")
+    os.replace(tmp, directory / "trajectories.csv")
+    fig, _ = plot_results(list(run.results.values()), title=title or run.scenario.name)
+    fig.savefig(directory / figure_name, dpi=110)
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    report = [
+        f"# {run.scenario.name}",
+        "",
+        run.scenario.description,
+        "",
+        metrics_table(run),
+        "",
+        f"![trajectories]({figure_name})",
+        "",
+    ]
+    write_text(directory / "report.md", "\n".join(report))
+    return [directory / n for n in ("metrics.json", "trajectories.csv", figure_name, "report.md")]

@@ -1,0 +1,535 @@
+"""Scenario files (TOML): a plant, its valves, the controller tuning, the run and the
+strategies to compare. See ``docs/scenarios.md`` for the format with a full example.
+
+Every key is checked: unknown or misspelt keys are an error, required keys must be there,
+and every error names its path in the file (``valves.backlash[1]``, ``plant.gain``).
+"""
+
+from __future__ import annotations
+
+import copy
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ._validation import FloatArray, as_int, as_matrix, as_names, as_scalar, as_vector
+from .errors import BacklashMPCError, ValidationError, ValidationTypeError
+from .models import LinearModel, TransferMatrix
+from .mpc import MPCSettings
+from .simulation import StepChange
+from .solvers import SolverOptions
+from .valves import Valve
+
+KNOWN_STRATEGIES = ("ideal", "standard", "retuned", "inverse", "miqp")
+
+_TOP = {"name", "description", "plant", "valves", "controller", "simulation", "strategies", "metrics"}
+_PLANT = {"sample_time", "inputs", "outputs", "gain", "tau", "delay", "disturbances", "time_unit"}
+_DIST = {"names", "gain", "tau", "delay"}
+_VALVES = {"backlash", "command_min", "command_max", "initial"}
+_CONTROLLER = {
+    "prediction_horizon",
+    "control_horizon",
+    "output_weight",
+    "move_weight",
+    "irv_weight",
+    "irv",
+    "move_max",
+    "input_min",
+    "input_max",
+    "output_min",
+    "output_max",
+    "setpoint",
+    "encoding",
+    "terminal",
+    "terminal_step",
+    "terminal_weight",
+    "soft_linear_penalty",
+    "soft_quadratic_penalty",
+    "time_limit",
+    "rel_subopt",
+}
+_SIM = {"steps", "noise_std", "seed", "disturbance", "setpoint_change"}
+_SIM_DIST = {"channel", "time", "value"}
+_SIM_SP = {"output", "time", "value"}
+_STRATEGIES = {"run", "retuned_move_weight", "backlash_estimate", "retune_grid"}
+_METRICS = {"oscillation_threshold", "reversal_deadband", "tail_fraction"}
+
+#: Multipliers of the move weight tried by the ``retuned`` search (×1, 3, 10, … 1000).
+RETUNE_GRID = (1.0, 3.0, 10.0, 30.0, 100.0, 300.0, 1000.0)
+
+
+class ScenarioError(ValidationError):
+    """A scenario (or study) file is malformed; the message starts with the key's path."""
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario: everything needed to run and compare the strategies."""
+
+    name: str
+    description: str
+    plant: TransferMatrix
+    sample_time: float
+    backlash: FloatArray
+    command_min: FloatArray
+    command_max: FloatArray
+    initial: FloatArray
+    settings: MPCSettings
+    encoding: str
+    steps: int
+    noise_std: FloatArray
+    seed: int
+    disturbances: tuple[StepChange, ...]
+    setpoint_changes: tuple[StepChange, ...]
+    strategies: tuple[str, ...]
+    retuned_move_weight: FloatArray | None
+    backlash_estimate: FloatArray | None
+    oscillation_threshold: float = 1e-3
+    reversal_deadband: float = 1e-6
+    tail_fraction: float = 0.25
+    retune_grid: tuple[float, ...] = RETUNE_GRID
+    source: str = ""
+    data: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
+
+    @property
+    def input_names(self) -> tuple[str, ...]:
+        return self.plant.input_names
+
+    @property
+    def output_names(self) -> tuple[str, ...]:
+        return self.plant.output_names
+
+    def model(self) -> LinearModel:
+        """The plant discretised at the scenario's sample time."""
+        return self.plant.discretize(self.sample_time)
+
+    def valve(self, backlash: Any = None) -> Valve:
+        """The plant's valves (with the scenario's backlash unless another is given)."""
+        return Valve(
+            self.backlash if backlash is None else backlash,
+            self.command_min,
+            self.command_max,
+            initial=self.initial,
+        )
+
+
+# --- small checked accessors ----------------------------------------------------------------
+
+
+def _table(data: Any, path: str) -> Mapping[str, Any]:
+    if not isinstance(data, Mapping):
+        raise ScenarioError(path or "scenario", "a table", type(data).__name__)
+    return data
+
+
+def _keys(data: Mapping[str, Any], path: str, allowed: set[str], required: set[str]) -> None:
+    prefix = f"{path}." if path else ""
+    for key in data:
+        if key not in allowed:
+            close = _closest(key, allowed)
+            hint = f" (did you mean '{close}'?)" if close else ""
+            raise ScenarioError(
+                f"{prefix}{key}",
+                f"a known key{hint}; known: {', '.join(sorted(allowed))}",
+                "<an unknown key>",
+            )
+    for key in sorted(required):
+        if key not in data:
+            raise ScenarioError(f"{prefix}{key}", "this required key", "<nothing>")
+
+
+def _closest(key: str, allowed: set[str]) -> str | None:
+    import difflib
+
+    hits = difflib.get_close_matches(key, sorted(allowed), n=1, cutoff=0.75)
+    return hits[0] if hits else None
+
+
+def _wrap(path: str, fn: Any, *args: Any, **kwargs: Any) -> Any:
+    """Run a validator whose error names a bare field, and re-raise it with the file path."""
+    try:
+        return fn(path, *args, **kwargs)
+    except ValidationError as exc:
+        raise ScenarioError(exc.field, exc.expected, exc.got) from None
+    except ValidationTypeError as exc:
+        raise ScenarioError(exc.field, exc.expected, exc.got) from None
+
+
+def _str(data: Mapping[str, Any], key: str, path: str, default: str | None = None) -> str:
+    if key not in data:
+        if default is None:
+            raise ScenarioError(f"{path}{key}", "a string", "<nothing>")
+        return default
+    value = data[key]
+    if not isinstance(value, str):
+        raise ScenarioError(f"{path}{key}", "a string", value)
+    return value
+
+
+def _names(value: Any, path: str, count: int | None = None) -> tuple[str, ...]:
+    if not isinstance(value, list):
+        raise ScenarioError(path, "a list of names", value)
+    n = len(value) if count is None else count
+    return tuple(_wrap(path, as_names, value, n, "x"))
+
+
+def _matrix(value: Any, path: str, shape: tuple[int, int], **checks: Any) -> FloatArray:
+    if not isinstance(value, list) or not all(isinstance(r, list) for r in value):
+        raise ScenarioError(path, f"a {shape[0]} x {shape[1]} array (a list of rows)", value)
+    lengths = {len(r) for r in value}
+    if len(value) != shape[0] or lengths != {shape[1]}:
+        got = f"<{len(value)} x {'/'.join(str(n) for n in sorted(lengths)) or 0}>"
+        raise ScenarioError(path, f"{shape[0]} x {shape[1]}", got)
+    for i, row in enumerate(value):
+        for j, x in enumerate(row):
+            if isinstance(x, bool) or not isinstance(x, (int, float)):
+                raise ScenarioError(f"{path}[{i}][{j}]", "a number", x)
+    return np.asarray(_wrap(path, as_matrix, value, shape, **checks))
+
+
+def _vector(value: Any, path: str, length: int, scalar_ok: bool = True, **checks: Any) -> FloatArray:
+    if isinstance(value, list):
+        if len(value) != length:
+            raise ScenarioError(path, f"{length} values", f"<{len(value)} values>")
+        for i, x in enumerate(value):
+            if isinstance(x, bool) or not isinstance(x, (int, float)):
+                raise ScenarioError(f"{path}[{i}]", "a number", x)
+    elif isinstance(value, bool) or not isinstance(value, (int, float)) or not scalar_ok:
+        raise ScenarioError(path, f"a list of {length} numbers", value)
+    return np.asarray(_wrap(path, as_vector, value, length, **checks))
+
+
+def _number(value: Any, path: str, **checks: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ScenarioError(path, "a number", value)
+    return float(_wrap(path, as_scalar, value, **checks))
+
+
+def _integer(value: Any, path: str, minimum: int | None = None, maximum: int | None = None) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ScenarioError(path, "a whole number", value)
+    return int(_wrap(path, as_int, value, minimum=minimum, maximum=maximum))
+
+
+# --- the loader -----------------------------------------------------------------------------
+
+
+def scenario_from_dict(data: Mapping[str, Any], source: str = "") -> Scenario:
+    """Validate a parsed scenario (a dict as TOML gives it) and build a :class:`Scenario`."""
+    top = _table(data, "")
+    _keys(top, "", _TOP, {"name", "plant", "valves", "controller", "simulation"})
+    name = _str(top, "name", "")
+    if not name.strip():
+        raise ScenarioError("name", "a non-empty string", name)
+    description = _str(top, "description", "", default="")
+
+    # plant
+    pl = _table(top["plant"], "plant")
+    _keys(pl, "plant", _PLANT, {"sample_time", "inputs", "outputs", "gain", "tau", "delay"})
+    inputs = _names(pl["inputs"], "plant.inputs")
+    outputs = _names(pl["outputs"], "plant.outputs")
+    m, p = len(inputs), len(outputs)
+    if m == 0 or p == 0:
+        raise ScenarioError("plant.inputs" if m == 0 else "plant.outputs", "at least one name", "<none>")
+    sample_time = _number(pl["sample_time"], "plant.sample_time", minimum=0.0, strict_minimum=True)
+    gain = _matrix(pl["gain"], "plant.gain", (p, m))
+    tau = _matrix(pl["tau"], "plant.tau", (p, m), minimum=0.0)
+    delay = _matrix(pl["delay"], "plant.delay", (p, m), minimum=0.0)
+    time_unit = _str(pl, "time_unit", "plant.", default="min")
+    dist_kw: dict[str, Any] = {}
+    dist_names: tuple[str, ...] = ()
+    if "disturbances" in pl:
+        dd = _table(pl["disturbances"], "plant.disturbances")
+        _keys(dd, "plant.disturbances", _DIST, _DIST)
+        dist_names = _names(dd["names"], "plant.disturbances.names")
+        nd = len(dist_names)
+        dist_kw = {
+            "disturbance_gain": _matrix(dd["gain"], "plant.disturbances.gain", (p, nd)),
+            "disturbance_tau": _matrix(dd["tau"], "plant.disturbances.tau", (p, nd), minimum=0.0),
+            "disturbance_delay": _matrix(dd["delay"], "plant.disturbances.delay", (p, nd), minimum=0.0),
+            "disturbance_names": list(dist_names),
+        }
+    clash = set(inputs) & set(outputs) | set(inputs) & set(dist_names) | set(outputs) & set(dist_names)
+    if clash:
+        raise ScenarioError("plant", "distinct names for inputs, outputs and disturbances", sorted(clash)[0])
+    try:
+        plant = TransferMatrix(
+            gain,
+            tau,
+            delay,
+            input_names=list(inputs),
+            output_names=list(outputs),
+            sample_time_unit=time_unit,
+            **dist_kw,
+        )
+    except (ValidationError, ValidationTypeError) as exc:
+        raise ScenarioError(f"plant.{exc.field}", exc.expected, exc.got) from None
+
+    # valves
+    va = _table(top["valves"], "valves")
+    _keys(va, "valves", _VALVES, {"backlash", "command_min", "command_max"})
+    cmin = _vector(va["command_min"], "valves.command_min", m)
+    cmax = _vector(va["command_max"], "valves.command_max", m)
+    for j in range(m):
+        if not cmin[j] < cmax[j]:
+            raise ScenarioError(
+                f"valves.command_max[{j}]", f"a value > command_min[{j}] = {cmin[j]:g}", float(cmax[j])
+            )
+    backlash = _vector(va["backlash"], "valves.backlash", m, minimum=0.0)
+    for j in range(m):
+        half = (cmax[j] - cmin[j]) / 2
+        if not backlash[j] < half:
+            raise ScenarioError(
+                f"valves.backlash[{j}]", f"a value < half the command range ({half:g})", float(backlash[j])
+            )
+    initial = _vector(va.get("initial", 0.0), "valves.initial", m)
+    for j in range(m):
+        if not cmin[j] <= initial[j] <= cmax[j]:
+            raise ScenarioError(
+                f"valves.initial[{j}]", f"a value within [{cmin[j]:g}, {cmax[j]:g}]", float(initial[j])
+            )
+
+    # controller
+    co = _table(top["controller"], "controller")
+    _keys(co, "controller", _CONTROLLER, {"prediction_horizon", "control_horizon"})
+    P = _integer(co["prediction_horizon"], "controller.prediction_horizon", minimum=1, maximum=10_000)
+    M = _integer(co["control_horizon"], "controller.control_horizon", minimum=1, maximum=P)
+    kw: dict[str, Any] = {"prediction_horizon": P, "control_horizon": M}
+    per_out = {"output_weight": 1.0, "setpoint": 0.0}
+    per_in = {"move_weight": 0.1, "irv_weight": 0.0, "irv": 0.0}
+    for key, default in per_out.items():
+        checks: dict[str, Any] = {"minimum": 0.0} if key == "output_weight" else {}
+        kw[key] = _vector(co.get(key, default), f"controller.{key}", p, **checks)
+    for key, default in per_in.items():
+        checks = {"minimum": 0.0} if key.endswith("weight") else {}
+        kw[key] = _vector(co.get(key, default), f"controller.{key}", m, **checks)
+    if "move_max" in co:
+        kw["move_max"] = _vector(co["move_max"], "controller.move_max", m, minimum=0.0, strict_minimum=True)
+    for key in ("input_min", "input_max"):
+        kw[key] = (
+            _vector(co[key], f"controller.{key}", m) if key in co else (cmin if key == "input_min" else cmax)
+        )
+    for j in range(m):
+        if not kw["input_min"][j] < kw["input_max"][j]:
+            raise ScenarioError(
+                f"controller.input_max[{j}]", f"a value > input_min[{j}]", float(kw["input_max"][j])
+            )
+    for key in ("output_min", "output_max"):
+        if key in co:
+            kw[key] = _vector(co[key], f"controller.{key}", p, finite=False)
+    if "output_min" in kw and "output_max" in kw:
+        for i in range(p):
+            if not kw["output_min"][i] <= kw["output_max"][i]:
+                raise ScenarioError(
+                    f"controller.output_max[{i}]", f"a value >= output_min[{i}]", float(kw["output_max"][i])
+                )
+    for key in ("soft_linear_penalty", "soft_quadratic_penalty"):
+        if key in co:
+            kw[key] = _number(
+                co[key], f"controller.{key}", minimum=0.0, strict_minimum=key.endswith("c_penalty")
+            )
+    if "terminal_weight" in co:
+        kw["terminal_weight"] = _number(co["terminal_weight"], "controller.terminal_weight", minimum=0.0)
+    terminal = co.get("terminal", "none")
+    if terminal is False:
+        terminal = "none"
+    if terminal not in ("none", "output", "state"):
+        raise ScenarioError("controller.terminal", "one of 'none', 'output', 'state'", terminal)
+    kw["terminal"] = terminal
+    if "terminal_step" in co:
+        kw["terminal_step"] = _integer(co["terminal_step"], "controller.terminal_step", minimum=1, maximum=P)
+    encoding = _str(co, "encoding", "controller.", default="tight")
+    if encoding not in ("tight", "paper"):
+        raise ScenarioError("controller.encoding", "'tight' or 'paper'", encoding)
+    opts = SolverOptions()
+    if "time_limit" in co:
+        opts.time_limit = _number(co["time_limit"], "controller.time_limit", minimum=0.0, strict_minimum=True)
+    if "rel_subopt" in co:
+        opts.rel_subopt = _number(co["rel_subopt"], "controller.rel_subopt", minimum=0.0)
+    kw["solver_options"] = opts
+    kw["command_min"], kw["command_max"] = cmin, cmax
+    settings = MPCSettings(**kw)
+
+    # simulation
+    si = _table(top["simulation"], "simulation")
+    _keys(si, "simulation", _SIM, {"steps"})
+    steps = _integer(si["steps"], "simulation.steps", minimum=1, maximum=10_000_000)
+    noise = _vector(si.get("noise_std", 0.0), "simulation.noise_std", p, minimum=0.0)
+    seed = _integer(si.get("seed", 0), "simulation.seed", minimum=0, maximum=2**63 - 1)
+    channels = set(dist_names) | set(inputs)
+    disturbances = []
+    raw = si.get("disturbance", [])
+    if not isinstance(raw, list):
+        raise ScenarioError("simulation.disturbance", "an array of tables ([[simulation.disturbance]])", raw)
+    for n, item in enumerate(raw):
+        path = f"simulation.disturbance[{n}]"
+        it = _table(item, path)
+        _keys(it, path, _SIM_DIST, _SIM_DIST)
+        ch = _str(it, "channel", f"{path}.")
+        if ch not in channels:
+            raise ScenarioError(
+                f"{path}.channel", f"a disturbance or input name ({', '.join(sorted(channels))})", ch
+            )
+        disturbances.append(
+            StepChange(
+                ch, _integer(it["time"], f"{path}.time", minimum=0), _number(it["value"], f"{path}.value")
+            )
+        )
+    changes = []
+    raw = si.get("setpoint_change", [])
+    if not isinstance(raw, list):
+        raise ScenarioError("simulation.setpoint_change", "an array of tables", raw)
+    for n, item in enumerate(raw):
+        path = f"simulation.setpoint_change[{n}]"
+        it = _table(item, path)
+        _keys(it, path, _SIM_SP, _SIM_SP)
+        out = _str(it, "output", f"{path}.")
+        if out not in outputs:
+            raise ScenarioError(f"{path}.output", f"an output name ({', '.join(outputs)})", out)
+        changes.append(
+            StepChange(
+                out, _integer(it["time"], f"{path}.time", minimum=0), _number(it["value"], f"{path}.value")
+            )
+        )
+
+    # strategies
+    st = _table(top.get("strategies", {}), "strategies")
+    _keys(st, "strategies", _STRATEGIES, set())
+    run = st.get("run", list(KNOWN_STRATEGIES))
+    if not isinstance(run, list) or not run:
+        raise ScenarioError("strategies.run", "a non-empty list of strategy names", run)
+    for n, s in enumerate(run):
+        if s not in KNOWN_STRATEGIES:
+            raise ScenarioError(f"strategies.run[{n}]", f"one of {', '.join(KNOWN_STRATEGIES)}", s)
+    if len(set(run)) != len(run):
+        raise ScenarioError("strategies.run", "each strategy once", run)
+    retuned = None
+    if "retuned_move_weight" in st:
+        retuned = _vector(st["retuned_move_weight"], "strategies.retuned_move_weight", m, minimum=0.0)
+    estimate = None
+    if "backlash_estimate" in st:
+        estimate = _vector(st["backlash_estimate"], "strategies.backlash_estimate", m, minimum=0.0)
+        for j in range(m):
+            if not estimate[j] < (cmax[j] - cmin[j]) / 2:
+                raise ScenarioError(
+                    f"strategies.backlash_estimate[{j}]",
+                    "a value < half the command range",
+                    float(estimate[j]),
+                )
+    grid: tuple[float, ...] = RETUNE_GRID
+    if "retune_grid" in st:
+        if not isinstance(st["retune_grid"], list) or not st["retune_grid"]:
+            raise ScenarioError(
+                "strategies.retune_grid", "a non-empty list of multipliers", st["retune_grid"]
+            )
+        g = _vector(
+            st["retune_grid"],
+            "strategies.retune_grid",
+            len(st["retune_grid"]),
+            minimum=0.0,
+            strict_minimum=True,
+        )
+        grid = tuple(sorted(float(x) for x in g))
+
+    # metrics
+    me = _table(top.get("metrics", {}), "metrics")
+    _keys(me, "metrics", _METRICS, set())
+    osc = _number(me.get("oscillation_threshold", 1e-3), "metrics.oscillation_threshold", minimum=0.0)
+    dead = _number(me.get("reversal_deadband", 1e-6), "metrics.reversal_deadband", minimum=0.0)
+    tail = _number(
+        me.get("tail_fraction", 0.25), "metrics.tail_fraction", minimum=0.0, strict_minimum=True, maximum=1.0
+    )
+
+    return Scenario(
+        name=name,
+        description=description,
+        plant=plant,
+        sample_time=sample_time,
+        backlash=backlash,
+        command_min=cmin,
+        command_max=cmax,
+        initial=initial,
+        settings=settings,
+        encoding=encoding,
+        steps=steps,
+        noise_std=noise,
+        seed=seed,
+        disturbances=tuple(disturbances),
+        setpoint_changes=tuple(changes),
+        strategies=tuple(run),
+        retuned_move_weight=retuned,
+        backlash_estimate=estimate,
+        oscillation_threshold=osc,
+        reversal_deadband=dead,
+        tail_fraction=tail,
+        retune_grid=grid,
+        source=source,
+        data=copy.deepcopy(dict(top)),
+    )
+
+
+def parse_toml(text: str, source: str = "<string>") -> dict[str, Any]:
+    """Parse TOML text, turning a syntax error into a :class:`ScenarioError`."""
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(source, "valid TOML", f"<{exc}>") from None
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a scenario file (a path, or the name of a shipped case)."""
+    p = resolve_case_path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ScenarioError(str(path), "a readable UTF-8 scenario file", f"<{exc}>") from None
+    return scenario_from_dict(parse_toml(text, str(p)), source=str(p))
+
+
+def loads_scenario(text: str) -> Scenario:
+    """Validate a scenario given as TOML text."""
+    return scenario_from_dict(parse_toml(text))
+
+
+# --- shipped cases --------------------------------------------------------------------------
+
+
+def case_names() -> list[str]:
+    """Names of the scenario files shipped with the package."""
+    root = resources.files("backlash_mpc") / "cases"
+    return sorted(Path(str(f)).stem for f in root.iterdir() if str(f).endswith(".toml"))
+
+
+def resolve_case_path(path: str | Path) -> Path:
+    """A path to a file, or the shipped case of that name."""
+    p = Path(path)
+    if p.exists():
+        return p
+    root = Path(str(resources.files("backlash_mpc") / "cases"))
+    name = p.name[:-5] if p.name.endswith(".toml") else p.name
+    candidate = root / f"{name}.toml"
+    if str(path) == p.name and candidate.exists():
+        return candidate
+    raise ScenarioError(
+        str(path), f"an existing file or a shipped case ({', '.join(case_names())})", "<no such file>"
+    )
+
+
+__all__ = [
+    "BacklashMPCError",
+    "KNOWN_STRATEGIES",
+    "RETUNE_GRID",
+    "Scenario",
+    "ScenarioError",
+    "case_names",
+    "load_scenario",
+    "loads_scenario",
+    "parse_toml",
+    "resolve_case_path",
+    "scenario_from_dict",
+]
