@@ -34,6 +34,8 @@ def to_float_array(field: str, value: Any) -> FloatArray:
         raise ValidationTypeError(field, "a number or an array of numbers", value)
     try:
         arr = np.asarray(value, dtype=float)
+    except OverflowError:
+        raise ValidationError(field, "a finite number", "<a number too large for a float>") from None
     except (TypeError, ValueError):
         raise ValidationTypeError(field, "a number or an array of numbers", value) from None
     return arr

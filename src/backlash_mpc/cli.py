@@ -54,9 +54,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from .experiments import EXPERIMENTS, PLANTS, run_experiments, write_experiments
     from .runner import atomic_directory
+    from .scenario import case_names
 
     plants = list(PLANTS) if args.case == "all" else [args.case]
-    total = len(plants) * len(EXPERIMENTS)
+    total = sum(f"{p}-{e}" in case_names() for p in plants for e in EXPERIMENTS)
     with _progress(total, "reproduce") as bar:
         task = bar.add_task("reproduce", total=total, now="")
         seen: set[tuple[str, str]] = set()
@@ -91,7 +92,8 @@ def cmd_cases(args: argparse.Namespace) -> int:
         print(f"  {name:16s} {first}")
     print("\nExperiments run by `backlash-mpc reproduce`:")
     for exp, text in EXPERIMENTS.items():
-        print(f"  {exp.upper()}  {text}  (cases: {', '.join(f'{p}-{exp}' for p in PLANTS)})")
+        cases = [f"{p}-{exp}" for p in PLANTS if f"{p}-{exp}" in case_names()]
+        print(f"  {exp.upper()}  {text}  (cases: {', '.join(cases)})")
     return 0
 
 

@@ -13,13 +13,14 @@ from pathlib import Path
 from typing import Any
 
 from .runner import ScenarioRun, metrics_table, run_scenario, write_json, write_run, write_text
-from .scenario import Scenario, load_scenario
+from .scenario import Scenario, case_names, load_scenario
 
 PLANTS = {"wood-berry": "Wood–Berry distillation column", "shell": "Shell heavy-oil fractionator"}
 EXPERIMENTS = {
     "e1": "Effect of backlash: standard MPC with and without backlash",
     "e2": "MIQP against re-tuned move suppression",
     "e3": "MIQP against the nonlinear inverse near saturation",
+    "cycle": "Beyond the paper: a tuning where the standard MPC does cycle (M = 2)",
 }
 
 
@@ -27,12 +28,20 @@ def _total_iae(me: dict[str, Any]) -> float:
     return float(sum(me["iae"].values()))
 
 
+def _cycles(me: dict[str, Any]) -> str:
+    if me["limit_cycle"]:
+        return "cycles"
+    if me["oscillating"]:
+        return "does not cycle, but is still settling when the run ends"
+    return "does not cycle"
+
+
 def _claim_e1(m: dict[str, dict[str, Any]]) -> tuple[bool, str]:
     std, ideal = m["standard"], m["ideal"]
-    held = bool(std["oscillating"]) and not ideal["oscillating"]
+    held = bool(std["limit_cycle"]) and not ideal["limit_cycle"]
     ptp = max(std["tail_peak_to_peak_output"].values())
     text = (
-        f"standard MPC with backlash {'cycles' if std['oscillating'] else 'does not cycle'} "
+        f"standard MPC with backlash {_cycles(std)} "
         f"(largest tail peak-to-peak {ptp:.3g}); total IAE {_total_iae(std):.3g} against "
         f"{_total_iae(ideal):.3g} without backlash"
     )
@@ -41,10 +50,10 @@ def _claim_e1(m: dict[str, dict[str, Any]]) -> tuple[bool, str]:
 
 def _claim_e2(m: dict[str, dict[str, Any]]) -> tuple[bool, str]:
     mi, rt, std = m["miqp"], m["retuned"], m["standard"]
-    held = bool(std["oscillating"]) and (not mi["oscillating"]) and _total_iae(mi) < _total_iae(rt)
-    text = ("" if std["oscillating"] else "no cycle to remove (standard MPC does not cycle here); ") + (
-        f"MIQP {'cycles' if mi['oscillating'] else 'does not cycle'}, total IAE {_total_iae(mi):.3g}; "
-        f"re-tuned {'cycles' if rt['oscillating'] else 'does not cycle'}, total IAE {_total_iae(rt):.3g} "
+    held = bool(std["limit_cycle"]) and (not mi["limit_cycle"]) and _total_iae(mi) < _total_iae(rt)
+    text = ("" if std["limit_cycle"] else "no cycle to remove (standard MPC does not cycle here); ") + (
+        f"MIQP {_cycles(mi)}, total IAE {_total_iae(mi):.3g}; "
+        f"re-tuned {_cycles(rt)}, total IAE {_total_iae(rt):.3g} "
         f"(ideal {_total_iae(m['ideal']):.3g})"
     )
     return held, text
@@ -52,10 +61,10 @@ def _claim_e2(m: dict[str, dict[str, Any]]) -> tuple[bool, str]:
 
 def _claim_e3(m: dict[str, dict[str, Any]]) -> tuple[bool, str]:
     mi, inv = m["miqp"], m["inverse"]
-    held = (not mi["oscillating"]) and _total_iae(mi) < _total_iae(inv)
+    held = (not mi["limit_cycle"]) and _total_iae(mi) < _total_iae(inv)
     text = (
-        f"MIQP total IAE {_total_iae(mi):.3g} ({'cycles' if mi['oscillating'] else 'no cycle'}); "
-        f"inverse {_total_iae(inv):.3g} ({'cycles' if inv['oscillating'] else 'no cycle'}); "
+        f"MIQP total IAE {_total_iae(mi):.3g} ({_cycles(mi)}); "
+        f"inverse {_total_iae(inv):.3g} ({_cycles(inv)}); "
         f"standard {_total_iae(m['standard']):.3g}"
     )
     return held, text
@@ -66,6 +75,7 @@ CLAIMS: dict[str, tuple[str, Callable[[dict[str, dict[str, Any]]], tuple[bool, s
     "e1": ("backlash makes the standard MPC cycle", _claim_e1),
     "e2": ("MIQP removes the cycle with better disturbance rejection than re-tuning", _claim_e2),  # noqa: E501
     "e3": ("near saturation the inverse fails and MIQP does not (lower IAE, no cycle)", _claim_e3),
+    "cycle": ("MIQP removes the cycle with better disturbance rejection than re-tuning", _claim_e2),
 }
 
 
@@ -93,12 +103,35 @@ def run_experiments(
     for plant in plants:
         out[plant] = {}
         for exp in EXPERIMENTS:
+            if case_file(plant, exp) not in case_names():
+                continue
             sc = load_scenario(case_file(plant, exp))
             if quick:
                 sc = quick_version(sc)
             tick = None if progress is None else _prefixed(progress, f"{plant} {exp}")
             out[plant][exp] = run_scenario(sc, progress=tick)
     return out
+
+
+def summary_table(runs: dict[str, dict[str, ScenarioRun]]) -> str:
+    """One compact row per plant, experiment and strategy: total IAE, the largest tail
+    peak-to-peak of the outputs, reversals of the backlash valves, limit cycle."""
+    lines = [
+        "| plant | exp. | strategy | total IAE | max tail p-p (outputs) | backlash-valve reversals "
+        "| limit cycle |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for plant, exps in runs.items():
+        for exp, run in exps.items():
+            bl = [n for n, d in zip(run.scenario.input_names, run.scenario.backlash, strict=True) if d > 0]
+            for name, me in run.metrics.items():
+                rev = ", ".join(f"{n}: {me['valve_reversals'][n]}" for n in bl)
+                lines.append(
+                    f"| {plant} | {exp.upper()} | {name} | {_total_iae(me):.3g} | "
+                    f"{max(me['tail_peak_to_peak_output'].values()):.2g} | {rev} | "
+                    f"{'yes' if me['limit_cycle'] else 'no'} |"
+                )
+    return "\n".join(lines)
 
 
 def write_experiments(runs: dict[str, dict[str, ScenarioRun]], directory: Path) -> dict[str, Any]:
@@ -138,6 +171,7 @@ def write_experiments(runs: dict[str, dict[str, ScenarioRun]], directory: Path) 
                 f"![{plant} {exp}]({plant}/{exp}/{plant}-{exp}.png)",
                 "",
             ]
+    lines[5:5] = ["## Summary", "", summary_table(runs), ""]
     write_json(directory / "claims.json", claims)
     write_text(directory / "report.md", "\n".join(lines))
     return claims

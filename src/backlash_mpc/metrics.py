@@ -29,6 +29,7 @@ __all__ = [
     "hagglund_oscillation",
     "iae",
     "ise",
+    "limit_cycle",
     "max_command_violation",
     "oscillating",
     "settling_time",
@@ -37,6 +38,7 @@ __all__ = [
     "tail_peak_to_peak",
     "tail_peak_to_peak_output",
     "tail_peak_to_peak_valve",
+    "tail_valve_reversals",
     "valve_reversals",
     "valve_travel",
 ]
@@ -367,6 +369,39 @@ def valve_reversals(result: SimulationResult, deadband: float = 1e-6) -> IntArra
     return out
 
 
+def tail_valve_reversals(
+    result: SimulationResult, deadband: float = 1e-6, fraction: float = 0.25
+) -> IntArray:
+    """Direction changes of each input's command within the tail (the last ``fraction``
+    of the run), counted as in :func:`valve_reversals`."""
+    result = _check_result(result)
+    db = as_scalar("deadband", deadband, minimum=0.0)
+    n = _tail_length(result.steps, _check_fraction(fraction))
+    c = np.asarray(result.c, dtype=float).reshape(result.steps, -1)[-n:]
+    dc = np.diff(c, axis=0)
+    out = np.zeros(c.shape[1], dtype=np.int64)
+    for j in range(c.shape[1]):
+        s = np.sign(dc[np.abs(dc[:, j]) > db, j])
+        out[j] = int(np.count_nonzero(s[1:] != s[:-1]))
+    return out
+
+
+def limit_cycle(
+    result: SimulationResult,
+    threshold: float = 1e-3,
+    deadband: float = 1e-6,
+    fraction: float = 0.25,
+    min_reversals: int = 2,
+) -> bool:
+    """A sustained cycle: :func:`oscillating` (an output's tail peak-to-peak above
+    ``threshold``) *and* some valve command still reversing at least ``min_reversals``
+    times in the tail. The second condition tells a cycle from a slow transient that is
+    merely still settling when the run ends."""
+    if not oscillating(result, threshold, fraction):
+        return False
+    return bool(np.max(tail_valve_reversals(result, deadband, fraction)) >= min_reversals)
+
+
 def valve_travel(result: SimulationResult) -> FloatArray:
     """Total distance travelled by each valve.
 
@@ -523,7 +558,8 @@ def summary(
     dict
         ``iae``, ``ise``, ``tail_peak_to_peak_output``, ``settling_time`` (dicts keyed by
         output name); ``tail_peak_to_peak_valve``, ``valve_reversals``, ``valve_travel``
-        (dicts keyed by input name); ``oscillating`` (bool); ``max_command_violation``;
+        (dicts keyed by input name); ``tail_valve_reversals`` (per input); ``oscillating``
+        and ``limit_cycle`` (bools); ``max_command_violation``;
         and the keys of :func:`solver_statistics`. Values are plain Python
         ``float``/``int``/``bool``/``None``. Settling time uses the default band from
         sample 0.
@@ -543,7 +579,9 @@ def summary(
         "tail_peak_to_peak_valve": by_name(ins, tail_peak_to_peak_valve(result, tail_fraction)),
         "valve_reversals": by_name(ins, valve_reversals(result, reversal_deadband)),
         "valve_travel": by_name(ins, valve_travel(result)),
+        "tail_valve_reversals": by_name(ins, tail_valve_reversals(result, reversal_deadband, tail_fraction)),
         "oscillating": oscillating(result, oscillation_threshold, tail_fraction),
+        "limit_cycle": limit_cycle(result, oscillation_threshold, reversal_deadband, tail_fraction),
         "max_command_violation": max_command_violation(result),
     }
     out.update(solver_statistics(result))

@@ -84,7 +84,8 @@ def _summary(scenario: Scenario, result: SimulationResult) -> dict[str, Any]:
 
 def retune_search(scenario: Scenario) -> tuple[np.ndarray, list[dict[str, Any]]]:
     """The ``retuned`` move weights: the backlash inputs' move weight times the smallest
-    multiplier of the grid that removes the oscillation (else the largest tried).
+    multiplier of the grid that removes the limit cycle (:func:`metrics.limit_cycle`), else
+    the largest tried.
 
     Returns the weights and a record of every multiplier tried.
     """
@@ -95,12 +96,14 @@ def retune_search(scenario: Scenario) -> tuple[np.ndarray, list[dict[str, Any]]]
     for mult in scenario.retune_grid:
         weights = np.where(scenario.backlash > 0, base * mult, base)
         res = _simulate(scenario, "retuned", retuned_move_weight=weights)
-        osc = mt.oscillating(res, scenario.oscillation_threshold, scenario.tail_fraction)
+        osc = mt.limit_cycle(
+            res, scenario.oscillation_threshold, scenario.reversal_deadband, scenario.tail_fraction
+        )
         ptp = mt.tail_peak_to_peak_output(res, scenario.tail_fraction)
         tried.append(
             {
                 "multiplier": mult,
-                "oscillating": bool(osc),
+                "limit_cycle": bool(osc),
                 "tail_peak_to_peak_output_max": float(np.max(ptp)),
                 "iae_total": float(np.sum(mt.iae(res))),
             }
@@ -214,7 +217,7 @@ def metrics_table(run: ScenarioRun) -> str:
         + [f"IAE {o}" for o in outs]
         + [f"tail p-p {o}" for o in outs]
         + [f"reversals {i}" for i in ins]
-        + ["oscillating", "fallbacks", "max solve ms"]
+        + ["limit cycle", "fallbacks", "max solve ms"]
     )
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for name, me in run.metrics.items():
@@ -224,7 +227,7 @@ def metrics_table(run: ScenarioRun) -> str:
             + [f"{me['tail_peak_to_peak_output'][o]:.3g}" for o in outs]
             + [str(me["valve_reversals"][i]) for i in ins]
             + [
-                "yes" if me["oscillating"] else "no",
+                "yes" if me["limit_cycle"] else "no",
                 str(me["fallbacks"]),
                 f"{1e3 * (me['solve_time_max_s'] or 0.0):.2f}",
             ]
