@@ -399,7 +399,9 @@ SUMMARY_KEYS = {
     "tail_peak_to_peak_valve",
     "valve_reversals",
     "valve_travel",
+    "tail_valve_reversals",
     "oscillating",
+    "limit_cycle",
     "max_command_violation",
     "solve_time_median_s",
     "solve_time_p95_s",
@@ -438,6 +440,9 @@ def test_summary_keys_values_and_json():
     assert s["valve_travel"] == {"FV1": 0.0, "FV2": 3.0}
     # the jump of "temp" on the last sample is in the tail: peak-to-peak 1 > 1e-3
     assert s["oscillating"] is True
+    # ... but no valve reverses in the tail (FV2 settles at 1 after sample 3): no limit cycle
+    assert s["tail_valve_reversals"] == {"FV1": 0, "FV2": 0}
+    assert s["limit_cycle"] is False
     assert s["fallbacks"] == 1
     assert s["max_command_violation"] == 0.0
     # options are passed through
@@ -507,3 +512,20 @@ def test_errors_are_project_and_builtin_exceptions():
         metrics.valve_reversals(decay_result(), deadband=-1.0)
     assert isinstance(info.value, BacklashMPCError)
     assert "deadband" in str(info.value) and ">= 0" in str(info.value) and "-1" in str(info.value)
+
+
+def test_limit_cycle_needs_reversals_in_the_tail():
+    n = 200
+    k = np.arange(n)
+    # period 20: the tail (samples 150-199) has moves at 160, 170, 180, 190 -> 3 sign changes
+    square = np.where((k // 10) % 2 == 0, 1.0, -1.0)
+    y = np.column_stack([0.01 * square])
+    cycling = make_result(y, c=np.column_stack([0.1 * square]))
+    assert metrics.tail_valve_reversals(cycling).tolist() == [3]
+    assert metrics.limit_cycle(cycling) is True
+    assert metrics.limit_cycle(cycling, min_reversals=4) is False
+    drifting = make_result(
+        np.column_stack([np.linspace(0.0, 0.05, n)]), c=np.column_stack([np.linspace(0, 1, n)])
+    )
+    assert metrics.oscillating(drifting) is True  # still moving: tail peak-to-peak 0.0126
+    assert metrics.limit_cycle(drifting) is False

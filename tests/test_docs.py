@@ -1,0 +1,35 @@
+"""The documentation's examples must stay true."""
+
+import re
+from pathlib import Path
+
+from backlash_mpc.scenario import loads_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_full_example_in_scenario_docs_loads():
+    text = (ROOT / "docs" / "scenarios.md").read_text(encoding="utf-8")
+    block = re.search(r"```toml\n(.*?)```", text, re.S)
+    assert block is not None
+    sc = loads_scenario(block.group(1))
+    assert sc.input_names == ("reflux", "steam")
+    assert sc.strategies == ("ideal", "standard", "retuned", "inverse", "miqp")
+    assert sc.settings.solver_options.time_limit == 0.05
+    assert [c.channel for c in sc.disturbances] == ["feed"]
+
+
+def test_readme_quick_start_names_the_make_targets():
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    assert "make demo" in readme and "make test" in readme
+    ci = (ROOT / ".ci" / "run").read_text(encoding="utf-8")
+    assert "make test" in ci
+
+
+def test_readme_library_example_runs():
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    block = re.search(r"```python\n(.*?)```", readme, re.S)
+    assert block is not None
+    namespace: dict = {}
+    exec(compile(block.group(1), "README.md", "exec"), namespace)  # noqa: S102
+    assert namespace["run"].strategy == "miqp"
