@@ -360,11 +360,15 @@ def valve_reversals(result: SimulationResult, deadband: float = 1e-6) -> IntArra
     """
     result = _check_result(result)
     db = as_scalar("deadband", deadband, minimum=0.0)
-    c = np.asarray(result.c, dtype=float).reshape(result.steps, -1)
+    return _reversals(np.asarray(result.c, dtype=float).reshape(result.steps, -1), db)
+
+
+def _reversals(c: FloatArray, deadband: float) -> IntArray:
+    """Sign changes between consecutive moves larger than ``deadband``, per column."""
     dc = np.diff(c, axis=0)
     out = np.zeros(c.shape[1], dtype=np.int64)
     for j in range(c.shape[1]):
-        s = np.sign(dc[np.abs(dc[:, j]) > db, j])
+        s = np.sign(dc[np.abs(dc[:, j]) > deadband, j])
         out[j] = int(np.count_nonzero(s[1:] != s[:-1]))
     return out
 
@@ -377,13 +381,7 @@ def tail_valve_reversals(
     result = _check_result(result)
     db = as_scalar("deadband", deadband, minimum=0.0)
     n = _tail_length(result.steps, _check_fraction(fraction))
-    c = np.asarray(result.c, dtype=float).reshape(result.steps, -1)[-n:]
-    dc = np.diff(c, axis=0)
-    out = np.zeros(c.shape[1], dtype=np.int64)
-    for j in range(c.shape[1]):
-        s = np.sign(dc[np.abs(dc[:, j]) > db, j])
-        out[j] = int(np.count_nonzero(s[1:] != s[:-1]))
-    return out
+    return _reversals(np.asarray(result.c, dtype=float).reshape(result.steps, -1)[-n:], db)
 
 
 def limit_cycle(

@@ -578,18 +578,7 @@ class MPC:
             return self._hold(
                 STATUS_HELD_BAD_MEASUREMENT, "measurement is not finite; held the last command", 0.0
             )
-        x = self._x
-        b = y - self._C @ x
-        lay = self._lay
-        theta = self._theta
-        theta[lay["x"]] = x
-        theta[lay["u"]] = self._u
-        theta[lay["b"]] = b
-        theta[lay["r"]] = r
-        theta[lay["extra"]] = self._extra_theta()
-        f = self._F @ theta
-        free = self._CPhi @ x + self._CGu @ self._u + np.tile(b, self.P)
-        lower, upper = self._bounds(theta, free)
+        theta, f, lower, upper = self._step_data(y, r, self._theta)
         self._solver.update(f=f, lower=lower, upper=upper)
         out = self._solver.solve()
         if not out.status.usable:
@@ -633,6 +622,23 @@ class MPC:
             out.nodes,
             out.iterations,
         )
+
+    def _step_data(
+        self, y: FloatArray, r: FloatArray, theta: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """Fill θ for measurement ``y`` and setpoint ``r``; return θ, the linear term and the bounds."""
+        x = self._x
+        b = y - self._C @ x
+        lay = self._lay
+        theta[lay["x"]] = x
+        theta[lay["u"]] = self._u
+        theta[lay["b"]] = b
+        theta[lay["r"]] = r
+        theta[lay["extra"]] = self._extra_theta()
+        f = self._F @ theta
+        free = self._CPhi @ x + self._CGu @ self._u + np.tile(b, self.P)
+        lower, upper = self._bounds(theta, free)
+        return theta, f, lower, upper
 
     def _regularisation(self, z: FloatArray) -> float:
         return 0.0
@@ -681,18 +687,7 @@ class MPC:
         """
         y = as_vector("measurement", measurement, self._p)
         r = self.default_setpoint if setpoint is None else as_vector("setpoint", setpoint, self._p)
-        x = self._x
-        b = y - self._C @ x
-        lay = self._lay
-        theta = self._theta.copy()
-        theta[lay["x"]] = x
-        theta[lay["u"]] = self._u
-        theta[lay["b"]] = b
-        theta[lay["r"]] = r
-        theta[lay["extra"]] = self._extra_theta()
-        f = self._F @ theta
-        free = self._CPhi @ x + self._CGu @ self._u + np.tile(b, self.P)
-        lower, upper = self._bounds(theta, free)
+        theta, f, lower, upper = self._step_data(y, r, self._theta.copy())
         prob = QPProblem(self._H.copy(), f, self._problem.A.copy(), lower, upper, self._problem.kind.copy())
         return prob, float(theta @ self._Kc @ theta)
 
