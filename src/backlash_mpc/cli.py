@@ -30,10 +30,11 @@ def _progress(total: int, description: str) -> Any:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from .runner import atomic_directory, run_scenario, write_run
+    from .runner import atomic_directory, check_output_directory, run_scenario, write_run
     from .scenario import load_scenario
 
     scenario = load_scenario(args.scenario)
+    check_output_directory(Path(args.out), args.force)
     with _progress(len(scenario.strategies), scenario.name) as bar:
         task = bar.add_task(scenario.name, total=len(scenario.strategies), now="")
 
@@ -53,10 +54,11 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from .experiments import EXPERIMENTS, PLANTS, run_experiments, write_experiments
-    from .runner import atomic_directory
+    from .runner import atomic_directory, check_output_directory
     from .scenario import case_names
 
     plants = list(PLANTS) if args.case == "all" else [args.case]
+    check_output_directory(Path(args.out), args.force)
     total = sum(f"{p}-{e}" in case_names() for p in plants for e in EXPERIMENTS)
     with _progress(total, "reproduce") as bar:
         task = bar.add_task("reproduce", total=total, now="")

@@ -44,6 +44,10 @@ _NAME_RE = re.compile(r"^[A-Za-z0-9_-]+$")
 #: treated as zero, so that e.g. ``27 / 3`` gives exactly 9 whole samples.
 _DELAY_TOL = 1e-9
 
+#: Longest dead time, in samples, that :meth:`TransferMatrix.discretize` realises (each
+#: sample of delay is one state of the input's delay line).
+MAX_DELAY_SAMPLES = 10_000
+
 _CONTROL_MISSING = "python-control is needed for this: pip install control"
 _CONTINUOUS = "<a continuous-time system, dt = 0>"
 
@@ -433,6 +437,15 @@ class TransferMatrix:
         ts = as_scalar("sample_time", sample_time, minimum=0.0, strict_minimum=True)
         p, m = self.n_outputs, self.n_inputs
         nd = self.n_disturbances
+        for name, delays in (("delay", self._delay), ("disturbance_delay", self._dist_delay)):
+            if delays is not None and delays.size and np.max(delays) / ts > MAX_DELAY_SAMPLES:
+                i, j = np.unravel_index(int(np.argmax(delays)), delays.shape)
+                raise ValidationError(
+                    f"{field}[{i}][{j}]",
+                    f"a dead time of at most {MAX_DELAY_SAMPLES} samples "
+                    f"({MAX_DELAY_SAMPLES * ts:g} at sample time {ts:g})",
+                    float(delays[i, j]),
+                )
         plan_u = _plan_channel(self._gain, self._tau, self._delay, ts)
         plan_w: _Channel | None = None
         if self._dist_gain is not None and self._dist_tau is not None and self._dist_delay is not None:

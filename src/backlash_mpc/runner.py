@@ -142,6 +142,14 @@ def run_scenario(
 # --- writing ----------------------------------------------------------------------------------
 
 
+def check_output_directory(out: Path, force: bool = False) -> None:
+    """Refuse an output path that is a file, or a non-empty directory unless ``force``."""
+    if out.exists() and not out.is_dir():
+        raise OutputExistsError(f"{out}: exists and is not a directory")
+    if out.exists() and any(out.iterdir()) and not force:
+        raise OutputExistsError(f"{out}: directory is not empty (use --force to replace it)")
+
+
 @contextmanager
 def atomic_directory(out: Path, force: bool = False) -> Iterator[Path]:
     """Yield a fresh temporary directory beside ``out``; on success it replaces ``out``.
@@ -150,10 +158,7 @@ def atomic_directory(out: Path, force: bool = False) -> Iterator[Path]:
     nothing). A non-empty ``out`` is refused unless ``force``.
     """
     out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise OutputExistsError(f"{out}: exists and is not a directory")
-    if out.exists() and any(out.iterdir()) and not force:
-        raise OutputExistsError(f"{out}: directory is not empty (use --force to replace it)")
+    check_output_directory(out, force)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
     try:

@@ -269,6 +269,11 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "") -> Scenario:
         )
     except (ValidationError, ValidationTypeError) as exc:
         raise ScenarioError(f"plant.{exc.field}", exc.expected, exc.got) from None
+    try:  # realisability at this sample time (e.g. dead times of absurd length)
+        plant.discretize(sample_time)
+    except (ValidationError, ValidationTypeError) as exc:
+        field = exc.field.replace("disturbance_", "disturbances.")
+        raise ScenarioError(f"plant.{field}", exc.expected, exc.got) from None
 
     # valves
     va = _table(top["valves"], "valves")

@@ -109,6 +109,7 @@ class QPSolver(Protocol):
 
 _DAQP_SENSE = {INEQUALITY: 0, EQUALITY: 5, BINARY: 16}
 _DAQP_STATUS = {
+    5: (SolveStatus.FEASIBLE, "stopped early (time limit or cycling); best point found, not proven optimal"),
     1: (SolveStatus.OPTIMAL, "optimal"),
     2: (SolveStatus.OPTIMAL, "optimal (a soft constraint is violated)"),
     -1: (SolveStatus.INFEASIBLE, "the problem is infeasible"),
@@ -194,14 +195,8 @@ class DaqpSolver:
         status, message = _DAQP_STATUS.get(int(flag), (SolveStatus.FAILED, f"DAQP exit flag {flag}"))
         nodes = int(info.get("nodes", 0)) if self._has_binary else 0
         x = np.asarray(x, dtype=float)
-        if (
-            status is SolveStatus.TIME_LIMIT
-            and self._has_binary
-            and np.all(np.isfinite(x))
-            and np.isfinite(fval)
-            and fval < 1e29
-        ):
-            status, message = SolveStatus.FEASIBLE, "time limit reached; best point found, not proven optimal"
+        # DAQP >= 0.11 reports an early stop *with* an integer-feasible point as exit flag 5;
+        # at -7 (time limit) it has none, and x is a relaxation's point: never apply it.
         if status.usable and not np.all(np.isfinite(x)):
             status, message = SolveStatus.FAILED, "solver returned a non-finite point"
         return SolveOutcome(
