@@ -441,7 +441,7 @@ class TransferMatrix:
             if delays is not None and delays.size and np.max(delays) / ts > MAX_DELAY_SAMPLES:
                 i, j = np.unravel_index(int(np.argmax(delays)), delays.shape)
                 raise ValidationError(
-                    f"{field}[{i}][{j}]",
+                    f"{name}[{i}][{j}]",
                     f"a dead time of at most {MAX_DELAY_SAMPLES} samples "
                     f"({MAX_DELAY_SAMPLES * ts:g} at sample time {ts:g})",
                     float(delays[i, j]),
