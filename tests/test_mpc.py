@@ -94,10 +94,18 @@ def n_soft(mpc: MPC) -> int:
 def optimal_slack(mpc: MPC, moves: np.ndarray, y: np.ndarray) -> np.ndarray:
     """The smallest slack per soft-limited output that covers the predicted violation."""
     ys, _ = mpc.predict(moves, y)
+    # only predictions that some move can change are constrained: find them by perturbing
+    # each move in the plain simulation
+    base, _ = mpc.predict(np.zeros_like(moves), y)
+    influenced = np.zeros(ys.shape, dtype=bool)
+    for idx in np.ndindex(*moves.shape):
+        unit = np.zeros_like(moves)
+        unit[idx] = 1.0
+        influenced |= np.abs(mpc.predict(unit, y)[0] - base) > 1e-9
     soft = np.flatnonzero(np.isfinite(mpc.output_min) | np.isfinite(mpc.output_max))
     with np.errstate(invalid="ignore"):
-        over = np.max(ys[:, soft] - mpc.output_max[soft], axis=0)
-        under = np.max(mpc.output_min[soft] - ys[:, soft], axis=0)
+        over = np.where(influenced[:, soft], ys[:, soft] - mpc.output_max[soft], -np.inf).max(axis=0)
+        under = np.where(influenced[:, soft], mpc.output_min[soft] - ys[:, soft], -np.inf).max(axis=0)
     return np.maximum(0.0, np.maximum(over, under))
 
 
@@ -211,9 +219,7 @@ def test_unconstrained_solution_closed_form_and_least_squares(seed: int, m: int,
 
     # least squares on the simulated prediction: residual(z) = r0 + J z, J by unit moves
     r0 = residual(mpc, np.zeros((M, m)), y, r)
-    jac = np.column_stack(
-        [residual(mpc, np.eye(nz)[i].reshape(M, m), y, r) - r0 for i in range(nz)]
-    )
+    jac = np.column_stack([residual(mpc, np.eye(nz)[i].reshape(M, m), y, r) - r0 for i in range(nz)])
     lsq = np.linalg.lstsq(jac, -r0, rcond=None)[0]
 
     res = mpc.step(y, r)
@@ -457,16 +463,28 @@ def test_inactive_soft_limit_does_not_change_the_solution() -> None:
     plant = siso().discretize(1.0)
     for r in (1.0, -1.0):
         a = simulate(plant, Valve(0.0), MPC(plant, prediction_horizon=10), 30, setpoint=r)
-        b = simulate(plant, Valve(0.0), MPC(plant, prediction_horizon=10, output_max=50.0, output_min=-50.0),
-                     30, setpoint=r)
+        b = simulate(
+            plant,
+            Valve(0.0),
+            MPC(plant, prediction_horizon=10, output_max=50.0, output_min=-50.0),
+            30,
+            setpoint=r,
+        )
         np.testing.assert_allclose(b.u, a.u, atol=1e-9)
 
 
 def soft_limit_mismatch_run() -> Any:
     model = siso().discretize(1.0)
     plant = siso(gain=2.6, tau=4.0, delay=1.5).discretize(1.0)  # stronger, faster, later than the model
-    mpc = MPC(model, prediction_horizon=15, control_horizon=2, move_weight=0.5, output_max=0.8,
-              input_min=-2.0, input_max=2.0)
+    mpc = MPC(
+        model,
+        prediction_horizon=15,
+        control_horizon=2,
+        move_weight=0.5,
+        output_max=0.8,
+        input_min=-2.0,
+        input_max=2.0,
+    )
     return simulate(plant, Valve(0.0), mpc, 150, setpoint=1.0, noise_std=0.01, seed=3)
 
 
@@ -478,13 +496,10 @@ def test_soft_limit_with_mismatch_never_infeasible() -> None:
     assert np.all(np.isfinite(res.c)) and np.all(np.isfinite(res.objective))
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="one slack per output over the whole horizon: the predictions inside the dead time "
-    "(which no move can change) fix ε once the output is past the limit, so the rest of the "
-    "horizon may sit at limit + ε and the loop settles above the limit (≈0.84 here)",
-)
 def test_soft_limit_with_mismatch_settles_at_the_limit() -> None:
+    # The soft rows leave out the predictions inside the dead time (no move can change them);
+    # with them in, the slack was fixed by the unavoidable violation and the loop settled
+    # above the limit (≈0.84 here).
     res = soft_limit_mismatch_run()
     assert np.mean(res.y[-50:, 0]) <= 0.8 + 0.01
 

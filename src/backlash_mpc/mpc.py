@@ -8,7 +8,8 @@ is::
         + ‖x̂(k+P|k) − x_ss(u(k+M−1))‖²_{Q_f} + ρ₁ 1ᵀε + ρ₂ ‖ε‖²
 
 with hard input and move limits and soft output limits
-``y_min − ε ≤ ŷ(k+j|k) ≤ y_max + ε``. ``x_ss(u) = (I − A)⁻¹ B u`` is the equilibrium of the
+``y_min − ε ≤ ŷ(k+j|k) ≤ y_max + ε`` (one slack per output, on the predictions the moves
+can influence: those inside the dead time are left out). ``x_ss(u) = (I − A)⁻¹ B u`` is the equilibrium of the
 final input. The Hessian is constant: it is built, and the solver workspace set up, once;
 each step rewrites only the linear term and the bounds.
 
@@ -410,20 +411,29 @@ class MPC:
             ):
                 if not finite:
                     continue
+                # Predictions that no move can change (inside the dead time) are left out:
+                # constraining them would only fix the slack and let the rest of the
+                # horizon sit above the limit.
                 idx = np.arange(P) * p + i
-                Ar = np.zeros((P, nv))
+                idx = idx[
+                    np.any(np.abs(self._G[idx]) > 1e-12 * max(1.0, float(np.abs(self._G).max())), axis=1)
+                ]
+                nr = len(idx)
+                if nr == 0:
+                    continue
+                Ar = np.zeros((nr, nv))
                 Ar[:, :nz] = self._G[idx]
                 Ar[:, nz + k_s] = -side
                 rows.append(Ar)
-                rlo.append(np.full(P, -np.inf))  # one-sided: _bounds sets only the limited side
-                rhi.append(np.full(P, np.inf))
-                rkind.append(np.zeros(P, dtype=np.int8))
+                rlo.append(np.full(nr, -np.inf))  # one-sided: _bounds sets only the limited side
+                rhi.append(np.full(nr, np.inf))
+                rkind.append(np.zeros(nr, dtype=np.int8))
                 sel.append((side, i, idx))
         self._soft_rows = []
         pos = start
         for side, i, idx in sel:
-            self._soft_rows.append((slice(pos, pos + P), side, i, idx))
-            pos += P
+            self._soft_rows.append((slice(pos, pos + len(idx)), side, i, idx))
+            pos += len(idx)
         # terminal equality: steady state of the final input at the setpoint, or x̂(k+N) = x_ss
         last = np.kron(np.ones((1, M)), np.eye(m))
         if self.terminal == "output":
