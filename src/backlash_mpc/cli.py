@@ -6,12 +6,16 @@ Exit codes: 0 success, 2 bad input (one line naming the field), 1 anything unexp
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 from .errors import BacklashMPCError
+
+#: Modules that add their own subcommands through ``register(subparsers)``.
+PLUGINS: tuple[str, ...] = ()
 
 
 def _progress(total: int, description: str) -> Any:
@@ -130,6 +134,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_reproduce)
     p = sub.add_parser("cases", help="list the shipped cases and experiments")
     p.set_defaults(func=cmd_cases)
+    for module in PLUGINS:
+        importlib.import_module(module).register(sub)
     return parser
 
 

@@ -589,8 +589,15 @@ class MPC:
                 STATUS_HELD_BAD_MEASUREMENT, "measurement is not finite; held the last command", 0.0
             )
         theta, f, lower, upper = self._step_data(y, r, self._theta)
-        self._solver.update(f=f, lower=lower, upper=upper)
-        out = self._solver.solve()
+        try:
+            self._solver.update(f=f, lower=lower, upper=upper)
+            out = self._solver.solve()
+        except Exception as exc:  # noqa: BLE001 - an adapter must not take the controller down
+            return self._hold(
+                SolveStatus.FAILED.value,
+                f"solver raised {type(exc).__name__}: {exc}; held the last command",
+                0.0,
+            )
         if not out.status.usable:
             return self._hold(
                 out.status.value,
