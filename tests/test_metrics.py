@@ -408,6 +408,7 @@ SUMMARY_KEYS = {
     "solve_time_max_s",
     "nodes_median",
     "fallbacks",
+    "fallback_statuses",
 }
 
 
@@ -444,6 +445,7 @@ def test_summary_keys_values_and_json():
     assert s["tail_valve_reversals"] == {"FV1": 0, "FV2": 0}
     assert s["limit_cycle"] is False
     assert s["fallbacks"] == 1
+    assert s["fallback_statuses"] == {"optimal": 1}  # the helper marks the held step "optimal"
     assert s["max_command_violation"] == 0.0
     # options are passed through
     s2 = metrics.summary(res, reversal_deadband=2.0, tail_fraction=1.0, oscillation_threshold=1.5)

@@ -27,6 +27,7 @@ from .results import SimulationResult
 
 __all__ = [
     "hagglund_oscillation",
+    "fallback_statuses",
     "iae",
     "ise",
     "limit_cycle",
@@ -558,8 +559,8 @@ def summary(
         output name); ``tail_peak_to_peak_valve``, ``valve_reversals``, ``valve_travel``
         (dicts keyed by input name); ``tail_valve_reversals`` (per input); ``oscillating``
         and ``limit_cycle`` (bools); ``max_command_violation``;
-        and the keys of :func:`solver_statistics`. Values are plain Python
-        ``float``/``int``/``bool``/``None``. Settling time uses the default band from
+        the keys of :func:`solver_statistics`; ``fallback_statuses`` (held steps by
+        status). Values are plain Python ``float``/``int``/``bool``/``None``. Settling time uses the default band from
         sample 0.
     """
     result = _check_result(result)
@@ -583,4 +584,14 @@ def summary(
         "max_command_violation": max_command_violation(result),
     }
     out.update(solver_statistics(result))
+    out["fallback_statuses"] = fallback_statuses(result)
     return out
+
+
+def fallback_statuses(result: SimulationResult) -> dict[str, int]:
+    """How many steps held their last command, by status (``"infeasible"``,
+    ``"time_limit"``, ``"failed"``, ``"bad_measurement"``, …)."""
+    result = _check_result(result)
+    held = np.asarray(result.status)[~np.asarray(result.success, dtype=bool)]
+    names, counts = np.unique(held.astype(str), return_counts=True)
+    return {str(n): int(c) for n, c in zip(names, counts, strict=True)}

@@ -441,6 +441,21 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "") -> Scenario:
         )
         grid = tuple(sorted(float(x) for x in g))
 
+    if "miqp" in run:  # a backlash valve's MIQP move is 0 or at least d̂: the move limit must allow that
+        d_hat = estimate if estimate is not None else backlash
+        span = np.asarray(kw["input_max"]) - np.asarray(kw["input_min"])
+        for jj in np.flatnonzero(d_hat > 0):
+            j = int(jj)
+            largest = float(kw["move_max"][j]) if "move_max" in kw else float(span[j])
+            if largest < d_hat[j]:
+                key = "controller.move_max" if "move_max" in kw else "controller.input_max"
+                raise ScenarioError(
+                    f"{key}[{j}]",
+                    f"a largest move of at least the backlash estimate "
+                    f"{d_hat[j]:g} (the MIQP moves a backlash valve by 0 or at least that)",
+                    largest,
+                )
+
     # metrics
     me = _table(top.get("metrics", {}), "metrics")
     _keys(me, "metrics", _METRICS, set())
