@@ -560,8 +560,8 @@ def summary(
         (dicts keyed by input name); ``tail_valve_reversals`` (per input); ``oscillating``
         and ``limit_cycle`` (bools); ``max_command_violation``;
         the keys of :func:`solver_statistics`; ``fallback_statuses`` (held steps by
-        status). Values are plain Python ``float``/``int``/``bool``/``None``. Settling time uses the default band from
-        sample 0.
+        status). Values are plain Python ``float``/``int``/``bool``/``None``. Settling
+        time uses the default band from sample 0.
     """
     result = _check_result(result)
     outs = result.output_names
