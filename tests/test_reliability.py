@@ -252,3 +252,26 @@ def test_same_seed_gives_bit_identical_trajectories() -> None:
     assert {k: v for k, v in sa.items() if k not in timing} == {
         k: v for k, v in sb.items() if k not in timing
     }
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "field"),
+    [
+        ({"time_limit": -1.0}, "time_limit"),
+        ({"time_limit": 0.0}, "time_limit"),
+        ({"rel_subopt": float("nan")}, "rel_subopt"),
+        ({"iter_limit": 0}, "iter_limit"),
+    ],
+)
+def test_solver_options_are_validated(kwargs: dict[str, Any], field: str) -> None:
+    with pytest.raises(ValueError, match=field):
+        SolverOptions(**kwargs)
+
+
+@pytest.mark.parametrize(
+    ("args", "field"),
+    [((3, 1, 0.1), "channel"), (("u1", -1, 0.1), "time"), (("u1", 1, float("inf")), "value")],
+)
+def test_step_changes_are_validated(args: tuple[Any, ...], field: str) -> None:
+    with pytest.raises((ValueError, TypeError), match=field):
+        StepChange(*args)

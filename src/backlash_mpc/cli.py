@@ -147,6 +147,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except BacklashMPCError as exc:
         print(f"backlash-mpc: error: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # e.g. `backlash-mpc cases | head`
+        sys.stderr.close()
+        return 0
     except KeyboardInterrupt:
         print("backlash-mpc: interrupted; nothing was written", file=sys.stderr)
         return 130

@@ -37,6 +37,12 @@ class StepChange:
     time: int
     value: float
 
+    def __post_init__(self) -> None:
+        if not isinstance(self.channel, str):
+            raise ValidationTypeError("channel", "a signal name", self.channel)
+        as_int("time", self.time, minimum=0)
+        as_scalar("value", self.value)
+
 
 def _apply_changes(
     changes: Sequence[StepChange], names: dict[str, tuple[str, int]], levels: dict[str, np.ndarray], what: str

@@ -90,6 +90,18 @@ class SolverOptions:
     iter_limit: int | None = None
     extra: dict[str, Any] = field(default_factory=dict)
 
+    def __post_init__(self) -> None:
+        from ._validation import as_int, as_scalar
+
+        if self.time_limit is not None:
+            self.time_limit = as_scalar("time_limit", self.time_limit, minimum=0.0, strict_minimum=True)
+        self.rel_subopt = as_scalar("rel_subopt", self.rel_subopt, minimum=0.0)
+        self.abs_subopt = as_scalar("abs_subopt", self.abs_subopt, minimum=0.0)
+        if self.iter_limit is not None:
+            self.iter_limit = as_int("iter_limit", self.iter_limit, minimum=1)
+        if not isinstance(self.extra, dict):
+            raise ValidationError("extra", "a dict of backend settings", self.extra)
+
 
 class QPSolver(Protocol):
     """What a controller needs from a QP/MIQP engine."""
