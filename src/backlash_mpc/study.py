@@ -1,0 +1,604 @@
+"""Study files (TOML): a base scenario, fixed changes to it, a full-factorial grid over any
+of its fields and seeded repetitions. See ``docs/studies.md`` for the format.
+
+A study expands into *runs*: one per grid point and repetition, each a complete scenario
+dict (validated with :func:`~backlash_mpc.scenario.scenario_from_dict`) with its own seed.
+Every error names its path in the study file, e.g. ``grid."valves.backlash[5]": expected
+an index below 2 …`` or ``grid."valves.backlash[0]"[2]: expected a value < half the
+command range (0.5), got 0.7``.
+
+Field paths are dotted keys with ``[i]`` indices into the scenario dict, as the scenario
+file writes them: ``valves.backlash[0]``, ``controller.move_weight[1]``,
+``simulation.noise_std``, ``simulation.disturbance[0].value``. A grid key of the form
+``"TARGET / REFERENCE"`` sweeps a ratio: at every point ``TARGET = value × REFERENCE``
+(e.g. ``"strategies.backlash_estimate[0] / valves.backlash[0]"``, the estimate as a
+fraction of the true backlash, whatever the backlash of that point).
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import itertools
+import json
+import math
+import re
+from collections.abc import Mapping
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from .scenario import (
+    KNOWN_STRATEGIES,
+    ScenarioError,
+    _integer,
+    _keys,
+    _str,
+    _table,
+    case_names,
+    parse_toml,
+    scenario_from_dict,
+)
+
+_STUDY = {"name", "description", "base", "repetitions", "seed", "strategies", "metric", "set", "grid"}
+
+#: Columns of ``results.parquet`` besides the grid keys and the metrics.
+RESERVED_COLUMNS = ("seed", "strategy", "point", "repetition", "run_id")
+
+#: At most this many runs (grid points × repetitions) in one study.
+MAX_RUNS = 1_000_000
+
+# Per-signal fields of a scenario: indexing one that the base gives as a scalar expands it to
+# a full list first; indexing one the base leaves out fills it with its default (a number, or
+# the current value of another field).
+_PER_INPUT = {
+    "valves.backlash",
+    "valves.command_min",
+    "valves.command_max",
+    "valves.initial",
+    "controller.move_weight",
+    "controller.irv_weight",
+    "controller.irv",
+    "controller.move_max",
+    "controller.input_min",
+    "controller.input_max",
+    "strategies.retuned_move_weight",
+    "strategies.backlash_estimate",
+}
+_PER_OUTPUT = {
+    "controller.output_weight",
+    "controller.setpoint",
+    "controller.output_min",
+    "controller.output_max",
+    "simulation.noise_std",
+}
+_DEFAULTS: dict[str, Any] = {
+    "valves.initial": 0.0,
+    "controller.move_weight": 0.1,
+    "controller.irv_weight": 0.0,
+    "controller.irv": 0.0,
+    "controller.input_min": ("valves", "command_min"),
+    "controller.input_max": ("valves", "command_max"),
+    "controller.output_weight": 1.0,
+    "controller.setpoint": 0.0,
+    "controller.output_min": -math.inf,
+    "controller.output_max": math.inf,
+    "simulation.noise_std": 0.0,
+    "strategies.backlash_estimate": ("valves", "backlash"),
+}
+
+Token = str | int
+FieldPath = tuple[Token, ...]
+
+_SEGMENT = r"[A-Za-z_][A-Za-z0-9_-]*(?:\[\d+\])*"
+_PATH_RE = re.compile(rf"^{_SEGMENT}(?:\.{_SEGMENT})*$")
+_TOKEN_RE = re.compile(r"([A-Za-z_][A-Za-z0-9_-]*)|\[(\d+)\]")
+
+
+def parse_path(text: str) -> FieldPath:
+    """``"simulation.disturbance[0].value"`` → ``("simulation", "disturbance", 0, "value")``.
+
+    Raises :class:`ValueError` on anything that is not a dotted path with ``[i]`` indices.
+    """
+    if not isinstance(text, str) or not _PATH_RE.match(text):
+        raise ValueError(text)
+    out: list[Token] = []
+    for key, index in _TOKEN_RE.findall(text):
+        out.append(key if key else int(index))
+    return tuple(out)
+
+
+def format_path(path: FieldPath) -> str:
+    """The inverse of :func:`parse_path`."""
+    text = ""
+    for tok in path:
+        if isinstance(tok, int):
+            text += f"[{tok}]"
+        else:
+            text += f".{tok}" if text else tok
+    return text
+
+
+def _count(n: int) -> str:
+    return f"{n} value" if n == 1 else f"{n} values"
+
+
+def _field_name(path: FieldPath) -> str:
+    """The path of the field a path's indices point into (``valves.backlash[0]`` → ``valves.backlash``)."""
+    keys = [t for t in path if isinstance(t, str)]
+    return ".".join(keys)
+
+
+def _signal_count(data: Mapping[str, Any], field: str) -> int | None:
+    plant = data.get("plant")
+    if not isinstance(plant, Mapping):
+        return None
+    names = (
+        plant.get("inputs") if field in _PER_INPUT else plant.get("outputs") if field in _PER_OUTPUT else None
+    )
+    return len(names) if isinstance(names, list) else None
+
+
+def _as_list(data: Mapping[str, Any], field: str, value: Any) -> list[Any] | None:
+    """A per-signal field's value as a list (a scalar repeated), or None if it is not one."""
+    if isinstance(value, list):
+        return value
+    n = _signal_count(data, field)
+    if n is None or isinstance(value, bool) or not isinstance(value, (int, float)):
+        return None
+    return [value] * n
+
+
+def _default(data: dict[str, Any], field: str, label: str) -> list[Any] | None:
+    if field not in _DEFAULTS:
+        return None
+    d = _DEFAULTS[field]
+    if isinstance(d, tuple):
+        ref = get_field(data, d, label)
+        return copy.deepcopy(_as_list(data, ".".join(d), ref))
+    n = _signal_count(data, field)
+    return None if n is None else [d] * n
+
+
+def get_field(data: dict[str, Any], path: FieldPath, label: str) -> Any:
+    """The value at ``path`` in a scenario dict (scalars of per-signal fields read as lists,
+    left-out per-signal fields as their default)."""
+    node: Any = data
+    for n, tok in enumerate(path):
+        where = format_path(path[:n]) or "the scenario"
+        if isinstance(tok, int):
+            field = _field_name(path[:n])
+            as_list = _as_list(data, field, node)
+            if as_list is None:
+                raise ScenarioError(label, f"a path into a list, but {where} is not a list", node)
+            if tok >= len(as_list):
+                raise ScenarioError(
+                    label, f"an index below {len(as_list)} ({where} has {_count(len(as_list))})", tok
+                )
+            node = as_list[tok]
+        else:
+            if not isinstance(node, Mapping):
+                raise ScenarioError(label, f"a path into a table, but {where} is not a table", node)
+            if tok not in node:
+                field = _field_name(path[: n + 1])
+                default = _default(data, field, label)
+                if default is None:
+                    raise ScenarioError(
+                        label, f"a field the base scenario has ({format_path(path[: n + 1])})", "<nothing>"
+                    )
+                node = default
+            else:
+                node = node[tok]
+    return node
+
+
+def set_field(data: dict[str, Any], path: FieldPath, value: Any, label: str) -> None:
+    """Set the value at ``path`` in a scenario dict, in place.
+
+    Missing tables are created; a per-signal field that is a scalar (or left out) is first
+    expanded to its full list (or its default) when an element of it is set. An index past
+    the end of a list is an error naming ``label``.
+    """
+    node: Any = data
+    for n, tok in enumerate(path):
+        last = n == len(path) - 1
+        where = format_path(path[:n]) or "the scenario"
+        if isinstance(tok, int):
+            if not isinstance(node, list):
+                raise ScenarioError(label, f"a path into a list, but {where} is not a list", node)
+            if tok >= len(node):
+                raise ScenarioError(
+                    label, f"an index below {len(node)} ({where} has {_count(len(node))})", tok
+                )
+            if last:
+                node[tok] = copy.deepcopy(value)
+                return
+            node = node[tok]
+            continue
+        if not isinstance(node, dict):
+            raise ScenarioError(label, f"a path into a table, but {where} is not a table", node)
+        if last:
+            node[tok] = copy.deepcopy(value)
+            return
+        nxt = path[n + 1]
+        field = _field_name(path[: n + 1])
+        if isinstance(nxt, int):
+            if tok not in node:
+                default = _default(data, field, label)
+                if default is None:
+                    raise ScenarioError(
+                        label, f"a list the base scenario has ({format_path(path[: n + 1])})", "<nothing>"
+                    )
+                node[tok] = default
+            elif not isinstance(node[tok], list):
+                expanded = _as_list(data, field, node[tok])
+                if expanded is not None:
+                    node[tok] = expanded
+        elif tok not in node:
+            node[tok] = {}
+        node = node[tok]
+
+
+def _overlap(a: FieldPath, b: FieldPath) -> bool:
+    n = min(len(a), len(b))
+    return a[:n] == b[:n]
+
+
+@dataclass(frozen=True)
+class GridKey:
+    """One grid key: the field it sets, the field a ratio is taken of, and its values."""
+
+    name: str
+    target: FieldPath
+    reference: FieldPath | None
+    values: tuple[Any, ...]
+
+    @property
+    def is_ratio(self) -> bool:
+        return self.reference is not None
+
+    def apply(self, data: dict[str, Any], value: Any, label: str) -> None:
+        if self.reference is None:
+            set_field(data, self.target, value, label)
+            return
+        ref = get_field(data, self.reference, label)
+        if isinstance(ref, bool) or not isinstance(ref, (int, float)):
+            raise ScenarioError(label, f"{format_path(self.reference)} to be a number", ref)
+        set_field(data, self.target, float(value) * float(ref), label)
+
+
+@dataclass(frozen=True)
+class Run:
+    """One closed-loop run of the study: a grid point and a repetition (every strategy)."""
+
+    point: int
+    repetition: int
+    seed: int
+    values: tuple[Any, ...]  # the grid values of the point, in the order of Study.grid
+    data: dict[str, Any]  # the complete scenario dict
+    run_id: str  # a hash of ``data``: identical scenarios share results
+
+
+@dataclass(frozen=True)
+class Study:
+    """A validated study: its grid and the runs it expands into."""
+
+    name: str
+    description: str
+    source: str
+    base_source: str  # the base scenario's path, or "inline"
+    base: dict[str, Any]  # the base scenario dict after ``seed``, ``strategies`` and ``[set]``
+    repetitions: int
+    strategies: tuple[str, ...]
+    metric: str
+    grid: tuple[GridKey, ...]
+    runs: tuple[Run, ...]
+    data: dict[str, Any]
+
+    @property
+    def keys(self) -> tuple[str, ...]:
+        """The grid keys, as written in the study (the column names of the results)."""
+        return tuple(k.name for k in self.grid)
+
+    @property
+    def swept(self) -> tuple[str, ...]:
+        """The grid keys with more than one value."""
+        return tuple(k.name for k in self.grid if len(k.values) > 1)
+
+    @property
+    def n_points(self) -> int:
+        return math.prod(len(k.values) for k in self.grid)
+
+    def describe(self) -> dict[str, Any]:
+        """A JSON-serialisable record of the study (written as ``study.json``)."""
+        return {
+            "name": self.name,
+            "description": self.description,
+            "source": self.source,
+            "base": self.base_source,
+            "repetitions": self.repetitions,
+            "strategies": list(self.strategies),
+            "metric": self.metric,
+            "grid": {k.name: list(k.values) for k in self.grid},
+            "points": self.n_points,
+            "runs": len(self.runs),
+            "base_scenario": self.base,
+        }
+
+
+# --- errors ------------------------------------------------------------------------------------
+
+
+def _blame(exc: ScenarioError, candidates: list[tuple[str, FieldPath]], context: str = "") -> ScenarioError:
+    """Re-raise a scenario error under the study key that caused it (``grid."KEY"[i]``)."""
+    label, target = (candidates[0][0], format_path(candidates[0][1])) if candidates else ("study", "")
+    f = exc.field
+    for lab, path in candidates:
+        t = format_path(path)
+        if f == t or f.startswith((t + "[", t + ".")) or t.startswith((f + "[", f + ".")):
+            label, target = lab, t
+            break
+    expected = exc.expected
+    if exc.field != target:
+        expected += f" at {exc.field}"
+    if context:
+        expected += f" ({context})"
+    return ScenarioError(label, expected, exc.got)
+
+
+def _quoted(key: str) -> str:
+    return json.dumps(key, ensure_ascii=False)
+
+
+def _validate(data: dict[str, Any], candidates: list[tuple[str, FieldPath]], context: str = "") -> None:
+    try:
+        scenario_from_dict(data)
+    except ScenarioError as exc:
+        raise _blame(exc, candidates, context) from None
+
+
+def _same(a: Any, b: Any) -> bool:
+    return json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)
+
+
+def run_id(data: Mapping[str, Any]) -> str:
+    """A short hash of a scenario dict: the key under which a run's results are stored."""
+    text = json.dumps(data, sort_keys=True, default=str, separators=(",", ":"))
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()[:20]
+
+
+# --- the loader --------------------------------------------------------------------------------
+
+
+def _resolve_base(value: Any, base_dir: Path | None) -> tuple[dict[str, Any], str, str]:
+    """The base scenario dict, where it came from, and the error prefix for its fields."""
+    if isinstance(value, Mapping):
+        return copy.deepcopy(dict(value)), "inline", "base."
+    if not isinstance(value, str) or not value.strip():
+        raise ScenarioError("base", "a scenario path, a shipped case name, or a [base] table", value)
+    candidate = (base_dir or Path.cwd()) / value
+    path: Path | None = candidate if candidate.is_file() else None
+    if path is None and "/" not in value and "\\" not in value:
+        name = value[:-5] if value.endswith(".toml") else value
+        if name in case_names():
+            path = Path(str(resources.files("backlash_mpc") / "cases")) / f"{name}.toml"
+    if path is None:
+        raise ScenarioError(
+            "base",
+            f"a scenario file relative to the study file, or a shipped case ({', '.join(case_names())})",
+            value,
+        )
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ScenarioError("base", "a readable UTF-8 scenario file", f"<{exc}>") from None
+    return parse_toml(text, str(path)), str(path), f"base ({value}): "
+
+
+def study_from_dict(data: Mapping[str, Any], source: str = "", base_dir: Path | None = None) -> Study:
+    """Validate a parsed study (a dict as TOML gives it) and expand it into its runs.
+
+    ``base_dir`` is the directory a base path is relative to (the study file's; default: the
+    current directory).
+    """
+    top = _table(data, "")
+    _keys(top, "", _STUDY, {"name", "base"})
+    name = _str(top, "name", "")
+    if not name.strip():
+        raise ScenarioError("name", "a non-empty string", name)
+    description = _str(top, "description", "", default="")
+    repetitions = _integer(top.get("repetitions", 1), "repetitions", minimum=1, maximum=100_000)
+    metric = _str(top, "metric", "", default="iae_total")
+
+    base, base_source, prefix = _resolve_base(top["base"], base_dir)
+    try:
+        scenario_from_dict(base)
+    except ScenarioError as exc:
+        if prefix == "base.":
+            raise ScenarioError(f"base.{exc.field}", exc.expected, exc.got) from None
+        raise ScenarioError(f"{prefix}{exc.field}", exc.expected, exc.got) from None
+
+    fixed: list[tuple[str, FieldPath]] = []
+    if "seed" in top:
+        seed = _integer(top["seed"], "seed", minimum=0, maximum=2**62)
+        base.setdefault("simulation", {})["seed"] = seed
+        fixed.append(("seed", ("simulation", "seed")))
+    if "strategies" in top:
+        run = top["strategies"]
+        if not isinstance(run, list) or not run:
+            raise ScenarioError("strategies", "a non-empty list of strategy names", run)
+        for n, s in enumerate(run):
+            if s not in KNOWN_STRATEGIES:
+                raise ScenarioError(f"strategies[{n}]", f"one of {', '.join(KNOWN_STRATEGIES)}", s)
+        if len(set(run)) != len(run):
+            raise ScenarioError("strategies", "each strategy once", run)
+        if not isinstance(base.get("strategies", {}), dict):
+            raise ScenarioError(f"{prefix}strategies", "a table", base["strategies"])
+        base.setdefault("strategies", {})["run"] = list(run)
+        fixed.append(("strategies", ("strategies", "run")))
+
+    sets = _table(top.get("set", {}), "set")
+    for key, value in sets.items():
+        label = f"set.{_quoted(key)}"
+        try:
+            path = parse_path(key)
+        except ValueError:
+            raise ScenarioError(label, "a dotted field path such as valves.backlash[0]", key) from None
+        set_field(base, path, value, label)
+        fixed.append((label, path))
+    _validate(base, list(reversed(fixed)))
+
+    grid_table = _table(top.get("grid", {}), "grid")
+    grid: list[GridKey] = []
+    for key, values in grid_table.items():
+        label = f"grid.{_quoted(key)}"
+        parts = [p.strip() for p in key.split("/")]
+        try:
+            if len(parts) > 2:
+                raise ValueError(key)
+            target = parse_path(parts[0])
+            reference = parse_path(parts[1]) if len(parts) == 2 else None
+        except ValueError:
+            raise ScenarioError(
+                label,
+                "a dotted field path such as valves.backlash[0], or a ratio TARGET / REFERENCE",
+                key,
+            ) from None
+        if key in RESERVED_COLUMNS:
+            raise ScenarioError(label, f"a key other than {', '.join(RESERVED_COLUMNS)}", key)
+        if not isinstance(values, list) or not values:
+            raise ScenarioError(label, "a non-empty list of values", values)
+        for i, v in enumerate(values):
+            if reference is not None and (isinstance(v, bool) or not isinstance(v, (int, float))):
+                raise ScenarioError(f"{label}[{i}]", "a number (a ratio)", v)
+            for j in range(i):
+                if _same(values[j], v):
+                    raise ScenarioError(f"{label}[{i}]", f"each value once (same as [{j}])", v)
+        if reference is not None and _overlap(target, reference):
+            raise ScenarioError(label, "a ratio of two different fields", key)
+        for other in grid:
+            if _overlap(other.target, target):
+                raise ScenarioError(
+                    label, f"a field no other grid key sets (also set by {_quoted(other.name)})", key
+                )
+        grid.append(GridKey(key, target, reference, tuple(values)))
+    for k in grid:
+        for other in grid:
+            if (
+                k.reference is not None
+                and other.reference is not None
+                and _overlap(k.reference, other.target)
+            ):
+                raise ScenarioError(
+                    f"grid.{_quoted(k.name)}", "a ratio of a field that is not itself set as a ratio", k.name
+                )
+
+    # Plain keys first (in the order written), then the ratios, so that a ratio's reference
+    # has its value for this point.
+    order = [k for k in grid if not k.is_ratio] + [k for k in grid if k.is_ratio]
+    labels = {k.name: f"grid.{_quoted(k.name)}" for k in grid}
+
+    # Each value on its own (the others at the base), so that an error names the value.
+    # (A path that does not fit the base is the key's error; a value the scenario rejects is
+    # the value's.)
+    for k in grid:
+        for i, v in enumerate(k.values):
+            d = copy.deepcopy(base)
+            k.apply(d, v, labels[k.name])
+            _validate(d, [(f"{labels[k.name]}[{i}]", k.target)])
+
+    n_points = math.prod(len(k.values) for k in grid)
+    if n_points * repetitions > MAX_RUNS:
+        raise ScenarioError(
+            "grid", f"at most {MAX_RUNS:,} runs (grid points × repetitions)", n_points * repetitions
+        )
+
+    runs: list[Run] = []
+    for point, idx in enumerate(itertools.product(*(range(len(k.values)) for k in grid))):
+        chosen = {k.name: i for k, i in zip(grid, idx, strict=True)}
+        d = copy.deepcopy(base)
+        for k in order:
+            k.apply(d, k.values[chosen[k.name]], labels[k.name])
+        if len(grid) > 1:
+            context = "with " + ", ".join(
+                f"{_quoted(k.name)} = {json.dumps(k.values[chosen[k.name]])}" for k in grid
+            )
+            _validate(
+                d, [(f"{labels[k.name]}[{chosen[k.name]}]", k.target) for k in reversed(order)], context
+            )
+        seed0 = int(d.get("simulation", {}).get("seed", 0))
+        values = tuple(k.values[chosen[k.name]] for k in grid)
+        for rep in range(repetitions):
+            dr = copy.deepcopy(d)
+            dr["simulation"]["seed"] = seed0 + rep
+            runs.append(Run(point, rep, seed0 + rep, values, dr, run_id(dr)))
+
+    strategies = tuple(scenario_from_dict(runs[0].data).strategies)
+    return Study(
+        name=name,
+        description=description,
+        source=source,
+        base_source=base_source,
+        base=base,
+        repetitions=repetitions,
+        strategies=strategies,
+        metric=metric,
+        grid=tuple(grid),
+        runs=tuple(runs),
+        data=copy.deepcopy(dict(top)),
+    )
+
+
+def study_names() -> list[str]:
+    """Names of the study files shipped with the package."""
+    root = resources.files("backlash_mpc") / "cases" / "studies"
+    if not root.is_dir():
+        return []
+    return sorted(Path(str(f)).stem for f in root.iterdir() if str(f).endswith(".toml"))
+
+
+def resolve_study_path(path: str | Path) -> Path:
+    """A path to a study file, or the shipped study of that name."""
+    p = Path(path)
+    if p.is_file():
+        return p
+    name = p.name[:-5] if p.name.endswith(".toml") else p.name
+    if str(path) == p.name and name in study_names():
+        return Path(str(resources.files("backlash_mpc") / "cases" / "studies")) / f"{name}.toml"
+    shipped = ", ".join(study_names()) or "none"
+    raise ScenarioError(str(path), f"an existing study file or a shipped study ({shipped})", "<no such file>")
+
+
+def load_study(path: str | Path) -> Study:
+    """Read and validate a study file (a path, or the name of a shipped study)."""
+    p = resolve_study_path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ScenarioError(str(path), "a readable UTF-8 study file", f"<{exc}>") from None
+    return study_from_dict(parse_toml(text, str(p)), source=str(p), base_dir=p.parent)
+
+
+def loads_study(text: str, base_dir: Path | None = None) -> Study:
+    """Validate a study given as TOML text (a base path is relative to ``base_dir``)."""
+    return study_from_dict(parse_toml(text), base_dir=base_dir)
+
+
+__all__ = [
+    "GridKey",
+    "MAX_RUNS",
+    "RESERVED_COLUMNS",
+    "Run",
+    "Study",
+    "format_path",
+    "get_field",
+    "load_study",
+    "loads_study",
+    "parse_path",
+    "resolve_study_path",
+    "run_id",
+    "set_field",
+    "study_from_dict",
+    "study_names",
+]

@@ -1,0 +1,855 @@
+"""Run a study (``study.py``) on Dask: one task per run (grid point × seed, every strategy),
+results written incrementally as parquet parts so that an interrupted sweep resumes where
+it stopped. See ``docs/studies.md``.
+
+Output directory::
+
+    DIR/study.json             the expanded study (grid, runs, base scenario)
+    DIR/results/part-NNNNN.parquet   finished runs, written in chunks as they complete
+    DIR/results.parquet        every run of the study, one row per run and strategy
+    DIR/summary.md             mean / median of the metric per strategy and swept value
+    DIR/plots/*.png            the metric against each swept parameter, heat maps per pair
+
+``results.parquet``, ``summary.md`` and ``plots/`` are written once every run of the study
+is in ``results/``: their presence means the sweep is complete.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import dataclasses
+import importlib
+import itertools
+import json
+import logging
+import math
+import os
+import re
+import shutil
+import sys
+import time
+from collections.abc import Callable, Iterable, Iterator, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from .errors import BacklashMPCError
+from .runner import check_output_directory, run_scenario, write_json, write_text
+from .scenario import scenario_from_dict
+from .study import Run, Study, load_study
+
+if TYPE_CHECKING:  # pragma: no cover
+    import pandas as pd
+
+#: Wall-clock columns: the only ones that differ between two runs of the same sweep.
+TIMING_COLUMNS = ("solve_time_median_s", "solve_time_p95_s", "solve_time_max_s")
+
+#: Metrics computed from the per-signal ones (not in metrics.json).
+DERIVED_METRICS = {
+    "iae_total": "the sum of IAE over the outputs",
+    "ise_total": "the sum of ISE over the outputs",
+}
+
+DEFAULT_CHUNK_SIZE = 16
+
+
+class SweepError(BacklashMPCError):
+    """A sweep cannot start or a run of it failed."""
+
+
+# --- one task -------------------------------------------------------------------------------------
+
+
+def flatten_metrics(metrics: Mapping[str, Any]) -> dict[str, Any]:
+    """One strategy's metrics.json entry as a flat row: ``iae.NAME``, ``valve_reversals.NAME``, …
+    (lists, such as ``retune_search``, as JSON text) and the derived ``iae_total``, ``ise_total``."""
+    row: dict[str, Any] = {}
+    for key in ("iae", "ise"):
+        if isinstance(metrics.get(key), Mapping):
+            row[f"{key}_total"] = float(sum(metrics[key].values()))
+    for key, value in metrics.items():
+        if isinstance(value, Mapping):
+            for name, v in value.items():
+                row[f"{key}.{name}"] = v
+        elif isinstance(value, (list, tuple)):
+            row[key] = json.dumps(value)
+        else:
+            row[key] = value
+    return row
+
+
+def run_task(spec: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """Run every strategy of one run's scenario; returns one flat row per strategy.
+
+    ``spec`` holds ``run_id`` and ``data`` (the scenario dict). This is what a Dask worker
+    executes: a plain function of plain data, importable by name.
+    """
+    scenario = scenario_from_dict(spec["data"])
+    run = run_scenario(scenario)
+    rows = []
+    for name, me in run.metrics.items():
+        row: dict[str, Any] = {"run_id": spec["run_id"], "strategy": name}
+        row.update(flatten_metrics(me))
+        rows.append(row)
+    return rows
+
+
+def _warm_up() -> int:
+    """Imported on every worker before the clock starts (numpy, scipy, the solver)."""
+    importlib.import_module("backlash_mpc.sweep")
+    importlib.import_module("backlash_mpc.strategies")
+    return os.getpid()
+
+
+# --- frames -------------------------------------------------------------------------------------------
+
+
+def _grid_value(values: tuple[Any, ...], value: Any) -> Any:
+    """A grid value as stored in its column: numbers as float (int if every value is), lists
+    and tables as JSON text."""
+    if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
+        return value if all(isinstance(v, int) for v in values) else float(value)
+    if isinstance(value, (list, dict)):
+        return json.dumps(value)
+    return value
+
+
+def _frame(rows: list[dict[str, Any]]) -> pd.DataFrame:
+    import pandas as pd
+
+    df = pd.DataFrame.from_records(rows)
+    for col in df.columns:
+        if df[col].dtype == object and all(v is None or isinstance(v, float) for v in df[col]):
+            df[col] = df[col].astype(float)
+    return df
+
+
+def _run_frame(study: Study) -> pd.DataFrame:
+    """One row per run: grid columns, seed, point, repetition, run_id."""
+    rows = []
+    for r in study.runs:
+        row: dict[str, Any] = {
+            k.name: _grid_value(k.values, v) for k, v in zip(study.grid, r.values, strict=True)
+        }
+        row.update(seed=r.seed, point=r.point, repetition=r.repetition, run_id=r.run_id)
+        rows.append(row)
+    return _frame(rows)
+
+
+def _part_rows(run: Run, study: Study, rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    out = []
+    for row in rows:
+        full: dict[str, Any] = {
+            k.name: _grid_value(k.values, v) for k, v in zip(study.grid, run.values, strict=True)
+        }
+        full.update(seed=run.seed, point=run.point, repetition=run.repetition)
+        full.update(row)
+        out.append(full)
+    return out
+
+
+def _parts(results: Path) -> list[Path]:
+    return sorted(results.glob("part-*.parquet"))
+
+
+def finished_run_ids(results: Path) -> set[str]:
+    """The run ids already stored in ``results/`` (a part is written whole or not at all)."""
+    import pandas as pd
+
+    done: set[str] = set()
+    for p in _parts(results):
+        try:
+            done.update(pd.read_parquet(p, columns=["run_id"])["run_id"].tolist())
+        except Exception as exc:  # a part that cannot be read: name it, never guess
+            raise SweepError(f"{p}: unreadable result part ({exc}); delete it to rerun its runs") from None
+    return done
+
+
+class _PartWriter:
+    """Buffers finished runs and writes them as ``part-NNNNN.parquet`` (write, then rename)."""
+
+    def __init__(self, directory: Path, chunk_size: int, flush_seconds: float) -> None:
+        self.directory = directory
+        self.chunk_size = max(1, int(chunk_size))
+        self.flush_seconds = flush_seconds
+        existing = [int(m.group(1)) for p in _parts(directory) if (m := re.match(r"part-(\d+)", p.name))]
+        self.index = max(existing, default=-1) + 1
+        self.rows: list[dict[str, Any]] = []
+        self.runs = 0
+        self.last = time.monotonic()
+        self.written: list[Path] = []
+
+    def add(self, rows: list[dict[str, Any]]) -> None:
+        self.rows.extend(rows)
+        self.runs += 1
+        if self.runs >= self.chunk_size or time.monotonic() - self.last >= self.flush_seconds:
+            self.flush()
+
+    def flush(self) -> None:
+        self.last = time.monotonic()
+        if not self.rows:
+            return
+        path = self.directory / f"part-{self.index:05d}.parquet"
+        tmp = self.directory / f".{path.name}.tmp"
+        _frame(self.rows).to_parquet(tmp, index=False)
+        os.replace(tmp, path)
+        self.written.append(path)
+        self.index += 1
+        self.rows, self.runs = [], 0
+
+
+def collect_results(study: Study, results: Path) -> tuple[pd.DataFrame, int]:
+    """The study's rows from the parts in ``results/`` (rows of runs no longer in the study
+    are left out), sorted by grid point, repetition and strategy; and how many runs are missing.
+
+    The grid columns come from the study, the metrics from the parts.
+    """
+    import pandas as pd
+
+    frames = [pd.read_parquet(p) for p in _parts(results)]
+    index = _run_frame(study)
+    if not frames:
+        return index.iloc[0:0], len(study.runs)
+    metrics = pd.concat(frames, ignore_index=True)
+    metrics = metrics.drop_duplicates(["run_id", "strategy"], keep="first")
+    id_cols = [c for c in index.columns if c != "run_id"]
+    metrics = metrics.drop(columns=[c for c in id_cols if c in metrics.columns])
+    df = index.merge(metrics, on="run_id", how="inner")
+    rank = {s: i for i, s in enumerate(study.strategies)}
+    df["_rank"] = df["strategy"].map(lambda s: rank.get(s, len(rank)))
+    df = df.sort_values(["point", "repetition", "_rank"], kind="stable").drop(columns="_rank")
+    first = [*study.keys, "seed", "strategy"]
+    last = ["point", "repetition", "run_id"]
+    middle = [c for c in df.columns if c not in first and c not in last]
+    df = df[first + middle + last].reset_index(drop=True)
+    missing = len(set(index["run_id"]) - set(df["run_id"]))
+    return df, missing
+
+
+# --- summary and plots ----------------------------------------------------------------------------
+
+
+def metric_names(study: Study) -> list[str]:
+    """Every metric column a run of this study produces (from a 2-sample trial run)."""
+    sc = dataclasses.replace(scenario_from_dict(study.runs[0].data), steps=2)
+    row = flatten_metrics(run_scenario(sc, ["standard"]).metrics["standard"])
+    names = [k for k, v in row.items() if not isinstance(v, str)]
+    names += [f"move_weight.{n}" for n in sc.input_names if f"move_weight.{n}" not in names]
+    return names
+
+
+def _fmt(x: Any) -> str:
+    if x is None or (isinstance(x, float) and math.isnan(x)):
+        return "–"
+    if isinstance(x, float):
+        return f"{x:.4g}"
+    return str(x)
+
+
+def _values(study: Study, key: str) -> list[Any]:
+    k = next(k for k in study.grid if k.name == key)
+    vals = [_grid_value(k.values, v) for v in k.values]
+    if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in vals):
+        vals = sorted(vals)
+    return vals
+
+
+def _numeric(df: pd.DataFrame, metric: str) -> pd.Series:
+    import pandas as pd
+
+    return pd.to_numeric(df[metric].astype(float), errors="coerce")
+
+
+def summary_markdown(study: Study, df: pd.DataFrame, metric: str, figures: Iterable[Path] = ()) -> str:
+    """Mean and median of ``metric`` per strategy overall and per swept value (Markdown)."""
+    df = df.assign(_m=_numeric(df, metric))
+    strategies = [s for s in study.strategies if s in set(df["strategy"])]
+    what = DERIVED_METRICS.get(metric, "")
+    lines = [
+        f"# Sweep: {study.name}",
+        "",
+        *([study.description, ""] if study.description else []),
+        f"{len(study.runs)} runs ({study.n_points} grid points × {study.repetitions} "
+        f"repetition{'s' if study.repetitions != 1 else ''}), strategies {', '.join(strategies)}. "
+        f"Metric: `{metric}`{f' ({what})' if what else ''}.",
+        "",
+        "## Overall",
+        "",
+    ]
+    head = ["strategy", "runs", "mean", "median", "min", "max"]
+    has_cycle = "limit_cycle" in df.columns
+    if has_cycle:
+        head.append("limit cycle")
+    lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for s in strategies:
+        sub = df[df["strategy"] == s]
+        row = [s, str(len(sub))] + [
+            _fmt(float(getattr(sub["_m"], f)())) for f in ("mean", "median", "min", "max")
+        ]
+        if has_cycle:
+            row.append(f"{int(sub['limit_cycle'].astype(bool).sum())} of {len(sub)}")
+        lines.append("| " + " | ".join(row) + " |")
+    for key in study.swept:
+        lines += [
+            "",
+            f"## By `{key}`",
+            "",
+            f"Mean / median of `{metric}` over the other parameters and the seeds.",
+            "",
+        ]
+        head = [f"`{key}`"] + [f"{s} mean / median" for s in strategies]
+        lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+        for v in _values(study, key):
+            row = [_fmt(v)]
+            for s in strategies:
+                sub = df[(df["strategy"] == s) & (df[key] == v)]["_m"]
+                row.append(f"{_fmt(float(sub.mean()))} / {_fmt(float(sub.median()))}" if len(sub) else "–")
+            lines.append("| " + " | ".join(row) + " |")
+    figs = list(figures)
+    if figs:
+        lines += ["", "## Figures", ""] + [f"![{p.stem}](plots/{p.name})" for p in figs]
+    return "\n".join(lines) + "\n"
+
+
+def _slug(text: str) -> str:
+    text = re.sub(r"\[(\d+)\]", r"-\1", re.sub(r"\s*/\s*", "-over-", text))
+    return re.sub(r"[^A-Za-z0-9._-]+", "_", text).strip("_")
+
+
+def _log_scale(values: Any) -> bool:
+    import numpy as np
+
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    return bool(v.size) and bool(np.all(v > 0)) and float(v.max() / v.min()) > 20.0
+
+
+def plot_metric(study: Study, df: pd.DataFrame, metric: str, directory: Path) -> list[Path]:
+    """PNG figures of ``metric``: against each swept parameter (mean per strategy over the
+    other parameters and seeds, with the interquartile band), and a heat map of the mean for
+    each pair of swept parameters, one panel per strategy."""
+    import numpy as np
+    from matplotlib.colors import LogNorm, Normalize
+    from matplotlib.figure import Figure
+
+    directory.mkdir(parents=True, exist_ok=True)
+    df = df.assign(_m=_numeric(df, metric))
+    strategies = [s for s in study.strategies if s in set(df["strategy"])]
+    paths: list[Path] = []
+    for key in study.swept:
+        vals = _values(study, key)
+        numeric = all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in vals)
+        xs = np.asarray(vals, dtype=float) if numeric else np.arange(len(vals), dtype=float)
+        fig = Figure(figsize=(6.4, 4.2), layout="constrained")
+        ax = fig.subplots()
+        for s in strategies:
+            sub = df[df["strategy"] == s]
+            groups = [sub[sub[key] == v]["_m"] for v in vals]
+            mean = np.array([g.mean() for g in groups], dtype=float)
+            q1 = np.array([g.quantile(0.25) for g in groups], dtype=float)
+            q3 = np.array([g.quantile(0.75) for g in groups], dtype=float)
+            (line,) = ax.plot(xs, mean, marker="o", label=s)
+            ax.fill_between(xs, q1, q3, color=line.get_color(), alpha=0.15, linewidth=0)
+        if not numeric:
+            ax.set_xticks(xs, [str(v) for v in vals])
+        if _log_scale(df["_m"]):
+            ax.set_yscale("log")
+        ax.set_xlabel(key)
+        ax.set_ylabel(metric)
+        ax.set_title(f"{study.name}: {metric} (mean, band: interquartile)", fontsize=10)
+        ax.grid(True, alpha=0.3)
+        ax.legend()
+        path = directory / f"{_slug(metric)}-vs-{_slug(key)}.png"
+        fig.savefig(path, dpi=110)
+        paths.append(path)
+    for a, b in itertools.combinations(study.swept, 2):
+        va, vb = _values(study, a), _values(study, b)
+        grids = []
+        for s in strategies:
+            sub = df[df["strategy"] == s]
+            means = sub.groupby([b, a])["_m"].mean()
+            grids.append(np.array([[means.get((y, x), np.nan) for x in va] for y in vb], dtype=float))
+        allv = np.concatenate([g.ravel() for g in grids])
+        finite = allv[np.isfinite(allv)]
+        if finite.size == 0:
+            continue
+        norm: Normalize = (
+            LogNorm(float(finite.min()), float(finite.max()))
+            if _log_scale(finite)
+            else Normalize(float(finite.min()), float(finite.max()))
+        )
+        n = len(strategies)
+        fig = Figure(figsize=(3.2 * n + 1.2, 3.4), layout="constrained")
+        axes = np.atleast_1d(fig.subplots(1, n, sharey=True))
+        im = None
+        for ax, s, g in zip(axes, strategies, grids, strict=True):
+            im = ax.imshow(g, origin="lower", aspect="auto", norm=norm, cmap="viridis")
+            ax.set_xticks(range(len(va)), [_fmt(v) for v in va], fontsize=8)
+            ax.set_yticks(range(len(vb)), [_fmt(v) for v in vb], fontsize=8)
+            ax.set_xlabel(a, fontsize=8)
+            ax.set_title(s, fontsize=10)
+            for i in range(len(vb)):
+                for j in range(len(va)):
+                    if np.isfinite(g[i, j]):
+                        dark = float(norm(g[i, j])) < 0.6  # viridis: dark below, light above
+                        colour = "w" if dark else "k"
+                        ax.text(j, i, f"{g[i, j]:.3g}", ha="center", va="center", fontsize=7, color=colour)
+        axes[0].set_ylabel(b, fontsize=8)
+        if im is not None:
+            fig.colorbar(im, ax=list(axes), label=f"mean {metric}")
+        fig.suptitle(f"{study.name}: mean {metric} over the other parameters and seeds", fontsize=10)
+        path = directory / f"{_slug(metric)}-{_slug(a)}-x-{_slug(b)}.png"
+        fig.savefig(path, dpi=110)
+        paths.append(path)
+    return paths
+
+
+# --- the sweep ------------------------------------------------------------------------------------
+
+
+@dataclass
+class SweepResult:
+    """What :func:`run_sweep` did."""
+
+    out: Path
+    total_runs: int
+    skipped: int  # runs already in results/ before this call
+    ran: int  # runs finished by this call
+    complete: bool
+    workers: int  # worker threads the runs were spread over
+    elapsed_s: float  # the whole call
+    compute_s: float  # from the first submitted run to the last result (no cluster start-up)
+    metric: str
+    frame: Any = None  # the results DataFrame when complete
+    summary: str = ""
+    figures: list[Path] = field(default_factory=list)
+
+    @property
+    def runs_per_second(self) -> float:
+        return self.ran / self.compute_s if self.compute_s > 0 else float("nan")
+
+
+def _default_workers() -> int:
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def _prepare(out: Path, resume: bool, force: bool) -> None:
+    results = out / "results"
+    if resume and not force:
+        if out.exists() and not out.is_dir():
+            raise SweepError(f"{out}: exists and is not a directory")
+        if out.exists() and any(out.iterdir()) and not results.is_dir():
+            raise SweepError(f"{out}: not a sweep output directory (no results/); use --force to replace it")
+    else:
+        if not force and results.is_dir() and any(results.iterdir()):
+            raise SweepError(f"{out}: holds a sweep (use --resume to continue it, or --force to start over)")
+        check_output_directory(out, force)
+        if force and out.exists():
+            shutil.rmtree(out)
+    results.mkdir(parents=True, exist_ok=True)
+    for tmp in results.glob(".part-*.tmp"):  # a part being written when the last sweep stopped
+        tmp.unlink()
+
+
+def _describe_run(study: Study, run: Run) -> str:
+    vals = ", ".join(f"{k} = {json.dumps(v)}" for k, v in zip(study.keys, run.values, strict=True))
+    return f"run {run.point}/{run.repetition} (seed {run.seed}{', ' + vals if vals else ''})"
+
+
+def _progress_bar(enabled: bool) -> Any:
+    from rich.console import Console
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    console = Console(stderr=True)
+    return Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TextColumn("eta"),
+        TimeRemainingColumn(),
+        TextColumn("{task.fields[rate]}"),
+        console=console,
+        disable=not enabled or not console.is_terminal,
+    )
+
+
+@contextlib.contextmanager
+def _workers_ignore_ctrl_c() -> Iterator[None]:
+    """Start worker processes with SIGINT ignored (an ignored signal survives exec), so that a
+    Ctrl-C reaches only this process, which then saves its runs and shuts the cluster down."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+# The local cluster runs many short, uniform tasks and shares the machine with this process:
+# keep the bookkeeping small. The workers' statistical profiler samples every thread each
+# 10 ms (about half of a worker's overhead for runs of ~0.1 s, and without a dashboard nobody
+# sees it); work stealing has nothing to balance; the event-loop tick monitor and the system
+# monitor only feed the dashboard.
+_LOCAL_CONFIG = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.scheduler.work-stealing": False,
+    "distributed.admin.tick.interval": "1s",
+    "distributed.admin.system-monitor.interval": "2s",
+}
+
+
+@contextlib.contextmanager
+def _dask_client(workers: int, scheduler: str | None) -> Iterator[tuple[Any, int]]:
+    """A ``distributed.Client`` on the given scheduler, or on a local cluster of ``workers``
+    single-threaded processes bound to 127.0.0.1; yields it and its number of worker threads."""
+    from distributed import Client, LocalCluster
+
+    cluster = None
+    try:
+        if scheduler:
+            try:
+                client = Client(scheduler, timeout="20s")
+            except (OSError, TimeoutError) as exc:
+                raise SweepError(f"--scheduler: cannot connect to {scheduler} ({exc})") from None
+        else:
+            import dask
+
+            with dask.config.set(_LOCAL_CONFIG), _workers_ignore_ctrl_c():
+                cluster = LocalCluster(
+                    n_workers=workers,
+                    threads_per_worker=1,
+                    processes=True,
+                    host="127.0.0.1",
+                    dashboard_address=None,
+                    memory_limit=0,  # no memory polling: a run holds a few MB
+                    silence_logs=logging.ERROR,
+                )
+            client = Client(cluster)
+        try:
+            try:
+                client.wait_for_workers(1, timeout=60)
+            except TimeoutError:
+                raise SweepError(f"--scheduler: no worker joined {scheduler} within 60 s") from None
+            client.run(_warm_up)
+            threads = sum(client.nthreads().values())
+            yield client, threads
+        except KeyboardInterrupt:
+            _quiet_teardown()
+            raise
+        finally:
+            client.close()
+    finally:
+        if cluster is not None:
+            cluster.close()
+
+
+def _quiet_teardown() -> None:
+    """After a Ctrl-C, the in-flight tasks' connections are cut while the cluster shuts down;
+    Dask and tornado log each one as an error. Nothing is lost (the finished runs are saved),
+    so keep the terminal to the one line that says so."""
+    for name in ("distributed", "tornado", "tornado.application", "asyncio"):
+        logging.getLogger(name).setLevel(logging.CRITICAL)
+
+
+def _execute_dask(
+    client: Any,
+    pending: list[Run],
+    window: int,
+    on_done: Callable[[Run, list[dict[str, Any]]], None],
+    study: Study,
+) -> None:
+    from distributed import as_completed
+
+    by_id = {r.run_id: r for r in pending}
+    queue = iter(pending)
+
+    def submit(count: int) -> list[Any]:
+        # One client.map per batch: one graph update for the scheduler instead of one per run.
+        batch = list(itertools.islice(queue, count))
+        if not batch:
+            return []
+        return list(
+            client.map(
+                run_task,
+                [{"run_id": r.run_id, "data": r.data} for r in batch],
+                key=[f"backlash-run-{r.run_id}" for r in batch],
+            )
+        )
+
+    futures = submit(window)
+    live = set(futures)
+    # Results are fetched in the background, so this thread only waits on a condition (a
+    # Ctrl-C there is clean) and never blocks inside a Dask call.
+    ac = as_completed(futures, with_results=True, raise_errors=False)
+    try:
+        for fut, result in ac:
+            live.discard(fut)
+            run = by_id[fut.key.removeprefix("backlash-run-")]
+            if fut.status == "error":
+                _, exc, tb = result
+                if isinstance(exc, BacklashMPCError):
+                    raise SweepError(f"{_describe_run(study, run)}: {exc}") from None
+                raise exc.with_traceback(tb)
+            on_done(run, result)
+            if len(live) <= window // 2:  # top the window up, half of it at a time
+                for f in submit(window - len(live)):
+                    live.add(f)
+                    ac.add(f)
+    finally:
+        for f in live:
+            f.cancel()
+
+
+def run_sweep(
+    study: Study | str | Path,
+    out: str | Path,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    resume: bool = False,
+    progress: bool = True,
+    chunk_size: int = DEFAULT_CHUNK_SIZE,
+    *,
+    force: bool = False,
+    metric: str | None = None,
+    max_runs: int | None = None,
+    flush_seconds: float = 30.0,
+) -> SweepResult:
+    """Run every run of ``study`` not yet in ``out/results/`` and, once all are there, write
+    ``results.parquet``, ``summary.md`` and the plots of ``metric`` (default: the study's,
+    ``iae_total``).
+
+    ``workers``: number of local worker processes (default: the usable cores; 1 runs in this
+    process without Dask). ``scheduler``: the address of an existing Dask scheduler
+    (``tcp://host:port``) to submit to instead. ``resume``: keep the finished runs in ``out``
+    and run the rest (without it a non-empty ``out`` is refused unless ``force``, which
+    deletes it). ``chunk_size``: finished runs per parquet part (a part is also written every
+    ``flush_seconds`` and when the sweep stops for any reason). ``max_runs``: stop after this
+    many runs (the rest can be resumed).
+    """
+    t0 = time.perf_counter()
+    if not isinstance(study, Study):
+        study = load_study(study)
+    out = Path(out)
+    if workers is not None and scheduler is not None:
+        raise SweepError("--workers and --scheduler: give one or the other")
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        raise SweepError(f"--workers: expected a whole number >= 1, got {workers!r}")
+    if max_runs is not None and max_runs < 0:
+        raise SweepError(f"--max-runs: expected a whole number >= 0, got {max_runs!r}")
+    metric = metric or study.metric
+    known = metric_names(study)
+    if metric not in known:
+        raise SweepError(f"--metric: expected one of {', '.join(known)}, got {metric!r}")
+
+    _prepare(out, resume, force)
+    results = out / "results"
+    description = study.describe()
+    description["library_version"] = importlib.import_module("backlash_mpc").__version__
+    write_json(out / "study.json", description)
+    done_ids = finished_run_ids(results)
+    pending: list[Run] = []
+    seen: set[str] = set()
+    for r in study.runs:
+        if r.run_id not in done_ids and r.run_id not in seen:
+            pending.append(r)
+            seen.add(r.run_id)
+    skipped = len(study.runs) - len(pending)
+    if max_runs is not None:
+        pending_now = pending[:max_runs]
+    else:
+        pending_now = pending
+    if pending:  # what is there is about to be out of date
+        for stale in ("results.parquet", "summary.md"):
+            (out / stale).unlink(missing_ok=True)
+        shutil.rmtree(out / "plots", ignore_errors=True)
+
+    writer = _PartWriter(results, chunk_size, flush_seconds)
+    ran = 0
+    n_workers = 1
+    t_ready = t_last = time.perf_counter()
+    with _progress_bar(progress) as bar:
+        task = bar.add_task(study.name, total=len(study.runs), completed=skipped, rate="")
+
+        def on_done(run: Run, rows: list[dict[str, Any]]) -> None:
+            nonlocal ran, t_last
+            t_last = time.perf_counter()
+            writer.add(_part_rows(run, study, rows))
+            ran += 1
+            rate = ran / max(t_last - t_ready, 1e-9)
+            bar.update(task, advance=1, rate=f"{rate:.1f} runs/s")
+
+        try:
+            n = min(workers or _default_workers(), len(pending_now))
+            if pending_now and scheduler is None and n == 1:
+                t_ready = time.perf_counter()
+                for run in pending_now:
+                    try:
+                        rows = run_task({"run_id": run.run_id, "data": run.data})
+                    except BacklashMPCError as exc:
+                        raise SweepError(f"{_describe_run(study, run)}: {exc}") from None
+                    on_done(run, rows)
+            elif pending_now:
+                where = scheduler or f"{n} local workers"
+                bar.update(task, rate=f"starting {where}…")
+                with _dask_client(n, scheduler) as (client, n_workers):
+                    window = max(16, 8 * n_workers)
+                    t_ready = time.perf_counter()
+                    _execute_dask(client, pending_now, window, on_done, study)
+        finally:
+            writer.flush()
+    t_end = time.perf_counter()
+
+    df, missing = collect_results(study, results)
+    res = SweepResult(
+        out=out,
+        total_runs=len(study.runs),
+        skipped=skipped,
+        ran=ran,
+        complete=missing == 0,
+        workers=n_workers,
+        elapsed_s=t_end - t0,
+        compute_s=t_last - t_ready if ran else 0.0,
+        metric=metric,
+    )
+    if res.complete:
+        tmp = out / ".results.parquet.tmp"
+        df.to_parquet(tmp, index=False)
+        os.replace(tmp, out / "results.parquet")
+        res.figures = plot_metric(study, df, metric, out / "plots")
+        res.summary = summary_markdown(study, df, metric, res.figures)
+        write_text(out / "summary.md", res.summary)
+        res.frame = df
+    return res
+
+
+# --- command line ---------------------------------------------------------------------------------
+
+
+def _positive(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}")
+    return n
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    study = load_study(args.study)
+    out = Path(args.out)
+    try:
+        res = run_sweep(
+            study,
+            out,
+            workers=args.workers,
+            scheduler=args.scheduler,
+            resume=args.resume,
+            force=args.force,
+            metric=args.metric,
+            max_runs=args.max_runs,
+            chunk_size=args.chunk_size,
+        )
+    except KeyboardInterrupt:
+        saved = len(finished_run_ids(out / "results") & {r.run_id for r in study.runs})
+        print(
+            f"backlash-mpc: interrupted; {saved} of {len(study.runs)} runs are saved in {out}/results "
+            "(continue with --resume)",
+            file=sys.stderr,
+        )
+        return 130
+    where = f"{res.workers} worker{'s' if res.workers != 1 else ''}"
+    if res.ran:
+        print(
+            f"{res.ran} runs in {res.compute_s:.1f} s on {where} ({res.runs_per_second:.2f} runs/s)",
+            file=sys.stderr,
+        )
+    if res.skipped:
+        print(f"{res.skipped} runs were already done (resumed)", file=sys.stderr)
+    if not res.complete:
+        left = res.total_runs - res.skipped - res.ran
+        print(f"{left} of {res.total_runs} runs still to do: continue with --resume", file=sys.stderr)
+        return 0
+    print(res.summary.split("\n## Figures")[0].rstrip())
+    print(f"\nwrote {out}/results.parquet, summary.md and {len(res.figures)} plots in {out}/plots")
+    return 0
+
+
+def register(subparsers: Any) -> argparse.ArgumentParser:
+    """Add the ``sweep`` subcommand to the ``backlash-mpc`` parser's subparsers."""
+    p = subparsers.add_parser(
+        "sweep",
+        help="run a study (a grid of scenario runs) on Dask",
+        description="Run every grid point × seed of a study file on a local Dask cluster (or an existing "
+        "one) and write DIR/results.parquet (one row per run and strategy), summary.md and plots. "
+        "Finished runs are saved in chunks under DIR/results/, so an interrupted sweep continues "
+        "with --resume.",
+    )
+    p.add_argument("study", help="study TOML file, or the name of a shipped study (e.g. robustness)")
+    p.add_argument("--out", required=True, help="output directory")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument(
+        "--workers",
+        type=_positive,
+        default=None,
+        help="local worker processes (default: one per core; 1 = in this process, no cluster)",
+    )
+    where.add_argument(
+        "--scheduler", default=None, help="submit to an existing Dask scheduler, tcp://HOST:PORT"
+    )
+    mode = p.add_mutually_exclusive_group()
+    mode.add_argument(
+        "--resume", action="store_true", help="keep the finished runs in --out and run the rest"
+    )
+    mode.add_argument("--force", action="store_true", help="delete a non-empty --out and start over")
+    p.add_argument(
+        "--metric",
+        default=None,
+        help="the metric summarised and plotted (default: the study's, else iae_total = sum of IAE over the "
+        "outputs); any column of results.parquet, e.g. valve_reversals.reflux",
+    )
+    p.add_argument(
+        "--max-runs", type=int, default=None, help="stop after this many runs (continue with --resume)"
+    )
+    p.add_argument(
+        "--chunk-size",
+        type=_positive,
+        default=DEFAULT_CHUNK_SIZE,
+        help=f"finished runs per results/part-*.parquet (default {DEFAULT_CHUNK_SIZE})",
+    )
+    p.set_defaults(func=cmd_sweep)
+    return p
+
+
+__all__ = [
+    "DERIVED_METRICS",
+    "SweepError",
+    "SweepResult",
+    "TIMING_COLUMNS",
+    "collect_results",
+    "finished_run_ids",
+    "flatten_metrics",
+    "metric_names",
+    "plot_metric",
+    "register",
+    "run_sweep",
+    "run_task",
+    "summary_markdown",
+]
