@@ -15,7 +15,7 @@ from typing import Any
 from .errors import BacklashMPCError
 
 #: Modules that add their own subcommands through ``register(subparsers)``.
-PLUGINS: tuple[str, ...] = ("backlash_mpc.sweep",)
+PLUGINS: tuple[str, ...] = ("backlash_mpc.sweep", "backlash_mpc.bench")
 
 
 def _progress(total: int, description: str) -> Any:

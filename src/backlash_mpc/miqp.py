@@ -26,6 +26,16 @@ Two encodings of the same feasible set:
 The binaries carry no cost; DAQP needs a positive definite Hessian, so each regularised
 variable ``x`` gets ``ε (x² − x)``, which is zero at 0 and 1 and so leaves the optimum over
 the integer points unchanged (the reported objective subtracts it).
+
+The extra variables are laid out move by move (``δ1, δ2, [δ3,] σ`` of input ``b`` at move
+``i``, then the next input, then the next move): DAQP's branch and bound branches on the
+first free binary in index order, so it settles the early moves, which matter most, first.
+
+``binary_horizon = K < M`` puts binaries on the first ``K`` moves only: the dead band and the
+compensated command limits are then enforced on moves ``0 … K−1`` alone, and the later
+moves of a backlash input are ordinary continuous moves (input and move limits only). Only
+the first move is ever applied, so this trades the accuracy of the far plan for far fewer
+binaries (``K = M``, the default, is the exact problem).
 """
 
 from __future__ import annotations
@@ -34,7 +44,7 @@ from typing import Any
 
 import numpy as np
 
-from ._validation import FloatArray, as_vector
+from ._validation import FloatArray, as_int, as_vector
 from .errors import ValidationError
 from .models import LinearModel
 from .mpc import MPC, MPCSettings
@@ -60,6 +70,9 @@ class MIQPMPC(MPC):
         Mixed-integer encoding (same feasible set, same optimum).
     regularisation : float
         Relative size of ``ε`` (scaled by the largest diagonal entry of the move Hessian).
+    binary_horizon : int, optional
+        ``K``: binaries (dead band, compensated command limits) on the first ``K`` moves
+        only; default: all ``M`` moves.
     """
 
     def __init__(
@@ -70,11 +83,13 @@ class MIQPMPC(MPC):
         backlash: Any,
         encoding: str = "tight",
         regularisation: float = 1e-7,
+        binary_horizon: int | None = None,
         **overrides: Any,
     ) -> None:
         if encoding not in ENCODINGS:
             raise ValidationError("encoding", f"one of {ENCODINGS}", encoding)
         self.encoding = encoding
+        self._binary_horizon_setting = binary_horizon
         self.d_hat = as_vector("backlash", backlash, model.n_inputs, minimum=0.0)
         self._bl = np.flatnonzero(self.d_hat > 0)
         self._reg_rel = float(regularisation)
@@ -98,9 +113,11 @@ class MIQPMPC(MPC):
         return dmax
 
     def _extra_variables(self) -> dict[str, Any]:
-        nb, M = len(self._bl), self.M
+        K = self._binary_horizon_setting
+        self.binary_horizon = self.M if K is None else as_int("binary_horizon", K, minimum=1, maximum=self.M)
+        nb, K = len(self._bl), self.binary_horizon
         self._nblocks = 4 if self.encoding == "paper" else 3  # δ1, δ2, (δ3), σ
-        per = nb * M
+        per = nb * K
         n = self._nblocks * per
         hz = self._H_moves_scale()
         eps = self._reg_rel * hz
@@ -111,7 +128,7 @@ class MIQPMPC(MPC):
         upper = np.ones(n)
         kind = np.full(n, BINARY, dtype=np.int8)
         if self.encoding == "tight":
-            kind[2 * per :] = INEQUALITY  # σ continuous in [0, 1]
+            kind[self._nblocks - 1 :: self._nblocks] = INEQUALITY  # σ continuous in [0, 1]
         return {"n": n, "h": h, "f": f, "lower": lower, "upper": upper, "kind": kind}
 
     def _H_moves_scale(self) -> float:
@@ -122,15 +139,15 @@ class MIQPMPC(MPC):
         return float(max(1e-12, np.max(diag))) if diag.size else 1.0
 
     def _var(self, block: int, i: int, b: int) -> int:
-        """Index of block (0 δ1, 1 δ2, 2 δ3 | σ, 3 σ) for move i and backlash input b."""
-        nb = len(self._bl)
-        return self._nz + self._ns + block * nb * self.M + i * nb + b
+        """Index of block (0 δ1, 1 δ2, 2 δ3 | σ, 3 σ) for move i and backlash input b
+        (move-major: the variables of move 0 first)."""
+        return self._nz + self._ns + (i * len(self._bl) + b) * self._nblocks + block
 
     def _sigma(self, i: int, b: int) -> int:
         return self._var(self._nblocks - 1, i, b)
 
     def _extra_rows(self, nv: int) -> dict[str, Any]:
-        m, M = self._m, self.M
+        m, K = self._m, self.binary_horizon
         dmax = self._delta_max()
         rows: list[np.ndarray] = []
         lo: list[float] = []
@@ -150,7 +167,7 @@ class MIQPMPC(MPC):
             kind.append(k)
             return len(rows) - 1
 
-        for i in range(M):
+        for i in range(K):
             for b, j_np in enumerate(self._bl):
                 j = int(j_np)
                 du = i * m + j
@@ -202,6 +219,11 @@ class MIQPMPC(MPC):
             A = np.vstack(rows)
         else:
             A = np.zeros((0, nv))
+        # per step: the first move's binaries decide the command and the direction
+        self._first_moves = [
+            (b, int(j), self._var(0, 0, b), self._var(1, 0, b), float(self.d_hat[j]))
+            for b, j in enumerate(self._bl)
+        ]
         return {"A": A, "lower": np.array(lo), "upper": np.array(hi), "kind": np.array(kind, dtype=np.int8)}
 
     # --- per step ------------------------------------------------------------------------
@@ -216,46 +238,58 @@ class MIQPMPC(MPC):
         """Engaged direction per backlash input: 1 up, 0 down, 0.5 none yet."""
         return self._s.copy()
 
-    def _extra_bounds(self, lower: FloatArray, upper: FloatArray, offset: int) -> None:
+    def _n_extra_params(self) -> int:
+        return len(self._bl)  # the direction s per backlash input enters θ
+
+    def _extra_theta(self) -> FloatArray:
+        return self._s
+
+    def _extra_bounds_affine(
+        self, Klo: FloatArray, clo: FloatArray, Khi: FloatArray, chi: FloatArray, offset: int
+    ) -> None:
         base = offset + self._extra_row_slice.start
-        u = self._u
+        s_col = self._lay["extra"].start  # + b: the direction of backlash input b
+        u_col = self._lay["u"].start  # + j: u_prev[j]
+        inf = np.inf
+        self._paper_start_rows: list[tuple[int, int]] = []
         for row, _i, b, which in self._chain_rows:
-            s = float(self._s[b])
             k = base + row
-            if which == "up":
-                upper[k] = s
-            elif which == "down":
-                upper[k] = -s
-            elif s == 0.5:  # paper encoding at start-up: σ(0) free on a zero move
+            if which == "up":  # σ − δ1 ≤ s
+                chi[k], Khi[k, s_col + b] = 0.0, 1.0
+            elif which == "down":  # −σ − δ2 ≤ −s
+                chi[k], Khi[k, s_col + b] = 0.0, -1.0
+            elif which == "paper_low":  # σ − δ3 ≥ s − 1
+                clo[k], Klo[k, s_col + b] = -1.0, 1.0
+                chi[k] = inf
+                self._paper_start_rows.append((k, b))
+            else:  # σ + δ3 ≤ s + 1
+                clo[k] = -inf
+                chi[k], Khi[k, s_col + b] = 1.0, 1.0
+                self._paper_start_rows.append((k, b))
+        for row, _i, b in self._cmd_rows:  # c_min − u + d ≤ T_i z + 2dσ ≤ c_max − u + d
+            j = int(self._bl[b])
+            d = float(self.d_hat[j])
+            k = base + row
+            clo[k], Klo[k, u_col + j] = self.command_min[j] + d, -1.0
+            chi[k], Khi[k, u_col + j] = self.command_max[j] + d, -1.0
+
+    def _extra_bounds(self, lower: FloatArray, upper: FloatArray, offset: int) -> None:
+        # paper encoding at start-up: σ(0) free on a zero move (not affine in s)
+        for k, b in self._paper_start_rows:
+            if self._s[b] == 0.5:
                 lower[k], upper[k] = -np.inf, np.inf
-            elif which == "paper_low":
-                lower[k], upper[k] = -1.0 + s, np.inf
-            else:
-                lower[k], upper[k] = -np.inf, 1.0 + s
-        for (
-            row,
-            _i,
-            b,
-        ) in self._cmd_rows:
-            j = self._bl[b]
-            d = self.d_hat[j]
-            k = base + row
-            lower[k] = self.command_min[j] - u[j] + d
-            upper[k] = self.command_max[j] - u[j] + d
 
     def _regularisation(self, z: FloatArray) -> float:
         x = z[self._nz + self._ns :]
-        return float(self._eps * np.sum(x * x - x))
+        return float(self._eps * (x @ (x - 1.0)))  # ε Σ (x² − x)
 
     def _command_from_solution(self, u_new: FloatArray, du: FloatArray, z: FloatArray) -> FloatArray:
         command = u_new.copy()
-        for b, j in enumerate(self._bl):
-            up = z[self._var(0, 0, b)] > 0.5
-            down = z[self._var(1, 0, b)] > 0.5
-            if up:
-                command[j] = u_new[j] + self.d_hat[j]
-            elif down:
-                command[j] = u_new[j] - self.d_hat[j]
+        for _b, j, up, down, d in self._first_moves:
+            if z[up] > 0.5:
+                command[j] = u_new[j] + d
+            elif z[down] > 0.5:
+                command[j] = u_new[j] - d
             else:  # zero move: hold exactly
                 u_new[j] = self._u[j]
                 du[j] = 0.0
@@ -264,11 +298,12 @@ class MIQPMPC(MPC):
 
     def _advance(self, u_new: FloatArray, command: FloatArray, z: FloatArray | None) -> None:
         if z is not None:
-            for b in range(len(self._bl)):
-                if z[self._var(0, 0, b)] > 0.5:
-                    self._s[b] = 1.0
-                elif z[self._var(1, 0, b)] > 0.5:
-                    self._s[b] = 0.0
+            s = self._s
+            for b, _j, up, down, _d in self._first_moves:
+                if z[up] > 0.5:
+                    s[b] = 1.0
+                elif z[down] > 0.5:
+                    s[b] = 0.0
         super()._advance(u_new, command, z)
 
     @property
@@ -285,12 +320,13 @@ def build_miqp(
     *,
     backlash_estimate: Any = None,
     encoding: str = "tight",
+    binary_horizon: int | None = None,
     **_: Any,
 ) -> Strategy:
     """MIQP MPC on the backlash valves, with ``d̂`` = the true backlash unless estimated."""
     s = controller_settings(settings, valve)
     d_hat = backlash_estimate_for(valve, backlash_estimate)
-    ctrl = MIQPMPC(model, s, backlash=d_hat, encoding=encoding)
+    ctrl = MIQPMPC(model, s, backlash=d_hat, encoding=encoding, binary_horizon=binary_horizon)
     return Strategy(
         "miqp",
         ctrl,

@@ -20,6 +20,7 @@ which gives offset-free control of asymptotically constant disturbances.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -116,6 +117,12 @@ class MPCSettings:
     def replace(self, **changes: Any) -> MPCSettings:
         """A copy with some fields changed."""
         return replace(self, **changes)
+
+
+def _all_finite(a: FloatArray) -> bool:
+    """``np.all(np.isfinite(a))``, faster: a NaN or inf makes ``a·a`` non-finite; a finite
+    ``a`` whose square overflows takes the exact test."""
+    return math.isfinite(a @ a) or bool(np.isfinite(a).all())
 
 
 def _reachable_states(A: FloatArray, B: FloatArray) -> np.ndarray:
@@ -357,16 +364,25 @@ class MPC:
         Hz = np.zeros((nz, nz))
         Fz = np.zeros((nz, nth))
         Kc = np.zeros((nth, nth))
+        const_rows: list[FloatArray] = []  # rows of a factor Lc, Kc = Lcᵀ Lc
         for L, Mth, w in blocks:
             WL = w[:, None] * L
             Hz += 2 * L.T @ WL
             Fz += 2 * WL.T @ Mth
             Kc += Mth.T @ (w[:, None] * Mth)
+            const_rows.append(np.sqrt(w)[:, None] * Mth)
         if self._terminal_blocks is not None:
             Lf, Mf = self._terminal_blocks
             Hz += 2 * Lf.T @ self.Qf @ Lf
             Fz += 2 * Lf.T @ self.Qf @ Mf
             Kc += Mf.T @ self.Qf @ Mf
+            lam, V = np.linalg.eigh(self.Qf)
+            const_rows.append(np.sqrt(np.maximum(lam, 0.0))[:, None] * (V.T @ Mf))
+        Lc = np.vstack(const_rows)
+        Lc = Lc[np.any(Lc != 0, axis=1)]
+        if Lc.shape[0] > nth:  # same Lcᵀ Lc with at most nth rows
+            Lc = np.linalg.qr(Lc).R
+        self._Lc = Lc
         # a little curvature on the moves keeps H positive definite when R = 0
         Hz += 1e-10 * np.eye(nz) * max(1.0, float(np.max(np.abs(np.diag(Hz)))) if nz else 1.0)
         self._Kc = Kc
@@ -471,6 +487,80 @@ class MPC:
         self._n_rows_offset = nv  # general rows start after the simple bounds
         self._theta = np.zeros(nth)
         self._theta[lay["one"]] = 1.0
+        self._build_step_map()
+
+    def _build_step_map(self) -> None:
+        """Write the per-step data as one affine map of θ, so a step is one matrix-vector
+        product: ``v = K θ`` holds the linear term ``f``, every bound that changes and a factor
+        of the constant (``θᵀ Kc θ = ‖Lc θ‖²``).
+
+        The bounds are affine in θ except the first move's box, which is intersected with the
+        move limits per step (``max``/``min``). A row whose constant is infinite stays
+        infinite and is not recomputed.
+        """
+        m, M, nv = self._m, self.M, self._nv
+        lay = self._lay
+        nth = lay["one"].stop
+        one = lay["one"].start
+        ux = np.arange(lay["u"].start, lay["u"].stop)
+        xs, bs, rs = lay["x"], lay["b"], lay["r"]
+        nall = len(self._lower0)
+        Klo, Khi = np.zeros((nall, nth)), np.zeros((nall, nth))
+        clo, chi = self._lower0.copy(), self._upper0.copy()
+        # first move: u_min − u ≤ Δu(k) ≤ u_max − u (then ∩ [−Δu_max, Δu_max], per step)
+        for j in range(m):
+            clo[j], chi[j] = self.input_min[j], self.input_max[j]
+            Klo[j, ux[j]] = Khi[j, ux[j]] = -1.0
+        # input limits of the later moves: rows T_i z with u_min − u ≤ · ≤ u_max − u
+        for i in range(1, M):
+            for j in range(m):
+                k = nv + (i - 1) * m + j
+                clo[k], chi[k] = self.input_min[j], self.input_max[j]
+                Klo[k, ux[j]] = Khi[k, ux[j]] = -1.0
+        # soft output limits: y_max − ŷ₀ (upper side) or y_min − ŷ₀ (lower side), with the
+        # free response ŷ₀ = CΦ x + CG_u u + b
+        for rsl, side, out, idx in self._soft_rows:
+            rows = np.arange(nv + rsl.start, nv + rsl.stop)
+            K, c = (Khi, chi) if side > 0 else (Klo, clo)
+            c[rows] = self.output_max[out] if side > 0 else self.output_min[out]
+            K[rows, xs] = -self._CPhi[idx]
+            K[np.ix_(rows, ux)] = -self._CGu[idx]
+            K[rows, bs.start + out] = -1.0
+        if self.terminal != "none":
+            rows = np.arange(nv + self._terminal_rows.start, nv + self._terminal_rows.stop)
+            Kt = np.zeros((len(rows), nth))
+            if self.terminal == "output":
+                t = self._terminal_outputs
+                Kt[np.arange(len(t)), rs.start + t] = 1.0
+                Kt[np.arange(len(t)), bs.start + t] = -1.0
+                Kt[:, ux] = -(self._C @ self._Xss)[t]
+            else:
+                Kt[:, xs] = -self._ANt
+                Kt[:, ux] = -(self._SNt - self._Xss)
+            Klo[rows], Khi[rows] = Kt, Kt
+            clo[rows], chi[rows] = 0.0, 0.0
+        self._extra_bounds_affine(Klo, clo, Khi, chi, nv)
+        lo_var = np.flatnonzero(np.isfinite(clo) & np.any(Klo != 0, axis=1))
+        hi_var = np.flatnonzero(np.isfinite(chi) & np.any(Khi != 0, axis=1))
+        Klo[lo_var, one] += clo[lo_var]
+        Khi[hi_var, one] += chi[hi_var]
+        self._K_step = np.ascontiguousarray(np.vstack([self._F, Klo[lo_var], Khi[hi_var], self._Lc]))
+        a, b = nv + len(lo_var), nv + len(lo_var) + len(hi_var)
+        self._lo_var, self._v_lo = lo_var, slice(nv, a)
+        self._hi_var, self._v_hi = hi_var, slice(a, b)
+        self._v_const = slice(b, b + self._Lc.shape[0])
+        self._lo_base, self._hi_base = clo, chi  # the variable rows are overwritten per step
+        self._neg_move_max = -self.move_max
+        self._sl_x, self._sl_u, self._sl_b, self._sl_r = xs, lay["u"], bs, rs
+        self._sl_extra = lay["extra"]
+        self._has_extra_theta = lay["extra"].stop > lay["extra"].start
+
+    def _extra_bounds_affine(
+        self, Klo: FloatArray, clo: FloatArray, Khi: FloatArray, chi: FloatArray, offset: int
+    ) -> None:
+        """Hook: the subclass's rows (from ``offset + self._extra_row_slice.start``) as affine
+        maps of θ, ``lower = clo + Klo θ`` and ``upper = chi + Khi θ``; rows it leaves alone keep
+        their constant bounds."""
 
     def _extra_variables(self) -> dict[str, Any]:
         """Hook: extra decision variables (for the MIQP). Standard MPC has none."""
@@ -521,49 +611,9 @@ class MPC:
     def last_intended(self) -> FloatArray:
         return self._u.copy()
 
-    def _bounds(self, theta: FloatArray, free: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """Constraint bounds for this step; ``free`` is the predicted output with z = 0."""
-        m, M = self._m, self.M
-        lower = self._lower0.copy()
-        upper = self._upper0.copy()
-        u = self._u
-        np.maximum(-self.move_max, self.input_min - u, out=lower[:m])
-        np.minimum(self.move_max, self.input_max - u, out=upper[:m])
-        # guard against u outside the limits (e.g. after a manual reset): keep the box non-empty
-        bad = lower[:m] > upper[:m]
-        if bad.any():
-            # below the range: move up as far as allowed; above it: down as far as allowed
-            mid = np.where(u < self.input_min, upper[:m], lower[:m])
-            lower[:m] = np.where(bad, mid, lower[:m])
-            upper[:m] = np.where(bad, mid, upper[:m])
-        off = self._nv
-        if M > 1:
-            sl = slice(off, off + (M - 1) * m)
-            lower[sl] = np.tile(self.input_min - u, M - 1)
-            upper[sl] = np.tile(self.input_max - u, M - 1)
-        for rs, side, i, idx in self._soft_rows:
-            sl = slice(off + rs.start, off + rs.stop)
-            if side > 0:
-                upper[sl] = self.output_max[i] - free[idx]
-            else:
-                lower[sl] = self.output_min[i] - free[idx]
-        if self.terminal != "none":
-            sl = slice(off + self._terminal_rows.start, off + self._terminal_rows.stop)
-            if self.terminal == "output":
-                b = theta[self._lay["b"]]
-                r = theta[self._lay["r"]]
-                t = self._terminal_outputs
-                rhs = (r - b - self._C @ self._Xss @ u)[t]
-            else:
-                x = theta[self._lay["x"]]
-                rhs = -(self._ANt @ x + self._SNt @ u - self._Xss @ u)
-            lower[sl] = rhs
-            upper[sl] = rhs
-        self._extra_bounds(lower, upper, off)
-        return lower, upper
-
     def _extra_bounds(self, lower: FloatArray, upper: FloatArray, offset: int) -> None:
-        """Hook: per-step bounds of the subclass's variables and rows."""
+        """Hook: per-step changes to the bounds that are not affine in θ (called on fresh
+        arrays, after the affine part of :meth:`_extra_bounds_affine` is filled in)."""
 
     def _extra_theta(self) -> FloatArray:
         return np.zeros(0)
@@ -582,13 +632,13 @@ class MPC:
             r = self.default_setpoint
         else:
             r = np.asarray(setpoint, dtype=float)
-            if r.shape != (p,) or not np.all(np.isfinite(r)):
+            if r.shape != (p,) or not _all_finite(r):
                 r = as_vector("setpoint", setpoint, p)
-        if not np.all(np.isfinite(y)):
+        if not _all_finite(y):
             return self._hold(
                 STATUS_HELD_BAD_MEASUREMENT, "measurement is not finite; held the last command", 0.0
             )
-        theta, f, lower, upper = self._step_data(y, r, self._theta)
+        theta, f, lower, upper, cres = self._step_data(y, r, self._theta)
         try:
             self._solver.update(f=f, lower=lower, upper=upper)
             out = self._solver.solve()
@@ -607,14 +657,12 @@ class MPC:
                 iterations=out.iterations,
             )
         z = out.x
-        nz = self._nz
-        moves = z[:nz].reshape(self.M, self._m)
+        moves = z[: self._nz].reshape(self.M, self._m)
         du = moves[0]
         u_new = self._u + du
         command = self._command_from_solution(u_new, du, z)
-        objective = out.objective + float(theta @ self._Kc @ theta) - self._regularisation(z)
-        ok_cmd = np.all(np.isfinite(command))
-        if not ok_cmd:
+        objective = out.objective + float(cres @ cres) - self._regularisation(z)
+        if not _all_finite(command):
             return self._hold(
                 SolveStatus.FAILED.value,
                 "solution gave a non-finite command; held",
@@ -622,8 +670,11 @@ class MPC:
                 nodes=out.nodes,
                 iterations=out.iterations,
             )
-        command = np.clip(command, self.command_min, self.command_max)
-        u_new = np.clip(u_new, self.input_min, self.input_max)
+        # clip (np.clip's own dispatch costs more than the two ufuncs)
+        command = np.maximum(command, self.command_min)
+        np.minimum(command, self.command_max, out=command)
+        u_new = np.maximum(u_new, self.input_min)
+        np.minimum(u_new, self.input_max, out=u_new)
         self._advance(u_new, command, z)
         status = out.status.value
         msg = out.message if out.status is not SolveStatus.OPTIMAL else ""
@@ -642,20 +693,36 @@ class MPC:
 
     def _step_data(
         self, y: FloatArray, r: FloatArray, theta: FloatArray
-    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-        """Fill θ for measurement ``y`` and setpoint ``r``; return θ, the linear term and the bounds."""
+    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+        """Fill θ for measurement ``y`` and setpoint ``r``; return θ, the linear term, the
+        bounds and ``Lc θ`` (the constant of the cost is its squared norm)."""
         x = self._x
-        b = y - self._C @ x
-        lay = self._lay
-        theta[lay["x"]] = x
-        theta[lay["u"]] = self._u
-        theta[lay["b"]] = b
-        theta[lay["r"]] = r
-        theta[lay["extra"]] = self._extra_theta()
-        f = self._F @ theta
-        free = self._CPhi @ x + self._CGu @ self._u + np.tile(b, self.P)
-        lower, upper = self._bounds(theta, free)
-        return theta, f, lower, upper
+        u = self._u
+        theta[self._sl_x] = x
+        theta[self._sl_u] = u
+        theta[self._sl_b] = y - self._C @ x
+        theta[self._sl_r] = r
+        if self._has_extra_theta:
+            theta[self._sl_extra] = self._extra_theta()
+        v = self._K_step @ theta
+        f = v[: self._nv]
+        lower = self._lo_base.copy()
+        upper = self._hi_base.copy()
+        lower[self._lo_var] = v[self._v_lo]
+        upper[self._hi_var] = v[self._v_hi]
+        m = self._m
+        lo_m, hi_m = lower[:m], upper[:m]
+        np.maximum(lo_m, self._neg_move_max, out=lo_m)
+        np.minimum(hi_m, self.move_max, out=hi_m)
+        # guard against u outside the limits (e.g. after a manual reset): keep the box non-empty
+        bad = lo_m > hi_m
+        if bad.any():
+            # below the range: move up as far as allowed; above it: down as far as allowed
+            mid = np.where(u < self.input_min, hi_m, lo_m)
+            lower[:m] = np.where(bad, mid, lo_m)
+            upper[:m] = np.where(bad, mid, hi_m)
+        self._extra_bounds(lower, upper, self._nv)
+        return theta, f, lower, upper, v[self._v_const]
 
     def _regularisation(self, z: FloatArray) -> float:
         return 0.0
@@ -704,7 +771,7 @@ class MPC:
         """
         y = as_vector("measurement", measurement, self._p)
         r = self.default_setpoint if setpoint is None else as_vector("setpoint", setpoint, self._p)
-        theta, f, lower, upper = self._step_data(y, r, self._theta.copy())
+        theta, f, lower, upper, _ = self._step_data(y, r, self._theta.copy())
         prob = QPProblem(self._H.copy(), f, self._problem.A.copy(), lower, upper, self._problem.kind.copy())
         return prob, float(theta @ self._Kc @ theta)
 

@@ -16,6 +16,7 @@ says how to install a missing one. No backend's own exception reaches the caller
 from __future__ import annotations
 
 import enum
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -133,6 +134,8 @@ _DAQP_STATUS = {
     -7: (SolveStatus.TIME_LIMIT, "time limit reached"),
     -8: (SolveStatus.FAILED, "unsupported problem"),
 }
+# the same with `status.usable` precomputed (the per-step path)
+_DAQP_OUTCOME = {flag: (st, msg, st.usable) for flag, (st, msg) in _DAQP_STATUS.items()}
 
 
 class DaqpSolver:
@@ -204,22 +207,29 @@ class DaqpSolver:
                 time.perf_counter() - t0,
                 message=f"DAQP raised: {exc}",
             )
-        status, message = _DAQP_STATUS.get(int(flag), (SolveStatus.FAILED, f"DAQP exit flag {flag}"))
+        flag = int(flag)
+        entry = _DAQP_OUTCOME.get(flag)
+        if entry is None:
+            status, message, usable = SolveStatus.FAILED, f"DAQP exit flag {flag}", False
+        else:
+            status, message, usable = entry
         nodes = int(info.get("nodes", 0)) if self._has_binary else 0
         x = np.asarray(x, dtype=float)
         # DAQP >= 0.11 reports an early stop *with* an integer-feasible point as exit flag 5;
         # at -7 (time limit) it has none, and x is a relaxation's point: never apply it.
-        if status.usable and not np.all(np.isfinite(x)):
+        # (x·x is finite exactly when x is, short of overflow, which takes the exact test)
+        if usable and not (math.isfinite(x @ x) or np.isfinite(x).all()):
             status, message = SolveStatus.FAILED, "solver returned a non-finite point"
+        solve_time = info.get("solve_time")
         return SolveOutcome(
             x,
             float(fval),
             status,
-            float(info.get("solve_time", time.perf_counter() - t0)),
+            float(time.perf_counter() - t0 if solve_time is None else solve_time),
             nodes=nodes,
             iterations=int(info.get("iterations", 0)),
             message=message,
-            raw_status=int(flag),
+            raw_status=flag,
         )
 
 
