@@ -163,7 +163,9 @@ def reference_step_data(mpc: MPC, y: np.ndarray, r: np.ndarray) -> tuple[np.ndar
     theta[lay["x"]], theta[lay["u"]], theta[lay["b"]], theta[lay["r"]] = x, u, b, r
     theta[lay["one"]] = 1.0
     if isinstance(mpc, MIQPMPC):
-        theta[lay["extra"]] = mpc.direction
+        # engaged state [s_up; s_down] from the public direction (1 up, 0 down, 0.5 none)
+        dirn = mpc.direction
+        theta[lay["extra"]] = np.concatenate([dirn == 1.0, dirn == 0.0]).astype(float)
     f = mpc._F @ theta
     free = mpc._CPhi @ x + mpc._CGu @ u + np.tile(b, P)
     lower, upper = mpc._lower0.copy(), mpc._upper0.copy()
@@ -189,12 +191,17 @@ def reference_step_data(mpc: MPC, y: np.ndarray, r: np.ndarray) -> tuple[np.ndar
     if isinstance(mpc, MIQPMPC):
         base = off + mpc._extra_row_slice.start
         s = mpc.direction
+        s_up, s_down = (s == 1.0).astype(float), (s == 0.0).astype(float)
         for row, _i, bb, which in mpc._chain_rows:
             k = base + row
             if which == "up":
-                upper[k] = s[bb]
+                upper[k] = s_up[bb]
+            elif which == "-up":
+                upper[k] = -s_up[bb]
             elif which == "down":
-                upper[k] = -s[bb]
+                upper[k] = s_down[bb]
+            elif which == "-down":
+                upper[k] = -s_down[bb]
             elif s[bb] == 0.5:
                 lower[k], upper[k] = -np.inf, np.inf
             elif which == "paper_low":
@@ -204,8 +211,9 @@ def reference_step_data(mpc: MPC, y: np.ndarray, r: np.ndarray) -> tuple[np.ndar
         for row, _i, bb in mpc._cmd_rows:
             j = mpc._bl[bb]
             k = base + row
-            lower[k] = mpc.command_min[j] - u[j] + mpc.d_hat[j]
-            upper[k] = mpc.command_max[j] - u[j] + mpc.d_hat[j]
+            off_d = mpc.d_hat[j] if mpc.encoding == "paper" else 0.0  # tight: c = u + d(σ_up − σ_down)
+            lower[k] = mpc.command_min[j] - u[j] + off_d
+            upper[k] = mpc.command_max[j] - u[j] + off_d
     return f, lower, upper, np.array([theta @ mpc._Kc @ theta])
 
 

@@ -244,7 +244,8 @@ def test_minimal_scenario_gets_the_defaults() -> None:
 
 def test_scalars_broadcast_over_inputs_and_outputs() -> None:
     text = FULL.replace("backlash = [0.0, 0.025]", "backlash = 0.01").replace(
-        "output_weight = [1.0, 2.0]", "output_weight = 3.0")
+        "output_weight = [1.0, 2.0]", "output_weight = 3.0"
+    )
     sc = loads_scenario(text)
     np.testing.assert_array_equal(sc.backlash, [0.01, 0.01])
     np.testing.assert_array_equal(sc.settings.output_weight, [3.0, 3.0])
@@ -271,123 +272,297 @@ TAU = "tau = [[16.7, 21.0], [10.9, 14.4]]"
 DELAY = "delay = [[1.0, 3.0], [7.0, 3.0]]"
 RUN = 'run = ["ideal", "standard", "retuned", "inverse", "miqp"]'
 INPUTS = 'inputs = ["reflux", "steam"]'
-DIST_TABLES = ('[[simulation.disturbance]]\nchannel = "feed"\ntime = 3\nvalue = 0.1\n\n'
-               '[[simulation.disturbance]]\nchannel = "steam"\ntime = 5\nvalue = 0.025\n')
+DIST_TABLES = (
+    '[[simulation.disturbance]]\nchannel = "feed"\ntime = 3\nvalue = 0.1\n\n'
+    '[[simulation.disturbance]]\nchannel = "steam"\ntime = 5\nvalue = 0.025\n'
+)
 DIST_TABLE = '[simulation.disturbance]\nchannel = "feed"\ntime = 3\nvalue = 0.1\n'
 
 # (case, old text, its replacement, how the message starts); old = None: the replacement is the whole file
 BAD: list[tuple[str, str | None, str, str]] = [
-    ("unknown top-level key", 'name = "full-example"\n', 'name = "full-example"\ncolour = "red"\n',
-     "colour: expected a known key"),
+    (
+        "unknown top-level key",
+        'name = "full-example"\n',
+        'name = "full-example"\ncolour = "red"\n',
+        "colour: expected a known key",
+    ),
     ("unknown section", None, FULL + "\n[tuning]\nx = 1\n", "tuning: expected a known key"),
     ("missing required key", "sample_time = 2.0\n", "", "plant.sample_time: expected this required key"),
-    ("missing section", None, FULL[: FULL.index("[simulation]")] + FULL[FULL.index("[strategies]"):],
-     "simulation: expected this required key"),
+    (
+        "missing section",
+        None,
+        FULL[: FULL.index("[simulation]")] + FULL[FULL.index("[strategies]") :],
+        "simulation: expected this required key",
+    ),
     ("missing name", 'name = "full-example"\n', "", "name: expected this required key"),
     ("empty name", 'name = "full-example"', 'name = "  "', "name: expected a non-empty string"),
     ("wrong shape gain", GAIN, "gain = [[12.8, -18.9]]", "plant.gain: expected 2 x 2, got 1 x 2"),
     ("wrong shape row", TAU, "tau = [[16.7, 21.0], [10.9]]", "plant.tau: expected 2 x 2"),
     ("matrix not nested", DELAY, "delay = [1.0, 3.0, 7.0, 3.0]", "plant.delay: expected a 2 x 2 array"),
-    ("wrong shape disturbance", "gain = [[3.8, 0.5], [4.9, 0.2]]", "gain = [[3.8], [4.9]]",
-     "plant.disturbances.gain: expected 2 x 2, got 2 x 1"),
-    ("wrong length vector", "command_min = [-0.5, -0.4]", "command_min = [-0.5, -0.4, 0.0]",
-     "valves.command_min: expected 2 values"),
-    ("string for number", "sample_time = 2.0", 'sample_time = "fast"',
-     "plant.sample_time: expected a number, got 'fast'"),
-    ("string in vector", "move_weight = [0.5, 0.25]", 'move_weight = [0.5, "x"]',
-     "controller.move_weight[1]: expected a number, got 'x'"),
+    (
+        "wrong shape disturbance",
+        "gain = [[3.8, 0.5], [4.9, 0.2]]",
+        "gain = [[3.8], [4.9]]",
+        "plant.disturbances.gain: expected 2 x 2, got 2 x 1",
+    ),
+    (
+        "wrong length vector",
+        "command_min = [-0.5, -0.4]",
+        "command_min = [-0.5, -0.4, 0.0]",
+        "valves.command_min: expected 2 values",
+    ),
+    (
+        "string for number",
+        "sample_time = 2.0",
+        'sample_time = "fast"',
+        "plant.sample_time: expected a number, got 'fast'",
+    ),
+    (
+        "string in vector",
+        "move_weight = [0.5, 0.25]",
+        'move_weight = [0.5, "x"]',
+        "controller.move_weight[1]: expected a number, got 'x'",
+    ),
     ("string in matrix", GAIN, 'gain = [[12.8, -18.9], [6.6, "a"]]', "plant.gain[1][1]: expected a number"),
     ("bool for number", "steps = 30", "steps = true", "simulation.steps: expected a whole number"),
-    ("float for integer", "prediction_horizon = 12", "prediction_horizon = 12.5",
-     "controller.prediction_horizon: expected a whole number"),
+    (
+        "float for integer",
+        "prediction_horizon = 12",
+        "prediction_horizon = 12.5",
+        "controller.prediction_horizon: expected a whole number",
+    ),
     ("string for names", INPUTS, 'inputs = "reflux"', "plant.inputs: expected a list of names"),
     ("bad name", INPUTS, 'inputs = ["reflux", "st eam"]', "plant.inputs[1]: expected"),
     ("duplicate name", INPUTS, 'inputs = ["reflux", "reflux"]', "plant.inputs[1]: expected unique names"),
     ("name clash", 'names = ["feed", "temp"]', 'names = ["feed", "xD"]', "plant: expected distinct names"),
     ("table for number", "seed = 42", "seed = {a = 1}", "simulation.seed: expected a whole number"),
-    ("section not a table", None, "metrics = 3\n" + FULL[: FULL.index("[metrics]")],
-     "metrics: expected a table"),
-    ("nan in matrix", TAU, "tau = [[16.7, 21.0], [nan, 14.4]]",
-     "plant.tau[1][0]: expected a number, not NaN"),
-    ("inf in matrix", GAIN, "gain = [[12.8, inf], [6.6, -19.4]]",
-     "plant.gain[0][1]: expected a finite number"),
+    (
+        "section not a table",
+        None,
+        "metrics = 3\n" + FULL[: FULL.index("[metrics]")],
+        "metrics: expected a table",
+    ),
+    (
+        "nan in matrix",
+        TAU,
+        "tau = [[16.7, 21.0], [nan, 14.4]]",
+        "plant.tau[1][0]: expected a number, not NaN",
+    ),
+    (
+        "inf in matrix",
+        GAIN,
+        "gain = [[12.8, inf], [6.6, -19.4]]",
+        "plant.gain[0][1]: expected a finite number",
+    ),
     ("-inf scalar", "sample_time = 2.0", "sample_time = -inf", "plant.sample_time: expected"),
-    ("nan scalar", "tail_fraction = 0.5", "tail_fraction = nan",
-     "metrics.tail_fraction: expected a number, not NaN"),
-    ("inf in vector", "noise_std = [0.001, 0.002]", "noise_std = [0.001, inf]",
-     "simulation.noise_std[1]: expected a finite number"),
-    ("nan in output limit", "output_min = [-inf, -1.0]", "output_min = [nan, -1.0]",
-     "controller.output_min[0]: expected a number, not NaN"),
-    ("nan step value", "value = -0.2", "value = nan",
-     "simulation.setpoint_change[0].value: expected a number, not NaN"),
-    ("inf disturbance value", "value = 0.1", "value = inf",
-     "simulation.disturbance[0].value: expected a finite number"),
-    ("huge integer", "sample_time = 2.0", "sample_time = 1" + "0" * 400,
-     "plant.sample_time: expected a finite number"),
-    ("negative tau", TAU, "tau = [[16.7, -21.0], [10.9, 14.4]]",
-     "plant.tau[0][1]: expected a value >= 0, got -21.0"),
-    ("negative delay", DELAY, "delay = [[1.0, 3.0], [7.0, -3.0]]",
-     "plant.delay[1][1]: expected a value >= 0, got -3.0"),
-    ("negative disturbance tau", "tau = [[14.9, 5.0], [13.2, 6.0]]", "tau = [[14.9, 5.0], [13.2, -6.0]]",
-     "plant.disturbances.tau[1][1]: expected a value >= 0"),
-    ("zero sample time", "sample_time = 2.0", "sample_time = 0.0",
-     "plant.sample_time: expected a value > 0, got 0.0"),
-    ("negative sample time", "sample_time = 2.0", "sample_time = -1",
-     "plant.sample_time: expected a value > 0, got -1.0"),
-    ("backlash half range", "backlash = [0.0, 0.025]", "backlash = [0.0, 0.5]",
-     "valves.backlash[1]: expected a value < half the command range (0.5), got 0.5"),
-    ("backlash negative", "backlash = [0.0, 0.025]", "backlash = [-0.1, 0.0]",
-     "valves.backlash[0]: expected a value >= 0"),
-    ("command_min == command_max", "command_min = [-0.5, -0.4]", "command_min = [-0.5, 0.6]",
-     "valves.command_max[1]: expected a value > command_min[1] = 0.6"),
-    ("command_min > command_max", "command_min = [-0.5, -0.4]", "command_min = [0.7, -0.4]",
-     "valves.command_max[0]: expected a value > command_min[0] = 0.7"),
+    (
+        "nan scalar",
+        "tail_fraction = 0.5",
+        "tail_fraction = nan",
+        "metrics.tail_fraction: expected a number, not NaN",
+    ),
+    (
+        "inf in vector",
+        "noise_std = [0.001, 0.002]",
+        "noise_std = [0.001, inf]",
+        "simulation.noise_std[1]: expected a finite number",
+    ),
+    (
+        "nan in output limit",
+        "output_min = [-inf, -1.0]",
+        "output_min = [nan, -1.0]",
+        "controller.output_min[0]: expected a number, not NaN",
+    ),
+    (
+        "nan step value",
+        "value = -0.2",
+        "value = nan",
+        "simulation.setpoint_change[0].value: expected a number, not NaN",
+    ),
+    (
+        "inf disturbance value",
+        "value = 0.1",
+        "value = inf",
+        "simulation.disturbance[0].value: expected a finite number",
+    ),
+    (
+        "huge integer",
+        "sample_time = 2.0",
+        "sample_time = 1" + "0" * 400,
+        "plant.sample_time: expected a finite number",
+    ),
+    (
+        "negative tau",
+        TAU,
+        "tau = [[16.7, -21.0], [10.9, 14.4]]",
+        "plant.tau[0][1]: expected a value >= 0, got -21.0",
+    ),
+    (
+        "negative delay",
+        DELAY,
+        "delay = [[1.0, 3.0], [7.0, -3.0]]",
+        "plant.delay[1][1]: expected a value >= 0, got -3.0",
+    ),
+    (
+        "negative disturbance tau",
+        "tau = [[14.9, 5.0], [13.2, 6.0]]",
+        "tau = [[14.9, 5.0], [13.2, -6.0]]",
+        "plant.disturbances.tau[1][1]: expected a value >= 0",
+    ),
+    (
+        "zero sample time",
+        "sample_time = 2.0",
+        "sample_time = 0.0",
+        "plant.sample_time: expected a value > 0, got 0.0",
+    ),
+    (
+        "negative sample time",
+        "sample_time = 2.0",
+        "sample_time = -1",
+        "plant.sample_time: expected a value > 0, got -1.0",
+    ),
+    (
+        "backlash half range",
+        "backlash = [0.0, 0.025]",
+        "backlash = [0.0, 0.5]",
+        "valves.backlash[1]: expected a value < half the command range (0.5), got 0.5",
+    ),
+    (
+        "backlash negative",
+        "backlash = [0.0, 0.025]",
+        "backlash = [-0.1, 0.0]",
+        "valves.backlash[0]: expected a value >= 0",
+    ),
+    (
+        "command_min == command_max",
+        "command_min = [-0.5, -0.4]",
+        "command_min = [-0.5, 0.6]",
+        "valves.command_max[1]: expected a value > command_min[1] = 0.6",
+    ),
+    (
+        "command_min > command_max",
+        "command_min = [-0.5, -0.4]",
+        "command_min = [0.7, -0.4]",
+        "valves.command_max[0]: expected a value > command_min[0] = 0.7",
+    ),
     ("initial outside range", "initial = [0.1, -0.1]", "initial = [0.1, 0.9]", "valves.initial[1]: expected"),
-    ("input_min >= input_max", "input_min = [-0.45, -0.35]", "input_min = [-0.45, 0.55]",
-     "controller.input_max[1]: expected a value > input_min[1]"),
-    ("output_min > output_max", "output_max = [1.0, inf]", "output_max = [1.0, -2.0]",
-     "controller.output_max[1]: expected a value >= output_min[1]"),
-    ("control horizon > prediction", "control_horizon = 2", "control_horizon = 13",
-     "controller.control_horizon: expected a whole number <= 12, got 13"),
-    ("prediction horizon zero", "prediction_horizon = 12", "prediction_horizon = 0",
-     "controller.prediction_horizon: expected a whole number >= 1"),
-    ("terminal step > prediction", "terminal_step = 10", "terminal_step = 13",
-     "controller.terminal_step: expected a whole number <= 12"),
+    (
+        "input_min >= input_max",
+        "input_min = [-0.45, -0.35]",
+        "input_min = [-0.45, 0.55]",
+        "controller.input_max[1]: expected a value > input_min[1]",
+    ),
+    (
+        "output_min > output_max",
+        "output_max = [1.0, inf]",
+        "output_max = [1.0, -2.0]",
+        "controller.output_max[1]: expected a value >= output_min[1]",
+    ),
+    (
+        "control horizon > prediction",
+        "control_horizon = 2",
+        "control_horizon = 13",
+        "controller.control_horizon: expected a whole number <= 12, got 13",
+    ),
+    (
+        "prediction horizon zero",
+        "prediction_horizon = 12",
+        "prediction_horizon = 0",
+        "controller.prediction_horizon: expected a whole number >= 1",
+    ),
+    (
+        "terminal step > prediction",
+        "terminal_step = 10",
+        "terminal_step = 13",
+        "controller.terminal_step: expected a whole number <= 12",
+    ),
     ("bad terminal", 'terminal = "state"', 'terminal = "final"', "controller.terminal: expected one of"),
     ("bad encoding", 'encoding = "paper"', 'encoding = "big-m"', "controller.encoding: expected"),
-    ("zero quadratic penalty", "soft_quadratic_penalty = 1000.0", "soft_quadratic_penalty = 0.0",
-     "controller.soft_quadratic_penalty: expected a value > 0"),
+    (
+        "zero quadratic penalty",
+        "soft_quadratic_penalty = 1000.0",
+        "soft_quadratic_penalty = 0.0",
+        "controller.soft_quadratic_penalty: expected a value > 0",
+    ),
     ("zero steps", "steps = 30", "steps = 0", "simulation.steps: expected a whole number >= 1"),
     ("negative seed", "seed = 42", "seed = -1", "simulation.seed: expected a whole number >= 0"),
-    ("negative noise", "noise_std = [0.001, 0.002]", "noise_std = -0.1",
-     "simulation.noise_std[0]: expected a value >= 0"),
-    ("unknown strategy", RUN, 'run = ["ideal", "pid"]',
-     "strategies.run[1]: expected one of ideal, standard, retuned, inverse, miqp, got 'pid'"),
+    (
+        "negative noise",
+        "noise_std = [0.001, 0.002]",
+        "noise_std = -0.1",
+        "simulation.noise_std[0]: expected a value >= 0",
+    ),
+    (
+        "unknown strategy",
+        RUN,
+        'run = ["ideal", "pid"]',
+        "strategies.run[1]: expected one of ideal, standard, retuned, inverse, miqp, got 'pid'",
+    ),
     ("empty run", RUN, "run = []", "strategies.run: expected a non-empty list"),
     ("repeated strategy", RUN, 'run = ["ideal", "ideal"]', "strategies.run: expected each strategy once"),
-    ("estimate half range", "backlash_estimate = [0.0, 0.02]", "backlash_estimate = [0.0, 0.5]",
-     "strategies.backlash_estimate[1]: expected a value < half the command range"),
-    ("zero retune multiplier", "retune_grid = [10.0, 1.0, 3.0]", "retune_grid = [10.0, 0.0]",
-     "strategies.retune_grid[1]: expected a value > 0"),
+    (
+        "estimate half range",
+        "backlash_estimate = [0.0, 0.02]",
+        "backlash_estimate = [0.0, 0.5]",
+        "strategies.backlash_estimate[1]: expected a value < half the command range",
+    ),
+    (
+        "zero retune multiplier",
+        "retune_grid = [10.0, 1.0, 3.0]",
+        "retune_grid = [10.0, 0.0]",
+        "strategies.retune_grid[1]: expected a value > 0",
+    ),
     ("tail fraction > 1", "tail_fraction = 0.5", "tail_fraction = 1.5", "metrics.tail_fraction: expected"),
-    ("disturbance channel unknown", 'channel = "feed"', 'channel = "nope"',
-     "simulation.disturbance[0].channel: expected a disturbance or input name"),
-    ("disturbance channel a number", 'channel = "feed"', "channel = 3",
-     "simulation.disturbance[0].channel: expected a string, got 3"),
-    ("disturbance channel a list", 'channel = "steam"', 'channel = ["steam"]',
-     "simulation.disturbance[1].channel: expected a string"),
-    ("disturbance channel an output", 'channel = "feed"', 'channel = "xD"',
-     "simulation.disturbance[0].channel: expected a disturbance or input name"),
+    (
+        "disturbance channel unknown",
+        'channel = "feed"',
+        'channel = "nope"',
+        "simulation.disturbance[0].channel: expected a disturbance or input name",
+    ),
+    (
+        "disturbance channel a number",
+        'channel = "feed"',
+        "channel = 3",
+        "simulation.disturbance[0].channel: expected a string, got 3",
+    ),
+    (
+        "disturbance channel a list",
+        'channel = "steam"',
+        'channel = ["steam"]',
+        "simulation.disturbance[1].channel: expected a string",
+    ),
+    (
+        "disturbance channel an output",
+        'channel = "feed"',
+        'channel = "xD"',
+        "simulation.disturbance[0].channel: expected a disturbance or input name",
+    ),
     ("disturbance missing time", "time = 3\n", "", "simulation.disturbance[0].time: expected this required"),
     ("disturbance negative time", "time = 3\n", "time = -3\n", "simulation.disturbance[0].time: expected"),
-    ("disturbance not an array", DIST_TABLES, DIST_TABLE,
-     "simulation.disturbance: expected an array of tables"),
-    ("setpoint output unknown", 'output = "xB"', 'output = "xC"',
-     "simulation.setpoint_change[0].output: expected an output name (xD, xB), got 'xC'"),
-    ("setpoint output an input", 'output = "xB"', 'output = "steam"',
-     "simulation.setpoint_change[0].output: expected an output name"),
-    ("setpoint unknown key", "value = -0.2", "value = -0.2\nvalu = 1",
-     "simulation.setpoint_change[0].valu: expected a known key (did you mean 'value'?)"),
+    (
+        "disturbance not an array",
+        DIST_TABLES,
+        DIST_TABLE,
+        "simulation.disturbance: expected an array of tables",
+    ),
+    (
+        "setpoint output unknown",
+        'output = "xB"',
+        'output = "xC"',
+        "simulation.setpoint_change[0].output: expected an output name (xD, xB), got 'xC'",
+    ),
+    (
+        "setpoint output an input",
+        'output = "xB"',
+        'output = "steam"',
+        "simulation.setpoint_change[0].output: expected an output name",
+    ),
+    (
+        "setpoint unknown key",
+        "value = -0.2",
+        "value = -0.2\nvalu = 1",
+        "simulation.setpoint_change[0].valu: expected a known key (did you mean 'value'?)",
+    ),
     ("broken toml", "steps = 30", "steps = = 30", "<string>: expected valid TOML"),
     ("unterminated toml", None, FULL[: FULL.index("[valves]") + 4], "<string>: expected valid TOML"),
     ("duplicate toml key", "steps = 30", "steps = 30\nsteps = 31", "<string>: expected valid TOML"),
@@ -401,18 +576,29 @@ def test_bad_input_names_the_path(old: str | None, new: str, prefix: str) -> Non
     assert "\n" not in message
 
 
-@pytest.mark.parametrize(("old", "new", "path", "close"), [
-    ("backlash = [0.0, 0.025]", "backlsh = [0.0, 0.025]", "valves.backlsh", "backlash"),
-    ("prediction_horizon = 12", "predicton_horizon = 12", "controller.predicton_horizon",
-     "prediction_horizon"),
-    ("sample_time = 2.0", "sampletime = 2.0", "plant.sampletime", "sample_time"),
-    ("seed = 42", "sed = 42", "simulation.sed", "seed"),
-    ("tail_fraction = 0.5", "tail_fractoin = 0.5", "metrics.tail_fractoin", "tail_fraction"),
-    ("retune_grid = [10.0, 1.0, 3.0]", "retune_grd = [10.0, 1.0, 3.0]", "strategies.retune_grd",
-     "retune_grid"),
-    ('names = ["feed", "temp"]', 'name = ["feed", "temp"]', "plant.disturbances.name", "names"),
-    ('description = "Every optional key."', 'descripton = "x"', "descripton", "description"),
-])
+@pytest.mark.parametrize(
+    ("old", "new", "path", "close"),
+    [
+        ("backlash = [0.0, 0.025]", "backlsh = [0.0, 0.025]", "valves.backlsh", "backlash"),
+        (
+            "prediction_horizon = 12",
+            "predicton_horizon = 12",
+            "controller.predicton_horizon",
+            "prediction_horizon",
+        ),
+        ("sample_time = 2.0", "sampletime = 2.0", "plant.sampletime", "sample_time"),
+        ("seed = 42", "sed = 42", "simulation.sed", "seed"),
+        ("tail_fraction = 0.5", "tail_fractoin = 0.5", "metrics.tail_fractoin", "tail_fraction"),
+        (
+            "retune_grid = [10.0, 1.0, 3.0]",
+            "retune_grd = [10.0, 1.0, 3.0]",
+            "strategies.retune_grd",
+            "retune_grid",
+        ),
+        ('names = ["feed", "temp"]', 'name = ["feed", "temp"]', "plant.disturbances.name", "names"),
+        ('description = "Every optional key."', 'descripton = "x"', "descripton", "description"),
+    ],
+)
 def test_misspelt_key_suggests_the_close_match(old: str, new: str, path: str, close: str) -> None:
     message = _error(_sub(old, new))
     assert message.startswith(f"{path}: expected a known key (did you mean '{close}'?)"), message
@@ -489,13 +675,14 @@ MUTATIONS: dict[str, st.SearchStrategy[Any]] = {
     "nan": st.just(math.nan),
     "inf": st.just(math.inf),
     "-inf": st.just(-math.inf),
-    "negative": st.one_of(st.floats(min_value=-1e6, max_value=-1e-9), st.integers(-10**6, -1)),
+    "negative": st.one_of(st.floats(min_value=-1e6, max_value=-1e-9), st.integers(-(10**6), -1)),
     "huge": st.sampled_from([1e300, -1e300, 1.7976931348623157e308, 10**400, 2**63, 2**64, 5e-324]),
     "zero": st.sampled_from([0, 0.0, -0.0]),
     "remove": st.none(),
     "extra_key": st.none(),
-    "nested_dict": st.one_of(st.just({"a": 1}), st.dictionaries(KEY, FLOATS, max_size=2),
-                             st.just({"x": {"y": [1.0]}})),
+    "nested_dict": st.one_of(
+        st.just({"a": 1}), st.dictionaries(KEY, FLOATS, max_size=2), st.just({"x": {"y": [1.0]}})
+    ),
     "bool": st.booleans(),
     "empty_list": st.just([]),
 }
@@ -554,8 +741,11 @@ def dumps_toml(doc: dict[str, Any]) -> str:
 
 def test_toml_emitter_round_trips() -> None:
     assert tomllib.loads(dumps_toml(BASE)) == BASE
-    odd = {"a": [math.inf, -math.inf, 10**400, -0.0, True, "\x7f\x00é\U00010000\u2028"],
-           "b": {"c": {"d": []}}, "e": [{"f": 1}]}
+    odd = {
+        "a": [math.inf, -math.inf, 10**400, -0.0, True, "\x7f\x00é\U00010000\u2028"],
+        "b": {"c": {"d": []}},
+        "e": [{"f": 1}],
+    }
     back = tomllib.loads(dumps_toml(odd))
     assert back == odd
 
@@ -630,15 +820,19 @@ def test_fuzz_mutated_scenarios_load_or_raise_a_library_error() -> None:
             loaded_after.update(kinds)
 
     mutate_and_load()
-    print(f"\nfuzz mutations by kind ({'tomli_w' if tomli_w else 'inline emitter'}): "
-          + ", ".join(f"{k}={counts[k]}" for k in KINDS) + f"; total={sum(counts.values())}")
+    print(
+        f"\nfuzz mutations by kind ({'tomli_w' if tomli_w else 'inline emitter'}): "
+        + ", ".join(f"{k}={counts[k]}" for k in KINDS)
+        + f"; total={sum(counts.values())}"
+    )
     print(f"fuzz outcomes: {dict(outcomes)}; kinds in scenarios that still loaded: {dict(loaded_after)}")
     assert outcomes["rejected"] > 0
     assert all(counts[k] > 0 for k in KINDS)
 
 
-TOML_CHARS = st.sampled_from(list("[]{}=\"',.#\n \t-+_:") + list("abcxyz0189")
-                             + ["nan", "inf", "true", '"""'])
+TOML_CHARS = st.sampled_from(
+    list("[]{}=\"',.#\n \t-+_:") + list("abcxyz0189") + ["nan", "inf", "true", '"""']
+)
 
 
 def test_fuzz_broken_toml_text() -> None:

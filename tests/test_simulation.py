@@ -133,9 +133,20 @@ def test_every_array_has_one_row_per_sample() -> None:
     assert res.steps == N
     m, p, nd = WB.n_inputs, WB.n_outputs, WB.n_disturbances
     want = {
-        "time": (N,), "y": (N, p), "y_measured": (N, p), "r": (N, p), "u": (N, m), "c": (N, m),
-        "v": (N, m), "w": (N, nd), "input_disturbance": (N, m), "status": (N,), "success": (N,),
-        "objective": (N,), "solve_time": (N,), "nodes": (N,),
+        "time": (N,),
+        "y": (N, p),
+        "y_measured": (N, p),
+        "r": (N, p),
+        "u": (N, m),
+        "c": (N, m),
+        "v": (N, m),
+        "w": (N, nd),
+        "input_disturbance": (N, m),
+        "status": (N,),
+        "success": (N,),
+        "objective": (N,),
+        "solve_time": (N,),
+        "nodes": (N,),
     }
     arrays = array_fields(res)
     for name, shape in want.items():
@@ -155,8 +166,20 @@ def test_to_pandas_columns() -> None:
     df = res.to_pandas()
     assert len(df) == 25
     cols = list(df.columns)
-    want = ["k", "time", "y.xd", "y.xb", "r.xd", "r.xb", "u.reflux", "u.steam", "c.reflux", "c.steam",
-            "v.reflux", "v.steam"]
+    want = [
+        "k",
+        "time",
+        "y.xd",
+        "y.xb",
+        "r.xd",
+        "r.xb",
+        "u.reflux",
+        "u.steam",
+        "c.reflux",
+        "c.steam",
+        "v.reflux",
+        "v.steam",
+    ]
     assert cols[: len(want)] == want
     np.testing.assert_array_equal(df["k"], np.arange(25))
     np.testing.assert_array_equal(df["y.xb"], res.y[:, 1])
@@ -197,8 +220,12 @@ def expected_levels(changes: list[StepChange], names: list[str], N: int) -> np.n
 def test_channel_and_input_disturbances_match_open_loop_simulation() -> None:
     N = 80
     command = np.array([0.2, -0.1])
-    changes = [StepChange("feed", 5, 0.1), StepChange("reflux", 12, 0.05), StepChange("steam", 30, -0.02),
-               StepChange("feed", 50, -0.04)]
+    changes = [
+        StepChange("feed", 5, 0.1),
+        StepChange("reflux", 12, 0.05),
+        StepChange("steam", 30, -0.02),
+        StepChange("feed", 50, -0.04),
+    ]
     ctrl = Scripted(command[None, :], 2)
     res = simulate(WB, Valve(0.0, -1, 1, n_inputs=2), ctrl, N, disturbances=changes)
     W = expected_levels([c for c in changes if c.channel == "feed"], ["feed"], N)
@@ -222,8 +249,10 @@ def test_closed_loop_signals_match_open_loop_replay(seed: int) -> None:
     cmds = rng.uniform(-1.5, 1.5, (N, 2))
     cmds[rng.random((N, 2)) < 0.3] = 0.0
     d = rng.uniform(0.0, 0.3, 2)
-    changes = [StepChange(str(rng.choice(["feed", "reflux", "steam"])), int(rng.integers(0, N)),
-                          float(rng.normal())) for _ in range(4)]
+    changes = [
+        StepChange(str(rng.choice(["feed", "reflux", "steam"])), int(rng.integers(0, N)), float(rng.normal()))
+        for _ in range(4)
+    ]
     res = simulate(WB, Valve(d, -1, 1), Scripted(cmds, 2), N, disturbances=changes)
     replay = Valve(d, -1, 1)
     v_ref = np.array([replay.step(c) for c in cmds])
@@ -236,8 +265,14 @@ def test_closed_loop_signals_match_open_loop_replay(seed: int) -> None:
 def test_setpoint_changes_reach_the_controller() -> None:
     N = 30
     ctrl = Scripted(np.zeros((1, 2)), 2)
-    res = simulate(WB, Valve(0.0, n_inputs=2), ctrl, N, setpoint=[0.1, -0.2],
-                   setpoint_changes=[StepChange("xb", 10, 0.5), StepChange("xd", 20, 0.0)])
+    res = simulate(
+        WB,
+        Valve(0.0, n_inputs=2),
+        ctrl,
+        N,
+        setpoint=[0.1, -0.2],
+        setpoint_changes=[StepChange("xb", 10, 0.5), StepChange("xd", 20, 0.0)],
+    )
     want = np.tile([0.1, -0.2], (N, 1))
     want[10:, 1] = 0.5
     want[20:, 0] = 0.0

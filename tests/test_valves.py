@@ -42,9 +42,7 @@ def run(valve: Valve, cmds: list[float] | np.ndarray) -> np.ndarray:
 @given(start_states(), commands)
 def test_play_operator_equals_three_case_model(start: tuple[float, float, float], cmds: list[float]) -> None:
     d, c0, v0 = start
-    valve = Valve(
-        d, -C_LIM, C_LIM, position_min=-1e3, position_max=1e3, initial=c0, initial_position=v0
-    )
+    valve = Valve(d, -C_LIM, C_LIM, position_min=-1e3, position_max=1e3, initial=c0, initial_position=v0)
     got = run(valve, cmds)
     want = backlash_three_case(np.array(cmds), d, c0, v0)
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
@@ -181,8 +179,13 @@ def test_vectorised_equals_each_valve_alone(m: int, seed: int, steps: int) -> No
     together = np.array([bank.step(c) for c in cmds])
     for j in range(m):
         alone = Valve(
-            d[j], cmin[j], cmax[j], position_min=pmin[j], position_max=pmax[j],
-            initial=c0[j], initial_position=v0[j],
+            d[j],
+            cmin[j],
+            cmax[j],
+            position_min=pmin[j],
+            position_max=pmax[j],
+            initial=c0[j],
+            initial_position=v0[j],
         )
         np.testing.assert_array_equal(together[:, j], [alone.step([c])[0] for c in cmds[:, j]])
 
@@ -329,10 +332,14 @@ def test_without_and_with_backlash() -> None:
         ({"backlash": 0.1, "command_min": [0, 2], "command_max": [1, 1]}, "command_max[1]"),
         ({"backlash": [0.1, 0.1], "command_min": [-1, -1, -1], "command_max": 1}, "command_min"),
         ({"backlash": [0.1, 0.1], "command_min": -1, "command_max": [1, 1, 1]}, "command_max"),
-        ({"backlash": 0.1, "command_min": -1, "command_max": 1, "position_min": 1, "position_max": 0},
-         "position_max[0]"),
-        ({"backlash": [0.1, 0.1], "command_min": -1, "command_max": 1, "position_min": [0, 0, 0]},
-         "position_min"),
+        (
+            {"backlash": 0.1, "command_min": -1, "command_max": 1, "position_min": 1, "position_max": 0},
+            "position_max[0]",
+        ),
+        (
+            {"backlash": [0.1, 0.1], "command_min": -1, "command_max": 1, "position_min": [0, 0, 0]},
+            "position_min",
+        ),
         ({"backlash": [0.1, 0.1], "command_min": -1, "command_max": 1, "initial": [0, 0, 0]}, "initial"),
         ({"backlash": 0.1, "command_min": -1, "command_max": 1, "initial": np.nan}, "initial[0]"),
     ],

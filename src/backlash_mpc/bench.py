@@ -1513,4 +1513,3 @@ def register(subparsers: Any) -> None:
 
 
 __all__ = ["run_bench", "register", "collect", "Instances", "rel_diff", "targets", "markdown"]
-

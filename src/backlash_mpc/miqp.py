@@ -19,13 +19,17 @@ Two encodings of the same feasible set:
     over the moves: four binaries per backlash input per move.
 ``"tight"`` (default)
     Two binaries, ``δ1 + δ2 ≤ 1`` and ``d̂ δ1 − Δ_max δ2 ≤ Δu ≤ Δ_max δ1 − d̂ δ2`` (the convex
-    hull of the three intervals), and a continuous ``σ ∈ [0, 1]`` that the chain
-    ``σ ≥ δ1``, ``σ ≤ 1 − δ2``, ``σ(i) − σ(i−1) ≤ δ1``, ``σ(i−1) − σ(i) ≤ δ2`` forces to the
-    right value whenever the ``δ`` are integral.
+    hull of the three intervals), and two continuous direction flags ``σ_up, σ_down ∈ [0, 1]``
+    with ``c = u + d̂ (σ_up − σ_down)``: ``σ_up ≥ δ1``, ``σ_up ≤ 1 − δ2``, ``σ_down ≥ δ2``,
+    ``σ_down ≤ 1 − δ1``, and each unchanged by a zero move (``|σ(i) − σ(i−1)|`` bounded by
+    the move's binaries). Whenever the ``δ`` are integral this forces the flags to 0 or 1:
+    (1, 0) after an up move, (0, 1) after a down move, (0, 0) before the first move.
 
-The binaries carry no cost; DAQP needs a positive definite Hessian, so each regularised
-variable ``x`` gets ``ε (x² − x)``, which is zero at 0 and 1 and so leaves the optimum over
-the integer points unchanged (the reported objective subtracts it).
+The binaries carry no cost; DAQP needs a positive definite Hessian, so each extra variable
+``x`` gets ``ε (x² − x)``. Every one of them is 0 or 1 at an integral point (the direction
+flags included, which is why the tight encoding uses two flags rather than one σ that would
+be ½ before the first move), so the term is zero there and the optimum over the integer
+points does not move; the reported objective subtracts it.
 
 The extra variables are laid out move by move (``δ1, δ2, [δ3,] σ`` of input ``b`` at move
 ``i``, then the next input, then the next move): DAQP's branch and bound branches on the
@@ -116,19 +120,20 @@ class MIQPMPC(MPC):
         K = self._binary_horizon_setting
         self.binary_horizon = self.M if K is None else as_int("binary_horizon", K, minimum=1, maximum=self.M)
         nb, K = len(self._bl), self.binary_horizon
-        self._nblocks = 4 if self.encoding == "paper" else 3  # δ1, δ2, (δ3), σ
+        self._nblocks = 4  # paper: δ1, δ2, δ3, σ; tight: δ1, δ2, σ_up, σ_down
         per = nb * K
         n = self._nblocks * per
         hz = self._H_moves_scale()
-        eps = self._reg_rel * hz
-        self._eps = eps
-        h = np.full(n, 2 * eps)
-        f = np.full(n, -eps)
-        lower = np.zeros(n)
-        upper = np.ones(n)
+        eps = np.full(n, self._reg_rel * hz)
         kind = np.full(n, BINARY, dtype=np.int8)
         if self.encoding == "tight":
-            kind[self._nblocks - 1 :: self._nblocks] = INEQUALITY  # σ continuous in [0, 1]
+            kind[2 :: self._nblocks] = INEQUALITY  # σ_up continuous in [0, 1]
+            kind[3 :: self._nblocks] = INEQUALITY  # σ_down continuous in [0, 1]
+        self._eps = eps
+        h = 2 * eps
+        f = -eps
+        lower = np.zeros(n)
+        upper = np.ones(n)
         return {"n": n, "h": h, "f": f, "lower": lower, "upper": upper, "kind": kind}
 
     def _H_moves_scale(self) -> float:
@@ -139,12 +144,13 @@ class MIQPMPC(MPC):
         return float(max(1e-12, np.max(diag))) if diag.size else 1.0
 
     def _var(self, block: int, i: int, b: int) -> int:
-        """Index of block (0 δ1, 1 δ2, 2 δ3 | σ, 3 σ) for move i and backlash input b
-        (move-major: the variables of move 0 first)."""
+        """Index of block (0 δ1, 1 δ2, then paper: 2 δ3, 3 σ; tight: 2 σ_up, 3 σ_down) for
+        move i and backlash input b (move-major: the variables of move 0 first)."""
         return self._nz + self._ns + (i * len(self._bl) + b) * self._nblocks + block
 
     def _sigma(self, i: int, b: int) -> int:
-        return self._var(self._nblocks - 1, i, b)
+        """σ of the paper encoding; σ_up of the tight one."""
+        return self._var(3 if self.encoding == "paper" else 2, i, b)
 
     def _extra_rows(self, nv: int) -> dict[str, Any]:
         m, K = self._m, self.binary_horizon
@@ -180,16 +186,25 @@ class MIQPMPC(MPC):
                     add({du: 1.0, d1: -d, d2: Dmax}, 0.0, inf)  # Δu ≥ d δ1 − Δmax δ2
                     add({du: 1.0, d1: -Dmax, d2: d}, -inf, 0.0)  # Δu ≤ Δmax δ1 − d δ2
                     add({d1: 1.0, d2: 1.0}, -inf, 1.0)
-                    add({sg: 1.0, d1: -1.0}, 0.0, inf)  # σ ≥ δ1
-                    add({sg: 1.0, d2: 1.0}, -inf, 1.0)  # σ ≤ 1 − δ2
-                    if i == 0:
-                        r1 = add({sg: 1.0, d1: -1.0}, -inf, 0.0)  # σ − δ1 ≤ s
-                        r2 = add({sg: -1.0, d2: -1.0}, -inf, 0.0)  # −σ − δ2 ≤ −s
-                        self._chain_rows += [(r1, 0, b, "up"), (r2, 0, b, "down")]
+                    sd = self._var(3, i, b)
+                    add({sg: 1.0, d1: -1.0}, 0.0, inf)  # σ_up ≥ δ1
+                    add({sg: 1.0, d2: 1.0}, -inf, 1.0)  # σ_up ≤ 1 − δ2
+                    add({sd: 1.0, d2: -1.0}, 0.0, inf)  # σ_down ≥ δ2
+                    add({sd: 1.0, d1: 1.0}, -inf, 1.0)  # σ_down ≤ 1 − δ1
+                    if i == 0:  # unchanged on a zero move, from the engaged state (s_up, s_down)
+                        rows_0 = [
+                            (add({sg: 1.0, d1: -1.0}, -inf, 0.0), "up"),  # σ_up − δ1 ≤ s_up
+                            (add({sg: -1.0, d2: -1.0}, -inf, 0.0), "-up"),  # −σ_up − δ2 ≤ −s_up
+                            (add({sd: 1.0, d2: -1.0}, -inf, 0.0), "down"),  # σ_down − δ2 ≤ s_down
+                            (add({sd: -1.0, d1: -1.0}, -inf, 0.0), "-down"),  # −σ_down − δ1 ≤ −s_down
+                        ]
+                        self._chain_rows += [(r, 0, b, which) for r, which in rows_0]
                     else:
-                        sp = self._sigma(i - 1, b)
+                        sp, sdp = self._sigma(i - 1, b), self._var(3, i - 1, b)
                         add({sg: 1.0, sp: -1.0, d1: -1.0}, -inf, 0.0)
                         add({sp: 1.0, sg: -1.0, d2: -1.0}, -inf, 0.0)
+                        add({sd: 1.0, sdp: -1.0, d2: -1.0}, -inf, 0.0)
+                        add({sdp: 1.0, sd: -1.0, d1: -1.0}, -inf, 0.0)
                 else:
                     d3 = self._var(2, i, b)
                     # the paper's (10), applied to the move Δu
@@ -210,9 +225,14 @@ class MIQPMPC(MPC):
                         sp = self._sigma(i - 1, b)
                         add({sg: 1.0, sp: -1.0, d3: -1.0}, -1.0, inf)
                         add({sg: 1.0, sp: -1.0, d3: 1.0}, -inf, 1.0)
-                # command limits on c = u_prev + T_i z + d (2σ − 1); bounds set per step
+                # command limits on c = u_prev + T_i z + d (2σ − 1) (paper) or
+                # u_prev + T_i z + d (σ_up − σ_down) (tight); bounds set per step
                 coefs = {l_ * m + j: 1.0 for l_ in range(i + 1)}
-                coefs[sg] = 2 * d
+                if self.encoding == "tight":
+                    coefs[sg] = d
+                    coefs[self._var(3, i, b)] = -d
+                else:
+                    coefs[sg] = 2 * d
                 r = add(coefs, -inf, inf)
                 self._cmd_rows.append((r, i, b))
         if rows:
@@ -230,35 +250,42 @@ class MIQPMPC(MPC):
 
     def reset(self, u0: Any = None, command0: Any = None) -> None:
         super().reset(u0, command0)
-        # direction per backlash input: 1 up, 0 down, 0.5 not engaged yet (valve centred)
-        self._s = np.full(len(self._bl), 0.5)
+        # engaged direction per backlash input: [s_up; s_down], both 0 before the first move
+        # (the valve sits centred in its dead band)
+        self._sud = np.zeros(2 * len(self._bl))
 
     @property
     def direction(self) -> FloatArray:
         """Engaged direction per backlash input: 1 up, 0 down, 0.5 none yet."""
-        return self._s.copy()
+        nb = len(self._bl)
+        return 0.5 + 0.5 * (self._sud[:nb] - self._sud[nb:])
 
     def _n_extra_params(self) -> int:
-        return len(self._bl)  # the direction s per backlash input enters θ
+        return 2 * len(self._bl)  # s_up and s_down per backlash input enter θ
 
     def _extra_theta(self) -> FloatArray:
-        return self._s
+        return self._sud
 
     def _extra_bounds_affine(
         self, Klo: FloatArray, clo: FloatArray, Khi: FloatArray, chi: FloatArray, offset: int
     ) -> None:
         base = offset + self._extra_row_slice.start
-        s_col = self._lay["extra"].start  # + b: the direction of backlash input b
+        s_col = self._lay["extra"].start  # + b: s_up of backlash input b; + nb + b: s_down
+        nb = len(self._bl)
         u_col = self._lay["u"].start  # + j: u_prev[j]
         inf = np.inf
         self._paper_start_rows: list[tuple[int, int]] = []
         for row, _i, b, which in self._chain_rows:
             k = base + row
-            if which == "up":  # σ − δ1 ≤ s
+            if which == "up":  # σ_up − δ1 ≤ s_up
                 chi[k], Khi[k, s_col + b] = 0.0, 1.0
-            elif which == "down":  # −σ − δ2 ≤ −s
+            elif which == "-up":  # −σ_up − δ2 ≤ −s_up
                 chi[k], Khi[k, s_col + b] = 0.0, -1.0
-            elif which == "paper_low":  # σ − δ3 ≥ s − 1
+            elif which == "down":  # σ_down − δ2 ≤ s_down
+                chi[k], Khi[k, s_col + nb + b] = 0.0, 1.0
+            elif which == "-down":  # −σ_down − δ1 ≤ −s_down
+                chi[k], Khi[k, s_col + nb + b] = 0.0, -1.0
+            elif which == "paper_low":  # σ − δ3 ≥ s − 1 (s = s_up once engaged)
                 clo[k], Klo[k, s_col + b] = -1.0, 1.0
                 chi[k] = inf
                 self._paper_start_rows.append((k, b))
@@ -266,22 +293,23 @@ class MIQPMPC(MPC):
                 clo[k] = -inf
                 chi[k], Khi[k, s_col + b] = 1.0, 1.0
                 self._paper_start_rows.append((k, b))
-        for row, _i, b in self._cmd_rows:  # c_min − u + d ≤ T_i z + 2dσ ≤ c_max − u + d
+        for row, _i, b in self._cmd_rows:  # c_min − u + d ≤ T_i z + 2dσ ≤ c_max − u + d (paper)
             j = int(self._bl[b])
-            d = float(self.d_hat[j])
+            d = float(self.d_hat[j]) if self.encoding == "paper" else 0.0  # tight: no + d
             k = base + row
             clo[k], Klo[k, u_col + j] = self.command_min[j] + d, -1.0
             chi[k], Khi[k, u_col + j] = self.command_max[j] + d, -1.0
 
     def _extra_bounds(self, lower: FloatArray, upper: FloatArray, offset: int) -> None:
         # paper encoding at start-up: σ(0) free on a zero move (not affine in s)
+        nb = len(self._bl)
         for k, b in self._paper_start_rows:
-            if self._s[b] == 0.5:
+            if self._sud[b] == 0.0 and self._sud[nb + b] == 0.0:
                 lower[k], upper[k] = -np.inf, np.inf
 
     def _regularisation(self, z: FloatArray) -> float:
         x = z[self._nz + self._ns :]
-        return float(self._eps * (x @ (x - 1.0)))  # ε Σ (x² − x)
+        return float(self._eps @ (x * (x - 1.0)))  # Σ ε (x² − x)
 
     def _command_from_solution(self, u_new: FloatArray, du: FloatArray, z: FloatArray) -> FloatArray:
         command = u_new.copy()
@@ -298,12 +326,12 @@ class MIQPMPC(MPC):
 
     def _advance(self, u_new: FloatArray, command: FloatArray, z: FloatArray | None) -> None:
         if z is not None:
-            s = self._s
+            s, nb = self._sud, len(self._bl)
             for b, _j, up, down, _d in self._first_moves:
                 if z[up] > 0.5:
-                    s[b] = 1.0
+                    s[b], s[nb + b] = 1.0, 0.0
                 elif z[down] > 0.5:
-                    s[b] = 0.0
+                    s[b], s[nb + b] = 0.0, 1.0
         super()._advance(u_new, command, z)
 
     @property
