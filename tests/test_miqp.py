@@ -53,6 +53,7 @@ from miqp_reference import (
     plan_violations,
     problem_data,
 )
+from plants import wood_berry
 
 ENCODINGS = ("tight", "paper")
 N_INSTANCES = 500
@@ -651,21 +652,6 @@ def test_scip_agrees_with_the_miqp_and_the_enumeration() -> None:
 # --------------------------------------------------------------------------------------
 # Closed loop
 # --------------------------------------------------------------------------------------
-
-
-def wood_berry() -> TransferMatrix:
-    """DESIGN.md §10 (minutes), with the feed disturbance."""
-    return TransferMatrix(
-        [[12.8, -18.9], [6.6, -19.4]],
-        [[16.7, 21.0], [10.9, 14.4]],
-        [[1.0, 3.0], [7.0, 3.0]],
-        input_names=["reflux", "steam"],
-        output_names=["xd", "xb"],
-        disturbance_gain=[[3.8], [4.9]],
-        disturbance_tau=[[14.9], [13.2]],
-        disturbance_delay=[[8.0], [3.0]],
-        disturbance_names=["feed"],
-    )
 
 
 def shell_3x3() -> TransferMatrix:

@@ -23,6 +23,7 @@ from backlash_mpc import (
 )
 from backlash_mpc.errors import ValidationError, ValidationTypeError
 from backlash_mpc.solvers import EQUALITY, QPProblem
+from plants import wood_berry
 
 SETTINGS = settings(max_examples=30, deadline=None)
 seeds = st.integers(0, 2**32 - 1)
@@ -111,21 +112,6 @@ def optimal_slack(mpc: MPC, moves: np.ndarray, y: np.ndarray) -> np.ndarray:
 
 def quadratic(prob: QPProblem, z: np.ndarray) -> float:
     return float(0.5 * z @ prob.H @ z + prob.f @ z)
-
-
-def wood_berry() -> TransferMatrix:
-    """DESIGN.md §10, minutes, with the feed disturbance channel."""
-    return TransferMatrix(
-        [[12.8, -18.9], [6.6, -19.4]],
-        [[16.7, 21.0], [10.9, 14.4]],
-        [[1.0, 3.0], [7.0, 3.0]],
-        input_names=["reflux", "steam"],
-        output_names=["xd", "xb"],
-        disturbance_gain=[[3.8], [4.9]],
-        disturbance_tau=[[14.9], [13.2]],
-        disturbance_delay=[[8.0], [3.0]],
-        disturbance_names=["feed"],
-    )
 
 
 def siso(gain: float = 2.0, tau: float = 5.0, delay: float = 1.0) -> TransferMatrix:

@@ -24,28 +24,12 @@ from backlash_mpc import (  # noqa: E402
     SimulationResult,
     StepChange,
     StepResult,
-    TransferMatrix,
     Valve,
     build_strategy,
     simulate,
 )
 from backlash_mpc.errors import ModelError, ValidationError, ValidationTypeError  # noqa: E402
-
-
-def wood_berry() -> TransferMatrix:
-    """DESIGN.md §10, minutes, with the feed disturbance channel."""
-    return TransferMatrix(
-        [[12.8, -18.9], [6.6, -19.4]],
-        [[16.7, 21.0], [10.9, 14.4]],
-        [[1.0, 3.0], [7.0, 3.0]],
-        input_names=["reflux", "steam"],
-        output_names=["xd", "xb"],
-        disturbance_gain=[[3.8], [4.9]],
-        disturbance_tau=[[14.9], [13.2]],
-        disturbance_delay=[[8.0], [3.0]],
-        disturbance_names=["feed"],
-    )
-
+from plants import wood_berry
 
 WB = wood_berry().discretize(1.0)
 WB_SETTINGS = MPCSettings(prediction_horizon=20, control_horizon=2, move_weight=0.1)
