@@ -33,3 +33,29 @@ def test_readme_library_example_runs():
     namespace: dict = {}
     exec(compile(block.group(1), "README.md", "exec"), namespace)  # noqa: S102
     assert namespace["run"].strategy == "miqp"
+
+
+def _summary_rows(text: str) -> list[list[str]]:
+    """The experiments' summary table rows without the tail peak-to-peak column (numerical
+    noise at 1e-14 may print differently on another machine)."""
+    lines = text.split("\n")
+    start = next(i for i, line in enumerate(lines) if line.startswith("| plant | exp. |"))
+    rows = []
+    for line in lines[start + 2 :]:
+        if not line.startswith("|"):
+            break
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        rows.append(cells[:4] + cells[5:])
+    return rows
+
+
+def test_readme_experiment_table_is_what_reproduce_gives(tmp_path):
+    """The README's results table is reproduced by `backlash-mpc reproduce` (the full run)."""
+    from backlash_mpc.cli import main
+
+    assert main(["reproduce", "--out", str(tmp_path / "rep")]) == 0
+    fresh = (tmp_path / "rep" / "report.md").read_text(encoding="utf-8")
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    committed = (ROOT / "docs" / "results" / "report.md").read_text(encoding="utf-8")
+    assert _summary_rows(readme) == _summary_rows(fresh)
+    assert _summary_rows(committed) == _summary_rows(fresh)
