@@ -14,7 +14,7 @@ import dataclasses
 import json
 import time
 
-from backlash_mpc.runner import _simulate
+from backlash_mpc.runner import simulate_scenario
 from backlash_mpc.scenario import load_scenario
 
 
@@ -30,12 +30,15 @@ def main() -> None:
         best = float("inf")
         for _ in range(args.repeat):
             t0 = time.perf_counter()
-            _simulate(sc, name)
+            simulate_scenario(sc, name)
             best = min(best, time.perf_counter() - t0)
         out[f"{name}_steps_per_s"] = args.steps / best
     out["miqp_over_standard_time"] = out["standard_steps_per_s"] / out["miqp_steps_per_s"]
-    print(json.dumps({"case": args.case, "steps": args.steps, "model_states": sc.model().n_states, **out},
-                     indent=2))
+    print(
+        json.dumps(
+            {"case": args.case, "steps": args.steps, "model_states": sc.model().n_states, **out}, indent=2
+        )
+    )
 
 
 if __name__ == "__main__":

@@ -61,6 +61,7 @@ from typing import Any
 import numpy as np
 
 from ._validation import FloatArray
+from .runner import scenario_strategy
 from .scenario import Scenario, load_scenario
 from .solvers import BINARY, EQUALITY
 from .strategies import build_strategy
@@ -991,14 +992,7 @@ def closed_loop(base: Scenario, plan: Plan, say: Callable[[str], None]) -> dict[
     for name in ("standard", "miqp"):
         best = math.inf
         for _ in range(plan.closed_loop_repeats):
-            strategy = build_strategy(
-                name,
-                model,
-                base.valve(),
-                base.settings,
-                backlash_estimate=base.backlash_estimate,
-                encoding=base.encoding,
-            )
+            strategy = scenario_strategy(base, name, model)
             t0 = time.perf_counter()
             strategy.run(
                 model,

@@ -18,7 +18,7 @@ from . import metrics as mt
 from .errors import BacklashMPCError
 from .results import SimulationResult
 from .scenario import Scenario
-from .strategies import build_strategy
+from .strategies import Strategy, build_strategy
 
 
 class OutputExistsError(BacklashMPCError, FileExistsError):
@@ -47,17 +47,23 @@ class ScenarioRun:
         }
 
 
-def _simulate(scenario: Scenario, name: str, **options: Any) -> SimulationResult:
-    model = scenario.model()
-    strategy = build_strategy(
+def scenario_strategy(scenario: Scenario, name: str, model: Any = None, **options: Any) -> Strategy:
+    """Strategy ``name`` built from the scenario's model, valves and tuning."""
+    return build_strategy(
         name,
-        model,
+        scenario.model() if model is None else model,
         scenario.valve(),
         scenario.settings,
         backlash_estimate=scenario.backlash_estimate,
         encoding=scenario.encoding,
         **options,
     )
+
+
+def simulate_scenario(scenario: Scenario, name: str, **options: Any) -> SimulationResult:
+    """Run strategy ``name`` on the scenario (its plant, run length, events and noise)."""
+    model = scenario.model()
+    strategy = scenario_strategy(scenario, name, model, **options)
     return strategy.run(
         model,
         scenario.steps,
@@ -95,7 +101,7 @@ def retune_search(scenario: Scenario) -> tuple[np.ndarray, list[dict[str, Any]]]
     chosen = None
     for mult in scenario.retune_grid:
         weights = np.where(scenario.backlash > 0, base * mult, base)
-        res = _simulate(scenario, "retuned", retuned_move_weight=weights)
+        res = simulate_scenario(scenario, "retuned", retuned_move_weight=weights)
         osc = mt.limit_cycle(
             res, scenario.oscillation_threshold, scenario.reversal_deadband, scenario.tail_fraction
         )
@@ -130,7 +136,7 @@ def run_scenario(
                 extra["retuned_move_weight"] = scenario.retuned_move_weight
             else:
                 extra["retuned_move_weight"], search = retune_search(scenario)
-        res = _simulate(scenario, name, **extra)
+        res = simulate_scenario(scenario, name, **extra)
         run.results[name] = res
         summary = _summary(scenario, res)
         if search is not None:
