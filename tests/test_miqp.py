@@ -230,15 +230,7 @@ def run_instances(seed: int = 20260514, n: int = N_INSTANCES) -> dict[str, Any]:
     t_ref = 0.0
     for inst in range(n):
         case = random_case(rng)
-        p = case.model.n_outputs
-        ctrs = {e: MIQPMPC(case.model, case.settings, backlash=case.d, encoding=e) for e in ENCODINGS}
-        for c in ctrs.values():
-            c.reset(case.u0)
-        for _ in range(case.n_warm):
-            y, r = signal(rng, p)
-            for c in ctrs.values():
-                c.step(y, r)
-        y, r = signal(rng, p)
+        ctrs, y, r = warmed_controllers(case, rng)
         shared = same_state(ctrs["tight"], ctrs["paper"])
         refs: dict[str, tuple[ProblemData, Any]] = {}
         for e in ENCODINGS:
@@ -315,6 +307,23 @@ def run() -> dict[str, Any]:
         f"patterns enumerated {sum(r.n_patterns for r in tight)}"
     )
     return out
+
+
+def warmed_controllers(
+    case: Any, rng: np.random.Generator
+) -> tuple[dict[str, MIQPMPC], np.ndarray, np.ndarray]:
+    """Both encodings on the case, driven through the same random warm-up steps, and the
+    measurement and setpoint of the step to check."""
+    p = case.model.n_outputs
+    ctrs = {e: MIQPMPC(case.model, case.settings, backlash=case.d, encoding=e) for e in ENCODINGS}
+    for c in ctrs.values():
+        c.reset(case.u0)
+    for _ in range(case.n_warm):
+        y, r = signal(rng, p)
+        for c in ctrs.values():
+            c.step(y, r)
+    y, r = signal(rng, p)
+    return ctrs, y, r
 
 
 def test_objective_equals_enumeration(run: dict[str, Any]) -> None:
@@ -611,15 +620,7 @@ def test_scip_agrees_with_the_miqp_and_the_enumeration() -> None:
     t0 = time.perf_counter()
     while n < 60:
         case = random_case(rng, max_bin=4)
-        p = case.model.n_outputs
-        ctrs = {e: MIQPMPC(case.model, case.settings, backlash=case.d, encoding=e) for e in ENCODINGS}
-        for c in ctrs.values():
-            c.reset(case.u0)
-        for _ in range(case.n_warm):
-            y, r = signal(rng, p)
-            for c in ctrs.values():
-                c.step(y, r)
-        y, r = signal(rng, p)
+        ctrs, y, r = warmed_controllers(case, rng)
         if not same_state(ctrs["tight"], ctrs["paper"]):
             continue
         data = problem_data(ctrs["tight"], y, r)

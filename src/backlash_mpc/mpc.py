@@ -263,8 +263,6 @@ class MPC:
             if s.terminal_step is None
             else as_int("terminal_step", s.terminal_step, minimum=1, maximum=self.P)
         )
-        if not np.any(self.Q > 0) and not np.any(np.isfinite(self.output_min) | np.isfinite(self.output_max)):
-            pass  # a pure IRV/move problem is allowed (it simply holds or parks the inputs)
         self._n, self._m, self._p = n, m, p
         self._build_prediction()
         self._build_problem()

@@ -54,8 +54,6 @@ _CONTROLLER = {
     "rel_subopt",
 }
 _SIM = {"steps", "noise_std", "seed", "disturbance", "setpoint_change"}
-_SIM_DIST = {"channel", "time", "value"}
-_SIM_SP = {"output", "time", "value"}
 _STRATEGIES = {"run", "retuned_move_weight", "backlash_estimate", "retune_grid"}
 _METRICS = {"oscillation_threshold", "reversal_deadband", "tail_fraction"}
 
@@ -216,6 +214,42 @@ def _integer(value: Any, path: str, minimum: int | None = None, maximum: int | N
     return int(_wrap(path, as_int, value, minimum=minimum, maximum=maximum))
 
 
+def check_strategy_list(run: Any, path: str) -> list[str]:
+    """A non-empty list of known strategy names, each once."""
+    if not isinstance(run, list) or not run:
+        raise ScenarioError(path, "a non-empty list of strategy names", run)
+    for n, name in enumerate(run):
+        if name not in KNOWN_STRATEGIES:
+            raise ScenarioError(f"{path}[{n}]", f"one of {', '.join(KNOWN_STRATEGIES)}", name)
+    if len(set(run)) != len(run):
+        raise ScenarioError(path, "each strategy once", run)
+    return list(run)
+
+
+def _step_changes(
+    si: Mapping[str, Any], key: str, name_key: str, names: list[str], what: str
+) -> list[StepChange]:
+    """``[[simulation.KEY]]`` tables of ``NAME_KEY``, ``time`` and ``value``."""
+    raw = si.get(key, [])
+    if not isinstance(raw, list):
+        raise ScenarioError(f"simulation.{key}", f"an array of tables ([[simulation.{key}]])", raw)
+    allowed = {name_key, "time", "value"}
+    out = []
+    for n, item in enumerate(raw):
+        path = f"simulation.{key}[{n}]"
+        it = _table(item, path)
+        _keys(it, path, allowed, allowed)
+        name = _str(it, name_key, f"{path}.")
+        if name not in names:
+            raise ScenarioError(f"{path}.{name_key}", f"{what} ({', '.join(names)})", name)
+        out.append(
+            StepChange(
+                name, _integer(it["time"], f"{path}.time", minimum=0), _number(it["value"], f"{path}.value")
+            )
+        )
+    return out
+
+
 # --- the loader -----------------------------------------------------------------------------
 
 
@@ -367,52 +401,15 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "") -> Scenario:
     noise = _vector(si.get("noise_std", 0.0), "simulation.noise_std", p, minimum=0.0)
     seed = _integer(si.get("seed", 0), "simulation.seed", minimum=0, maximum=2**63 - 1)
     channels = set(dist_names) | set(inputs)
-    disturbances = []
-    raw = si.get("disturbance", [])
-    if not isinstance(raw, list):
-        raise ScenarioError("simulation.disturbance", "an array of tables ([[simulation.disturbance]])", raw)
-    for n, item in enumerate(raw):
-        path = f"simulation.disturbance[{n}]"
-        it = _table(item, path)
-        _keys(it, path, _SIM_DIST, _SIM_DIST)
-        ch = _str(it, "channel", f"{path}.")
-        if ch not in channels:
-            raise ScenarioError(
-                f"{path}.channel", f"a disturbance or input name ({', '.join(sorted(channels))})", ch
-            )
-        disturbances.append(
-            StepChange(
-                ch, _integer(it["time"], f"{path}.time", minimum=0), _number(it["value"], f"{path}.value")
-            )
-        )
-    changes = []
-    raw = si.get("setpoint_change", [])
-    if not isinstance(raw, list):
-        raise ScenarioError("simulation.setpoint_change", "an array of tables", raw)
-    for n, item in enumerate(raw):
-        path = f"simulation.setpoint_change[{n}]"
-        it = _table(item, path)
-        _keys(it, path, _SIM_SP, _SIM_SP)
-        out = _str(it, "output", f"{path}.")
-        if out not in outputs:
-            raise ScenarioError(f"{path}.output", f"an output name ({', '.join(outputs)})", out)
-        changes.append(
-            StepChange(
-                out, _integer(it["time"], f"{path}.time", minimum=0), _number(it["value"], f"{path}.value")
-            )
-        )
+    disturbances = _step_changes(
+        si, "disturbance", "channel", sorted(channels), "a disturbance or input name"
+    )
+    changes = _step_changes(si, "setpoint_change", "output", list(outputs), "an output name")
 
     # strategies
     st = _table(top.get("strategies", {}), "strategies")
     _keys(st, "strategies", _STRATEGIES, set())
-    run = st.get("run", list(KNOWN_STRATEGIES))
-    if not isinstance(run, list) or not run:
-        raise ScenarioError("strategies.run", "a non-empty list of strategy names", run)
-    for n, s in enumerate(run):
-        if s not in KNOWN_STRATEGIES:
-            raise ScenarioError(f"strategies.run[{n}]", f"one of {', '.join(KNOWN_STRATEGIES)}", s)
-    if len(set(run)) != len(run):
-        raise ScenarioError("strategies.run", "each strategy once", run)
+    run = check_strategy_list(st.get("run", list(KNOWN_STRATEGIES)), "strategies.run")
     retuned = None
     if "retuned_move_weight" in st:
         retuned = _vector(st["retuned_move_weight"], "strategies.retuned_move_weight", m, minimum=0.0)

@@ -30,13 +30,13 @@ from pathlib import Path
 from typing import Any
 
 from .scenario import (
-    KNOWN_STRATEGIES,
     ScenarioError,
     _integer,
     _keys,
     _str,
     _table,
     case_names,
+    check_strategy_list,
     parse_toml,
     scenario_from_dict,
 )
@@ -425,14 +425,7 @@ def study_from_dict(data: Mapping[str, Any], source: str = "", base_dir: Path | 
         base.setdefault("simulation", {})["seed"] = seed
         fixed.append(("seed", ("simulation", "seed")))
     if "strategies" in top:
-        run = top["strategies"]
-        if not isinstance(run, list) or not run:
-            raise ScenarioError("strategies", "a non-empty list of strategy names", run)
-        for n, s in enumerate(run):
-            if s not in KNOWN_STRATEGIES:
-                raise ScenarioError(f"strategies[{n}]", f"one of {', '.join(KNOWN_STRATEGIES)}", s)
-        if len(set(run)) != len(run):
-            raise ScenarioError("strategies", "each strategy once", run)
+        run = check_strategy_list(top["strategies"], "strategies")
         if not isinstance(base.get("strategies", {}), dict):
             raise ScenarioError(f"{prefix}strategies", "a table", base["strategies"])
         base.setdefault("strategies", {})["run"] = list(run)
