@@ -214,7 +214,8 @@ def reference_step_data(mpc: MPC, y: np.ndarray, r: np.ndarray) -> tuple[np.ndar
             off_d = mpc.d_hat[j] if mpc.encoding == "paper" else 0.0  # tight: c = u + d(σ_up − σ_down)
             lower[k] = mpc.command_min[j] - u[j] + off_d
             upper[k] = mpc.command_max[j] - u[j] + off_d
-    return f, lower, upper, np.array([theta @ mpc._Kc @ theta])
+    # the constant is the cost of the zero plan, by plain simulation
+    return f, lower, upper, np.array([mpc.cost(np.zeros((M, m)), y, r)])
 
 
 def random_controller(rng: np.random.Generator) -> MPC:

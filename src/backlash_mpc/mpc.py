@@ -361,19 +361,16 @@ class MPC:
             self._terminal_blocks = None
         Hz = np.zeros((nz, nz))
         Fz = np.zeros((nz, nth))
-        Kc = np.zeros((nth, nth))
-        const_rows: list[FloatArray] = []  # rows of a factor Lc, Kc = Lcᵀ Lc
+        const_rows: list[FloatArray] = []  # rows of Lc: the cost's constant is ‖Lc θ‖²
         for L, Mth, w in blocks:
             WL = w[:, None] * L
             Hz += 2 * L.T @ WL
             Fz += 2 * WL.T @ Mth
-            Kc += Mth.T @ (w[:, None] * Mth)
             const_rows.append(np.sqrt(w)[:, None] * Mth)
         if self._terminal_blocks is not None:
             Lf, Mf = self._terminal_blocks
             Hz += 2 * Lf.T @ self.Qf @ Lf
             Fz += 2 * Lf.T @ self.Qf @ Mf
-            Kc += Mf.T @ self.Qf @ Mf
             lam, V = np.linalg.eigh(self.Qf)
             const_rows.append(np.sqrt(np.maximum(lam, 0.0))[:, None] * (V.T @ Mf))
         Lc = np.vstack(const_rows)
@@ -383,7 +380,6 @@ class MPC:
         self._Lc = Lc
         # a little curvature on the moves keeps H positive definite when R = 0
         Hz += 1e-10 * np.eye(nz) * max(1.0, float(np.max(np.abs(np.diag(Hz)))) if nz else 1.0)
-        self._Kc = Kc
         # extras from subclasses (binaries etc.)
         extra = self._extra_variables()
         ne = extra["n"]
@@ -490,7 +486,7 @@ class MPC:
     def _build_step_map(self) -> None:
         """Write the per-step data as one affine map of θ, so a step is one matrix-vector
         product: ``v = K θ`` holds the linear term ``f``, every bound that changes and a factor
-        of the constant (``θᵀ Kc θ = ‖Lc θ‖²``).
+        of the constant (``‖Lc θ‖²``).
 
         The bounds are affine in θ except the first move's box, which is intersected with the
         move limits per step (``max``/``min``). A row whose constant is infinite stays
@@ -538,18 +534,29 @@ class MPC:
             Klo[rows], Khi[rows] = Kt, Kt
             clo[rows], chi[rows] = 0.0, 0.0
         self._extra_bounds_affine(Klo, clo, Khi, chi, nv)
-        lo_var = np.flatnonzero(np.isfinite(clo) & np.any(Klo != 0, axis=1))
-        hi_var = np.flatnonzero(np.isfinite(chi) & np.any(Khi != 0, axis=1))
-        Klo[lo_var, one] += clo[lo_var]
-        Khi[hi_var, one] += chi[hi_var]
-        self._K_step = np.ascontiguousarray(np.vstack([self._F, Klo[lo_var], Khi[hi_var], self._Lc]))
-        a, b = nv + len(lo_var), nv + len(lo_var) + len(hi_var)
-        self._lo_var, self._v_lo = lo_var, slice(nv, a)
-        self._hi_var, self._v_hi = hi_var, slice(a, b)
-        self._v_const = slice(b, b + self._Lc.shape[0])
-        self._lo_base, self._hi_base = clo, chi  # the variable rows are overwritten per step
+        # every bound comes out of the product: a finite constant goes into the column of the
+        # constant 1, an infinite one (a side without a limit) is the row's only entry, so the
+        # product is exactly ±inf there (inf × 1, every other entry 0 × finite)
+        for K, c in ((Klo, clo), (Khi, chi)):
+            inf = ~np.isfinite(c)
+            K[inf] = 0.0
+            K[:, one] += c
+        K = np.vstack([self._F, Klo, Khi, self._Lc])
+        # θ carries the measurement y where the output bias b = y − C x̂ enters: substitute
+        K[:, xs] -= K[:, bs] @ self._C
+        self._K_step = np.ascontiguousarray(K)
+        self._v = np.zeros(K.shape[0])
+        v = self._v
+        self._v_f = v[:nv]
+        self._v_lower = v[nv : nv + nall]
+        self._v_upper = v[nv + nall : nv + 2 * nall]
+        self._v_const = v[nv + 2 * nall :]
+        self._v_lo_m, self._v_hi_m = v[nv : nv + m], v[nv + nall : nv + nall + m]
+        self._clamp_moves = bool(np.any(np.isfinite(self.move_max)))
         self._neg_move_max = -self.move_max
-        self._sl_x, self._sl_u, self._sl_b, self._sl_r = xs, lay["u"], bs, rs
+        self._sl_x, self._sl_u, self._sl_y, self._sl_r = xs, lay["u"], bs, rs
+        self._sl_xu = slice(xs.start, lay["u"].stop)  # x̂ and u are next to each other in θ
+        self._AB = np.ascontiguousarray(np.hstack([self._A, self._B]))
         self._sl_extra = lay["extra"]
         self._has_extra_theta = lay["extra"].stop > lay["extra"].start
 
@@ -636,26 +643,28 @@ class MPC:
             return self._hold(
                 STATUS_HELD_BAD_MEASUREMENT, "measurement is not finite; held the last command", 0.0
             )
-        theta, f, lower, upper, cres = self._step_data(y, r, self._theta)
+        f, lower, upper, cres = self._step_data(y, r)
+        solver = self._solver
         try:
-            self._solver.update(f=f, lower=lower, upper=upper)
-            out = self._solver.solve()
+            solver.update(f=f, lower=lower, upper=upper)
+            out = solver.solve()
         except Exception as exc:  # noqa: BLE001 - an adapter must not take the controller down
             return self._hold(
                 SolveStatus.FAILED.value,
                 f"solver raised {type(exc).__name__}: {exc}; held the last command",
                 0.0,
             )
-        if not out.status.usable:
+        status = out.status
+        if not status.usable:
             return self._hold(
-                out.status.value,
+                status.value,
                 f"solver: {out.message}; held the last command",
                 out.solve_time,
                 nodes=out.nodes,
                 iterations=out.iterations,
             )
         z = out.x
-        moves = z[: self._nz].reshape(self.M, self._m)
+        moves = z[: self._nz].reshape(self.M, self._m).copy()
         du = moves[0]
         u_new = self._u + du
         command = self._command_from_solution(u_new, du, z)
@@ -673,54 +682,45 @@ class MPC:
         np.minimum(command, self.command_max, out=command)
         u_new = np.maximum(u_new, self.input_min)
         np.minimum(u_new, self.input_max, out=u_new)
+        # the result shares these with the controller's state: read-only, not copied
+        command.flags.writeable = False
+        u_new.flags.writeable = False
         self._advance(u_new, command, z)
-        status = out.status.value
-        msg = out.message if out.status is not SolveStatus.OPTIMAL else ""
         return StepResult(
-            command.copy(),
-            u_new.copy(),
-            moves.copy(),
-            status,
+            command,
+            u_new,
+            moves,
+            status.value,
             True,
             objective,
             out.solve_time,
-            msg,
+            out.message if status is not SolveStatus.OPTIMAL else "",
             out.nodes,
             out.iterations,
         )
 
-    def _step_data(
-        self, y: FloatArray, r: FloatArray, theta: FloatArray
-    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
-        """Fill θ for measurement ``y`` and setpoint ``r``; return θ, the linear term, the
-        bounds and ``Lc θ`` (the constant of the cost is its squared norm)."""
-        x = self._x
-        u = self._u
-        theta[self._sl_x] = x
-        theta[self._sl_u] = u
-        theta[self._sl_b] = y - self._C @ x
+    def _step_data(self, y: FloatArray, r: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """Fill θ for measurement ``y`` and setpoint ``r``; return the linear term, the bounds
+        and ``Lc θ`` (the constant of the cost is its squared norm).
+
+        They are views of one buffer that the next call overwrites (copy to keep them).
+        """
+        theta = self._theta
+        theta[self._sl_x] = self._x
+        theta[self._sl_u] = self._u
+        theta[self._sl_y] = y
         theta[self._sl_r] = r
         if self._has_extra_theta:
             theta[self._sl_extra] = self._extra_theta()
-        v = self._K_step @ theta
-        f = v[: self._nv]
-        lower = self._lo_base.copy()
-        upper = self._hi_base.copy()
-        lower[self._lo_var] = v[self._v_lo]
-        upper[self._hi_var] = v[self._v_hi]
-        m = self._m
-        lo_m, hi_m = lower[:m], upper[:m]
-        np.maximum(lo_m, self._neg_move_max, out=lo_m)
-        np.minimum(hi_m, self.move_max, out=hi_m)
-        # guard against u outside the limits (e.g. after a manual reset): keep the box non-empty
-        bad = lo_m > hi_m
-        if bad.any():
-            # below the range: move up as far as allowed; above it: down as far as allowed
-            mid = np.where(u < self.input_min, hi_m, lo_m)
-            lower[:m] = np.where(bad, mid, lo_m)
-            upper[:m] = np.where(bad, mid, hi_m)
+        np.matmul(self._K_step, theta, out=self._v)
+        lower, upper = self._v_lower, self._v_upper
+        if self._clamp_moves:  # the first move's box ∩ [−Δu_max, Δu_max]
+            lo_m, hi_m = self._v_lo_m, self._v_hi_m
+            np.maximum(lo_m, self._neg_move_max, out=lo_m)
+            np.minimum(hi_m, self.move_max, out=hi_m)
+        # (u stays within its limits, so that box always holds Δu = 0)
         self._extra_bounds(lower, upper, self._nv)
-        return theta, f, lower, upper, v[self._v_const]
+        return self._v_f, lower, upper, self._v_const
 
     def _regularisation(self, z: FloatArray) -> float:
         return 0.0
@@ -730,7 +730,10 @@ class MPC:
         return u_new
 
     def _advance(self, u_new: FloatArray, command: FloatArray, z: FloatArray | None) -> None:
-        self._x = self._A @ self._x + self._B @ u_new
+        xu = self._theta[self._sl_xu]
+        xu[: self._n] = self._x
+        xu[self._n :] = u_new
+        self._x = self._AB @ xu
         self._u = u_new
         self._c = command
         self._k += 1
@@ -769,9 +772,11 @@ class MPC:
         """
         y = as_vector("measurement", measurement, self._p)
         r = self.default_setpoint if setpoint is None else as_vector("setpoint", setpoint, self._p)
-        theta, f, lower, upper, _ = self._step_data(y, r, self._theta.copy())
-        prob = QPProblem(self._H.copy(), f, self._problem.A.copy(), lower, upper, self._problem.kind.copy())
-        return prob, float(theta @ self._Kc @ theta)
+        f, lower, upper, cres = self._step_data(y, r)
+        prob = QPProblem(
+            self._H.copy(), f.copy(), self._problem.A.copy(), lower.copy(), upper.copy(), self._problem.kind.copy()
+        )
+        return prob, float(cres @ cres)
 
     def predict(self, moves: Any, measurement: Any) -> tuple[FloatArray, FloatArray]:
         """Simulate the internal model directly over the horizon for given moves.
