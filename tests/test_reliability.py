@@ -52,6 +52,8 @@ class FlakyModel:
             return x * np.nan, fval, -4, info
         if kind == "timelimit":
             return x, 1e30, -7, info
+        if kind == "nan_optimal":  # a solver that claims success with a broken point
+            return x * np.nan, fval, 1, info
         if kind == "infeasible":
             return x, fval, -1, info
         return x, fval, flag, info
@@ -143,7 +145,7 @@ def test_fault_campaign_never_hands_the_valve_a_bad_command() -> None:
         solver = mpc._solver
         assert isinstance(solver, DaqpSolver)
         solver_faults = {
-            int(k): str(rng.choice(["raise", "iterlimit", "timelimit", "infeasible"]))
+            int(k): str(rng.choice(["raise", "iterlimit", "timelimit", "infeasible", "nan_optimal"]))
             for k in rng.choice(steps, size=int(rng.integers(0, 8)), replace=False)
         }
         solver._model = FlakyModel(solver._model, solver_faults)
@@ -182,6 +184,7 @@ def test_fault_campaign_never_hands_the_valve_a_bad_command() -> None:
         expected = {
             "raise": "failed",
             "iterlimit": "failed",
+            "nan_optimal": "failed",
             "timelimit": "time_limit",
             "infeasible": "infeasible",
         }

@@ -129,7 +129,7 @@ class MIQPMPC(MPC):
         if self.encoding == "tight":
             kind[2 :: self._nblocks] = INEQUALITY  # σ_up continuous in [0, 1]
             kind[3 :: self._nblocks] = INEQUALITY  # σ_down continuous in [0, 1]
-        self._eps = eps
+        self._eps, self._eps0 = eps, float(self._reg_rel * hz)
         h = 2 * eps
         f = -eps
         lower = np.zeros(n)
@@ -240,8 +240,10 @@ class MIQPMPC(MPC):
         else:
             A = np.zeros((0, nv))
         # per step: the first move's binaries decide the command and the direction
+        first = self._var(0, 0, 0) if len(self._bl) else nv
+        self._first_slice = slice(first, first + self._nblocks * len(self._bl))
         self._first_moves = [
-            (b, int(j), self._var(0, 0, b), self._var(1, 0, b), float(self.d_hat[j]))
+            (b, int(j), self._var(0, 0, b) - first, self._var(1, 0, b) - first, float(self.d_hat[j]))
             for b, j in enumerate(self._bl)
         ]
         return {"A": A, "lower": np.array(lo), "upper": np.array(hi), "kind": np.array(kind, dtype=np.int8)}
@@ -253,6 +255,7 @@ class MIQPMPC(MPC):
         # engaged direction per backlash input: [s_up; s_down], both 0 before the first move
         # (the valve sits centred in its dead band)
         self._sud = np.zeros(2 * len(self._bl))
+        self._sud_next = np.zeros(2 * len(self._bl))  # filled from the solution, kept if applied
 
     @property
     def direction(self) -> FloatArray:
@@ -309,29 +312,27 @@ class MIQPMPC(MPC):
 
     def _regularisation(self, z: FloatArray) -> float:
         x = z[self._nz + self._ns :]
-        return float(self._eps @ (x * (x - 1.0)))  # Σ ε (x² − x)
+        return self._eps0 * float(x @ (x - 1.0))  # Σ ε (x² − x), one ε for all
 
-    def _command_from_solution(self, u_new: FloatArray, du: FloatArray, z: FloatArray) -> FloatArray:
-        command = u_new.copy()
-        for _b, j, up, down, d in self._first_moves:
-            if z[up] > 0.5:
+    def _command_from_solution(self, command: FloatArray, u_new: FloatArray, du: FloatArray, z: FloatArray) -> None:
+        sud, nb = self._sud_next, len(self._bl)
+        sud[:] = self._sud
+        zf = z[self._first_slice].tolist()  # the first move's extras (plain floats: cheaper)
+        for b, j, up, down, d in self._first_moves:
+            if zf[up] > 0.5:
                 command[j] = u_new[j] + d
-            elif z[down] > 0.5:
+                sud[b], sud[nb + b] = 1.0, 0.0
+            elif zf[down] > 0.5:
                 command[j] = u_new[j] - d
+                sud[b], sud[nb + b] = 0.0, 1.0
             else:  # zero move: hold exactly
                 u_new[j] = self._u[j]
                 du[j] = 0.0
                 command[j] = self._c[j]
-        return command
 
     def _advance(self, u_new: FloatArray, command: FloatArray, z: FloatArray | None) -> None:
-        if z is not None:
-            s, nb = self._sud, len(self._bl)
-            for b, _j, up, down, _d in self._first_moves:
-                if z[up] > 0.5:
-                    s[b], s[nb + b] = 1.0, 0.0
-                elif z[down] > 0.5:
-                    s[b], s[nb + b] = 0.0, 1.0
+        if z is not None:  # the direction the applied first move engaged
+            self._sud, self._sud_next = self._sud_next, self._sud
         super()._advance(u_new, command, z)
 
     @property

@@ -43,9 +43,12 @@ from .solvers import (
 STATUS_HELD_BAD_MEASUREMENT = "bad_measurement"
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class StepResult:
     """What one controller step decided.
+
+    Made once per step on the hot path, so it is a plain slotted record (a frozen
+    dataclass costs three times as much to build); its arrays are read-only.
 
     Attributes
     ----------
@@ -555,7 +558,9 @@ class MPC:
         self._clamp_moves = bool(np.any(np.isfinite(self.move_max)))
         self._neg_move_max = -self.move_max
         self._sl_x, self._sl_u, self._sl_y, self._sl_r = xs, lay["u"], bs, rs
-        self._sl_xu = slice(xs.start, lay["u"].stop)  # x̂ and u are next to each other in θ
+        self._xu = self._theta[xs.start : lay["u"].stop]  # x̂ and u are next to each other in θ
+        self._cu_min = np.concatenate([self.command_min, self.input_min])
+        self._cu_max = np.concatenate([self.command_max, self.input_max])
         self._AB = np.ascontiguousarray(np.hstack([self._A, self._B]))
         self._sl_extra = lay["extra"]
         self._has_extra_theta = lay["extra"].stop > lay["extra"].start
@@ -599,13 +604,17 @@ class MPC:
         c = self._u.copy() if command0 is None else as_vector("command0", command0, m)
         self._c = np.clip(c, self.command_min, self.command_max)
         n = self._n
+        x = np.zeros(n)
         if np.any(self._u != 0):
             try:
-                self._x = np.linalg.solve(np.eye(n) - self._A, self._B @ self._u)
+                x = np.linalg.solve(np.eye(n) - self._A, self._B @ self._u)
             except np.linalg.LinAlgError:
-                self._x = np.zeros(n)
-        else:
-            self._x = np.zeros(n)
+                pass
+        # the state x̂ and u live in θ, where each step's product reads them
+        self._x = self._theta[self._sl_x]
+        self._x[:] = x
+        self._theta[self._sl_u] = self._u
+        self._u.flags.writeable = False
         self._k = 0
 
     @property
@@ -664,27 +673,29 @@ class MPC:
                 iterations=out.iterations,
             )
         z = out.x
-        moves = z[: self._nz].reshape(self.M, self._m).copy()
-        du = moves[0]
-        u_new = self._u + du
-        command = self._command_from_solution(u_new, du, z)
-        objective = out.objective + float(cres @ cres) - self._regularisation(z)
-        if not _all_finite(command):
+        if not _all_finite(z):
             return self._hold(
                 SolveStatus.FAILED.value,
-                "solution gave a non-finite command; held",
+                "solver returned a non-finite point; held",
                 out.solve_time,
                 nodes=out.nodes,
                 iterations=out.iterations,
             )
-        # clip (np.clip's own dispatch costs more than the two ufuncs)
-        command = np.maximum(command, self.command_min)
-        np.minimum(command, self.command_max, out=command)
-        u_new = np.maximum(u_new, self.input_min)
-        np.minimum(u_new, self.input_max, out=u_new)
-        # the result shares these with the controller's state: read-only, not copied
-        command.flags.writeable = False
-        u_new.flags.writeable = False
+        m = self._m
+        moves = z[: self._nz].reshape(self.M, m).copy()
+        du = moves[0]
+        # command and intended position side by side in one fresh buffer: clipped together,
+        # handed out as read-only views (the controller keeps them as its state)
+        cu = np.empty(2 * m)
+        command, u_new = cu[:m], cu[m:]
+        np.add(self._u, du, out=u_new)
+        command[:] = u_new
+        self._command_from_solution(command, u_new, du, z)
+        objective = out.objective + float(cres @ cres) - self._regularisation(z)
+        # (np.clip's own dispatch costs more than the two ufuncs)
+        np.maximum(cu, self._cu_min, out=cu)
+        np.minimum(cu, self._cu_max, out=cu)
+        cu.flags.writeable = False
         self._advance(u_new, command, z)
         return StepResult(
             command,
@@ -705,9 +716,7 @@ class MPC:
 
         They are views of one buffer that the next call overwrites (copy to keep them).
         """
-        theta = self._theta
-        theta[self._sl_x] = self._x
-        theta[self._sl_u] = self._u
+        theta = self._theta  # holds x̂ and u already
         theta[self._sl_y] = y
         theta[self._sl_r] = r
         if self._has_extra_theta:
@@ -725,15 +734,16 @@ class MPC:
     def _regularisation(self, z: FloatArray) -> float:
         return 0.0
 
-    def _command_from_solution(self, u_new: FloatArray, du: FloatArray, z: FloatArray) -> FloatArray:
-        """Standard MPC sends the intended position itself."""
-        return u_new
+    def _command_from_solution(self, command: FloatArray, u_new: FloatArray, du: FloatArray, z: FloatArray) -> None:
+        """Hook: turn solution ``z`` into the command, in place (``command`` arrives equal to
+        ``u_new = u + du``; the standard MPC sends the intended position itself). May also
+        change ``u_new`` and ``du`` in place."""
 
     def _advance(self, u_new: FloatArray, command: FloatArray, z: FloatArray | None) -> None:
-        xu = self._theta[self._sl_xu]
-        xu[: self._n] = self._x
+        xu = self._xu
         xu[self._n :] = u_new
-        self._x = self._AB @ xu
+        np.matmul(self._AB, xu, out=self._x)  # (numpy buffers the overlap of out and xu)
+        u_new.flags.writeable = False  # results share it
         self._u = u_new
         self._c = command
         self._k += 1

@@ -16,7 +16,6 @@ says how to install a missing one. No backend's own exception reaches the caller
 from __future__ import annotations
 
 import enum
-import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -67,7 +66,7 @@ class QPProblem:
         return int(np.count_nonzero(self.kind == BINARY))
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class SolveOutcome:
     """One solve: the point, its QP objective ``½zᵀHz + fᵀz`` and the status."""
 
@@ -134,8 +133,6 @@ _DAQP_STATUS = {
     -7: (SolveStatus.TIME_LIMIT, "time limit reached"),
     -8: (SolveStatus.FAILED, "unsupported problem"),
 }
-# the same with `status.usable` precomputed (the per-step path)
-_DAQP_OUTCOME = {flag: (st, msg, st.usable) for flag, (st, msg) in _DAQP_STATUS.items()}
 
 
 class DaqpSolver:
@@ -162,7 +159,9 @@ class DaqpSolver:
         self._has_binary = problem.n_binary > 0
         sense = np.array([_DAQP_SENSE[int(k)] for k in problem.kind], dtype=np.int32)
         self._model = daqp.Model()
-        settings: dict[str, Any] = {}
+        # DAQP's presolve of mixed-integer problems runs on every update: on our MPC problems
+        # it found nothing to remove (the same nodes) and cost 2-15 µs per step
+        settings: dict[str, Any] = {"presolve": 0}
         if self.options.time_limit is not None:
             settings["time_limit"] = float(self.options.time_limit)
         if self.options.rel_subopt:
@@ -207,29 +206,23 @@ class DaqpSolver:
                 time.perf_counter() - t0,
                 message=f"DAQP raised: {exc}",
             )
-        flag = int(flag)
-        entry = _DAQP_OUTCOME.get(flag)
+        entry = _DAQP_STATUS.get(flag)
         if entry is None:
-            status, message, usable = SolveStatus.FAILED, f"DAQP exit flag {flag}", False
+            status, message = SolveStatus.FAILED, f"DAQP exit flag {flag}"
         else:
-            status, message, usable = entry
-        nodes = int(info.get("nodes", 0)) if self._has_binary else 0
-        x = np.asarray(x, dtype=float)
+            status, message = entry
         # DAQP >= 0.11 reports an early stop *with* an integer-feasible point as exit flag 5;
         # at -7 (time limit) it has none, and x is a relaxation's point: never apply it.
-        # (x·x is finite exactly when x is, short of overflow, which takes the exact test)
-        if usable and not (math.isfinite(x @ x) or np.isfinite(x).all()):
-            status, message = SolveStatus.FAILED, "solver returned a non-finite point"
-        solve_time = info.get("solve_time")
+        # (the controller checks that a usable point is finite before it applies it)
         return SolveOutcome(
             x,
-            float(fval),
+            fval,
             status,
-            float(time.perf_counter() - t0 if solve_time is None else solve_time),
-            nodes=nodes,
-            iterations=int(info.get("iterations", 0)),
-            message=message,
-            raw_status=flag,
+            info["solve_time"],
+            info["nodes"] if self._has_binary else 0,
+            info["iterations"],
+            message,
+            flag,
         )
 
 
