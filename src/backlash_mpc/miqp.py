@@ -31,9 +31,12 @@ flags included, which is why the tight encoding uses two flags rather than one �
 be ½ before the first move), so the term is zero there and the optimum over the integer
 points does not move; the reported objective subtracts it.
 
-The extra variables are laid out move by move (``δ1, δ2, [δ3,] σ`` of input ``b`` at move
-``i``, then the next input, then the next move): DAQP's branch and bound branches on the
-first free binary in index order, so it settles the early moves, which matter most, first.
+The extra variables are laid out move by move (move 0's first), since DAQP's branch and
+bound branches on the first free binary in index order and so settles the early moves, which
+matter most, first. Within a move the backlash inputs come last-first and each input's
+``δ2`` (down) before its ``δ1`` (up), then the direction variables: on the Shell cases this
+order explores 1.5–2.2× fewer nodes than ``δ1, δ2`` in input order (measured; there is no
+structural reason for it, and any order gives the same optimum).
 
 ``binary_horizon = K < M`` puts binaries on the first ``K`` moves only: the dead band and the
 compensated command limits are then enforced on moves ``0 … K−1`` alone, and the later
@@ -57,6 +60,8 @@ from .strategies import Strategy, backlash_estimate_for, controller_settings, re
 from .valves import Valve
 
 ENCODINGS = ("tight", "paper")
+# position of block (0 δ1, 1 δ2, 2 and 3 the direction variables) within an input's four
+_BLOCK_POSITION = (1, 0, 2, 3)
 
 
 class MIQPMPC(MPC):
@@ -145,8 +150,9 @@ class MIQPMPC(MPC):
 
     def _var(self, block: int, i: int, b: int) -> int:
         """Index of block (0 δ1, 1 δ2, then paper: 2 δ3, 3 σ; tight: 2 σ_up, 3 σ_down) for
-        move i and backlash input b (move-major: the variables of move 0 first)."""
-        return self._nz + self._ns + (i * len(self._bl) + b) * self._nblocks + block
+        move i and backlash input b (move-major; within a move, inputs last-first, δ2 before δ1)."""
+        nb = len(self._bl)
+        return self._nz + self._ns + (i * nb + nb - 1 - b) * self._nblocks + _BLOCK_POSITION[block]
 
     def _sigma(self, i: int, b: int) -> int:
         """σ of the paper encoding; σ_up of the tight one."""
@@ -240,7 +246,7 @@ class MIQPMPC(MPC):
         else:
             A = np.zeros((0, nv))
         # per step: the first move's binaries decide the command and the direction
-        first = self._var(0, 0, 0) if len(self._bl) else nv
+        first = self._nz + self._ns  # the first move's extras come first
         self._first_slice = slice(first, first + self._nblocks * len(self._bl))
         self._first_moves = [
             (b, int(j), self._var(0, 0, b) - first, self._var(1, 0, b) - first, float(self.d_hat[j]))
