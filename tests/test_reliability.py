@@ -219,6 +219,27 @@ def test_fault_campaign_never_hands_the_valve_a_bad_command() -> None:
     assert fallbacks_by_status["infeasible"] > faults_by_kind["infeasible"]
 
 
+def test_an_inexact_optimum_is_applied_and_reported_as_feasible() -> None:
+    """DAQP's exit flag 4 (optimal, but found after cycling) is applied as "feasible": the
+    same command as the plain optimum here, within the limits, and said so."""
+    model = TransferMatrix([[1.5]], [[5.0]], [[1.0]]).discretize(1.0)
+    settings = MPCSettings(prediction_horizon=10, input_min=-1.0, input_max=1.0, setpoint=[0.5])
+    plain, flagged = MPC(model, settings), MPC(model, settings)
+
+    class InexactModel(FlakyModel):
+        def solve(self) -> Any:
+            x, fval, _flag, info = self.model.solve()
+            return x, fval, 4, info
+
+    assert isinstance(flagged._solver, DaqpSolver)
+    flagged._solver._model = InexactModel(flagged._solver._model, {})
+    for y in ([0.0], [0.1], [0.3]):
+        a, b = plain.step(y), flagged.step(y)
+        assert a.status == "optimal" and b.status == "feasible" and b.success
+        assert "inexact" in b.message
+        np.testing.assert_array_equal(a.command, b.command)
+
+
 def test_nan_setpoint_is_rejected_with_a_clear_error() -> None:
     plant = TransferMatrix([[1.0]], [[5.0]], [[1.0]]).discretize(1.0)
     mpc = MPC(plant, MPCSettings(prediction_horizon=5))

@@ -320,7 +320,9 @@ class MIQPMPC(MPC):
         x = z[self._nz + self._ns :]
         return self._eps0 * float(x @ (x - 1.0))  # Σ ε (x² − x), one ε for all
 
-    def _command_from_solution(self, command: FloatArray, u_new: FloatArray, du: FloatArray, z: FloatArray) -> None:
+    def _command_from_solution(
+        self, command: FloatArray, u_new: FloatArray, du: FloatArray, z: FloatArray
+    ) -> None:
         sud, nb = self._sud_next, len(self._bl)
         sud[:] = self._sud
         zf = z[self._first_slice].tolist()  # the first move's extras (plain floats: cheaper)

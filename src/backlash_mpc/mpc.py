@@ -710,7 +710,9 @@ class MPC:
             out.iterations,
         )
 
-    def _step_data(self, y: FloatArray, r: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    def _step_data(
+        self, y: FloatArray, r: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
         """Fill θ for measurement ``y`` and setpoint ``r``; return the linear term, the bounds
         and ``Lc θ`` (the constant of the cost is its squared norm).
 
@@ -734,7 +736,9 @@ class MPC:
     def _regularisation(self, z: FloatArray) -> float:
         return 0.0
 
-    def _command_from_solution(self, command: FloatArray, u_new: FloatArray, du: FloatArray, z: FloatArray) -> None:
+    def _command_from_solution(
+        self, command: FloatArray, u_new: FloatArray, du: FloatArray, z: FloatArray
+    ) -> None:
         """Hook: turn solution ``z`` into the command, in place (``command`` arrives equal to
         ``u_new = u + du``; the standard MPC sends the intended position itself). May also
         change ``u_new`` and ``du`` in place."""
@@ -784,7 +788,12 @@ class MPC:
         r = self.default_setpoint if setpoint is None else as_vector("setpoint", setpoint, self._p)
         f, lower, upper, cres = self._step_data(y, r)
         prob = QPProblem(
-            self._H.copy(), f.copy(), self._problem.A.copy(), lower.copy(), upper.copy(), self._problem.kind.copy()
+            self._H.copy(),
+            f.copy(),
+            self._problem.A.copy(),
+            lower.copy(),
+            upper.copy(),
+            self._problem.kind.copy(),
         )
         return prob, float(cres @ cres)
 

@@ -122,6 +122,10 @@ class QPSolver(Protocol):
 _DAQP_SENSE = {INEQUALITY: 0, EQUALITY: 5, BINARY: 16}
 _DAQP_STATUS = {
     5: (SolveStatus.FEASIBLE, "stopped early (time limit or cycling); best point found, not proven optimal"),
+    4: (
+        SolveStatus.FEASIBLE,
+        "optimal but inexact (found after cycling; a constraint may be violated beyond the tolerance)",
+    ),
     1: (SolveStatus.OPTIMAL, "optimal"),
     2: (SolveStatus.OPTIMAL, "optimal (a soft constraint is violated)"),
     -1: (SolveStatus.INFEASIBLE, "the problem is infeasible"),
