@@ -248,6 +248,7 @@ class MIQPMPC(MPC):
         # per step: the first move's binaries decide the command and the direction
         first = self._nz + self._ns  # the first move's extras come first
         self._first_slice = slice(first, first + self._nblocks * len(self._bl))
+        self._first_is_all = self._first_slice.stop == nv
         self._first_moves = [
             (b, int(j), self._var(0, 0, b) - first, self._var(1, 0, b) - first, float(self.d_hat[j]))
             for b, j in enumerate(self._bl)
@@ -262,6 +263,7 @@ class MIQPMPC(MPC):
         # (the valve sits centred in its dead band)
         self._sud = np.zeros(2 * len(self._bl))
         self._sud_next = np.zeros(2 * len(self._bl))  # filled from the solution, kept if applied
+        self._zf: list[float] = []
 
     @property
     def direction(self) -> FloatArray:
@@ -317,15 +319,19 @@ class MIQPMPC(MPC):
                 lower[k], upper[k] = -np.inf, np.inf
 
     def _regularisation(self, z: FloatArray) -> float:
+        # Σ ε (x² − x) over the extras, one ε for all; when they are the first move's alone
+        # (M = 1, K = 1), from the floats _command_from_solution took (cheaper than numpy)
+        if self._first_is_all:
+            return self._eps0 * sum(v * v - v for v in self._zf)
         x = z[self._nz + self._ns :]
-        return self._eps0 * float(x @ (x - 1.0))  # Σ ε (x² − x), one ε for all
+        return self._eps0 * float(x @ (x - 1.0))
 
     def _command_from_solution(
         self, command: FloatArray, u_new: FloatArray, du: FloatArray, z: FloatArray
     ) -> None:
         sud, nb = self._sud_next, len(self._bl)
         sud[:] = self._sud
-        zf = z[self._first_slice].tolist()  # the first move's extras (plain floats: cheaper)
+        self._zf = zf = z[self._first_slice].tolist()  # the first move's extras, as floats
         for b, j, up, down, d in self._first_moves:
             if zf[up] > 0.5:
                 command[j] = u_new[j] + d

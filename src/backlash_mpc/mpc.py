@@ -41,6 +41,7 @@ from .solvers import (
 )
 
 STATUS_HELD_BAD_MEASUREMENT = "bad_measurement"
+_USABLE = frozenset(s for s in SolveStatus if s.usable)
 
 
 @dataclass(slots=True)
@@ -646,13 +647,17 @@ class MPC:
             r = self.default_setpoint
         else:
             r = np.asarray(setpoint, dtype=float)
-            if r.shape != (p,) or not _all_finite(r):
+            if r.shape != (p,):
                 r = as_vector("setpoint", setpoint, p)
-        if not _all_finite(y):
+        self._fill_theta(y, r)
+        # the rest of θ (state, u, direction) is finite: one test covers y and r
+        if not _all_finite(self._theta):
+            if not _all_finite(r):
+                as_vector("setpoint", setpoint, p)  # raises, naming the field
             return self._hold(
                 STATUS_HELD_BAD_MEASUREMENT, "measurement is not finite; held the last command", 0.0
             )
-        f, lower, upper, cres = self._step_data(y, r)
+        f, lower, upper, cres = self._step_data()
         solver = self._solver
         try:
             solver.update(f=f, lower=lower, upper=upper)
@@ -664,9 +669,9 @@ class MPC:
                 0.0,
             )
         status = out.status
-        if not status.usable:
+        if status not in _USABLE:
             return self._hold(
-                status.value,
+                status._value_,
                 f"solver: {out.message}; held the last command",
                 out.solve_time,
                 nodes=out.nodes,
@@ -701,7 +706,7 @@ class MPC:
             command,
             u_new,
             moves,
-            status.value,
+            status._value_,  # (what .value returns, without the descriptor's cost)
             True,
             objective,
             out.solve_time,
@@ -710,19 +715,21 @@ class MPC:
             out.iterations,
         )
 
-    def _step_data(
-        self, y: FloatArray, r: FloatArray
-    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-        """Fill θ for measurement ``y`` and setpoint ``r``; return the linear term, the bounds
-        and ``Lc θ`` (the constant of the cost is its squared norm).
-
-        They are views of one buffer that the next call overwrites (copy to keep them).
-        """
-        theta = self._theta  # holds x̂ and u already
+    def _fill_theta(self, y: FloatArray, r: FloatArray) -> None:
+        """Put measurement ``y`` and setpoint ``r`` into θ (which holds x̂ and u already)."""
+        theta = self._theta
         theta[self._sl_y] = y
         theta[self._sl_r] = r
         if self._has_extra_theta:
             theta[self._sl_extra] = self._extra_theta()
+
+    def _step_data(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """The linear term, the bounds and ``Lc θ`` (the constant of the cost is its squared
+        norm) for θ as :meth:`_fill_theta` left it.
+
+        They are views of one buffer that the next call overwrites (copy to keep them).
+        """
+        theta = self._theta
         np.matmul(self._K_step, theta, out=self._v)
         lower, upper = self._v_lower, self._v_upper
         if self._clamp_moves:  # the first move's box ∩ [−Δu_max, Δu_max]
@@ -786,7 +793,8 @@ class MPC:
         """
         y = as_vector("measurement", measurement, self._p)
         r = self.default_setpoint if setpoint is None else as_vector("setpoint", setpoint, self._p)
-        f, lower, upper, cres = self._step_data(y, r)
+        self._fill_theta(y, r)
+        f, lower, upper, cres = self._step_data()
         prob = QPProblem(
             self._H.copy(),
             f.copy(),
