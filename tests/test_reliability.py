@@ -30,33 +30,33 @@ from backlash_mpc.solvers import DaqpSolver, SolverOptions
 STRATEGIES = ["ideal", "standard", "retuned", "inverse", "miqp"]
 
 
-class FlakyModel:
-    """Wraps a daqp.Model and fails on the steps it is told to."""
+class FlakySolve:
+    """Wraps a DaqpSolver's raw solve and fails on the calls it is told to."""
 
-    def __init__(self, model: Any, faults: dict[int, str]) -> None:
-        self.model = model
+    def __init__(self, solver: DaqpSolver, faults: dict[int, str]) -> None:
+        self.raw_solve = solver.raw_solve
         self.faults = faults
         self.calls = 0
+        solver.raw_solve = self  # type: ignore[method-assign]
 
-    def update(self, **kw: Any) -> Any:
-        return self.model.update(**kw)
-
-    def solve(self) -> Any:
+    def __call__(self) -> Any:
         k = self.calls
         self.calls += 1
         kind = self.faults.get(k)
         if kind == "raise":
             raise RuntimeError("injected solver crash")
-        x, fval, flag, info = self.model.solve()
+        x, fval, flag, nodes, iterations, solve_time = self.raw_solve()
         if kind == "iterlimit":
-            return x * np.nan, fval, -4, info
+            return x * np.nan, fval, -4, nodes, iterations, solve_time
         if kind == "timelimit":
-            return x, 1e30, -7, info
-        if kind == "nan_optimal":  # a solver that claims success with a broken point
-            return x * np.nan, fval, 1, info
+            return x, 1e30, -7, nodes, iterations, solve_time
         if kind == "infeasible":
-            return x, fval, -1, info
-        return x, fval, flag, info
+            return x, fval, -1, nodes, iterations, solve_time
+        if kind == "nan_optimal":  # a solver that claims success with a broken point
+            return x * np.nan, fval, 1, nodes, iterations, solve_time
+        if kind == "inexact":  # DAQP's exit flag 4
+            return x, fval, 4, nodes, iterations, solve_time
+        return x, fval, flag, nodes, iterations, solve_time
 
 
 @dataclass
@@ -148,7 +148,7 @@ def test_fault_campaign_never_hands_the_valve_a_bad_command() -> None:
             int(k): str(rng.choice(["raise", "iterlimit", "timelimit", "infeasible", "nan_optimal"]))
             for k in rng.choice(steps, size=int(rng.integers(0, 8)), replace=False)
         }
-        solver._model = FlakyModel(solver._model, solver_faults)
+        FlakySolve(solver, solver_faults)
         meas_faults = {
             int(k): float(rng.choice([np.nan, np.inf, -np.inf]))
             for k in rng.choice(steps, size=int(rng.integers(0, 6)), replace=False)
@@ -226,13 +226,8 @@ def test_an_inexact_optimum_is_applied_and_reported_as_feasible() -> None:
     settings = MPCSettings(prediction_horizon=10, input_min=-1.0, input_max=1.0, setpoint=[0.5])
     plain, flagged = MPC(model, settings), MPC(model, settings)
 
-    class InexactModel(FlakyModel):
-        def solve(self) -> Any:
-            x, fval, _flag, info = self.model.solve()
-            return x, fval, 4, info
-
     assert isinstance(flagged._solver, DaqpSolver)
-    flagged._solver._model = InexactModel(flagged._solver._model, {})
+    FlakySolve(flagged._solver, {k: "inexact" for k in range(3)})
     for y in ([0.0], [0.1], [0.3]):
         a, b = plain.step(y), flagged.step(y)
         assert a.status == "optimal" and b.status == "feasible" and b.success

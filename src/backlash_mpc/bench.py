@@ -1009,29 +1009,31 @@ def closed_loop(base: Scenario, plan: Plan, say: Callable[[str], None]) -> dict[
     return out
 
 
-class _TimedModel:
-    """Wraps the controller's ``daqp.Model``: wall time of DAQP's Python calls."""
+class _TimedCalls:
+    """Wraps the controller's DAQP adapter: wall time of its calls into DAQP (the update and
+    the raw solve, through whichever binding the adapter uses)."""
 
-    def __init__(self, model: Any) -> None:
-        self.model = model
+    def __init__(self, solver: Any) -> None:
         self.wall = 0.0
+        self._update, self._raw = solver.update, solver.raw_solve
+        self.solver = solver
 
-    def update(self, **kw: Any) -> Any:
+    def install(self) -> None:
+        self.solver.update, self.solver.raw_solve = self.update, self.raw_solve
+
+    def update(self, *args: Any, **kw: Any) -> Any:
         t0 = time.perf_counter()
         try:
-            return self.model.update(**kw)
+            return self._update(*args, **kw)
         finally:
             self.wall += time.perf_counter() - t0
 
-    def solve(self) -> Any:
+    def raw_solve(self) -> Any:
         t0 = time.perf_counter()
         try:
-            return self.model.solve()
+            return self._raw()
         finally:
             self.wall += time.perf_counter() - t0
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self.model, name)
 
 
 class _SplitRecorder(_Recorder):
@@ -1039,9 +1041,9 @@ class _SplitRecorder(_Recorder):
 
     def __init__(self, mpc: Any, profiler: cProfile.Profile | None) -> None:
         super().__init__(mpc, record=False)
-        self.timed = _TimedModel(mpc._solver._model)
+        self.timed = _TimedCalls(mpc._solver)
         if profiler is None:  # time DAQP's calls; the profiled replay runs unwrapped
-            mpc._solver._model = self.timed
+            self.timed.install()
         self.profiler = profiler
         self.binding: list[float] = []
 
@@ -1064,11 +1066,11 @@ def profile_step(base: Scenario, steps: int) -> dict[str, Any]:
     """Where our paper-size step spends its time.
 
     A replay of the closed loop splits each step into DAQP's own solve (its reported
-    ``solve_time``), DAQP's Python binding (the wall time of ``Model.update`` and
-    ``Model.solve`` minus the solve) and everything else (our code: parameters, bounds,
-    command, bookkeeping). A second replay under cProfile, switched on inside the steps
-    only, ranks our functions by own time (the profiler's per-call overhead inflates those
-    figures; the shares are indicative).
+    ``solve_time``), the calls into DAQP (the wall time of the adapter's update and raw
+    solve minus the solve: ctypes to DAQP's C API, or ``daqp.Model``) and everything else
+    (our code: parameters, bounds, command, bookkeeping). A second replay under cProfile,
+    switched on inside the steps only, ranks our functions by own time (the profiler's
+    per-call overhead inflates those figures; the shares are indicative).
     """
     from .simulation import simulate
 
@@ -1089,6 +1091,7 @@ def profile_step(base: Scenario, steps: int) -> dict[str, Any]:
                 "daqp_solve_median_s": float(np.median(solve)),
                 "daqp_binding_median_s": float(np.median(binding - solve)),
                 "ours_median_s": float(np.median(t - binding)),
+                "binding": _binding_label(rec.timed.solver),
             }
             continue
         stats = pstats.Stats(profiler, stream=io.StringIO())
@@ -1111,6 +1114,14 @@ def _version(dist: str) -> str | None:
         return metadata.version(dist)
     except metadata.PackageNotFoundError:
         return None
+
+
+def _binding_label(solver: Any) -> str:
+    from . import _daqp_c
+
+    if getattr(solver, "binding", None) == "c":
+        return "ctypes to DAQP's C API"
+    return f"daqp.Model (C path off: {_daqp_c.available()[1]})"
 
 
 def versions() -> dict[str, Any]:
@@ -1404,14 +1415,15 @@ def markdown(doc: dict[str, Any]) -> str:
             "",
             "## Profile of our paper-size step",
             "",
-            "A replay of the paper-size loop, each step split (medians) into DAQP's own solve, DAQP's "
-            "Python binding (`Model.update` + `Model.solve` wall time minus the solve) and the rest, "
-            "our code (parameters and bounds, one matrix-vector product; command, objective, state update):",
+            "A replay of the paper-size loop, each step split (medians) into DAQP's own solve, the "
+            f"calls into DAQP (update + solve wall time minus the solve; binding: {pr.get('binding', '?')}) "
+            "and the rest, our code (parameters and bounds, one matrix-vector product; command, "
+            "objective, state update):",
             "",
             "| part | median | share |",
             "|---|---|---|",
             f"| DAQP's own solve | {_f(pr['daqp_solve_median_s'])} | {pr['daqp_solve_median_s'] / st:.0%} |",
-            f"| DAQP's Python binding | {_f(pr['daqp_binding_median_s'])} | "
+            f"| calls into DAQP | {_f(pr['daqp_binding_median_s'])} | "
             f"{pr['daqp_binding_median_s'] / st:.0%} |",
             f"| our code | {_f(pr['ours_median_s'])} | {pr['ours_median_s'] / st:.0%} |",
             f"| whole step | {_f(st)} | 100% |",

@@ -16,7 +16,7 @@ says how to install a missing one. No backend's own exception reaches the caller
 from __future__ import annotations
 
 import enum
-import time
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -143,26 +143,33 @@ class DaqpSolver:
     """DAQP (dual active-set QP, with branch and bound for binary constraints).
 
     The workspace is built once in :meth:`setup`; :meth:`update` rewrites vectors only,
-    and DAQP warm-starts each solve from the previous working set.
+    and DAQP warm-starts each solve from the previous working set. Where the installed DAQP
+    release is one whose C structs :mod:`._daqp_c` was checked against, the per-step calls
+    go straight to DAQP's C API (same library, same answers, about 3 µs less per step);
+    otherwise through ``daqp.Model``. :attr:`binding` says which.
+
+    The arrays given to :meth:`update` are read by the solve that follows (not copied):
+    do not change them in between.
     """
 
     name = "daqp"
 
-    def __init__(self, options: SolverOptions | None = None) -> None:
+    def __init__(self, options: SolverOptions | None = None, binding: str = "auto") -> None:
         import daqp  # noqa: F401  (fails here, not mid-run, when DAQP is missing)
 
+        if binding not in ("auto", "model"):
+            raise ValidationError("binding", "'auto' (the C path where checked) or 'model'", binding)
         self.options = options or SolverOptions()
+        self._want = binding
         self._model: Any = None
+        self._ws: Any = None
         self._n = 0
         self._has_binary = False
+        self.binding = "none"
 
-    def setup(self, problem: QPProblem) -> None:
+    def _settings(self) -> dict[str, Any]:
         import daqp
 
-        self._n = problem.n
-        self._has_binary = problem.n_binary > 0
-        sense = np.array([_DAQP_SENSE[int(k)] for k in problem.kind], dtype=np.int32)
-        self._model = daqp.Model()
         # DAQP's presolve of mixed-integer problems runs on every update: on our MPC problems
         # it found nothing to remove (the same nodes) and cost 2-15 µs per step
         settings: dict[str, Any] = {"presolve": 0}
@@ -174,41 +181,107 @@ class DaqpSolver:
             settings["abs_subopt"] = float(self.options.abs_subopt)
         if self.options.iter_limit is not None:
             settings["iter_limit"] = int(self.options.iter_limit)
-        settings.update(self.options.extra)
-        self._lower = np.ascontiguousarray(problem.lower, dtype=float)
-        self._upper = np.ascontiguousarray(problem.upper, dtype=float)
+        known = daqp.Model().settings
+        for key, value in self.options.extra.items():
+            if key not in known:
+                raise ValidationError("solver_options.extra", f"DAQP settings among {sorted(known)}", key)
+            if not isinstance(value, int | float) or isinstance(value, bool):
+                raise ValidationError(f"solver_options.extra.{key}", "a number", value)
+            settings[key] = value
+        return settings
+
+    def setup(self, problem: QPProblem) -> None:
+        from . import _daqp_c
+
+        self._n = problem.n
+        self._has_binary = problem.n_binary > 0
+        sense = np.array([_DAQP_SENSE[int(k)] for k in problem.kind], dtype=np.intc)
+        settings = self._settings()
+        on, _why = _daqp_c.available()
+        if on and self._want == "auto":
+            try:
+                ws = _daqp_c.CWorkspace(
+                    _daqp_c.library(),
+                    problem.H,
+                    problem.f,
+                    problem.A,
+                    problem.upper,
+                    problem.lower,
+                    sense,
+                    settings,
+                )
+            except Exception as exc:  # noqa: BLE001 - wrap whatever the backend raises
+                raise SolverError(f"DAQP setup failed: {exc}") from exc
+            if ws.setup_flag < 0:
+                raise SolverError(
+                    f"DAQP setup failed with exit flag {ws.setup_flag} (is H positive definite?)"
+                )
+            self._ws, self.binding = ws, "c"
+            return
+        import daqp
+
+        self._model = daqp.Model()
         try:
+            self._model.settings = settings  # before setup, which then uses them (presolve)
             flag, _ = self._model.setup(
                 np.ascontiguousarray(problem.H),
                 np.ascontiguousarray(problem.f),
                 np.ascontiguousarray(problem.A),
-                self._upper,
-                self._lower,
+                np.ascontiguousarray(problem.upper, dtype=float),
+                np.ascontiguousarray(problem.lower, dtype=float),
                 sense,
             )
-            if settings:
-                self._model.settings = settings
         except Exception as exc:  # noqa: BLE001 - wrap whatever the backend raises
             raise SolverError(f"DAQP setup failed: {exc}") from exc
         if flag < 0:
             raise SolverError(f"DAQP setup failed with exit flag {flag} (is H positive definite?)")
+        self.binding = "model"
 
     def update(
         self, f: FloatArray | None = None, lower: FloatArray | None = None, upper: FloatArray | None = None
     ) -> None:
-        self._model.update(f=f, bupper=upper, blower=lower)
+        ws = self._ws
+        if ws is None:
+            self._model.update(f=f, bupper=upper, blower=lower)
+            return
+        src = ws.sources()
+        if f is not src[0] or lower is not src[1] or upper is not src[2]:
+            self._point(f, lower, upper)
+        ws.update()
+
+    def _point(self, f: FloatArray | None, lower: FloatArray | None, upper: FloatArray | None) -> None:
+        """New arrays: read them in place if they are contiguous float64 of the right sizes,
+        else through copies (an argument left out keeps what the solver had)."""
+        ws = self._ws
+        old = ws.sources()
+        new = []
+        for given, prev, size in zip((f, lower, upper), old, (ws.qp.n, ws.qp.m, ws.qp.m), strict=True):
+            if given is None:
+                new.append(prev)
+                continue
+            a = np.asarray(given)
+            if a.shape != (size,):
+                raise SolverError(f"DAQP update: a vector of length {size} expected, got shape {a.shape}")
+            if a.dtype != np.float64 or not a.flags.c_contiguous:
+                a = np.ascontiguousarray(a, dtype=np.float64)
+            new.append(a)
+        ws.point(*new)
+
+    def raw_solve(self) -> tuple[FloatArray, float, int, int, int, float]:
+        """DAQP's own answer: ``(x, objective, exit flag, nodes, iterations, solve time)``."""
+        ws = self._ws
+        if ws is not None:
+            flag, fval, nodes, iterations, solve_time = ws.solve()
+            return ws.x.copy(), fval, flag, nodes, iterations, solve_time
+        x, fval, flag, info = self._model.solve()
+        return x, fval, flag, info["nodes"], info["iterations"], info["solve_time"]
 
     def solve(self) -> SolveOutcome:
-        t0 = time.perf_counter()
         try:
-            x, fval, flag, info = self._model.solve()
+            x, fval, flag, nodes, iterations, solve_time = self.raw_solve()
         except Exception as exc:  # noqa: BLE001
             return SolveOutcome(
-                np.zeros(self._n),
-                float("nan"),
-                SolveStatus.FAILED,
-                time.perf_counter() - t0,
-                message=f"DAQP raised: {exc}",
+                np.zeros(self._n), float("nan"), SolveStatus.FAILED, 0.0, message=f"DAQP raised: {exc}"
             )
         entry = _DAQP_STATUS.get(flag)
         if entry is None:
@@ -220,11 +293,11 @@ class DaqpSolver:
         # (the controller checks that a usable point is finite before it applies it)
         return SolveOutcome(
             x,
-            fval,
+            fval if flag > 0 else math.nan,  # DAQP defines it only for a solution
             status,
-            info["solve_time"],
-            info["nodes"] if self._has_binary else 0,
-            info["iterations"],
+            solve_time,
+            nodes if self._has_binary else 0,
+            iterations,
             message,
             flag,
         )
