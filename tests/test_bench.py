@@ -86,7 +86,7 @@ def test_bench_writes_both_files_with_the_documented_structure(bench: tuple[Path
             "objective_max_rel_diff",
         ):
             assert key in row, key
-        assert row["binaries"] == 2 * row["valves"] * row["binary_horizon"]  # tight encoding
+        assert row["binaries"] == 2 * row["valves"] * row["binary_horizon"]  # δ1, δ2 per move
         for name, entry in row["solvers"].items():
             if name == "gurobi_unregularised":  # a different problem: reported, not required to agree
                 assert entry["status"] in ("ok", "skipped")
@@ -162,7 +162,7 @@ def reference_step_data(mpc: MPC, y: np.ndarray, r: np.ndarray) -> tuple[np.ndar
     theta = np.zeros(lay["one"].stop)
     theta[lay["x"]], theta[lay["u"]], theta[lay["b"]], theta[lay["r"]] = x, u, b, r
     theta[lay["one"]] = 1.0
-    if isinstance(mpc, MIQPMPC):
+    if isinstance(mpc, MIQPMPC) and mpc.encoding != "compact":  # (compact: no direction in θ)
         # engaged state [s_up; s_down] from the public direction (1 up, 0 down, 0.5 none)
         dirn = mpc.direction
         theta[lay["extra"]] = np.concatenate([dirn == 1.0, dirn == 0.0]).astype(float)
@@ -208,6 +208,12 @@ def reference_step_data(mpc: MPC, y: np.ndarray, r: np.ndarray) -> tuple[np.ndar
                 lower[k], upper[k] = -1.0 + s[bb], np.inf
             else:
                 lower[k], upper[k] = -np.inf, 1.0 + s[bb]
+        for row, j, side, const in mpc._compact_rows:  # u(i) ≤ const (side "hi") or ≥ const
+            k = base + row
+            if side == "hi":
+                upper[k] = const - u[j]
+            else:
+                lower[k] = const - u[j]
         for row, _i, bb in mpc._cmd_rows:
             j = mpc._bl[bb]
             k = base + row
@@ -245,7 +251,7 @@ def random_controller(rng: np.random.Generator) -> MPC:
     if rng.random() < 0.3:
         return MPC(model, **kw)
     d = np.where(rng.random(m) < 0.6, rng.uniform(0.01, 0.1, m), 0.0)
-    return MIQPMPC(model, backlash=d, encoding=str(rng.choice(["tight", "paper"])), **kw)
+    return MIQPMPC(model, backlash=d, encoding=str(rng.choice(["compact", "tight", "paper"])), **kw)
 
 
 def test_step_data_equals_the_term_by_term_formulation() -> None:
@@ -291,14 +297,14 @@ def test_binary_horizon_equal_to_m_is_the_default_problem() -> None:
     np.testing.assert_array_equal(a.problem.kind, b.problem.kind)
 
 
-@pytest.mark.parametrize("encoding", ["tight", "paper"])
+@pytest.mark.parametrize("encoding", ["compact", "tight", "paper"])
 def test_shorter_binary_horizon_keeps_the_applied_move_out_of_the_dead_band(encoding: str) -> None:
     from backlash_mpc.simulation import StepChange, simulate
     from backlash_mpc.valves import Valve
 
     sc, full = shell_miqp(encoding=encoding)
     _, short = shell_miqp(encoding=encoding, binary_horizon=1)
-    per = 2 if encoding == "tight" else 4
+    per = 4 if encoding == "paper" else 2
     assert full.n_binaries == per * 2 * 4 and short.n_binaries == per * 2 * 1
     valve = Valve([0.025, 0.025, 0.0], sc.command_min, sc.command_max)
     res = simulate(sc.model(), valve, short, 120, disturbances=[StepChange("u2", 5, 0.025)])

@@ -55,7 +55,7 @@ from miqp_reference import (
 )
 from plants import wood_berry
 
-ENCODINGS = ("tight", "paper")
+ENCODINGS = ("compact", "tight", "paper")
 N_INSTANCES = 500
 REL = 1e-6  # objective agreement with the enumeration
 RELAX = 1e-6  # DAQP's primal tolerance: the width of the degenerate bracket
@@ -231,11 +231,12 @@ def run_instances(seed: int = 20260514, n: int = N_INSTANCES) -> dict[str, Any]:
     for inst in range(n):
         case = random_case(rng)
         ctrs, y, r = warmed_controllers(case, rng)
-        shared = same_state(ctrs["tight"], ctrs["paper"])
+        first = ENCODINGS[0]
+        shared = all(same_state(ctrs[first], ctrs[e]) for e in ENCODINGS[1:])
         refs: dict[str, tuple[ProblemData, Any]] = {}
         for e in ENCODINGS:
-            if e == "paper" and shared:
-                refs[e] = refs["tight"]
+            if e != first and shared:
+                refs[e] = refs[first]
                 continue
             t1 = time.perf_counter()
             data = problem_data(ctrs[e], y, r)
@@ -293,7 +294,8 @@ def run() -> dict[str, Any]:
     recs: list[Record] = out["records"]
     exact = [rel_diff(r.objective, r.reference) for r in recs if r.status == "optimal" and r.loose is None]
     print(
-        f"\nMIQP vs enumeration: {len(recs) // 2} instances x 2 encodings in {out['seconds']:.1f} s "
+        f"\nMIQP vs enumeration: {len(recs) // len(ENCODINGS)} instances x {len(ENCODINGS)} encodings "
+        f"in {out['seconds']:.1f} s "
         f"(enumeration {out['reference_seconds']:.1f} s); "
         f"statuses {dict(Counter((r.encoding, r.status) for r in recs))}; "
         f"max rel diff (exact) {max(exact):.2e}; bracketed (degenerate) "
@@ -344,10 +346,11 @@ def test_objective_equals_enumeration(run: dict[str, Any]) -> None:
     assert bracketed <= 0.02 * len(run["records"]), f"{bracketed} degenerate instances: too many to be flukes"
 
 
-def test_tight_encoding_is_always_proven_optimal(run: dict[str, Any]) -> None:
-    # every instance is feasible (holding is), so the default encoding must solve each one
+@pytest.mark.parametrize("encoding", ["compact", "tight"])
+def test_two_binary_encodings_are_always_proven_optimal(run: dict[str, Any], encoding: str) -> None:
+    # every instance is feasible (holding is), so these encodings must solve each one
     assert all(r.reference < np.inf for r in run["records"])
-    statuses = Counter(r.status for r in run["records"] if r.encoding == "tight")
+    statuses = Counter(r.status for r in run["records"] if r.encoding == encoding)
     assert statuses == Counter({"optimal": N_INSTANCES}), statuses
 
 
@@ -394,20 +397,21 @@ def test_reported_objective_is_the_cost_of_the_plan(run: dict[str, Any]) -> None
     assert not bad, bad[:5]
 
 
-def test_both_encodings_give_the_same_optimum(run: dict[str, Any]) -> None:
+def test_the_encodings_give_the_same_optimum(run: dict[str, Any]) -> None:
     by_inst: dict[int, dict[str, Record]] = {}
     for r in run["records"]:
         by_inst.setdefault(r.instance, {})[r.encoding] = r
     compared, worst, bad = 0, 0.0, []
-    for inst, pair in by_inst.items():
-        t, p = pair["tight"], pair["paper"]
-        if not (t.same_state and t.status == p.status == "optimal"):
+    for inst, recs in by_inst.items():
+        t = recs["tight"]
+        if not (t.same_state and all(recs[e].status == "optimal" for e in ENCODINGS)):
             continue
         compared += 1
-        diff = rel_diff(p.objective, t.objective)
-        worst = max(worst, diff)
-        if diff > REL:
-            bad.append((inst, t.objective, p.objective))
+        for e in ENCODINGS:
+            diff = rel_diff(recs[e].objective, t.objective)
+            worst = max(worst, diff)
+            if diff > REL:
+                bad.append((inst, e, t.objective, recs[e].objective))
     print(f"\nencodings compared on {compared} instances, max rel diff {worst:.2e}")
     assert compared >= 0.97 * N_INSTANCES
     assert not bad, bad[:5]
@@ -621,7 +625,7 @@ def test_scip_agrees_with_the_miqp_and_the_enumeration() -> None:
     while n < 60:
         case = random_case(rng, max_bin=4)
         ctrs, y, r = warmed_controllers(case, rng)
-        if not same_state(ctrs["tight"], ctrs["paper"]):
+        if not all(same_state(ctrs["tight"], c) for c in ctrs.values()):
             continue
         data = problem_data(ctrs["tight"], y, r)
         status, j_scip, moves = scip_solve(data)

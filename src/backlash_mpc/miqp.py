@@ -11,19 +11,28 @@ move. The command limits are imposed on ``c`` — this is what lets the controll
 saturation that defeats a plain inverse. A zero move holds the last command exactly, also
 at start-up when no direction is engaged yet (``σ = ½``, no offset).
 
-Two encodings of the same feasible set:
+Three encodings of the same feasible set:
 
+``"compact"`` (default)
+    Two binaries per move, ``δ1`` (up) and ``δ2`` (down): ``δ1 + δ2 ≤ 1`` and
+    ``d̂ δ1 − Δ_max δ2 ≤ Δu ≤ Δ_max δ1 − d̂ δ2`` (the convex hull of the three intervals). No
+    direction variables: a zero move sends the command before it, which is within its limits
+    already, so only a move's own command needs limits, and its binaries switch them on:
+    ``δ1 = 1 ⇒ c_min ≤ u(i) + d̂ ≤ c_max``, ``δ2 = 1 ⇒ c_min ≤ u(i) − d̂ ≤ c_max`` (rows with
+    the smallest constant that leaves them redundant when the binary is 0; those the input
+    limits imply are left out). Needs finite input limits where a row is needed. Half the
+    variables and under half the rows of ``"tight"``: 4–7× faster on the larger Shell cells.
+``"tight"``
+    The same two binaries and hull rows, plus two continuous direction flags ``σ_up, σ_down ∈
+    [0, 1]`` with the command ``c = u + d̂ (σ_up − σ_down)`` limited at every move:
+    ``σ_up ≥ δ1``, ``σ_up ≤ 1 − δ2``, ``σ_down ≥ δ2``, ``σ_down ≤ 1 − δ1``, and each unchanged
+    by a zero move (``|σ(i) − σ(i−1)|`` bounded by the move's binaries). Whenever the ``δ`` are
+    integral this forces the flags to 0 or 1: (1, 0) after an up move, (0, 1) after a down
+    move, (0, 0) before the first move.
 ``"paper"``
     The paper's one-hot binaries ``δ1`` (up), ``δ2`` (down), ``δ3`` (hold), inequalities
     (10) applied to the moves, ``δ1 + δ2 + δ3 = 1``, and a binary direction ``σ`` chained
     over the moves: four binaries per backlash input per move.
-``"tight"`` (default)
-    Two binaries, ``δ1 + δ2 ≤ 1`` and ``d̂ δ1 − Δ_max δ2 ≤ Δu ≤ Δ_max δ1 − d̂ δ2`` (the convex
-    hull of the three intervals), and two continuous direction flags ``σ_up, σ_down ∈ [0, 1]``
-    with ``c = u + d̂ (σ_up − σ_down)``: ``σ_up ≥ δ1``, ``σ_up ≤ 1 − δ2``, ``σ_down ≥ δ2``,
-    ``σ_down ≤ 1 − δ1``, and each unchanged by a zero move (``|σ(i) − σ(i−1)|`` bounded by
-    the move's binaries). Whenever the ``δ`` are integral this forces the flags to 0 or 1:
-    (1, 0) after an up move, (0, 1) after a down move, (0, 0) before the first move.
 
 The binaries carry no cost; DAQP needs a positive definite Hessian, so each extra variable
 ``x`` gets ``ε (x² − x)``. Every one of them is 0 or 1 at an integral point (the direction
@@ -59,7 +68,7 @@ from .solvers import BINARY, EQUALITY, INEQUALITY
 from .strategies import Strategy, backlash_estimate_for, controller_settings, register_strategy
 from .valves import Valve
 
-ENCODINGS = ("tight", "paper")
+ENCODINGS = ("tight", "paper", "compact")
 # position of block (0 δ1, 1 δ2, 2 and 3 the direction variables) within an input's four
 _BLOCK_POSITION = (1, 0, 2, 3)
 
@@ -75,7 +84,7 @@ class MIQPMPC(MPC):
         Common tuning (keyword arguments override fields).
     backlash : array_like, shape (m,)
         ``d̂ ≥ 0`` per input; inputs with 0 are handled exactly as in the standard MPC.
-    encoding : {"tight", "paper"}
+    encoding : {"compact", "tight", "paper"}
         Mixed-integer encoding (same feasible set, same optimum).
     regularisation : float
         Relative size of ``ε`` (scaled by the largest diagonal entry of the move Hessian).
@@ -90,7 +99,7 @@ class MIQPMPC(MPC):
         settings: MPCSettings | None = None,
         *,
         backlash: Any,
-        encoding: str = "tight",
+        encoding: str = "compact",
         regularisation: float = 1e-7,
         binary_horizon: int | None = None,
         **overrides: Any,
@@ -125,7 +134,8 @@ class MIQPMPC(MPC):
         K = self._binary_horizon_setting
         self.binary_horizon = self.M if K is None else as_int("binary_horizon", K, minimum=1, maximum=self.M)
         nb, K = len(self._bl), self.binary_horizon
-        self._nblocks = 4  # paper: δ1, δ2, δ3, σ; tight: δ1, δ2, σ_up, σ_down
+        # paper: δ1, δ2, δ3, σ; tight: δ1, δ2, σ_up, σ_down; compact: δ1, δ2
+        self._nblocks = 2 if self.encoding == "compact" else 4
         per = nb * K
         n = self._nblocks * per
         hz = self._H_moves_scale()
@@ -168,6 +178,7 @@ class MIQPMPC(MPC):
         inf = np.inf
         self._chain_rows: list[tuple[int, int, int, str]] = []  # (row, i=0 only, b, which)
         self._cmd_rows: list[tuple[int, int, int]] = []  # (row, i, b)
+        self._compact_rows: list[tuple[int, int, str, float]] = []  # (row, j, side, constant)
 
         def add(coefs: dict[int, float], low: float, high: float, k: int = INEQUALITY) -> int:
             row = np.zeros(nv)
@@ -187,6 +198,12 @@ class MIQPMPC(MPC):
                 Dmax = float(dmax[j])
                 Dmin = -Dmax
                 d1, d2 = self._var(0, i, b), self._var(1, i, b)
+                if self.encoding == "compact":
+                    add({du: 1.0, d1: -d, d2: Dmax}, 0.0, inf)  # Δu ≥ d δ1 − Δmax δ2
+                    add({du: 1.0, d1: -Dmax, d2: d}, -inf, 0.0)  # Δu ≤ Δmax δ1 − d δ2
+                    add({d1: 1.0, d2: 1.0}, -inf, 1.0)
+                    self._compact_command_rows(add, i, b, j, d1, d2)
+                    continue
                 sg = self._sigma(i, b)
                 if self.encoding == "tight":
                     add({du: 1.0, d1: -d, d2: Dmax}, 0.0, inf)  # Δu ≥ d δ1 − Δmax δ2
@@ -255,6 +272,44 @@ class MIQPMPC(MPC):
         ]
         return {"A": A, "lower": np.array(lo), "upper": np.array(hi), "kind": np.array(kind, dtype=np.int8)}
 
+    def _compact_command_rows(self, add: Any, i: int, b: int, j: int, d1: int, d2: int) -> None:
+        """The command limits of the compact encoding, on ``u(i) = u_prev + Σ_{l≤i} Δu(l)``.
+
+        An up move sends ``u(i) + d̂``, a down move ``u(i) − d̂``, and a zero move the command
+        before it (within its limits already, by induction from the one applied last). So each
+        move's binaries switch on the limits of its own command:
+        ``δ1 = 1 ⇒ c_min − d̂ ≤ u(i) ≤ c_max − d̂`` and ``δ2 = 1 ⇒ c_min + d̂ ≤ u(i) ≤ c_max + d̂``,
+        written with the smallest constant that makes a row redundant when its binary is 0
+        (the input limits bound ``u(i)``); rows the input limits imply are left out.
+        """
+        m = self._m
+        d = float(self.d_hat[j])
+        umin, umax = float(self.input_min[j]), float(self.input_max[j])
+        cmin, cmax = float(self.command_min[j]), float(self.command_max[j])
+        T = {l_ * m + j: 1.0 for l_ in range(i + 1)}
+        for delta, offset in ((d1, d), (d2, -d)):  # command = u(i) + offset when delta = 1
+            hi, lo = cmax - offset, cmin - offset  # the limits on u(i) then
+            if hi < umax:  # u(i) + big δ ≤ hi + big, with big = umax − hi (redundant at δ = 0)
+                if not np.isfinite(umax):
+                    raise ValidationError(
+                        f"input_max[{j}]",
+                        "a finite input limit for the compact encoding (or use encoding 'tight')",
+                        umax,
+                    )
+                big = umax - hi
+                r = add({**T, delta: big}, -np.inf, np.inf)
+                self._compact_rows.append((r, j, "hi", hi + big))
+            if lo > umin:  # u(i) − big δ ≥ lo − big, with big = lo − umin
+                if not np.isfinite(umin):
+                    raise ValidationError(
+                        f"input_min[{j}]",
+                        "a finite input limit for the compact encoding (or use encoding 'tight')",
+                        umin,
+                    )
+                big = lo - umin
+                r = add({**T, delta: -big}, -np.inf, np.inf)
+                self._compact_rows.append((r, j, "lo", lo - big))
+
     # --- per step ------------------------------------------------------------------------
 
     def reset(self, u0: Any = None, command0: Any = None) -> None:
@@ -272,6 +327,8 @@ class MIQPMPC(MPC):
         return 0.5 + 0.5 * (self._sud[:nb] - self._sud[nb:])
 
     def _n_extra_params(self) -> int:
+        if self.encoding == "compact":
+            return 0  # its rows do not depend on the engaged direction
         return 2 * len(self._bl)  # s_up and s_down per backlash input enter θ
 
     def _extra_theta(self) -> FloatArray:
@@ -304,6 +361,12 @@ class MIQPMPC(MPC):
                 clo[k] = -inf
                 chi[k], Khi[k, s_col + b] = 1.0, 1.0
                 self._paper_start_rows.append((k, b))
+        for row, j, side, const in self._compact_rows:  # T_i z ± big δ ≤ const − u_prev (or ≥)
+            k = base + row
+            if side == "hi":
+                chi[k], Khi[k, u_col + j] = const, -1.0
+            else:
+                clo[k], Klo[k, u_col + j] = const, -1.0
         for row, _i, b in self._cmd_rows:  # c_min − u + d ≤ T_i z + 2dσ ≤ c_max − u + d (paper)
             j = int(self._bl[b])
             d = float(self.d_hat[j]) if self.encoding == "paper" else 0.0  # tight: no + d

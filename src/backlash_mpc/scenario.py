@@ -19,6 +19,7 @@ import numpy as np
 
 from ._validation import FloatArray, as_int, as_matrix, as_names, as_scalar, as_vector
 from .errors import BacklashMPCError, ValidationError, ValidationTypeError
+from .miqp import ENCODINGS
 from .models import LinearModel, TransferMatrix
 from .mpc import MPCSettings
 from .simulation import StepChange
@@ -382,9 +383,9 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "") -> Scenario:
     kw["terminal"] = terminal
     if "terminal_step" in co:
         kw["terminal_step"] = _integer(co["terminal_step"], "controller.terminal_step", minimum=1, maximum=P)
-    encoding = _str(co, "encoding", "controller.", default="tight")
-    if encoding not in ("tight", "paper"):
-        raise ScenarioError("controller.encoding", "'tight' or 'paper'", encoding)
+    encoding = _str(co, "encoding", "controller.", default="compact")
+    if encoding not in ENCODINGS:
+        raise ScenarioError("controller.encoding", f"one of {', '.join(map(repr, ENCODINGS))}", encoding)
     opts = SolverOptions()
     if "time_limit" in co:
         opts.time_limit = _number(co["time_limit"], "controller.time_limit", minimum=0.0, strict_minimum=True)
