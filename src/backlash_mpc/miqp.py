@@ -374,6 +374,10 @@ class MIQPMPC(MPC):
             clo[k], Klo[k, u_col + j] = self.command_min[j] + d, -1.0
             chi[k], Khi[k, u_col + j] = self.command_max[j] + d, -1.0
 
+    @property
+    def _has_extra_bounds(self) -> bool:  # type: ignore[override]
+        return bool(self._paper_start_rows)
+
     def _extra_bounds(self, lower: FloatArray, upper: FloatArray, offset: int) -> None:
         # paper encoding at start-up: σ(0) free on a zero move (not affine in s)
         nb = len(self._bl)

@@ -626,6 +626,8 @@ class MPC:
     def last_intended(self) -> FloatArray:
         return self._u.copy()
 
+    _has_extra_bounds = False  # a subclass that overrides _extra_bounds sets it
+
     def _extra_bounds(self, lower: FloatArray, upper: FloatArray, offset: int) -> None:
         """Hook: per-step changes to the bounds that are not affine in θ (called on fresh
         arrays, after the affine part of :meth:`_extra_bounds_affine` is filled in)."""
@@ -687,7 +689,7 @@ class MPC:
                 iterations=out.iterations,
             )
         m = self._m
-        moves = z[: self._nz].reshape(self.M, m).copy()
+        moves = z[: self._nz].reshape(self.M, m)  # z is the step's own (SolveOutcome.x)
         du = moves[0]
         # command and intended position side by side in one fresh buffer: clipped together,
         # handed out as read-only views (the controller keeps them as its state)
@@ -737,7 +739,8 @@ class MPC:
             np.maximum(lo_m, self._neg_move_max, out=lo_m)
             np.minimum(hi_m, self.move_max, out=hi_m)
         # (u stays within its limits, so that box always holds Δu = 0)
-        self._extra_bounds(lower, upper, self._nv)
+        if self._has_extra_bounds:
+            self._extra_bounds(lower, upper, self._nv)
         return self._v_f, lower, upper, self._v_const
 
     def _regularisation(self, z: FloatArray) -> float:

@@ -68,7 +68,9 @@ class QPProblem:
 
 @dataclass(slots=True)
 class SolveOutcome:
-    """One solve: the point, its QP objective ``½zᵀHz + fᵀz`` and the status."""
+    """One solve: the point, its QP objective ``½zᵀHz + fᵀz`` and the status.
+
+    ``x`` is the caller's to keep (a fresh array, not the adapter's buffer)."""
 
     x: FloatArray
     objective: float
