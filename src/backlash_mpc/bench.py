@@ -148,7 +148,7 @@ class Instances:
     lower: FloatArray  # (N, n + rows)
     upper: FloatArray
     const: FloatArray  # (N,)
-    ours_s: FloatArray  # wall time of our full MPC.step, min over the timing runs
+    ours_s: FloatArray  # wall time of our full MPC.step, the fastest of the timing runs
     daqp_s: FloatArray  # DAQP's own reported solve time
     objective: FloatArray  # StepResult.objective
     nodes: np.ndarray
@@ -290,6 +290,24 @@ def collect(
         nodes=np.array([r.nodes for r in rec.results]),
         status=[r.status for r in rec.results],
     )
+
+
+def retime(base: Scenario, S: Instances) -> None:
+    """Run the closed loop of ``S`` once more and keep each step's fastest time (ours and
+    DAQP's own); the run must repeat the recorded one (same objectives)."""
+    sc, _ = _cell_scenario(base, S.M, S.valves)
+    again, _ = _run_cell(sc, S.steps, S.binary_horizon, record=False)
+    obj = np.array([r.objective for r in again.results])
+    if np.allclose(obj, S.objective, rtol=1e-12, atol=0.0, equal_nan=True):
+        np.minimum(S.ours_s, np.array(again.times), out=S.ours_s)
+        np.minimum(S.daqp_s, np.array([r.solve_time for r in again.results]), out=S.daqp_s)
+
+
+def _speedups(docs: list[dict[str, Any]], ours_median: float) -> None:
+    """Ratios against our final median (after the re-timing between the passes)."""
+    for d in docs:
+        if d.get("median_s") and ours_median > 0:
+            d["speedup"] = d["median_s"] / ours_median
 
 
 # --- external solvers ---------------------------------------------------------------------
@@ -784,9 +802,16 @@ def run_backend(
     build_solve: int,
     ours_median: float,
     budget_s: float | None = None,
+    passes: int = 1,
+    between: Callable[[], None] | None = None,
 ) -> dict[str, Any]:
     """Solve the instances ``which`` with one backend; timings, nodes and agreement. With a
-    budget, no new instance is started once the backend has used that much time."""
+    budget, no new instance is started once the backend has used that much time.
+
+    With ``passes > 1`` the sequence is solved again (the same persistent model, as in the
+    closed loop) and each instance keeps its fastest time, as our step does; ``between`` runs
+    before each further pass (it re-times our step, so that both are timed alike and close
+    together in time, through the same noise of the machine)."""
     try:
         be = make()
     except Skip as exc:
@@ -794,6 +819,7 @@ def run_backend(
     except Exception as exc:  # noqa: BLE001 - a backend failing to build is reported, not fatal
         return {"status": "skipped", "reason": f"{type(exc).__name__}: {exc}"}
     solve_s: list[float] = []
+    solved: list[int] = []  # the instance of each entry of solve_s
     own_s: list[float | None] = []
     nodes: list[float | None] = []
     diffs: list[float] = []
@@ -814,6 +840,7 @@ def run_backend(
                 worst = f"{type(exc).__name__}: {exc}"
                 continue
             solve_s.append(out.solve_s)
+            solved.append(k)
             own_s.append(out.own_s)
             nodes.append(out.nodes)
             if out.build_s is not None:
@@ -833,6 +860,18 @@ def run_backend(
             except Exception:  # noqa: BLE001
                 break
         compile_s = getattr(be, "compile_s", None)
+        for _ in range(passes - 1):
+            if between is not None:
+                between()
+            for i, k in enumerate(solved):
+                try:
+                    out = be.solve(k)
+                except Exception:  # noqa: BLE001 - counted on the first pass
+                    continue
+                solve_s[i] = min(solve_s[i], out.solve_s)
+                prev = own_s[i]
+                if out.own_s is not None and prev is not None:
+                    own_s[i] = min(prev, out.own_s)
     finally:
         with contextlib.suppress(Exception):
             be.close()
@@ -889,7 +928,17 @@ def _ours(S: Instances) -> dict[str, Any]:
 
 def paper_size(base: Scenario, plan: Plan, say: Callable[[str], None]) -> tuple[dict[str, Any], Instances]:
     say(f"paper size: {plan.paper_steps} closed-loop steps")
-    S = collect(base, 1, BACKLASH_INPUTS[1], plan.paper_steps, None, plan.timing_repeats)
+    S = collect(base, 1, BACKLASH_INPUTS[1], plan.paper_steps, None, 1)
+    # our step and Gurobi's timed alike: passes interleaved, each keeping its fastest time
+    gurobi = run_backend(
+        lambda: GurobiBackend(S),
+        S,
+        list(range(S.steps)),
+        plan.build_solve_instances,
+        1.0,
+        passes=plan.timing_repeats,
+        between=partial(retime, base, S),
+    )
     doc = _ours(S)
     doc.update(
         {
@@ -917,11 +966,12 @@ def paper_size(base: Scenario, plan: Plan, say: Callable[[str], None]) -> tuple[
     ]
     for name, make in makers:
         say(f"paper size: {name}")
-        solvers[name] = run_backend(make, S, every, nb, ours)
+        solvers[name] = gurobi if name == "gurobi" else run_backend(make, S, every, nb, ours)
     say("paper size: gurobi with default tolerances")
     gd = run_backend(lambda: GurobiBackend(S, tight=False), S, every, 0, ours)
     if gd.get("status") == "ok":
         gd["timing"] = "as gurobi, with Gurobi's default tolerances (MIPGap 1e-4, FeasibilityTol 1e-6)"
+    _speedups([*solvers.values(), gd], ours)
     doc["solvers"] = solvers
     doc["gurobi_default_tolerances"] = gd
     return doc, S
@@ -931,21 +981,25 @@ def scaling(base: Scenario, plan: Plan, say: Callable[[str], None]) -> list[dict
     rows = []
     for M, nval, K in plan.scaling_cells:
         valves = BACKLASH_INPUTS[nval]
-        nbin = 2 * nval * (M if K is None else K)  # tight encoding: δ1, δ2 per input and move
+        nbin = 2 * nval * (M if K is None else K)  # δ1, δ2 per input and move
         steps = plan.scaling_steps(nbin)
         say(f"scaling: M={M} valves={nval} binary_horizon={K or M} ({steps} steps)")
-        S = collect(base, M, valves, steps, K, plan.timing_repeats)
-        ours = _ours(S)
-        om = ours["ours_step_median_s"]
+        S = collect(base, M, valves, steps, K, 1)
         every = list(range(S.steps))
         sub = _subset(S.steps, plan.external_instances(len(S.binaries)))
         B = plan.budget_s
-        g = run_backend(partial(GurobiBackend, S), S, every, 0, om, 4 * B)
+        # our step and Gurobi's timed alike: passes interleaved, each keeping its fastest time
+        g = run_backend(
+            partial(GurobiBackend, S), S, every, 0, 1.0, 4 * B, plan.timing_repeats, partial(retime, base, S)
+        )
+        ours = _ours(S)
+        om = ours["ours_step_median_s"]
         c = run_backend(partial(CplexBackend, S), S, sub, 0, om, B)
         s = run_backend(partial(ScipBackend, S, time_limit=B), S, sub, 0, om, B)
         e = run_backend(partial(EnumerationBackend, S, plan.enum_max_patterns), S, sub, 0, om, B)
         Hu, fu = S.unregularised()
         u = run_backend(partial(GurobiBackend, S, Hu, fu), S, sub, 0, om, B)
+        _speedups([g, c, s, e, u], om)
         rows.append(
             {
                 "M": M,
@@ -1298,7 +1352,9 @@ def markdown(doc: dict[str, Any]) -> str:
         "from `MPC.current_problem` just before `MPC.step` solves it. Objectives are compared on the cost "
         "each solver's point achieves (regularisation of the binaries removed), relative difference "
         f"|a − b| / max(|a|, |b|, {OBJ_FLOOR:g}). External solvers run with tolerances {TOL:g} "
-        "(gap, feasibility, integrality) so that they find the same optimum.",
+        "(gap, feasibility, integrality) so that they find the same optimum. Our step and Gurobi are "
+        f"timed alike: {doc.get('timing_repeats', '?')} passes over the instances, ours and Gurobi's "
+        "interleaved, each instance keeping its fastest pass (the other solvers: one pass).",
         "",
         "## Targets",
         "",
@@ -1461,6 +1517,7 @@ def run_bench(
         "date": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
         "machine": machine(),
         "versions": versions(),
+        "timing_repeats": plan.timing_repeats,
     }
     base = load_scenario(CASE)
     doc["paper_size"], _ = paper_size(base, plan, say)
