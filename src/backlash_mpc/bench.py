@@ -1119,45 +1119,69 @@ class _SplitRecorder(_Recorder):
 def profile_step(base: Scenario, steps: int) -> dict[str, Any]:
     """Where our paper-size step spends its time.
 
-    A replay of the closed loop splits each step into DAQP's own solve (its reported
-    ``solve_time``), the calls into DAQP (the wall time of the adapter's update and raw
-    solve minus the solve: ctypes to DAQP's C API, or ``daqp.Model``) and everything else
-    (our code: parameters, bounds, command, bookkeeping). A second replay under cProfile,
-    switched on inside the steps only, ranks our functions by own time (the profiler's
-    per-call overhead inflates those figures; the shares are indicative).
+    First the step as it runs (the compiled step where it applies): its wall time against
+    DAQP's own solve (reported ``solve_time``) inside it. Then the numpy path
+    (``compiled = False``), each step split into DAQP's own solve, the calls into DAQP (the
+    wall time of the adapter's update and raw solve minus the solve: ctypes to DAQP's C API,
+    or ``daqp.Model``) and everything else (our code: parameters, bounds, command,
+    bookkeeping); and a replay of it under cProfile, switched on inside the steps only,
+    ranking our functions by own time (the profiler's per-call overhead inflates those
+    figures; the shares are indicative).
     """
     from .simulation import simulate
 
     sc, _ = _cell_scenario(base, 1, BACKLASH_INPUTS[1])
     model = sc.model()
-    split: dict[str, Any] = {}
-    for profiler in (None, cProfile.Profile()):
+
+    def replay(recorder: Any, compiled: bool) -> Any:
         valve = sc.valve()
         strategy = build_strategy("miqp", model, valve, sc.settings, encoding=sc.encoding)
-        rec = _SplitRecorder(strategy.controller, profiler)
+        strategy.controller.compiled = compiled  # type: ignore[attr-defined]
+        rec = recorder(strategy.controller)
         simulate(model, valve, rec, steps, disturbances=sc.disturbances, setpoint=sc.settings.setpoint)
-        if profiler is None:
-            t = np.array(rec.times)
-            binding = np.array(rec.binding)
-            solve = np.array([r.solve_time for r in rec.results])
-            split = {
-                "step_median_s": float(np.median(t)),
-                "daqp_solve_median_s": float(np.median(solve)),
-                "daqp_binding_median_s": float(np.median(binding - solve)),
-                "ours_median_s": float(np.median(t - binding)),
-                "binding": _binding_label(rec.timed.solver),
-            }
-            continue
-        stats = pstats.Stats(profiler, stream=io.StringIO())
-        raw = stats.stats  # type: ignore[attr-defined]
-        total = sum(tt for (_cc, _nc, tt, _ct, _callers) in raw.values())
-        rows = []
-        for (file, _line, func), (_cc, nc, tt, _ct, _callers) in raw.items():
-            name = func if file == "~" else f"{Path(file).name}:{func}"
-            rows.append({"function": name, "calls_per_step": nc / steps, "share": tt / total})
-        rows.sort(key=lambda r: -float(r["share"]))
-        split["profile_top"] = rows[:12]
+        return rec
+
+    as_run = replay(lambda c: _Recorder(c, record=False), True)
+    t = np.array(as_run.times)
+    solve = np.array([r.solve_time for r in as_run.results])
+    split: dict[str, Any] = {
+        "step_median_s": float(np.median(t)),
+        "daqp_solve_median_s": float(np.median(solve)),
+        "compiled": as_run.mpc._fast is not None,
+        "path": _path_label(as_run.mpc),
+    }
+    rec = replay(lambda c: _SplitRecorder(c, None), False)
+    t = np.array(rec.times)
+    binding = np.array(rec.binding)
+    solve = np.array([r.solve_time for r in rec.results])
+    split["numpy_path"] = {
+        "step_median_s": float(np.median(t)),
+        "daqp_solve_median_s": float(np.median(solve)),
+        "daqp_binding_median_s": float(np.median(binding - solve)),
+        "ours_median_s": float(np.median(t - binding)),
+        "binding": _binding_label(rec.timed.solver),
+    }
+    profiler = cProfile.Profile()
+    replay(lambda c: _SplitRecorder(c, profiler), False)
+    stats = pstats.Stats(profiler, stream=io.StringIO())
+    raw = stats.stats  # type: ignore[attr-defined]
+    total = sum(tt for (_cc, _nc, tt, _ct, _callers) in raw.values())
+    rows = []
+    for (file, _line, func), (_cc, nc, tt, _ct, _callers) in raw.items():
+        name = func if file == "~" else f"{Path(file).name}:{func}"
+        rows.append({"function": name, "calls_per_step": nc / steps, "share": tt / total})
+    rows.sort(key=lambda r: -float(r["share"]))
+    split["numpy_path"]["profile_top"] = rows[:12]
     return split
+
+
+def _path_label(mpc: Any) -> str:
+    from . import _compiled
+
+    if mpc._fast is not None:
+        return "compiled step (numba), DAQP through its C API"
+    ok, why = _compiled.available()
+    return f"numpy path ({'compiled step not applicable' if ok else why})"
 
 
 # --- environment --------------------------------------------------------------------------
@@ -1471,27 +1495,36 @@ def markdown(doc: dict[str, Any]) -> str:
             "",
             "## Profile of our paper-size step",
             "",
-            "A replay of the paper-size loop, each step split (medians) into DAQP's own solve, the "
-            f"calls into DAQP (update + solve wall time minus the solve; binding: {pr.get('binding', '?')}) "
-            "and the rest, our code (parameters and bounds, one matrix-vector product; command, "
-            "objective, state update):",
-            "",
-            "| part | median | share |",
-            "|---|---|---|",
-            f"| DAQP's own solve | {_f(pr['daqp_solve_median_s'])} | {pr['daqp_solve_median_s'] / st:.0%} |",
-            f"| calls into DAQP | {_f(pr['daqp_binding_median_s'])} | "
-            f"{pr['daqp_binding_median_s'] / st:.0%} |",
-            f"| our code | {_f(pr['ours_median_s'])} | {pr['ours_median_s'] / st:.0%} |",
-            f"| whole step | {_f(st)} | 100% |",
-            "",
-            "cProfile inside the steps, own time (shares are indicative: the profiler's per-call cost "
-            "inflates functions that are called often):",
-            "",
-            "| function | calls per step | share |",
-            "|---|---|---|",
+            f"As it runs ({pr.get('path', '?')}): {_f(st)} per step (median), of which DAQP's own "
+            f"solve {_f(pr['daqp_solve_median_s'])} ({pr['daqp_solve_median_s'] / st:.0%}).",
         ]
-        for row in pr.get("profile_top", []):
-            L.append(f"| `{row['function']}` | {row['calls_per_step']:g} | {row['share']:.0%} |")
+        npp = pr.get("numpy_path")
+        if npp:
+            st = npp["step_median_s"]
+            L += [
+                "",
+                "The numpy path (`compiled = False`, what runs without numba), each step split "
+                "(medians) into DAQP's own solve, the calls into DAQP (update + solve wall time "
+                f"minus the solve; binding: {npp.get('binding', '?')}) and the rest, our code "
+                "(parameters and bounds, one matrix-vector product; command, objective, state update):",
+                "",
+                "| part | median | share |",
+                "|---|---|---|",
+                f"| DAQP's own solve | {_f(npp['daqp_solve_median_s'])} | "
+                f"{npp['daqp_solve_median_s'] / st:.0%} |",
+                f"| calls into DAQP | {_f(npp['daqp_binding_median_s'])} | "
+                f"{npp['daqp_binding_median_s'] / st:.0%} |",
+                f"| our code | {_f(npp['ours_median_s'])} | {npp['ours_median_s'] / st:.0%} |",
+                f"| whole step | {_f(st)} | 100% |",
+                "",
+                "cProfile inside the steps of the numpy path, own time (shares are indicative: the "
+                "profiler's per-call cost inflates functions that are called often):",
+                "",
+                "| function | calls per step | share |",
+                "|---|---|---|",
+            ]
+            for row in npp.get("profile_top", []):
+                L.append(f"| `{row['function']}` | {row['calls_per_step']:g} | {row['share']:.0%} |")
     L.append("")
     return "\n".join(L)
 

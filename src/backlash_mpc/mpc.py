@@ -26,10 +26,13 @@ from typing import Any
 
 import numpy as np
 
+from ._compiled import NOT_FINITE_INPUT, NOT_FINITE_POINT
+from ._daqp_c import UPDATE_D, UPDATE_V
 from ._validation import FloatArray, as_int, as_matrix, as_scalar, as_vector
 from .errors import ModelError, ValidationError, ValidationTypeError
 from .models import LinearModel
 from .solvers import (
+    _DAQP_STATUS,
     BINARY,
     EQUALITY,
     INEQUALITY,
@@ -41,6 +44,9 @@ from .solvers import (
 )
 
 STATUS_HELD_BAD_MEASUREMENT = "bad_measurement"
+UPDATE_VD = UPDATE_V | UPDATE_D
+_UNDECIDED = object()  # MPC._fast before the first step
+_EMPTY = np.zeros(0)
 _USABLE = frozenset(s for s in SolveStatus if s.usable)
 
 
@@ -272,6 +278,11 @@ class MPC:
         self._build_problem()
         self._solver: QPSolver = make_solver(s.solver, s.solver_options)
         self._solver.setup(self._problem)
+        self._problem_has_binary = self._problem.n_binary > 0
+        #: use the compiled kernels where they apply (decided at the first step); set False
+        #: before stepping for the numpy path
+        self.compiled = True
+        self._fast: Any = _UNDECIDED
         self.reset()
 
     # --- construction ------------------------------------------------------------------
@@ -604,6 +615,7 @@ class MPC:
         self._u = np.clip(u, self.input_min, self.input_max)
         c = self._u.copy() if command0 is None else as_vector("command0", command0, m)
         self._c = np.clip(c, self.command_min, self.command_max)
+        self._c.flags.writeable = False  # the state is read-only (results share it)
         n = self._n
         x = np.zeros(n)
         if np.any(self._u != 0):
@@ -651,6 +663,13 @@ class MPC:
             r = np.asarray(setpoint, dtype=float)
             if r.shape != (p,):
                 r = as_vector("setpoint", setpoint, p)
+        fast = self._fast
+        if fast is _UNDECIDED:
+            fast = self._fast = self._compiled_step()
+        if fast is not None:
+            res = self._step_compiled(fast, y, r)
+            if res is not None:
+                return res
         self._fill_theta(y, r)
         # the rest of θ (state, u, direction) is finite: one test covers y and r
         if not _all_finite(self._theta):
@@ -717,6 +736,134 @@ class MPC:
             out.iterations,
         )
 
+    def _compiled_step(self) -> Any:
+        """The compiled step and its fixed arguments, where it applies: numba installed, DAQP
+        through its C API with an adapter nobody has wrapped, and a controller whose per-step
+        hooks the kernel reproduces (the standard MPC; the MIQP MPC but for the paper
+        encoding). ``None`` elsewhere (the numpy path)."""
+        import ctypes
+
+        from . import _compiled as C
+        from . import _daqp_c
+        from .miqp import MIQPMPC
+        from .solvers import DaqpSolver
+
+        s = self._solver
+        if not self.compiled or not C.available()[0]:
+            return None
+        if type(s) is not DaqpSolver or s.binding != "c" or {"update", "raw_solve", "solve"} & set(vars(s)):
+            return None
+        if type(self) not in (MPC, MIQPMPC) or self._has_extra_bounds:
+            return None
+        kernel = C.step_kernel()
+        ws = s._ws
+        ws.point(self._v_f, self._v_lower, self._v_upper)
+        m, n, nv = self._m, self._n, self._nv
+        nall = len(self._lower0)
+        miqp = isinstance(self, MIQPMPC)
+        if isinstance(self, MIQPMPC):
+            first = self._first_slice.start
+            bl = self._first_moves
+            bl_ints = [j for _b, j, _u, _d, _dv in bl] + [first + up for _b, _j, up, _d, _dv in bl]
+            bl_ints += [first + dn for _b, _j, _u, dn, _dv in bl]
+            bl_d = [dv for _b, _j, _u, _d, dv in bl]
+            eps0, ext0, nb = self._eps0, self._nz + self._ns, len(bl)
+        else:
+            bl_ints, bl_d, eps0, ext0, nb = [], [], 0.0, self._nv, 0
+        R = _daqp_c.Result
+        ints = np.zeros(C.N_INTS + len(bl_ints), dtype=np.int64)
+        fields = {
+            C.I_Y0: self._sl_y.start,
+            C.I_R0: self._sl_r.start,
+            C.I_LO0: nv,
+            C.I_HI0: nv + nall,
+            C.I_CLAMP: int(self._clamp_moves),
+            C.I_M: m,
+            C.I_N: n,
+            C.I_X0: self._sl_x.start,
+            C.I_EXT0: ext0,
+            C.I_NB: nb,
+            C.I_S0: self._sl_extra.start,
+            C.I_HAS_S: int(self._has_extra_theta),
+            C.I_UPDATE: ctypes.cast(ws._lib.daqp_update_ldp, ctypes.c_void_p).value,
+            C.I_SOLVE: ctypes.cast(ws._lib.daqp_solve, ctypes.c_void_p).value,
+            C.I_WORK: ctypes.addressof(ws._buf),
+            C.I_QP: ctypes.addressof(ws.qp),
+            C.I_RES: ctypes.addressof(ws.result),
+            C.I_MASK: UPDATE_VD,
+            C.I_FVAL: R.fval.offset // 8,
+            C.I_TIME: R.solve_time.offset // 8,
+            C.I_FLAG: R.exitflag.offset // 4,
+            C.I_ITER: R.iter.offset // 4,
+            C.I_NODES: R.nodes.offset // 4,
+            C.I_CONST0: nv + 2 * nall,
+            C.I_NCONST: len(self._v_const),
+            C.I_BINARY: int(self._problem_has_binary),
+            C.I_MOVES: self._nz,
+        }
+        for k, val in fields.items():
+            ints[k] = val
+        ints[C.N_INTS :] = bl_ints
+        flts = np.concatenate([[eps0], self.move_max, self._cu_min, self._cu_max, bl_d]).astype(float)
+        res_i = np.frombuffer(
+            memoryview((ctypes.c_char * ctypes.sizeof(R)).from_buffer(ws.result)), dtype=np.int32
+        )
+        # [objective, solve time, iterations, nodes | last command | engaged direction]
+        scratch = np.zeros(4 + m + 2 * nb)
+        fixed = (self._theta, self._K_step, self._v, self._AB, ws.x, res_i, ints, flts, scratch)
+        return kernel, fixed, miqp, [None, None]
+
+    def _step_compiled(self, fast: Any, y: FloatArray, r: FloatArray) -> StepResult | None:
+        """One step through the compiled kernel; ``None`` (nothing changed) when the
+        measurement or setpoint is not finite, which the numpy path then reports."""
+        kernel, (theta, K, v, AB, xsol, res_i, ints, flts, scratch), miqp, seen = fast
+        m = self._m
+        # the kernel keeps the last command and the direction in scratch: take them over
+        # when something else (a hold, a reset) has changed them since
+        if self._c is not seen[0]:
+            scratch[4 : 4 + m] = self._c
+        if miqp and getattr(self, "_sud") is not seen[1]:  # noqa: B009 - the MIQP's direction
+            scratch[4 + m :] = getattr(self, "_sud")  # noqa: B009
+            seen[1] = scratch[4 + m :]
+            setattr(self, "_sud", seen[1])  # noqa: B010
+        flag, out, moves, objective, solve_time, iterations, nodes = kernel(
+            theta, y, r, K, v, AB, xsol, res_i, ints, flts, scratch
+        )
+        if flag == NOT_FINITE_INPUT:
+            return None
+        if flag == NOT_FINITE_POINT:
+            return self._hold(
+                SolveStatus.FAILED.value,
+                "solver returned a non-finite point; held",
+                solve_time,
+                nodes,
+                iterations,
+            )
+        entry = _DAQP_STATUS.get(flag)
+        status, message = (SolveStatus.FAILED, f"DAQP exit flag {flag}") if entry is None else entry
+        if status not in _USABLE:
+            return self._hold(
+                status._value_, f"solver: {message}; held the last command", solve_time, nodes, iterations
+            )
+        nz = self._nv
+        out.flags.writeable = False
+        command, u_new = out[nz : nz + m], out[nz + m :]
+        self._u, self._c = u_new, command
+        seen[0] = command
+        self._k += 1
+        return StepResult(
+            command,
+            u_new,
+            moves,
+            status._value_,
+            True,
+            objective,
+            solve_time,
+            message if status is not SolveStatus.OPTIMAL else "",
+            nodes,
+            iterations,
+        )
+
     def _fill_theta(self, y: FloatArray, r: FloatArray) -> None:
         """Put measurement ``y`` and setpoint ``r`` into θ (which holds x̂ and u already)."""
         theta = self._theta
@@ -757,7 +904,8 @@ class MPC:
         xu = self._xu
         xu[self._n :] = u_new
         np.matmul(self._AB, xu, out=self._x)  # (numpy buffers the overlap of out and xu)
-        u_new.flags.writeable = False  # results share it
+        u_new.flags.writeable = False  # results share them
+        command.flags.writeable = False
         self._u = u_new
         self._c = command
         self._k += 1

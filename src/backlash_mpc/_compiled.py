@@ -1,0 +1,67 @@
+"""The controller step compiled with numba (when numba is installed).
+
+``MPC.step`` in plain numpy spends about 15 µs per step in some thirty small array operations
+and two calls into DAQP, around a DAQP solve of 2–3 µs (the paper's size). :func:`step_kernel`
+does the same work in one compiled call:
+
+* measurement and setpoint into θ (and whether they are finite), the one product
+  ``v = K θ`` (linear term, bounds, constant), the first move's box ∩ the move limits;
+* DAQP's update and solve, called straight through its C API (the function addresses come
+  from :mod:`._daqp_c` at run time, so the compiled code can be cached on disk);
+* the point copied out and checked, the first move's command (backlash compensation, the hold
+  of a zero move), the objective, the clip to the limits, and the state update
+  ``x̂⁺ = [A B] [x̂; u]`` in θ.
+
+The same operations in the same order as the numpy path (the tests compare the two step by
+step). The controller uses it where it applies (``MPC._compiled_step``) and otherwise, or
+without numba, runs the numpy path. ``BACKLASH_MPC_COMPILED=0`` switches it off.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+_numba: Any = None
+_reason: str | None = None
+_kernel: Any = None
+
+# flags the kernel returns besides DAQP's own
+NOT_FINITE_INPUT = -1000  # measurement or setpoint not finite: nothing done, numpy path reports
+NOT_FINITE_POINT = -1001  # DAQP's point not finite: hold
+
+# layout of the integer parameters (the backlash inputs' j, up, down follow, nb each)
+I_Y0, I_R0, I_LO0, I_HI0, I_CLAMP, I_M, I_N, I_X0, I_EXT0, I_NB, I_S0, I_HAS_S = range(12)
+I_UPDATE, I_SOLVE, I_WORK, I_QP, I_RES, I_MASK = range(12, 18)
+I_FVAL, I_TIME, I_FLAG, I_ITER, I_NODES, I_CONST0, I_NCONST, I_BINARY, I_MOVES = range(18, 27)
+N_INTS = 27
+# the float parameters: eps0, then move_max (m), cu_min (2m), cu_max (2m), d̂ of each backlash input
+
+
+def available() -> tuple[bool, str | None]:
+    """Whether the compiled step can be used here, and why not."""
+    global _numba, _reason
+    if _numba is None and _reason is None:
+        if os.environ.get("BACKLASH_MPC_COMPILED", "1").lower() in ("0", "no", "off", "false"):
+            _reason = "switched off by BACKLASH_MPC_COMPILED"
+        else:
+            try:
+                import numba
+
+                _numba = numba
+            except Exception as exc:  # noqa: BLE001 - any import failure means no kernel
+                _reason = f"numba not importable: {exc}"
+    return _numba is not None, _reason
+
+
+def step_kernel() -> Any:
+    """The compiled step (compiled on first use, cached on disk by numba)."""
+    global _kernel
+    if _kernel is None:
+        ok, reason = available()
+        if not ok:
+            raise RuntimeError(f"the compiled step is unavailable: {reason}")
+        from ._compiled_kernel import kernel
+
+        _kernel = kernel
+    return _kernel

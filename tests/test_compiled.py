@@ -1,0 +1,161 @@
+"""The compiled step (numba) against the numpy path: the same numbers, step by step.
+
+Every test runs two controllers built alike, one with ``compiled = False``, through the same
+measurements and compares every field of every ``StepResult`` and the internal state.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pytest
+
+from backlash_mpc import MIQPMPC, MPC, MPCSettings, TransferMatrix, _compiled, _daqp_c
+from backlash_mpc.errors import ValidationError
+from backlash_mpc.scenario import load_scenario
+from backlash_mpc.simulation import simulate
+from backlash_mpc.strategies import build_strategy
+from test_bench import random_controller
+
+pytestmark = pytest.mark.skipif(
+    not (_compiled.available()[0] and _daqp_c.available()[0]),
+    reason=f"compiled step off here: {_compiled.available()[1] or _daqp_c.available()[1]}",
+)
+
+
+def assert_same(a: Any, b: Any, k: int = -1) -> None:
+    """Two StepResults: equal to round-off (BLAS may sum in another order)."""
+    assert a.status == b.status and a.success == b.success, (k, a.status, b.status, a.message, b.message)
+    assert a.message == b.message and a.nodes == b.nodes and a.iterations == b.iterations, k
+    np.testing.assert_allclose(a.command, b.command, rtol=0, atol=1e-12, err_msg=str(k))
+    np.testing.assert_allclose(a.intended, b.intended, rtol=0, atol=1e-12, err_msg=str(k))
+    np.testing.assert_allclose(a.moves, b.moves, rtol=0, atol=1e-12, err_msg=str(k))
+    if np.isnan(b.objective):
+        assert np.isnan(a.objective)
+    else:
+        assert a.objective == pytest.approx(b.objective, rel=1e-11, abs=1e-12), k
+    assert a.solve_time >= 0 and b.solve_time >= 0
+    if a.success:  # shared with the controller's state: read-only
+        assert not a.command.flags.writeable and not a.intended.flags.writeable
+
+
+def pair(make: Any) -> tuple[Any, Any]:
+    fast, slow = make(), make()
+    slow.compiled = False
+    return fast, slow
+
+
+def run_pair(fast: Any, slow: Any, ys: list[np.ndarray], rs: list[Any]) -> int:
+    for k, (y, r) in enumerate(zip(ys, rs, strict=True)):
+        a, b = fast.step(y, r), slow.step(y, r)
+        assert_same(a, b, k)
+        np.testing.assert_allclose(fast._x, slow._x, rtol=0, atol=1e-10, err_msg=str(k))
+        if isinstance(fast, MIQPMPC):
+            np.testing.assert_array_equal(fast.direction, slow.direction)
+    return len(ys)
+
+
+@pytest.mark.parametrize(
+    ("case", "strategy", "encoding"),
+    [
+        ("shell-e1", "miqp", "compact"),
+        ("shell-e3", "miqp", "tight"),
+        ("wood-berry-cycle", "miqp", "compact"),
+        ("wood-berry-cycle", "standard", None),
+        ("shell-e3", "standard", None),
+    ],
+)
+def test_closed_loop_is_the_numpy_paths(case: str, strategy: str, encoding: str | None) -> None:
+    sc = load_scenario(case)
+    model = sc.model()
+    runs = []
+    for compiled in (True, False):
+        valve = sc.valve()
+        kw = {"encoding": encoding} if encoding else {}
+        st = build_strategy(strategy, model, valve, sc.settings, **kw)
+        st.controller.compiled = compiled
+        res = simulate(
+            model, valve, st.controller, 200, disturbances=sc.disturbances, setpoint=sc.settings.setpoint
+        )
+        runs.append((res, st.controller))
+    (a, ca), (b, cb) = runs
+    assert ca._fast is not None and cb._fast is None  # the first ran compiled, the second did not
+    np.testing.assert_allclose(a.c, b.c, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(a.y, b.y, rtol=0, atol=1e-10)
+    assert list(a.status) == list(b.status)
+
+
+def test_random_controllers_step_alike() -> None:
+    rng = np.random.default_rng(5)
+    done = compiled = 0
+    while done < 80:
+        seed = int(rng.integers(1 << 30))
+        try:
+            fast, slow = pair(lambda s=seed: random_controller(np.random.default_rng(s)))
+        except ValidationError:
+            continue
+        p = fast.n_outputs
+        n = int(rng.integers(5, 25))
+        ys = [rng.normal(size=p) for _ in range(n)]
+        rs = [rng.normal(size=p) if rng.random() < 0.5 else None for _ in range(n)]
+        run_pair(fast, slow, ys, rs)
+        compiled += fast._fast is not None
+        done += 1
+    assert compiled >= 50  # the paper encoding and the others run the numpy path
+
+
+def test_holds_resets_and_bad_measurements_keep_both_paths_alike() -> None:
+    sc = load_scenario("shell-e1")
+    d = np.array([0.025, 0.025, 0.0])
+    s = sc.settings.replace(control_horizon=2, command_min=sc.command_min, command_max=sc.command_max)
+    fast, slow = pair(lambda: MIQPMPC(sc.model(), s, backlash=d))
+    rng = np.random.default_rng(1)
+    ys = [rng.normal(0, 0.3, 7) for _ in range(30)]
+    ys[7] = np.full(7, np.nan)  # held: bad measurement (the numpy path reports it)
+    ys[12][3] = np.inf
+    run_pair(fast, slow, ys, [None] * 30)
+    assert fast._fast is not None
+    for c in (fast, slow):
+        c.reset(u0=[0.1, -0.2, 0.0], command0=[0.125, -0.225, 0.0])
+    run_pair(fast, slow, ys[::-1], [None] * 30)
+    with pytest.raises(ValidationError, match="setpoint"):
+        fast.step(np.zeros(7), setpoint=[np.nan] * 7)
+
+
+def test_an_infeasible_step_holds_alike() -> None:
+    # an output terminal constraint that the input limits cannot reach: infeasible, held
+    model = TransferMatrix([[2.0]], [[4.0]], [[0.0]]).discretize(1.0)
+    s = MPCSettings(prediction_horizon=8, input_min=-0.1, input_max=0.1, terminal="output", setpoint=[1.0])
+    fast, slow = pair(lambda: MPC(model, s))
+    run_pair(fast, slow, [np.zeros(1)] * 3, [None] * 3)
+    res = fast.step(np.zeros(1))
+    assert res.status == "infeasible" and not res.success
+    assert fast._fast is not None
+
+
+def test_where_the_compiled_step_does_not_apply_it_is_not_used() -> None:
+    sc = load_scenario("wood-berry-e3")
+    s = sc.settings
+    paper = MIQPMPC(sc.model(), s, backlash=sc.backlash, encoding="paper")
+    paper.step(np.zeros(2))
+    assert paper._fast is None
+    off = MIQPMPC(sc.model(), s, backlash=sc.backlash)
+    off.compiled = False
+    off.step(np.zeros(2))
+    assert off._fast is None
+    wrapped = MIQPMPC(sc.model(), s, backlash=sc.backlash)
+    wrapped._solver.raw_solve = wrapped._solver.raw_solve  # type: ignore[method-assign]
+    wrapped.step(np.zeros(2))
+    assert wrapped._fast is None
+    plain = MIQPMPC(sc.model(), s, backlash=sc.backlash)
+    plain.step(np.zeros(2))
+    assert plain._fast is not None
+
+
+def test_the_switch_off_is_honoured(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(_compiled, "_numba", None)
+    monkeypatch.setattr(_compiled, "_reason", None)
+    monkeypatch.setenv("BACKLASH_MPC_COMPILED", "0")
+    ok, reason = _compiled.available()
+    assert not ok and "BACKLASH_MPC_COMPILED" in str(reason)
