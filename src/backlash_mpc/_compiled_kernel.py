@@ -14,6 +14,9 @@ from ._compiled import (
     I_CLAMP,
     I_CONST0,
     I_EXT0,
+    I_F_FLTS,
+    I_F_TMP,
+    I_F_X,
     I_FLAG,
     I_FVAL,
     I_HAS_S,
@@ -27,6 +30,7 @@ from ._compiled import (
     I_NB,
     I_NCONST,
     I_NODES,
+    I_NVR,
     I_QP,
     I_R0,
     I_RES,
@@ -76,36 +80,45 @@ def _kernel(
     theta: np.ndarray,
     y: np.ndarray,
     r: np.ndarray,
-    K: np.ndarray,
     v: np.ndarray,
-    AB: np.ndarray,
-    xsol: np.ndarray,
-    res_i: np.ndarray,
+    mats: np.ndarray,
+    F: np.ndarray,
     ints: np.ndarray,
-    flts: np.ndarray,
-    scratch: np.ndarray,
+    res_i: np.ndarray,
 ) -> tuple[int, np.ndarray, np.ndarray, float, float, int, int]:
     """One step; returns DAQP's exit flag (or ours), ``[z; c; u]`` (empty on failure), the
     planned moves (a view of it, shape (M, m)), the objective, DAQP's solve time, its
     iterations and nodes.
 
-    ``scratch`` = ``[unused (4) | last command (m) | engaged direction (s_up, s_down per
-    backlash input)]``; θ holds x̂ and u."""
+    θ holds x̂ and u. ``mats`` = the rows of ``K`` that change, then ``[A B]``, both flat.
+    ``F`` = ``[scratch | flts | DAQP's point | the changing rows of v]`` with scratch =
+    ``[unused (4) | last command (m) | engaged direction (s_up, s_down per backlash input) |
+    next state (n)]`` and flts as laid out in :mod:`._compiled`."""
     m, n, x0, nb = ints[I_M], ints[I_N], ints[I_X0], ints[I_NB]
-    none = np.empty((0, 0))
+    nth, nvr = theta.shape[0], ints[I_NVR]
+    scratch = F[: ints[I_F_FLTS]]
+    flts = F[ints[I_F_FLTS] : ints[I_F_X]]
+    xsol = F[ints[I_F_X] : ints[I_F_TMP]]
+    tmp = F[ints[I_F_TMP] : ints[I_F_TMP] + nvr]
+    K = mats[: nvr * nth].reshape((nvr, nth))
+    AB = mats[nvr * nth :].reshape((n, n + m))
     c0, s0 = 4, 4 + m  # last command and direction in scratch
     # θ: measurement, setpoint, engaged direction
     y0, r0 = ints[I_Y0], ints[I_R0]
     for i in range(y.shape[0]):
         if not (np.isfinite(y[i]) and np.isfinite(r[i])):
-            return NOT_FINITE_INPUT, np.empty(0), none, np.nan, 0.0, 0, 0
+            return NOT_FINITE_INPUT, np.empty(0), np.empty((0, 0)), np.nan, 0.0, 0, 0
         theta[y0 + i] = y[i]
         theta[r0 + i] = r[i]
     if ints[I_HAS_S]:
         t0 = ints[I_S0]
         for b in range(2 * nb):
             theta[t0 + b] = scratch[s0 + b]
-    v[:] = np.dot(K, theta)
+    # v = K θ on the rows that change (the others hold their constants)
+    np.dot(K, theta, tmp)
+    rows = N_INTS + 3 * nb
+    for i in range(nvr):
+        v[ints[rows + i]] = tmp[i]
     if ints[I_CLAMP]:  # the first move's box ∩ [−Δu_max, Δu_max]
         lo0, hi0 = ints[I_LO0], ints[I_HI0]
         for j in range(m):
@@ -123,7 +136,7 @@ def _kernel(
     iterations = res_i[ints[I_ITER]]
     nodes = res_i[ints[I_NODES]] if ints[I_BINARY] else 0
     if not (flag == 1 or flag == 2 or flag == 4 or flag == 5):
-        return flag, np.empty(0), none, np.nan, solve_time, iterations, nodes
+        return flag, np.empty(0), np.empty((0, 0)), np.nan, solve_time, iterations, nodes
     nz = xsol.shape[0]
     out = np.empty(nz + 2 * m)  # [z; command; u]
     zz = 0.0
@@ -131,7 +144,7 @@ def _kernel(
         out[i] = xsol[i]
         zz += out[i] * out[i]
     if not np.isfinite(zz):
-        return NOT_FINITE_POINT, np.empty(0), none, np.nan, solve_time, iterations, nodes
+        return NOT_FINITE_POINT, np.empty(0), np.empty((0, 0)), np.nan, solve_time, iterations, nodes
     cz, uz = nz, nz + m  # command and intended position in out
     u0 = x0 + n  # u in θ
     for j in range(m):
@@ -167,7 +180,8 @@ def _kernel(
         scratch[c0 + j] = out[cz + j]
         theta[u0 + j] = out[uz + j]
     # state update on [x̂; u_new] (θ holds x̂ then u)
-    xn = np.dot(AB, theta[x0 : x0 + n + m])
+    xn = scratch[s0 + 2 * nb : s0 + 2 * nb + n]
+    np.dot(AB, theta[x0 : x0 + n + m], xn)
     for i in range(n):
         theta[x0 + i] = xn[i]
     moves = out[: ints[I_MOVES]].reshape((ints[I_MOVES] // m, m))

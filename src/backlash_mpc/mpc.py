@@ -771,7 +771,6 @@ class MPC:
         else:
             bl_ints, bl_d, eps0, ext0, nb = [], [], 0.0, self._nv, 0
         R = _daqp_c.Result
-        ints = np.zeros(C.N_INTS + len(bl_ints), dtype=np.int64)
         fields = {
             C.I_Y0: self._sl_y.start,
             C.I_R0: self._sl_r.start,
@@ -801,33 +800,50 @@ class MPC:
             C.I_BINARY: int(self._problem_has_binary),
             C.I_MOVES: self._nz,
         }
+        one = self._lay["one"].start
+        Kfull = self._K_step
+        changing = np.flatnonzero(np.any(np.delete(Kfull, one, axis=1) != 0, axis=1))
+        np.matmul(Kfull, self._theta, out=self._v)  # the constant rows, once (θ[one] = 1)
+        flts = np.concatenate([[eps0], self.move_max, self._cu_min, self._cu_max, bl_d]).astype(float)
+        n_scratch = 4 + m + 2 * nb + n  # [unused | last command | engaged direction | next state]
+        F = np.zeros(n_scratch + len(flts) + nv + len(changing))
+        fields[C.I_NVR] = len(changing)
+        fields[C.I_F_FLTS] = n_scratch
+        fields[C.I_F_X] = n_scratch + len(flts)
+        fields[C.I_F_TMP] = n_scratch + len(flts) + nv
+        F[n_scratch : n_scratch + len(flts)] = flts
+        ints = np.zeros(C.N_INTS + len(bl_ints) + len(changing), dtype=np.int64)
         for k, val in fields.items():
             ints[k] = val
-        ints[C.N_INTS :] = bl_ints
-        flts = np.concatenate([[eps0], self.move_max, self._cu_min, self._cu_max, bl_d]).astype(float)
+        ints[C.N_INTS : C.N_INTS + len(bl_ints)] = bl_ints
+        ints[C.N_INTS + len(bl_ints) :] = changing
+        # DAQP writes its point into F (the adapter reads it there too)
+        xs = fields[C.I_F_X]
+        ws.x = F[xs : xs + nv]
+        ws.result.x = ws.x.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
+        mats = np.concatenate([Kfull[changing].ravel(), self._AB.ravel()])
         res_i = np.frombuffer(
             memoryview((ctypes.c_char * ctypes.sizeof(R)).from_buffer(ws.result)), dtype=np.int32
         )
-        # [objective, solve time, iterations, nodes | last command | engaged direction]
-        scratch = np.zeros(4 + m + 2 * nb)
-        fixed = (self._theta, self._K_step, self._v, self._AB, ws.x, res_i, ints, flts, scratch)
-        return kernel, fixed, miqp, [None, None]
+        return kernel, (self._theta, self._v, mats, F, ints, res_i), miqp, [None, None]
 
     def _step_compiled(self, fast: Any, y: FloatArray, r: FloatArray) -> StepResult | None:
         """One step through the compiled kernel; ``None`` (nothing changed) when the
         measurement or setpoint is not finite, which the numpy path then reports."""
-        kernel, (theta, K, v, AB, xsol, res_i, ints, flts, scratch), miqp, seen = fast
+        kernel, (theta, v, mats, F, ints, res_i), miqp, seen = fast
         m = self._m
+        scratch = F
         # the kernel keeps the last command and the direction in scratch: take them over
         # when something else (a hold, a reset) has changed them since
         if self._c is not seen[0]:
             scratch[4 : 4 + m] = self._c
         if miqp and getattr(self, "_sud") is not seen[1]:  # noqa: B009 - the MIQP's direction
-            scratch[4 + m :] = getattr(self, "_sud")  # noqa: B009
-            seen[1] = scratch[4 + m :]
+            nd = len(getattr(self, "_sud"))  # noqa: B009
+            scratch[4 + m : 4 + m + nd] = getattr(self, "_sud")  # noqa: B009
+            seen[1] = scratch[4 + m : 4 + m + nd]
             setattr(self, "_sud", seen[1])  # noqa: B010
         flag, out, moves, objective, solve_time, iterations, nodes = kernel(
-            theta, y, r, K, v, AB, xsol, res_i, ints, flts, scratch
+            theta, y, r, v, mats, F, ints, res_i
         )
         if flag == NOT_FINITE_INPUT:
             return None
