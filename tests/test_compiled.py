@@ -15,6 +15,7 @@ from backlash_mpc import MIQPMPC, MPC, MPCSettings, TransferMatrix, _compiled, _
 from backlash_mpc.errors import ValidationError
 from backlash_mpc.scenario import load_scenario
 from backlash_mpc.simulation import simulate
+from backlash_mpc.solvers import DaqpSolver
 from backlash_mpc.strategies import build_strategy
 from test_bench import random_controller
 
@@ -159,3 +160,69 @@ def test_the_switch_off_is_honoured(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("BACKLASH_MPC_COMPILED", "0")
     ok, reason = _compiled.available()
     assert not ok and "BACKLASH_MPC_COMPILED" in str(reason)
+
+
+def test_a_solver_replaced_after_the_first_step_is_used() -> None:
+    sc = load_scenario("wood-berry-e3")
+    mpc = MIQPMPC(sc.model(), sc.settings, backlash=sc.backlash)
+    mpc.step(np.zeros(2))
+    first = mpc._fast
+    assert first is not None
+    fresh = DaqpSolver(binding="model")  # not the C path: the compiled step must not run
+    fresh.setup(mpc.problem)
+    mpc._solver = fresh
+    res = mpc.step(np.array([0.1, -0.1]))
+    assert res.success and mpc._fast is None
+    mpc._solver = DaqpSolver()
+    mpc._solver.setup(mpc.problem)
+    assert mpc.step(np.array([0.1, -0.1])).success and mpc._fast is not None and mpc._fast is not first
+
+
+def test_switching_compiled_after_stepping_takes_effect_and_prepare_sets_it_up() -> None:
+    sc = load_scenario("wood-berry-e3")
+    mpc = MIQPMPC(sc.model(), sc.settings, backlash=sc.backlash)
+    mpc.prepare()
+    assert mpc._fast is not None
+    mpc.step(np.zeros(2))
+    mpc.compiled = False
+    mpc.step(np.zeros(2))
+    assert mpc._fast is None
+    mpc.compiled = True
+    mpc.step(np.zeros(2))
+    assert mpc._fast is not None
+
+
+@pytest.mark.parametrize("flag", [_compiled.NOT_FINITE_POINT, _compiled.UPDATE_FAILED])
+def test_kernel_failures_hold_the_last_command(flag: int) -> None:
+    sc = load_scenario("wood-berry-e3")
+    mpc = MIQPMPC(sc.model(), sc.settings, backlash=sc.backlash)
+    for _ in range(3):
+        mpc.step(np.array([0.2, -0.1]))
+    before = mpc.last_command
+    solver, kernel, args, seen = mpc._fast
+
+    def failing(*a: Any) -> Any:
+        return flag, np.empty(0), np.empty((0, 0)), np.nan, 1e-6, 3, 1
+
+    mpc._fast = (solver, failing, args, seen)
+    res = mpc.step(np.array([0.2, -0.1]))
+    assert res.status == "failed" and not res.success
+    np.testing.assert_array_equal(res.command, before)
+    mpc._fast = (solver, kernel, args, seen)
+    assert mpc.step(np.array([0.2, -0.1])).success
+
+
+def test_an_infeasible_miqp_step_holds_alike_and_keeps_the_direction() -> None:
+    model = TransferMatrix([[2.0, 1.0]], [[4.0, 6.0]], [[0.0, 1.0]]).discretize(1.0)
+    s = MPCSettings(
+        prediction_horizon=8,
+        control_horizon=2,
+        input_min=-0.3,
+        input_max=0.3,
+        terminal="output",
+        setpoint=[0.2],
+    )
+    fast, slow = pair(lambda: MIQPMPC(model, s, backlash=[0.05, 0.0]))
+    ys = [np.zeros(1)] * 4 + [np.full(1, -5.0)] * 3 + [np.zeros(1)] * 4
+    run_pair(fast, slow, ys, [None] * 4 + [[3.0]] * 3 + [None] * 4)  # setpoint 3: out of reach
+    assert fast._fast is not None

@@ -45,6 +45,7 @@ from backlash_mpc import (
     Valve,
     build_strategy,
 )
+from backlash_mpc.errors import ValidationError
 from miqp_reference import (
     ProblemData,
     enumerate_miqp,
@@ -869,3 +870,13 @@ def test_solver_time_limit_never_crashes_and_never_applies_an_unfinished_point()
                 assert "held" in res.message
     print(f"\ntime limit 1e-7 s, M = 4, 3 backlash inputs: {dict(seen)}")
     assert sum(n for (_, s), n in seen.items() if s != "optimal") > 0  # the limit did bite
+
+
+def test_auto_encoding_is_compact_where_it_applies_and_tight_elsewhere() -> None:
+    model = TransferMatrix([[1.5]], [[5.0]], [[1.0]]).discretize(1.0)
+    limited = MPCSettings(prediction_horizon=8, command_min=-1.0, command_max=1.0)
+    assert MIQPMPC(model, limited, backlash=[0.1]).encoding == "compact"
+    free = limited.replace(input_min=-np.inf, input_max=np.inf, move_max=0.5)
+    assert MIQPMPC(model, free, backlash=[0.1]).encoding == "tight"
+    with pytest.raises(ValidationError, match="input_max"):
+        MIQPMPC(model, free, backlash=[0.1], encoding="compact")

@@ -233,7 +233,7 @@ def test_minimal_scenario_gets_the_defaults() -> None:
     np.testing.assert_array_equal(sc.settings.input_max, [1.0])
     np.testing.assert_array_equal(sc.settings.output_weight, [1.0])
     np.testing.assert_array_equal(sc.settings.move_weight, [0.1])
-    assert sc.settings.terminal == "none" and sc.encoding == "compact"
+    assert sc.settings.terminal == "none" and sc.encoding == "auto"
     assert sc.noise_std.tolist() == [0.0] and sc.seed == 0
     assert sc.disturbances == () and sc.setpoint_changes == ()
     assert sc.strategies == KNOWN_STRATEGIES

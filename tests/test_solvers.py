@@ -78,7 +78,7 @@ def test_c_path_gives_daqp_models_answers_on_random_mpc_problems() -> None:
 
 
 @pytest.mark.skipif(not _daqp_c.available()[0], reason="the C path is off here")
-def test_the_closed_loop_is_the_same_through_either_path() -> None:
+def test_the_closed_loop_is_the_same_through_either_binding() -> None:
     sc = load_scenario("shell-e3")
     model = sc.model()
     runs = []
@@ -89,6 +89,7 @@ def test_the_closed_loop_is_the_same_through_either_path() -> None:
         solver = DaqpSolver(binding=binding)
         solver.setup(ctrl.problem)
         ctrl._solver = solver
+        ctrl.compiled = False  # the numpy path on both: the two bindings alone differ
         res = simulate(model, valve, ctrl, 120, disturbances=sc.disturbances, setpoint=sc.settings.setpoint)
         runs.append(res)
     a, b = runs
@@ -98,7 +99,7 @@ def test_the_closed_loop_is_the_same_through_either_path() -> None:
 
 
 @pytest.mark.skipif(not _daqp_c.available()[0], reason="the C path is off here")
-def test_update_takes_strided_and_integer_arrays() -> None:
+def test_update_takes_strided_arrays_and_partial_updates() -> None:
     sc = load_scenario("wood-berry-e3")
     strategy = build_strategy("miqp", sc.model(), sc.valve(), sc.settings, encoding=sc.encoding)
     mpc = strategy.controller

@@ -29,6 +29,7 @@ _kernel: Any = None
 # flags the kernel returns besides DAQP's own
 NOT_FINITE_INPUT = -1000  # measurement or setpoint not finite: nothing done, numpy path reports
 NOT_FINITE_POINT = -1001  # DAQP's point not finite: hold
+UPDATE_FAILED = -1002  # DAQP refused the update (its data check): hold
 
 # layout of the integer parameters (the backlash inputs' j, up, down follow, nb each)
 I_Y0, I_R0, I_LO0, I_HI0, I_CLAMP, I_M, I_N, I_X0, I_EXT0, I_NB, I_S0, I_HAS_S = range(12)

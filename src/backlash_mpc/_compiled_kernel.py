@@ -44,6 +44,7 @@ from ._compiled import (
     N_INTS,
     NOT_FINITE_INPUT,
     NOT_FINITE_POINT,
+    UPDATE_FAILED,
 )
 
 i8p = ir.IntType(8).as_pointer()
@@ -92,8 +93,8 @@ def _kernel(
 
     θ holds x̂ and u. ``mats`` = the rows of ``K`` that change, then ``[A B]``, both flat.
     ``F`` = ``[scratch | flts | DAQP's point | the changing rows of v]`` with scratch =
-    ``[unused (4) | last command (m) | engaged direction (s_up, s_down per backlash input) |
-    next state (n)]`` and flts as laid out in :mod:`._compiled`."""
+    ``[last command (m) | engaged direction (s_up, s_down per backlash input) | next state
+    (n)]`` and flts as laid out in :mod:`._compiled`."""
     m, n, x0, nb = ints[I_M], ints[I_N], ints[I_X0], ints[I_NB]
     nth, nvr = theta.shape[0], ints[I_NVR]
     scratch = F[: ints[I_F_FLTS]]
@@ -102,7 +103,7 @@ def _kernel(
     tmp = F[ints[I_F_TMP] : ints[I_F_TMP] + nvr]
     K = mats[: nvr * nth].reshape((nvr, nth))
     AB = mats[nvr * nth :].reshape((n, n + m))
-    c0, s0 = 4, 4 + m  # last command and direction in scratch
+    c0, s0 = 0, m  # last command and direction in scratch
     # θ: measurement, setpoint, engaged direction
     y0, r0 = ints[I_Y0], ints[I_R0]
     for i in range(y.shape[0]):
@@ -128,7 +129,11 @@ def _kernel(
             if v[hi0 + j] > mm:
                 v[hi0 + j] = mm
     # DAQP
-    c_update(ints[I_UPDATE], np.int32(ints[I_MASK]), ints[I_WORK], ints[I_QP])  # type: ignore[call-arg]
+    # a refused update (e.g. crossed bounds) leaves old data: hold. -6 (no initial working set
+    # from the new equalities) comes after the data is in: the solve then decides (infeasible)
+    uf: int = c_update(ints[I_UPDATE], np.int32(ints[I_MASK]), ints[I_WORK], ints[I_QP])  # type: ignore[call-arg]
+    if uf < 0 and uf != -6:
+        return UPDATE_FAILED, np.empty(0), np.empty((0, 0)), np.nan, 0.0, 0, 0
     c_solve(ints[I_SOLVE], ints[I_RES], ints[I_WORK])
     res_f = res_i.view(np.float64)
     flag = res_i[ints[I_FLAG]]

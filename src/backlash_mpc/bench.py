@@ -275,7 +275,7 @@ def collect(
         M=M,
         valves=valves,
         binary_horizon=binary_horizon,
-        encoding=sc.encoding,
+        encoding=mpc.encoding,  # as resolved ("auto" → compact or tight)
         H=p0.H,
         A=p0.A,
         kind=p0.kind,

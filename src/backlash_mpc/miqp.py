@@ -13,7 +13,7 @@ at start-up when no direction is engaged yet (``σ = ½``, no offset).
 
 Three encodings of the same feasible set:
 
-``"compact"`` (default)
+``"compact"`` (the default where it applies; see ``encoding="auto"``)
     Two binaries per move, ``δ1`` (up) and ``δ2`` (down): ``δ1 + δ2 ≤ 1`` and
     ``d̂ δ1 − Δ_max δ2 ≤ Δu ≤ Δ_max δ1 − d̂ δ2`` (the convex hull of the three intervals). No
     direction variables: a zero move sends the command before it, which is within its limits
@@ -84,8 +84,10 @@ class MIQPMPC(MPC):
         Common tuning (keyword arguments override fields).
     backlash : array_like, shape (m,)
         ``d̂ ≥ 0`` per input; inputs with 0 are handled exactly as in the standard MPC.
-    encoding : {"compact", "tight", "paper"}
-        Mixed-integer encoding (same feasible set, same optimum).
+    encoding : {"auto", "compact", "tight", "paper"}
+        Mixed-integer encoding (same feasible set, same optimum). ``"auto"`` (default):
+        ``"compact"`` where it applies (finite input limits where it needs them), else
+        ``"tight"``; :attr:`encoding` then says which.
     regularisation : float
         Relative size of ``ε`` (scaled by the largest diagonal entry of the move Hessian).
     binary_horizon : int, optional
@@ -99,13 +101,13 @@ class MIQPMPC(MPC):
         settings: MPCSettings | None = None,
         *,
         backlash: Any,
-        encoding: str = "compact",
+        encoding: str = "auto",
         regularisation: float = 1e-7,
         binary_horizon: int | None = None,
         **overrides: Any,
     ) -> None:
-        if encoding not in ENCODINGS:
-            raise ValidationError("encoding", f"one of {ENCODINGS}", encoding)
+        if encoding not in (*ENCODINGS, "auto"):
+            raise ValidationError("encoding", f"one of {(*ENCODINGS, 'auto')}", encoding)
         self.encoding = encoding
         self._binary_horizon_setting = binary_horizon
         self.d_hat = as_vector("backlash", backlash, model.n_inputs, minimum=0.0)
@@ -130,6 +132,23 @@ class MIQPMPC(MPC):
                 )
         return dmax
 
+    def _compact_applies(self) -> bool:
+        """The compact encoding needs a finite input limit wherever a compensated command
+        limit is tighter than it (its big-M rows are sized by the input limits)."""
+        for j in self._bl:
+            d = float(self.d_hat[j])
+            for offset in (d, -d):
+                if self.command_max[j] - offset < self.input_max[j] and not np.isfinite(self.input_max[j]):
+                    return False
+                if self.command_min[j] - offset > self.input_min[j] and not np.isfinite(self.input_min[j]):
+                    return False
+        return True
+
+    def _build_problem(self) -> None:
+        if self.encoding == "auto":  # the limits are known now
+            self.encoding = "compact" if self._compact_applies() else "tight"
+        super()._build_problem()
+
     def _extra_variables(self) -> dict[str, Any]:
         K = self._binary_horizon_setting
         self.binary_horizon = self.M if K is None else as_int("binary_horizon", K, minimum=1, maximum=self.M)
@@ -144,7 +163,7 @@ class MIQPMPC(MPC):
         if self.encoding == "tight":
             kind[2 :: self._nblocks] = INEQUALITY  # σ_up continuous in [0, 1]
             kind[3 :: self._nblocks] = INEQUALITY  # σ_down continuous in [0, 1]
-        self._eps, self._eps0 = eps, float(self._reg_rel * hz)
+        self._eps0 = float(self._reg_rel * hz)
         h = 2 * eps
         f = -eps
         lower = np.zeros(n)
@@ -265,7 +284,6 @@ class MIQPMPC(MPC):
         # per step: the first move's binaries decide the command and the direction
         first = self._nz + self._ns  # the first move's extras come first
         self._first_slice = slice(first, first + self._nblocks * len(self._bl))
-        self._first_is_all = self._first_slice.stop == nv
         self._first_moves = [
             (b, int(j), self._var(0, 0, b) - first, self._var(1, 0, b) - first, float(self.d_hat[j]))
             for b, j in enumerate(self._bl)
@@ -317,8 +335,6 @@ class MIQPMPC(MPC):
         # engaged direction per backlash input: [s_up; s_down], both 0 before the first move
         # (the valve sits centred in its dead band)
         self._sud = np.zeros(2 * len(self._bl))
-        self._sud_next = np.zeros(2 * len(self._bl))  # filled from the solution, kept if applied
-        self._zf: list[float] = []
 
     @property
     def direction(self) -> FloatArray:
@@ -373,10 +389,7 @@ class MIQPMPC(MPC):
             k = base + row
             clo[k], Klo[k, u_col + j] = self.command_min[j] + d, -1.0
             chi[k], Khi[k, u_col + j] = self.command_max[j] + d, -1.0
-
-    @property
-    def _has_extra_bounds(self) -> bool:  # type: ignore[override]
-        return bool(self._paper_start_rows)
+        self._has_extra_bounds = bool(self._paper_start_rows)  # the per-step hook below
 
     def _extra_bounds(self, lower: FloatArray, upper: FloatArray, offset: int) -> None:
         # paper encoding at start-up: σ(0) free on a zero move (not affine in s)
@@ -386,19 +399,15 @@ class MIQPMPC(MPC):
                 lower[k], upper[k] = -np.inf, np.inf
 
     def _regularisation(self, z: FloatArray) -> float:
-        # Σ ε (x² − x) over the extras, one ε for all; when they are the first move's alone
-        # (M = 1, K = 1), from the floats _command_from_solution took (cheaper than numpy)
-        if self._first_is_all:
-            return self._eps0 * sum(v * v - v for v in self._zf)
         x = z[self._nz + self._ns :]
-        return self._eps0 * float(x @ (x - 1.0))
+        return self._eps0 * float(x @ (x - 1.0))  # Σ ε (x² − x) over the extras, one ε for all
 
     def _command_from_solution(
         self, command: FloatArray, u_new: FloatArray, du: FloatArray, z: FloatArray
     ) -> None:
-        sud, nb = self._sud_next, len(self._bl)
-        sud[:] = self._sud
-        self._zf = zf = z[self._first_slice].tolist()  # the first move's extras, as floats
+        # (the step applies what follows: the engaged direction is updated in place)
+        sud, nb = self._sud, len(self._bl)
+        zf = z[self._first_slice].tolist()  # the first move's extras, as floats
         for b, j, up, down, d in self._first_moves:
             if zf[up] > 0.5:
                 command[j] = u_new[j] + d
@@ -410,11 +419,6 @@ class MIQPMPC(MPC):
                 u_new[j] = self._u[j]
                 du[j] = 0.0
                 command[j] = self._c[j]
-
-    def _advance(self, u_new: FloatArray, command: FloatArray, z: FloatArray | None) -> None:
-        if z is not None:  # the direction the applied first move engaged
-            self._sud, self._sud_next = self._sud_next, self._sud
-        super()._advance(u_new, command, z)
 
     @property
     def n_binaries(self) -> int:

@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from ._compiled import NOT_FINITE_INPUT, NOT_FINITE_POINT
+from ._compiled import NOT_FINITE_INPUT, NOT_FINITE_POINT, UPDATE_FAILED
 from ._daqp_c import UPDATE_D, UPDATE_V
 from ._validation import FloatArray, as_int, as_matrix, as_scalar, as_vector
 from .errors import ModelError, ValidationError, ValidationTypeError
@@ -45,7 +45,6 @@ from .solvers import (
 
 STATUS_HELD_BAD_MEASUREMENT = "bad_measurement"
 UPDATE_VD = UPDATE_V | UPDATE_D
-_UNDECIDED = object()  # MPC._fast before the first step
 _EMPTY = np.zeros(0)
 _USABLE = frozenset(s for s in SolveStatus if s.usable)
 
@@ -279,10 +278,9 @@ class MPC:
         self._solver: QPSolver = make_solver(s.solver, s.solver_options)
         self._solver.setup(self._problem)
         self._problem_has_binary = self._problem.n_binary > 0
-        #: use the compiled kernels where they apply (decided at the first step); set False
-        #: before stepping for the numpy path
-        self.compiled = True
-        self._fast: Any = _UNDECIDED
+        self._compiled = True
+        self._fast: Any = None  # the compiled step's set-up (None: the numpy path) ...
+        self._fast_for: Any = None  # ... made for this solver adapter
         self.reset()
 
     # --- construction ------------------------------------------------------------------
@@ -326,7 +324,9 @@ class MPC:
         del p
 
     def _parameter_layout(self) -> dict[str, slice]:
-        """Layout of θ = [x̂; u_prev; b; r; extra; 1] that the linear term is affine in."""
+        """Layout of θ = [x̂; u_prev; b; r; extra; 1] that the linear term is affine in. The
+        cost is built on the output bias b; the step map then carries the measurement y in
+        that slot (``b = y − C x̂`` folded into K)."""
         n, m, p = self._n, self._m, self._p
         sizes = [("x", n), ("u", m), ("b", p), ("r", p), ("extra", self._n_extra_params()), ("one", 1)]
         out: dict[str, slice] = {}
@@ -504,8 +504,8 @@ class MPC:
         of the constant (``‖Lc θ‖²``).
 
         The bounds are affine in θ except the first move's box, which is intersected with the
-        move limits per step (``max``/``min``). A row whose constant is infinite stays
-        infinite and is not recomputed.
+        move limits per step (``max``/``min``). A side without a limit comes out of the
+        product as exactly ±inf.
         """
         m, M, nv = self._m, self.M, self._nv
         lay = self._lay
@@ -626,6 +626,7 @@ class MPC:
         # the state x̂ and u live in θ, where each step's product reads them
         self._x = self._theta[self._sl_x]
         self._x[:] = x
+        self._sud = np.zeros(0)  # engaged valve direction (the MIQP MPC's; none here)
         self._theta[self._sl_u] = self._u
         self._u.flags.writeable = False
         self._k = 0
@@ -641,8 +642,9 @@ class MPC:
     _has_extra_bounds = False  # a subclass that overrides _extra_bounds sets it
 
     def _extra_bounds(self, lower: FloatArray, upper: FloatArray, offset: int) -> None:
-        """Hook: per-step changes to the bounds that are not affine in θ (called on fresh
-        arrays, after the affine part of :meth:`_extra_bounds_affine` is filled in)."""
+        """Hook: per-step changes to the bounds that are not affine in θ (called on the
+        step's bound vectors, views of its buffer, after the affine part of
+        :meth:`_extra_bounds_affine` is filled in; set ``_has_extra_bounds``)."""
 
     def _extra_theta(self) -> FloatArray:
         return np.zeros(0)
@@ -663,9 +665,9 @@ class MPC:
             r = np.asarray(setpoint, dtype=float)
             if r.shape != (p,):
                 r = as_vector("setpoint", setpoint, p)
+        if self._fast_for is not self._solver:  # first step, or a new solver adapter
+            self.prepare()
         fast = self._fast
-        if fast is _UNDECIDED:
-            fast = self._fast = self._compiled_step()
         if fast is not None:
             res = self._step_compiled(fast, y, r)
             if res is not None:
@@ -736,6 +738,23 @@ class MPC:
             out.iterations,
         )
 
+    @property
+    def compiled(self) -> bool:
+        """Use the compiled step where it applies (default True); False: the numpy path."""
+        return self._compiled
+
+    @compiled.setter
+    def compiled(self, value: bool) -> None:
+        self._compiled = bool(value)
+        self._fast_for = None  # decided again at the next step
+
+    def prepare(self) -> None:
+        """Set up the compiled step now rather than at the first step (which then takes the
+        time of loading numba's cached kernel, or compiling it on a new machine). Call it
+        again after wrapping or replacing the solver adapter."""
+        self._fast = self._compiled_step()
+        self._fast_for = self._solver
+
     def _compiled_step(self) -> Any:
         """The compiled step and its fixed arguments, where it applies: numba installed, DAQP
         through its C API with an adapter nobody has wrapped, and a controller whose per-step
@@ -760,7 +779,6 @@ class MPC:
         ws.point(self._v_f, self._v_lower, self._v_upper)
         m, n, nv = self._m, self._n, self._nv
         nall = len(self._lower0)
-        miqp = isinstance(self, MIQPMPC)
         if isinstance(self, MIQPMPC):
             first = self._first_slice.start
             bl = self._first_moves
@@ -805,7 +823,7 @@ class MPC:
         changing = np.flatnonzero(np.any(np.delete(Kfull, one, axis=1) != 0, axis=1))
         np.matmul(Kfull, self._theta, out=self._v)  # the constant rows, once (θ[one] = 1)
         flts = np.concatenate([[eps0], self.move_max, self._cu_min, self._cu_max, bl_d]).astype(float)
-        n_scratch = 4 + m + 2 * nb + n  # [unused | last command | engaged direction | next state]
+        n_scratch = m + 2 * nb + n  # [last command | engaged direction | next state]
         F = np.zeros(n_scratch + len(flts) + nv + len(changing))
         fields[C.I_NVR] = len(changing)
         fields[C.I_F_FLTS] = n_scratch
@@ -825,28 +843,32 @@ class MPC:
         res_i = np.frombuffer(
             memoryview((ctypes.c_char * ctypes.sizeof(R)).from_buffer(ws.result)), dtype=np.int32
         )
-        return kernel, (self._theta, self._v, mats, F, ints, res_i), miqp, [None, None]
+        # (the solver adapter first: the tuple keeps its DAQP workspace alive, whose
+        # addresses the kernel holds)
+        return s, kernel, (self._theta, self._v, mats, F, ints, res_i), [None, None]
 
     def _step_compiled(self, fast: Any, y: FloatArray, r: FloatArray) -> StepResult | None:
         """One step through the compiled kernel; ``None`` (nothing changed) when the
         measurement or setpoint is not finite, which the numpy path then reports."""
-        kernel, (theta, v, mats, F, ints, res_i), miqp, seen = fast
+        _solver, kernel, (theta, v, mats, F, ints, res_i), seen = fast
         m = self._m
         scratch = F
-        # the kernel keeps the last command and the direction in scratch: take them over
-        # when something else (a hold, a reset) has changed them since
+        # the kernel keeps the last command and the engaged direction in scratch; the
+        # direction is a view of it, the command a copy: take them over when something else
+        # (a hold, a reset) has replaced them since
         if self._c is not seen[0]:
-            scratch[4 : 4 + m] = self._c
-        if miqp and getattr(self, "_sud") is not seen[1]:  # noqa: B009 - the MIQP's direction
-            nd = len(getattr(self, "_sud"))  # noqa: B009
-            scratch[4 + m : 4 + m + nd] = getattr(self, "_sud")  # noqa: B009
-            seen[1] = scratch[4 + m : 4 + m + nd]
-            setattr(self, "_sud", seen[1])  # noqa: B010
+            scratch[:m] = self._c
+        if self._sud is not seen[1]:
+            nd = len(self._sud)
+            scratch[m : m + nd] = self._sud
+            self._sud = seen[1] = scratch[m : m + nd]
         flag, out, moves, objective, solve_time, iterations, nodes = kernel(
             theta, y, r, v, mats, F, ints, res_i
         )
         if flag == NOT_FINITE_INPUT:
             return None
+        if flag == UPDATE_FAILED:
+            return self._hold(SolveStatus.FAILED.value, "DAQP refused the step's data; held", 0.0)
         if flag == NOT_FINITE_POINT:
             return self._hold(
                 SolveStatus.FAILED.value,

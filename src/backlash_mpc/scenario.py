@@ -383,9 +383,10 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "") -> Scenario:
     kw["terminal"] = terminal
     if "terminal_step" in co:
         kw["terminal_step"] = _integer(co["terminal_step"], "controller.terminal_step", minimum=1, maximum=P)
-    encoding = _str(co, "encoding", "controller.", default="compact")
-    if encoding not in ENCODINGS:
-        raise ScenarioError("controller.encoding", f"one of {', '.join(map(repr, ENCODINGS))}", encoding)
+    encoding = _str(co, "encoding", "controller.", default="auto")
+    if encoding not in (*ENCODINGS, "auto"):
+        allowed = ", ".join(map(repr, (*ENCODINGS, "auto")))
+        raise ScenarioError("controller.encoding", f"one of {allowed}", encoding)
     opts = SolverOptions()
     if "time_limit" in co:
         opts.time_limit = _number(co["time_limit"], "controller.time_limit", minimum=0.0, strict_minimum=True)

@@ -249,7 +249,12 @@ class DaqpSolver:
         src = ws.sources()
         if f is not src[0] or lower is not src[1] or upper is not src[2]:
             self._point(f, lower, upper)
-        ws.update()
+        flag = ws.update()
+        # a refused update (e.g. crossed bounds) leaves the old data in: never solve that.
+        # -6 (no initial working set from the new equalities) comes after the data is in,
+        # and the solve then decides (it reports the problem infeasible)
+        if flag < 0 and flag != -6:
+            raise SolverError(f"DAQP refused the update (exit flag {flag})")
 
     def _point(self, f: FloatArray | None, lower: FloatArray | None, upper: FloatArray | None) -> None:
         """New arrays: read them in place if they are contiguous float64 of the right sizes,
@@ -292,7 +297,11 @@ class DaqpSolver:
             status, message = entry
         # DAQP >= 0.11 reports an early stop *with* an integer-feasible point as exit flag 5;
         # at -7 (time limit) it has none, and x is a relaxation's point: never apply it.
-        # (the controller checks that a usable point is finite before it applies it)
+        # (x·x is finite exactly when x is, short of overflow, which takes the exact test)
+        if status in (SolveStatus.OPTIMAL, SolveStatus.FEASIBLE) and not (
+            math.isfinite(x @ x) or np.isfinite(x).all()
+        ):
+            status, message = SolveStatus.FAILED, "solver returned a non-finite point"
         return SolveOutcome(
             x,
             fval if flag > 0 else math.nan,  # DAQP defines it only for a solution
