@@ -21,7 +21,7 @@ Three encodings of the same feasible set:
     ``δ1 = 1 ⇒ c_min ≤ u(i) + d̂ ≤ c_max``, ``δ2 = 1 ⇒ c_min ≤ u(i) − d̂ ≤ c_max`` (rows with
     the smallest constant that leaves them redundant when the binary is 0; those the input
     limits imply are left out). Needs finite input limits where a row is needed. Half the
-    variables and under half the rows of ``"tight"``: 4–7× faster on the larger Shell cells.
+    variables and under half the rows of ``"tight"``: 4–6× faster on the larger Shell cells.
 ``"tight"``
     The same two binaries and hull rows, plus two continuous direction flags ``σ_up, σ_down ∈
     [0, 1]`` with the command ``c = u + d̂ (σ_up − σ_down)`` limited at every move:
