@@ -138,7 +138,7 @@ def test_register_adds_the_bench_subcommand() -> None:
 def test_a_missing_solver_is_skipped_with_its_reason(monkeypatch: pytest.MonkeyPatch) -> None:
     S = collect(load_scenario("shell-e1"), 1, ("u2",), 8, None, 1)
     monkeypatch.setitem(sys.modules, "gurobipy", None)  # makes `import gurobipy` fail
-    entry = run_backend(lambda: GurobiBackend(S), S, list(range(S.steps)), 0, 1e-5)
+    entry = run_backend(lambda: GurobiBackend(S), S, list(range(S.steps)), 0)
     assert entry["status"] == "skipped" and "gurobipy" in entry["reason"]
 
 

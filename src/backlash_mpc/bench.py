@@ -153,6 +153,7 @@ class Instances:
     objective: FloatArray  # StepResult.objective
     nodes: np.ndarray
     status: list[str]
+    retimings_skipped: int = 0  # re-timing runs that did not repeat the recorded one
 
     @property
     def n(self) -> int:
@@ -301,6 +302,8 @@ def retime(base: Scenario, S: Instances) -> None:
     if np.allclose(obj, S.objective, rtol=1e-12, atol=0.0, equal_nan=True):
         np.minimum(S.ours_s, np.array(again.times), out=S.ours_s)
         np.minimum(S.daqp_s, np.array([r.solve_time for r in again.results]), out=S.daqp_s)
+    else:  # not the same run: its times are not the instances' (reported with the cell)
+        S.retimings_skipped += 1
 
 
 def _speedups(docs: list[dict[str, Any]], ours_median: float) -> None:
@@ -800,7 +803,6 @@ def run_backend(
     S: Instances,
     which: list[int],
     build_solve: int,
-    ours_median: float,
     budget_s: float | None = None,
     passes: int = 1,
     between: Callable[[], None] | None = None,
@@ -895,7 +897,7 @@ def run_backend(
         "nodes_median": _stats(nodes)["median"],
         "objective_max_rel_diff": max(diffs) if diffs else None,
         "objective_compared": len(diffs),
-        "speedup": (st["median"] / ours_median) if st["median"] and ours_median > 0 else None,
+        "speedup": None,  # set by _speedups once our step's timing is final
     }
     if compile_s is not None:
         out_doc["compile_s"] = compile_s
@@ -923,6 +925,7 @@ def _ours(S: Instances) -> dict[str, Any]:
         "nodes_median": float(np.median(S.nodes)),
         "nodes_max": int(np.max(S.nodes)),
         "statuses": {s: S.status.count(s) for s in sorted(set(S.status))},
+        "retimings_skipped": S.retimings_skipped,
     }
 
 
@@ -935,7 +938,6 @@ def paper_size(base: Scenario, plan: Plan, say: Callable[[str], None]) -> tuple[
         S,
         list(range(S.steps)),
         plan.build_solve_instances,
-        1.0,
         passes=plan.timing_repeats,
         between=partial(retime, base, S),
     )
@@ -966,9 +968,9 @@ def paper_size(base: Scenario, plan: Plan, say: Callable[[str], None]) -> tuple[
     ]
     for name, make in makers:
         say(f"paper size: {name}")
-        solvers[name] = gurobi if name == "gurobi" else run_backend(make, S, every, nb, ours)
+        solvers[name] = gurobi if name == "gurobi" else run_backend(make, S, every, nb)
     say("paper size: gurobi with default tolerances")
-    gd = run_backend(lambda: GurobiBackend(S, tight=False), S, every, 0, ours)
+    gd = run_backend(lambda: GurobiBackend(S, tight=False), S, every, 0)
     if gd.get("status") == "ok":
         gd["timing"] = "as gurobi, with Gurobi's default tolerances (MIPGap 1e-4, FeasibilityTol 1e-6)"
     _speedups([*solvers.values(), gd], ours)
@@ -990,15 +992,15 @@ def scaling(base: Scenario, plan: Plan, say: Callable[[str], None]) -> list[dict
         B = plan.budget_s
         # our step and Gurobi's timed alike: passes interleaved, each keeping its fastest time
         g = run_backend(
-            partial(GurobiBackend, S), S, every, 0, 1.0, 4 * B, plan.timing_repeats, partial(retime, base, S)
+            partial(GurobiBackend, S), S, every, 0, 4 * B, plan.timing_repeats, partial(retime, base, S)
         )
         ours = _ours(S)
         om = ours["ours_step_median_s"]
-        c = run_backend(partial(CplexBackend, S), S, sub, 0, om, B)
-        s = run_backend(partial(ScipBackend, S, time_limit=B), S, sub, 0, om, B)
-        e = run_backend(partial(EnumerationBackend, S, plan.enum_max_patterns), S, sub, 0, om, B)
+        c = run_backend(partial(CplexBackend, S), S, sub, 0, B)
+        s = run_backend(partial(ScipBackend, S, time_limit=B), S, sub, 0, B)
+        e = run_backend(partial(EnumerationBackend, S, plan.enum_max_patterns), S, sub, 0, B)
         Hu, fu = S.unregularised()
-        u = run_backend(partial(GurobiBackend, S, Hu, fu), S, sub, 0, om, B)
+        u = run_backend(partial(GurobiBackend, S, Hu, fu), S, sub, 0, B)
         _speedups([g, c, s, e, u], om)
         rows.append(
             {
