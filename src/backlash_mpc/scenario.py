@@ -53,6 +53,10 @@ _CONTROLLER = {
     "soft_quadratic_penalty",
     "time_limit",
     "rel_subopt",
+    "estimator",
+    "kalman_state_noise",
+    "kalman_disturbance_noise",
+    "kalman_measurement_noise",
 }
 _SIM = {"steps", "noise_std", "seed", "disturbance", "setpoint_change"}
 _STRATEGIES = {"run", "retuned_move_weight", "backlash_estimate", "retune_grid"}
@@ -387,6 +391,17 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "") -> Scenario:
     if encoding not in (*ENCODINGS, "auto"):
         allowed = ", ".join(map(repr, (*ENCODINGS, "auto")))
         raise ScenarioError("controller.encoding", f"one of {allowed}", encoding)
+    estimator = _str(co, "estimator", "controller.", default="bias")
+    if estimator not in ("bias", "kalman"):
+        raise ScenarioError("controller.estimator", "'bias' or 'kalman'", estimator)
+    kw["estimator"] = estimator
+    for key, strict in (
+        ("kalman_state_noise", False),
+        ("kalman_disturbance_noise", True),
+        ("kalman_measurement_noise", True),
+    ):
+        if key in co:
+            kw[key] = _number(co[key], f"controller.{key}", minimum=0.0, strict_minimum=strict)
     opts = SolverOptions()
     if "time_limit" in co:
         opts.time_limit = _number(co["time_limit"], "controller.time_limit", minimum=0.0, strict_minimum=True)
