@@ -51,6 +51,10 @@ def test_under_measurement_noise_the_filter_moves_the_valves_less() -> None:
     a = run("bias", noise=0.01)
     b = run("kalman", noise=0.01, kalman_measurement_noise=1.0)
     travel_a, travel_b = metrics.valve_travel(a).sum(), metrics.valve_travel(b).sum()
+    print(  # the README's figures: pytest -s tests/test_estimator.py -k noise
+        f"\nnoise 0.01: valve travel bias {travel_a:.3g}, kalman {travel_b:.3g}; "
+        f"IAE bias {metrics.iae(a).sum():.3g}, kalman {metrics.iae(b).sum():.3g}"
+    )
     assert travel_b < 0.5 * travel_a, (travel_a, travel_b)
     assert metrics.iae(b).sum() < 2.0 * metrics.iae(a).sum()  # and still controls
 

@@ -20,7 +20,10 @@ Three encodings of the same feasible set:
     already, so only a move's own command needs limits, and its binaries switch them on:
     ``δ1 = 1 ⇒ c_min ≤ u(i) + d̂ ≤ c_max``, ``δ2 = 1 ⇒ c_min ≤ u(i) − d̂ ≤ c_max`` (rows with
     the smallest constant that leaves them redundant when the binary is 0; those the input
-    limits imply are left out). Needs finite input limits where a row is needed. Half the
+    limits imply are left out). Needs finite input limits where a row is needed. The last
+    command it holds on a zero move is the one actually sent; the other two encodings assume
+    ``c = u + d̂ s`` of the engaged direction ``s``, which the controller keeps true, so they
+    differ only after ``reset(u0, command0)`` with a ``command0`` that breaks it. Half the
     variables and under half the rows of ``"tight"``: 4–6× faster on the larger Shell cells.
 ``"tight"``
     The same two binaries and hull rows, plus two continuous direction flags ``σ_up, σ_down ∈

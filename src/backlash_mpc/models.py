@@ -90,6 +90,18 @@ def _check_distinct(field: str, names: Sequence[str], others: Sequence[str], oth
             raise ValidationError(f"{field}[{i}]", f"a name not already used in {other_field}", name)
 
 
+def _channel_names(
+    inputs: Any, outputs: Any, disturbances: Any, m: int, p: int, nd: int
+) -> tuple[tuple[str, ...], tuple[str, ...], tuple[str, ...]]:
+    """Input, output and disturbance names (defaults u0…, y0…, d0…), validated; a
+    disturbance may not share a name with an input (both can be stepped by name)."""
+    u = as_names("input_names", inputs, m, "u")
+    y = as_names("output_names", outputs, p, "y")
+    d = as_names("disturbance_names", disturbances, nd, "d")
+    _check_distinct("disturbance_names", d, u, "input_names")
+    return u, y, d
+
+
 # ---------------------------------------------------------------------------------------
 # Transfer-function matrix
 # ---------------------------------------------------------------------------------------
@@ -316,10 +328,9 @@ class TransferMatrix:
         if disturbance_names is not None and nd == 0:
             raise ValidationError("disturbance_names", "None (no disturbance channels)", disturbance_names)
 
-        self._input_names = as_names("input_names", input_names, m, "u")
-        self._output_names = as_names("output_names", output_names, p, "y")
-        self._disturbance_names = as_names("disturbance_names", disturbance_names, nd, "d")
-        _check_distinct("disturbance_names", self._disturbance_names, self._input_names, "input_names")
+        self._input_names, self._output_names, self._disturbance_names = _channel_names(
+            input_names, output_names, disturbance_names, m, p, nd
+        )
         if not isinstance(sample_time_unit, str) or not sample_time_unit:
             raise ValidationTypeError("sample_time_unit", "a non-empty string, e.g. 'min'", sample_time_unit)
         self._sample_time_unit = sample_time_unit
@@ -606,11 +617,10 @@ class LinearModel:
         self._B_d = None if b_d is None else _readonly(b_d)
         self._C_d = None if c_d is None else _readonly(c_d)
         self._sample_time = ts
-        self._input_names = as_names("input_names", input_names, m, "u")
-        self._output_names = as_names("output_names", output_names, p, "y")
-        self._disturbance_names = as_names("disturbance_names", disturbance_names, nd, "d")
+        self._input_names, self._output_names, self._disturbance_names = _channel_names(
+            input_names, output_names, disturbance_names, m, p, nd
+        )
         self._state_names = as_names("state_names", state_names, n, "x")
-        _check_distinct("disturbance_names", self._disturbance_names, self._input_names, "input_names")
         if not isinstance(time_unit, str) or not time_unit:
             raise ValidationTypeError("time_unit", "a non-empty string such as 'min'", time_unit)
         self._time_unit = time_unit

@@ -290,7 +290,6 @@ class MPC:
         self._build_problem()
         self._solver: QPSolver = make_solver(s.solver, s.solver_options)
         self._solver.setup(self._problem)
-        self._problem_has_binary = self._problem.n_binary > 0
         self._compiled = True
         self._fast: Any = None  # the compiled step's set-up (None: the numpy path) ...
         self._fast_for: Any = None  # ... made for this solver adapter
@@ -872,7 +871,7 @@ class MPC:
             C.I_NODES: R.nodes.offset // 4,
             C.I_CONST0: nv + 2 * nall,
             C.I_NCONST: len(self._v_const),
-            C.I_BINARY: int(self._problem_has_binary),
+            C.I_BINARY: int(s._has_binary),  # (the adapter reports nodes only for an MIQP)
             C.I_MOVES: self._nz,
         }
         one = self._lay["one"].start
