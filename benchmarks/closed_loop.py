@@ -14,8 +14,8 @@ import dataclasses
 import json
 import time
 
-from backlash_mpc.runner import simulate_scenario
-from backlash_mpc.scenario import load_scenario
+from backlash_mpc.workflow.runner import simulate_scenario
+from backlash_mpc.workflow.scenario import load_scenario
 
 
 def main() -> None:

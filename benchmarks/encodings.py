@@ -16,10 +16,10 @@ import time
 
 import numpy as np
 
-from backlash_mpc.bench import BACKLASH_INPUTS, _cell_scenario
-from backlash_mpc.scenario import load_scenario
-from backlash_mpc.simulation import simulate
-from backlash_mpc.strategies import build_strategy
+from backlash_mpc.bench.command import BACKLASH_INPUTS, _cell_scenario
+from backlash_mpc.sim.simulation import simulate
+from backlash_mpc.workflow.scenario import load_scenario
+from backlash_mpc.workflow.strategies import build_strategy
 
 CELLS = [(1, 1, 300), (2, 2, 150), (4, 3, 60), (8, 2, 60), (8, 3, 30)]
 QUICK = [(1, 1, 100), (2, 2, 60), (4, 3, 20)]

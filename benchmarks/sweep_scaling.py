@@ -38,8 +38,8 @@ from typing import Any
 
 import pandas as pd
 
-from backlash_mpc.study import loads_study
-from backlash_mpc.sweep import TIMING_COLUMNS, run_sweep, run_task
+from backlash_mpc.workflow.study import loads_study
+from backlash_mpc.workflow.sweep import TIMING_COLUMNS, run_sweep, run_task
 
 STUDY = """\
 name = "scaling"

@@ -1,6 +1,6 @@
 """Exhaustive-enumeration reference for the MIQP MPC (``DESIGN.md`` §4–5).
 
-Shares nothing with DAQP or with ``backlash_mpc.miqp``: the problem is rebuilt here from
+Shares nothing with DAQP or with ``backlash_mpc.control.miqp``: the problem is rebuilt here from
 its definition, using only what a controller exposes about itself.
 
 * The cost ``J(z) = ½ zᵀ H z + gᵀ z + c`` over the moves is recovered exactly from

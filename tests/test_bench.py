@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 
 from backlash_mpc import MIQPMPC, MPC, TransferMatrix
-from backlash_mpc.bench import (
+from backlash_mpc.bench.command import (
     REL_TOL,
     GurobiBackend,
     collect,
@@ -32,8 +32,8 @@ from backlash_mpc.bench import (
     run_bench,
 )
 from backlash_mpc.errors import ValidationError
-from backlash_mpc.runner import OutputExistsError
-from backlash_mpc.scenario import load_scenario
+from backlash_mpc.workflow.runner import OutputExistsError
+from backlash_mpc.workflow.scenario import load_scenario
 
 SOLVERS = ("gurobi", "cplex", "scip", "cvxpy", "enumeration")
 
@@ -299,8 +299,8 @@ def test_binary_horizon_equal_to_m_is_the_default_problem() -> None:
 
 @pytest.mark.parametrize("encoding", ["compact", "tight", "paper"])
 def test_shorter_binary_horizon_keeps_the_applied_move_out_of_the_dead_band(encoding: str) -> None:
-    from backlash_mpc.simulation import StepChange, simulate
-    from backlash_mpc.valves import Valve
+    from backlash_mpc.plant.valves import Valve
+    from backlash_mpc.sim.simulation import StepChange, simulate
 
     sc, full = shell_miqp(encoding=encoding)
     _, short = shell_miqp(encoding=encoding, binary_horizon=1)

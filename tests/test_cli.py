@@ -9,11 +9,11 @@ from typing import Any
 
 import pytest
 
-import backlash_mpc.runner as runner
+import backlash_mpc.workflow.runner as runner
 from backlash_mpc.cli import main
 from backlash_mpc.errors import BacklashMPCError
-from backlash_mpc.experiments import EXPERIMENTS, PLANTS
-from backlash_mpc.scenario import KNOWN_STRATEGIES, case_names
+from backlash_mpc.workflow.experiments import EXPERIMENTS, PLANTS
+from backlash_mpc.workflow.scenario import KNOWN_STRATEGIES, case_names
 
 # A small Wood–Berry run with noise and every strategy (the retuned one through a short grid search).
 SMALL = """\
@@ -167,7 +167,7 @@ def test_simulate_a_shipped_case_by_name(tmp_path: Path, monkeypatch: pytest.Mon
     # a shipped case, shortened so that the test stays fast
     import dataclasses
 
-    from backlash_mpc import scenario as scenario_module
+    from backlash_mpc.workflow import scenario as scenario_module
 
     real = scenario_module.load_scenario
 
@@ -340,7 +340,7 @@ def test_reproduce_quick_writes_the_report(tmp_path: Path, capsys: pytest.Captur
 def test_reproduce_refuses_non_empty_out(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    import backlash_mpc.experiments as experiments
+    import backlash_mpc.workflow.experiments as experiments
 
     monkeypatch.setattr(experiments, "run_experiments", lambda *a, **k: {})  # no need to run anything
     out = tmp_path / "out"

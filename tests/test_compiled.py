@@ -11,12 +11,14 @@ from typing import Any
 import numpy as np
 import pytest
 
-from backlash_mpc import MIQPMPC, MPC, MPCSettings, TransferMatrix, _compiled, _daqp_c
+from backlash_mpc import MIQPMPC, MPC, MPCSettings, TransferMatrix
+from backlash_mpc.control.solvers import DaqpSolver
 from backlash_mpc.errors import ValidationError
-from backlash_mpc.scenario import load_scenario
-from backlash_mpc.simulation import simulate
-from backlash_mpc.solvers import DaqpSolver
-from backlash_mpc.strategies import build_strategy
+from backlash_mpc.fast import daqp_c as _daqp_c
+from backlash_mpc.fast import loader as _compiled
+from backlash_mpc.sim.simulation import simulate
+from backlash_mpc.workflow.scenario import load_scenario
+from backlash_mpc.workflow.strategies import build_strategy
 from test_bench import random_controller
 
 pytestmark = pytest.mark.skipif(

@@ -3,7 +3,7 @@
 import re
 from pathlib import Path
 
-from backlash_mpc.scenario import loads_scenario
+from backlash_mpc.workflow.scenario import loads_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -7,8 +7,8 @@ import pytest
 
 from backlash_mpc import MIQPMPC, MPC, LinearModel, MPCSettings, StepChange, Valve, metrics
 from backlash_mpc.errors import ModelError, ValidationError
-from backlash_mpc.scenario import ScenarioError, load_scenario, loads_scenario
-from backlash_mpc.simulation import simulate
+from backlash_mpc.sim.simulation import simulate
+from backlash_mpc.workflow.scenario import ScenarioError, load_scenario, loads_scenario
 from plants import wood_berry
 from test_scenario import MINIMAL
 

@@ -10,7 +10,7 @@ import pytest
 
 from backlash_mpc import metrics
 from backlash_mpc.errors import BacklashMPCError, ValidationError, ValidationTypeError
-from backlash_mpc.results import SimulationResult
+from backlash_mpc.sim.results import SimulationResult
 
 
 def make_result(

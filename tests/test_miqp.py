@@ -2,7 +2,7 @@
 
 * On 500 random instances the MIQP step's objective equals the best of an exhaustive
   enumeration of the ``3^(backlash inputs × M)`` move patterns (``miqp_reference``, which
-  shares nothing with DAQP or ``backlash_mpc.miqp``), for both encodings, and the applied
+  shares nothing with DAQP or ``backlash_mpc.control.miqp``), for both encodings, and the applied
   plan meets every constraint: the dead band, input and move limits, and the compensated
   command limits.
 * Both encodings give the same optimum; with ``d̂ = 0`` the MIQP MPC is the standard MPC.

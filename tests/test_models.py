@@ -1,4 +1,4 @@
-"""Tests of backlash_mpc.models: exact ZOH discretisation of FOPDT matrices and LinearModel."""
+"""Tests of backlash_mpc.plant.models: exact ZOH discretisation of FOPDT matrices and LinearModel."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from backlash_mpc.errors import ModelError, ValidationError, ValidationTypeError
-from backlash_mpc.models import LinearModel, TransferMatrix
+from backlash_mpc.plant.models import LinearModel, TransferMatrix
 
 # --------------------------------------------------------------------------------------
 # Plants of DESIGN.md §10

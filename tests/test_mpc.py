@@ -1,4 +1,4 @@
-"""Tests of backlash_mpc.mpc: the condensed QP against plain simulation, constraint handling,
+"""Tests of backlash_mpc.control.mpc: the condensed QP against plain simulation, constraint handling,
 offset-free control, terminal conditions, holds and validation."""
 
 from __future__ import annotations
@@ -21,8 +21,8 @@ from backlash_mpc import (
     build_strategy,
     simulate,
 )
+from backlash_mpc.control.solvers import EQUALITY, QPProblem
 from backlash_mpc.errors import ValidationError, ValidationTypeError
-from backlash_mpc.solvers import EQUALITY, QPProblem
 from plants import wood_berry
 
 SETTINGS = settings(max_examples=30, deadline=None)

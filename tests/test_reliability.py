@@ -22,10 +22,10 @@ import numpy as np
 import pytest
 
 from backlash_mpc import MPCSettings, StepChange, TransferMatrix, Valve, build_strategy, metrics
-from backlash_mpc.compensators import CompensatedController
-from backlash_mpc.mpc import MPC
-from backlash_mpc.simulation import simulate
-from backlash_mpc.solvers import DaqpSolver, SolverOptions
+from backlash_mpc.control.compensators import CompensatedController
+from backlash_mpc.control.mpc import MPC
+from backlash_mpc.control.solvers import DaqpSolver, SolverOptions
+from backlash_mpc.sim.simulation import simulate
 
 STRATEGIES = ["ideal", "standard", "retuned", "inverse", "miqp"]
 

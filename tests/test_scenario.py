@@ -16,7 +16,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from backlash_mpc.errors import BacklashMPCError, ValidationError
-from backlash_mpc.scenario import (
+from backlash_mpc.workflow.scenario import (
     KNOWN_STRATEGIES,
     RETUNE_GRID,
     Scenario,

@@ -1,4 +1,4 @@
-"""Tests of backlash_mpc.simulation, SimulationResult and the strategies of DESIGN.md §7."""
+"""Tests of backlash_mpc.sim.simulation, SimulationResult and the strategies of DESIGN.md §7."""
 
 from __future__ import annotations
 

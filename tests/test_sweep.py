@@ -14,12 +14,12 @@ from typing import Any
 import pandas as pd
 import pytest
 
-import backlash_mpc.sweep as sweep_mod
+import backlash_mpc.workflow.sweep as sweep_mod
 from backlash_mpc.errors import BacklashMPCError
-from backlash_mpc.runner import run_scenario
-from backlash_mpc.scenario import ScenarioError, scenario_from_dict
-from backlash_mpc.study import load_study, loads_study, study_names
-from backlash_mpc.sweep import TIMING_COLUMNS, SweepError, flatten_metrics, register, run_sweep
+from backlash_mpc.workflow.runner import run_scenario
+from backlash_mpc.workflow.scenario import ScenarioError, scenario_from_dict
+from backlash_mpc.workflow.study import load_study, loads_study, study_names
+from backlash_mpc.workflow.sweep import TIMING_COLUMNS, SweepError, flatten_metrics, register, run_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -1,4 +1,4 @@
-"""Tests of backlash_mpc.valves: the play operator, saturation, NaN handling, reset and validation."""
+"""Tests of backlash_mpc.plant.valves: the play operator, saturation, NaN handling, reset and validation."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 
 from backlash_mpc import Valve
 from backlash_mpc.errors import ValidationError, ValidationTypeError
-from backlash_mpc.valves import backlash_three_case
+from backlash_mpc.plant.valves import backlash_three_case
 
 SETTINGS = settings(max_examples=60, deadline=None)
 

@@ -1,16 +1,17 @@
 """backlash-mpc: model predictive control of plants whose valves have backlash and saturation."""
 
-from . import metrics
-from .compensators import BacklashInverse, CompensatedController
+from .control.base import MPCSettings, StepResult
+from .control.compensators import BacklashInverse, CompensatedController
+from .control.miqp import MIQPMPC
+from .control.mpc import MPC
+from .control.solvers import SolverOptions, SolveStatus
 from .errors import BacklashMPCError, ModelError, SolverError, ValidationError, ValidationTypeError
-from .miqp import MIQPMPC
-from .models import LinearModel, TransferMatrix
-from .mpc import MPC, MPCSettings, StepResult
-from .results import SimulationResult
-from .simulation import StepChange, simulate
-from .solvers import SolverOptions, SolveStatus
-from .strategies import STRATEGIES, Strategy, build_strategy, register_strategy
-from .valves import Valve
+from .plant.models import LinearModel, TransferMatrix
+from .plant.valves import Valve
+from .sim import metrics
+from .sim.results import SimulationResult
+from .sim.simulation import StepChange, simulate
+from .workflow.strategies import STRATEGIES, Strategy, build_strategy, register_strategy
 
 __version__ = "0.1.0"
 

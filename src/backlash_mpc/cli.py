@@ -15,7 +15,7 @@ from typing import Any
 from .errors import BacklashMPCError
 
 #: Modules that add their own subcommands through ``register(subparsers)``.
-PLUGINS: tuple[str, ...] = ("backlash_mpc.sweep", "backlash_mpc.bench")
+PLUGINS: tuple[str, ...] = ("backlash_mpc.workflow.sweep", "backlash_mpc.bench.command")
 
 
 def _progress(total: int, description: str) -> Any:
@@ -34,8 +34,8 @@ def _progress(total: int, description: str) -> Any:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from .runner import atomic_directory, check_output_directory, run_scenario, write_run
-    from .scenario import load_scenario
+    from .workflow.runner import atomic_directory, check_output_directory, run_scenario, write_run
+    from .workflow.scenario import load_scenario
 
     scenario = load_scenario(args.scenario)
     check_output_directory(Path(args.out), args.force)
@@ -49,7 +49,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         bar.update(task, completed=len(scenario.strategies), now="done")
         with atomic_directory(Path(args.out), force=args.force) as tmp:
             write_run(run, tmp)
-    from .runner import metrics_table
+    from .workflow.runner import metrics_table
 
     print(metrics_table(run))
     print(f"wrote {args.out}/metrics.json, trajectories.csv, trajectories.png, report.md")
@@ -57,9 +57,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
-    from .experiments import EXPERIMENTS, PLANTS, run_experiments, write_experiments
-    from .runner import atomic_directory, check_output_directory
-    from .scenario import case_names
+    from .workflow.experiments import EXPERIMENTS, PLANTS, run_experiments, write_experiments
+    from .workflow.runner import atomic_directory, check_output_directory
+    from .workflow.scenario import case_names
 
     plants = list(PLANTS) if args.case == "all" else [args.case]
     check_output_directory(Path(args.out), args.force)
@@ -88,8 +88,8 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
 
 def cmd_cases(args: argparse.Namespace) -> int:
-    from .experiments import EXPERIMENTS, PLANTS
-    from .scenario import case_names, load_scenario
+    from .workflow.experiments import EXPERIMENTS, PLANTS
+    from .workflow.scenario import case_names, load_scenario
 
     print("Shipped cases (use the name wherever a scenario path is expected):")
     for name in case_names():
@@ -104,7 +104,7 @@ def cmd_cases(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from .experiments import PLANTS
+    from .workflow.experiments import PLANTS
 
     parser = argparse.ArgumentParser(
         prog="backlash-mpc",

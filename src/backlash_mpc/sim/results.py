@@ -7,7 +7,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ._validation import FloatArray
+from .._validation import FloatArray
 
 if TYPE_CHECKING:  # pragma: no cover
     import pandas as pd

@@ -17,14 +17,14 @@ from typing import Any
 
 import numpy as np
 
-from ._validation import FloatArray, as_int, as_matrix, as_names, as_scalar, as_vector
-from .errors import BacklashMPCError, ValidationError, ValidationTypeError
-from .miqp import ENCODINGS
-from .models import LinearModel, TransferMatrix
-from .mpc import MPCSettings
-from .simulation import StepChange
-from .solvers import SolverOptions
-from .valves import Valve
+from .._validation import FloatArray, as_int, as_matrix, as_names, as_scalar, as_vector
+from ..control.miqp import ENCODINGS
+from ..control.mpc import MPCSettings
+from ..control.solvers import SolverOptions
+from ..errors import BacklashMPCError, ValidationError, ValidationTypeError
+from ..plant.models import LinearModel, TransferMatrix
+from ..plant.valves import Valve
+from ..sim.simulation import StepChange
 
 KNOWN_STRATEGIES = ("ideal", "standard", "retuned", "inverse", "miqp")
 

@@ -21,16 +21,16 @@ which gives offset-free control of asymptotically constant disturbances.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
-from ._compiled import NOT_FINITE_INPUT, NOT_FINITE_POINT, UPDATE_FAILED
-from ._daqp_c import UPDATE_D, UPDATE_V
-from ._validation import FloatArray, as_int, as_matrix, as_scalar, as_vector
-from .errors import ModelError, ValidationError, ValidationTypeError
-from .models import LinearModel
+from .._validation import FloatArray, as_int, as_matrix, as_scalar, as_vector
+from ..errors import ModelError, ValidationError, ValidationTypeError
+from ..fast.daqp_c import UPDATE_D, UPDATE_V
+from ..fast.loader import NOT_FINITE_INPUT, NOT_FINITE_POINT, UPDATE_FAILED
+from ..plant.models import LinearModel
+from .base import MPCSettings, StepResult
 from .solvers import (
     _DAQP_STATUS,
     BINARY,
@@ -38,7 +38,6 @@ from .solvers import (
     INEQUALITY,
     QPProblem,
     QPSolver,
-    SolverOptions,
     SolveStatus,
     make_solver,
 )
@@ -47,92 +46,6 @@ STATUS_HELD_BAD_MEASUREMENT = "bad_measurement"
 UPDATE_VD = UPDATE_V | UPDATE_D
 _EMPTY = np.zeros(0)
 _USABLE = frozenset(s for s in SolveStatus if s.usable)
-
-
-@dataclass(slots=True)
-class StepResult:
-    """What one controller step decided.
-
-    Made once per step on the hot path, so it is a plain slotted record (a frozen
-    dataclass costs three times as much to build); its arrays are read-only.
-
-    Attributes
-    ----------
-    command : ndarray, shape (m,)
-        Sent to the valves; always finite and within the command limits.
-    intended : ndarray, shape (m,)
-        ``u(k)``, the intended valve positions (drives the internal model).
-    moves : ndarray, shape (M, m)
-        The planned moves ``Δu(k) … Δu(k+M−1)`` (zeros when the step held).
-    status : str
-        ``"optimal"``, ``"feasible"`` (time limit, best point not proven optimal),
-        ``"infeasible"``, ``"time_limit"``, ``"failed"`` or ``"bad_measurement"``.
-    success : bool
-        True when the solution was applied; False when the step held its last command.
-    objective : float
-        The cost ``J`` of the applied plan (NaN when the step held).
-    solve_time : float
-        Seconds of wall time inside the solver call.
-    message : str
-        Human-readable account, saying what was held and why on failure.
-    nodes : int
-        Branch-and-bound nodes explored (0 for a plain QP).
-    iterations : int
-        Active-set iterations.
-    """
-
-    command: FloatArray
-    intended: FloatArray
-    moves: FloatArray
-    status: str
-    success: bool
-    objective: float
-    solve_time: float
-    message: str = ""
-    nodes: int = 0
-    iterations: int = 0
-
-
-@dataclass(frozen=True)
-class MPCSettings:
-    """Tuning of a standard (or MIQP) MPC; every field a plain keyword.
-
-    Scalars broadcast over inputs or outputs. ``None`` limits mean unbounded (input
-    limits default to the command limits when those are given).
-    """
-
-    prediction_horizon: int = 20
-    control_horizon: int = 1
-    output_weight: Any = 1.0  # Q diagonal, per output
-    move_weight: Any = 0.1  # R diagonal, per input
-    irv_weight: Any = 0.0  # S diagonal, per input
-    irv: Any = 0.0  # ideal resting values, per input
-    input_min: Any = None
-    input_max: Any = None
-    move_max: Any = None
-    command_min: Any = None  # valve command limits; default: input limits
-    command_max: Any = None
-    output_min: Any = None  # soft limits, per output (use -inf/inf for none)
-    output_max: Any = None
-    soft_linear_penalty: float = 1e3  # ρ₁
-    soft_quadratic_penalty: float = 1e4  # ρ₂
-    terminal_weight: Any = 0.0  # Q_f: scalar (× I) or n × n over the model's states
-    setpoint: Any = 0.0  # default setpoint, per output
-    terminal: str = "none"  # "none", "output" (steady state at setpoint) or "state" (x̂(k+N) = x_ss)
-    terminal_step: int | None = None  # N for terminal = "state"; default P
-    # estimator: "bias" (DMC: d = y − C x̂ of the open-loop model, held over the horizon) or
-    # "kalman" (steady-state Kalman filter on the model with an integrating disturbance on
-    # each output: offset-free; the covariances are these scalars times identities)
-    estimator: str = "bias"
-    kalman_state_noise: float = 1e-4  # process noise on the model's states
-    kalman_disturbance_noise: float = 1e-2  # on the output disturbances (their random walk)
-    kalman_measurement_noise: float = 1e-2  # on the measurements
-    solver: str = "daqp"
-    solver_options: SolverOptions = field(default_factory=SolverOptions)
-
-    def replace(self, **changes: Any) -> MPCSettings:
-        """A copy with some fields changed."""
-        return replace(self, **changes)
 
 
 def _all_finite(a: FloatArray) -> bool:
@@ -703,8 +616,10 @@ class MPC:
     def _extra_theta(self) -> FloatArray:
         return np.zeros(0)
 
-    def step(self, measurement: Any, setpoint: Any = None) -> StepResult:
+    def step(self, measurement: Any, setpoint: Any = None, position: Any = None) -> StepResult:
         """One control step: measurement ``y(k)`` (shape (p,)) → command ``c(k)``.
+
+        ``position`` (the valves' measured position) is not used by this controller.
 
         ``setpoint`` (shape (p,)) defaults to the settings' setpoint. A non-finite
         measurement holds the last command and reports ``"bad_measurement"``.
@@ -818,9 +733,8 @@ class MPC:
         encoding). ``None`` elsewhere (the numpy path)."""
         import ctypes
 
-        from . import _compiled as C
-        from . import _daqp_c
-        from .miqp import MIQPMPC
+        from ..fast import daqp_c as _daqp_c
+        from ..fast import loader as C
         from .solvers import DaqpSolver
 
         s = self._solver
@@ -828,22 +742,16 @@ class MPC:
             return None
         if type(s) is not DaqpSolver or s.binding != "c" or {"update", "raw_solve", "solve"} & set(vars(s)):
             return None
-        if type(self) not in (MPC, MIQPMPC) or self._has_extra_bounds or self._kalman:
+        if not type(self).__dict__.get("_kernel_reproduces_hooks", False):
+            return None  # a subclass whose per-step hooks the kernel does not know
+        if self._has_extra_bounds or self._kalman:
             return None
         kernel = C.step_kernel()
         ws = s._ws
         ws.point(self._v_f, self._v_lower, self._v_upper)
         m, n, nv = self._m, self._n, self._nv
         nall = len(self._lower0)
-        if isinstance(self, MIQPMPC):
-            first = self._first_slice.start
-            bl = self._first_moves
-            bl_ints = [j for _b, j, _u, _d, _dv in bl] + [first + up for _b, _j, up, _d, _dv in bl]
-            bl_ints += [first + dn for _b, _j, _u, dn, _dv in bl]
-            bl_d = [dv for _b, _j, _u, _d, dv in bl]
-            eps0, ext0, nb = self._eps0, self._nz + self._ns, len(bl)
-        else:
-            bl_ints, bl_d, eps0, ext0, nb = [], [], 0.0, self._nv, 0
+        bl_ints, bl_d, eps0, ext0, nb = self._kernel_backlash()
         R = _daqp_c.Result
         fields = {
             C.I_Y0: self._sl_y.start,
@@ -957,6 +865,17 @@ class MPC:
             nodes,
             iterations,
         )
+
+    #: The compiled kernel reproduces this class's per-step hooks (each class says so itself:
+    #: a subclass that changes a hook is not compiled until it declares it).
+    _kernel_reproduces_hooks = True
+
+    def _kernel_backlash(self) -> tuple[list[int], list[float], float, int, int]:
+        """Hook for the kernel's backlash handling of the first move: the integer data (the
+        inputs, then the up and the down binaries' offsets in the first move's extras), each
+        input's d̂, the regularisation ε, where the extras start and how many inputs. The
+        standard MPC has none."""
+        return [], [], 0.0, self._nv, 0
 
     def _fill_theta(self, y: FloatArray, r: FloatArray) -> None:
         """Put measurement ``y`` and setpoint ``r`` into θ (which holds x̂ and u already)."""

@@ -23,8 +23,8 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from ._validation import FloatArray
-from .errors import SolverError, ValidationError
+from .._validation import FloatArray
+from ..errors import SolverError, ValidationError
 
 INEQUALITY = 0
 EQUALITY = 1
@@ -93,7 +93,7 @@ class SolverOptions:
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        from ._validation import as_int, as_scalar
+        from .._validation import as_int, as_scalar
 
         if self.time_limit is not None:
             self.time_limit = as_scalar("time_limit", self.time_limit, minimum=0.0, strict_minimum=True)
@@ -193,7 +193,7 @@ class DaqpSolver:
         return settings
 
     def setup(self, problem: QPProblem) -> None:
-        from . import _daqp_c
+        from ..fast import daqp_c as _daqp_c
 
         self._n = problem.n
         self._has_binary = problem.n_binary > 0

@@ -8,7 +8,7 @@ ideal      no backlash          standard MPC
 standard   backlash             standard MPC, ``c = u``
 retuned    backlash             standard MPC with a larger move weight on backlash inputs
 inverse    backlash             standard MPC, then the nonlinear inverse ``c = u ± d̂``
-miqp       backlash             the MIQP MPC (registered by :mod:`backlash_mpc.miqp`)
+miqp       backlash             the MIQP MPC (registered by :mod:`backlash_mpc.control.miqp`)
 =========  ===================  ==========================================================
 
 New strategies register a builder with :func:`register_strategy`; the simulator never
@@ -23,14 +23,16 @@ from typing import Any
 
 import numpy as np
 
-from ._validation import as_vector
-from .compensators import BacklashInverse, CompensatedController, Controller
-from .errors import ValidationError
-from .models import LinearModel
-from .mpc import MPC, MPCSettings
-from .results import SimulationResult
-from .simulation import simulate
-from .valves import Valve
+from .._validation import as_vector
+from ..control.base import Controller, MPCSettings
+from ..control.compensators import BacklashInverse, CompensatedController
+from ..control.miqp import MIQPMPC
+from ..control.mpc import MPC
+from ..errors import ValidationError
+from ..plant.models import LinearModel
+from ..plant.valves import Valve
+from ..sim.results import SimulationResult
+from ..sim.simulation import simulate
 
 
 @dataclass
@@ -130,6 +132,33 @@ def build_inverse(
         ctrl,
         valve,
         {"move_weight": _move_weights(s, model.n_inputs).tolist(), "backlash_estimate": d_hat.tolist()},
+    )
+
+
+@register_strategy("miqp")
+def build_miqp(
+    model: LinearModel,
+    valve: Valve,
+    settings: MPCSettings,
+    *,
+    backlash_estimate: Any = None,
+    encoding: str = "tight",
+    binary_horizon: int | None = None,
+    **_: Any,
+) -> Strategy:
+    """MIQP MPC on the backlash valves, with ``d̂`` = the true backlash unless estimated."""
+    s = controller_settings(settings, valve)
+    d_hat = backlash_estimate_for(valve, backlash_estimate)
+    ctrl = MIQPMPC(model, s, backlash=d_hat, encoding=encoding, binary_horizon=binary_horizon)
+    return Strategy(
+        "miqp",
+        ctrl,
+        valve,
+        {
+            "move_weight": as_vector("move_weight", s.move_weight, model.n_inputs).tolist(),
+            "backlash_estimate": d_hat.tolist(),
+            "encoding": encoding,
+        },
     )
 
 

@@ -3,7 +3,7 @@
 Every figure is measured in one run, on one set of instances, and reported as a ratio to
 a baseline measured in that same run. The instances are real closed-loop states: the MIQP
 strategy runs on the Shell case (``shell-e1``), and before each step the controller's
-:meth:`~backlash_mpc.mpc.MPC.current_problem` gives exactly the MIQP that step solves —
+:meth:`~backlash_mpc.control.mpc.MPC.current_problem` gives exactly the MIQP that step solves —
 Hessian and linear term (including the binaries' regularisation ``ε (x² − x)``), rows,
 bounds, binaries, and the constant of the cost. Every solver gets that MIQP and every
 objective is compared on the cost the solver's own point achieves::
@@ -60,11 +60,11 @@ from typing import Any
 
 import numpy as np
 
-from ._validation import FloatArray
-from .runner import scenario_strategy
-from .scenario import Scenario, load_scenario
-from .solvers import BINARY, EQUALITY
-from .strategies import build_strategy
+from .._validation import FloatArray
+from ..control.solvers import BINARY, EQUALITY
+from ..workflow.runner import scenario_strategy
+from ..workflow.scenario import Scenario, load_scenario
+from ..workflow.strategies import build_strategy
 
 CASE = "shell-e1"
 #: Inputs with backlash for 1, 2 and 3 backlash valves (the case's own valve first).
@@ -223,7 +223,7 @@ class _Recorder:
     def reset(self, u0: Any = None, command0: Any = None) -> None:
         self.mpc.reset(u0, command0)
 
-    def step(self, y: Any, r: Any = None) -> Any:
+    def step(self, y: Any, r: Any = None, position: Any = None) -> Any:
         if self.record:
             self.problems.append(self.mpc.current_problem(y, r))
         t0 = time.perf_counter()
@@ -234,7 +234,7 @@ class _Recorder:
 
 
 def _run_cell(sc: Scenario, steps: int, binary_horizon: int | None, record: bool) -> tuple[_Recorder, Any]:
-    from .simulation import simulate
+    from ..sim.simulation import simulate
 
     model = sc.model()
     valve = sc.valve()
@@ -753,7 +753,7 @@ class EnumerationBackend(Backend):
             raise Skip(f"2^{nb} binary patterns > {max_patterns}")
         import daqp
 
-        from .solvers import _DAQP_SENSE
+        from ..control.solvers import _DAQP_SENSE
 
         self.daqp = daqp
         kind = S.kind.copy()
@@ -1103,7 +1103,7 @@ class _SplitRecorder(_Recorder):
         self.profiler = profiler
         self.binding: list[float] = []
 
-    def step(self, y: Any, r: Any = None) -> Any:
+    def step(self, y: Any, r: Any = None, position: Any = None) -> Any:
         before = self.timed.wall
         if self.profiler is not None:
             self.profiler.enable()
@@ -1130,7 +1130,7 @@ def profile_step(base: Scenario, steps: int) -> dict[str, Any]:
     ranking our functions by own time (the profiler's per-call overhead inflates those
     figures; the shares are indicative).
     """
-    from .simulation import simulate
+    from ..sim.simulation import simulate
 
     sc, _ = _cell_scenario(base, 1, BACKLASH_INPUTS[1])
     model = sc.model()
@@ -1178,7 +1178,7 @@ def profile_step(base: Scenario, steps: int) -> dict[str, Any]:
 
 
 def _path_label(mpc: Any) -> str:
-    from . import _compiled
+    from ..fast import loader as _compiled
 
     if mpc._fast is not None:
         return "compiled step (numba), DAQP through its C API"
@@ -1197,7 +1197,7 @@ def _version(dist: str) -> str | None:
 
 
 def _binding_label(solver: Any) -> str:
-    from . import _daqp_c
+    from ..fast import daqp_c as _daqp_c
 
     if getattr(solver, "binding", None) == "c":
         return "ctypes to DAQP's C API"
@@ -1539,7 +1539,7 @@ def run_bench(
 ) -> dict[str, Any]:
     """Run the benchmarks and write ``out/bench.json`` and ``out/bench.md`` (completely or
     not at all). Returns the JSON document."""
-    from .runner import atomic_directory, check_output_directory, write_json, write_text
+    from ..workflow.runner import atomic_directory, check_output_directory, write_json, write_text
 
     out = Path(out)
     check_output_directory(out, force)

@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from .errors import BacklashMPCError
+from ..errors import BacklashMPCError
 from .runner import check_output_directory, run_scenario, write_json, write_text
 from .scenario import scenario_from_dict
 from .study import Run, Study, load_study
@@ -97,8 +97,8 @@ def run_task(spec: Mapping[str, Any]) -> list[dict[str, Any]]:
 
 def _warm_up() -> int:
     """Imported on every worker before the clock starts (numpy, scipy, the solver)."""
-    importlib.import_module("backlash_mpc.sweep")
-    importlib.import_module("backlash_mpc.strategies")
+    importlib.import_module("backlash_mpc.workflow.sweep")
+    importlib.import_module("backlash_mpc.workflow.strategies")
     return os.getpid()
 
 

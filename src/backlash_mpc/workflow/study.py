@@ -2,7 +2,7 @@
 of its fields and seeded repetitions. See ``docs/studies.md`` for the format.
 
 A study expands into *runs*: one per grid point and repetition, each a complete scenario
-dict (validated with :func:`~backlash_mpc.scenario.scenario_from_dict`) with its own seed.
+dict (validated with :func:`~backlash_mpc.workflow.scenario.scenario_from_dict`) with its own seed.
 Every error names its path in the study file, e.g. ``grid."valves.backlash[5]": expected
 an index below 2 …`` or ``grid."valves.backlash[0]"[2]: expected a value < half the
 command range (0.5), got 0.7``.

@@ -64,7 +64,7 @@ def step_kernel() -> Any:
         ok, reason = available()
         if not ok:
             raise RuntimeError(f"the compiled step is unavailable: {reason}")
-        from ._compiled_kernel import kernel
+        from .kernel import kernel
 
         _kernel = kernel
     return _kernel

@@ -9,7 +9,7 @@ from llvmlite import ir
 from numba import njit, types
 from numba.extending import intrinsic
 
-from ._compiled import (
+from .loader import (
     I_BINARY,
     I_CLAMP,
     I_CONST0,

@@ -9,23 +9,12 @@ saturation the clip eats the ``d̂`` it adds, which is the failure the MIQP avoi
 from __future__ import annotations
 
 from dataclasses import replace
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 
-from ._validation import FloatArray, as_scalar, as_vector
-from .mpc import StepResult
-
-
-class Controller(Protocol):
-    """What the simulator needs from a controller."""
-
-    n_inputs: int
-    n_outputs: int
-
-    def reset(self, u0: Any = None, command0: Any = None) -> None: ...
-
-    def step(self, measurement: Any, setpoint: Any = None) -> StepResult: ...
+from .._validation import FloatArray, as_scalar, as_vector
+from .base import StepResult
 
 
 class BacklashInverse:
@@ -82,7 +71,7 @@ class CompensatedController:
         self.controller.reset(u0, command0)
         self.compensator.reset(self.controller.last_command if command0 is None else command0)
 
-    def step(self, measurement: Any, setpoint: Any = None) -> StepResult:
+    def step(self, measurement: Any, setpoint: Any = None, position: Any = None) -> StepResult:
         res = self.controller.step(measurement, setpoint)
         c = self.compensator.apply(res.intended, res.moves[0]) if res.success else self.compensator.hold()
         return replace(res, command=c)

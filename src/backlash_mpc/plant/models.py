@@ -33,8 +33,8 @@ from typing import Any
 import numpy as np
 import scipy.linalg
 
-from ._validation import FloatArray, as_int, as_matrix, as_names, as_scalar, as_vector
-from .errors import ModelError, ValidationError, ValidationTypeError
+from .._validation import FloatArray, as_int, as_matrix, as_names, as_scalar, as_vector
+from ..errors import ModelError, ValidationError, ValidationTypeError
 
 __all__ = ["LinearModel", "TransferMatrix"]
 

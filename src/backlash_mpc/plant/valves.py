@@ -17,8 +17,8 @@ from typing import Any
 
 import numpy as np
 
-from ._validation import FloatArray, as_vector
-from .errors import ValidationError
+from .._validation import FloatArray, as_vector
+from ..errors import ValidationError
 
 
 class Valve:

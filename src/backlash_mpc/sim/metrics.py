@@ -1,6 +1,6 @@
 """Loop-performance metrics of one closed-loop run (DESIGN §9).
 
-Plain functions over a :class:`~backlash_mpc.results.SimulationResult`. Throughout,
+Plain functions over a :class:`~backlash_mpc.sim.results.SimulationResult`. Throughout,
 ``Ts`` is ``result.sample_time``, ``N`` the number of samples, and the control error is
 
 .. math:: e_i(k) = y_i(k) - r_i(k)
@@ -21,8 +21,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ._validation import FloatArray, as_int, as_scalar, as_vector, check_values, to_float_array
-from .errors import ValidationError, ValidationTypeError
+from .._validation import FloatArray, as_int, as_scalar, as_vector, check_values, to_float_array
+from ..errors import ValidationError, ValidationTypeError
 from .results import SimulationResult
 
 __all__ = [

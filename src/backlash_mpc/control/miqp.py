@@ -63,13 +63,12 @@ from typing import Any
 
 import numpy as np
 
-from ._validation import FloatArray, as_int, as_vector
-from .errors import ValidationError
-from .models import LinearModel
-from .mpc import MPC, MPCSettings
+from .._validation import FloatArray, as_int, as_vector
+from ..errors import ValidationError
+from ..plant.models import LinearModel
+from .base import MPCSettings
+from .mpc import MPC
 from .solvers import BINARY, EQUALITY, INEQUALITY
-from .strategies import Strategy, backlash_estimate_for, controller_settings, register_strategy
-from .valves import Valve
 
 ENCODINGS = ("tight", "paper", "compact")
 # position of block (0 δ1, 1 δ2, 2 and 3 the direction variables) within an input's four
@@ -423,34 +422,16 @@ class MIQPMPC(MPC):
                 du[j] = 0.0
                 command[j] = self._c[j]
 
+    _kernel_reproduces_hooks = True
+
+    def _kernel_backlash(self) -> tuple[list[int], list[float], float, int, int]:
+        first = self._first_slice.start
+        bl = self._first_moves
+        ints = [j for _b, j, _u, _d, _dv in bl] + [first + up for _b, _j, up, _d, _dv in bl]
+        ints += [first + dn for _b, _j, _u, dn, _dv in bl]
+        return ints, [dv for _b, _j, _u, _d, dv in bl], self._eps0, self._nz + self._ns, len(bl)
+
     @property
     def n_binaries(self) -> int:
         """Binary variables in the MIQP."""
         return self._problem.n_binary
-
-
-@register_strategy("miqp")
-def build_miqp(
-    model: LinearModel,
-    valve: Valve,
-    settings: MPCSettings,
-    *,
-    backlash_estimate: Any = None,
-    encoding: str = "tight",
-    binary_horizon: int | None = None,
-    **_: Any,
-) -> Strategy:
-    """MIQP MPC on the backlash valves, with ``d̂`` = the true backlash unless estimated."""
-    s = controller_settings(settings, valve)
-    d_hat = backlash_estimate_for(valve, backlash_estimate)
-    ctrl = MIQPMPC(model, s, backlash=d_hat, encoding=encoding, binary_horizon=binary_horizon)
-    return Strategy(
-        "miqp",
-        ctrl,
-        valve,
-        {
-            "move_weight": as_vector("move_weight", s.move_weight, model.n_inputs).tolist(),
-            "backlash_estimate": d_hat.tolist(),
-            "encoding": encoding,
-        },
-    )

@@ -12,7 +12,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
-from .errors import ValidationError  # noqa: E402
+from ..errors import ValidationError  # noqa: E402
 from .results import SimulationResult  # noqa: E402
 
 

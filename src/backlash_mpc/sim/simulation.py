@@ -20,12 +20,12 @@ from typing import Any
 
 import numpy as np
 
-from ._validation import as_int, as_scalar, as_vector
-from .compensators import Controller
-from .errors import ModelError, ValidationError, ValidationTypeError
-from .models import LinearModel
+from .._validation import as_int, as_scalar, as_vector
+from ..control.base import Controller
+from ..errors import ModelError, ValidationError, ValidationTypeError
+from ..plant.models import LinearModel
+from ..plant.valves import Valve
 from .results import SimulationResult
-from .valves import Valve
 
 
 @dataclass(frozen=True)

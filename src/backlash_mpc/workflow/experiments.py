@@ -142,7 +142,7 @@ def write_experiments(runs: dict[str, dict[str, ScenarioRun]], directory: Path) 
         "",
         "Produced by `backlash-mpc reproduce`. Each experiment is a shipped scenario file; "
         "the verdicts below are computed from the metrics by the rules in "
-        "`backlash_mpc.experiments.CLAIMS`.",
+        "`backlash_mpc.workflow.experiments.CLAIMS`.",
         "",
     ]
     for plant, exps in runs.items():

@@ -14,9 +14,9 @@ from typing import Any
 
 import numpy as np
 
-from . import metrics as mt
-from .errors import BacklashMPCError
-from .results import SimulationResult
+from ..errors import BacklashMPCError
+from ..sim import metrics as mt
+from ..sim.results import SimulationResult
 from .scenario import Scenario
 from .strategies import Strategy, build_strategy
 
@@ -252,7 +252,7 @@ def write_run(
 ) -> list[Path]:
     """Write ``metrics.json``, ``trajectories.csv``, a figure and ``report.md`` into
     ``directory`` (which should be a fresh directory from :func:`atomic_directory`)."""
-    from .plotting import plot_results
+    from ..sim.plotting import plot_results
 
     directory.mkdir(parents=True, exist_ok=True)
     write_json(directory / "metrics.json", run.metrics_document())

@@ -1,0 +1,1 @@
+"""``backlash-mpc bench``: the solver benchmarks. Nothing in the core imports this package."""

@@ -1,0 +1,114 @@
+"""The types every controller shares: its settings, what one step returns, and the protocol
+the simulator (and the live loop) drive a controller through."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Any, Protocol
+
+from .._validation import FloatArray
+from .solvers import SolverOptions
+
+
+@dataclass(slots=True)
+class StepResult:
+    """What one controller step decided.
+
+    Made once per step on the hot path, so it is a plain slotted record (a frozen
+    dataclass costs three times as much to build); its arrays are read-only.
+
+    Attributes
+    ----------
+    command : ndarray, shape (m,)
+        Sent to the valves; always finite and within the command limits.
+    intended : ndarray, shape (m,)
+        ``u(k)``, the intended valve positions (drives the internal model).
+    moves : ndarray, shape (M, m)
+        The planned moves ``Δu(k) … Δu(k+M−1)`` (zeros when the step held).
+    status : str
+        ``"optimal"``, ``"feasible"`` (time limit, best point not proven optimal),
+        ``"infeasible"``, ``"time_limit"``, ``"failed"`` or ``"bad_measurement"``.
+    success : bool
+        True when the solution was applied; False when the step held its last command.
+    objective : float
+        The cost ``J`` of the applied plan (NaN when the step held).
+    solve_time : float
+        Seconds of wall time inside the solver call.
+    message : str
+        Human-readable account, saying what was held and why on failure.
+    nodes : int
+        Branch-and-bound nodes explored (0 for a plain QP).
+    iterations : int
+        Active-set iterations.
+    """
+
+    command: FloatArray
+    intended: FloatArray
+    moves: FloatArray
+    status: str
+    success: bool
+    objective: float
+    solve_time: float
+    message: str = ""
+    nodes: int = 0
+    iterations: int = 0
+
+
+@dataclass(frozen=True)
+class MPCSettings:
+    """Tuning of a standard (or MIQP) MPC; every field a plain keyword.
+
+    Scalars broadcast over inputs or outputs. ``None`` limits mean unbounded (input
+    limits default to the command limits when those are given).
+    """
+
+    prediction_horizon: int = 20
+    control_horizon: int = 1
+    output_weight: Any = 1.0  # Q diagonal, per output
+    move_weight: Any = 0.1  # R diagonal, per input
+    irv_weight: Any = 0.0  # S diagonal, per input
+    irv: Any = 0.0  # ideal resting values, per input
+    input_min: Any = None
+    input_max: Any = None
+    move_max: Any = None
+    command_min: Any = None  # valve command limits; default: input limits
+    command_max: Any = None
+    output_min: Any = None  # soft limits, per output (use -inf/inf for none)
+    output_max: Any = None
+    soft_linear_penalty: float = 1e3  # ρ₁
+    soft_quadratic_penalty: float = 1e4  # ρ₂
+    terminal_weight: Any = 0.0  # Q_f: scalar (× I) or n × n over the model's states
+    setpoint: Any = 0.0  # default setpoint, per output
+    terminal: str = "none"  # "none", "output" (steady state at setpoint) or "state" (x̂(k+N) = x_ss)
+    terminal_step: int | None = None  # N for terminal = "state"; default P
+    # estimator: "bias" (DMC: d = y − C x̂ of the open-loop model, held over the horizon) or
+    # "kalman" (steady-state Kalman filter on the model with an integrating disturbance on
+    # each output: offset-free; the covariances are these scalars times identities)
+    estimator: str = "bias"
+    kalman_state_noise: float = 1e-4  # process noise on the model's states
+    kalman_disturbance_noise: float = 1e-2  # on the output disturbances (their random walk)
+    kalman_measurement_noise: float = 1e-2  # on the measurements
+    solver: str = "daqp"
+    solver_options: SolverOptions = field(default_factory=SolverOptions)
+
+    def replace(self, **changes: Any) -> MPCSettings:
+        """A copy with some fields changed."""
+        return replace(self, **changes)
+
+
+class Controller(Protocol):
+    """What the simulator needs from a controller.
+
+    ``position`` is the valves' measured position ``v(k−1)`` where a positioner reports it
+    (``None``: not measured); controllers that do not use it ignore it.
+    """
+
+    n_inputs: int
+    n_outputs: int
+
+    def reset(self, u0: Any = None, command0: Any = None) -> None: ...
+
+    def step(self, measurement: Any, setpoint: Any = None, position: Any = None) -> StepResult: ...
+
+
+__all__ = ["Controller", "MPCSettings", "StepResult"]

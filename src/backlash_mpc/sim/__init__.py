@@ -1,0 +1,1 @@
+"""Closed-loop simulation, its results, metrics and plots."""
