@@ -753,12 +753,12 @@ class EnumerationBackend(Backend):
             raise Skip(f"2^{nb} binary patterns > {max_patterns}")
         import daqp
 
-        from ..control.solvers import _DAQP_SENSE
+        from ..control.solvers import DAQP_SENSE
 
         self.daqp = daqp
         kind = S.kind.copy()
         kind[S.binaries] = EQUALITY  # fixed per pattern
-        self.sense = np.array([_DAQP_SENSE[int(q)] for q in kind], dtype=np.int32)
+        self.sense = np.array([DAQP_SENSE[int(q)] for q in kind], dtype=np.int32)
         self.patterns = ((np.arange(2**nb)[:, None] >> np.arange(nb)) & 1).astype(float)
 
     def solve(self, k: int) -> Outcome:

@@ -6,6 +6,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 from typing import Any, Protocol
 
+import numpy as np
+
 from .._validation import FloatArray
 from .solvers import SolverOptions
 
@@ -96,6 +98,50 @@ class MPCSettings:
         return replace(self, **changes)
 
 
+@dataclass(frozen=True)
+class ExtraVariables:
+    """Decision variables a controller adds after the moves and slacks (the MIQP's binaries,
+    the hybrid's commands). ``hessian`` is their block of the cost's Hessian, ``linear`` the
+    constant part of their linear term; ``kind`` per variable (INEQUALITY: continuous
+    within ``[lower, upper]``, BINARY)."""
+
+    hessian: FloatArray  # (n, n)
+    linear: FloatArray  # (n,)
+    lower: FloatArray  # (n,)
+    upper: FloatArray  # (n,)
+    kind: np.ndarray  # (n,) int8
+
+    @property
+    def n(self) -> int:
+        return len(self.linear)
+
+    @classmethod
+    def none(cls) -> ExtraVariables:
+        z = np.zeros(0)
+        return cls(np.zeros((0, 0)), z, z, z, np.zeros(0, dtype=np.int8))
+
+
+@dataclass(frozen=True)
+class ExtraRows:
+    """Constraint rows a controller adds over the full variable vector,
+    ``lower ≤ A z ≤ upper`` (bounds that change per step are set by the controller's
+    ``_extra_bounds_affine`` hook)."""
+
+    A: FloatArray  # (rows, n_variables)
+    lower: FloatArray
+    upper: FloatArray
+    kind: np.ndarray  # int8
+
+    @property
+    def n(self) -> int:
+        return self.A.shape[0]
+
+    @classmethod
+    def none(cls, n_variables: int) -> ExtraRows:
+        z = np.zeros(0)
+        return cls(np.zeros((0, n_variables)), z, z, np.zeros(0, dtype=np.int8))
+
+
 class Controller(Protocol):
     """What the simulator needs from a controller.
 
@@ -111,4 +157,4 @@ class Controller(Protocol):
     def step(self, measurement: Any, setpoint: Any = None, position: Any = None) -> StepResult: ...
 
 
-__all__ = ["Controller", "MPCSettings", "StepResult"]
+__all__ = ["Controller", "ExtraRows", "ExtraVariables", "MPCSettings", "StepResult"]

@@ -66,7 +66,7 @@ import numpy as np
 from .._validation import FloatArray, as_int, as_vector
 from ..errors import ValidationError
 from ..plant.models import LinearModel
-from .base import MPCSettings
+from .base import ExtraRows, ExtraVariables, MPCSettings
 from .mpc import MPC
 from .solvers import BINARY, EQUALITY, INEQUALITY
 
@@ -151,7 +151,7 @@ class MIQPMPC(MPC):
             self.encoding = "compact" if self._compact_applies() else "tight"
         super()._build_problem()
 
-    def _extra_variables(self) -> dict[str, Any]:
+    def _extra_variables(self) -> ExtraVariables:
         K = self._binary_horizon_setting
         self.binary_horizon = self.M if K is None else as_int("binary_horizon", K, minimum=1, maximum=self.M)
         nb, K = len(self._bl), self.binary_horizon
@@ -170,7 +170,7 @@ class MIQPMPC(MPC):
         f = -eps
         lower = np.zeros(n)
         upper = np.ones(n)
-        return {"n": n, "h": h, "f": f, "lower": lower, "upper": upper, "kind": kind}
+        return ExtraVariables(np.diag(h), f, lower, upper, kind)
 
     def _H_moves_scale(self) -> float:
         # diagonal scale of the move Hessian, computed the same way the base class does
@@ -189,7 +189,7 @@ class MIQPMPC(MPC):
         """σ of the paper encoding; σ_up of the tight one."""
         return self._var(3 if self.encoding == "paper" else 2, i, b)
 
-    def _extra_rows(self, nv: int) -> dict[str, Any]:
+    def _extra_rows(self, nv: int) -> ExtraRows:
         m, K = self._m, self.binary_horizon
         dmax = self._delta_max()
         rows: list[np.ndarray] = []
@@ -290,7 +290,7 @@ class MIQPMPC(MPC):
             (b, int(j), self._var(0, 0, b) - first, self._var(1, 0, b) - first, float(self.d_hat[j]))
             for b, j in enumerate(self._bl)
         ]
-        return {"A": A, "lower": np.array(lo), "upper": np.array(hi), "kind": np.array(kind, dtype=np.int8)}
+        return ExtraRows(A, np.array(lo), np.array(hi), np.array(kind, dtype=np.int8))
 
     def _compact_command_rows(self, add: Any, i: int, b: int, j: int, d1: int, d2: int) -> None:
         """The command limits of the compact encoding, on ``u(i) = u_prev + Σ_{l≤i} Δu(l)``.

@@ -30,10 +30,10 @@ from ..errors import ModelError, ValidationError, ValidationTypeError
 from ..fast.daqp_c import UPDATE_D, UPDATE_V
 from ..fast.loader import NOT_FINITE_INPUT, NOT_FINITE_POINT, UPDATE_FAILED
 from ..plant.models import LinearModel
-from .base import MPCSettings, StepResult
+from .base import ExtraRows, ExtraVariables, MPCSettings, StepResult
 from .solvers import (
-    _DAQP_STATUS,
     BINARY,
+    DAQP_STATUS,
     EQUALITY,
     INEQUALITY,
     QPProblem,
@@ -362,22 +362,22 @@ class MPC:
         Hz += 1e-10 * np.eye(nz) * max(1.0, float(np.max(np.abs(np.diag(Hz)))) if nz else 1.0)
         # extras from subclasses (binaries etc.)
         extra = self._extra_variables()
-        ne = extra["n"]
+        ne = extra.n
         nv = nz + ns + ne
         self._nz, self._ns, self._ne, self._nv = nz, ns, ne, nv
         H = np.zeros((nv, nv))
         H[:nz, :nz] = Hz
         H[nz : nz + ns, nz : nz + ns] = 2 * self.rho2 * np.eye(ns)
-        H[nz + ns :, nz + ns :] = np.diag(extra["h"])
+        H[nz + ns :, nz + ns :] = extra.hessian
         F = np.zeros((nv, nth))
         F[:nz] = Fz
         F[nz : nz + ns, lay["one"]] = self.rho1
-        F[nz + ns :, lay["one"]] = extra["f"][:, None]
+        F[nz + ns :, lay["one"]] = extra.linear[:, None]
         self._H, self._F = (H + H.T) / 2, F
         # simple bounds
-        lo = np.concatenate([np.tile(-self.move_max, M), np.zeros(ns), extra["lower"]])
-        hi = np.concatenate([np.tile(self.move_max, M), np.full(ns, np.inf), extra["upper"]])
-        kinds = [np.zeros(nz + ns, dtype=np.int8), extra["kind"]]
+        lo = np.concatenate([np.tile(-self.move_max, M), np.zeros(ns), extra.lower])
+        hi = np.concatenate([np.tile(self.move_max, M), np.full(ns, np.inf), extra.upper])
+        kinds = [np.zeros(nz + ns, dtype=np.int8), extra.kind]
         rows: list[FloatArray] = []
         rlo: list[FloatArray] = []
         rhi: list[FloatArray] = []
@@ -445,12 +445,12 @@ class MPC:
             pos += At.shape[0]
         # subclass rows
         xr = self._extra_rows(nv)
-        self._extra_row_slice = slice(pos, pos + xr["A"].shape[0])
-        if xr["A"].shape[0]:
-            rows.append(xr["A"])
-            rlo.append(xr["lower"])
-            rhi.append(xr["upper"])
-            rkind.append(xr["kind"])
+        self._extra_row_slice = slice(pos, pos + xr.n)
+        if xr.n:
+            rows.append(xr.A)
+            rlo.append(xr.lower)
+            rhi.append(xr.upper)
+            rkind.append(xr.kind)
         A = np.vstack(rows) if rows else np.zeros((0, nv))
         self._lower0 = np.concatenate([lo] + rlo)
         self._upper0 = np.concatenate([hi] + rhi)
@@ -549,25 +549,13 @@ class MPC:
         maps of θ, ``lower = clo + Klo θ`` and ``upper = chi + Khi θ``; rows it leaves alone keep
         their constant bounds."""
 
-    def _extra_variables(self) -> dict[str, Any]:
-        """Hook: extra decision variables (for the MIQP). Standard MPC has none."""
-        return {
-            "n": 0,
-            "h": np.zeros(0),
-            "f": np.zeros(0),
-            "lower": np.zeros(0),
-            "upper": np.zeros(0),
-            "kind": np.zeros(0, dtype=np.int8),
-        }
+    def _extra_variables(self) -> ExtraVariables:
+        """Hook: extra decision variables (the MIQP's binaries). The standard MPC has none."""
+        return ExtraVariables.none()
 
-    def _extra_rows(self, nv: int) -> dict[str, Any]:
+    def _extra_rows(self, nv: int) -> ExtraRows:
         """Hook: extra constraint rows over the full variable vector."""
-        return {
-            "A": np.zeros((0, nv)),
-            "lower": np.zeros(0),
-            "upper": np.zeros(0),
-            "kind": np.zeros(0, dtype=np.int8),
-        }
+        return ExtraRows.none(nv)
 
     # --- running -----------------------------------------------------------------------
 
@@ -841,7 +829,7 @@ class MPC:
                 nodes,
                 iterations,
             )
-        entry = _DAQP_STATUS.get(flag)
+        entry = DAQP_STATUS.get(flag)
         status, message = (SolveStatus.FAILED, f"DAQP exit flag {flag}") if entry is None else entry
         if status not in _USABLE:
             return self._hold(

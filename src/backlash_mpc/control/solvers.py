@@ -121,8 +121,8 @@ class QPSolver(Protocol):
 
 # --- DAQP --------------------------------------------------------------------------------
 
-_DAQP_SENSE = {INEQUALITY: 0, EQUALITY: 5, BINARY: 16}
-_DAQP_STATUS = {
+DAQP_SENSE = {INEQUALITY: 0, EQUALITY: 5, BINARY: 16}
+DAQP_STATUS = {
     5: (SolveStatus.FEASIBLE, "stopped early (time limit or cycling); best point found, not proven optimal"),
     4: (
         SolveStatus.FEASIBLE,
@@ -197,7 +197,7 @@ class DaqpSolver:
 
         self._n = problem.n
         self._has_binary = problem.n_binary > 0
-        sense = np.array([_DAQP_SENSE[int(k)] for k in problem.kind], dtype=np.intc)
+        sense = np.array([DAQP_SENSE[int(k)] for k in problem.kind], dtype=np.intc)
         settings = self._settings()
         on, _why = _daqp_c.available()
         if on and self._want == "auto":
@@ -290,7 +290,7 @@ class DaqpSolver:
             return SolveOutcome(
                 np.zeros(self._n), float("nan"), SolveStatus.FAILED, 0.0, message=f"DAQP raised: {exc}"
             )
-        entry = _DAQP_STATUS.get(flag)
+        entry = DAQP_STATUS.get(flag)
         if entry is None:
             status, message = SolveStatus.FAILED, f"DAQP exit flag {flag}"
         else:
