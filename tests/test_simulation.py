@@ -428,3 +428,17 @@ def test_strategy_run_passes_info_through() -> None:
     res = strat.run(WB, 5, info={"case": "unit"})
     assert res.info["case"] == "unit"
     assert res.info["move_weight"] == [0.1, 0.1]
+
+
+def test_a_builder_refuses_an_option_it_does_not_declare() -> None:
+    with pytest.raises(ValidationError, match="encoding"):
+        build_strategy("standard", WB, REFLUX_BACKLASH, WB_SETTINGS, encoding="compact")
+    with pytest.raises(ValidationError, match="retuned_move_weight"):
+        build_strategy("miqp", WB, REFLUX_BACKLASH, WB_SETTINGS, retuned_move_weight=3.0)
+
+
+def test_the_miqp_strategy_records_the_encoding_it_used() -> None:
+    strat = build_strategy("miqp", WB, REFLUX_BACKLASH, WB_SETTINGS)  # the default, "auto"
+    assert strat.info["encoding"] == strat.controller.encoding == "compact"
+    strat = build_strategy("miqp", WB, REFLUX_BACKLASH, WB_SETTINGS, encoding="paper")
+    assert strat.info["encoding"] == "paper"

@@ -18,7 +18,7 @@ from ..errors import BacklashMPCError
 from ..sim import metrics as mt
 from ..sim.results import SimulationResult
 from .scenario import Scenario
-from .strategies import Strategy, build_strategy
+from .strategies import Strategy, build_strategy, strategy_options
 
 
 class OutputExistsError(BacklashMPCError, FileExistsError):
@@ -48,14 +48,20 @@ class ScenarioRun:
 
 
 def scenario_strategy(scenario: Scenario, name: str, model: Any = None, **options: Any) -> Strategy:
-    """Strategy ``name`` built from the scenario's model, valves and tuning."""
+    """Strategy ``name`` built from the scenario's model, valves and tuning. The scenario's
+    strategy options go to the strategies that declare them; ``options`` are passed as given."""
+    declared = strategy_options(name)
+    scenario_options = {
+        "backlash_estimate": scenario.backlash_estimate,
+        "encoding": scenario.encoding,
+    }
+    passed = {k: v for k, v in scenario_options.items() if k in declared}
     return build_strategy(
         name,
         scenario.model() if model is None else model,
         scenario.valve(),
         scenario.settings,
-        backlash_estimate=scenario.backlash_estimate,
-        encoding=scenario.encoding,
+        **passed,
         **options,
     )
 

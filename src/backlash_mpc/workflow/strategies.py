@@ -12,11 +12,14 @@ miqp       backlash             the MIQP MPC (registered by :mod:`backlash_mpc.c
 =========  ===================  ==========================================================
 
 New strategies register a builder with :func:`register_strategy`; the simulator never
-needs to know about them.
+needs to know about them. A builder takes ``(model, valve, settings)`` and its own options as
+keyword-only parameters (no ``**kwargs``): :func:`build_strategy` refuses any other option,
+naming it, and :func:`strategy_options` tells a caller (the scenario runner) which to pass.
 """
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -86,7 +89,7 @@ def _move_weights(settings: MPCSettings, m: int) -> np.ndarray:
 
 
 @register_strategy("ideal")
-def build_ideal(model: LinearModel, valve: Valve, settings: MPCSettings, **_: Any) -> Strategy:
+def build_ideal(model: LinearModel, valve: Valve, settings: MPCSettings) -> Strategy:
     s = controller_settings(settings, valve)
     return Strategy(
         "ideal",
@@ -97,7 +100,7 @@ def build_ideal(model: LinearModel, valve: Valve, settings: MPCSettings, **_: An
 
 
 @register_strategy("standard")
-def build_standard(model: LinearModel, valve: Valve, settings: MPCSettings, **_: Any) -> Strategy:
+def build_standard(model: LinearModel, valve: Valve, settings: MPCSettings) -> Strategy:
     s = controller_settings(settings, valve)
     return Strategy(
         "standard", MPC(model, s), valve, {"move_weight": _move_weights(s, model.n_inputs).tolist()}
@@ -106,7 +109,7 @@ def build_standard(model: LinearModel, valve: Valve, settings: MPCSettings, **_:
 
 @register_strategy("retuned")
 def build_retuned(
-    model: LinearModel, valve: Valve, settings: MPCSettings, *, retuned_move_weight: Any = None, **_: Any
+    model: LinearModel, valve: Valve, settings: MPCSettings, *, retuned_move_weight: Any = None
 ) -> Strategy:
     """Standard MPC with the move weight of every backlash input set to
     ``retuned_move_weight`` (scalar, or per input; inputs without backlash keep theirs)."""
@@ -122,7 +125,7 @@ def build_retuned(
 
 @register_strategy("inverse")
 def build_inverse(
-    model: LinearModel, valve: Valve, settings: MPCSettings, *, backlash_estimate: Any = None, **_: Any
+    model: LinearModel, valve: Valve, settings: MPCSettings, *, backlash_estimate: Any = None
 ) -> Strategy:
     s = controller_settings(settings, valve)
     d_hat = backlash_estimate_for(valve, backlash_estimate)
@@ -142,9 +145,8 @@ def build_miqp(
     settings: MPCSettings,
     *,
     backlash_estimate: Any = None,
-    encoding: str = "tight",
+    encoding: str = "auto",
     binary_horizon: int | None = None,
-    **_: Any,
 ) -> Strategy:
     """MIQP MPC on the backlash valves, with ``d̂`` = the true backlash unless estimated."""
     s = controller_settings(settings, valve)
@@ -157,7 +159,7 @@ def build_miqp(
         {
             "move_weight": as_vector("move_weight", s.move_weight, model.n_inputs).tolist(),
             "backlash_estimate": d_hat.tolist(),
-            "encoding": encoding,
+            "encoding": ctrl.encoding,  # the one used ("auto" resolved)
         },
     )
 
@@ -180,6 +182,18 @@ def build_strategy(
     options
         Per-strategy options: ``retuned_move_weight``, ``backlash_estimate``, MIQP options.
     """
+    unknown = sorted(set(options) - strategy_options(name))
+    if unknown:
+        raise ValidationError(
+            unknown[0], f"an option of strategy {name!r}: one of {sorted(strategy_options(name))}", unknown[0]
+        )
+    return STRATEGIES[name](model, valve, settings or MPCSettings(), **options)
+
+
+def strategy_options(name: str) -> set[str]:
+    """The keyword options strategy ``name``'s builder declares (after model, valve and
+    settings)."""
     if name not in STRATEGIES:
         raise ValidationError("strategy", f"one of {sorted(STRATEGIES)}", name)
-    return STRATEGIES[name](model, valve, settings or MPCSettings(), **options)
+    params = inspect.signature(STRATEGIES[name]).parameters
+    return {k for k, p in params.items() if p.kind is inspect.Parameter.KEYWORD_ONLY}
