@@ -64,10 +64,10 @@ def test_current_problem_leaves_the_filter_state_alone() -> None:
     mpc = MPC(plant, SETTINGS.replace(estimator="kalman"))
     for y in ([0.1, -0.1], [0.05, 0.0]):
         mpc.step(np.array(y))
-    x, d = mpc._x.copy(), mpc._dhat.copy()
+    x, d = mpc._x.copy(), mpc.estimator.disturbance.copy()
     mpc.current_problem(np.array([0.3, 0.2]))
     np.testing.assert_array_equal(mpc._x, x)
-    np.testing.assert_array_equal(mpc._dhat, d)
+    np.testing.assert_array_equal(mpc.estimator.disturbance, d)
 
 
 def test_a_bad_measurement_holds_and_corrects_nothing() -> None:
@@ -76,10 +76,10 @@ def test_a_bad_measurement_holds_and_corrects_nothing() -> None:
         plant, SETTINGS.replace(estimator="kalman", command_min=-0.5, command_max=0.5), backlash=[0.02, 0]
     )
     mpc.step(np.array([0.1, -0.1]))
-    d = mpc._dhat.copy()
+    d = mpc.estimator.disturbance.copy()
     res = mpc.step(np.array([np.nan, 0.0]))
     assert res.status == "bad_measurement" and not res.success
-    np.testing.assert_array_equal(mpc._dhat, d)
+    np.testing.assert_array_equal(mpc.estimator.disturbance, d)
     assert mpc._fast is None  # the numpy path: the compiled step has no filter
 
 

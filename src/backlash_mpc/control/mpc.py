@@ -13,9 +13,9 @@ can influence: those inside the dead time are left out). ``x_ss(u) = (I − A)�
 final input. The Hessian is constant: it is built, and the solver workspace set up, once;
 each step rewrites only the linear term and the bounds.
 
-The estimator is the DMC output bias: the internal model runs open loop on the
-controller's own intended positions ``u`` and ``b = y − C x̂`` is held over the horizon,
-which gives offset-free control of asymptotically constant disturbances.
+The estimator (:mod:`.estimators`) is by default the DMC output bias: the internal model runs
+open loop on the controller's own intended positions ``u`` and ``b = y − C x̂`` is held over
+the horizon, which gives offset-free control of asymptotically constant disturbances.
 """
 
 from __future__ import annotations
@@ -31,6 +31,7 @@ from ..fast.daqp_c import UPDATE_D, UPDATE_V
 from ..fast.loader import NOT_FINITE_INPUT, NOT_FINITE_POINT, UPDATE_FAILED
 from ..plant.models import LinearModel
 from .base import ExtraRows, ExtraVariables, MPCSettings, StepResult
+from .estimators import make_estimator
 from .solvers import (
     BINARY,
     DAQP_STATUS,
@@ -193,12 +194,7 @@ class MPC:
             else as_int("terminal_step", s.terminal_step, minimum=1, maximum=self.P)
         )
         self._n, self._m, self._p = n, m, p
-        if s.estimator not in ("bias", "kalman"):
-            raise ValidationError("estimator", "'bias' or 'kalman'", s.estimator)
-        self.estimator = s.estimator
-        self._kalman = s.estimator == "kalman"
-        if self._kalman:
-            self._build_kalman(s)
+        self.estimator = make_estimator(s.estimator, self._A, self._C, s)
         self._build_prediction()
         self._build_problem()
         self._solver: QPSolver = make_solver(s.solver, s.solver_options)
@@ -209,46 +205,6 @@ class MPC:
         self.reset()
 
     # --- construction ------------------------------------------------------------------
-
-    def _build_kalman(self, s: MPCSettings) -> None:
-        """Steady-state Kalman filter on ``[x; d]``: ``x⁺ = A x + B u``, ``d⁺ = d`` (an
-        integrating disturbance on each output), ``y = C x + d``. Offset-free needs the
-        augmented model detectable, i.e. ``rank [I − A, 0; C, I] = n + p``: no integrator
-        in the model."""
-        n, p = self._A.shape[0], self._C.shape[0]
-        qx = as_scalar("kalman_state_noise", s.kalman_state_noise, minimum=0.0)
-        qd = as_scalar(
-            "kalman_disturbance_noise", s.kalman_disturbance_noise, minimum=0.0, strict_minimum=True
-        )
-        rv = as_scalar(
-            "kalman_measurement_noise", s.kalman_measurement_noise, minimum=0.0, strict_minimum=True
-        )
-        test = np.block([[np.eye(n) - self._A, np.zeros((n, p))], [self._C, np.eye(p)]])
-        if np.linalg.matrix_rank(test) < n + p:
-            raise ModelError(
-                "estimator = 'kalman' needs the model with an integrating disturbance on each "
-                "output to be detectable (rank [I − A, 0; C, I] = n + p), but the model has an "
-                "integrator (an eigenvalue of A at 1); use estimator = 'bias'"
-            )
-        import scipy.linalg
-
-        Aa = np.block([[self._A, np.zeros((n, p))], [np.zeros((p, n)), np.eye(p)]])
-        Ca = np.hstack([self._C, np.eye(p)])
-        Q = np.diag(np.concatenate([np.full(n, qx), np.full(p, qd)]))
-        try:
-            P = scipy.linalg.solve_discrete_are(Aa.T, Ca.T, Q, rv * np.eye(p))
-        except (np.linalg.LinAlgError, ValueError) as exc:
-            raise ModelError(f"estimator = 'kalman': the Riccati equation has no solution ({exc})") from exc
-        L = P @ Ca.T @ np.linalg.inv(Ca @ P @ Ca.T + rv * np.eye(p))  # the filter's gain
-        self._Lx, self._Ld = L[:n], L[n:]
-
-    def _kalman_correct(self, y: FloatArray) -> FloatArray:
-        """The measurement update of x̂ (in θ) and d̂; returns ``C x̂ + d̂``, the measurement
-        the step map takes (it forms the output bias as that minus ``C x̂``, i.e. d̂)."""
-        e = y - self._C @ self._x - self._dhat
-        self._x += self._Lx @ e
-        self._dhat = self._dhat + self._Ld @ e
-        return self._C @ self._x + self._dhat
 
     def _build_prediction(self) -> None:
         n, m, p, P, M = self._n, self._m, self._p, self.P, self.M
@@ -580,7 +536,7 @@ class MPC:
         self._x = self._theta[self._sl_x]
         self._x[:] = x
         self._sud = np.zeros(0)  # engaged valve direction (the MIQP MPC's; none here)
-        self._dhat = np.zeros(self._p)  # the Kalman filter's output disturbances
+        self.estimator.reset()
         self._theta[self._sl_u] = self._u
         self._u.flags.writeable = False
         self._k = 0
@@ -594,7 +550,6 @@ class MPC:
         return self._u.copy()
 
     _has_extra_bounds = False  # a subclass that overrides _extra_bounds sets it
-    _dhat: FloatArray  # the Kalman filter's output disturbances (set by reset)
 
     def _extra_bounds(self, lower: FloatArray, upper: FloatArray, offset: int) -> None:
         """Hook: per-step changes to the bounds that are not affine in θ (called on the
@@ -622,8 +577,8 @@ class MPC:
             r = np.asarray(setpoint, dtype=float)
             if r.shape != (p,):
                 r = as_vector("setpoint", setpoint, p)
-        if self._kalman and _all_finite(y):  # (a bad measurement corrects nothing: held below)
-            y = self._kalman_correct(y)
+        if self.estimator.corrects and _all_finite(y):  # (a bad measurement corrects nothing)
+            y = self.estimator.correct(self._x, y)
         if self._fast_for is not self._solver:  # first step, or a new solver adapter
             self.prepare()
         fast = self._fast
@@ -732,7 +687,7 @@ class MPC:
             return None
         if not type(self).__dict__.get("_kernel_reproduces_hooks", False):
             return None  # a subclass whose per-step hooks the kernel does not know
-        if self._has_extra_bounds or self._kalman:
+        if self._has_extra_bounds or not self.estimator.compiled:
             return None
         kernel = C.step_kernel()
         ws = s._ws
@@ -945,15 +900,12 @@ class MPC:
         """
         y = as_vector("measurement", measurement, self._p)
         r = self.default_setpoint if setpoint is None else as_vector("setpoint", setpoint, self._p)
-        if self._kalman:  # the corrected estimate, without keeping it
-            x0, d0 = self._x.copy(), self._dhat
-            y = self._kalman_correct(y)
-            self._fill_theta(y, r)
-            f, lower, upper, cres = self._step_data()
-            self._x[:], self._dhat = x0, d0
-        else:
-            self._fill_theta(y, r)
-            f, lower, upper, cres = self._step_data()
+        est = self.estimator
+        x0, snap = self._x.copy(), est.snapshot()  # the corrected estimate, without keeping it
+        self._fill_theta(est.correct(self._x, y), r)
+        f, lower, upper, cres = self._step_data()
+        self._x[:] = x0
+        est.restore(snap)
         prob = QPProblem(
             self._H.copy(),
             f.copy(),
