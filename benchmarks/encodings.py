@@ -16,7 +16,7 @@ import time
 
 import numpy as np
 
-from backlash_mpc.bench.command import BACKLASH_INPUTS, _cell_scenario
+from backlash_mpc.bench.instances import BACKLASH_INPUTS, cell_scenario
 from backlash_mpc.sim.simulation import simulate
 from backlash_mpc.workflow.scenario import load_scenario
 from backlash_mpc.workflow.strategies import build_strategy
@@ -58,7 +58,7 @@ def main() -> None:
     base = load_scenario("shell-e1")
     rows = []
     for M, nval, steps in QUICK if args.quick else CELLS:
-        sc, _ = _cell_scenario(base, M, BACKLASH_INPUTS[nval])
+        sc = cell_scenario(base, M, BACKLASH_INPUTS[nval])
         cell: dict[str, object] = {"M": M, "valves": nval, "steps": steps}
         ref_c = ref_obj = None
         for encoding in ("compact", "tight", "paper"):

@@ -22,15 +22,10 @@ import numpy as np
 import pytest
 
 from backlash_mpc import MIQPMPC, MPC, TransferMatrix
-from backlash_mpc.bench.command import (
-    REL_TOL,
-    GurobiBackend,
-    collect,
-    register,
-    rel_diff,
-    run_backend,
-    run_bench,
-)
+from backlash_mpc.bench.backends import GurobiBackend
+from backlash_mpc.bench.command import register, run_bench
+from backlash_mpc.bench.instances import collect
+from backlash_mpc.bench.measure import REL_TOL, rel_diff, run_backend
 from backlash_mpc.errors import ValidationError
 from backlash_mpc.workflow.runner import OutputExistsError
 from backlash_mpc.workflow.scenario import load_scenario

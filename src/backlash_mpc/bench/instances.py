@@ -1,0 +1,244 @@
+"""The bench's instances: consecutive closed-loop MIQPs of the Shell case, recorded from the
+MIQP controller just before each step solves them (:meth:`MPC.current_problem`), with our
+step's own timings and results."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from functools import partial
+from typing import Any, TypeVar
+
+import numpy as np
+
+from .._validation import FloatArray
+from ..control.solvers import BINARY, EQUALITY
+from ..workflow.scenario import Scenario
+from ..workflow.strategies import build_strategy
+
+CASE = "shell-e1"
+#: Inputs with backlash for 1, 2 and 3 backlash valves (the case's own valve first).
+BACKLASH_INPUTS = {1: ("u2",), 2: ("u1", "u2"), 3: ("u1", "u2", "u3")}
+
+
+@dataclass
+class Instances:
+    """Consecutive closed-loop MIQPs of one configuration, with our step's results."""
+
+    M: int
+    valves: tuple[str, ...]
+    binary_horizon: int | None
+    encoding: str
+    H: FloatArray
+    A: FloatArray
+    kind: np.ndarray
+    extra_start: int  # first regularised (binary / direction) variable
+    f: FloatArray  # (N, n)
+    lower: FloatArray  # (N, n + rows)
+    upper: FloatArray
+    const: FloatArray  # (N,)
+    ours_s: FloatArray  # wall time of our full MPC.step, the fastest of the timing runs
+    daqp_s: FloatArray  # DAQP's own reported solve time
+    objective: FloatArray  # StepResult.objective
+    nodes: np.ndarray
+    status: list[str]
+    retimings_skipped: int = 0  # re-timing runs that did not repeat the recorded one
+
+    @property
+    def n(self) -> int:
+        return int(self.H.shape[0])
+
+    @property
+    def steps(self) -> int:
+        return len(self.const)
+
+    @property
+    def binaries(self) -> np.ndarray:
+        return np.flatnonzero(self.kind[: self.n] == BINARY)
+
+    def objective_of(self, k: int, z: FloatArray) -> float:
+        """``J`` of point ``z`` on instance ``k`` (regularisation removed)."""
+        z = np.asarray(z, dtype=float)
+        f = self.f[k]
+        e = slice(self.extra_start, self.n)
+        reg = 0.5 * float(np.diag(self.H)[e] @ (z[e] * z[e])) + float(f[e] @ z[e])
+        return float(0.5 * z @ self.H @ z + f @ z + self.const[k] - reg)
+
+    def clip(self, k: int, z: FloatArray) -> FloatArray:
+        """``z`` clipped to instance ``k``'s simple bounds: solvers meet bounds only to their
+        tolerance, and a slack 1e-9 below zero, at ρ₁ = 1000, would be 1e-6 of cost."""
+        n = self.n
+        return np.clip(z, self.lower[k, :n], self.upper[k, :n])
+
+    def unregularised(self) -> tuple[FloatArray, FloatArray]:
+        """H and the f rows without the regularisation (the MIQP as first written)."""
+        H = self.H.copy()
+        e = np.arange(self.extra_start, self.n)
+        H[e, e] = 0.0
+        f = self.f.copy()
+        f[:, self.extra_start :] = 0.0
+        return H, f
+
+    def row_sides(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """General rows (indices into the rows) with a lower side, an upper side (finite in
+        some instance), and the equality rows."""
+        n = self.n
+        kr = self.kind[n:]
+        lo_any = np.any(np.isfinite(self.lower[:, n:]), axis=0)
+        hi_any = np.any(np.isfinite(self.upper[:, n:]), axis=0)
+        eq = kr == EQUALITY
+        return np.flatnonzero(lo_any & ~eq), np.flatnonzero(hi_any & ~eq), np.flatnonzero(eq)
+
+
+def cell_scenario(base: Scenario, M: int, valves: tuple[str, ...]) -> Scenario:
+    """``base`` with control horizon ``M`` and its backlash on the inputs ``valves`` (each
+    the largest backlash of ``base``), none on the others."""
+    d = float(np.max(base.backlash))
+    backlash = np.array([d if name in valves else 0.0 for name in base.input_names])
+    settings = base.settings.replace(control_horizon=M)
+    return dataclasses.replace(base, settings=settings, backlash=backlash)
+
+
+class Recorder:
+    """Sits between the simulator and the controller: times each step and keeps its result;
+    with ``record``, takes the MIQP before each step."""
+
+    def __init__(self, mpc: Any, record: bool = False) -> None:
+        self.mpc = mpc
+        self.record = record
+        self.n_inputs, self.n_outputs = mpc.n_inputs, mpc.n_outputs
+        self.problems: list[tuple[Any, float]] = []
+        self.times: list[float] = []
+        self.results: list[Any] = []
+
+    def reset(self, u0: Any = None, command0: Any = None) -> None:
+        self.mpc.reset(u0, command0)
+
+    def step(self, y: Any, r: Any = None, position: Any = None) -> Any:
+        if self.record:
+            self.problems.append(self.mpc.current_problem(y, r))
+        t0 = time.perf_counter()
+        res = self.mpc.step(y, r)
+        self.times.append(time.perf_counter() - t0)
+        self.results.append(res)
+        return res
+
+
+RecorderT = TypeVar("RecorderT", bound=Recorder)
+
+
+def run_loop(
+    sc: Scenario,
+    steps: int,
+    recorder: Callable[[Any], RecorderT],
+    binary_horizon: int | None = None,
+    compiled: bool = True,
+) -> RecorderT:
+    """``steps`` samples of the MIQP closed loop of ``sc``, the controller behind
+    ``recorder(controller)``; returns the recorder (its ``mpc`` is the controller)."""
+    from ..sim.simulation import simulate
+
+    model = sc.model()
+    valve = sc.valve()
+    strategy = build_strategy(
+        "miqp", model, valve, sc.settings, encoding=sc.encoding, binary_horizon=binary_horizon
+    )
+    if not compiled:
+        strategy.controller.compiled = False  # type: ignore[attr-defined]
+    rec = recorder(strategy.controller)
+    simulate(
+        model,
+        valve,
+        rec,
+        steps,
+        disturbances=sc.disturbances,
+        setpoint=sc.settings.setpoint,
+        setpoint_changes=sc.setpoint_changes,
+        noise_std=sc.noise_std,
+        seed=sc.seed,
+    )
+    return rec
+
+
+# --- what the bench reads of a controller that MPC does not name publicly (yet) -----------
+
+
+def extra_start(mpc: Any) -> int:
+    """Index of the controller's first extra (binary / direction) variable, after the moves
+    and the slacks: the variables whose regularisation :meth:`Instances.objective_of` removes."""
+    return int(mpc._nz + mpc._ns)
+
+
+def solver_of(mpc: Any) -> Any:
+    """The controller's solver adapter (a :class:`~backlash_mpc.control.solvers.DaqpSolver`)."""
+    return mpc._solver
+
+
+def runs_compiled(mpc: Any) -> bool:
+    """Whether the controller's steps went through the compiled step (after a first step)."""
+    return mpc._fast is not None
+
+
+# -------------------------------------------------------------------------------------------
+
+
+def collect(
+    base: Scenario, M: int, valves: tuple[str, ...], steps: int, binary_horizon: int | None, repeats: int
+) -> Instances:
+    """Run the MIQP closed loop ``repeats`` times (deterministic: the same states each time);
+    the first run records the MIQPs, every run times the steps (the fastest is kept, as by
+    :func:`retime`)."""
+    sc = cell_scenario(base, M, valves)
+    rec = run_loop(sc, steps, partial(Recorder, record=True), binary_horizon)
+    mpc = rec.mpc
+    probs = [p for p, _ in rec.problems]
+    p0 = probs[0]
+    S = Instances(
+        M=M,
+        valves=valves,
+        binary_horizon=binary_horizon,
+        encoding=mpc.encoding,  # as resolved ("auto" → compact or tight)
+        H=p0.H,
+        A=p0.A,
+        kind=p0.kind,
+        extra_start=extra_start(mpc),
+        f=np.array([p.f for p in probs]),
+        lower=np.array([p.lower for p in probs]),
+        upper=np.array([p.upper for p in probs]),
+        const=np.array([c for _, c in rec.problems]),
+        ours_s=np.array(rec.times),
+        daqp_s=np.array([r.solve_time for r in rec.results]),
+        objective=np.array([r.objective for r in rec.results]),
+        nodes=np.array([r.nodes for r in rec.results]),
+        status=[r.status for r in rec.results],
+    )
+    for _ in range(repeats - 1):
+        retime(base, S)
+    return S
+
+
+def retime(base: Scenario, S: Instances) -> None:
+    """Run the closed loop of ``S`` once more and keep each step's fastest time (ours and
+    DAQP's own); the run must repeat the recorded one (same objectives)."""
+    sc = cell_scenario(base, S.M, S.valves)
+    again = run_loop(sc, S.steps, Recorder, S.binary_horizon)
+    obj = np.array([r.objective for r in again.results])
+    if np.allclose(obj, S.objective, rtol=1e-12, atol=0.0, equal_nan=True):
+        np.minimum(S.ours_s, np.array(again.times), out=S.ours_s)
+        np.minimum(S.daqp_s, np.array([r.solve_time for r in again.results]), out=S.daqp_s)
+    else:  # not the same run: its times are not the instances' (reported with the cell)
+        S.retimings_skipped += 1
+
+
+__all__ = [
+    "BACKLASH_INPUTS",
+    "CASE",
+    "Instances",
+    "Recorder",
+    "cell_scenario",
+    "collect",
+    "retime",
+    "run_loop",
+]
