@@ -11,7 +11,8 @@ Output directory::
     DIR/plots/*.png            the metric against each swept parameter, heat maps per pair
 
 ``results.parquet``, ``summary.md`` and ``plots/`` are written once every run of the study
-is in ``results/``: their presence means the sweep is complete.
+is in ``results/``: their presence means the sweep is complete. The summary and the plots
+are drawn by ``sweep_report.py``.
 """
 
 from __future__ import annotations
@@ -23,13 +24,12 @@ import importlib
 import itertools
 import json
 import logging
-import math
 import os
 import re
 import shutil
 import sys
 import time
-from collections.abc import Callable, Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -38,18 +38,13 @@ from ..errors import BacklashMPCError
 from .runner import check_output_directory, run_scenario, write_json, write_text
 from .scenario import scenario_from_dict
 from .study import Run, Study, load_study
+from .sweep_report import DERIVED_METRICS, grid_value, plot_metric, summary_markdown
 
 if TYPE_CHECKING:  # pragma: no cover
     import pandas as pd
 
 #: Wall-clock columns: the only ones that differ between two runs of the same sweep.
 TIMING_COLUMNS = ("solve_time_median_s", "solve_time_p95_s", "solve_time_max_s")
-
-#: Metrics computed from the per-signal ones (not in metrics.json).
-DERIVED_METRICS = {
-    "iae_total": "the sum of IAE over the outputs",
-    "ise_total": "the sum of ISE over the outputs",
-}
 
 DEFAULT_CHUNK_SIZE = 16
 
@@ -105,16 +100,6 @@ def _warm_up() -> int:
 # --- frames -------------------------------------------------------------------------------------------
 
 
-def _grid_value(values: tuple[Any, ...], value: Any) -> Any:
-    """A grid value as stored in its column: numbers as float (int if every value is), lists
-    and tables as JSON text."""
-    if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
-        return value if all(isinstance(v, int) for v in values) else float(value)
-    if isinstance(value, (list, dict)):
-        return json.dumps(value)
-    return value
-
-
 def _frame(rows: list[dict[str, Any]]) -> pd.DataFrame:
     import pandas as pd
 
@@ -130,7 +115,7 @@ def _run_frame(study: Study) -> pd.DataFrame:
     rows = []
     for r in study.runs:
         row: dict[str, Any] = {
-            k.name: _grid_value(k.values, v) for k, v in zip(study.grid, r.values, strict=True)
+            k.name: grid_value(k.values, v) for k, v in zip(study.grid, r.values, strict=True)
         }
         row.update(seed=r.seed, point=r.point, repetition=r.repetition, run_id=r.run_id)
         rows.append(row)
@@ -141,7 +126,7 @@ def _part_rows(run: Run, study: Study, rows: list[dict[str, Any]]) -> list[dict[
     out = []
     for row in rows:
         full: dict[str, Any] = {
-            k.name: _grid_value(k.values, v) for k, v in zip(study.grid, run.values, strict=True)
+            k.name: grid_value(k.values, v) for k, v in zip(study.grid, run.values, strict=True)
         }
         full.update(seed=run.seed, point=run.point, repetition=run.repetition)
         full.update(row)
@@ -227,7 +212,7 @@ def collect_results(study: Study, results: Path) -> tuple[pd.DataFrame, int]:
     return df, missing
 
 
-# --- summary and plots ----------------------------------------------------------------------------
+# --- summary and plots (the tables and figures: sweep_report.py) ---------------------------------
 
 
 def metric_names(study: Study) -> list[str]:
@@ -237,172 +222,6 @@ def metric_names(study: Study) -> list[str]:
     names = [k for k, v in row.items() if not isinstance(v, str)]
     names += [f"move_weight.{n}" for n in sc.input_names if f"move_weight.{n}" not in names]
     return names
-
-
-def _fmt(x: Any) -> str:
-    if x is None or (isinstance(x, float) and math.isnan(x)):
-        return "–"
-    if isinstance(x, float):
-        return f"{x:.4g}"
-    return str(x)
-
-
-def _values(study: Study, key: str) -> list[Any]:
-    k = next(k for k in study.grid if k.name == key)
-    vals = [_grid_value(k.values, v) for v in k.values]
-    if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in vals):
-        vals = sorted(vals)
-    return vals
-
-
-def _numeric(df: pd.DataFrame, metric: str) -> pd.Series:
-    import pandas as pd
-
-    return pd.to_numeric(df[metric].astype(float), errors="coerce")
-
-
-def summary_markdown(study: Study, df: pd.DataFrame, metric: str, figures: Iterable[Path] = ()) -> str:
-    """Mean and median of ``metric`` per strategy overall and per swept value (Markdown)."""
-    df = df.assign(_m=_numeric(df, metric))
-    strategies = [s for s in study.strategies if s in set(df["strategy"])]
-    what = DERIVED_METRICS.get(metric, "")
-    lines = [
-        f"# Sweep: {study.name}",
-        "",
-        *([study.description, ""] if study.description else []),
-        f"{len(study.runs)} runs ({study.n_points} grid points × {study.repetitions} "
-        f"repetition{'s' if study.repetitions != 1 else ''}), strategies {', '.join(strategies)}. "
-        f"Metric: `{metric}`{f' ({what})' if what else ''}.",
-        "",
-        "## Overall",
-        "",
-    ]
-    head = ["strategy", "runs", "mean", "median", "min", "max"]
-    has_cycle = "limit_cycle" in df.columns
-    if has_cycle:
-        head.append("limit cycle")
-    lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for s in strategies:
-        sub = df[df["strategy"] == s]
-        row = [s, str(len(sub))] + [
-            _fmt(float(getattr(sub["_m"], f)())) for f in ("mean", "median", "min", "max")
-        ]
-        if has_cycle:
-            row.append(f"{int(sub['limit_cycle'].astype(bool).sum())} of {len(sub)}")
-        lines.append("| " + " | ".join(row) + " |")
-    for key in study.swept:
-        lines += [
-            "",
-            f"## By `{key}`",
-            "",
-            f"Mean / median of `{metric}` over the other parameters and the seeds.",
-            "",
-        ]
-        head = [f"`{key}`"] + [f"{s} mean / median" for s in strategies]
-        lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-        for v in _values(study, key):
-            row = [_fmt(v)]
-            for s in strategies:
-                sub = df[(df["strategy"] == s) & (df[key] == v)]["_m"]
-                row.append(f"{_fmt(float(sub.mean()))} / {_fmt(float(sub.median()))}" if len(sub) else "–")
-            lines.append("| " + " | ".join(row) + " |")
-    figs = list(figures)
-    if figs:
-        lines += ["", "## Figures", ""] + [f"![{p.stem}](plots/{p.name})" for p in figs]
-    return "\n".join(lines) + "\n"
-
-
-def _slug(text: str) -> str:
-    text = re.sub(r"\[(\d+)\]", r"-\1", re.sub(r"\s*/\s*", "-over-", text))
-    return re.sub(r"[^A-Za-z0-9._-]+", "_", text).strip("_")
-
-
-def _log_scale(values: Any) -> bool:
-    import numpy as np
-
-    v = np.asarray(values, dtype=float)
-    v = v[np.isfinite(v)]
-    return bool(v.size) and bool(np.all(v > 0)) and float(v.max() / v.min()) > 20.0
-
-
-def plot_metric(study: Study, df: pd.DataFrame, metric: str, directory: Path) -> list[Path]:
-    """PNG figures of ``metric``: against each swept parameter (mean per strategy over the
-    other parameters and seeds, with the interquartile band), and a heat map of the mean for
-    each pair of swept parameters, one panel per strategy."""
-    import numpy as np
-    from matplotlib.colors import LogNorm, Normalize
-    from matplotlib.figure import Figure
-
-    directory.mkdir(parents=True, exist_ok=True)
-    df = df.assign(_m=_numeric(df, metric))
-    strategies = [s for s in study.strategies if s in set(df["strategy"])]
-    paths: list[Path] = []
-    for key in study.swept:
-        vals = _values(study, key)
-        numeric = all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in vals)
-        xs = np.asarray(vals, dtype=float) if numeric else np.arange(len(vals), dtype=float)
-        fig = Figure(figsize=(6.4, 4.2), layout="constrained")
-        ax = fig.subplots()
-        for s in strategies:
-            sub = df[df["strategy"] == s]
-            groups = [sub[sub[key] == v]["_m"] for v in vals]
-            mean = np.array([g.mean() for g in groups], dtype=float)
-            q1 = np.array([g.quantile(0.25) for g in groups], dtype=float)
-            q3 = np.array([g.quantile(0.75) for g in groups], dtype=float)
-            (line,) = ax.plot(xs, mean, marker="o", label=s)
-            ax.fill_between(xs, q1, q3, color=line.get_color(), alpha=0.15, linewidth=0)
-        if not numeric:
-            ax.set_xticks(xs, [str(v) for v in vals])
-        if _log_scale(df["_m"]):
-            ax.set_yscale("log")
-        ax.set_xlabel(key)
-        ax.set_ylabel(metric)
-        ax.set_title(f"{study.name}: {metric} (mean, band: interquartile)", fontsize=10)
-        ax.grid(True, alpha=0.3)
-        ax.legend()
-        path = directory / f"{_slug(metric)}-vs-{_slug(key)}.png"
-        fig.savefig(path, dpi=110)
-        paths.append(path)
-    for a, b in itertools.combinations(study.swept, 2):
-        va, vb = _values(study, a), _values(study, b)
-        grids = []
-        for s in strategies:
-            sub = df[df["strategy"] == s]
-            means = sub.groupby([b, a])["_m"].mean()
-            grids.append(np.array([[means.get((y, x), np.nan) for x in va] for y in vb], dtype=float))
-        allv = np.concatenate([g.ravel() for g in grids])
-        finite = allv[np.isfinite(allv)]
-        if finite.size == 0:
-            continue
-        norm: Normalize = (
-            LogNorm(float(finite.min()), float(finite.max()))
-            if _log_scale(finite)
-            else Normalize(float(finite.min()), float(finite.max()))
-        )
-        n = len(strategies)
-        fig = Figure(figsize=(3.2 * n + 1.2, 3.4), layout="constrained")
-        axes = np.atleast_1d(fig.subplots(1, n, sharey=True))
-        im = None
-        for ax, s, g in zip(axes, strategies, grids, strict=True):
-            im = ax.imshow(g, origin="lower", aspect="auto", norm=norm, cmap="viridis")
-            ax.set_xticks(range(len(va)), [_fmt(v) for v in va], fontsize=8)
-            ax.set_yticks(range(len(vb)), [_fmt(v) for v in vb], fontsize=8)
-            ax.set_xlabel(a, fontsize=8)
-            ax.set_title(s, fontsize=10)
-            for i in range(len(vb)):
-                for j in range(len(va)):
-                    if np.isfinite(g[i, j]):
-                        dark = float(norm(g[i, j])) < 0.6  # viridis: dark below, light above
-                        colour = "w" if dark else "k"
-                        ax.text(j, i, f"{g[i, j]:.3g}", ha="center", va="center", fontsize=7, color=colour)
-        axes[0].set_ylabel(b, fontsize=8)
-        if im is not None:
-            fig.colorbar(im, ax=list(axes), label=f"mean {metric}")
-        fig.suptitle(f"{study.name}: mean {metric} over the other parameters and seeds", fontsize=10)
-        path = directory / f"{_slug(metric)}-{_slug(a)}-x-{_slug(b)}.png"
-        fig.savefig(path, dpi=110)
-        paths.append(path)
-    return paths
 
 
 # --- the sweep ------------------------------------------------------------------------------------
