@@ -181,7 +181,7 @@ def reference_step_data(mpc: MPC, y: np.ndarray, r: np.ndarray) -> tuple[np.ndar
         if mpc.terminal == "output":
             rhs = (r - b - mpc._C @ mpc._Xss @ u)[mpc._terminal_outputs]
         else:
-            rhs = -(mpc._ANt @ x + mpc._SNt @ u - mpc._Xss @ u)
+            rhs = -(mpc._pred.ANt @ x + mpc._pred.SNt @ u - mpc._Xss @ u)
         lower[sl] = upper[sl] = rhs
     if isinstance(mpc, MIQPMPC):
         base = off + mpc._extra_row_slice.start

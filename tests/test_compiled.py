@@ -201,16 +201,16 @@ def test_kernel_failures_hold_the_last_command(flag: int) -> None:
     for _ in range(3):
         mpc.step(np.array([0.2, -0.1]))
     before = mpc.last_command
-    solver, kernel, args, seen = mpc._fast
+    kernel = mpc._fast.kernel
 
     def failing(*a: Any) -> Any:
         return flag, np.empty(0), np.empty((0, 0)), np.nan, 1e-6, 3, 1
 
-    mpc._fast = (solver, failing, args, seen)
+    mpc._fast.kernel = failing
     res = mpc.step(np.array([0.2, -0.1]))
     assert res.status == "failed" and not res.success
     np.testing.assert_array_equal(res.command, before)
-    mpc._fast = (solver, kernel, args, seen)
+    mpc._fast.kernel = kernel
     assert mpc.step(np.array([0.2, -0.1])).success
 
 

@@ -183,3 +183,16 @@ def as_names(field: str, names: Sequence[str] | None, count: int, default_prefix
             raise ValidationError(f"{field}[{i}]", "unique names", name)
         seen.add(name)
     return out
+
+
+def check_ordered(
+    low_field: str, low: FloatArray, high_field: str, high: FloatArray, strict: bool = True
+) -> None:
+    """Each ``low[j] < high[j]`` (``<=`` when not ``strict``); the error names ``high_field[j]``."""
+    for j in range(len(low)):
+        if not (low[j] < high[j] if strict else low[j] <= high[j]):
+            raise ValidationError(
+                f"{high_field}[{j}]",
+                f"a value {'>' if strict else '>='} {low_field}[{j}] = {low[j]:g}",
+                float(high[j]),
+            )

@@ -75,6 +75,33 @@ ENCODINGS = ("tight", "paper", "compact")
 _BLOCK_POSITION = (1, 0, 2, 3)
 
 
+def largest_moves(d_hat: Any, move_max: Any, input_min: Any, input_max: Any) -> FloatArray:
+    """``Δ_max`` per input: the move limit, else the input range. A backlash input (``d̂ > 0``)
+    moves by 0 or at least ``d̂``, so its ``Δ_max`` must be finite and at least ``d̂``; the
+    error names the limit that decides (``move_max[j]``, else ``input_max[j]``)."""
+    d_hat = np.asarray(d_hat, dtype=float)
+    move_max = np.broadcast_to(np.asarray(move_max, dtype=float), d_hat.shape)
+    span = np.asarray(input_max, dtype=float) - np.asarray(input_min, dtype=float)
+    dmax = np.where(np.isfinite(move_max), move_max, span)
+    for jj in np.flatnonzero(d_hat > 0):
+        j = int(jj)
+        field = f"move_max[{j}]" if np.isfinite(move_max[j]) else f"input_max[{j}]"
+        if not np.isfinite(dmax[j]):
+            raise ValidationError(
+                f"move_max[{j}]",
+                "a finite move limit or finite input limits for a backlash input",
+                float(dmax[j]),
+            )
+        if dmax[j] < d_hat[j]:
+            raise ValidationError(
+                field,
+                f"a largest move of at least the backlash estimate {d_hat[j]:g} (the MIQP moves a "
+                "backlash valve by 0 or at least that)",
+                float(dmax[j]),
+            )
+    return dmax
+
+
 class MIQPMPC(MPC):
     """MPC whose moves of backlash inputs skip the dead band, with saturation-aware commands.
 
@@ -120,19 +147,7 @@ class MIQPMPC(MPC):
     # --- layout of the extra variables -----------------------------------------------------
 
     def _delta_max(self) -> FloatArray:
-        dmax = np.where(np.isfinite(self.move_max), self.move_max, self.input_max - self.input_min)
-        for j in self._bl:
-            if not np.isfinite(dmax[j]):
-                raise ValidationError(
-                    f"move_max[{j}]",
-                    "a finite move limit or finite input limits for a backlash input",
-                    float(self.move_max[j]),
-                )
-            if dmax[j] < self.d_hat[j]:
-                raise ValidationError(
-                    f"backlash[{j}]", f"a value <= the largest move ({dmax[j]:g})", float(self.d_hat[j])
-                )
-        return dmax
+        return largest_moves(self.d_hat, self.move_max, self.input_min, self.input_max)
 
     def _compact_applies(self) -> bool:
         """The compact encoding needs a finite input limit wherever a compensated command

@@ -25,12 +25,12 @@ from typing import Any
 
 import numpy as np
 
-from .._validation import FloatArray, as_int, as_matrix, as_scalar, as_vector
+from .._validation import FloatArray, as_matrix, as_vector
 from ..errors import ModelError, ValidationError, ValidationTypeError
-from ..fast.daqp_c import UPDATE_D, UPDATE_V
 from ..fast.loader import NOT_FINITE_INPUT, NOT_FINITE_POINT, UPDATE_FAILED
 from ..plant.models import LinearModel
 from .base import ExtraRows, ExtraVariables, MPCSettings, StepResult
+from .condense import condense_cost, parameter_layout, prediction, reachable_states, step_map
 from .estimators import make_estimator
 from .solvers import (
     BINARY,
@@ -42,9 +42,9 @@ from .solvers import (
     SolveStatus,
     make_solver,
 )
+from .tuning import resolve_tuning
 
 STATUS_HELD_BAD_MEASUREMENT = "bad_measurement"
-UPDATE_VD = UPDATE_V | UPDATE_D
 _EMPTY = np.zeros(0)
 _USABLE = frozenset(s for s in SolveStatus if s.usable)
 
@@ -53,16 +53,6 @@ def _all_finite(a: FloatArray) -> bool:
     """``np.all(np.isfinite(a))``, faster: a NaN or inf makes ``a·a`` non-finite; a finite
     ``a`` whose square overflows takes the exact test."""
     return math.isfinite(a @ a) or bool(np.isfinite(a).all())
-
-
-def _reachable_states(A: FloatArray, B: FloatArray) -> np.ndarray:
-    """Indices of states structurally reachable from the inputs."""
-    reached = np.any(B != 0, axis=1)
-    while True:
-        new = reached | np.any(A[:, reached] != 0, axis=1)
-        if np.array_equal(new, reached):
-            return np.flatnonzero(reached)
-        reached = new
 
 
 class MPC:
@@ -104,7 +94,7 @@ class MPC:
                 "the controller needs a strictly proper model, but some element has direct "
                 "feedthrough (a pure gain with zero delay); give it a delay or a time constant"
             )
-        keep = _reachable_states(model.A, model.B)
+        keep = reachable_states(model.A, model.B)
         self.model = model
         self._A = model.A[np.ix_(keep, keep)]
         self._B = model.B[keep]
@@ -113,87 +103,28 @@ class MPC:
         self.n_inputs = m = model.n_inputs
         self.n_outputs = p = model.n_outputs
         n = self._A.shape[0]
-        s = settings
-        self.P = as_int("prediction_horizon", s.prediction_horizon, minimum=1)
-        self.M = as_int("control_horizon", s.control_horizon, minimum=1, maximum=self.P)
-        self.Q = as_vector("output_weight", s.output_weight, p, minimum=0.0)
-        self.R = as_vector("move_weight", s.move_weight, m, minimum=0.0)
-        self.S = as_vector("irv_weight", s.irv_weight, m, minimum=0.0)
-        self.irv = as_vector("irv", s.irv, m)
-        inf = np.inf
-        self.input_min = as_vector("input_min", -inf if s.input_min is None else s.input_min, m, finite=False)
-        self.input_max = as_vector("input_max", inf if s.input_max is None else s.input_max, m, finite=False)
-        if s.command_min is not None:
-            self.command_min = as_vector("command_min", s.command_min, m, finite=False)
-            if s.input_min is None:
-                self.input_min = self.command_min.copy()
-        else:
-            self.command_min = self.input_min.copy()
-        if s.command_max is not None:
-            self.command_max = as_vector("command_max", s.command_max, m, finite=False)
-            if s.input_max is None:
-                self.input_max = self.command_max.copy()
-        else:
-            self.command_max = self.input_max.copy()
-        for j in range(m):
-            if not self.input_min[j] < self.input_max[j]:
-                raise ValidationError(
-                    f"input_max[{j}]",
-                    f"a value > input_min[{j}] = {self.input_min[j]:g}",
-                    float(self.input_max[j]),
-                )
-            if not self.command_min[j] < self.command_max[j]:
-                raise ValidationError(
-                    f"command_max[{j}]",
-                    f"a value > command_min[{j}] = {self.command_min[j]:g}",
-                    float(self.command_max[j]),
-                )
-        self.move_max = as_vector(
-            "move_max",
-            inf if s.move_max is None else s.move_max,
-            m,
-            finite=False,
-            minimum=0.0,
-            strict_minimum=True,
-        )
-        self.output_min = as_vector(
-            "output_min", -inf if s.output_min is None else s.output_min, p, finite=False
-        )
-        self.output_max = as_vector(
-            "output_max", inf if s.output_max is None else s.output_max, p, finite=False
-        )
-        for i in range(p):
-            if not self.output_min[i] <= self.output_max[i]:
-                raise ValidationError(
-                    f"output_max[{i}]",
-                    f"a value >= output_min[{i}] = {self.output_min[i]:g}",
-                    float(self.output_max[i]),
-                )
-        self.rho1 = as_scalar("soft_linear_penalty", s.soft_linear_penalty, minimum=0.0)
-        self.rho2 = as_scalar(
-            "soft_quadratic_penalty", s.soft_quadratic_penalty, minimum=0.0, strict_minimum=True
-        )
-        if np.ndim(s.terminal_weight) == 0:
-            qf = as_scalar("terminal_weight", s.terminal_weight, minimum=0.0)
-            self.Qf = qf * np.eye(n)
-        else:
-            Qf = as_matrix("terminal_weight", s.terminal_weight, (model.n_states, model.n_states))
-            Qf = Qf[np.ix_(keep, keep)]
-            if np.any(np.linalg.eigvalsh((Qf + Qf.T) / 2) < -1e-12):
-                raise ValidationError(
-                    "terminal_weight", "a positive semidefinite matrix", "<indefinite matrix>"
-                )
-            self.Qf = (Qf + Qf.T) / 2
-        self.default_setpoint = as_vector("setpoint", s.setpoint, p)
-        if s.terminal not in ("none", "output", "state"):
-            raise ValidationError("terminal", "one of 'none', 'output', 'state'", s.terminal)
-        self.terminal = s.terminal
-        self.terminal_step = (
-            self.P
-            if s.terminal_step is None
-            else as_int("terminal_step", s.terminal_step, minimum=1, maximum=self.P)
-        )
+        t = resolve_tuning(settings, m, p, model.n_states, keep)
+        self.P = t.P
+        self.M = t.M
+        self.Q = t.Q
+        self.R = t.R
+        self.S = t.S
+        self.irv = t.irv
+        self.input_min = t.input_min
+        self.input_max = t.input_max
+        self.command_min = t.command_min
+        self.command_max = t.command_max
+        self.move_max = t.move_max
+        self.output_min = t.output_min
+        self.output_max = t.output_max
+        self.rho1 = t.rho1
+        self.rho2 = t.rho2
+        self.Qf = t.Qf
+        self.default_setpoint = t.default_setpoint
+        self.terminal = t.terminal
+        self.terminal_step = t.terminal_step
         self._n, self._m, self._p = n, m, p
+        s = settings
         self.estimator = make_estimator(s.estimator, self._A, self._C, s)
         self._build_prediction()
         self._build_problem()
@@ -207,55 +138,26 @@ class MPC:
     # --- construction ------------------------------------------------------------------
 
     def _build_prediction(self) -> None:
-        n, m, p, P, M = self._n, self._m, self._p, self.P, self.M
-        A, B, C = self._A, self._B, self._C
-        powers = [np.eye(n)]
-        for _ in range(P):
-            powers.append(A @ powers[-1])
-        S = [np.zeros((n, m))]  # S_j = Σ_{l<j} A^l B
-        for j in range(1, P + 1):
-            S.append(S[-1] + powers[j - 1] @ B)
-        Phi = np.vstack([powers[j] for j in range(1, P + 1)])  # (P n, n)
-        Gu = np.vstack([S[j] for j in range(1, P + 1)])  # (P n, m)
-        Gz = np.zeros((P * n, M * m))
-        for j in range(1, P + 1):
-            for i in range(min(j, M)):
-                Gz[(j - 1) * n : j * n, i * m : (i + 1) * m] = S[j - i]
-        Cbar = np.kron(np.eye(P), C)
-        self._Phi, self._Gu, self._Gz = Phi, Gu, Gz
-        self._CPhi = Cbar @ Phi  # (P p, n)
-        self._CGu = Cbar @ Gu  # (P p, m)
-        self._G = Cbar @ Gz  # (P p, M m): output response to the moves
-        self._AP, self._SP = powers[P], S[P]
-        self._GzP = Gz[(P - 1) * n :, :]
-        Nt = self.terminal_step
-        self._ANt, self._SNt, self._GzNt = powers[Nt], S[Nt], Gz[(Nt - 1) * n : Nt * n, :]
-        # T_i maps z to Σ_{l ≤ i} Δu_l
-        T = np.kron(np.tril(np.ones((M, M))), np.eye(m))
-        self._T = T
-        if np.any(self.Qf != 0) or self.terminal != "none":
-            try:
-                self._Xss = np.linalg.solve(np.eye(n) - A, B)
-            except np.linalg.LinAlgError:
-                raise ModelError(
-                    "a terminal weight or constraint needs a model without integrators (I − A singular)"
-                ) from None
-        else:
-            self._Xss = np.zeros((n, m))
-        del p
+        pr = prediction(
+            self._A,
+            self._B,
+            self._C,
+            self.P,
+            self.M,
+            self.terminal_step,
+            bool(np.any(self.Qf != 0)) or self.terminal != "none",
+        )
+        self._pred = pr
+        self._CPhi, self._CGu, self._G, self._T, self._Xss = pr.CPhi, pr.CGu, pr.G, pr.T, pr.Xss
 
     def _parameter_layout(self) -> dict[str, slice]:
         """Layout of θ = [x̂; u_prev; b; r; extra; 1] that the linear term is affine in. The
         cost is built on the output bias b; the step map then carries the measurement y in
         that slot (``b = y − C x̂`` folded into K)."""
         n, m, p = self._n, self._m, self._p
-        sizes = [("x", n), ("u", m), ("b", p), ("r", p), ("extra", self._n_extra_params()), ("one", 1)]
-        out: dict[str, slice] = {}
-        pos = 0
-        for name, size in sizes:
-            out[name] = slice(pos, pos + size)
-            pos += size
-        return out
+        return parameter_layout(
+            [("x", n), ("u", m), ("b", p), ("r", p), ("extra", self._n_extra_params()), ("one", 1)]
+        )
 
     def _n_extra_params(self) -> int:
         return 0
@@ -288,34 +190,16 @@ class MPC:
         # terminal
         if np.any(self.Qf != 0):
             last = np.kron(np.ones((1, M)), np.eye(m))
-            Lf = self._GzP - self._Xss @ last
+            pr = self._pred
+            Lf = pr.GzP - self._Xss @ last
             Mf = np.zeros((n, nth))
-            Mf[:, lay["x"]] = self._AP
-            Mf[:, lay["u"]] = self._SP - self._Xss
+            Mf[:, lay["x"]] = pr.AP
+            Mf[:, lay["u"]] = pr.SP - self._Xss
             self._terminal_blocks: tuple[Any, Any] | None = (Lf, Mf)
         else:
             self._terminal_blocks = None
-        Hz = np.zeros((nz, nz))
-        Fz = np.zeros((nz, nth))
-        const_rows: list[FloatArray] = []  # rows of Lc: the cost's constant is ‖Lc θ‖²
-        for L, Mth, w in blocks:
-            WL = w[:, None] * L
-            Hz += 2 * L.T @ WL
-            Fz += 2 * WL.T @ Mth
-            const_rows.append(np.sqrt(w)[:, None] * Mth)
-        if self._terminal_blocks is not None:
-            Lf, Mf = self._terminal_blocks
-            Hz += 2 * Lf.T @ self.Qf @ Lf
-            Fz += 2 * Lf.T @ self.Qf @ Mf
-            lam, V = np.linalg.eigh(self.Qf)
-            const_rows.append(np.sqrt(np.maximum(lam, 0.0))[:, None] * (V.T @ Mf))
-        Lc = np.vstack(const_rows)
-        Lc = Lc[np.any(Lc != 0, axis=1)]
-        if Lc.shape[0] > nth:  # same Lcᵀ Lc with at most nth rows
-            Lc = np.linalg.qr(Lc).R
+        Hz, Fz, Lc = condense_cost(blocks, self._terminal_blocks, self.Qf, nz, nth)
         self._Lc = Lc
-        # a little curvature on the moves keeps H positive definite when R = 0
-        Hz += 1e-10 * np.eye(nz) * max(1.0, float(np.max(np.abs(np.diag(Hz)))) if nz else 1.0)
         # extras from subclasses (binaries etc.)
         extra = self._extra_variables()
         ne = extra.n
@@ -389,7 +273,7 @@ class MPC:
             self._terminal_outputs = tracked
         elif self.terminal == "state":
             At = np.zeros((n, nv))
-            At[:, :nz] = self._GzNt - self._Xss @ last
+            At[:, :nz] = self._pred.GzNt - self._Xss @ last
         else:
             At = np.zeros((0, nv))
         self._terminal_rows = slice(pos, pos + At.shape[0])
@@ -465,22 +349,13 @@ class MPC:
                 Kt[np.arange(len(t)), bs.start + t] = -1.0
                 Kt[:, ux] = -(self._C @ self._Xss)[t]
             else:
-                Kt[:, xs] = -self._ANt
-                Kt[:, ux] = -(self._SNt - self._Xss)
+                Kt[:, xs] = -self._pred.ANt
+                Kt[:, ux] = -(self._pred.SNt - self._Xss)
             Klo[rows], Khi[rows] = Kt, Kt
             clo[rows], chi[rows] = 0.0, 0.0
         self._extra_bounds_affine(Klo, clo, Khi, chi, nv)
-        # every bound comes out of the product: a finite constant goes into the column of the
-        # constant 1, an infinite one (a side without a limit) is the row's only entry, so the
-        # product is exactly ±inf there (inf × 1, every other entry 0 × finite)
-        for K, c in ((Klo, clo), (Khi, chi)):
-            inf = ~np.isfinite(c)
-            K[inf] = 0.0
-            K[:, one] += c
-        K = np.vstack([self._F, Klo, Khi, self._Lc])
-        # θ carries the measurement y where the output bias b = y − C x̂ enters: substitute
-        K[:, xs] -= K[:, bs] @ self._C
-        self._K_step = np.ascontiguousarray(K)
+        K = step_map(self._F, (Klo, clo, Khi, chi), self._Lc, one, xs, bs, self._C)
+        self._K_step = K
         self._v = np.zeros(K.shape[0])
         v = self._v
         self._v_f = v[:nv]
@@ -668,96 +543,69 @@ class MPC:
         again after wrapping or replacing the solver adapter."""
         self._fast = self._compiled_step()
         self._fast_for = self._solver
+        self._fast_seen: list[Any] = [None, None]  # the command and direction the kernel holds
 
     def _compiled_step(self) -> Any:
         """The compiled step and its fixed arguments, where it applies: numba installed, DAQP
         through its C API with an adapter nobody has wrapped, and a controller whose per-step
         hooks the kernel reproduces (the standard MPC; the MIQP MPC but for the paper
         encoding). ``None`` elsewhere (the numpy path)."""
-        import ctypes
-
-        from ..fast import daqp_c as _daqp_c
+        from ..fast import layout
         from ..fast import loader as C
         from .solvers import DaqpSolver
 
         s = self._solver
-        if not self.compiled or not C.available()[0]:
+        if not self.compiled or not C.available()[0] or type(s) is not DaqpSolver:
             return None
-        if type(s) is not DaqpSolver or s.binding != "c" or {"update", "raw_solve", "solve"} & set(vars(s)):
-            return None
+        ws = s.c_workspace
+        if ws is None:
+            return None  # the adapter runs DAQP through daqp.Model, or it has been wrapped
         if not type(self).__dict__.get("_kernel_reproduces_hooks", False):
             return None  # a subclass whose per-step hooks the kernel does not know
         if self._has_extra_bounds or not self.estimator.compiled:
             return None
-        kernel = C.step_kernel()
-        ws = s._ws
-        ws.point(self._v_f, self._v_lower, self._v_upper)
-        m, n, nv = self._m, self._n, self._nv
-        nall = len(self._lower0)
+        return layout.pack(self._kernel_spec(), ws, s.has_binary, owner=s)
+
+    def _kernel_spec(self) -> Any:
+        """This controller described for the compiled step (:class:`~..fast.layout.KernelSpec`)."""
+        from ..fast.layout import KernelSpec
+
         bl_ints, bl_d, eps0, ext0, nb = self._kernel_backlash()
-        R = _daqp_c.Result
-        fields = {
-            C.I_Y0: self._sl_y.start,
-            C.I_R0: self._sl_r.start,
-            C.I_LO0: nv,
-            C.I_HI0: nv + nall,
-            C.I_CLAMP: int(self._clamp_moves),
-            C.I_M: m,
-            C.I_N: n,
-            C.I_X0: self._sl_x.start,
-            C.I_EXT0: ext0,
-            C.I_NB: nb,
-            C.I_S0: self._sl_extra.start,
-            C.I_HAS_S: int(self._has_extra_theta),
-            C.I_UPDATE: ctypes.cast(ws._lib.daqp_update_ldp, ctypes.c_void_p).value,
-            C.I_SOLVE: ctypes.cast(ws._lib.daqp_solve, ctypes.c_void_p).value,
-            C.I_WORK: ctypes.addressof(ws._buf),
-            C.I_QP: ctypes.addressof(ws.qp),
-            C.I_RES: ctypes.addressof(ws.result),
-            C.I_MASK: UPDATE_VD,
-            C.I_FVAL: R.fval.offset // 8,
-            C.I_TIME: R.solve_time.offset // 8,
-            C.I_FLAG: R.exitflag.offset // 4,
-            C.I_ITER: R.iter.offset // 4,
-            C.I_NODES: R.nodes.offset // 4,
-            C.I_CONST0: nv + 2 * nall,
-            C.I_NCONST: len(self._v_const),
-            C.I_BINARY: int(s._has_binary),  # (the adapter reports nodes only for an MIQP)
-            C.I_MOVES: self._nz,
-        }
-        one = self._lay["one"].start
-        Kfull = self._K_step
-        changing = np.flatnonzero(np.any(np.delete(Kfull, one, axis=1) != 0, axis=1))
-        np.matmul(Kfull, self._theta, out=self._v)  # the constant rows, once (θ[one] = 1)
-        flts = np.concatenate([[eps0], self.move_max, self._cu_min, self._cu_max, bl_d]).astype(float)
-        n_scratch = m + 2 * nb + n  # [last command | engaged direction | next state]
-        F = np.zeros(n_scratch + len(flts) + nv + len(changing))
-        fields[C.I_NVR] = len(changing)
-        fields[C.I_F_FLTS] = n_scratch
-        fields[C.I_F_X] = n_scratch + len(flts)
-        fields[C.I_F_TMP] = n_scratch + len(flts) + nv
-        F[n_scratch : n_scratch + len(flts)] = flts
-        ints = np.zeros(C.N_INTS + len(bl_ints) + len(changing), dtype=np.int64)
-        for k, val in fields.items():
-            ints[k] = val
-        ints[C.N_INTS : C.N_INTS + len(bl_ints)] = bl_ints
-        ints[C.N_INTS + len(bl_ints) :] = changing
-        # DAQP writes its point into F (the adapter reads it there too)
-        xs = fields[C.I_F_X]
-        ws.x = F[xs : xs + nv]
-        ws.result.x = ws.x.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
-        mats = np.concatenate([Kfull[changing].ravel(), self._AB.ravel()])
-        res_i = np.frombuffer(
-            memoryview((ctypes.c_char * ctypes.sizeof(R)).from_buffer(ws.result)), dtype=np.int32
+        return KernelSpec(
+            theta=self._theta,
+            v=self._v,
+            f=self._v_f,
+            lower=self._v_lower,
+            upper=self._v_upper,
+            K=self._K_step,
+            one=self._lay["one"].start,
+            y0=self._sl_y.start,
+            r0=self._sl_r.start,
+            x0=self._sl_x.start,
+            extra0=self._sl_extra.start,
+            has_extra=self._has_extra_theta,
+            m=self._m,
+            n=self._n,
+            nv=self._nv,
+            n_moves=self._nz,
+            clamp_moves=self._clamp_moves,
+            move_max=self.move_max,
+            cu_min=self._cu_min,
+            cu_max=self._cu_max,
+            AB=self._AB,
+            backlash_ints=bl_ints,
+            backlash_d=bl_d,
+            eps0=eps0,
+            extras0=ext0,
+            n_backlash=nb,
         )
-        # (the solver adapter first: the tuple keeps its DAQP workspace alive, whose
-        # addresses the kernel holds)
-        return s, kernel, (self._theta, self._v, mats, F, ints, res_i), [None, None]
 
     def _step_compiled(self, fast: Any, y: FloatArray, r: FloatArray) -> StepResult | None:
         """One step through the compiled kernel; ``None`` (nothing changed) when the
         measurement or setpoint is not finite, which the numpy path then reports."""
-        _solver, kernel, (theta, v, mats, F, ints, res_i), seen = fast
+        kernel = fast.kernel
+        theta, v, mats, F, ints, res_i = fast.args
+        seen = self._fast_seen
         m = self._m
         scratch = F
         # the kernel keeps the last command and the engaged direction in scratch; the

@@ -239,6 +239,21 @@ class DaqpSolver:
             raise SolverError(f"DAQP setup failed with exit flag {flag} (is H positive definite?)")
         self.binding = "model"
 
+    @property
+    def has_binary(self) -> bool:
+        """The problem set up has binary variables (an MIQP)."""
+        return self._has_binary
+
+    @property
+    def c_workspace(self) -> Any:
+        """The DAQP workspace behind the C path (:class:`~backlash_mpc.fast.daqp_c.CWorkspace`),
+        for a compiled caller that drives it directly; ``None`` when the C path is not in use
+        or when :meth:`update` or :meth:`solve` has been replaced on this object (a wrapper
+        that a compiled caller would bypass)."""
+        if self.binding != "c" or {"update", "raw_solve", "solve"} & set(vars(self)):
+            return None
+        return self._ws
+
     def update(
         self, f: FloatArray | None = None, lower: FloatArray | None = None, upper: FloatArray | None = None
     ) -> None:

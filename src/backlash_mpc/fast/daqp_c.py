@@ -285,6 +285,37 @@ class CWorkspace:
         self.qp.blower = _ptr(lower)
         self.qp.bupper = _ptr(upper)
 
+    def bind_point(self, x: np.ndarray) -> None:
+        """Let DAQP write its solution into ``x`` (contiguous float64 of the variables' size,
+        kept alive by the caller) from now on."""
+        self.x = x
+        self.result.x = _ptr(x)
+
+    @property
+    def update_address(self) -> int:
+        """Address of ``daqp_update_ldp`` (for compiled callers)."""
+        return int(C.cast(self._update, C.c_void_p).value or 0)
+
+    @property
+    def solve_address(self) -> int:
+        """Address of ``daqp_solve``."""
+        return int(C.cast(self._solve, C.c_void_p).value or 0)
+
+    @property
+    def work_address(self) -> int:
+        """Address of the workspace (``DAQPWorkspace*``)."""
+        return C.addressof(self._buf)
+
+    @property
+    def qp_address(self) -> int:
+        """Address of the problem (``DAQPProblem*``)."""
+        return C.addressof(self.qp)
+
+    @property
+    def result_address(self) -> int:
+        """Address of the result struct (``DAQPResult*``)."""
+        return C.addressof(self.result)
+
     def sources(self) -> list[Any]:
         return self._sources
 

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from .._validation import FloatArray, as_vector
+from .._validation import FloatArray, as_vector, check_ordered
 from ..errors import ValidationError
 
 
@@ -64,13 +64,8 @@ class Valve:
         self.backlash: FloatArray = as_vector("backlash", backlash, m, minimum=0.0)
         self.command_min: FloatArray = as_vector("command_min", command_min, m, finite=False)
         self.command_max: FloatArray = as_vector("command_max", command_max, m, finite=False)
+        check_ordered("command_min", self.command_min, "command_max", self.command_max)
         for j in range(m):
-            if not self.command_min[j] < self.command_max[j]:
-                raise ValidationError(
-                    f"command_max[{j}]",
-                    f"a value > command_min[{j}] = {self.command_min[j]:g}",
-                    float(self.command_max[j]),
-                )
             half_range = (self.command_max[j] - self.command_min[j]) / 2
             if not self.backlash[j] < half_range:
                 raise ValidationError(
@@ -88,13 +83,7 @@ class Valve:
             if position_max is None
             else as_vector("position_max", position_max, m, finite=False)
         )
-        for j in range(m):
-            if not self.position_min[j] < self.position_max[j]:
-                raise ValidationError(
-                    f"position_max[{j}]",
-                    f"a value > position_min[{j}] = {self.position_min[j]:g}",
-                    float(self.position_max[j]),
-                )
+        check_ordered("position_min", self.position_min, "position_max", self.position_max)
         self.n_inputs = m
         self._initial = initial
         self._initial_position = initial_position

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from .._validation import FloatArray, as_int, as_matrix, as_names, as_scalar, as_vector
-from ..control.miqp import ENCODINGS
+from ..control.miqp import ENCODINGS, largest_moves
 from ..control.mpc import MPCSettings
 from ..control.solvers import SolverOptions
 from ..errors import BacklashMPCError, ValidationError, ValidationTypeError
@@ -151,6 +151,22 @@ def _closest(key: str, allowed: set[str]) -> str | None:
 
     hits = difflib.get_close_matches(key, sorted(allowed), n=1, cutoff=0.75)
     return hits[0] if hits else None
+
+
+def _valve_checked(
+    backlash: FloatArray, cmin: FloatArray, cmax: FloatArray, prefix: str, backlash_field: str = "backlash"
+) -> None:
+    """The valve's own rules (limits in order, backlash below half the command range), its
+    errors renamed to the file's keys."""
+    try:
+        Valve(backlash, cmin, cmax)
+    except (ValidationError, ValidationTypeError) as exc:
+        field = (
+            exc.field.replace("backlash", backlash_field, 1)
+            if exc.field.startswith("backlash")
+            else exc.field
+        )
+        raise ScenarioError(f"{prefix}{field}", exc.expected, exc.got) from None
 
 
 def _wrap(path: str, fn: Any, *args: Any, **kwargs: Any) -> Any:
@@ -319,18 +335,8 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "") -> Scenario:
     _keys(va, "valves", _VALVES, {"backlash", "command_min", "command_max"})
     cmin = _vector(va["command_min"], "valves.command_min", m)
     cmax = _vector(va["command_max"], "valves.command_max", m)
-    for j in range(m):
-        if not cmin[j] < cmax[j]:
-            raise ScenarioError(
-                f"valves.command_max[{j}]", f"a value > command_min[{j}] = {cmin[j]:g}", float(cmax[j])
-            )
     backlash = _vector(va["backlash"], "valves.backlash", m, minimum=0.0)
-    for j in range(m):
-        half = (cmax[j] - cmin[j]) / 2
-        if not backlash[j] < half:
-            raise ScenarioError(
-                f"valves.backlash[{j}]", f"a value < half the command range ({half:g})", float(backlash[j])
-            )
+    _valve_checked(backlash, cmin, cmax, "valves.")
     initial = _vector(va.get("initial", 0.0), "valves.initial", m)
     for j in range(m):
         if not cmin[j] <= initial[j] <= cmax[j]:
@@ -433,13 +439,7 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "") -> Scenario:
     estimate = None
     if "backlash_estimate" in st:
         estimate = _vector(st["backlash_estimate"], "strategies.backlash_estimate", m, minimum=0.0)
-        for j in range(m):
-            if not estimate[j] < (cmax[j] - cmin[j]) / 2:
-                raise ScenarioError(
-                    f"strategies.backlash_estimate[{j}]",
-                    "a value < half the command range",
-                    float(estimate[j]),
-                )
+        _valve_checked(estimate, cmin, cmax, "strategies.", backlash_field="backlash_estimate")
     grid: tuple[float, ...] = RETUNE_GRID
     if "retune_grid" in st:
         if not isinstance(st["retune_grid"], list) or not st["retune_grid"]:
@@ -457,18 +457,10 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "") -> Scenario:
 
     if "miqp" in run:  # a backlash valve's MIQP move is 0 or at least d̂: the move limit must allow that
         d_hat = estimate if estimate is not None else backlash
-        span = np.asarray(kw["input_max"]) - np.asarray(kw["input_min"])
-        for jj in np.flatnonzero(d_hat > 0):
-            j = int(jj)
-            largest = float(kw["move_max"][j]) if "move_max" in kw else float(span[j])
-            if largest < d_hat[j]:
-                key = "controller.move_max" if "move_max" in kw else "controller.input_max"
-                raise ScenarioError(
-                    f"{key}[{j}]",
-                    f"a largest move of at least the backlash estimate "
-                    f"{d_hat[j]:g} (the MIQP moves a backlash valve by 0 or at least that)",
-                    largest,
-                )
+        try:
+            largest_moves(d_hat, kw.get("move_max", np.inf), kw["input_min"], kw["input_max"])
+        except ValidationError as exc:
+            raise ScenarioError(f"controller.{exc.field}", exc.expected, exc.got) from None
 
     # metrics
     me = _table(top.get("metrics", {}), "metrics")

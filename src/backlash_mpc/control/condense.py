@@ -1,0 +1,182 @@
+"""Condensing: the model and the tuning turned into the QP's matrices and the per-step map.
+
+Pure functions of arrays (no controller state), used by :class:`~.mpc.MPC` at construction:
+
+* :func:`reachable_states`: the states the inputs can move (the rest never matter);
+* :func:`prediction`: the stacked responses ``x̂(k+j|k) = Aʲ x̂ + S_j u(k−1) + Σ S_{j−i} Δu(k+i)``
+  and their output maps (:class:`Prediction`);
+* :func:`parameter_layout`: the slices of the parameter vector θ the step is affine in;
+* :func:`condense_cost`: the weighted residual blocks ``r = L z + M θ`` summed into the
+  Hessian, the linear map and a factor of the constant;
+* :func:`step_map`: the affine bounds and the linear term stacked into one matrix ``K``
+  with ``v = K θ`` every step.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .._validation import FloatArray
+from ..errors import ModelError
+
+
+def reachable_states(A: FloatArray, B: FloatArray) -> np.ndarray:
+    """Indices of states structurally reachable from the inputs."""
+    reached = np.any(B != 0, axis=1)
+    while True:
+        new = reached | np.any(A[:, reached] != 0, axis=1)
+        if np.array_equal(new, reached):
+            return np.flatnonzero(reached)
+        reached = new
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """The condensed prediction over ``P`` samples with ``M`` moves of ``m`` inputs.
+
+    ``Phi`` (P n × n), ``Gu`` (P n × m) and ``Gz`` (P n × M m) stack the states' responses
+    to x̂, to the last input and to the moves; ``CPhi``, ``CGu`` and ``G`` are the outputs'.
+    ``AP``/``SP``/``GzP`` are the rows at ``P``, ``ANt``/``SNt``/``GzNt`` at the terminal step;
+    ``T`` maps the moves to the cumulated moves ``Σ_{l ≤ i} Δu(l)``; ``Xss`` is
+    ``(I − A)⁻¹ B`` (zeros when not needed).
+    """
+
+    Phi: np.ndarray
+    Gu: np.ndarray
+    Gz: np.ndarray
+    CPhi: np.ndarray
+    CGu: np.ndarray
+    G: np.ndarray
+    AP: np.ndarray
+    SP: np.ndarray
+    GzP: np.ndarray
+    ANt: np.ndarray
+    SNt: np.ndarray
+    GzNt: np.ndarray
+    T: np.ndarray
+    Xss: np.ndarray
+
+
+def prediction(
+    A: FloatArray, B: FloatArray, C: FloatArray, P: int, M: int, terminal_step: int, steady_state: bool
+) -> Prediction:
+    """The condensed prediction; ``steady_state``: compute ``Xss`` (a terminal weight or
+    constraint needs it, and refuses a model with an integrator)."""
+    n, m = B.shape
+    powers = [np.eye(n)]
+    for _ in range(P):
+        powers.append(A @ powers[-1])
+    S = [np.zeros((n, m))]  # S_j = Σ_{l<j} A^l B
+    for j in range(1, P + 1):
+        S.append(S[-1] + powers[j - 1] @ B)
+    Phi = np.vstack([powers[j] for j in range(1, P + 1)])  # (P n, n)
+    Gu = np.vstack([S[j] for j in range(1, P + 1)])  # (P n, m)
+    Gz = np.zeros((P * n, M * m))
+    for j in range(1, P + 1):
+        for i in range(min(j, M)):
+            Gz[(j - 1) * n : j * n, i * m : (i + 1) * m] = S[j - i]
+    Cbar = np.kron(np.eye(P), C)
+    Nt = terminal_step
+    if steady_state:
+        try:
+            Xss = np.linalg.solve(np.eye(n) - A, B)
+        except np.linalg.LinAlgError:
+            raise ModelError(
+                "a terminal weight or constraint needs a model without integrators (I − A singular)"
+            ) from None
+    else:
+        Xss = np.zeros((n, m))
+    return Prediction(
+        Phi=Phi,
+        Gu=Gu,
+        Gz=Gz,
+        CPhi=Cbar @ Phi,
+        CGu=Cbar @ Gu,
+        G=Cbar @ Gz,  # (P p, M m): output response to the moves
+        AP=powers[P],
+        SP=S[P],
+        GzP=Gz[(P - 1) * n :, :],
+        ANt=powers[Nt],
+        SNt=S[Nt],
+        GzNt=Gz[(Nt - 1) * n : Nt * n, :],
+        T=np.kron(np.tril(np.ones((M, M))), np.eye(m)),
+        Xss=Xss,
+    )
+
+
+def parameter_layout(sizes: list[tuple[str, int]]) -> dict[str, slice]:
+    """Consecutive slices of θ for the named parts, in order."""
+    out: dict[str, slice] = {}
+    pos = 0
+    for name, size in sizes:
+        out[name] = slice(pos, pos + size)
+        pos += size
+    return out
+
+
+def condense_cost(
+    blocks: list[tuple[FloatArray, FloatArray, FloatArray]],
+    terminal: tuple[FloatArray, FloatArray] | None,
+    Qf: FloatArray,
+    nz: int,
+    nth: int,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """``Σ rᵀ W r`` over residual blocks ``r = L z + Mθ θ`` with diagonal weights ``w``, plus
+    the terminal ``‖Lf z + Mf θ‖²_{Qf}``, as ``½ zᵀ Hz z + θᵀ Fzᵀ z + ‖Lc θ‖²``.
+
+    Returns ``(Hz, Fz, Lc)``; ``Hz`` carries a little curvature on the moves so that it stays
+    positive definite when a move weight is zero; ``Lc`` has at most ``nth`` rows.
+    """
+    Hz = np.zeros((nz, nz))
+    Fz = np.zeros((nz, nth))
+    const_rows: list[FloatArray] = []  # rows of Lc: the cost's constant is ‖Lc θ‖²
+    for L, Mth, w in blocks:
+        WL = w[:, None] * L
+        Hz += 2 * L.T @ WL
+        Fz += 2 * WL.T @ Mth
+        const_rows.append(np.sqrt(w)[:, None] * Mth)
+    if terminal is not None:
+        Lf, Mf = terminal
+        Hz += 2 * Lf.T @ Qf @ Lf
+        Fz += 2 * Lf.T @ Qf @ Mf
+        lam, V = np.linalg.eigh(Qf)
+        const_rows.append(np.sqrt(np.maximum(lam, 0.0))[:, None] * (V.T @ Mf))
+    Lc = np.vstack(const_rows)
+    Lc = Lc[np.any(Lc != 0, axis=1)]
+    if Lc.shape[0] > nth:  # same Lcᵀ Lc with at most nth rows
+        Lc = np.linalg.qr(Lc).R
+    Hz += 1e-10 * np.eye(nz) * max(1.0, float(np.max(np.abs(np.diag(Hz)))) if nz else 1.0)
+    return Hz, Fz, Lc
+
+
+def step_map(
+    F: FloatArray,
+    bounds: tuple[FloatArray, FloatArray, FloatArray, FloatArray],
+    Lc: FloatArray,
+    one: int,
+    x: slice,
+    b: slice,
+    C: FloatArray,
+) -> FloatArray:
+    """``K`` such that ``K θ = [f; lower; upper; Lc θ]`` for the affine bounds
+    ``lower = clo + Klo θ``, ``upper = chi + Khi θ`` (``bounds = (Klo, clo, Khi, chi)``; the
+    ``K`` arrays are changed in place).
+
+    A finite constant goes into the column of θ's constant 1; an infinite one (a side
+    without a limit) becomes the row's only entry, so the product is exactly ±inf there
+    (inf × 1, every other entry 0 × finite). θ carries the measurement ``y`` where the
+    output bias ``b = y − C x̂`` enters: the substitution is folded in.
+    """
+    Klo, clo, Khi, chi = bounds
+    for K, c in ((Klo, clo), (Khi, chi)):
+        inf = ~np.isfinite(c)
+        K[inf] = 0.0
+        K[:, one] += c
+    K = np.vstack([F, Klo, Khi, Lc])
+    K[:, x] -= K[:, b] @ C
+    return np.ascontiguousarray(K)
+
+
+__all__ = ["Prediction", "condense_cost", "parameter_layout", "prediction", "reachable_states", "step_map"]

@@ -1,0 +1,120 @@
+"""The tuning of an MPC resolved from its settings: every field checked, broadcast to its
+inputs or outputs, and the defaults filled in (input limits from the command limits and the
+other way round, unbounded where ``None``)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .._validation import FloatArray, as_int, as_matrix, as_scalar, as_vector, check_ordered
+from ..errors import ValidationError
+from .base import MPCSettings
+
+
+@dataclass(frozen=True)
+class Tuning:
+    """Checked weights, limits and horizons of one controller (arrays per input or output)."""
+
+    P: int
+    M: int
+    Q: FloatArray
+    R: FloatArray
+    S: FloatArray
+    irv: FloatArray
+    input_min: FloatArray
+    input_max: FloatArray
+    command_min: FloatArray
+    command_max: FloatArray
+    move_max: FloatArray
+    output_min: FloatArray
+    output_max: FloatArray
+    rho1: float
+    rho2: float
+    Qf: FloatArray
+    default_setpoint: FloatArray
+    terminal: str
+    terminal_step: int
+
+
+def resolve_tuning(s: MPCSettings, m: int, p: int, n_model_states: int, keep: np.ndarray) -> Tuning:
+    """The tuning for ``m`` inputs and ``p`` outputs; a matrix terminal weight is given over
+    the model's ``n_model_states`` states and kept on the states ``keep``."""
+    n = len(keep)
+    P = as_int("prediction_horizon", s.prediction_horizon, minimum=1)
+    M = as_int("control_horizon", s.control_horizon, minimum=1, maximum=P)
+    Q = as_vector("output_weight", s.output_weight, p, minimum=0.0)
+    R = as_vector("move_weight", s.move_weight, m, minimum=0.0)
+    S = as_vector("irv_weight", s.irv_weight, m, minimum=0.0)
+    irv = as_vector("irv", s.irv, m)
+    inf = np.inf
+    input_min = as_vector("input_min", -inf if s.input_min is None else s.input_min, m, finite=False)
+    input_max = as_vector("input_max", inf if s.input_max is None else s.input_max, m, finite=False)
+    if s.command_min is not None:
+        command_min = as_vector("command_min", s.command_min, m, finite=False)
+        if s.input_min is None:
+            input_min = command_min.copy()
+    else:
+        command_min = input_min.copy()
+    if s.command_max is not None:
+        command_max = as_vector("command_max", s.command_max, m, finite=False)
+        if s.input_max is None:
+            input_max = command_max.copy()
+    else:
+        command_max = input_max.copy()
+    check_ordered("input_min", input_min, "input_max", input_max)
+    check_ordered("command_min", command_min, "command_max", command_max)
+    move_max = as_vector(
+        "move_max",
+        inf if s.move_max is None else s.move_max,
+        m,
+        finite=False,
+        minimum=0.0,
+        strict_minimum=True,
+    )
+    output_min = as_vector("output_min", -inf if s.output_min is None else s.output_min, p, finite=False)
+    output_max = as_vector("output_max", inf if s.output_max is None else s.output_max, p, finite=False)
+    check_ordered("output_min", output_min, "output_max", output_max, strict=False)
+    rho1 = as_scalar("soft_linear_penalty", s.soft_linear_penalty, minimum=0.0)
+    rho2 = as_scalar("soft_quadratic_penalty", s.soft_quadratic_penalty, minimum=0.0, strict_minimum=True)
+    if np.ndim(s.terminal_weight) == 0:
+        qf = as_scalar("terminal_weight", s.terminal_weight, minimum=0.0)
+        Qf = qf * np.eye(n)
+    else:
+        Qf = as_matrix("terminal_weight", s.terminal_weight, (n_model_states, n_model_states))
+        Qf = Qf[np.ix_(keep, keep)]
+        if np.any(np.linalg.eigvalsh((Qf + Qf.T) / 2) < -1e-12):
+            raise ValidationError("terminal_weight", "a positive semidefinite matrix", "<indefinite matrix>")
+        Qf = (Qf + Qf.T) / 2
+    default_setpoint = as_vector("setpoint", s.setpoint, p)
+    if s.terminal not in ("none", "output", "state"):
+        raise ValidationError("terminal", "one of 'none', 'output', 'state'", s.terminal)
+    terminal = s.terminal
+    terminal_step = (
+        P if s.terminal_step is None else as_int("terminal_step", s.terminal_step, minimum=1, maximum=P)
+    )
+    return Tuning(
+        P=P,
+        M=M,
+        Q=Q,
+        R=R,
+        S=S,
+        irv=irv,
+        input_min=input_min,
+        input_max=input_max,
+        command_min=command_min,
+        command_max=command_max,
+        move_max=move_max,
+        output_min=output_min,
+        output_max=output_max,
+        rho1=rho1,
+        rho2=rho2,
+        Qf=Qf,
+        default_setpoint=default_setpoint,
+        terminal=terminal,
+        terminal_step=terminal_step,
+    )
+
+
+__all__ = ["Tuning", "resolve_tuning"]

@@ -1,0 +1,134 @@
+"""The compiled step's data: what a controller describes (:class:`KernelSpec`) packed, with
+a DAQP workspace's addresses, into the flat arrays the kernel takes (:func:`pack`).
+
+A controller never sees the kernel's integer layout (the ``I_*`` positions of
+:mod:`.loader`) or DAQP's structs; this module never sees a controller: it takes the spec and
+a :class:`~.daqp_c.CWorkspace`.
+"""
+
+from __future__ import annotations
+
+import ctypes
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from . import daqp_c
+from . import loader as C
+
+
+@dataclass(frozen=True)
+class KernelSpec:
+    """What the kernel needs to know of one controller (its buffers are shared, not copied).
+
+    The step is ``v = K θ`` (linear term ``f`` in ``v[:nv]``, then the lower and the upper
+    bounds, ``nall`` each, then the ``nconst`` rows of the constant's factor), DAQP's
+    update and solve, the first move's command (with the backlash inputs' compensation) and
+    the state update ``x̂⁺ = [A B] [x̂; u]`` in θ.
+    """
+
+    theta: np.ndarray  # θ = [x̂; u; y; r; extra; 1] (the kernel writes x̂, u, y, r, extra)
+    v: np.ndarray  # the product's buffer; its f and bound views are what DAQP reads
+    f: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+    K: np.ndarray  # the step map
+    one: int  # index of θ's constant 1
+    y0: int  # θ's slices
+    r0: int
+    x0: int
+    extra0: int
+    has_extra: bool
+    m: int  # inputs, states, variables, moves (M·m)
+    n: int
+    nv: int
+    n_moves: int
+    clamp_moves: bool  # intersect the first move's box with the move limits
+    move_max: np.ndarray
+    cu_min: np.ndarray  # [command_min; input_min]
+    cu_max: np.ndarray
+    AB: np.ndarray  # [A B], contiguous
+    backlash_ints: list[int]  # the backlash inputs, then their up and down binaries' offsets
+    backlash_d: list[float]  # d̂ of each backlash input
+    eps0: float  # the binaries' regularisation
+    extras0: int  # where the first move's extra variables start
+    n_backlash: int
+
+
+@dataclass
+class CompiledStep:
+    """The kernel and its arguments. ``workspace`` (and ``owner``, the solver adapter) are
+    held so that the DAQP workspace whose addresses the kernel uses stays alive."""
+
+    owner: Any
+    workspace: daqp_c.CWorkspace
+    kernel: Any
+    args: tuple[np.ndarray, ...]  # (θ, v, mats, F, ints, result's integers)
+    scratch: np.ndarray  # F: [last command | engaged direction | next state | floats | x | tmp]
+
+
+def pack(spec: KernelSpec, ws: daqp_c.CWorkspace, has_binary: bool, owner: Any = None) -> CompiledStep:
+    """Point DAQP at the spec's buffers and lay out the kernel's arguments."""
+    kernel = C.step_kernel()
+    ws.point(spec.f, spec.lower, spec.upper)
+    m, n, nv, nb = spec.m, spec.n, spec.nv, spec.n_backlash
+    nall = len(spec.lower)
+    R = daqp_c.Result
+    fields = {
+        C.I_Y0: spec.y0,
+        C.I_R0: spec.r0,
+        C.I_LO0: nv,
+        C.I_HI0: nv + nall,
+        C.I_CLAMP: int(spec.clamp_moves),
+        C.I_M: m,
+        C.I_N: n,
+        C.I_X0: spec.x0,
+        C.I_EXT0: spec.extras0,
+        C.I_NB: nb,
+        C.I_S0: spec.extra0,
+        C.I_HAS_S: int(spec.has_extra),
+        C.I_UPDATE: ws.update_address,
+        C.I_SOLVE: ws.solve_address,
+        C.I_WORK: ws.work_address,
+        C.I_QP: ws.qp_address,
+        C.I_RES: ws.result_address,
+        C.I_MASK: daqp_c.UPDATE_V | daqp_c.UPDATE_D,
+        C.I_FVAL: R.fval.offset // 8,
+        C.I_TIME: R.solve_time.offset // 8,
+        C.I_FLAG: R.exitflag.offset // 4,
+        C.I_ITER: R.iter.offset // 4,
+        C.I_NODES: R.nodes.offset // 4,
+        C.I_CONST0: nv + 2 * nall,
+        C.I_NCONST: len(spec.v) - nv - 2 * nall,
+        C.I_BINARY: int(has_binary),  # (the adapter reports nodes only for an MIQP)
+        C.I_MOVES: spec.n_moves,
+    }
+    K = spec.K
+    changing = np.flatnonzero(np.any(np.delete(K, spec.one, axis=1) != 0, axis=1))
+    np.matmul(K, spec.theta, out=spec.v)  # the constant rows, once (θ[one] = 1)
+    flts = np.concatenate(
+        [[spec.eps0], spec.move_max, spec.cu_min, spec.cu_max, spec.backlash_d]
+    ).astype(float)
+    n_scratch = m + 2 * nb + n  # [last command | engaged direction | next state]
+    F = np.zeros(n_scratch + len(flts) + nv + len(changing))
+    fields[C.I_NVR] = len(changing)
+    fields[C.I_F_FLTS] = n_scratch
+    fields[C.I_F_X] = n_scratch + len(flts)
+    fields[C.I_F_TMP] = n_scratch + len(flts) + nv
+    F[n_scratch : n_scratch + len(flts)] = flts
+    ints = np.zeros(C.N_INTS + len(spec.backlash_ints) + len(changing), dtype=np.int64)
+    for k, val in fields.items():
+        ints[k] = val
+    ints[C.N_INTS : C.N_INTS + len(spec.backlash_ints)] = spec.backlash_ints
+    ints[C.N_INTS + len(spec.backlash_ints) :] = changing
+    xs = fields[C.I_F_X]
+    ws.bind_point(F[xs : xs + nv])  # DAQP writes its point into F (the adapter reads it there too)
+    mats = np.concatenate([K[changing].ravel(), spec.AB.ravel()])
+    res_i = np.frombuffer(
+        memoryview((ctypes.c_char * ctypes.sizeof(R)).from_buffer(ws.result)), dtype=np.int32
+    )
+    return CompiledStep(owner, ws, kernel, (spec.theta, spec.v, mats, F, ints, res_i), F)
+
+
+__all__ = ["CompiledStep", "KernelSpec", "pack"]
