@@ -61,7 +61,7 @@ time = 5
 value = 0.1
 
 [strategies]
-run = ["ideal", "standard", "retuned", "inverse", "miqp"]
+run = ["ideal", "standard", "retuned", "inverse", "miqp", "hybrid"]
 retune_grid = [1.0, 10.0]
 """
 

@@ -2,6 +2,7 @@
 
 from .control.base import MPCSettings, StepResult
 from .control.compensators import BacklashInverse, CompensatedController
+from .control.hybrid import HybridMPC
 from .control.miqp import MIQPMPC
 from .control.mpc import MPC
 from .control.solvers import SolverOptions, SolveStatus
@@ -19,6 +20,7 @@ __all__ = [
     "BacklashInverse",
     "BacklashMPCError",
     "CompensatedController",
+    "HybridMPC",
     "LinearModel",
     "MIQPMPC",
     "MPC",

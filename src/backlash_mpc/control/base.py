@@ -103,13 +103,20 @@ class ExtraVariables:
     """Decision variables a controller adds after the moves and slacks (the MIQP's binaries,
     the hybrid's commands). ``hessian`` is their block of the cost's Hessian, ``linear`` the
     constant part of their linear term; ``kind`` per variable (INEQUALITY: continuous
-    within ``[lower, upper]``, BINARY)."""
+    within ``[lower, upper]``, BINARY).
+
+    ``residuals`` are further cost terms ``Σ w (L z + Mθ θ)²`` over the full variable vector
+    ``z`` (moves, slacks, extras: ``L`` is r × n_variables) and the parameters θ (``Mθ`` is
+    r × nθ, over the layout of ``MPC._parameter_layout``): the hybrid's command moves
+    ``c₀ − c(k−1)`` with ``c(k−1)`` in θ. They add to the Hessian, to the θ-dependent linear
+    term and to the cost's constant, as the MPC's own tracking and move terms do."""
 
     hessian: FloatArray  # (n, n)
     linear: FloatArray  # (n,)
     lower: FloatArray  # (n,)
     upper: FloatArray  # (n,)
     kind: np.ndarray  # (n,) int8
+    residuals: tuple[tuple[FloatArray, FloatArray, FloatArray], ...] = ()  # (L, Mθ, w)
 
     @property
     def n(self) -> int:

@@ -39,6 +39,7 @@ from .solvers import (
     INEQUALITY,
     QPProblem,
     QPSolver,
+    SolveOutcome,
     SolveStatus,
     make_solver,
 )
@@ -199,7 +200,6 @@ class MPC:
         else:
             self._terminal_blocks = None
         Hz, Fz, Lc = condense_cost(blocks, self._terminal_blocks, self.Qf, nz, nth)
-        self._Lc = Lc
         # extras from subclasses (binaries etc.)
         extra = self._extra_variables()
         ne = extra.n
@@ -213,6 +213,16 @@ class MPC:
         F[:nz] = Fz
         F[nz : nz + ns, lay["one"]] = self.rho1
         F[nz + ns :, lay["one"]] = extra.linear[:, None]
+        for L, Mth, w in extra.residuals:  # the subclass's cost terms over all variables
+            WL = w[:, None] * L
+            H += 2 * L.T @ WL
+            F += 2 * WL.T @ Mth
+            Lc = np.vstack([Lc, np.sqrt(w)[:, None] * Mth])
+        if extra.residuals:
+            Lc = Lc[np.any(Lc != 0, axis=1)]
+            if Lc.shape[0] > nth:  # same Lcᵀ Lc with at most nth rows
+                Lc = np.linalg.qr(Lc).R
+        self._Lc = Lc
         self._H, self._F = (H + H.T) / 2, F
         # simple bounds
         lo = np.concatenate([np.tile(-self.move_max, M), np.zeros(ns), extra.lower])
@@ -469,11 +479,8 @@ class MPC:
             return self._hold(
                 STATUS_HELD_BAD_MEASUREMENT, "measurement is not finite; held the last command", 0.0
             )
-        f, lower, upper, cres = self._step_data()
-        solver = self._solver
         try:
-            solver.update(f=f, lower=lower, upper=upper)
-            out = solver.solve()
+            out, cres = self._solve_step()
         except Exception as exc:  # noqa: BLE001 - an adapter must not take the controller down
             return self._hold(
                 SolveStatus.FAILED.value,
@@ -693,6 +700,15 @@ class MPC:
         if self._has_extra_bounds:
             self._extra_bounds(lower, upper, self._nv)
         return self._v_f, lower, upper, self._v_const
+
+    def _solve_step(self) -> tuple[SolveOutcome, FloatArray]:
+        """Hook: the step's solve for θ as :meth:`_fill_theta` left it; returns the outcome
+        and ``Lc θ`` (the cost's constant is its squared norm). A subclass may solve another
+        problem whose point starts with the same moves (the hybrid's convex case)."""
+        f, lower, upper, cres = self._step_data()
+        solver = self._solver
+        solver.update(f=f, lower=lower, upper=upper)
+        return solver.solve(), cres
 
     def _regularisation(self, z: FloatArray) -> float:
         return 0.0

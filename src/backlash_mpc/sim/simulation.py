@@ -4,7 +4,8 @@ Each sample ``k``::
 
     y(k)   = C x(k) + C_d w(k)                  true output
     y_m(k) = y(k) + noise(k)                    what the controller sees
-    c(k)   = controller.step(y_m(k), r(k))      command
+    c(k)   = controller.step(y_m(k), r(k))      command (plus v(k−1) for a controller
+                                                whose ``uses_position`` is true)
     v(k)   = valve.step(c(k))                   position (limits, backlash, stroke)
     x(k+1) = A x(k) + B (v(k) + d_in(k)) + B_d w(k)
 
@@ -142,6 +143,7 @@ def simulate(
     else:
         x = np.zeros(n)
     controller.reset(v0, c0)
+    wants_position = bool(getattr(controller, "uses_position", False))
 
     Y = np.empty((N, p))
     YM = np.empty((N, p))
@@ -157,7 +159,10 @@ def simulate(
         w = W[k]
         y = C @ x + Cd @ w
         ym = y + E[k]
-        res = controller.step(ym, R[k])
+        if wants_position:  # the valves' position v(k−1), read back by a positioner
+            res = controller.step(ym, R[k], position=valve.position.copy())
+        else:
+            res = controller.step(ym, R[k])
         v = valve.step(res.command)
         x = A @ x + B @ (v + Din[k]) + Bd @ w
         Y[k] = y

@@ -54,6 +54,9 @@ def scenario_strategy(scenario: Scenario, name: str, model: Any = None, **option
     scenario_options = {
         "backlash_estimate": scenario.backlash_estimate,
         "encoding": scenario.encoding,
+        "move_penalty": scenario.move_penalty,
+        "command_rate_max": scenario.command_rate_max,
+        "measured_position": scenario.measured_position,
     }
     passed = {k: v for k, v in scenario_options.items() if k in declared}
     return build_strategy(

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from .._validation import FloatArray, as_int, as_matrix, as_names, as_scalar, as_vector
+from ..control.hybrid import MOVE_PENALTIES
 from ..control.miqp import ENCODINGS, largest_moves
 from ..control.mpc import MPCSettings
 from ..control.solvers import SolverOptions
@@ -26,7 +27,7 @@ from ..plant.models import LinearModel, TransferMatrix
 from ..plant.valves import Valve
 from ..sim.simulation import StepChange
 
-KNOWN_STRATEGIES = ("ideal", "standard", "retuned", "inverse", "miqp")
+KNOWN_STRATEGIES = ("ideal", "standard", "retuned", "inverse", "miqp", "hybrid")
 
 _TOP = {"name", "description", "plant", "valves", "controller", "simulation", "strategies", "metrics"}
 _PLANT = {"sample_time", "inputs", "outputs", "gain", "tau", "delay", "disturbances", "time_unit"}
@@ -46,6 +47,9 @@ _CONTROLLER = {
     "output_max",
     "setpoint",
     "encoding",
+    "move_penalty",
+    "command_rate_max",
+    "measured_position",
     "terminal",
     "terminal_step",
     "terminal_weight",
@@ -96,6 +100,9 @@ class Scenario:
     reversal_deadband: float = 1e-6
     tail_fraction: float = 0.25
     retune_grid: tuple[float, ...] = RETUNE_GRID
+    move_penalty: str = "position"  # the hybrid's options ([controller] keys)
+    command_rate_max: FloatArray | None = None
+    measured_position: bool = False
     source: str = ""
     data: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
 
@@ -397,6 +404,22 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "") -> Scenario:
     if encoding not in (*ENCODINGS, "auto"):
         allowed = ", ".join(map(repr, (*ENCODINGS, "auto")))
         raise ScenarioError("controller.encoding", f"one of {allowed}", encoding)
+    move_penalty = _str(co, "move_penalty", "controller.", default="position")
+    if move_penalty not in MOVE_PENALTIES:
+        raise ScenarioError("controller.move_penalty", "'position' or 'command'", move_penalty)
+    rate = None
+    if "command_rate_max" in co:
+        rate = _vector(
+            co["command_rate_max"],
+            "controller.command_rate_max",
+            m,
+            minimum=0.0,
+            strict_minimum=True,
+            finite=False,
+        )
+    measured = co.get("measured_position", False)
+    if not isinstance(measured, bool):
+        raise ScenarioError("controller.measured_position", "true or false", measured)
     estimator = _str(co, "estimator", "controller.", default="bias")
     if estimator not in ("bias", "kalman"):
         raise ScenarioError("controller.estimator", "'bias' or 'kalman'", estimator)
@@ -494,6 +517,9 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "") -> Scenario:
         reversal_deadband=dead,
         tail_fraction=tail,
         retune_grid=grid,
+        move_penalty=move_penalty,
+        command_rate_max=rate,
+        measured_position=measured,
         source=source,
         data=copy.deepcopy(dict(top)),
     )

@@ -8,7 +8,8 @@ ideal      no backlash          standard MPC
 standard   backlash             standard MPC, ``c = u``
 retuned    backlash             standard MPC with a larger move weight on backlash inputs
 inverse    backlash             standard MPC, then the nonlinear inverse ``c = u ± d̂``
-miqp       backlash             the MIQP MPC (registered by :mod:`backlash_mpc.control.miqp`)
+miqp       backlash             the MIQP MPC (:mod:`backlash_mpc.control.miqp`)
+hybrid     backlash             the exact hybrid MPC (:mod:`backlash_mpc.control.hybrid`)
 =========  ===================  ==========================================================
 
 New strategies register a builder with :func:`register_strategy`; the simulator never
@@ -29,6 +30,7 @@ import numpy as np
 from .._validation import as_vector
 from ..control.base import Controller, MPCSettings
 from ..control.compensators import BacklashInverse, CompensatedController
+from ..control.hybrid import HybridMPC
 from ..control.miqp import MIQPMPC
 from ..control.mpc import MPC
 from ..errors import ValidationError
@@ -160,6 +162,43 @@ def build_miqp(
             "move_weight": as_vector("move_weight", s.move_weight, model.n_inputs).tolist(),
             "backlash_estimate": d_hat.tolist(),
             "encoding": ctrl.encoding,  # the one used ("auto" resolved)
+        },
+    )
+
+
+@register_strategy("hybrid")
+def build_hybrid(
+    model: LinearModel,
+    valve: Valve,
+    settings: MPCSettings,
+    *,
+    backlash_estimate: Any = None,
+    move_penalty: str = "position",
+    command_rate_max: Any = None,
+    measured_position: bool = False,
+) -> Strategy:
+    """The exact hybrid MPC (the play operator with ``d̂`` in the prediction), ``d̂`` = the
+    true backlash unless estimated; ``measured_position`` takes ``v(k−1)`` from the valves."""
+    s = controller_settings(settings, valve)
+    d_hat = backlash_estimate_for(valve, backlash_estimate)
+    ctrl = HybridMPC(
+        model,
+        s,
+        backlash=d_hat,
+        move_penalty=move_penalty,
+        command_rate_max=command_rate_max,
+        measured_position=measured_position,
+    )
+    return Strategy(
+        "hybrid",
+        ctrl,
+        valve,
+        {
+            "move_weight": as_vector("move_weight", s.move_weight, model.n_inputs).tolist(),
+            "backlash_estimate": d_hat.tolist(),
+            "move_penalty": move_penalty,
+            "command_rate_max": None if command_rate_max is None else ctrl.command_rate_max.tolist(),
+            "measured_position": measured_position,
         },
     )
 

@@ -1,0 +1,550 @@
+"""The exact hybrid MPC: the valve's play operator inside the prediction (``DESIGN.md`` §6).
+
+The MPC's intended position ``u`` is the valve position ``v`` here: the moves are
+``Δv(k+i)``, the input limits are position limits and the internal model is driven by ``v``.
+For every backlash valve ``j`` (``d̂_j > 0``) and move ``i < M`` three extra variables: the
+command ``c_i`` and two binaries, ``δ↑`` (engaged up) and ``δ↓`` (engaged down); neither
+means held. With ``V_i = v(k−1) + Σ_{l≤i} Δv_l`` and the gaps ``γ↑ = γ↓ = d̂`` (see
+*Valve state* for a measured position)::
+
+    −γ↓ ≤ c_i − V_i ≤ γ↑                                   every mode
+    c_i − V_i ≥ γ↑ − B (1 − δ↑)       c_i − V_i ≤ −γ↓ + B (1 − δ↓)     (B = γ↑ + γ↓ = 2d̂)
+    Δv_i ≤ D δ↑                       Δv_i ≥ −D δ↓                    (D: largest move)
+    |c_i − c_{i−1}| ≤ C (δ↑ + δ↓)     δ↑ + δ↓ ≤ 1                      (c_{−1} = c(k−1))
+
+so that up: ``c_i = V_i + γ↑``, ``Δv_i ≥ 0``; down: ``c_i = V_i − γ↓``, ``Δv_i ≤ 0``; held:
+``Δv_i = 0`` and ``c_i = c_{i−1}``. Given the commands, ``V_i`` is then exactly the play
+operator ``clip(V_{i−1}, c_i − γ↑, c_i + γ↓)``. ``C`` is the command range, or the command
+rate limit where one is set (so a move also limits ``|Δc| ≤ Δc_max``); ``c_min ≤ c_i ≤ c_max``.
+After the control horizon the command, and so the position, is held. Valves without
+backlash are ordinary continuous moves (``c = v``; a command rate limit is a move limit
+for them).
+
+**A hold is a hold.** A held mode keeps the previous command in the model too (the command
+moves only when the valve does), and a first move below ``1e-9`` in magnitude is applied
+as a hold: the command stays ``c(k−1)`` exactly. The modes' closure allows an engaged mode
+with a zero move (the command crossing the dead band without moving the valve); the
+tolerance applies it as a hold as well.
+
+**Move penalty.** ``move_penalty = "position"`` (default): ``R`` on ``Δv`` (with ``d̂ = d``,
+away from limits, the closed loop is the ideal loop). ``"command"``: ``R`` on the backlash
+valves' command moves ``c_i − c_{i−1}`` instead (a reversal costs its ``2d̂`` of travel);
+the first one's ``c(k−1)`` is a parameter of θ, giving a θ-dependent linear term and
+constant (:class:`ExtraVariables` ``linear_theta``, ``constant_rows``). ``move_max``
+limits ``Δv``; ``command_rate_max`` limits ``Δc``; the IRV term acts on ``v``.
+
+**Regularisation.** DAQP needs a positive definite Hessian: each binary gets
+``ε (x² − x)`` (zero at 0 and 1) and every command ``ε (c_i − V_i)²``, which is constant
+within a mode (``γ²`` engaged, the held gap squared otherwise), so it moves no optimum
+within a mode and changes a mode's cost by at most ``ε γ²`` per move. The reported
+objective subtracts both.
+
+**Valve state.** ``v(k−1)`` is tracked by the play operator with ``d̂`` on the commands sent
+(default), or, with ``measured_position=True``, taken from the ``position`` argument of
+:meth:`step` (a positioner's readback; the simulator passes it to controllers whose
+``uses_position`` is true); the internal model's last state update is then corrected by
+``B (v_measured − v_planned)``. With a measured position the controller also tracks on
+which side the valve is engaged (it moved up or down in the last sample, and the command
+has not reversed since): on that side the gap is the measured ``c(k−1) − v(k−1)`` (the true
+half-width), so a move in the same direction is exact whatever ``d̂`` is. The other side uses
+the gap measured when the valve was last engaged there, and ``d̂`` until it has been (never
+less than the present gap): so ``d̂`` sets only the first move from a centred valve and the
+first reversal to each side; after those, reversals are exact too (for a backlash that does
+not change). A non-finite position is ignored (the tracked one kept).
+
+**Convex case.** One move reaches every position in
+``[min(v(k−1), c_min + γ↓), max(v(k−1), c_max − γ↑)]``, so with the ``Δv`` penalty, no command
+rate limit, ``γ↑ = γ↓ = d̂`` and ``v(k−1)`` inside ``[c_min + d̂, c_max − d̂]`` the problem is the
+standard MPC's QP with the position limits tightened to that box (an inverse whose QP
+knows the tightened bounds). The controller then solves that QP (no binaries) and sends
+``c = v ± d̂`` on the move's sign (hold within 1e-9); ``detect_convex=False`` always solves
+the mixed-integer problem.
+
+The compiled kernel does not reproduce these hooks: the hybrid runs on the numpy path.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from .._validation import FloatArray, as_scalar, as_vector
+from ..errors import ValidationError, ValidationTypeError
+from ..plant.models import LinearModel
+from .base import ExtraRows, ExtraVariables, MPCSettings
+from .mpc import MPC
+from .solvers import BINARY, INEQUALITY, SolveOutcome
+
+MOVE_PENALTIES = ("position", "command")
+HOLD_TOLERANCE = 1e-9  # position moves at most this large are holds
+_C, _DOWN, _UP = 0, 1, 2  # positions within a (move, valve) block of extras
+
+
+class HybridMPC(MPC):
+    """MPC that plans the backlash valves' commands with the play operator in the model.
+
+    Parameters
+    ----------
+    model : LinearModel
+        Internal model, driven by the valve positions ``v``.
+    settings : MPCSettings, optional
+        Common tuning (keyword arguments override fields). Input limits are position limits
+        (default: the command limits); the command limits must be finite on backlash valves.
+    backlash : array_like, shape (m,)
+        ``d̂ ≥ 0`` per valve, below half its command range; 0: an ordinary input.
+    move_penalty : {"position", "command"}
+        What the move weight ``R`` penalises on backlash valves: ``Δv`` or ``Δc``.
+    command_rate_max : array_like, shape (m,), optional
+        ``|Δc| ≤ command_rate_max`` per sample (default: none).
+    measured_position : bool
+        Take ``v(k−1)`` from ``step(..., position=...)`` rather than tracking it.
+    detect_convex : bool
+        Solve the convex case as a QP (default True).
+    regularisation : float
+        Relative size of ``ε`` (scaled by the largest diagonal entry of the move Hessian).
+    """
+
+    def __init__(
+        self,
+        model: LinearModel,
+        settings: MPCSettings | None = None,
+        *,
+        backlash: Any,
+        move_penalty: str = "position",
+        command_rate_max: Any = None,
+        measured_position: bool = False,
+        detect_convex: bool = True,
+        regularisation: float = 1e-7,
+        **overrides: Any,
+    ) -> None:
+        if not isinstance(model, LinearModel):
+            raise ValidationTypeError(
+                "model", "a LinearModel (use TransferMatrix.discretize)", type(model).__name__
+            )
+        if move_penalty not in MOVE_PENALTIES:
+            raise ValidationError("move_penalty", "'position' or 'command'", move_penalty)
+        if not isinstance(measured_position, bool):
+            raise ValidationTypeError("measured_position", "true or false", measured_position)
+        self.move_penalty = move_penalty
+        self.d_hat = as_vector("backlash", backlash, model.n_inputs, minimum=0.0)
+        self._bl = np.flatnonzero(self.d_hat > 0)
+        self._rate_setting = command_rate_max
+        self.measured_position = measured_position
+        self.uses_position = measured_position  # the simulator passes the valves' position
+        self.detect_convex = bool(detect_convex)
+        self._reg_rel = as_scalar("regularisation", regularisation, minimum=0.0, strict_minimum=True)
+        super().__init__(model, settings, **overrides)
+        self._convex = self._build_convex()
+
+    # --- construction --------------------------------------------------------------------
+
+    def _build_problem(self) -> None:
+        m, bl = self._m, self._bl
+        rate = self._rate_setting
+        self.command_rate_max = as_vector(
+            "command_rate_max",
+            np.inf if rate is None else rate,
+            m,
+            finite=False,
+            minimum=0.0,
+            strict_minimum=True,
+        )
+        # a valve without backlash sends its position: its command rate is its move
+        self.move_max = np.where(
+            self.d_hat > 0, self.move_max, np.minimum(self.move_max, self.command_rate_max)
+        )
+        cmin, cmax = self.command_min, self.command_max
+        for j in (int(x) for x in bl):
+            for name, val in (("command_min", cmin[j]), ("command_max", cmax[j])):
+                if not np.isfinite(val):
+                    raise ValidationError(
+                        f"{name}[{j}]", "a finite command limit for a backlash valve", float(val)
+                    )
+            if not self.d_hat[j] < (cmax[j] - cmin[j]) / 2:
+                raise ValidationError(
+                    f"backlash[{j}]",
+                    f"a value < half the command range ({(cmax[j] - cmin[j]) / 2:g})",
+                    float(self.d_hat[j]),
+                )
+        dmax = np.minimum(self.move_max, self.input_max - self.input_min)
+        for j in (int(x) for x in bl):
+            if not np.isfinite(dmax[j]):
+                raise ValidationError(
+                    f"move_max[{j}]",
+                    "a finite move limit or finite position (input) limits",
+                    float(self.move_max[j]),
+                )
+        self._dmax = dmax
+        crange = cmax - cmin
+        # big-M of the engaged rows: the two gaps' sum (2d̂; with a measured position the gaps
+        # vary, bounded by the command range)
+        self._bigm = np.where(self.measured_position, crange, 2 * self.d_hat)
+        self._bigc = np.minimum(crange, self.command_rate_max)
+        user_R = self.R
+        self._R_command = (
+            np.where(self.d_hat > 0, user_R, 0.0) if self.move_penalty == "command" else np.zeros(m)
+        )
+        self.R = user_R - self._R_command  # what the base class puts on Δv
+        try:
+            super()._build_problem()
+        finally:
+            self._R_position = self.R
+            self.R = user_R
+
+    def _var(self, i: int, b: int, which: int) -> int:
+        """Index in the full variable vector of move ``i``, backlash valve ``b``: its command
+        (``_C``), down (``_DOWN``) or up (``_UP``) binary. Move-major; within a move the valves
+        last-first and the down binary before the up one (as the MIQP)."""
+        nb = len(self._bl)
+        return self._x0 + (i * nb + nb - 1 - b) * 3 + which
+
+    def _extra_variables(self) -> ExtraVariables:
+        nb, M, m = len(self._bl), self.M, self._m
+        self._x0 = M * m + len(self._soft_outputs)
+        n = 3 * nb * M
+        lay = self._lay
+        nth = lay["one"].stop
+        G, w = self._G, np.tile(self.Q, self.P)
+        diag = 2 * np.einsum("ij,i,ij->j", G, w, G) + 2 * np.tile(self.R, M)
+        scale = float(max(1e-12, np.max(diag))) if diag.size else 1.0
+        self._eps = eps = self._reg_rel * scale
+        H = np.zeros((n, n))
+        f = np.zeros(n)
+        lower, upper = np.zeros(n), np.ones(n)
+        kind = np.full(n, BINARY, dtype=np.int8)
+        nv = x0 = self._x0
+        nv += n
+        self._c_idx = np.zeros((M, nb), dtype=int)
+        # cost rows over all variables: the command moves (with the "command" penalty) and
+        # the regularisation ε (c_i − V_i)², which is constant within a mode (±γ engaged, the
+        # held gap otherwise), so it moves no optimum within a mode
+        Lr, Mr, wr = [], [], []
+        for b, j in enumerate(int(x) for x in self._bl):
+            col = lay["extra"].start + b  # c(k−1) of valve b in θ
+            for i in range(M):
+                c = self._var(i, b, _C)
+                self._c_idx[i, b] = c
+                kind[c - x0] = INEQUALITY
+                lower[c - x0], upper[c - x0] = self.command_min[j], self.command_max[j]
+                if self._R_command[j] > 0:
+                    L, Mt = np.zeros(nv), np.zeros(nth)
+                    L[c] = 1.0
+                    if i == 0:
+                        Mt[col] = -1.0
+                    else:
+                        L[self._var(i - 1, b, _C)] = -1.0
+                    Lr.append(L)
+                    Mr.append(Mt)
+                    wr.append(float(self._R_command[j]))
+                L, Mt = np.zeros(nv), np.zeros(nth)
+                L[c] = 1.0
+                L[[l_ * m + j for l_ in range(i + 1)]] = -1.0
+                Mt[lay["u"].start + j] = -1.0
+                Lr.append(L)
+                Mr.append(Mt)
+                wr.append(eps)
+                for which in (_DOWN, _UP):
+                    k = self._var(i, b, which) - x0
+                    H[k, k] = 2 * eps  # ε (x² − x)
+                    f[k] = -eps
+        self._bin_idx = np.array([k for k in range(x0, x0 + n) if kind[k - x0] == BINARY], dtype=int)
+        residuals = ((np.array(Lr), np.array(Mr), np.array(wr)),) if Lr else ()
+        return ExtraVariables(H, f, lower, upper, kind, residuals=residuals)
+
+    def _n_extra_params(self) -> int:
+        return 3 * len(self._bl)  # c(k−1), γ↑, γ↓ per backlash valve
+
+    def _extra_rows(self, nv: int) -> ExtraRows:
+        m, M, nb = self._m, self.M, len(self._bl)
+        rows: list[np.ndarray] = []
+        lo: list[float] = []
+        hi: list[float] = []
+        inf = np.inf
+        # (row, kind, valve b): the rows whose bounds are affine in θ
+        self._affine_rows: list[tuple[int, str, int]] = []
+
+        def add(coefs: dict[int, float], low: float, high: float, affine: str = "", b: int = -1) -> None:
+            row = np.zeros(nv)
+            for idx, val in coefs.items():
+                row[idx] += val
+            rows.append(row)
+            lo.append(low)
+            hi.append(high)
+            if affine:
+                self._affine_rows.append((len(rows) - 1, affine, b))
+
+        for i in range(M):
+            for b, j in enumerate(int(x) for x in self._bl):
+                c, dn, up = self._var(i, b, _C), self._var(i, b, _DOWN), self._var(i, b, _UP)
+                S = {l_ * m + j: -1.0 for l_ in range(i + 1)}  # −(V_i − v(k−1))
+                Bm, D, Bc = float(self._bigm[j]), float(self._dmax[j]), float(self._bigc[j])
+                add({c: 1.0, **S}, -inf, inf, "gap", b)  # v − γ↓ ≤ c − ΣΔv ≤ v + γ↑
+                add({c: 1.0, **S, up: -Bm}, -inf, inf, "up", b)  # ≥ v + γ↑ − B
+                add({c: 1.0, **S, dn: Bm}, -inf, inf, "down", b)  # ≤ v − γ↓ + B
+                add({i * m + j: 1.0, up: -D}, -inf, 0.0)  # Δv ≤ D δ↑
+                add({i * m + j: 1.0, dn: D}, 0.0, inf)  # Δv ≥ −D δ↓
+                prev = {self._var(i - 1, b, _C): -1.0} if i else {}
+                kind = "hold" if i == 0 else ""
+                add(
+                    {c: 1.0, **prev, up: -Bc, dn: -Bc},
+                    -inf,
+                    0.0 if i else inf,
+                    kind + "_hi" if kind else "",
+                    b,
+                )
+                add(
+                    {c: 1.0, **prev, up: Bc, dn: Bc}, 0.0 if i else -inf, inf, kind + "_lo" if kind else "", b
+                )
+                add({up: 1.0, dn: 1.0}, -inf, 1.0)
+        A = np.vstack(rows) if rows else np.zeros((0, nv))
+        del nb
+        return ExtraRows(A, np.array(lo), np.array(hi), np.full(len(rows), INEQUALITY, dtype=np.int8))
+
+    def _extra_bounds_affine(
+        self, Klo: FloatArray, clo: FloatArray, Khi: FloatArray, chi: FloatArray, offset: int
+    ) -> None:
+        base = offset + self._extra_row_slice.start
+        lay = self._lay
+        nb = len(self._bl)
+        e0 = lay["extra"].start
+        for row, kind, b in self._affine_rows:
+            k = base + row
+            j = int(self._bl[b])
+            u, cp, gp, gm = lay["u"].start + j, e0 + b, e0 + nb + b, e0 + 2 * nb + b
+            Bm = float(self._bigm[j])
+            if kind == "gap":
+                clo[k], Klo[k, u], Klo[k, gm] = 0.0, 1.0, -1.0
+                chi[k], Khi[k, u], Khi[k, gp] = 0.0, 1.0, 1.0
+            elif kind == "up":
+                clo[k], Klo[k, u], Klo[k, gp] = -Bm, 1.0, 1.0
+            elif kind == "down":
+                chi[k], Khi[k, u], Khi[k, gm] = Bm, 1.0, -1.0
+            elif kind == "hold_hi":  # c₀ − C(δ↑ + δ↓) ≤ c(k−1)
+                chi[k], Khi[k, cp] = 0.0, 1.0
+            else:  # hold_lo: c₀ + C(δ↑ + δ↓) ≥ c(k−1)
+                clo[k], Klo[k, cp] = 0.0, 1.0
+
+    def _build_convex(self) -> MPC | None:
+        """The convex case's QP: the standard MPC with each backlash valve's position limits
+        tightened to ``[c_min + d̂, c_max − d̂]`` (``None`` where the case cannot arise)."""
+        if (
+            not self.detect_convex
+            or self.move_penalty != "position"
+            or np.any(np.isfinite(self.command_rate_max))
+        ):
+            return None
+        if not len(self._bl):
+            return None
+        bl, d = self._bl, self.d_hat
+        lo, hi = self.input_min.copy(), self.input_max.copy()
+        lo[bl] = np.maximum(lo[bl], self.command_min[bl] + d[bl])
+        hi[bl] = np.minimum(hi[bl], self.command_max[bl] - d[bl])
+        if np.any(lo >= hi):
+            return None
+        self._box = (self.command_min[bl] + d[bl], self.command_max[bl] - d[bl])
+        s = self.settings.replace(
+            input_min=lo,
+            input_max=hi,
+            move_max=self.move_max,
+            command_min=self.command_min,
+            command_max=self.command_max,
+            estimator="bias",
+        )
+        return MPC(self.model, s)
+
+    # --- state -----------------------------------------------------------------------------
+
+    def reset(self, u0: Any = None, command0: Any = None) -> None:
+        """Start again: valve positions ``u0`` (default 0, clipped), last command ``command0``
+        (default ``u0``), internal model at the steady state of ``u0``."""
+        super().reset(u0, command0)
+        nb = len(self._bl)
+        self._xtheta = np.zeros(3 * nb)
+        self._engaged = np.zeros(nb)  # measured mode: +1 up, −1 down, 0 not engaged
+        self._seen_up = self.d_hat[self._bl].copy()  # measured mode: each side's gap when
+        self._seen_down = self.d_hat[self._bl].copy()  # last engaged there (d̂ before)
+        self._v_seen = self._u.copy()  # measured mode: the last position read
+        self._c_before = self._c.copy()  # the command before the last one
+        self._last: tuple[Any, ...] | None = None
+        self._gaps()
+
+    def _gaps(self) -> None:
+        """θ's extras for the step: the model's last command, γ↑ and γ↓ per backlash valve."""
+        bl, nb = self._bl, len(self._bl)
+        d = self.d_hat[bl]
+        v, c = self._u[bl], self._c[bl]
+        out = self._xtheta
+        if self.measured_position:
+            g = np.clip(c - v, -(self._bigm[bl] - d), self._bigm[bl] - d)
+            eng = self._engaged
+            gp = np.where(eng > 0, np.maximum(g, 0.0), np.maximum(self._seen_up, g))
+            gm = np.where(eng < 0, np.maximum(-g, 0.0), np.maximum(self._seen_down, -g))
+            self._seen_up = np.where(eng > 0, gp, self._seen_up)  # the gap last seen engaged
+            self._seen_down = np.where(eng < 0, gm, self._seen_down)
+        else:
+            gp = gm = d
+        out[nb : 2 * nb], out[2 * nb :] = gp, gm
+        out[:nb] = np.clip(c, v - gm, v + gp)  # (equal to c(k−1) unless a readback disagrees)
+
+    def _extra_theta(self) -> FloatArray:
+        self._gaps()
+        return self._xtheta
+
+    def _take_position(self, position: Any) -> None:
+        """A measured ``v(k−1)``: correct the model's last state update and the engagement."""
+        m = self._m
+        pos = np.asarray(position, dtype=float)
+        if pos.shape != (m,):
+            pos = as_vector("position", position, m, finite=False, allow_nan=True)
+        if not np.all(np.isfinite(pos)):
+            return
+        pos = np.clip(pos, self.input_min, self.input_max)
+        self._x += self._B @ (pos - self._u)  # x̂(k) was advanced with the planned v(k−1)
+        tol = HOLD_TOLERANCE
+        for b, j in enumerate(int(x) for x in self._bl):
+            moved = pos[j] - self._v_seen[j]
+            if moved > tol:
+                self._engaged[b] = 1.0
+            elif moved < -tol:
+                self._engaged[b] = -1.0
+            elif (self._engaged[b] > 0 and self._c[j] < self._c_before[j] - tol) or (
+                self._engaged[b] < 0 and self._c[j] > self._c_before[j] + tol
+            ):
+                self._engaged[b] = 0.0  # the command reversed and the valve did not follow
+        self._v_seen = pos.copy()
+        pos.flags.writeable = False
+        self._u = pos
+        self._theta[self._sl_u] = pos
+
+    def step(self, measurement: Any, setpoint: Any = None, position: Any = None) -> Any:
+        """One control step (see :meth:`MPC.step`); ``position``, the valves' measured
+        ``v(k−1)``, is used when the controller was built with ``measured_position=True``."""
+        if self.measured_position and position is not None:
+            self._take_position(position)
+        return super().step(measurement, setpoint)
+
+    def _advance(self, u_new: FloatArray, command: FloatArray, z: FloatArray | None) -> None:
+        self._c_before = self._c
+        super()._advance(u_new, command, z)
+
+    # --- per step --------------------------------------------------------------------------
+
+    def _convex_now(self) -> bool:
+        if self._convex is None:
+            return False
+        bl, nb = self._bl, len(self._bl)
+        x = self._xtheta
+        d = self.d_hat[bl]
+        if np.any(x[nb : 2 * nb] != d) or np.any(x[2 * nb :] != d):
+            return False
+        v = self._u[bl]
+        return bool(np.all(v >= self._box[0]) and np.all(v <= self._box[1]))
+
+    def _solve_step(self) -> tuple[SolveOutcome, FloatArray]:
+        if self._convex_now():
+            inner = self._convex
+            assert inner is not None
+            k = self._sl_r.stop  # x̂, v(k−1), y, r: the same layout in both
+            inner._theta[:k] = self._theta[:k]
+            f, lower, upper, cres = inner._step_data()
+            inner._solver.update(f=f, lower=lower, upper=upper)
+            return inner._solver.solve(), cres
+        return super()._solve_step()
+
+    def _regularisation(self, z: FloatArray) -> float:
+        if len(z) != self._nv:  # the convex case's QP: none
+            return 0.0
+        x = z[self._bin_idx]
+        reg = float(x @ (x - 1.0))
+        if len(self._bl):
+            m, M = self._m, self.M
+            V = self._u + np.cumsum(z[: M * m].reshape(M, m), axis=0)
+            gap = z[self._c_idx] - V[:, self._bl]  # (M, nb)
+            reg += float(np.sum(gap * gap))
+        return self._eps * reg
+
+    def _command_from_solution(
+        self, command: FloatArray, u_new: FloatArray, du: FloatArray, z: FloatArray
+    ) -> None:
+        nb = len(self._bl)
+        x = self._xtheta
+        convex = len(z) != self._nv
+        self._last = (self._u, self._xtheta.copy(), z, convex)
+        tol = HOLD_TOLERANCE
+        for b, j in enumerate(int(x_) for x_ in self._bl):
+            dv = du[j]
+            if convex:
+                up, down = dv > tol, dv < -tol
+            else:
+                up = z[self._var(0, b, _UP)] > 0.5 and dv > tol
+                down = z[self._var(0, b, _DOWN)] > 0.5 and dv < -tol
+            v_prev, gp, gm = self._u[j], x[nb + b], x[2 * nb + b]
+            if up or down:
+                c = u_new[j] + gp if up else u_new[j] - gm
+                c = min(max(c, self.command_min[j]), self.command_max[j])
+                command[j] = c
+                u_new[j] = min(max(v_prev, c - gp), c + gm)  # the play operator on what is sent
+                du[j] = u_new[j] - v_prev
+            else:  # a hold is a hold
+                du[j] = 0.0
+                u_new[j] = v_prev
+                command[j] = self._c[j]
+
+    _kernel_reproduces_hooks = False  # the compiled kernel does not know these hooks
+
+    # --- introspection -----------------------------------------------------------------------
+
+    @property
+    def convex_case(self) -> bool:
+        """Whether the next step is the convex case (solved as a QP)."""
+        self._gaps()
+        return self._convex_now()
+
+    def last_plan(self) -> tuple[FloatArray, FloatArray]:
+        """The last applied step's plan: predicted positions and commands, each (M, m).
+
+        From the mixed-integer solution, the commands are its ``c_i``; from the convex
+        case's QP, the inverse ``v ± d̂`` on each planned move's sign (held within 1e-9)."""
+        if self._last is None:
+            raise ValidationError("last_plan", "a step that applied a plan first", None)
+        v0, xt, z, convex = self._last
+        m, M, nb = self._m, self.M, len(self._bl)
+        moves = z[: M * m].reshape(M, m)
+        pos = v0 + np.cumsum(moves, axis=0)
+        cmd = pos.copy()
+        for b, j in enumerate(int(x) for x in self._bl):
+            if not convex:
+                cmd[:, j] = z[self._c_idx[:, b]]
+                continue
+            c = xt[b]
+            for i in range(M):
+                if moves[i, j] > HOLD_TOLERANCE:
+                    c = pos[i, j] + xt[nb + b]
+                elif moves[i, j] < -HOLD_TOLERANCE:
+                    c = pos[i, j] - xt[2 * nb + b]
+                cmd[i, j] = c
+        return pos, cmd
+
+    def plan_cost(
+        self, moves: Any, commands: Any, measurement: Any, setpoint: Any = None, slack: Any = None
+    ) -> float:
+        """The hybrid's cost ``J`` of a plan (position moves and commands, each (M, m)) by
+        plain simulation: :meth:`MPC.cost` with ``R`` on the moves it penalises, plus ``R``
+        on the backlash valves' command moves with the ``"command"`` penalty."""
+        from .._validation import as_matrix
+
+        mv = as_matrix("moves", moves, (self.M, self._m))
+        cm = as_matrix("commands", commands, (self.M, self._m))
+        J = self.cost(mv, measurement, setpoint, slack)
+        J -= float(np.sum(self._R_command * mv**2))
+        dc = np.diff(np.vstack([self._c, cm]), axis=0)
+        return J + float(np.sum(self._R_command * dc**2))
+
+    @property
+    def n_binaries(self) -> int:
+        """Binary variables in the mixed-integer problem."""
+        return self._problem.n_binary
+
+
+__all__ = ["HOLD_TOLERANCE", "MOVE_PENALTIES", "HybridMPC"]
