@@ -495,7 +495,7 @@ def test_bad_options_name_the_field() -> None:
     with pytest.raises(ValidationError, match="command_min"):
         HybridMPC(model, backlash=[0.02, 0.0])  # infinite command limits on a backlash valve
     with pytest.raises(ValidationError, match="backlash"):
-        HybridMPC(model, backlash=[0.6, 0.0], command_min=-1, command_max=1)
+        HybridMPC(model, backlash=[1.0, 0.0], command_min=-1, command_max=1)
     with pytest.raises(ValidationError, match="command_rate_max"):
         HybridMPC(model, backlash=[0.02, 0.0], command_min=-1, command_max=1, command_rate_max=[0.0, 1.0])
     with pytest.raises(ValidationError, match="position"):

@@ -496,7 +496,7 @@ BAD: list[tuple[str, str | None, str, str]] = [
         "unknown strategy",
         RUN,
         'run = ["ideal", "pid"]',
-        "strategies.run[1]: expected one of ideal, standard, retuned, inverse, miqp, got 'pid'",
+        "strategies.run[1]: expected one of ideal, standard, retuned, inverse, miqp, hybrid, got 'pid'",
     ),
     ("empty run", RUN, "run = []", "strategies.run: expected a non-empty list"),
     ("repeated strategy", RUN, 'run = ["ideal", "ideal"]', "strategies.run: expected each strategy once"),
