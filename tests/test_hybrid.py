@@ -499,7 +499,9 @@ def test_bad_options_name_the_field() -> None:
     with pytest.raises(ValidationError, match="command_rate_max"):
         HybridMPC(model, backlash=[0.02, 0.0], command_min=-1, command_max=1, command_rate_max=[0.0, 1.0])
     with pytest.raises(ValidationError, match="position"):
-        HybridMPC(model, backlash=[0.02, 0.0], command_min=-1, command_max=1).step([0, 0], position=[0.0])
+        HybridMPC(model, backlash=[0.02, 0.0], command_min=-1, command_max=1, measured_position=True).step(
+            [0, 0], position=[0.0]
+        )
 
 
 def test_scenario_keys_are_checked_and_passed() -> None:
