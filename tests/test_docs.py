@@ -14,7 +14,9 @@ def test_full_example_in_scenario_docs_loads():
     assert block is not None
     sc = loads_scenario(block.group(1))
     assert sc.input_names == ("reflux", "steam")
-    assert sc.strategies == ("ideal", "standard", "retuned", "inverse", "miqp")
+    assert sc.strategies == ("ideal", "standard", "retuned", "inverse", "miqp", "hybrid")
+    assert sc.move_penalty == "position" and not sc.measured_position
+    assert sc.command_rate_max is not None and list(sc.command_rate_max) == [0.1, 0.1]
     assert sc.settings.solver_options.time_limit == 0.05
     assert [c.channel for c in sc.disturbances] == ["feed"]
 
