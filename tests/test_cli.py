@@ -12,7 +12,7 @@ import pytest
 import backlash_mpc.workflow.runner as runner
 from backlash_mpc.cli import main
 from backlash_mpc.errors import BacklashMPCError
-from backlash_mpc.workflow.experiments import EXPERIMENTS, PLANTS
+from backlash_mpc.workflow.experiments import EXPERIMENTS, PLANTS, VERDICT_WORDS
 from backlash_mpc.workflow.scenario import KNOWN_STRATEGIES, case_names
 
 # A small Wood–Berry run with noise and every strategy (the retuned one through a short grid search).
@@ -278,7 +278,8 @@ def test_failed_run_leaves_previous_output_intact(
         assert "nothing was written" in capsys.readouterr().err
     else:
         assert main(argv) == 2
-        assert capsys.readouterr().err == "backlash-mpc: error: broken midway\n"
+        err = capsys.readouterr().err  # progress lines (not a terminal), then the one error line
+        assert err.endswith("\nbacklash-mpc: error: broken midway\n") and err.count("error") == 1
     assert len(calls) == 1 and calls[0] != out  # written into a temporary directory, not into --out
     assert not calls[0].exists()
     assert _snapshot(out) == before
@@ -334,6 +335,13 @@ def test_reproduce_quick_writes_the_report(tmp_path: Path, capsys: pytest.Captur
             )
             assert f"]({plant}/{exp}/{figure})" in report
             assert f"{exp.upper()}" in printed
+            assert c["verdict"] in VERDICT_WORDS and c["held"] == (c["verdict"] == "held")
+    # the verdict words, not held=no; a summary, then one section per plant
+    assert "held=" not in printed
+    rows = [line for line in printed.splitlines() if line.split(" ")[0] in PLANTS]
+    assert rows and all(any(f"  {w}  " in r for w in VERDICT_WORDS) for r in rows)
+    sections = [line for line in report.splitlines() if line.startswith("## ")]
+    assert sections == ["## Summary"] + [f"## {name} (`{plant}`)" for plant, name in PLANTS.items()]
     assert _leftovers(tmp_path) == []
 
 

@@ -402,6 +402,15 @@ SUMMARY_KEYS = {
     "tail_valve_reversals",
     "oscillating",
     "limit_cycle",
+    "limit_cycle_verdict",
+    "limit_cycle_period",
+    "cycle_verdict",
+    "cycle_period",
+    "cycle_regularity",
+    "iae_weighted",
+    "steady_state_offset",
+    "valve_stuck_moves",
+    "valve_stuck_fraction",
     "max_command_violation",
     "solve_time_median_s",
     "solve_time_p95_s",
@@ -415,7 +424,7 @@ SUMMARY_KEYS = {
 def _all_plain(obj) -> bool:
     if isinstance(obj, dict):
         return all(isinstance(k, str) and _all_plain(v) for k, v in obj.items())
-    return obj is None or type(obj) in (float, int, bool)
+    return obj is None or type(obj) in (float, int, bool, str)
 
 
 def test_summary_keys_values_and_json():
@@ -516,18 +525,46 @@ def test_errors_are_project_and_builtin_exceptions():
     assert "deadband" in str(info.value) and ">= 0" in str(info.value) and "-1" in str(info.value)
 
 
-def test_limit_cycle_needs_reversals_in_the_tail():
+def test_limit_cycle_needs_the_valve_to_reverse_with_the_output():
     n = 200
     k = np.arange(n)
-    # period 20: the tail (samples 150-199) has moves at 160, 170, 180, 190 -> 3 sign changes
+    # period 20 square wave; the window (the last 150 samples) holds 7.5 periods
     square = np.where((k // 10) % 2 == 0, 1.0, -1.0)
     y = np.column_stack([0.01 * square])
     cycling = make_result(y, c=np.column_stack([0.1 * square]))
     assert metrics.tail_valve_reversals(cycling).tolist() == [3]
     assert metrics.limit_cycle(cycling) is True
-    assert metrics.limit_cycle(cycling, min_reversals=4) is False
+    assert metrics.limit_cycle_verdict(cycling) == "cycle"
+    held = make_result(y, c=np.zeros((n, 1)))  # the output swings, the valve never moves
+    assert metrics.limit_cycle_verdict(held) == "no cycle"
+    # above the threshold the swing is not seen
+    assert metrics.limit_cycle(cycling, threshold=0.03) is False
     drifting = make_result(
         np.column_stack([np.linspace(0.0, 0.05, n)]), c=np.column_stack([np.linspace(0, 1, n)])
     )
     assert metrics.oscillating(drifting) is True  # still moving: tail peak-to-peak 0.0126
     assert metrics.limit_cycle(drifting) is False
+
+
+def test_iae_weighted_offset_and_stuck_valve():
+    # two outputs: constant errors 1 and -2 over 10 samples of Ts = 0.5
+    r = np.zeros((10, 2))
+    y = np.column_stack([np.ones(10), -2.0 * np.ones(10)])
+    # the command ramps by 0.1 per sample; the position follows only from sample 5 on
+    c = 0.1 * np.arange(10.0)
+    v = np.r_[np.zeros(5), c[5:] - 0.5]
+    res = make_result(y, r=r, c=c, v=v, sample_time=0.5)
+    assert metrics.iae_weighted(res) == pytest.approx(5.0 + 10.0)
+    assert metrics.iae_weighted(res, [1.0, 0.0]) == pytest.approx(5.0)
+    np.testing.assert_allclose(metrics.steady_state_offset(res), [1.0, -2.0])
+    moves, share = metrics.valve_stuck(res)
+    # 9 command moves; the position stays at 0 through sample 5 (v(5) = 0.5 - 0.5): 5 stuck moves
+    assert moves.tolist() == [5] and share.tolist() == [pytest.approx(5 / 9)]
+    # a command that never moves is never stuck
+    assert metrics.valve_stuck(make_result(y, r=r))[1].tolist() == [0.0]
+    s = metrics.summary(res, output_weight=[1.0, 0.0])
+    assert s["iae_weighted"] == pytest.approx(5.0) and sum(s["iae"].values()) == pytest.approx(15.0)
+    assert s["valve_stuck_moves"] == {"u1": 5}
+    assert s["steady_state_offset"] == {"y1": pytest.approx(1.0), "y2": pytest.approx(-2.0)}
+    with pytest.raises(ValidationError, match="weights"):
+        metrics.iae_weighted(res, [1.0])

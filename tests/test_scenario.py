@@ -218,7 +218,9 @@ def test_full_example_loads_with_every_optional_key() -> None:
     np.testing.assert_array_equal(sc.retuned_move_weight, [0.5, 5.0])
     np.testing.assert_array_equal(sc.backlash_estimate, [0.0, 0.02])
     assert sc.retune_grid == (1.0, 3.0, 10.0)  # sorted
-    assert (sc.oscillation_threshold, sc.reversal_deadband, sc.tail_fraction) == (0.002, 1e-5, 0.5)
+    assert sc.thresholds().tolist() == [0.002, 0.002]  # a scalar applies to every output
+    assert (sc.reversal_deadband, sc.tail_fraction, sc.cycle_window) == (1e-5, 0.5, 0.75)
+    assert sc.cycle_valves == ("steam",)  # the valves with backlash
     # derived objects build
     assert sc.model().n_inputs == 2
     assert sc.valve() is not None
@@ -239,7 +241,8 @@ def test_minimal_scenario_gets_the_defaults() -> None:
     assert sc.strategies == KNOWN_STRATEGIES
     assert sc.retuned_move_weight is None and sc.backlash_estimate is None
     assert sc.retune_grid == RETUNE_GRID
-    assert (sc.oscillation_threshold, sc.reversal_deadband, sc.tail_fraction) == (1e-3, 1e-6, 0.25)
+    assert sc.thresholds().tolist() == [1e-3] * len(sc.output_names)
+    assert (sc.reversal_deadband, sc.tail_fraction, sc.cycle_window) == (1e-6, 0.25, 0.75)
 
 
 def test_scalars_broadcast_over_inputs_and_outputs() -> None:

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import re
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -19,8 +20,13 @@ PLUGINS: tuple[str, ...] = ("backlash_mpc.workflow.sweep", "backlash_mpc.bench.c
 
 
 def _progress(total: int, description: str) -> Any:
+    """A live bar on a terminal; one line per step on stderr otherwise (CI, logs)."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
+    from .workflow.progress import LineProgress, is_terminal
+
+    if not is_terminal():
+        return LineProgress()
     return Progress(
         TextColumn("[bold]{task.description}"),
         BarColumn(),
@@ -28,7 +34,6 @@ def _progress(total: int, description: str) -> Any:
         TimeElapsedColumn(),
         TextColumn("{task.fields[now]}"),
         transient=False,
-        disable=not sys.stderr.isatty(),
         console=None,
     )
 
@@ -82,7 +87,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
             claims = write_experiments(runs, tmp)
     for plant, exps in claims.items():
         for exp, c in exps.items():
-            print(f"{plant:11s} {exp.upper()}  held={'yes' if c['held'] else 'no ':3s}  {c['evidence']}")
+            print(f"{plant:11s} {exp.upper()}  {c['verdict']:16s}  {c['evidence']}")
     print(f"wrote {args.out}/report.md")
     return 0
 
@@ -90,12 +95,18 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 def cmd_cases(args: argparse.Namespace) -> int:
     from .workflow.experiments import EXPERIMENTS, PLANTS
     from .workflow.scenario import case_names, load_scenario
+    from .workflow.study import load_study, study_names
 
     print("Shipped cases (use the name wherever a scenario path is expected):")
     for name in case_names():
         sc = load_scenario(name)
         first = sc.description.split(":")[0] if sc.description else ""
         print(f"  {name:16s} {first}")
+    print("\nShipped studies (`backlash-mpc sweep NAME --out DIR`):")
+    for name in study_names():
+        st = load_study(name)
+        first = re.split(r" \(|: |\. ", st.description)[0] if st.description else ""
+        print(f"  {name:16s} {len(st.runs)} runs; {first}")
     print("\nExperiments run by `backlash-mpc reproduce`:")
     for exp, text in EXPERIMENTS.items():
         cases = [f"{p}-{exp}" for p in PLANTS if f"{p}-{exp}" in case_names()]
@@ -111,6 +122,9 @@ def build_parser() -> argparse.ArgumentParser:
         description="MPC for plants whose valves have "
         "backlash and saturation: simulate scenarios, reproduce the paper.",
     )
+    from . import __version__
+
+    parser.add_argument("--version", action="version", version=f"backlash-mpc {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser(
         "simulate",
@@ -132,7 +146,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help="shorter runs (what the test suite uses)")
     p.add_argument("--force", action="store_true", help="replace a non-empty output directory")
     p.set_defaults(func=cmd_reproduce)
-    p = sub.add_parser("cases", help="list the shipped cases and experiments")
+    p = sub.add_parser("cases", help="list the shipped cases, experiments and studies")
     p.set_defaults(func=cmd_cases)
     for module in PLUGINS:
         importlib.import_module(module).register(sub)

@@ -92,6 +92,9 @@ class MPCSettings:
     kalman_measurement_noise: float = 1e-2  # on the measurements
     solver: str = "daqp"
     solver_options: SolverOptions = field(default_factory=SolverOptions)
+    # largest memory, in bytes, the controller's prediction and QP matrices may need; a
+    # larger problem (e.g. a horizon of 100,000) is refused at construction, before allocating
+    memory_limit: float = 4 * 2**30
 
     def replace(self, **changes: Any) -> MPCSettings:
         """A copy with some fields changed."""

@@ -3,6 +3,7 @@
 Pure functions of arrays (no controller state), used by :class:`~.mpc.MPC` at construction:
 
 * :func:`reachable_states`: the states the inputs can move (the rest never matter);
+* :func:`check_memory`: refuses a problem too large for ``MPCSettings.memory_limit``;
 * :func:`prediction`: the stacked responses ``x̂(k+j|k) = Aʲ x̂ + S_j u(k−1) + Σ S_{j−i} Δu(k+i)``
   and their output maps (:class:`Prediction`);
 * :func:`parameter_layout`: the slices of the parameter vector θ the step is affine in;
@@ -15,11 +16,12 @@ Pure functions of arrays (no controller state), used by :class:`~.mpc.MPC` at co
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
-from .._validation import FloatArray
-from ..errors import ModelError
+from .._validation import FloatArray, as_scalar
+from ..errors import ModelError, ValidationError
 
 
 def reachable_states(A: FloatArray, B: FloatArray) -> np.ndarray:
@@ -57,6 +59,38 @@ class Prediction:
     GzNt: np.ndarray
     T: np.ndarray
     Xss: np.ndarray
+
+
+def _size(nbytes: float) -> str:
+    for unit, size in (("TiB", 2.0**40), ("GiB", 2.0**30), ("MiB", 2.0**20)):
+        if nbytes >= size:
+            return f"{nbytes / size:.3g} {unit}"
+    return f"{nbytes / 1024:.3g} KiB"
+
+
+def check_memory(P: int, M: int, n: int, m: int, p: int, limit: Any) -> None:
+    """Refuse, before allocating, a problem whose condensed matrices (float64) would need
+    more than ``limit`` bytes: the state powers and step responses ((2P+1)(n² + n m)), Gz
+    (P n × M m), the block-diagonal output map of :func:`prediction` (P p × P n, twice:
+    numpy's kron builds it through a temporary of its size), the output predictions
+    (P p × (n + m + M m)) and the parameter map (P p × (n + 2p + 2m))."""
+    lim = as_scalar("memory_limit", limit, minimum=0.0, strict_minimum=True, finite=False)
+    terms = (
+        (2 * P + 1) * (n * n + n * m)
+        + P * n * M * m
+        + 2 * (P * p) * (P * n)
+        + P * p * (n + m + M * m)
+        + P * p * (n + 2 * p + 2 * m)
+    )
+    need = 8.0 * float(terms)
+    if need > lim:
+        raise ValidationError(
+            "prediction_horizon",
+            f"a problem that fits in the memory limit of {_size(lim)} (settings.memory_limit); "
+            f"P = {P}, M = {M} with {n} states, {m} inputs and {p} outputs would need about "
+            f"{_size(need)}",
+            P,
+        )
 
 
 def prediction(

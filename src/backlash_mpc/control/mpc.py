@@ -30,7 +30,7 @@ from ..errors import ModelError, ValidationError, ValidationTypeError
 from ..fast.loader import NOT_FINITE_INPUT, NOT_FINITE_POINT, UPDATE_FAILED
 from ..plant.models import LinearModel
 from .base import ExtraRows, ExtraVariables, MPCSettings, StepResult
-from .condense import condense_cost, parameter_layout, prediction, reachable_states, step_map
+from .condense import check_memory, condense_cost, parameter_layout, prediction, reachable_states, step_map
 from .estimators import make_estimator
 from .solvers import (
     BINARY,
@@ -105,6 +105,7 @@ class MPC:
         self.n_outputs = p = model.n_outputs
         n = self._A.shape[0]
         t = resolve_tuning(settings, m, p, model.n_states, keep)
+        check_memory(t.P, t.M, n, m, p, settings.memory_limit)  # before allocating anything P-sized
         self.P = t.P
         self.M = t.M
         self.Q = t.Q
@@ -453,13 +454,19 @@ class MPC:
         measurement holds the last command and reports ``"bad_measurement"``.
         """
         p = self._p
-        y = np.asarray(measurement, dtype=float)
+        try:
+            y = np.asarray(measurement, dtype=float)
+        except (TypeError, ValueError):  # e.g. a string: the project's error, naming the field
+            y = np.zeros(0)
         if y.shape != (p,):
             y = as_vector("measurement", measurement, p, finite=False, allow_nan=True)
         if setpoint is None:
             r = self.default_setpoint
         else:
-            r = np.asarray(setpoint, dtype=float)
+            try:
+                r = np.asarray(setpoint, dtype=float)
+            except (TypeError, ValueError):
+                r = np.zeros(0)
             if r.shape != (p,):
                 r = as_vector("setpoint", setpoint, p)
         if self.estimator.corrects and _all_finite(y):  # (a bad measurement corrects nothing)

@@ -107,9 +107,9 @@ def pack(spec: KernelSpec, ws: daqp_c.CWorkspace, has_binary: bool, owner: Any =
     K = spec.K
     changing = np.flatnonzero(np.any(np.delete(K, spec.one, axis=1) != 0, axis=1))
     np.matmul(K, spec.theta, out=spec.v)  # the constant rows, once (θ[one] = 1)
-    flts = np.concatenate(
-        [[spec.eps0], spec.move_max, spec.cu_min, spec.cu_max, spec.backlash_d]
-    ).astype(float)
+    flts = np.concatenate([[spec.eps0], spec.move_max, spec.cu_min, spec.cu_max, spec.backlash_d]).astype(
+        float
+    )
     n_scratch = m + 2 * nb + n  # [last command | engaged direction | next state]
     F = np.zeros(n_scratch + len(flts) + nv + len(changing))
     fields[C.I_NVR] = len(changing)

@@ -358,12 +358,12 @@ def detect_cycle(
     keep_ratio : float, default 0.8
         Smallest ratio of the last period's peak-to-peak to the one before, in ``[0, 1]``.
     """
-    from .metrics import _check_fraction, _check_result, _error, _tail_length
+    from .metrics import _check_result, _error, _tail_length
 
     result = _check_result(result)
     e = _error(result)
     n, p = e.shape
-    frac = _check_fraction(window)
+    frac = as_scalar("window", window, minimum=0.0, strict_minimum=True, maximum=1.0)
     thr = np.full(p, 1e-3) if threshold is None else as_vector("threshold", threshold, p, minimum=0.0)
     w = np.ones(p) if weights is None else as_vector("weights", weights, p, minimum=0.0)
     vidx = judged_valves(result, valves)

@@ -23,24 +23,31 @@ from numpy.typing import ArrayLike, NDArray
 
 from .._validation import FloatArray, as_int, as_scalar, as_vector, check_values, to_float_array
 from ..errors import ValidationError, ValidationTypeError
+from .cycles import CycleReport, detect_cycle
 from .results import SimulationResult
 
 __all__ = [
+    "CycleReport",
+    "detect_cycle",
     "hagglund_oscillation",
     "fallback_statuses",
     "iae",
+    "iae_weighted",
     "ise",
     "limit_cycle",
+    "limit_cycle_verdict",
     "max_command_violation",
     "oscillating",
     "settling_time",
     "solver_statistics",
+    "steady_state_offset",
     "summary",
     "tail_peak_to_peak",
     "tail_peak_to_peak_output",
     "tail_peak_to_peak_valve",
     "tail_valve_reversals",
     "valve_reversals",
+    "valve_stuck",
     "valve_travel",
 ]
 
@@ -137,6 +144,46 @@ def ise(result: SimulationResult, start: int = 0) -> FloatArray:
     return np.asarray(float(result.sample_time) * (e**2).sum(axis=0), dtype=float)
 
 
+def iae_weighted(result: SimulationResult, weights: ArrayLike | None = None) -> float:
+    """The headline IAE: the sum of :func:`iae` over the outputs whose weight is not zero
+    (every output when ``weights`` is not given).
+
+    Parameters
+    ----------
+    result : SimulationResult
+        The run.
+    weights : array_like of shape (p,), optional
+        The controller's output weights, ``>= 0``.
+    """
+    per = iae(result)
+    if weights is None:
+        return float(per.sum())
+    w = as_vector("weights", weights, per.shape[0], minimum=0.0)
+    return float(per[w > 0].sum())
+
+
+def steady_state_offset(result: SimulationResult, fraction: float = 0.25) -> FloatArray:
+    """Mean control error over the tail (the last ``ceil(fraction · N)`` samples):
+
+    .. math:: \\bar e_i = \\frac{1}{L} \\sum_{k \\ge N-L} (y_i(k) - r_i(k))
+
+    Parameters
+    ----------
+    result : SimulationResult
+        The run.
+    fraction : float, default 0.25
+        Share of the samples, in ``(0, 1]``, that forms the tail.
+
+    Returns
+    -------
+    ndarray, shape (p,)
+    """
+    result = _check_result(result)
+    e = _error(result)
+    n = _tail_length(e.shape[0], _check_fraction(fraction))
+    return np.asarray(e[-n:].mean(axis=0), dtype=float)
+
+
 # ----------------------------------------------------------------------------- tail amplitude
 
 
@@ -203,18 +250,19 @@ def tail_peak_to_peak_valve(result: SimulationResult, fraction: float = 0.25) ->
     return tail_peak_to_peak(np.asarray(result.v, dtype=float).reshape(result.steps, -1), fraction)
 
 
-def oscillating(result: SimulationResult, threshold: float = 1e-3, fraction: float = 0.25) -> bool:
+def oscillating(result: SimulationResult, threshold: ArrayLike = 1e-3, fraction: float = 0.25) -> bool:
     """Whether any output still oscillates at the end of the run.
 
-    True when :math:`\\max_i \\mathrm{PP}_i > \\mathrm{threshold}`, with
+    True when :math:`\\mathrm{PP}_i > \\mathrm{threshold}_i` for some output ``i``, with
     :math:`\\mathrm{PP}_i` the :func:`tail_peak_to_peak_output` of output ``i``.
 
     Parameters
     ----------
     result : SimulationResult
         The run.
-    threshold : float, default 1e-3
-        Largest acceptable tail peak-to-peak, ``>= 0``, in output units.
+    threshold : float or array_like of shape (p,), default 1e-3
+        Largest acceptable tail peak-to-peak, ``>= 0``, in output units (a scalar applies to
+        every output).
     fraction : float, default 0.25
         Share of the samples, in ``(0, 1]``, that forms the tail.
 
@@ -222,8 +270,8 @@ def oscillating(result: SimulationResult, threshold: float = 1e-3, fraction: flo
     -------
     bool
     """
-    thr = as_scalar("threshold", threshold, minimum=0.0)
     pp = tail_peak_to_peak_output(result, fraction)
+    thr = as_vector("threshold", threshold, pp.shape[0], minimum=0.0)
     return bool(np.any(pp > thr))
 
 
@@ -387,18 +435,79 @@ def tail_valve_reversals(
 
 def limit_cycle(
     result: SimulationResult,
-    threshold: float = 1e-3,
+    threshold: ArrayLike | None = None,
     deadband: float = 1e-6,
-    fraction: float = 0.25,
-    min_reversals: int = 2,
+    window: float = 0.75,
+    *,
+    weights: ArrayLike | None = None,
+    valves: Any = None,
+    keep_ratio: float = 0.8,
 ) -> bool:
-    """A sustained cycle: :func:`oscillating` (an output's tail peak-to-peak above
-    ``threshold``) *and* some valve command still reversing at least ``min_reversals``
-    times in the tail. The second condition tells a cycle from a slow transient that is
-    merely still settling when the run ends."""
-    if not oscillating(result, threshold, fraction):
-        return False
-    return bool(np.max(tail_valve_reversals(result, deadband, fraction)) >= min_reversals)
+    """Whether the run ends in a sustained limit cycle: :func:`limit_cycle_verdict` is
+    ``"cycle"`` (``False`` for ``"no cycle"`` and for ``"too short to tell"``).
+
+    The parameters are those of :func:`~backlash_mpc.sim.cycles.detect_cycle`: per-output
+    ``threshold`` (default 1e-3), the command ``deadband`` of reversals, the judged
+    ``window`` (the last 3/4 of the run), output ``weights`` (zero: reported, not judged),
+    the judged ``valves`` (default: those with backlash in this run, else all) and
+    ``keep_ratio``.
+    """
+    return (
+        limit_cycle_verdict(
+            result, threshold, deadband, window, weights=weights, valves=valves, keep_ratio=keep_ratio
+        )
+        == "cycle"
+    )
+
+
+def limit_cycle_verdict(
+    result: SimulationResult,
+    threshold: ArrayLike | None = None,
+    deadband: float = 1e-6,
+    window: float = 0.75,
+    *,
+    weights: ArrayLike | None = None,
+    valves: Any = None,
+    keep_ratio: float = 0.8,
+) -> str:
+    """``"cycle"``, ``"no cycle"`` or ``"too short to tell"``: the verdict of
+    :func:`~backlash_mpc.sim.cycles.detect_cycle` (see :mod:`backlash_mpc.sim.cycles` for
+    the method: regularity of the autocorrelation's zero crossings after Thornhill et al.
+    2003, amplitude kept over the last two periods, valves reversing with the cycle)."""
+    return detect_cycle(
+        result,
+        threshold=threshold,
+        weights=weights,
+        valves=valves,
+        window=window,
+        deadband=as_scalar("deadband", deadband, minimum=0.0),
+        keep_ratio=keep_ratio,
+    ).verdict
+
+
+def valve_stuck(result: SimulationResult, deadband: float = 1e-6) -> tuple[IntArray, FloatArray]:
+    """How often each valve's command moved while its position did not.
+
+    A *stuck move* is a sample ``k`` with :math:`|\\Delta c_j(k)| > \\mathrm{deadband}` and
+    :math:`|\\Delta v_j(k)| \\le \\mathrm{deadband}`: the command moved inside the dead band
+    (or against a stroke limit) and the valve stayed where it was.
+
+    Returns
+    -------
+    (ndarray of int, ndarray of float), each of shape (m,)
+        The number of stuck moves, and their share of the command's moves (0 when the
+        command never moves).
+    """
+    result = _check_result(result)
+    db = as_scalar("deadband", deadband, minimum=0.0)
+    c = np.asarray(result.c, dtype=float).reshape(result.steps, -1)
+    v = np.asarray(result.v, dtype=float).reshape(result.steps, -1)
+    moved = np.abs(np.diff(c, axis=0)) > db
+    stuck = moved & (np.abs(np.diff(v, axis=0)) <= db)
+    n_stuck = stuck.sum(axis=0).astype(np.int64)
+    n_moved = moved.sum(axis=0)
+    share = np.divide(n_stuck, n_moved, out=np.zeros(c.shape[1]), where=n_moved > 0)
+    return n_stuck, np.asarray(share, dtype=float)
 
 
 def valve_travel(result: SimulationResult) -> FloatArray:
@@ -535,9 +644,12 @@ def solver_statistics(result: SimulationResult) -> dict[str, float | int | None]
 def summary(
     result: SimulationResult,
     *,
-    oscillation_threshold: float = 1e-3,
+    oscillation_threshold: ArrayLike | None = None,
     reversal_deadband: float = 1e-6,
     tail_fraction: float = 0.25,
+    output_weight: ArrayLike | None = None,
+    cycle_valves: Any = None,
+    cycle_window: float = 0.75,
 ) -> dict[str, Any]:
     """All metrics of one run as a JSON-serialisable dict.
 
@@ -545,42 +657,77 @@ def summary(
     ----------
     result : SimulationResult
         The run.
-    oscillation_threshold : float, default 1e-3
-        ``threshold`` of :func:`oscillating`.
+    oscillation_threshold : float or array_like of shape (p,), optional
+        Per-output threshold of :func:`oscillating` and of the limit-cycle detector
+        (default 1e-3 for every output).
     reversal_deadband : float, default 1e-6
-        ``deadband`` of :func:`valve_reversals`.
+        ``deadband`` of :func:`valve_reversals`, of :func:`valve_stuck` and of the detector.
     tail_fraction : float, default 0.25
-        ``fraction`` of the tail peak-to-peak metrics and of :func:`oscillating`.
+        ``fraction`` of the tail metrics (peak-to-peak, reversals, steady-state offset) and
+        of :func:`oscillating`.
+    output_weight : array_like of shape (p,), optional
+        The controller's output weights: the detector judges, and ``iae_weighted`` sums,
+        only the outputs with a non-zero weight (default: every output).
+    cycle_valves : list of str, optional
+        The valves the detector requires to reverse with a cycle (default: those with
+        backlash in this run, or every valve when none has).
+    cycle_window : float, default 0.75
+        The share of the run, at its end, the detector judges.
 
     Returns
     -------
     dict
-        ``iae``, ``ise``, ``tail_peak_to_peak_output``, ``settling_time`` (dicts keyed by
-        output name); ``tail_peak_to_peak_valve``, ``valve_reversals``, ``valve_travel``
-        (dicts keyed by input name); ``tail_valve_reversals`` (per input); ``oscillating``
-        and ``limit_cycle`` (bools); ``max_command_violation``;
-        the keys of :func:`solver_statistics`; ``fallback_statuses`` (held steps by
-        status). Values are plain Python ``float``/``int``/``bool``/``None``. Settling
-        time uses the default band from sample 0.
+        ``iae``, ``ise``, ``tail_peak_to_peak_output``, ``settling_time``,
+        ``steady_state_offset``, ``cycle_verdict``, ``cycle_period``, ``cycle_regularity``
+        (dicts keyed by output name); ``tail_peak_to_peak_valve``, ``valve_reversals``,
+        ``valve_travel``, ``tail_valve_reversals``, ``valve_stuck_moves``,
+        ``valve_stuck_fraction`` (dicts keyed by input name); ``iae_weighted``;
+        ``oscillating`` and ``limit_cycle`` (bools); ``limit_cycle_verdict`` (``"cycle"``,
+        ``"no cycle"`` or ``"too short to tell"``) and ``limit_cycle_period`` (time units,
+        None without a cycle); ``max_command_violation``; the keys of
+        :func:`solver_statistics`; ``fallback_statuses`` (held steps by status). Values are
+        plain Python ``float``/``int``/``bool``/``str``/``None``. Settling time uses the
+        default band from sample 0.
     """
     result = _check_result(result)
     outs = result.output_names
     ins = result.input_names
+    p = len(outs)
+    thr = (
+        np.full(p, 1e-3)
+        if oscillation_threshold is None
+        else as_vector("oscillation_threshold", oscillation_threshold, p, minimum=0.0)
+    )
+    db = as_scalar("reversal_deadband", reversal_deadband, minimum=0.0)
 
     def by_name(names: tuple[str, ...], values: Any) -> dict[str, Any]:
         return {name: _plain(val) for name, val in zip(names, list(values), strict=True)}
 
+    report = detect_cycle(
+        result, threshold=thr, weights=output_weight, valves=cycle_valves, window=cycle_window, deadband=db
+    )
+    ts = float(result.sample_time)
+    stuck_moves, stuck_share = valve_stuck(result, db)
     out: dict[str, Any] = {
         "iae": by_name(outs, iae(result)),
         "ise": by_name(outs, ise(result)),
+        "iae_weighted": iae_weighted(result, output_weight),
         "tail_peak_to_peak_output": by_name(outs, tail_peak_to_peak_output(result, tail_fraction)),
         "settling_time": by_name(outs, settling_time(result)),
+        "steady_state_offset": by_name(outs, steady_state_offset(result, tail_fraction)),
         "tail_peak_to_peak_valve": by_name(ins, tail_peak_to_peak_valve(result, tail_fraction)),
-        "valve_reversals": by_name(ins, valve_reversals(result, reversal_deadband)),
+        "valve_reversals": by_name(ins, valve_reversals(result, db)),
         "valve_travel": by_name(ins, valve_travel(result)),
-        "tail_valve_reversals": by_name(ins, tail_valve_reversals(result, reversal_deadband, tail_fraction)),
-        "oscillating": oscillating(result, oscillation_threshold, tail_fraction),
-        "limit_cycle": limit_cycle(result, oscillation_threshold, reversal_deadband, tail_fraction),
+        "tail_valve_reversals": by_name(ins, tail_valve_reversals(result, db, tail_fraction)),
+        "valve_stuck_moves": by_name(ins, stuck_moves),
+        "valve_stuck_fraction": by_name(ins, stuck_share),
+        "oscillating": oscillating(result, thr, tail_fraction),
+        "limit_cycle": report.limit_cycle,
+        "limit_cycle_verdict": report.verdict,
+        "limit_cycle_period": report.period(ts),
+        "cycle_verdict": {n: o.verdict for n, o in report.outputs.items()},
+        "cycle_period": {n: None if o.period is None else o.period * ts for n, o in report.outputs.items()},
+        "cycle_regularity": {n: o.regularity for n, o in report.outputs.items()},
         "max_command_violation": max_command_violation(result),
     }
     out.update(solver_statistics(result))

@@ -56,10 +56,13 @@ def _apply_changes(
         if ch.channel not in names:
             raise ValidationError(f"{what}[{n_change}].channel", f"one of {sorted(names)}", ch.channel)
         t = as_int(f"{what}[{n_change}].time", ch.time, minimum=0)
+        if t >= steps:
+            raise ValidationError(
+                f"{what}[{n_change}].time", f"a sample index below the run's length ({steps} samples)", t
+            )
         value = as_scalar(f"{what}[{n_change}].value", ch.value)
         kind, idx = names[ch.channel]
-        if t < steps:
-            levels[kind][t:, idx] = value
+        levels[kind][t:, idx] = value
 
 
 def simulate(

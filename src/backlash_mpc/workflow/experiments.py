@@ -24,54 +24,78 @@ EXPERIMENTS = {
 }
 
 
-def _total_iae(me: dict[str, Any]) -> float:
-    return float(sum(me["iae"].values()))
+HELD, NOT_HELD, UNJUDGED = "held", "did not hold", "cannot be judged"
+#: The verdict words of a claim.
+VERDICT_WORDS = (HELD, NOT_HELD, UNJUDGED)
+
+
+def _iae(me: dict[str, Any]) -> float:
+    """The headline IAE: over the weighted outputs (``iae_weighted``)."""
+    return float(me["iae_weighted"])
 
 
 def _cycles(me: dict[str, Any]) -> str:
-    if me["limit_cycle"]:
-        return "cycles"
+    verdict = me["limit_cycle_verdict"]
+    if verdict == "cycle":
+        period = me.get("limit_cycle_period")
+        return "cycles" + (f" (period {period:.3g})" if period else "")
+    if verdict == "too short to tell":
+        return "cannot be judged (the run is too short to tell a slow cycle from a transient)"
     if me["oscillating"]:
         return "does not cycle, but is still settling when the run ends"
     return "does not cycle"
 
 
-def _claim_e1(m: dict[str, dict[str, Any]]) -> tuple[bool, str]:
+def _short(*metrics: dict[str, Any]) -> bool:
+    return any(me["limit_cycle_verdict"] == "too short to tell" for me in metrics)
+
+
+def _claim_e1(m: dict[str, dict[str, Any]]) -> tuple[str, str]:
     std, ideal = m["standard"], m["ideal"]
-    held = bool(std["limit_cycle"]) and not ideal["limit_cycle"]
+    if _short(std, ideal):
+        verdict = UNJUDGED
+    else:
+        verdict = HELD if std["limit_cycle"] and not ideal["limit_cycle"] else NOT_HELD
     ptp = max(std["tail_peak_to_peak_output"].values())
     text = (
         f"standard MPC with backlash {_cycles(std)} "
-        f"(largest tail peak-to-peak {ptp:.3g}); total IAE {_total_iae(std):.3g} against "
-        f"{_total_iae(ideal):.3g} without backlash"
+        f"(largest tail peak-to-peak {ptp:.3g}); IAE {_iae(std):.3g} against "
+        f"{_iae(ideal):.3g} without backlash"
     )
-    return held, text
+    return verdict, text
 
 
-def _claim_e2(m: dict[str, dict[str, Any]]) -> tuple[bool, str]:
+def _claim_e2(m: dict[str, dict[str, Any]]) -> tuple[str, str]:
     mi, rt, std = m["miqp"], m["retuned"], m["standard"]
-    held = bool(std["limit_cycle"]) and (not mi["limit_cycle"]) and _total_iae(mi) < _total_iae(rt)
+    if _short(std, mi) or not std["limit_cycle"]:
+        verdict = UNJUDGED  # no cycle to remove, or no telling
+    else:
+        verdict = HELD if (not mi["limit_cycle"]) and _iae(mi) < _iae(rt) else NOT_HELD
     text = ("" if std["limit_cycle"] else "no cycle to remove (standard MPC does not cycle here); ") + (
-        f"MIQP {_cycles(mi)}, total IAE {_total_iae(mi):.3g}; "
-        f"re-tuned {_cycles(rt)}, total IAE {_total_iae(rt):.3g} "
-        f"(ideal {_total_iae(m['ideal']):.3g})"
+        f"MIQP {_cycles(mi)}, IAE {_iae(mi):.3g}; "
+        f"re-tuned {_cycles(rt)}, IAE {_iae(rt):.3g} "
+        f"(ideal {_iae(m['ideal']):.3g})"
     )
-    return held, text
+    return verdict, text
 
 
-def _claim_e3(m: dict[str, dict[str, Any]]) -> tuple[bool, str]:
+def _claim_e3(m: dict[str, dict[str, Any]]) -> tuple[str, str]:
     mi, inv = m["miqp"], m["inverse"]
-    held = (not mi["limit_cycle"]) and _total_iae(mi) < _total_iae(inv)
+    if _short(mi):
+        verdict = UNJUDGED
+    else:
+        verdict = HELD if (not mi["limit_cycle"]) and _iae(mi) < _iae(inv) else NOT_HELD
     text = (
-        f"MIQP total IAE {_total_iae(mi):.3g} ({_cycles(mi)}); "
-        f"inverse {_total_iae(inv):.3g} ({_cycles(inv)}); "
-        f"standard {_total_iae(m['standard']):.3g}"
+        f"MIQP IAE {_iae(mi):.3g} ({_cycles(mi)}); "
+        f"inverse {_iae(inv):.3g} ({_cycles(inv)}); "
+        f"standard {_iae(m['standard']):.3g}"
     )
-    return held, text
+    return verdict, text
 
 
-#: The paper's claim per experiment, and the rule that decides it from the metrics.
-CLAIMS: dict[str, tuple[str, Callable[[dict[str, dict[str, Any]]], tuple[bool, str]]]] = {
+#: The paper's claim per experiment, and the rule that decides it from the metrics: a
+#: verdict (one of :data:`VERDICT_WORDS`) and the evidence. IAE is ``iae_weighted``.
+CLAIMS: dict[str, tuple[str, Callable[[dict[str, dict[str, Any]]], tuple[str, str]]]] = {
     "e1": ("backlash makes the standard MPC cycle", _claim_e1),
     "e2": ("MIQP removes the cycle with better disturbance rejection than re-tuning", _claim_e2),  # noqa: E501
     "e3": ("near saturation the inverse fails and MIQP does not (lower IAE, no cycle)", _claim_e3),
@@ -114,11 +138,12 @@ def run_experiments(
 
 
 def summary_table(runs: dict[str, dict[str, ScenarioRun]]) -> str:
-    """One compact row per plant, experiment and strategy: total IAE, the largest tail
-    peak-to-peak of the outputs, reversals of the backlash valves, limit cycle."""
+    """One compact row per plant, experiment and strategy: IAE over the weighted outputs,
+    the largest tail peak-to-peak of the outputs, reversals of the backlash valves, the
+    limit-cycle verdict."""
     lines = [
-        "| plant | exp. | strategy | total IAE | max tail p-p (outputs) | backlash-valve reversals "
-        "| limit cycle |",
+        "| plant | exp. | strategy | IAE (weighted outputs) | max tail p-p (outputs) "
+        "| backlash-valve reversals | limit cycle |",
         "|---|---|---|---|---|---|---|",
     ]
     for plant, exps in runs.items():
@@ -127,9 +152,9 @@ def summary_table(runs: dict[str, dict[str, ScenarioRun]]) -> str:
             for name, me in run.metrics.items():
                 rev = ", ".join(f"{n}: {me['valve_reversals'][n]}" for n in bl)
                 lines.append(
-                    f"| {plant} | {exp.upper()} | {name} | {_total_iae(me):.3g} | "
+                    f"| {plant} | {exp.upper()} | {name} | {_iae(me):.3g} | "
                     f"{max(me['tail_peak_to_peak_output'].values()):.2g} | {rev} | "
-                    f"{'yes' if me['limit_cycle'] else 'no'} |"
+                    f"{me['limit_cycle_verdict']} |"
                 )
     return "\n".join(lines)
 
@@ -157,21 +182,27 @@ def write_experiments(runs: dict[str, dict[str, ScenarioRun]], directory: Path) 
                 title=f"{PLANTS.get(plant, plant)} — {exp.upper()}: {EXPERIMENTS[exp]}",
             )
             claim, rule = CLAIMS[exp]
-            held, text = rule(run.metrics)
-            claims[plant][exp] = {"claim": claim, "held": held, "evidence": text, "steps": run.scenario.steps}
+            verdict, text = rule(run.metrics)
+            claims[plant][exp] = {
+                "claim": claim,
+                "held": verdict == HELD,
+                "verdict": verdict,
+                "evidence": text,
+                "steps": run.scenario.steps,
+            }
             lines += [
                 f"### {exp.upper()}: {EXPERIMENTS[exp]}",
                 "",
                 run.scenario.description,
                 "",
-                f"**Paper's claim:** {claim}. **Held here:** {'yes' if held else 'no'} — {text}.",
+                f"**Paper's claim:** {claim}. **Here it {verdict}** — {text}.",
                 "",
                 metrics_table(run),
                 "",
                 f"![{plant} {exp}]({plant}/{exp}/{plant}-{exp}.png)",
                 "",
             ]
-    lines[5:5] = ["## Summary", "", summary_table(runs), ""]
+    lines[4:4] = ["## Summary", "", summary_table(runs), ""]  # before the first plant's section
     write_json(directory / "claims.json", claims)
     write_text(directory / "report.md", "\n".join(lines))
     return claims

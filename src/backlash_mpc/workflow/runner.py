@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import shutil
 import tempfile
@@ -87,9 +88,12 @@ def simulate_scenario(scenario: Scenario, name: str, **options: Any) -> Simulati
 def _summary(scenario: Scenario, result: SimulationResult) -> dict[str, Any]:
     out = mt.summary(
         result,
-        oscillation_threshold=scenario.oscillation_threshold,
+        oscillation_threshold=scenario.thresholds(),
         reversal_deadband=scenario.reversal_deadband,
         tail_fraction=scenario.tail_fraction,
+        output_weight=scenario.settings.output_weight,
+        cycle_valves=scenario.cycle_valves,
+        cycle_window=scenario.cycle_window,
     )
     weights = result.info.get("move_weight")
     if weights is not None:
@@ -99,35 +103,41 @@ def _summary(scenario: Scenario, result: SimulationResult) -> dict[str, Any]:
 
 def retune_search(scenario: Scenario) -> tuple[np.ndarray, list[dict[str, Any]]]:
     """The ``retuned`` move weights: the backlash inputs' move weight times the smallest
-    multiplier of the grid that removes the limit cycle (:func:`metrics.limit_cycle`), else
-    the largest tried.
+    multiplier of the grid that removes the limit cycle (the detector's verdict is
+    ``"no cycle"``; the grid is tried in increasing order and the search stops there); if
+    none does, the multiplier with the lowest ``iae_weighted`` (the first of equals).
 
-    Returns the weights and a record of every multiplier tried.
+    Returns the weights and a record of every multiplier tried (its verdict, the largest
+    tail peak-to-peak, ``iae_weighted``, ``iae_total``, and ``chosen`` on the one kept).
     """
     m = len(scenario.input_names)
     base = np.broadcast_to(np.asarray(scenario.settings.move_weight, dtype=float), (m,)).copy()
     tried: list[dict[str, Any]] = []
+    candidates: list[np.ndarray] = []
     chosen = None
     for mult in scenario.retune_grid:
         weights = np.where(scenario.backlash > 0, base * mult, base)
         res = simulate_scenario(scenario, "retuned", retuned_move_weight=weights)
-        osc = mt.limit_cycle(
-            res, scenario.oscillation_threshold, scenario.reversal_deadband, scenario.tail_fraction
-        )
-        ptp = mt.tail_peak_to_peak_output(res, scenario.tail_fraction)
+        me = _summary(scenario, res)
         tried.append(
             {
                 "multiplier": mult,
-                "limit_cycle": bool(osc),
-                "tail_peak_to_peak_output_max": float(np.max(ptp)),
-                "iae_total": float(np.sum(mt.iae(res))),
+                "limit_cycle": bool(me["limit_cycle"]),
+                "limit_cycle_verdict": me["limit_cycle_verdict"],
+                "tail_peak_to_peak_output_max": float(max(me["tail_peak_to_peak_output"].values())),
+                "iae_weighted": float(me["iae_weighted"]),
+                "iae_total": float(sum(me["iae"].values())),
+                "chosen": False,
             }
         )
-        chosen = weights
-        if not osc:
+        candidates.append(weights)
+        if me["limit_cycle_verdict"] == "no cycle":
+            chosen = len(tried) - 1
             break
-    assert chosen is not None  # the grid is never empty (validated)
-    return chosen, tried
+    if chosen is None:  # nothing removed the cycle: the best disturbance rejection
+        chosen = min(range(len(tried)), key=lambda i: tried[i]["iae_weighted"])
+    tried[chosen]["chosen"] = True
+    return candidates[chosen], tried
 
 
 def run_scenario(
@@ -190,10 +200,53 @@ def atomic_directory(out: Path, force: bool = False) -> Iterator[Path]:
         shutil.rmtree(old, ignore_errors=True)
 
 
-def write_json(path: Path, data: Any) -> None:
-    """Write JSON (strict: no NaN) through a temporary file renamed into place."""
-    text = json.dumps(data, indent=2, allow_nan=False, default=_json_default)
-    write_text(path, text + "\n")
+def write_json(path: Path, data: Any, *, nonfinite: str = "error") -> None:
+    """Write JSON through a temporary file renamed into place; non-finite floats are an
+    error (``nonfinite="error"``, the default: no NaN in results) or written as the strings
+    ``"inf"``, ``"-inf"``, ``"nan"`` (``nonfinite="string"``; :func:`read_json` turns them
+    back into floats)."""
+    write_text(path, json_text(data, nonfinite=nonfinite) + "\n")
+
+
+#: How ``nonfinite="string"`` writes the floats JSON has no numbers for.
+NONFINITE_STRINGS = {"inf": math.inf, "-inf": -math.inf, "nan": math.nan}
+
+
+def _encode_nonfinite(obj: Any) -> Any:
+    if isinstance(obj, float | np.floating) and not math.isfinite(float(obj)):
+        return "nan" if math.isnan(float(obj)) else ("inf" if obj > 0 else "-inf")
+    if isinstance(obj, dict):
+        return {k: _encode_nonfinite(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_encode_nonfinite(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return [_encode_nonfinite(v) for v in obj.tolist()]
+    return obj
+
+
+def _decode_nonfinite(obj: Any) -> Any:
+    if isinstance(obj, str) and obj in NONFINITE_STRINGS:
+        return NONFINITE_STRINGS[obj]
+    if isinstance(obj, dict):
+        return {k: _decode_nonfinite(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_decode_nonfinite(v) for v in obj]
+    return obj
+
+
+def json_text(data: Any, *, nonfinite: str = "error") -> str:
+    """The JSON text :func:`write_json` writes (see there for ``nonfinite``)."""
+    if nonfinite not in ("error", "string"):
+        raise ValueError(f"nonfinite: expected 'error' or 'string', got {nonfinite!r}")
+    if nonfinite == "string":
+        data = _encode_nonfinite(data)
+    return json.dumps(data, indent=2, allow_nan=False, default=_json_default)
+
+
+def read_json(path: Path) -> Any:
+    """Read a file written by :func:`write_json`; the strings ``"inf"``, ``"-inf"`` and
+    ``"nan"`` become floats again (so that ``study.json`` round-trips)."""
+    return _decode_nonfinite(json.loads(Path(path).read_text(encoding="utf-8")))
 
 
 def write_text(path: Path, text: str) -> None:
@@ -233,7 +286,7 @@ def metrics_table(run: ScenarioRun) -> str:
     sc = run.scenario
     outs, ins = sc.output_names, sc.input_names
     head = (
-        ["strategy"]
+        ["strategy", "IAE (weighted outputs)"]
         + [f"IAE {o}" for o in outs]
         + [f"tail p-p {o}" for o in outs]
         + [f"reversals {i}" for i in ins]
@@ -242,12 +295,12 @@ def metrics_table(run: ScenarioRun) -> str:
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for name, me in run.metrics.items():
         row = (
-            [name]
+            [name, f"{me['iae_weighted']:.4g}"]
             + [f"{me['iae'][o]:.4g}" for o in outs]
             + [f"{me['tail_peak_to_peak_output'][o]:.3g}" for o in outs]
             + [str(me["valve_reversals"][i]) for i in ins]
             + [
-                "yes" if me["limit_cycle"] else "no",
+                me["limit_cycle_verdict"],
                 str(me["fallbacks"]),
                 f"{1e3 * (me['solve_time_max_s'] or 0.0):.2f}",
             ]

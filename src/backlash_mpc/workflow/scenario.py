@@ -25,6 +25,7 @@ from ..control.solvers import SolverOptions
 from ..errors import BacklashMPCError, ValidationError, ValidationTypeError
 from ..plant.models import LinearModel, TransferMatrix
 from ..plant.valves import Valve
+from ..sim.cycles import default_thresholds
 from ..sim.simulation import StepChange
 
 KNOWN_STRATEGIES = ("ideal", "standard", "retuned", "inverse", "miqp", "hybrid")
@@ -64,7 +65,7 @@ _CONTROLLER = {
 }
 _SIM = {"steps", "noise_std", "seed", "disturbance", "setpoint_change"}
 _STRATEGIES = {"run", "retuned_move_weight", "backlash_estimate", "retune_grid"}
-_METRICS = {"oscillation_threshold", "reversal_deadband", "tail_fraction"}
+_METRICS = {"oscillation_threshold", "reversal_deadband", "tail_fraction", "cycle_window", "cycle_valves"}
 
 #: Multipliers of the move weight tried by the ``retuned`` search (×1, 3, 10, … 1000).
 RETUNE_GRID = (1.0, 3.0, 10.0, 30.0, 100.0, 300.0, 1000.0)
@@ -96,9 +97,11 @@ class Scenario:
     strategies: tuple[str, ...]
     retuned_move_weight: FloatArray | None
     backlash_estimate: FloatArray | None
-    oscillation_threshold: float = 1e-3
+    oscillation_threshold: FloatArray | float = 1e-3  # per output (the loader gives an array)
     reversal_deadband: float = 1e-6
     tail_fraction: float = 0.25
+    cycle_window: float = 0.75
+    cycle_valves_given: tuple[str, ...] | None = None
     retune_grid: tuple[float, ...] = RETUNE_GRID
     move_penalty: str = "position"  # the hybrid's options ([controller] keys)
     command_rate_max: FloatArray | None = None
@@ -113,6 +116,19 @@ class Scenario:
     @property
     def output_names(self) -> tuple[str, ...]:
         return self.plant.output_names
+
+    @property
+    def cycle_valves(self) -> tuple[str, ...]:
+        """The valves the limit-cycle detector requires to reverse with a cycle: those named
+        in ``metrics.cycle_valves``, else those with backlash, else every valve."""
+        if self.cycle_valves_given:
+            return self.cycle_valves_given
+        names = tuple(n for n, d in zip(self.input_names, self.backlash, strict=True) if d > 0)
+        return names or self.input_names
+
+    def thresholds(self) -> FloatArray:
+        """The per-output oscillation thresholds."""
+        return np.broadcast_to(np.asarray(self.oscillation_threshold, dtype=float), (len(self.output_names),))
 
     def model(self) -> LinearModel:
         """The plant discretised at the scenario's sample time."""
@@ -255,7 +271,7 @@ def check_strategy_list(run: Any, path: str) -> list[str]:
 
 
 def _step_changes(
-    si: Mapping[str, Any], key: str, name_key: str, names: list[str], what: str
+    si: Mapping[str, Any], key: str, name_key: str, names: list[str], what: str, steps: int
 ) -> list[StepChange]:
     """``[[simulation.KEY]]`` tables of ``NAME_KEY``, ``time`` and ``value``."""
     raw = si.get(key, [])
@@ -270,11 +286,12 @@ def _step_changes(
         name = _str(it, name_key, f"{path}.")
         if name not in names:
             raise ScenarioError(f"{path}.{name_key}", f"{what} ({', '.join(names)})", name)
-        out.append(
-            StepChange(
-                name, _integer(it["time"], f"{path}.time", minimum=0), _number(it["value"], f"{path}.value")
+        t = _integer(it["time"], f"{path}.time", minimum=0)
+        if t >= steps:
+            raise ScenarioError(
+                f"{path}.time", f"a sample index below simulation.steps ({steps}): the run ends before it", t
             )
-        )
+        out.append(StepChange(name, t, _number(it["value"], f"{path}.value")))
     return out
 
 
@@ -448,9 +465,9 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "") -> Scenario:
     seed = _integer(si.get("seed", 0), "simulation.seed", minimum=0, maximum=2**63 - 1)
     channels = set(dist_names) | set(inputs)
     disturbances = _step_changes(
-        si, "disturbance", "channel", sorted(channels), "a disturbance or input name"
+        si, "disturbance", "channel", sorted(channels), "a disturbance or input name", steps
     )
-    changes = _step_changes(si, "setpoint_change", "output", list(outputs), "an output name")
+    changes = _step_changes(si, "setpoint_change", "output", list(outputs), "an output name", steps)
 
     # strategies
     st = _table(top.get("strategies", {}), "strategies")
@@ -488,7 +505,26 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "") -> Scenario:
     # metrics
     me = _table(top.get("metrics", {}), "metrics")
     _keys(me, "metrics", _METRICS, set())
-    osc = _number(me.get("oscillation_threshold", 1e-3), "metrics.oscillation_threshold", minimum=0.0)
+    if "oscillation_threshold" in me:
+        osc = _vector(me["oscillation_threshold"], "metrics.oscillation_threshold", p, minimum=0.0)
+    else:  # 1e-3 of each output's range where its limits give one, else 1e-3
+        osc = default_thresholds(p, kw.get("output_min"), kw.get("output_max"))
+    window = _number(
+        me.get("cycle_window", 0.75), "metrics.cycle_window", minimum=0.0, strict_minimum=True, maximum=1.0
+    )
+    cycle_valves = None
+    if "cycle_valves" in me:
+        cv = me["cycle_valves"]
+        if not isinstance(cv, list) or not cv:
+            raise ScenarioError("metrics.cycle_valves", "a non-empty list of input names", cv)
+        for n, name_j in enumerate(cv):
+            if name_j not in inputs:
+                raise ScenarioError(
+                    f"metrics.cycle_valves[{n}]", f"an input name ({', '.join(inputs)})", name_j
+                )
+        if len(set(cv)) != len(cv):
+            raise ScenarioError("metrics.cycle_valves", "each input once", cv)
+        cycle_valves = tuple(cv)
     dead = _number(me.get("reversal_deadband", 1e-6), "metrics.reversal_deadband", minimum=0.0)
     tail = _number(
         me.get("tail_fraction", 0.25), "metrics.tail_fraction", minimum=0.0, strict_minimum=True, maximum=1.0
@@ -516,6 +552,8 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "") -> Scenario:
         oscillation_threshold=osc,
         reversal_deadband=dead,
         tail_fraction=tail,
+        cycle_window=window,
+        cycle_valves_given=cycle_valves,
         retune_grid=grid,
         move_penalty=move_penalty,
         command_rate_max=rate,

@@ -29,13 +29,14 @@ import re
 import shutil
 import sys
 import time
+import warnings
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from ..errors import BacklashMPCError
-from .runner import check_output_directory, run_scenario, write_json, write_text
+from .runner import check_output_directory, json_text, run_scenario, write_text
 from .scenario import scenario_from_dict
 from .study import Run, Study, load_study
 from .sweep_report import DERIVED_METRICS, grid_value, plot_metric, summary_markdown
@@ -216,8 +217,11 @@ def collect_results(study: Study, results: Path) -> tuple[pd.DataFrame, int]:
 
 
 def metric_names(study: Study) -> list[str]:
-    """Every metric column a run of this study produces (from a 2-sample trial run)."""
-    sc = dataclasses.replace(scenario_from_dict(study.runs[0].data), steps=2)
+    """Every metric column a run of this study produces (from a short trial run that reaches
+    the scenario's last event)."""
+    sc = scenario_from_dict(study.runs[0].data)
+    last = max((e.time for e in (*sc.disturbances, *sc.setpoint_changes)), default=0)
+    sc = dataclasses.replace(sc, steps=max(2, last + 1))
     row = flatten_metrics(run_scenario(sc, ["standard"]).metrics["standard"])
     names = [k for k, v in row.items() if not isinstance(v, str)]
     names += [f"move_weight.{n}" for n in sc.input_names if f"move_weight.{n}" not in names]
@@ -291,6 +295,10 @@ def _progress_bar(enabled: bool) -> Any:
     )
 
     console = Console(stderr=True)
+    if enabled and not console.is_terminal:
+        from .progress import LineProgress
+
+        return LineProgress()
     return Progress(
         TextColumn("[bold]{task.description}"),
         BarColumn(),
@@ -350,7 +358,10 @@ def _dask_client(workers: int, scheduler: str | None) -> Iterator[tuple[Any, int
         else:
             import dask
 
-            with dask.config.set(_LOCAL_CONFIG), _workers_ignore_ctrl_c():
+            with dask.config.set(_LOCAL_CONFIG), _workers_ignore_ctrl_c(), warnings.catch_warnings():
+                # the scheduler's HTTP server falls back to a free port when 8787 is taken (by
+                # another cluster): nothing the user needs to act on
+                warnings.filterwarnings("ignore", message=r"Port \d+ is already in use", category=UserWarning)
                 cluster = LocalCluster(
                     n_workers=workers,
                     threads_per_worker=1,
@@ -477,62 +488,70 @@ def run_sweep(
     if metric not in known:
         raise SweepError(f"--metric: expected one of {', '.join(known)}, got {metric!r}")
 
-    _prepare(out, resume, force)
-    results = out / "results"
     description = study.describe()
     description["library_version"] = importlib.import_module("backlash_mpc").__version__
-    write_json(out / "study.json", description)
-    done_ids = finished_run_ids(results)
-    pending: list[Run] = []
-    seen: set[str] = set()
-    for r in study.runs:
-        if r.run_id not in done_ids and r.run_id not in seen:
-            pending.append(r)
-            seen.add(r.run_id)
-    skipped = len(study.runs) - len(pending)
-    if max_runs is not None:
-        pending_now = pending[:max_runs]
-    else:
-        pending_now = pending
-    if pending:  # what is there is about to be out of date
-        for stale in ("results.parquet", "summary.md"):
-            (out / stale).unlink(missing_ok=True)
-        shutil.rmtree(out / "plots", ignore_errors=True)
+    study_text = json_text(description, nonfinite="string")  # before anything is created
+    fresh = force or not out.exists() or (out.is_dir() and not any(out.iterdir()))
+    _prepare(out, resume, force)
+    try:
+        write_text(out / "study.json", study_text + "\n")
+        results = out / "results"
+        done_ids = finished_run_ids(results)
+        pending: list[Run] = []
+        seen: set[str] = set()
+        for r in study.runs:
+            if r.run_id not in done_ids and r.run_id not in seen:
+                pending.append(r)
+                seen.add(r.run_id)
+        skipped = len(study.runs) - len(pending)
+        if max_runs is not None:
+            pending_now = pending[:max_runs]
+        else:
+            pending_now = pending
+        if pending:  # what is there is about to be out of date
+            for stale in ("results.parquet", "summary.md"):
+                (out / stale).unlink(missing_ok=True)
+            shutil.rmtree(out / "plots", ignore_errors=True)
 
-    writer = _PartWriter(results, chunk_size, flush_seconds)
-    ran = 0
-    n_workers = 1
-    t_ready = t_last = time.perf_counter()
-    with _progress_bar(progress) as bar:
-        task = bar.add_task(study.name, total=len(study.runs), completed=skipped, rate="")
+        writer = _PartWriter(results, chunk_size, flush_seconds)
+        ran = 0
+        n_workers = 1
+        t_ready = t_last = time.perf_counter()
+        with _progress_bar(progress) as bar:
+            task = bar.add_task(study.name, total=len(study.runs), completed=skipped, rate="")
 
-        def on_done(run: Run, rows: list[dict[str, Any]]) -> None:
-            nonlocal ran, t_last
-            t_last = time.perf_counter()
-            writer.add(_part_rows(run, study, rows))
-            ran += 1
-            rate = ran / max(t_last - t_ready, 1e-9)
-            bar.update(task, advance=1, rate=f"{rate:.1f} runs/s")
+            def on_done(run: Run, rows: list[dict[str, Any]]) -> None:
+                nonlocal ran, t_last
+                t_last = time.perf_counter()
+                writer.add(_part_rows(run, study, rows))
+                ran += 1
+                rate = ran / max(t_last - t_ready, 1e-9)
+                bar.update(task, advance=1, rate=f"{rate:.1f} runs/s")
 
-        try:
-            n = min(workers or _default_workers(), len(pending_now))
-            if pending_now and scheduler is None and n == 1:
-                t_ready = time.perf_counter()
-                for run in pending_now:
-                    try:
-                        rows = run_task({"run_id": run.run_id, "data": run.data})
-                    except BacklashMPCError as exc:
-                        raise SweepError(f"{_describe_run(study, run)}: {exc}") from None
-                    on_done(run, rows)
-            elif pending_now:
-                where = scheduler or f"{n} local workers"
-                bar.update(task, rate=f"starting {where}…")
-                with _dask_client(n, scheduler) as (client, n_workers):
-                    window = max(16, 8 * n_workers)
+            try:
+                n = min(workers or _default_workers(), len(pending_now))
+                if pending_now and scheduler is None and n == 1:
                     t_ready = time.perf_counter()
-                    _execute_dask(client, pending_now, window, on_done, study)
-        finally:
-            writer.flush()
+                    for run in pending_now:
+                        try:
+                            rows = run_task({"run_id": run.run_id, "data": run.data})
+                        except BacklashMPCError as exc:
+                            raise SweepError(f"{_describe_run(study, run)}: {exc}") from None
+                        on_done(run, rows)
+                elif pending_now:
+                    where = scheduler or f"{n} local workers"
+                    bar.update(task, rate=f"starting {where}…")
+                    with _dask_client(n, scheduler) as (client, n_workers):
+                        window = max(16, 8 * n_workers)
+                        t_ready = time.perf_counter()
+                        _execute_dask(client, pending_now, window, on_done, study)
+            finally:
+                writer.flush()
+    except BaseException:
+        # a sweep that fails before its first run is saved leaves nothing behind
+        if fresh and not _parts(out / "results"):
+            shutil.rmtree(out, ignore_errors=True)
+        raise
     t_end = time.perf_counter()
 
     df, missing = collect_results(study, results)

@@ -1,0 +1,85 @@
+"""Progress reports: a live bar on a terminal, plain lines elsewhere (CI logs, files).
+
+:func:`progress` returns an object with the part of ``rich.progress.Progress``'s interface
+the commands use (a context manager with ``add_task`` and ``update``). On a terminal it is
+rich's bar; otherwise each update that changes the task's ``now`` field, and at most one
+other update every ``interval`` seconds, prints one line such as
+``reproduce: 3/7 shell e1 standard`` to stderr.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from typing import Any, TextIO
+
+
+class LineProgress:
+    """Progress as plain lines on a stream (for output that is not a terminal)."""
+
+    def __init__(self, stream: TextIO | None = None, interval: float = 10.0) -> None:
+        self.stream = stream if stream is not None else sys.stderr
+        self.interval = interval
+        self.tasks: dict[int, dict[str, Any]] = {}
+        self._last = -math.inf
+
+    def __enter__(self) -> LineProgress:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        return None
+
+    def add_task(
+        self, description: str, total: float | None = None, completed: float = 0, **fields: Any
+    ) -> int:
+        task = len(self.tasks)
+        self.tasks[task] = {"description": description, "total": total, "completed": completed, **fields}
+        return task
+
+    def update(
+        self,
+        task: int,
+        *,
+        advance: float | None = None,
+        completed: float | None = None,
+        total: float | None = None,
+        **fields: Any,
+    ) -> None:
+        t = self.tasks[task]
+        before = (t["completed"], t.get("now"))
+        if total is not None:
+            t["total"] = total
+        if completed is not None:
+            t["completed"] = completed
+        if advance:
+            t["completed"] += advance
+        new_now = "now" in fields and fields["now"] != t.get("now")
+        t.update(fields)
+        now = time.monotonic()
+        done = t["total"] is not None and t["completed"] >= t["total"] and before[0] < t["total"]
+        if (
+            new_now
+            or done
+            or (before != (t["completed"], t.get("now")) and now - self._last >= self.interval)
+        ):
+            self._last = now
+            self._print(t)
+
+    def _print(self, t: dict[str, Any]) -> None:
+        count = (
+            f"{int(t['completed'])}/{int(t['total'])}" if t["total"] is not None else f"{int(t['completed'])}"
+        )
+        extra = " ".join(str(t[k]) for k in ("now", "rate") if t.get(k))
+        print(f"{t['description']}: {count}{' ' + extra if extra else ''}", file=self.stream, flush=True)
+
+
+def is_terminal(stream: TextIO | None = None) -> bool:
+    stream = stream if stream is not None else sys.stderr
+    try:
+        return bool(stream.isatty())
+    except (AttributeError, ValueError):
+        return False
+
+
+__all__ = ["LineProgress", "is_terminal"]
