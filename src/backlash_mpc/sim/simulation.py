@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from .._validation import as_int, as_scalar, as_vector
+from .._validation import FloatArray, as_int, as_scalar, as_vector
 from ..control.base import Controller
 from ..errors import ModelError, ValidationError, ValidationTypeError
 from ..plant.models import LinearModel
@@ -65,6 +65,112 @@ def _apply_changes(
         levels[kind][t:, idx] = value
 
 
+class PlantSimulator:
+    """The plant side of the closed loop, one sample at a time: the true plant, its
+    valves, the disturbance and setpoint schedules and the measurement noise of a run of
+    ``steps`` samples. :func:`simulate` drives it with a controller in process; the live
+    loop (``workflow/live``) serves it over OPC UA.
+
+    At sample ``k`` (``0 ≤ k < steps``) it shows ``y`` (true output), ``y_measured``,
+    ``setpoint`` and ``position`` (the valves' position ``v(k−1)``); :meth:`step` applies
+    the command ``c(k)``, returns ``v(k)`` and moves to ``k + 1``.
+
+    Parameters are those of :func:`simulate` (without the controller).
+    """
+
+    def __init__(
+        self,
+        plant: LinearModel,
+        valve: Valve,
+        steps: int,
+        *,
+        disturbances: Sequence[StepChange] = (),
+        setpoint: Any = 0.0,
+        setpoint_changes: Sequence[StepChange] = (),
+        noise_std: Any = 0.0,
+        seed: int = 0,
+    ) -> None:
+        if not isinstance(plant, LinearModel):
+            raise ValidationTypeError("plant", "a LinearModel", type(plant).__name__)
+        if not isinstance(valve, Valve):
+            raise ValidationTypeError("valve", "a Valve", type(valve).__name__)
+        if np.any(plant.D != 0):
+            raise ModelError("simulate: the plant has direct feedthrough from an input; give it a delay")
+        N = as_int("steps", steps, minimum=1)
+        m, p, nd = plant.n_inputs, plant.n_outputs, plant.n_disturbances
+        if valve.n_inputs != m:
+            raise ValidationError("valve", f"{m} valves (one per plant input)", f"<{valve.n_inputs} valves>")
+        noise = as_vector("noise_std", noise_std, p, minimum=0.0)
+        seed = as_int("seed", seed, minimum=0)
+        r0 = as_vector("setpoint", setpoint, p)
+        names: dict[str, tuple[str, int]] = {}
+        for i, name in enumerate(plant.disturbance_names):
+            names[name] = ("w", i)
+        for j, name in enumerate(plant.input_names):
+            names[name] = ("din", j)
+        W, Din = np.zeros((N, nd)), np.zeros((N, m))
+        _apply_changes(disturbances, names, {"w": W, "din": Din}, "disturbances")
+        R = np.tile(r0, (N, 1))
+        out_names = {name: ("r", i) for i, name in enumerate(plant.output_names)}
+        _apply_changes(setpoint_changes, out_names, {"r": R}, "setpoint_changes")
+        rng = np.random.default_rng(seed)
+        self.plant, self.valve, self.steps = plant, valve, N
+        #: schedules, one row per sample: disturbance channels, input disturbances,
+        #: setpoints and measurement noise
+        self.w, self.input_disturbance, self.r = W, Din, R
+        self.noise = rng.standard_normal((N, p)) * noise if np.any(noise > 0) else np.zeros((N, p))
+        self._A, self._B, self._C = plant.A, plant.B, plant.C
+        self._Bd = plant.B_d if plant.B_d is not None else np.zeros((plant.n_states, 0))
+        self._Cd = plant.C_d if plant.C_d is not None else np.zeros((p, 0))
+        self.reset()
+
+    def reset(self) -> FloatArray:
+        """Back to sample 0, at rest at the valves' initial position (the plant at its
+        steady state there). Returns the position."""
+        valve, A, B = self.valve, self._A, self._B
+        v0 = valve.reset()
+        #: the valves' initial command
+        self.command0: FloatArray = valve.command.copy()
+        n = self.plant.n_states
+        if np.any(v0 != 0):
+            try:
+                x = np.linalg.solve(np.eye(n) - A, B @ v0)
+            except np.linalg.LinAlgError:
+                x = np.zeros(n)
+        else:
+            x = np.zeros(n)
+        self.x: FloatArray = x
+        self.k = 0
+        self.position: FloatArray = v0
+        self._observe()
+        return v0.copy()
+
+    def _observe(self) -> None:
+        k = self.k
+        if k < self.steps:
+            y = self._C @ self.x + self._Cd @ self.w[k]
+            self.y: FloatArray = y
+            self.y_measured: FloatArray = y + self.noise[k]
+            self.setpoint: FloatArray = self.r[k]
+
+    @property
+    def finished(self) -> bool:
+        """True once every sample of the run has had its command."""
+        return self.k >= self.steps
+
+    def step(self, command: Any) -> FloatArray:
+        """Apply ``c(k)`` to the valves and advance the plant one sample; returns ``v(k)``."""
+        k = self.k
+        if k >= self.steps:
+            raise ValidationError("PlantSimulator.step", f"at most {self.steps} steps", k + 1)
+        v = self.valve.step(command)
+        self.x = self._A @ self.x + self._B @ (v + self.input_disturbance[k]) + self._Bd @ self.w[k]
+        self.position = v
+        self.k = k + 1
+        self._observe()
+        return v
+
+
 def simulate(
     plant: LinearModel,
     valve: Valve,
@@ -100,52 +206,25 @@ def simulate(
     seed : int
         Seed of the noise generator; the same seed gives the same run.
     """
-    if not isinstance(plant, LinearModel):
-        raise ValidationTypeError("plant", "a LinearModel", type(plant).__name__)
-    if not isinstance(valve, Valve):
-        raise ValidationTypeError("valve", "a Valve", type(valve).__name__)
-    if np.any(plant.D != 0):
-        raise ModelError("simulate: the plant has direct feedthrough from an input; give it a delay")
-    N = as_int("steps", steps, minimum=1)
-    m, p, nd = plant.n_inputs, plant.n_outputs, plant.n_disturbances
-    if valve.n_inputs != m:
-        raise ValidationError("valve", f"{m} valves (one per plant input)", f"<{valve.n_inputs} valves>")
+    sim = PlantSimulator(
+        plant,
+        valve,
+        steps,
+        disturbances=disturbances,
+        setpoint=setpoint,
+        setpoint_changes=setpoint_changes,
+        noise_std=noise_std,
+        seed=seed,
+    )
+    N = sim.steps
+    m, p = plant.n_inputs, plant.n_outputs
     if controller.n_inputs != m or controller.n_outputs != p:
         raise ValidationError(
             "controller",
             f"{m} inputs and {p} outputs",
             f"<{controller.n_inputs} inputs, {controller.n_outputs} outputs>",
         )
-    noise = as_vector("noise_std", noise_std, p, minimum=0.0)
-    seed = as_int("seed", seed, minimum=0)
-    r0 = as_vector("setpoint", setpoint, p)
-    names: dict[str, tuple[str, int]] = {}
-    for i, name in enumerate(plant.disturbance_names):
-        names[name] = ("w", i)
-    for j, name in enumerate(plant.input_names):
-        names[name] = ("din", j)
-    W, Din = np.zeros((N, nd)), np.zeros((N, m))
-    _apply_changes(disturbances, names, {"w": W, "din": Din}, "disturbances")
-    R = np.tile(r0, (N, 1))
-    out_names = {name: ("r", i) for i, name in enumerate(plant.output_names)}
-    _apply_changes(setpoint_changes, out_names, {"r": R}, "setpoint_changes")
-    rng = np.random.default_rng(seed)
-    E = rng.standard_normal((N, p)) * noise if np.any(noise > 0) else np.zeros((N, p))
-
-    A, B, C = plant.A, plant.B, plant.C
-    Bd = plant.B_d if plant.B_d is not None else np.zeros((plant.n_states, 0))
-    Cd = plant.C_d if plant.C_d is not None else np.zeros((p, 0))
-    v0 = valve.reset()
-    c0 = valve.command.copy()
-    n = plant.n_states
-    if np.any(v0 != 0):
-        try:
-            x = np.linalg.solve(np.eye(n) - A, B @ v0)
-        except np.linalg.LinAlgError:
-            x = np.zeros(n)
-    else:
-        x = np.zeros(n)
-    controller.reset(v0, c0)
+    controller.reset(sim.position.copy(), sim.command0.copy())
     wants_position = bool(getattr(controller, "uses_position", False))
 
     Y = np.empty((N, p))
@@ -159,20 +238,16 @@ def simulate(
     solve_time = np.empty(N)
     nodes = np.empty(N, dtype=np.int64)
     for k in range(N):
-        w = W[k]
-        y = C @ x + Cd @ w
-        ym = y + E[k]
-        if wants_position:  # the valves' position v(k−1), read back by a positioner
-            res = controller.step(ym, R[k], position=valve.position.copy())
-        else:
-            res = controller.step(ym, R[k])
-        v = valve.step(res.command)
-        x = A @ x + B @ (v + Din[k]) + Bd @ w
-        Y[k] = y
+        ym = sim.y_measured
+        Y[k] = sim.y
         YM[k] = ym
+        if wants_position:  # the valves' position v(k−1), read back by a positioner
+            res = controller.step(ym, sim.setpoint, position=sim.position.copy())
+        else:
+            res = controller.step(ym, sim.setpoint)
+        V[k] = sim.step(res.command)
         U[k] = res.intended
         Cc[k] = res.command
-        V[k] = v
         status[k] = res.status
         success[k] = res.success
         objective[k] = res.objective
@@ -184,12 +259,12 @@ def simulate(
         time=np.arange(N, dtype=float) * plant.sample_time,
         y=Y,
         y_measured=YM,
-        r=R,
+        r=sim.r,
         u=U,
         c=Cc,
         v=V,
-        w=W,
-        input_disturbance=Din,
+        w=sim.w,
+        input_disturbance=sim.input_disturbance,
         status=status.astype(str),
         success=success,
         objective=objective,
