@@ -16,7 +16,11 @@ from typing import Any
 from .errors import BacklashMPCError
 
 #: Modules that add their own subcommands through ``register(subparsers)``.
-PLUGINS: tuple[str, ...] = ("backlash_mpc.workflow.sweep", "backlash_mpc.bench.command")
+PLUGINS: tuple[str, ...] = (
+    "backlash_mpc.workflow.sweep",
+    "backlash_mpc.bench.command",
+    "backlash_mpc.workflow.live.command",
+)
 
 
 def _progress(total: int, description: str) -> Any:

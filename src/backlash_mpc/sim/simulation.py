@@ -139,7 +139,7 @@ class PlantSimulator:
                 x = np.zeros(n)
         else:
             x = np.zeros(n)
-        self.x: FloatArray = x
+        self.x: np.ndarray = x
         self.k = 0
         self.position: FloatArray = v0
         self._observe()

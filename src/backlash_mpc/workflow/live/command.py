@@ -1,0 +1,208 @@
+"""The ``serve-plant`` and ``control`` subcommands (registered through ``cli.PLUGINS``)."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import dataclasses
+import signal
+from pathlib import Path
+from typing import Any
+
+from ...sim import metrics as mt
+from ..runner import ScenarioRun, atomic_directory, check_output_directory, scenario_strategy, write_run
+from ..scenario import Scenario
+from .client import LiveError, LiveOptions, LiveRun, LoopClient, observed, validate_timeouts
+from .security import PASSWORD_ENV, parse_endpoint, security_from_args
+
+
+def _security_arguments(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group(
+        "security",
+        f"Default: Basic256Sha256 sign & encrypt and a user name with a password (from ${PASSWORD_ENV} "
+        "or --password-file).",
+    )
+    g.add_argument(
+        "--certs", help="directory of this side's key and certificate (made on first use) and trusted/"
+    )
+    g.add_argument("--user", help="user name (default: operator)")
+    g.add_argument("--password-file", help="file whose first line is the password")
+    g.add_argument(
+        "--allow-anonymous",
+        action="store_true",
+        help="no security policy and no user; only on a loopback endpoint",
+    )
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser(
+        "serve-plant",
+        help="serve a scenario's plant (valves, disturbances, noise) over OPC UA",
+        description="Run the scenario's plant as an OPC UA server: y.NAME (read), c.NAME (write), "
+        "v.NAME, r.NAME, sample and status. See docs/live-loop.md.",
+    )
+    p.add_argument("scenario", help="scenario TOML file, or the name of a shipped case")
+    p.add_argument("--endpoint", required=True, help="opc.tcp://HOST:PORT to listen on")
+    mode = p.add_mutually_exclusive_group(required=True)
+    mode.add_argument("--lockstep", action="store_true", help="advance one sample per client step signal")
+    mode.add_argument("--speed", type=float, help="advance on the wall clock, X samples per second")
+    p.add_argument("--steps", type=int, help="length of the run (default: the scenario's)")
+    _security_arguments(p)
+    p.set_defaults(func=cmd_serve_plant)
+
+    p = sub.add_parser(
+        "control",
+        help="run a strategy's controller against a plant over OPC UA",
+        description="Run one strategy of the scenario as an OPC UA client and write metrics.json, "
+        "trajectories.csv, a figure and report.md into --out (completely or not at all; Ctrl-C "
+        "writes what was recorded so far).",
+    )
+    p.add_argument("scenario", help="scenario TOML file, or the name of a shipped case")
+    p.add_argument("--strategy", required=True, help="ideal, standard, retuned, inverse, miqp, ...")
+    p.add_argument("--endpoint", required=True, help="opc.tcp://HOST:PORT of the plant server")
+    p.add_argument("--lockstep", action="store_true", help="the server runs in lockstep")
+    p.add_argument("--steps", type=int, help="samples to run (default: the scenario's)")
+    p.add_argument("--out", required=True, help="output directory (must be empty unless --force)")
+    p.add_argument("--force", action="store_true", help="replace a non-empty output directory")
+    p.add_argument("--nodes", help="mapping file of node ids for a server other than serve-plant")
+    p.add_argument(
+        "--connect-timeout", type=float, default=10.0, help="seconds to retry the first connection"
+    )
+    p.add_argument(
+        "--comms-timeout", type=float, default=30.0, help="seconds to retry after a lost connection"
+    )
+    p.add_argument(
+        "--deadline",
+        type=float,
+        default=0.5,
+        help="real time: fraction of the period for a step (default 0.5)",
+    )
+    _security_arguments(p)
+    p.set_defaults(func=cmd_control)
+
+
+def _load(path: str) -> Scenario:
+    from ..scenario import load_scenario
+
+    return load_scenario(path)
+
+
+def cmd_serve_plant(args: argparse.Namespace) -> int:
+    from .server import server_command
+
+    scenario = _load(args.scenario)
+    security = security_from_args(args.allow_anonymous, args.certs, args.user, args.password_file)
+    security.check_endpoint(parse_endpoint(args.endpoint))
+    return server_command(scenario, args, security)
+
+
+def live_strategy(scenario: Scenario, name: str) -> Any:
+    """Strategy ``name`` as ``simulate`` builds it (``retuned`` with the scenario's
+    weights, or the offline search's)."""
+    from ..runner import retune_search
+
+    extra: dict[str, Any] = {}
+    if name == "retuned":
+        weights = scenario.retuned_move_weight
+        extra["retuned_move_weight"] = weights if weights is not None else retune_search(scenario)[0]
+    return scenario_strategy(scenario, name, **extra)
+
+
+def live_scenario_run(scenario: Scenario, live: LiveRun) -> ScenarioRun:
+    """The client's run as a :class:`ScenarioRun` (metrics over the observed samples, the
+    loop's counts under ``live``), for :func:`write_run`."""
+    res = live.result
+    seen = observed(res)
+    if seen.steps == 0:
+        raise LiveError("no sample was recorded with an output and a valve position: nothing to write")
+    summary = mt.summary(
+        seen,
+        oscillation_threshold=scenario.oscillation_threshold,
+        reversal_deadband=scenario.reversal_deadband,
+        tail_fraction=scenario.tail_fraction,
+    )
+    weights = res.info.get("move_weight")
+    if weights is not None:
+        summary["move_weight"] = dict(zip(res.input_names, (float(w) for w in weights), strict=True))
+    summary["live"] = {**live.stats, "samples_in_metrics": seen.steps}
+    run = ScenarioRun(dataclasses.replace(scenario, steps=res.steps))
+    run.results[res.strategy] = res
+    run.metrics[res.strategy] = summary
+    return run
+
+
+def live_report(live: LiveRun) -> str:
+    st = live.stats
+    lines = [
+        "## Live loop",
+        "",
+        f"- endpoint {st['endpoint']}, {st['mode']}"
+        + (f", period {st['period_s'] * 1e3:.3g} ms" if "period_s" in st else ""),
+        f"- samples {st['samples']} of {st['samples_requested']} requested, from sample {st['first_sample']}"
+        + (" (interrupted)" if st["interrupted"] else "")
+        + (" (gave up after a lost connection)" if st["gave_up"] else ""),
+        f"- comms_lost {st['comms_lost']}, deadline_missed {st['deadline_missed']}, "
+        f"bad_measurement {st['bad_measurement']}, unsafe commands corrected {st['unsafe_commands']}",
+        f"- reconnects {st['reconnects']}"
+        + "".join(f"; outage at sample {o['sample']} for {o['seconds']:g} s" for o in st["outages"]),
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def cmd_control(args: argparse.Namespace) -> int:
+    from ..runner import metrics_table, write_text
+    from .nodes import load_node_map
+
+    scenario = _load(args.scenario)
+    security = security_from_args(args.allow_anonymous, args.certs, args.user, args.password_file)
+    options = LiveOptions(
+        endpoint=args.endpoint,
+        security=security,
+        lockstep=args.lockstep,
+        steps=args.steps,
+        node_map=load_node_map(args.nodes, scenario) if args.nodes else None,
+        connect_timeout=args.connect_timeout,
+        comms_timeout=args.comms_timeout,
+        deadline=args.deadline,
+    )
+    validate_timeouts(options)
+    security.check_endpoint(parse_endpoint(args.endpoint))
+    out = Path(args.out)
+    check_output_directory(out, args.force)
+    client = LoopClient(scenario, live_strategy(scenario, args.strategy), options)
+
+    async def main() -> LiveRun:
+        loop = asyncio.get_running_loop()
+        stop = asyncio.Event()
+
+        def on_sigint() -> None:  # first Ctrl-C: finish the sample, keep the record
+            stop.set()
+            loop.remove_signal_handler(signal.SIGINT)
+            signal.signal(signal.SIGINT, signal.default_int_handler)
+
+        try:
+            loop.add_signal_handler(signal.SIGINT, on_sigint)
+        except (NotImplementedError, RuntimeError):  # not the main thread, or no signals here
+            pass
+        try:
+            return await client.run(stop)
+        finally:
+            try:
+                loop.remove_signal_handler(signal.SIGINT)
+            except (NotImplementedError, RuntimeError):
+                pass
+
+    live = asyncio.run(main())
+    run = live_scenario_run(scenario, live)
+    with atomic_directory(out, force=args.force) as tmp:
+        write_run(run, tmp)
+        report = (tmp / "report.md").read_text(encoding="utf-8")
+        write_text(tmp / "report.md", report + "\n" + live_report(live))
+    print(metrics_table(run))
+    print(live_report(live))
+    print(f"wrote {args.out}/metrics.json, trajectories.csv, trajectories.png, report.md")
+    return 0
+
+
+__all__ = ["cmd_control", "cmd_serve_plant", "live_report", "live_scenario_run", "live_strategy", "register"]

@@ -1,0 +1,196 @@
+"""Node names of the live loop, and the mapping onto another server's node ids.
+
+The plant server (``serve-plant``) puts every node in the namespace
+``urn:backlash-mpc:plant`` with a string identifier equal to its name:
+
+==========================  ==========  ==================================================
+name                        access      meaning
+==========================  ==========  ==================================================
+``y.NAME``                  read        measured output (with the scenario's noise)
+``c.NAME``                  read/write  valve command; the server refuses NaN or out of range
+``v.NAME``                  read        valve position ``v(k−1)`` (positioner readback)
+``r.NAME``                  read        setpoint
+``sample``                  read        sample counter ``k`` (Int64)
+``status``                  read        ``waiting``, ``running``, ``finished`` (String)
+``step``                    read/write  lockstep: write ``k`` once the commands of sample k are written
+``truth.y.NAME``            read        the simulator's true output (without noise), for the record
+``info.*``, ``valve.NAME.*``  read      mode, speed, sample time, run length; each valve's
+                                        backlash and command limits
+==========================  ==========  ==================================================
+
+Every value is an OPC UA ``Double`` unless said otherwise. All nodes of one sample carry
+the same source timestamp, written with the counter last, so a client can tell a value
+that was not refreshed (stale) from a fresh one.
+
+Against another server, a small TOML mapping file gives the node id of each role (see
+``docs/live-loop.md``)::
+
+    [nodes]
+    "y.xD"     = "ns=2;s=AI101.PV"
+    "c.reflux" = "ns=2;s=FC101.OUT"
+    sample     = "ns=2;s=Cycle"
+"""
+
+from __future__ import annotations
+
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from ...errors import ValidationError
+from ..scenario import Scenario
+
+NAMESPACE = "urn:backlash-mpc:plant"
+#: the server-wide nodes besides the per-channel ones
+SERVER_NODES = ("sample", "status", "step")
+INFO_NODES = ("info.scenario", "info.mode", "info.speed", "info.sample_time", "info.steps")
+VALVE_FIELDS = ("backlash", "command_min", "command_max")
+
+
+def channel_names(scenario: Scenario) -> dict[str, list[str]]:
+    """The per-channel node names of a scenario, by kind."""
+    ins, outs = scenario.input_names, scenario.output_names
+    return {
+        "y": [f"y.{o}" for o in outs],
+        "c": [f"c.{i}" for i in ins],
+        "v": [f"v.{i}" for i in ins],
+        "r": [f"r.{o}" for o in outs],
+        "truth": [f"truth.y.{o}" for o in outs],
+        "valve": [f"valve.{i}.{f}" for i in ins for f in VALVE_FIELDS],
+    }
+
+
+def all_names(scenario: Scenario) -> list[str]:
+    """Every node name the plant server publishes for this scenario."""
+    kinds = channel_names(scenario)
+    return [n for names in kinds.values() for n in names] + list(SERVER_NODES) + list(INFO_NODES)
+
+
+@dataclass(frozen=True)
+class NodeMap:
+    """Node id (a string such as ``ns=2;s=AI101.PV`` or ``nsu=URI;s=...``) of each role;
+    ``None`` where the server has no such node.
+
+    ``simulator``: the map of the project's own plant server (its info and truth nodes
+    exist). ``period``: seconds per sample for a server without a sample counter.
+    """
+
+    ids: dict[str, str | None]
+    simulator: bool = True
+    period: float | None = None
+
+    def get(self, name: str) -> str | None:
+        return self.ids.get(name)
+
+    def has(self, name: str) -> bool:
+        return self.ids.get(name) is not None
+
+
+def default_node_map(scenario: Scenario) -> NodeMap:
+    """The node ids of the project's plant server for this scenario."""
+    return NodeMap({name: f"nsu={NAMESPACE};s={name}" for name in all_names(scenario)}, simulator=True)
+
+
+_MAP_KEYS = {"nodes", "period"}
+
+
+def load_node_map(path: str | Path, scenario: Scenario) -> NodeMap:
+    """Read a mapping file: ``[nodes]`` with a node id for every ``y.NAME`` and ``c.NAME``
+    of the scenario, optionally ``v.NAME``, ``r.NAME``, ``sample``, ``status`` and
+    ``step``; ``period`` (seconds) where the server has no sample counter."""
+    p = Path(path)
+    try:
+        data = tomllib.loads(p.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ValidationError(str(path), "a readable UTF-8 mapping file", f"<{exc}>") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ValidationError(str(path), "valid TOML", f"<{exc}>") from None
+    return node_map_from_dict(data, scenario, source=str(path))
+
+
+def node_map_from_dict(data: Mapping[str, Any], scenario: Scenario, source: str = "nodes") -> NodeMap:
+    """Validate a parsed mapping (see :func:`load_node_map`)."""
+    for key in data:
+        if key not in _MAP_KEYS:
+            raise ValidationError(f"{source}: {key}", f"one of {sorted(_MAP_KEYS)}", key)
+    nodes = data.get("nodes")
+    if not isinstance(nodes, Mapping):
+        raise ValidationError(f"{source}: nodes", "a table [nodes] of role = node id", nodes)
+    kinds = channel_names(scenario)
+    optional = set(kinds["v"]) | set(kinds["r"]) | set(SERVER_NODES)
+    required = set(kinds["y"]) | set(kinds["c"])
+    ids: dict[str, str | None] = {}
+    for key, value in nodes.items():
+        if key not in optional | required:
+            known = ", ".join(sorted(optional | required))
+            raise ValidationError(f"{source}: nodes.{key}", f"a role of this scenario ({known})", key)
+        if not isinstance(value, str):
+            raise ValidationError(
+                f"{source}: nodes.{key}", "a node id string such as 'ns=2;s=FIC101.PV'", value
+            )
+        if value.strip():
+            _check_node_id(value, f"{source}: nodes.{key}")
+            ids[key] = value.strip()
+    for key in sorted(required):
+        if key not in ids:
+            raise ValidationError(
+                f"{source}: nodes.{key}", "a node id (every output and command is needed)", None
+            )
+    period = data.get("period")
+    if period is not None:
+        if isinstance(period, bool) or not isinstance(period, (int, float)) or not period > 0:
+            raise ValidationError(f"{source}: period", "seconds per sample, > 0", period)
+        period = float(period)
+    if "sample" not in ids and period is None:
+        raise ValidationError(
+            f"{source}: period", "seconds per sample (the server has no 'sample' counter node)", None
+        )
+    return NodeMap(ids, simulator=False, period=period)
+
+
+def _check_node_id(text: str, field: str) -> None:
+    from asyncua import ua
+
+    try:
+        ua.NodeId.from_string(text)
+    except Exception:  # noqa: BLE001 - asyncua raises several kinds for a malformed id
+        raise ValidationError(field, "a node id string such as 'ns=2;s=FIC101.PV'", text) from None
+
+
+async def resolve(client: Any, node_map: NodeMap) -> dict[str, Any]:
+    """The ``ua.NodeId`` of every present role, with ``nsu=`` namespaces looked up on the
+    server."""
+    from asyncua import ua
+
+    array: list[str] | None = None
+    out: dict[str, Any] = {}
+    for name, text in node_map.ids.items():
+        if text is None:
+            continue
+        nid = ua.NodeId.from_string(text)
+        uri = getattr(nid, "NamespaceUri", None)
+        if uri:
+            if array is None:
+                array = list(await client.get_namespace_array())
+            if uri not in array:
+                raise ValidationError(f"node {name}", f"a namespace the server has ({', '.join(array)})", uri)
+            nid = ua.NodeId(nid.Identifier, array.index(uri), nid.NodeIdType)  # type: ignore[arg-type]
+        out[name] = nid
+    return out
+
+
+__all__ = [
+    "INFO_NODES",
+    "NAMESPACE",
+    "SERVER_NODES",
+    "VALVE_FIELDS",
+    "NodeMap",
+    "all_names",
+    "channel_names",
+    "default_node_map",
+    "load_node_map",
+    "node_map_from_dict",
+    "resolve",
+]

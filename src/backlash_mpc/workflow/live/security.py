@@ -1,0 +1,257 @@
+"""Security of the live loop: the endpoint rule, certificates and user credentials.
+
+By default both sides use the ``Basic256Sha256`` policy with sign and encrypt, and the
+client logs in with a user name and password. Each command keeps its own key and a
+self-signed certificate in a directory the user names (made on first use)::
+
+    CERTS/server-key.pem  CERTS/server-cert.der     made by ``serve-plant``
+    CERTS/client-key.pem  CERTS/client-cert.der     made by ``control``
+    CERTS/trusted/                                  certificates this side trusts
+
+A freshly made certificate is also copied into ``CERTS/trusted/``, so on one machine the
+two commands pointed at the same directory trust each other. On two machines, copy each
+side's certificate into the other side's ``trusted/``. The server accepts a client only if
+its certificate is in ``trusted/`` (read again at every new session), and the client
+refuses a server whose certificate is not.
+
+The password comes from the environment variable ``BACKLASH_MPC_OPCUA_PASSWORD`` or
+from a file (``--password-file``), never from the command line.
+
+Anonymous access (no security policy, no user) is only allowed when asked for with
+``--allow-anonymous``, and only on a loopback endpoint.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import hmac
+import ipaddress
+import os
+import shutil
+import socket
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+from urllib.parse import urlparse
+
+from ...errors import ValidationError
+
+PASSWORD_ENV = "BACKLASH_MPC_OPCUA_PASSWORD"
+DEFAULT_USER = "operator"
+SERVER_URI = "urn:backlash-mpc:plant-server"
+CLIENT_URI = "urn:backlash-mpc:controller"
+
+
+@dataclass(frozen=True)
+class Endpoint:
+    """A checked ``opc.tcp://HOST:PORT[/path]`` URL."""
+
+    url: str
+    host: str
+    port: int
+
+    @property
+    def loopback(self) -> bool:
+        return is_loopback(self.host)
+
+
+def parse_endpoint(url: str, field: str = "--endpoint") -> Endpoint:
+    """Check an OPC UA endpoint URL (scheme ``opc.tcp``, a host and a port)."""
+    if not isinstance(url, str):
+        raise ValidationError(field, "an opc.tcp://HOST:PORT URL", url)
+    parts = urlparse(url)
+    try:
+        port = parts.port
+    except ValueError:
+        port = None
+    if parts.scheme != "opc.tcp" or not parts.hostname or port is None or not 0 < port < 65536:
+        raise ValidationError(field, "an opc.tcp://HOST:PORT URL (port 1-65535)", url)
+    return Endpoint(url, parts.hostname, port)
+
+
+def is_loopback(host: str) -> bool:
+    """True for ``localhost`` and loopback addresses (127.0.0.0/8, ::1)."""
+    if host.lower() == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False
+
+
+@dataclass(frozen=True)
+class Security:
+    """How one side secures its connection.
+
+    ``anonymous``: no security policy and no user (loopback only). Otherwise
+    ``Basic256Sha256`` sign and encrypt with the key and certificate in ``certs`` and the
+    user ``user`` with ``password``.
+    """
+
+    anonymous: bool
+    certs: Path | None = None
+    user: str = DEFAULT_USER
+    password: str = ""
+
+    def check_endpoint(self, endpoint: Endpoint, field: str = "--endpoint") -> None:
+        if self.anonymous and not endpoint.loopback:
+            raise ValidationError(
+                field,
+                "a loopback endpoint (127.0.0.1, ::1 or localhost) with --allow-anonymous; "
+                "anonymous access is refused on any other address",
+                endpoint.url,
+            )
+
+    def password_matches(self, given: str | None) -> bool:
+        """Constant-time comparison with the configured password."""
+        return hmac.compare_digest((given or "").encode(), self.password.encode())
+
+
+def read_password(password_file: str | None) -> str:
+    """The password from ``password_file`` (first line) or the environment."""
+    if password_file:
+        try:
+            text = Path(password_file).read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ValidationError("--password-file", "a readable UTF-8 file", f"<{exc}>") from None
+        password = text.splitlines()[0] if text else ""
+        if not password:
+            raise ValidationError("--password-file", "a file whose first line is the password", "<empty>")
+        return password
+    password = os.environ.get(PASSWORD_ENV, "")
+    if not password:
+        raise ValidationError(
+            "password",
+            f"a password in the environment variable {PASSWORD_ENV} or in --password-file "
+            "(or --allow-anonymous on a loopback endpoint)",
+            "<none>",
+        )
+    return password
+
+
+def security_from_args(
+    allow_anonymous: bool, certs: str | None, user: str | None, password_file: str | None
+) -> Security:
+    """The :class:`Security` of a command's options (``--allow-anonymous``, ``--certs``,
+    ``--user``, ``--password-file``)."""
+    if allow_anonymous:
+        return Security(anonymous=True)
+    if not certs:
+        raise ValidationError(
+            "--certs",
+            "a directory for the certificates (or --allow-anonymous on a loopback endpoint)",
+            "<none>",
+        )
+    name = user or DEFAULT_USER
+    if not name.strip():
+        raise ValidationError("--user", "a non-empty user name", name)
+    return Security(anonymous=False, certs=Path(certs), user=name, password=read_password(password_file))
+
+
+@dataclass(frozen=True)
+class CertificateFiles:
+    key: Path
+    cert: Path
+    trusted: Path
+
+
+def ensure_certificate(certs: Path, role: str, app_uri: str) -> CertificateFiles:
+    """The key and self-signed certificate of ``role`` ("server" or "client") in
+    ``certs``, made (and copied into ``certs/trusted/``) when missing."""
+    from asyncua.crypto import cert_gen
+    from cryptography import x509
+    from cryptography.hazmat.primitives import serialization
+    from cryptography.x509.oid import ExtendedKeyUsageOID
+
+    try:
+        certs.mkdir(parents=True, exist_ok=True)
+        trusted = certs / "trusted"
+        trusted.mkdir(exist_ok=True)
+    except OSError as exc:
+        raise ValidationError("--certs", "a directory that can be created and written", f"<{exc}>") from None
+    key_file, cert_file = certs / f"{role}-key.pem", certs / f"{role}-cert.der"
+    if key_file.is_file() and cert_file.is_file():
+        return CertificateFiles(key_file, cert_file, trusted)
+    key = cert_gen.generate_private_key()
+    host = socket.gethostname()
+    names: list[x509.GeneralName] = [
+        x509.UniformResourceIdentifier(app_uri),
+        x509.DNSName(host),
+        x509.DNSName("localhost"),
+        x509.IPAddress(ipaddress.ip_address("127.0.0.1")),
+    ]
+    use = ExtendedKeyUsageOID.SERVER_AUTH if role == "server" else ExtendedKeyUsageOID.CLIENT_AUTH
+    cert = cert_gen.generate_self_signed_app_certificate(
+        key, f"backlash-mpc {role}", {}, names, extended=[use], days=3650
+    )
+    _write_private(key_file, cert_gen.dump_private_key_as_pem(key))
+    cert_file.write_bytes(cert.public_bytes(serialization.Encoding.DER))
+    shutil.copyfile(cert_file, trusted / cert_file.name)
+    return CertificateFiles(key_file, cert_file, trusted)
+
+
+def _write_private(path: Path, data: bytes) -> None:
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "wb") as fh:
+        fh.write(data)
+
+
+def fingerprint(der: bytes) -> str:
+    """SHA-256 fingerprint of a DER certificate, as hex pairs."""
+    return ":".join(f"{b:02x}" for b in hashlib.sha256(der).digest())
+
+
+def trusted_fingerprints(trusted: Path) -> set[str]:
+    """Fingerprints of the certificates (DER or PEM) in ``trusted``."""
+    from cryptography import x509
+    from cryptography.hazmat.primitives import serialization
+
+    out = set()
+    for path in sorted(trusted.glob("*")):
+        if not path.is_file():
+            continue
+        data = path.read_bytes()
+        try:
+            cert = x509.load_der_x509_certificate(data)
+        except ValueError:
+            try:
+                cert = x509.load_pem_x509_certificate(data)
+            except ValueError:
+                continue
+        out.add(fingerprint(cert.public_bytes(serialization.Encoding.DER)))
+    return out
+
+
+def trust_validator(trusted: Path) -> Any:
+    """A certificate validator for the server: a client's certificate must be in
+    ``trusted`` (read again at each new session, so a client made after the server
+    started is seen)."""
+    from asyncua import ua
+    from asyncua.common.utils import ServiceError
+    from cryptography.hazmat.primitives import serialization
+
+    async def validate(cert: Any, app_description: Any) -> None:
+        der = cert.public_bytes(serialization.Encoding.DER)
+        if fingerprint(der) not in trusted_fingerprints(trusted):
+            raise ServiceError(ua.StatusCodes.BadCertificateUntrusted)
+
+    return validate
+
+
+__all__ = [
+    "CLIENT_URI",
+    "DEFAULT_USER",
+    "PASSWORD_ENV",
+    "SERVER_URI",
+    "CertificateFiles",
+    "Endpoint",
+    "Security",
+    "ensure_certificate",
+    "fingerprint",
+    "is_loopback",
+    "parse_endpoint",
+    "read_password",
+    "security_from_args",
+    "trust_validator",
+    "trusted_fingerprints",
+]

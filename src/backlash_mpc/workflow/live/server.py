@@ -1,0 +1,323 @@
+"""The plant as an OPC UA server: a scenario's plant, valves, disturbances and noise
+(:class:`~backlash_mpc.sim.simulation.PlantSimulator`) behind the nodes of
+:mod:`.nodes`.
+
+Two ways to advance:
+
+- **lockstep** (deterministic, for tests and for checking a controller against
+  ``simulate``): the plant advances one sample each time the client, having written its
+  commands, writes the sample number ``k`` into ``step``;
+- **real time** (``speed`` samples per second on the wall clock): the plant advances on
+  its own with whatever commands were written last (a missing write holds the command).
+
+A command write that is not a finite ``Double`` within the valve's command limits is
+refused (``BadOutOfRange``) and the previous command stays. The run lasts the scenario's
+``steps`` samples (or ``steps``); then ``status`` reads ``finished`` and the plant stops.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import time
+from collections.abc import Callable
+from datetime import UTC, datetime
+from typing import Any
+
+from ...errors import ValidationError
+from ...sim.simulation import PlantSimulator
+from ..scenario import Scenario
+from .nodes import INFO_NODES, NAMESPACE, VALVE_FIELDS, channel_names
+from .security import SERVER_URI, Endpoint, Security, ensure_certificate, parse_endpoint, trust_validator
+
+_log = logging.getLogger(__name__)
+
+#: ``tamper(k, values) -> values``: a test hook that may change the values about to be
+#: published for sample ``k`` (name → float); a name it leaves out is not refreshed.
+Tamper = Callable[[int, dict[str, float]], dict[str, float]]
+
+
+class PlantServer:
+    """Serve one run of a scenario's plant over OPC UA.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Plant, valves (with their backlash), disturbances, setpoints, noise and seed.
+    endpoint : str
+        ``opc.tcp://HOST:PORT[/path]`` to listen on.
+    security : Security
+        Sign-and-encrypt with users (default) or anonymous (loopback only).
+    lockstep : bool
+        Advance when the client signals; else ``speed`` must be given.
+    speed : float, optional
+        Samples per second in real-time mode.
+    steps : int, optional
+        Length of the run (default: the scenario's).
+    tamper : callable, optional
+        Test hook (:data:`Tamper`).
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        endpoint: str,
+        security: Security,
+        *,
+        lockstep: bool = False,
+        speed: float | None = None,
+        steps: int | None = None,
+        tamper: Tamper | None = None,
+    ) -> None:
+        self.endpoint: Endpoint = parse_endpoint(endpoint)
+        security.check_endpoint(self.endpoint)
+        if lockstep == (speed is not None):
+            raise ValidationError(
+                "--lockstep/--speed", "exactly one of them", "both" if lockstep else "neither"
+            )
+        if speed is not None and not (isinstance(speed, (int, float)) and math.isfinite(speed) and speed > 0):
+            raise ValidationError("--speed", "samples per second, > 0", speed)
+        self.scenario, self.security = scenario, security
+        self.lockstep = lockstep
+        self.speed = None if speed is None else float(speed)
+        self.sim = PlantSimulator(
+            scenario.model(),
+            scenario.valve(),
+            scenario.steps if steps is None else steps,
+            disturbances=scenario.disturbances,
+            setpoint=scenario.settings.setpoint,
+            setpoint_changes=scenario.setpoint_changes,
+            noise_std=scenario.noise_std,
+            seed=scenario.seed,
+        )
+        self.valve = self.sim.valve
+        self.tamper = tamper
+        self._command = self.sim.command0.copy()
+        self._server: Any = None
+        self._nid: dict[str, Any] = {}
+        self._wake = asyncio.Event()
+        self._pending = False
+        #: counts: real-time ticks that started late, commands refused
+        self.late_ticks = 0
+        self.refused_writes = 0
+
+    # --- address space ----------------------------------------------------------------
+
+    async def _build(self) -> Any:
+        from asyncua import Server, ua
+        from asyncua.crypto.permission_rules import User, UserRole
+        from asyncua.server.user_managers import PermissiveUserManager, UserManager
+
+        security = self.security
+
+        class Users(UserManager):
+            def get_user(
+                self, iserver: Any, username: Any = None, password: Any = None, certificate: Any = None
+            ) -> Any:
+                if username == security.user and security.password_matches(password):
+                    return User(role=UserRole.User, name=username)
+                return None
+
+        users: Any = PermissiveUserManager() if security.anonymous else Users()
+        server = Server(user_manager=users)
+        await server.init()
+        server.set_endpoint(self.endpoint.url)
+        server.set_server_name(f"backlash-mpc plant: {self.scenario.name}")
+        if security.anonymous:
+            server.set_security_policy([ua.SecurityPolicyType.NoSecurity])
+            server.set_identity_tokens([ua.AnonymousIdentityToken])
+        else:
+            assert security.certs is not None  # security_from_args makes sure
+            files = ensure_certificate(security.certs, "server", SERVER_URI)
+            await server.set_application_uri(SERVER_URI)
+            await server.load_certificate(str(files.cert))
+            await server.load_private_key(str(files.key))
+            server.set_security_policy([ua.SecurityPolicyType.Basic256Sha256_SignAndEncrypt])
+            server.set_identity_tokens([ua.UserNameIdentityToken])
+            server.set_certificate_validator(trust_validator(files.trusted))
+        idx = await server.register_namespace(NAMESPACE)
+        node_id: Any = ua.NodeId  # (asyncua's stubs want its own integer and string types)
+        plant = await server.nodes.objects.add_object(node_id("plant", idx), ua.QualifiedName("plant", idx))
+        sim, kinds = self.sim, channel_names(self.scenario)
+        nid: dict[str, Any] = {}
+
+        async def variable(name: str, value: Any, vtype: Any, writable: bool = False) -> Any:
+            node = await plant.add_variable(
+                node_id(name, idx), ua.QualifiedName(name, idx), ua.Variant(value, vtype)
+            )
+            if writable:
+                await node.set_writable()
+            nid[name] = node.nodeid
+            return node
+
+        D, S, I64 = ua.VariantType.Double, ua.VariantType.String, ua.VariantType.Int64
+        for j, name in enumerate(kinds["c"]):
+            await variable(name, float(self._command[j]), D, writable=True)
+            server.set_attribute_value_setter(nid[name], self._command_setter(j), ua.AttributeIds.Value)
+        for name in kinds["y"] + kinds["v"] + kinds["r"] + kinds["truth"]:
+            await variable(name, 0.0, D)
+        valve = self.valve
+        for j, inp in enumerate(self.scenario.input_names):
+            for f in VALVE_FIELDS:
+                await variable(f"valve.{inp}.{f}", float(getattr(valve, f)[j]), D)
+        await variable("sample", 0, I64)
+        await variable("status", "starting", S)
+        await variable("step", -1, I64, writable=self.lockstep)
+        server.set_attribute_value_setter(nid["step"], self._step_setter, ua.AttributeIds.Value)
+        info = {
+            "info.scenario": (self.scenario.name, S),
+            "info.mode": ("lockstep" if self.lockstep else "realtime", S),
+            "info.speed": (0.0 if self.speed is None else self.speed, D),
+            "info.sample_time": (float(self.scenario.sample_time), D),
+            "info.steps": (int(sim.steps), I64),
+        }
+        assert set(info) == set(INFO_NODES)
+        for name, (value, vtype) in info.items():
+            await variable(name, value, vtype)
+        self._nid = nid
+        return server
+
+    def _command_setter(self, j: int) -> Callable[..., None]:
+        from asyncua import ua
+
+        lo, hi = float(self.valve.command_min[j]), float(self.valve.command_max[j])
+
+        def setter(node: Any, attr: Any, dv: Any) -> None:
+            x = None if dv.Value is None else dv.Value.Value
+            if not isinstance(x, float) or not math.isfinite(x) or not lo <= x <= hi:
+                self.refused_writes += 1
+                raise ua.UaStatusCodeError(ua.StatusCodes.BadOutOfRange)
+            self._command[j] = x
+            node.attributes[attr].value = dv
+
+        return setter
+
+    def _step_setter(self, node: Any, attr: Any, dv: Any) -> None:
+        from asyncua import ua
+
+        k = None if dv.Value is None else dv.Value.Value
+        if not self.lockstep or self.sim.finished or self._pending:
+            raise ua.UaStatusCodeError(ua.StatusCodes.BadInvalidState)
+        if k != self.sim.k:  # the commands must be for the sample being shown
+            raise ua.UaStatusCodeError(ua.StatusCodes.BadOutOfRange)
+        node.attributes[attr].value = dv
+        self._pending = True
+        self._wake.set()
+
+    # --- running ----------------------------------------------------------------------
+
+    async def start(self) -> None:
+        """Listen on the endpoint and publish the current sample."""
+        self._server = await self._build()
+        await self._server.start()
+        await self._publish()
+
+    async def stop(self) -> None:
+        """Stop listening (the plant keeps its state: :meth:`start` serves it again)."""
+        server, self._server = self._server, None
+        if server is not None:
+            await server.stop()
+
+    async def __aenter__(self) -> PlantServer:
+        await self.start()
+        return self
+
+    async def __aexit__(self, *exc: Any) -> None:
+        await self.stop()
+
+    @property
+    def status(self) -> str:
+        if self.sim.finished:
+            return "finished"
+        return "waiting" if self.lockstep else "running"
+
+    async def _publish(self) -> None:
+        """Write the current sample's values, all with one timestamp, the counter last."""
+        from asyncua import ua
+
+        server = self._server
+        if server is None:
+            return
+        sim, kinds = self.sim, channel_names(self.scenario)
+        values: dict[str, float] = dict(zip(kinds["v"], map(float, sim.position), strict=True))
+        if not sim.finished:
+            values.update(zip(kinds["y"], map(float, sim.y_measured), strict=True))
+            values.update(zip(kinds["truth"], map(float, sim.y), strict=True))
+            values.update(zip(kinds["r"], map(float, sim.setpoint), strict=True))
+        if self.tamper is not None:
+            values = self.tamper(sim.k, dict(values))
+        ts: Any = datetime.now(UTC)
+
+        def dv(value: Any, vtype: Any) -> Any:
+            return ua.DataValue(ua.Variant(value, vtype), SourceTimestamp=ts, ServerTimestamp=ts)
+
+        for name, value in values.items():
+            await server.write_attribute_value(self._nid[name], dv(float(value), ua.VariantType.Double))
+        await server.write_attribute_value(self._nid["status"], dv(self.status, ua.VariantType.String))
+        await server.write_attribute_value(self._nid["sample"], dv(int(sim.k), ua.VariantType.Int64))
+
+    def _advance(self) -> None:
+        self.sim.step(self._command.copy())
+
+    async def run(self) -> None:
+        """Advance the plant until the run is finished (lockstep: on each step signal; real
+        time: on the clock), publishing every sample. Cancel to stop early."""
+        if self.lockstep:
+            while not self.sim.finished:
+                await self._wake.wait()
+                self._wake.clear()
+                if self._pending:
+                    self._advance()
+                    await self._publish()
+                    self._pending = False
+            return
+        assert self.speed is not None
+        period = 1.0 / self.speed
+        due = time.monotonic() + period
+        while not self.sim.finished:
+            await asyncio.sleep(max(0.0, due - time.monotonic()))
+            self._advance()
+            await self._publish()
+            due += period
+            now = time.monotonic()
+            if now > due:  # this machine could not keep up: count it, keep the schedule
+                self.late_ticks += 1
+                due = now + period
+
+
+def server_command(scenario: Scenario, args: Any, security: Security) -> int:
+    """``backlash-mpc serve-plant``: serve until Ctrl-C (the run's end leaves it serving
+    the final sample)."""
+    server = PlantServer(
+        scenario,
+        args.endpoint,
+        security,
+        lockstep=args.lockstep,
+        speed=args.speed,
+        steps=args.steps,
+    )
+
+    async def main() -> None:
+        async with server:
+            mode = "lockstep" if server.lockstep else f"{server.speed:g} samples/s"
+            how = (
+                "anonymous" if security.anonymous else f"Basic256Sha256 sign & encrypt, user {security.user}"
+            )
+            print(
+                f"serving {scenario.name} on {server.endpoint.url} "
+                f"({mode}, {server.sim.steps} samples, {how})",
+                flush=True,
+            )
+            await server.run()
+            print(f"run finished after {server.sim.steps} samples; serving the final state (Ctrl-C to stop)")
+            await asyncio.Event().wait()
+
+    try:
+        asyncio.run(main())
+    except KeyboardInterrupt:
+        print(f"stopped at sample {server.sim.k}", flush=True)
+    return 0
+
+
+__all__ = ["PlantServer", "Tamper", "server_command"]
