@@ -31,6 +31,7 @@ import asyncio
 import logging
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -129,6 +130,8 @@ class LoopClient:
         self.valve = strategy.valve
         self.m, self.p = len(scenario.input_names), len(scenario.output_names)
         self._client: Any = None
+        #: called with one line once the loop is connected and running
+        self.announce: Callable[[str], None] | None = None
         self._nid: dict[str, Any] = {}
         self.period: float | None = self.node_map.period
         self.stats: dict[str, Any] = {
@@ -186,8 +189,9 @@ class LoopClient:
                 server_certificate=der,
                 mode=mode,
             )
-            client.set_user(sec.user)
-            client.set_password(sec.password)
+            if sec.user:  # (without one the client offers no credentials at all)
+                client.set_user(sec.user)
+                client.set_password(sec.password)
         await asyncio.wait_for(client.connect(), opts.request_timeout + 1.0)
         self._client = client
         try:
@@ -453,17 +457,37 @@ class LoopClient:
         lockstep = opts.lockstep
         cmin, cmax = self.valve.command_min, self.valve.command_max
         snap = await self._wait_for(0, None, opts.comms_timeout)
+
+        def start_values(snap: _Snapshot) -> tuple[np.ndarray, np.ndarray]:
+            v0 = snap.v if snap.v is not None and np.all(np.isfinite(snap.v)) else self.valve.reset()
+            c0 = snap.c if snap.c is not None and np.all(np.isfinite(snap.c)) else v0
+            return v0, c0
+
+        v0, c0 = start_values(snap)
+        ctrl.reset(v0.copy(), c0.copy())
+        for part in (ctrl, getattr(ctrl, "controller", None)):  # the compiled step set up now
+            prepare = getattr(part, "prepare", None)
+            if callable(prepare):
+                prepare()
+        if not lockstep:  # a compiled step's first call loads it (about 0.5 s): not in the loop
+            r0 = snap.r if snap.r is not None and np.all(np.isfinite(snap.r)) else sc.settings.setpoint
+            ctrl.step(snap.y if not snap.bad else np.full(self.p, np.nan), r0)
+            snap = await self._snapshot()  # and start from where the plant is now
+            v0, c0 = start_values(snap)
+            ctrl.reset(v0.copy(), c0.copy())
         k0 = max(snap.k, 0)
         N = min(opts.steps or sc.steps, left - k0 if self.node_map.simulator else 10**12)
         if N < 1:
             raise LiveError(f"the server's run is over (sample {snap.k} of {left}); restart it")
         rec = _Recorder(self, k0, N)
-        v0 = snap.v if snap.v is not None and np.all(np.isfinite(snap.v)) else self.valve.reset()
-        c0 = snap.c if snap.c is not None and np.all(np.isfinite(snap.c)) else v0
-        ctrl.reset(v0.copy(), c0.copy())
         uses_position = bool(getattr(ctrl, "uses_position", False))
         held = np.clip(c0.copy(), cmin, cmax)  # what the server holds
         nan_y = np.full(self.p, np.nan)
+        if self.announce is not None:
+            self.announce(
+                f"connected to {self.endpoint.url} ({self.stats['mode']}): "
+                f"running {N} samples from sample {k0}"
+            )
         k, after = 0, None
         while k < N and not stop.is_set():
             try:
@@ -624,6 +648,8 @@ class _Recorder:
         sc, valve = client.scenario, client.valve
         Ts = sc.sample_time
         status = self.status[:n].astype(str) if n else np.zeros(0, dtype=str)
+        measured = all(client.node_map.has(name) for name in client.kinds["v"])
+        V = self.V[:n] if measured else self.C[:n].copy()  # no positioner: v taken as c
         result = SimulationResult(
             strategy=client.strategy.name,
             sample_time=Ts,
@@ -633,7 +659,7 @@ class _Recorder:
             r=self.R[:n],
             u=self.U[:n],
             c=self.C[:n],
-            v=self.V[:n],
+            v=V,
             w=np.full((n, len(sc.plant.disturbance_names)), np.nan),
             input_disturbance=np.full((n, client.m), np.nan),
             status=status,
@@ -651,6 +677,7 @@ class _Recorder:
         )
         stats = dict(client.stats)
         stats.update({"first_sample": self.k0, "samples": n, "samples_requested": self.N})
+        stats["positions"] = "measured" if measured else "not measured: v is the command"
         if client.period is not None:
             stats["period_s"] = client.period
         return LiveRun(result, stats)

@@ -171,6 +171,7 @@ def cmd_control(args: argparse.Namespace) -> int:
     out = Path(args.out)
     check_output_directory(out, args.force)
     client = LoopClient(scenario, live_strategy(scenario, args.strategy), options)
+    client.announce = lambda line: print(line + "; Ctrl-C stops and writes what was recorded", flush=True)
 
     async def main() -> LiveRun:
         loop = asyncio.get_running_loop()

@@ -20,12 +20,16 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
+import os
+import shutil
+import tempfile
 import time
 from collections.abc import Callable
 from datetime import UTC, datetime
+from pathlib import Path
 from typing import Any
 
-from ...errors import ValidationError
+from ...errors import BacklashMPCError, ValidationError
 from ...sim.simulation import PlantSimulator
 from ..scenario import Scenario
 from .nodes import INFO_NODES, NAMESPACE, VALVE_FIELDS, channel_names
@@ -94,7 +98,8 @@ class PlantServer:
         self.valve = self.sim.valve
         self.tamper = tamper
         self._command = self.sim.command0.copy()
-        self._server: Any = None
+        self._server: Any = None  # listening
+        self._built: Any = None
         self._nid: dict[str, Any] = {}
         self._wake = asyncio.Event()
         self._pending = False
@@ -121,7 +126,7 @@ class PlantServer:
 
         users: Any = PermissiveUserManager() if security.anonymous else Users()
         server = Server(user_manager=users)
-        await server.init()
+        await _init_with_cache(server)
         server.set_endpoint(self.endpoint.url)
         server.set_server_name(f"backlash-mpc plant: {self.scenario.name}")
         if security.anonymous:
@@ -209,14 +214,25 @@ class PlantServer:
 
     async def start(self) -> None:
         """Listen on the endpoint and publish the current sample."""
-        self._server = await self._build()
-        await self._server.start()
+        if self._built is None:
+            self._built = await self._build()
+        await self._built.start()
+        self._server = self._built
         await self._publish()
 
     async def stop(self) -> None:
-        """Stop listening (the plant keeps its state: :meth:`start` serves it again)."""
+        """Stop listening and drop every connection (the plant keeps its state, and
+        :meth:`start` serves it again)."""
         server, self._server = self._server, None
         if server is not None:
+            task = server.iserver.time_task  # (its loop sleeps a second between updates)
+            if task is not None:
+                task.cancel()
+                try:
+                    await task
+                except asyncio.CancelledError:
+                    pass
+                server.iserver.time_task = None
             await server.stop()
 
     async def __aenter__(self) -> PlantServer:
@@ -284,6 +300,46 @@ class PlantServer:
             if now > due:  # this machine could not keep up: count it, keep the schedule
                 self.late_ticks += 1
                 due = now + period
+
+
+def _cache_dir() -> Path:
+    import asyncua
+
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "backlash-mpc" / f"asyncua-{getattr(asyncua, '__version__', 'unknown')}-address-space"
+
+
+async def _init_with_cache(server: Any) -> None:
+    """``server.init()`` from a cached copy of OPC UA's standard address space where one
+    exists (loading it takes seconds otherwise); the first server makes the cache (in a
+    fresh directory renamed into place, so concurrent servers never see half of it)."""
+    final = _cache_dir()
+    shelf = final / "aspace"
+    if shelf.is_file() or shelf.with_suffix(".db").is_file():
+        try:
+            await server.init(shelf)
+            return
+        except Exception as exc:  # noqa: BLE001 - an unreadable cache: remove it
+            shutil.rmtree(final, ignore_errors=True)
+            raise BacklashMPCError(
+                f"the cached OPC UA address space in {final} could not be read ({type(exc).__name__}) "
+                "and was removed; start again"
+            ) from None
+    try:
+        final.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=".aspace-", dir=final.parent))
+    except OSError:
+        await server.init()
+        return
+    try:
+        await server.init(tmp / "aspace")
+        if not (tmp / "aspace").is_file() and not (tmp / "aspace.db").is_file():
+            (tmp / "aspace").touch()  # (dbm.dumb writes aspace.dat/.dir; asyncua looks for aspace)
+        os.replace(tmp, final)
+    except OSError:
+        pass  # another server made it first
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
 
 
 def server_command(scenario: Scenario, args: Any, security: Security) -> int:
