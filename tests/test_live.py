@@ -699,3 +699,16 @@ def test_mapping_files_are_checked() -> None:
     with pytest.raises(ValidationError, match="node id string"):
         node_map_from_dict({"nodes": {**full, "sample": "ns=x;q=1"}, "period": 1.0}, sc)
     assert node_map_from_dict({"nodes": full, "period": 2.0}, sc).period == 2.0
+
+
+def test_the_mapping_example_in_the_docs_loads() -> None:
+    import re
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "live-loop.md").read_text(encoding="utf-8")
+    block = re.search(r"```toml\n(# nodes.toml.*?)```", text, re.S)
+    assert block is not None
+    import tomllib
+
+    node_map = node_map_from_dict(tomllib.loads(block.group(1)), scenario(5))
+    assert node_map.period == 60.0 and not node_map.has("r.xD") and node_map.has("v.reflux")
+    assert not node_map.simulator and node_map.get("sample") == "ns=2;s=Cycle"

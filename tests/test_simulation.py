@@ -442,3 +442,23 @@ def test_the_miqp_strategy_records_the_encoding_it_used() -> None:
     assert strat.info["encoding"] == strat.controller.encoding == "compact"
     strat = build_strategy("miqp", WB, REFLUX_BACKLASH, WB_SETTINGS, encoding="paper")
     assert strat.info["encoding"] == "paper"
+
+
+def test_plant_simulator_steps_like_simulate_and_stops_at_the_end() -> None:
+    from backlash_mpc.sim.simulation import PlantSimulator
+
+    valve = Valve([0.0, 0.02], -1.0, 1.0, initial=[0.1, -0.1])
+    commands = np.random.default_rng(4).uniform(-0.3, 0.3, (30, 2))
+    ref = simulate(WB, valve, Scripted(commands, 2), 30, disturbances=FEED_STEP, noise_std=0.01, seed=3)
+    sim = PlantSimulator(WB, valve, 30, disturbances=FEED_STEP, noise_std=0.01, seed=3)
+    np.testing.assert_array_equal(sim.position, [0.1, -0.1])
+    for k in range(30):
+        np.testing.assert_array_equal(sim.y, ref.y[k])
+        np.testing.assert_array_equal(sim.y_measured, ref.y_measured[k])
+        np.testing.assert_array_equal(sim.step(commands[k]), ref.v[k])
+    assert sim.finished
+    with pytest.raises(ValidationError, match="at most 30 steps"):
+        sim.step(commands[0])
+    sim.reset()
+    assert sim.k == 0 and not sim.finished
+    np.testing.assert_array_equal(sim.y, ref.y[0])
