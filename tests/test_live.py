@@ -78,12 +78,12 @@ seed = 11
 
 [[simulation.disturbance]]
 channel = "feed"
-time = 3
+time = 2
 value = 0.05
 
 [[simulation.setpoint_change]]
 output = "xD"
-time = 6
+time = 4
 value = 0.1
 
 [strategies]
@@ -169,6 +169,20 @@ def test_lockstep_run_gives_the_offline_result(name: str) -> None:
     ref["move_weight"] = dict(zip(sc.input_names, offline.info["move_weight"], strict=True))
     assert_close(comparable(mine), comparable(ref))
     assert mine["live"]["comms_lost"] == mine["live"]["deadline_missed"] == 0
+
+
+def test_a_controller_that_reads_the_positions_gets_them_over_opc_ua() -> None:
+    """The hybrid MPC with measured positions: v(k−1) read from v.NAME, as simulate passes it."""
+    text = TEXT.replace("STEPS", "40").replace("NOISE", "0.002")
+    sc = loads_scenario(
+        text.replace("move_max = [0.1, 0.1]", "move_max = [0.1, 0.1]\nmeasured_position = true")
+    )
+    strategy = live_strategy(sc, "hybrid")
+    assert strategy.controller.uses_position
+    live = lockstep_run(sc, "hybrid")
+    offline = simulate_scenario(sc, "hybrid")
+    np.testing.assert_array_equal(live.result.c, offline.c)
+    np.testing.assert_array_equal(live.result.v, offline.v)
 
 
 def test_the_commands_serve_and_control_give_simulate_s_metrics(tmp_path: Path) -> None:

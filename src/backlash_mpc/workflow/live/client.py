@@ -614,7 +614,7 @@ class _Recorder:
             self._schedule = PlantSimulator(
                 sc.model(),
                 sc.valve(),
-                self.k0 + self.N,
+                max(self.k0 + self.N, sc.steps),
                 setpoint=sc.settings.setpoint,
                 setpoint_changes=sc.setpoint_changes,
             ).r
