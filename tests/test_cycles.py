@@ -82,6 +82,14 @@ def test_white_and_coloured_noise_are_not_cycles():
     coloured = 0.05 * lfilter([0.05], [1, -0.95], rng.standard_normal(K.size))  # time constant ~20
     assert np.ptp(window(coloured)) > 10 * THR
     assert judge(coloured, chatter) == NO_CYCLE
+    # no false alarm over many records, with a valve chattering all the time
+    for seed in range(30):
+        r = np.random.default_rng(100 + seed)
+        for e in (
+            0.01 * r.standard_normal(K.size),
+            0.01 * lfilter([1], [1, -0.95], r.standard_normal(K.size)),
+        ):
+            assert judge(e, r.standard_normal(K.size)) == NO_CYCLE, seed
 
 
 def test_drift_is_not_a_cycle():

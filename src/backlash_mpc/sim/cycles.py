@@ -19,7 +19,12 @@ slow drift is not an oscillation) and asks:
    The ACF of white or coloured noise and of settling curves crosses zero at irregular
    lags (``r`` well below 1); a periodic signal's ACF is periodic whatever noise rides on
    it, which is why the ACF and not the signal itself is used. Fewer than two period
-   estimates: the window is too short to measure the period (see below).
+   estimates: the window is too short to measure the period (see below). The oscillation
+   must also dominate the error: the ACF's first peak after lag 0 (between its second and
+   third zero crossings), divided by the biased estimator's taper ``1 − k/L``, must be at
+   least 0.5 (the periodic part carries at least half of the variance). This is the
+   autocorrelation-decay test: the ACF of a sustained oscillation does not decay; that of
+   noise, even strongly coloured noise whose crossings look regular by chance, does.
 3. **Are there two periods, and does it keep its amplitude?** The window must hold at
    least two mean periods ``T̄``. Over the last two periods, the peak-to-peak of the
    error (smoothed by a moving average over ``T̄/8`` against noise) of the later period
@@ -86,6 +91,9 @@ REGULARITY_CAP = 1e6
 #: Period estimates (ACF zero-crossing intervals) needed, and at most used (Thornhill et al. use 10).
 MIN_ESTIMATES = 2
 MAX_INTERVALS = 10
+#: Smallest first peak of the (taper-corrected) autocorrelation: the oscillation carries at
+#: least this share of the detrended error's variance.
+ACF_PEAK_MIN = 0.5
 #: Share of the window's length up to which the autocorrelation's zero crossings are used.
 ACF_LAGS = 0.75
 #: Valve reversals needed per half-cycle of the output.
@@ -260,6 +268,15 @@ def signal_cycle(
     kw: dict[str, Any] = dict(crossings=nz, period=mean_t, regularity=reg)
     if reg <= REGULARITY_LIMIT:
         return result(NO_CYCLE, f"irregular (regularity {reg:.2g} <= 1)", **kw)
+    # the ACF's first peak after lag 0 (between its 2nd and 3rd zero crossings), undoing the
+    # biased estimator's taper (1 − k/L): the oscillation's share of the signal's variance
+    k1, k2 = math.ceil(z[1]), math.floor(z[2])  # (nz >= 3: two period estimates)
+    lag = k1 + int(np.argmax(acf[k1 : k2 + 1])) if k2 >= k1 else k1
+    share = float(acf[lag]) / max(1.0 - lag / L, 1e-12)
+    if share < ACF_PEAK_MIN:
+        return result(
+            NO_CYCLE, f"weak (the autocorrelation's first peak, {share:.2f}, is below {ACF_PEAK_MIN:g})", **kw
+        )
     if L < 2.0 * mean_t:
         kw["valve_reversals"] = reversals(0.0)
         return result(TOO_SHORT, f"period {mean_t:.4g} samples: fewer than two periods in the window", **kw)
