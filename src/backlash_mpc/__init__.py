@@ -7,7 +7,8 @@ from .control.miqp import MIQPMPC
 from .control.mpc import MPC
 from .control.solvers import SolverOptions, SolveStatus
 from .errors import BacklashMPCError, ModelError, SolverError, ValidationError, ValidationTypeError
-from .plant.models import LinearModel, TransferMatrix
+from .plant.models import LinearModel
+from .plant.transfer import TransferMatrix
 from .plant.valves import Valve
 from .sim import metrics
 from .sim.results import SimulationResult

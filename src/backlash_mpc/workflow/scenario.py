@@ -23,7 +23,8 @@ from ..control.miqp import ENCODINGS, largest_moves
 from ..control.mpc import MPCSettings
 from ..control.solvers import SolverOptions
 from ..errors import BacklashMPCError, ValidationError, ValidationTypeError
-from ..plant.models import LinearModel, TransferMatrix
+from ..plant.models import LinearModel
+from ..plant.transfer import TransferMatrix
 from ..plant.valves import Valve
 from ..sim.cycles import default_thresholds
 from ..sim.simulation import StepChange
