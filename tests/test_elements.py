@@ -36,11 +36,13 @@ KINDS = [
         "second order with lead",
         [K * 11.61, K],
         [3.89 * 18.8, 3.89 + 18.8, 1.0],
-        lambda t: K
-        * (
-            1
-            - (3.89 - 11.61) / (3.89 - 18.8) * np.exp(-t / 3.89)
-            - (18.8 - 11.61) / (18.8 - 3.89) * np.exp(-t / 18.8)
+        lambda t: (
+            K
+            * (
+                1
+                - (3.89 - 11.61) / (3.89 - 18.8) * np.exp(-t / 3.89)
+                - (18.8 - 11.61) / (18.8 - 3.89) * np.exp(-t / 18.8)
+            )
         ),
     ),
     ("under-damped", [K * 0.64], [1.0, 2 * 0.3 * 0.8, 0.64], _underdamped),
@@ -130,7 +132,13 @@ def test_direct_feedthrough_without_dead_time_is_refused_with_the_reason() -> No
         ({"num": [[[]]], "den": [[[1.0, 1.0]]]}, "num[0][0]"),
         ({"num": "s+1", "den": [[[1.0, 1.0]]]}, "num"),
         (
-            {"gain": [[1.0]], "tau": 1.0, "delay": 1.0, "disturbance_num": [[[1.0]]], "disturbance_den": [[[1.0]]]},
+            {
+                "gain": [[1.0]],
+                "tau": 1.0,
+                "delay": 1.0,
+                "disturbance_num": [[[1.0]]],
+                "disturbance_den": [[[1.0]]],
+            },
             "disturbance_num[0][0]",
         ),
     ],
@@ -193,7 +201,9 @@ def test_from_control_continuous_mimo_with_dead_times() -> None:
     np.testing.assert_allclose(a.step_response(60), b.step_response(60), rtol=1e-12, atol=1e-12)
     # against python-control's own ZOH for the delay-free element (delays only shift)
     plain = TransferMatrix.from_control(control.tf([[[1.0, 2.0]]], [[[1.0, 3.0, 2.0]]])).discretize(0.5)
-    ref = control.step_response(control.c2d(control.tf([1.0, 2.0], [1.0, 3.0, 2.0]), 0.5), T=np.arange(40) * 0.5)
+    ref = control.step_response(
+        control.c2d(control.tf([1.0, 2.0], [1.0, 3.0, 2.0]), 0.5), T=np.arange(40) * 0.5
+    )
     np.testing.assert_allclose(plain.step_response(40)[:, 0, 0], np.ravel(ref.outputs), atol=1e-12)
 
 

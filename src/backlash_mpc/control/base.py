@@ -85,7 +85,9 @@ class MPCSettings:
     terminal_step: int | None = None  # N for terminal = "state"; default P
     # estimator: "bias" (DMC: d = y − C x̂ of the open-loop model, held over the horizon) or
     # "kalman" (steady-state Kalman filter on the model with an integrating disturbance on
-    # each output: offset-free; the covariances are these scalars times identities)
+    # each output: offset-free; the covariances are these scalars times identities) or
+    # "kalman_input" (the same filter with an integrating disturbance on each input: for
+    # integrating plants; see control/estimators.py)
     estimator: str = "bias"
     kalman_state_noise: float = 1e-4  # process noise on the model's states
     kalman_disturbance_noise: float = 1e-2  # on the output disturbances (their random walk)
@@ -165,6 +167,9 @@ class Controller(Protocol):
     def reset(self, u0: Any = None, command0: Any = None) -> None: ...
 
     def step(self, measurement: Any, setpoint: Any = None, position: Any = None) -> StepResult: ...
+
+    # A controller whose model has measured disturbances also takes them, by keyword:
+    # ``step(y, r, measured_disturbance=w_m)`` (the simulator passes them only then).
 
 
 __all__ = ["Controller", "ExtraRows", "ExtraVariables", "MPCSettings", "StepResult"]

@@ -71,7 +71,12 @@ class CompensatedController:
         self.controller.reset(u0, command0)
         self.compensator.reset(self.controller.last_command if command0 is None else command0)
 
-    def step(self, measurement: Any, setpoint: Any = None, position: Any = None) -> StepResult:
-        res = self.controller.step(measurement, setpoint)
+    def step(
+        self, measurement: Any, setpoint: Any = None, position: Any = None, measured_disturbance: Any = None
+    ) -> StepResult:
+        if measured_disturbance is None:
+            res = self.controller.step(measurement, setpoint)
+        else:
+            res = self.controller.step(measurement, setpoint, measured_disturbance=measured_disturbance)
         c = self.compensator.apply(res.intended, res.moves[0]) if res.success else self.compensator.hold()
         return replace(res, command=c)

@@ -13,16 +13,37 @@ bias as that minus ``C x̂``.
     A steady-state Kalman filter on the model augmented with an integrating disturbance on
     each output (``x⁺ = A x + B u``, ``d⁺ = d``, ``y = C x + d``). Offset-free where the
     augmented model is detectable, which fails for a model with an integrator.
+:class:`InputDisturbanceKalman`
+    A steady-state Kalman filter on the model augmented with an integrating disturbance on
+    each input (``x⁺ = A x + B (u + d)``, ``d⁺ = d``; ``estimator = "kalman_input"``). The
+    usual disturbance model for integrating plants (levels): an output disturbance cannot be
+    told apart from the integrator's own state (the augmented model is not detectable), an
+    input disturbance can. Offset-free as long as there are as many disturbances as outputs
+    (``m = p``) and ``[I − A, −B; C, 0]`` has full column rank (no plant zero at ``z = 1``).
+
+The controller's internal model (:func:`internal_model`) may carry states the plant model
+does not have, each held over the horizon (so the condensed prediction needs nothing new):
+the input disturbances above, and one state per **measured disturbance** channel
+(``w_m⁺ = w_m``, acting through the model's ``B_d``/``C_d`` columns), which the controller
+overwrites with the measured values each step: the prediction holds the current
+measurement over the horizon (feedforward) and the internal model runs on the values that
+really entered the plant. The augmented state is ``[x; w_m; d]``.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import scipy.linalg
 
-from .._validation import FloatArray, as_scalar
+from .._validation import FloatArray, as_scalar, as_vector
 from ..errors import ModelError, ValidationError
+from ..plant.models import LinearModel
+
+#: Estimator names an MPC takes.
+ESTIMATORS = ("bias", "kalman", "kalman_input")
 
 
 class OutputBias:
@@ -113,11 +134,200 @@ class OutputDisturbanceKalman:
         self.disturbance = snap
 
 
-Estimator = OutputBias | OutputDisturbanceKalman
+class InputDisturbanceKalman:
+    """Steady-state Kalman filter with an integrating disturbance on each input.
+
+    Parameters
+    ----------
+    A, C : ndarray
+        The controller's (augmented, see :func:`internal_model`) model, the states it keeps.
+    known : ndarray of int
+        The measured-disturbance states (set from their measurements each step: no gain).
+    disturbance : ndarray of int
+        The input-disturbance states.
+    state_noise, disturbance_noise, measurement_noise : float
+        The covariances, each this scalar times an identity: on the plant states, on the
+        input disturbances' random walk, and on the measurements.
+
+    The realisation is not minimal (one state per element: two integrators can feed one
+    level), so the filter runs on the observable part: its complement is invariant and never
+    reaches an output, so ``z = Tᵀx`` obeys ``z⁺ = (TᵀAT) z + …``, ``y = (CT) z`` exactly.
+    """
+
+    name = "kalman_input"
+    corrects = True
+    compiled = False  # the compiled step has no measurement update: the numpy path runs
+
+    def __init__(
+        self,
+        A: FloatArray,
+        C: FloatArray,
+        known: np.ndarray,
+        disturbance: np.ndarray,
+        state_noise: float = 1e-4,
+        disturbance_noise: float = 1e-2,
+        measurement_noise: float = 1e-2,
+    ) -> None:
+        qx = as_scalar("kalman_state_noise", state_noise, minimum=0.0)
+        qd = as_scalar("kalman_disturbance_noise", disturbance_noise, minimum=0.0, strict_minimum=True)
+        rv = as_scalar("kalman_measurement_noise", measurement_noise, minimum=0.0, strict_minimum=True)
+        n, p = A.shape[0], C.shape[0]
+        est = np.setdiff1d(np.arange(n), known)
+        Ar, Cr = A[np.ix_(est, est)], C[:, est]
+        T = _observable_basis(Ar, Cr)
+        Ao, Co = T.T @ Ar @ T, Cr @ T
+        hautus = np.vstack([np.eye(Ao.shape[0]) - Ao, Co])
+        if np.linalg.matrix_rank(hautus) < Ao.shape[0]:
+            raise ModelError(
+                "estimator = 'kalman_input' needs the model with an integrating disturbance on each "
+                "input to be detectable (rank [I − A, −B; C, 0] = n + m): there must be at least as "
+                "many outputs as inputs and no plant zero at z = 1 (a steady input pattern no output sees)"
+            )
+        Qo = T.T @ np.diag(np.where(np.isin(est, disturbance), qd, qx)) @ T
+        R = rv * np.eye(p)
+        try:
+            P = scipy.linalg.solve_discrete_are(Ao.T, Co.T, (Qo + Qo.T) / 2, R)
+        except (np.linalg.LinAlgError, ValueError) as exc:
+            raise ModelError(
+                f"estimator = 'kalman_input': the Riccati equation has no solution ({exc})"
+            ) from exc
+        self._C = C
+        self._L = np.zeros((n, p))
+        self._L[est] = T @ (P @ Co.T @ np.linalg.inv(Co @ P @ Co.T + R))
+
+    @property
+    def gain(self) -> FloatArray:
+        """The filter's gain ``L`` (shape ``(n, p)``): ``x̂ += L (y − C x̂)``."""
+        return self._L
+
+    def reset(self) -> None:
+        """Nothing beyond ``x̂`` (the disturbances are states of it)."""
+
+    def correct(self, x: FloatArray, y: FloatArray) -> FloatArray:
+        """The measurement update of ``x̂`` (in place); returns ``C x̂`` (no output bias)."""
+        x += self._L @ (y - self._C @ x)
+        return self._C @ x
+
+    def snapshot(self) -> Any:
+        return None
+
+    def restore(self, snap: Any) -> None:
+        """Nothing to restore (``x̂`` is the caller's)."""
 
 
-def make_estimator(name: str, A: FloatArray, C: FloatArray, settings: Any) -> Estimator:
-    """The estimator named by ``settings.estimator`` for the model ``(A, C)``."""
+def _observable_basis(A: FloatArray, C: FloatArray) -> FloatArray:
+    """An orthonormal basis of the observable subspace of ``(A, C)`` (columns)."""
+    n = A.shape[0]
+    rows = [C]
+    for _ in range(n - 1):
+        rows.append(rows[-1] @ A)
+    obs = np.vstack(rows)
+    scale = np.max(np.abs(obs), axis=1, keepdims=True)
+    obs = obs / np.where(scale > 0, scale, 1.0)
+    return np.asarray(scipy.linalg.orth(obs.T, rcond=1e-10), dtype=float)
+
+
+@dataclass(frozen=True)
+class InternalModel:
+    """The (augmented) model an MPC predicts with.
+
+    ``drive`` has one column per input and one per added state: the states structurally
+    reachable from it are the ones the controller keeps. ``measured`` and ``disturbance``
+    index the added states in the augmented state.
+    """
+
+    A: FloatArray
+    B: FloatArray
+    C: FloatArray
+    drive: FloatArray
+    measured: np.ndarray
+    disturbance: np.ndarray
+
+    @property
+    def augmented(self) -> bool:
+        return bool(self.measured.size or self.disturbance.size)
+
+    def kept(self, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Positions among the kept states ``keep`` of the measured-disturbance states, the
+        input-disturbance states and the plant model's own states."""
+        n_plant = self.A.shape[0] - len(self.measured) - len(self.disturbance)
+        return (
+            np.searchsorted(keep, self.measured),
+            np.searchsorted(keep, self.disturbance),
+            np.flatnonzero(keep < n_plant),
+        )
+
+
+def feed_measured(x: FloatArray, states: np.ndarray, measured: Any) -> bool:
+    """Write the measured disturbances into their held states of ``x̂``; ``False`` (nothing
+    written) when they are missing or not finite."""
+    w = as_vector(
+        "measured_disturbance",
+        np.nan if measured is None else measured,
+        len(states),
+        finite=False,
+        allow_nan=True,
+    )
+    if not np.all(np.isfinite(w)):
+        return False
+    x[states] = w
+    return True
+
+
+def internal_model(model: LinearModel, estimator: str, terminal_weight: Any = 0.0) -> InternalModel:
+    """The model with its measured-disturbance states and, for ``"kalman_input"``, an
+    integrating disturbance on each input."""
+    if estimator not in ESTIMATORS:
+        raise ValidationError("estimator", "'bias', 'kalman' or 'kalman_input'", estimator)
+    n, m, p = model.n_states, model.n_inputs, model.n_outputs
+    idx = model.measured_index
+    nm = len(idx)
+    nd = m if estimator == "kalman_input" else 0
+    if nm == 0 and nd == 0:
+        return InternalModel(model.A, model.B, model.C, model.B, idx, np.zeros(0, dtype=np.int64))
+    if nm and estimator == "kalman":
+        raise ModelError(
+            "estimator = 'kalman' (output disturbances) does not take measured disturbances; "
+            "use estimator = 'kalman_input' or 'bias'"
+        )
+    if np.ndim(terminal_weight) != 0:
+        raise ModelError(
+            "a terminal weight matrix is over the plant model's states; with measured or input "
+            "disturbances give a scalar"
+        )
+    na = n + nm + nd
+    A = np.zeros((na, na))
+    A[:n, :n] = model.A
+    B = np.zeros((na, m))
+    B[:n] = model.B
+    C = np.zeros((p, na))
+    C[:, :n] = model.C
+    if nm:
+        assert model.B_d is not None and model.C_d is not None  # (measured channels exist)
+        A[:n, n : n + nm] = model.B_d[:, idx]
+        C[:, n : n + nm] = model.C_d[:, idx]
+    if nd:
+        A[:n, n + nm :] = model.B
+    A[n:, n:] = np.eye(nm + nd)
+    drive = np.hstack([B, np.eye(na)[:, n:]])
+    return InternalModel(
+        A, B, C, drive, np.arange(n, n + nm, dtype=np.int64), np.arange(n + nm, na, dtype=np.int64)
+    )
+
+
+Estimator = OutputBias | OutputDisturbanceKalman | InputDisturbanceKalman
+
+
+def make_estimator(
+    name: str,
+    A: FloatArray,
+    C: FloatArray,
+    settings: Any,
+    known: np.ndarray | None = None,
+    disturbance: np.ndarray | None = None,
+) -> Estimator:
+    """The estimator named by ``settings.estimator`` for the model ``(A, C)``; ``known`` and
+    ``disturbance`` index its measured-disturbance and input-disturbance states."""
     if name == "bias":
         return OutputBias()
     if name == "kalman":
@@ -128,7 +338,27 @@ def make_estimator(name: str, A: FloatArray, C: FloatArray, settings: Any) -> Es
             settings.kalman_disturbance_noise,
             settings.kalman_measurement_noise,
         )
-    raise ValidationError("estimator", "'bias' or 'kalman'", name)
+    if name == "kalman_input":
+        none = np.zeros(0, dtype=np.int64)
+        return InputDisturbanceKalman(
+            A,
+            C,
+            none if known is None else known,
+            none if disturbance is None else disturbance,
+            settings.kalman_state_noise,
+            settings.kalman_disturbance_noise,
+            settings.kalman_measurement_noise,
+        )
+    raise ValidationError("estimator", "'bias', 'kalman' or 'kalman_input'", name)
 
 
-__all__ = ["Estimator", "OutputBias", "OutputDisturbanceKalman", "make_estimator"]
+__all__ = [
+    "ESTIMATORS",
+    "Estimator",
+    "InputDisturbanceKalman",
+    "InternalModel",
+    "OutputBias",
+    "OutputDisturbanceKalman",
+    "internal_model",
+    "make_estimator",
+]

@@ -417,12 +417,14 @@ class HybridMPC(MPC):
         self._u = pos
         self._theta[self._sl_u] = pos
 
-    def step(self, measurement: Any, setpoint: Any = None, position: Any = None) -> Any:
+    def step(
+        self, measurement: Any, setpoint: Any = None, position: Any = None, measured_disturbance: Any = None
+    ) -> Any:
         """One control step (see :meth:`MPC.step`); ``position``, the valves' measured
         ``v(k−1)``, is used when the controller was built with ``measured_position=True``."""
         if self.measured_position and position is not None:
             self._take_position(position)
-        return super().step(measurement, setpoint)
+        return super().step(measurement, setpoint, measured_disturbance=measured_disturbance)
 
     def _advance(self, u_new: FloatArray, command: FloatArray, z: FloatArray | None) -> None:
         self._c_before = self._c

@@ -28,10 +28,10 @@ import numpy as np
 from .._validation import FloatArray, as_matrix, as_vector
 from ..errors import ModelError, ValidationError, ValidationTypeError
 from ..fast.loader import NOT_FINITE_INPUT, NOT_FINITE_POINT, UPDATE_FAILED
-from ..plant.models import LinearModel
+from ..plant.models import LinearModel, rest_state
 from .base import ExtraRows, ExtraVariables, MPCSettings, StepResult
 from .condense import check_memory, condense_cost, parameter_layout, prediction, reachable_states, step_map
-from .estimators import make_estimator
+from .estimators import feed_measured, internal_model, make_estimator
 from .solvers import (
     BINARY,
     DAQP_STATUS,
@@ -95,12 +95,13 @@ class MPC:
                 "the controller needs a strictly proper model, but some element has direct "
                 "feedthrough (a pure gain with zero delay); give it a delay or a time constant"
             )
-        keep = reachable_states(model.A, model.B)
+        # the plant model, with held states for measured disturbances and input disturbances
+        im = internal_model(model, settings.estimator, settings.terminal_weight)
+        keep = reachable_states(im.A, im.drive)
         self.model = model
-        self._A = model.A[np.ix_(keep, keep)]
-        self._B = model.B[keep]
-        self._C = model.C[:, keep]
+        self._A, self._B, self._C = im.A[np.ix_(keep, keep)], im.B[keep], im.C[:, keep]
         self._states_kept = keep
+        self._measured_states, self._disturbance_states, self._plant_states = im.kept(keep)
         self.n_inputs = m = model.n_inputs
         self.n_outputs = p = model.n_outputs
         n = self._A.shape[0]
@@ -127,7 +128,9 @@ class MPC:
         self.terminal_step = t.terminal_step
         self._n, self._m, self._p = n, m, p
         s = settings
-        self.estimator = make_estimator(s.estimator, self._A, self._C, s)
+        self.estimator = make_estimator(
+            s.estimator, self._A, self._C, s, self._measured_states, self._disturbance_states
+        )
         self._build_prediction()
         self._build_problem()
         self._solver: QPSolver = make_solver(s.solver, s.solver_options)
@@ -413,11 +416,9 @@ class MPC:
         self._c.flags.writeable = False  # the state is read-only (results share it)
         n = self._n
         x = np.zeros(n)
-        if np.any(self._u != 0):
-            try:
-                x = np.linalg.solve(np.eye(n) - self._A, self._B @ self._u)
-            except np.linalg.LinAlgError:
-                pass
+        if np.any(self._u != 0):  # the plant states at rest under u0 (held states at 0)
+            ps = self._plant_states
+            x[ps] = rest_state(self._A[np.ix_(ps, ps)], self._B[ps], self._u)
         # the state x̂ and u live in θ, where each step's product reads them
         self._x = self._theta[self._sl_x]
         self._x[:] = x
@@ -445,10 +446,15 @@ class MPC:
     def _extra_theta(self) -> FloatArray:
         return np.zeros(0)
 
-    def step(self, measurement: Any, setpoint: Any = None, position: Any = None) -> StepResult:
+    def step(
+        self, measurement: Any, setpoint: Any = None, position: Any = None, measured_disturbance: Any = None
+    ) -> StepResult:
         """One control step: measurement ``y(k)`` (shape (p,)) → command ``c(k)``.
 
         ``position`` (the valves' measured position) is not used by this controller.
+        ``measured_disturbance`` (shape (nm,), the model's measured disturbance channels in
+        the order of ``model.measured_disturbances``) is required when the model has any:
+        it is fed forward, held over the horizon.
 
         ``setpoint`` (shape (p,)) defaults to the settings' setpoint. A non-finite
         measurement holds the last command and reports ``"bad_measurement"``.
@@ -469,6 +475,10 @@ class MPC:
                 r = np.zeros(0)
             if r.shape != (p,):
                 r = as_vector("setpoint", setpoint, p)
+        wm = self._measured_states
+        if wm.size and not feed_measured(self._x, wm, measured_disturbance):
+            msg = "measured disturbance is not finite; held the last command"
+            return self._hold(STATUS_HELD_BAD_MEASUREMENT, msg, 0.0)
         if self.estimator.corrects and _all_finite(y):  # (a bad measurement corrects nothing)
             y = self.estimator.correct(self._x, y)
         if self._fast_for is not self._solver:  # first step, or a new solver adapter

@@ -28,7 +28,7 @@ from ..errors import ModelError, ValidationError, ValidationTypeError
 from .elements import MAX_DELAY_SAMPLES
 from .signals import Signals, measured_names, readonly
 
-__all__ = ["LinearModel", "MAX_DELAY_SAMPLES"]
+__all__ = ["LinearModel", "MAX_DELAY_SAMPLES", "rest_state"]
 
 _NAME_RE = re.compile(r"^[A-Za-z0-9_-]+$")
 
@@ -256,32 +256,9 @@ class LinearModel(Signals):
         return self._dc_gain(self._B_d, self._C_d, "disturbance_steady_state_gain")
 
     def rest_state(self, u: Any) -> FloatArray:
-        """The state at rest under constant inputs ``u``: ``x = A x + B u``.
-
-        Without an integrator this is ``(I − A)⁻¹ B u``. When ``I − A`` is singular (an
-        integrator) the least-norm solution is taken if one exists, i.e. if ``u`` does not
-        drive any integrator (``u = 0`` always gives ``x = 0``); otherwise there is no
-        state at rest and :class:`~backlash_mpc.errors.ModelError` says so.
-        """
-        uu = as_vector("u", u, self.n_inputs)
-        n = self.n_states
-        if n == 0 or not np.any(uu):
-            return np.zeros(n)
-        rhs = self._B @ uu
-        eye = np.eye(n)
-        try:
-            x = np.linalg.solve(eye - self._A, rhs)
-            if np.all(np.isfinite(x)):
-                return np.asarray(x, dtype=float)
-        except np.linalg.LinAlgError:
-            pass
-        x, *_ = np.linalg.lstsq(eye - self._A, rhs, rcond=None)
-        if np.linalg.norm((eye - self._A) @ x - rhs) > 1e-9 * max(1.0, float(np.linalg.norm(rhs))):
-            raise ModelError(
-                f"the model has an integrator that the inputs {uu.tolist()} drive, so there is no state "
-                "at rest to start from; start those inputs at 0 (valves.initial) or give an initial state"
-            )
-        return np.asarray(x, dtype=float)
+        """The state at rest under constant inputs ``u`` (no disturbances): see
+        :func:`rest_state`."""
+        return rest_state(self._A, self._B, as_vector("u", u, self.n_inputs))
 
     def _dc_gain(self, b: FloatArray, d: FloatArray, what: str) -> FloatArray:
         if not self.is_stable():
@@ -524,6 +501,34 @@ def _tf_to_ss(ct: Any, tf: Any) -> Any:
             D[i, j] = float(np.asarray(blk.D).reshape(-1)[0])
             pos += k
     return ct.ss(A, B, C, D, tf.dt, inputs=list(tf.input_labels), outputs=list(tf.output_labels))
+
+
+def rest_state(A: FloatArray, B: FloatArray, u: FloatArray) -> FloatArray:
+    """The state with ``x = A x + B u``: ``(I − A)⁻¹ B u`` without an integrator.
+
+    When ``I − A`` is singular (an integrator) the least-norm solution is taken if one
+    exists, i.e. if ``u`` drives no integrator (``u = 0`` always gives ``x = 0``); otherwise
+    there is no state at rest and :class:`~backlash_mpc.errors.ModelError` says so. Never a
+    silent zero.
+    """
+    n = A.shape[0]
+    if n == 0 or not np.any(u):
+        return np.zeros(n)
+    rhs = B @ u
+    lhs = np.eye(n) - A
+    try:
+        x = np.linalg.solve(lhs, rhs)
+        if np.all(np.isfinite(x)) and np.linalg.norm(x) < 1e12 * (1.0 + float(np.linalg.norm(rhs))):
+            return np.asarray(x, dtype=float)
+    except np.linalg.LinAlgError:
+        pass
+    x = np.linalg.lstsq(lhs, rhs, rcond=None)[0]
+    if np.linalg.norm(lhs @ x - rhs) > 1e-9 * max(1.0, float(np.linalg.norm(rhs))):
+        raise ModelError(
+            f"the model has an integrator that the inputs {u.tolist()} drive, so there is no state "
+            "at rest to start from; start those inputs at 0 (valves.initial) or give an initial state"
+        )
+    return np.asarray(x, dtype=float)
 
 
 def __getattr__(name: str) -> Any:

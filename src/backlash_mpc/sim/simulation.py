@@ -9,8 +9,16 @@ Each sample ``k``::
     v(k)   = valve.step(c(k))                   position (limits, backlash, stroke)
     x(k+1) = A x(k) + B (v(k) + d_in(k)) + B_d w(k)
 
-``w`` are the plant's unmeasured disturbance channels and ``d_in`` input disturbances,
-added to the valve position. All arrays are preallocated.
+``w`` are the plant's disturbance channels (the measured ones are also handed to the
+controller, ``step(y_m, r, measured_disturbance=w_m)``) and ``d_in`` input disturbances,
+added to the valve position. Their levels and the setpoints follow steps, ramps
+(:class:`StepChange`) and sampled profiles (:class:`Profile`). All arrays are preallocated.
+
+The plant starts at rest at the valves' initial position ``v(0)``: ``x(0)`` solves
+``x = A x + B v(0)`` (see :func:`~backlash_mpc.plant.models.rest_state`). For a plant
+with an integrator that ``v(0)`` drives there is no such state, and the simulation is
+refused with a :class:`~backlash_mpc.errors.ModelError` (start those valves at 0, or pass
+``x0``).
 """
 
 from __future__ import annotations
@@ -32,17 +40,52 @@ from .results import SimulationResult
 @dataclass(frozen=True)
 class StepChange:
     """A step to ``value`` at sample ``time`` in a disturbance channel, an input (added to
-    that valve's position) or, for setpoint changes, an output; held from then on."""
+    that valve's position) or, for setpoint changes, an output; held from then on. With
+    ``ramp = R > 0`` samples the level moves linearly from its level before ``time`` to
+    ``value`` at sample ``time + R`` instead."""
 
     channel: str
     time: int
     value: float
+    ramp: int = 0
 
     def __post_init__(self) -> None:
         if not isinstance(self.channel, str):
             raise ValidationTypeError("channel", "a signal name", self.channel)
         as_int("time", self.time, minimum=0)
         as_scalar("value", self.value)
+        as_int("ramp", self.ramp, minimum=0)
+
+
+@dataclass(frozen=True)
+class Profile:
+    """A sampled trajectory of one channel (a disturbance, an input or, for setpoints, an
+    output): ``values`` at ``times`` (in the plant's time unit, increasing), interpolated
+    ``"linear"``ly or as a ``"step"`` (each value held until the next time) at the sampling
+    instants, the first value before the first time and the last after the last."""
+
+    channel: str
+    times: tuple[float, ...]
+    values: tuple[float, ...]
+    interpolation: str = "linear"
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.channel, str):
+            raise ValidationTypeError("channel", "a signal name", self.channel)
+        if self.interpolation not in ("linear", "step"):
+            raise ValidationError("interpolation", "'linear' or 'step'", self.interpolation)
+        t = as_vector("times", list(self.times), None)
+        as_vector("values", list(self.values), len(t))
+        if len(t) == 0 or np.any(np.diff(t) <= 0):
+            raise ValidationError("times", "a non-empty increasing sequence", list(self.times))
+
+    def sample(self, instants: np.ndarray) -> np.ndarray:
+        """The profile at the given instants."""
+        t, v = np.asarray(self.times, dtype=float), np.asarray(self.values, dtype=float)
+        if self.interpolation == "linear":
+            return np.interp(instants, t, v)
+        idx = np.searchsorted(t, instants, side="right") - 1
+        return v[np.clip(idx, 0, len(v) - 1)]
 
 
 def _apply_changes(
@@ -62,7 +105,31 @@ def _apply_changes(
             )
         value = as_scalar(f"{what}[{n_change}].value", ch.value)
         kind, idx = names[ch.channel]
-        levels[kind][t:, idx] = value
+        ramp = as_int(f"{what}[{n_change}].ramp", ch.ramp, minimum=0)
+        level = levels[kind][:, idx]
+        if ramp == 0:
+            level[t:] = value
+            continue
+        start = level[t - 1] if t > 0 else level[0]
+        k = np.arange(t, min(t + ramp, steps))
+        level[k] = start + (value - start) * (k - t) / ramp
+        level[t + ramp :] = value
+
+
+def _apply_profiles(
+    profiles: Sequence[Profile],
+    names: dict[str, tuple[str, int]],
+    levels: dict[str, np.ndarray],
+    instants: np.ndarray,
+    what: str,
+) -> None:
+    for n, prof in enumerate(profiles):
+        if not isinstance(prof, Profile):
+            raise ValidationTypeError(f"{what}[{n}]", "a Profile", type(prof).__name__)
+        if prof.channel not in names:
+            raise ValidationError(f"{what}[{n}].channel", f"one of {sorted(names)}", prof.channel)
+        kind, idx = names[prof.channel]
+        levels[kind][:, idx] = prof.sample(instants)
 
 
 class PlantSimulator:
@@ -87,8 +154,11 @@ class PlantSimulator:
         disturbances: Sequence[StepChange] = (),
         setpoint: Any = 0.0,
         setpoint_changes: Sequence[StepChange] = (),
+        profiles: Sequence[Profile] = (),
+        setpoint_profiles: Sequence[Profile] = (),
         noise_std: Any = 0.0,
         seed: int = 0,
+        x0: Any = None,
     ) -> None:
         if not isinstance(plant, LinearModel):
             raise ValidationTypeError("plant", "a LinearModel", type(plant).__name__)
@@ -109,9 +179,12 @@ class PlantSimulator:
         for j, name in enumerate(plant.input_names):
             names[name] = ("din", j)
         W, Din = np.zeros((N, nd)), np.zeros((N, m))
+        instants = np.arange(N, dtype=float) * plant.sample_time
+        _apply_profiles(profiles, names, {"w": W, "din": Din}, instants, "profiles")
         _apply_changes(disturbances, names, {"w": W, "din": Din}, "disturbances")
         R = np.tile(r0, (N, 1))
         out_names = {name: ("r", i) for i, name in enumerate(plant.output_names)}
+        _apply_profiles(setpoint_profiles, out_names, {"r": R}, instants, "setpoint_profiles")
         _apply_changes(setpoint_changes, out_names, {"r": R}, "setpoint_changes")
         rng = np.random.default_rng(seed)
         self.plant, self.valve, self.steps = plant, valve, N
@@ -122,24 +195,17 @@ class PlantSimulator:
         self._A, self._B, self._C = plant.A, plant.B, plant.C
         self._Bd = plant.B_d if plant.B_d is not None else np.zeros((plant.n_states, 0))
         self._Cd = plant.C_d if plant.C_d is not None else np.zeros((p, 0))
+        self._x0 = None if x0 is None else as_vector("x0", x0, plant.n_states)
         self.reset()
 
     def reset(self) -> FloatArray:
         """Back to sample 0, at rest at the valves' initial position (the plant at its
         steady state there). Returns the position."""
-        valve, A, B = self.valve, self._A, self._B
-        v0 = valve.reset()
+        v0 = self.valve.reset()
         #: the valves' initial command
-        self.command0: FloatArray = valve.command.copy()
-        n = self.plant.n_states
-        if np.any(v0 != 0):
-            try:
-                x = np.linalg.solve(np.eye(n) - A, B @ v0)
-            except np.linalg.LinAlgError:
-                x = np.zeros(n)
-        else:
-            x = np.zeros(n)
-        self.x: np.ndarray = x
+        self.command0: FloatArray = self.valve.command.copy()
+        # at rest at v0 (plant.rest_state: refused where v0 drives an integrator), or x0
+        self.x: np.ndarray = self.plant.rest_state(v0) if self._x0 is None else self._x0.copy()
         self.k = 0
         self.position: FloatArray = v0
         self._observe()
@@ -180,7 +246,10 @@ def simulate(
     disturbances: Sequence[StepChange] = (),
     setpoint: Any = 0.0,
     setpoint_changes: Sequence[StepChange] = (),
+    profiles: Sequence[Profile] = (),
+    setpoint_profiles: Sequence[Profile] = (),
     noise_std: Any = 0.0,
+    x0: Any = None,
     seed: int = 0,
     strategy: str = "",
     info: dict[str, Any] | None = None,
@@ -201,6 +270,11 @@ def simulate(
         Steps in the plant's disturbance channels or in inputs (by name).
     setpoint : float or array_like, shape (p,)
         Initial setpoint; ``setpoint_changes`` (by output name) change it later.
+    profiles, setpoint_profiles : sequence of Profile
+        Trajectories of disturbance channels or inputs, and of setpoints (by output name);
+        applied first, the step changes (and ramps) after them.
+    x0 : array_like, shape (n,), optional
+        The plant's initial state; default: at rest at the valves' initial position.
     noise_std : float or array_like, shape (p,)
         Standard deviation of white measurement noise.
     seed : int
@@ -213,8 +287,11 @@ def simulate(
         disturbances=disturbances,
         setpoint=setpoint,
         setpoint_changes=setpoint_changes,
+        profiles=profiles,
+        setpoint_profiles=setpoint_profiles,
         noise_std=noise_std,
         seed=seed,
+        x0=x0,
     )
     N = sim.steps
     m, p = plant.n_inputs, plant.n_outputs
@@ -226,6 +303,8 @@ def simulate(
         )
     controller.reset(sim.position.copy(), sim.command0.copy())
     wants_position = bool(getattr(controller, "uses_position", False))
+    measured = plant.measured_index
+    step_fed: Any = controller.step  # (takes measured_disturbance: see control/base.py)
 
     Y = np.empty((N, p))
     YM = np.empty((N, p))
@@ -241,7 +320,13 @@ def simulate(
         ym = sim.y_measured
         Y[k] = sim.y
         YM[k] = ym
-        if wants_position:  # the valves' position v(k−1), read back by a positioner
+        if measured.size:  # (measured disturbance channels, fed forward)
+            wm = sim.w[k, measured]
+            if wants_position:
+                res = step_fed(ym, sim.setpoint, position=sim.position.copy(), measured_disturbance=wm)
+            else:
+                res = step_fed(ym, sim.setpoint, measured_disturbance=wm)
+        elif wants_position:  # the valves' position v(k−1), read back by a positioner
             res = controller.step(ym, sim.setpoint, position=sim.position.copy())
         else:
             res = controller.step(ym, sim.setpoint)

@@ -49,8 +49,9 @@ class ScenarioRun:
 
 
 def scenario_strategy(scenario: Scenario, name: str, model: Any = None, **options: Any) -> Strategy:
-    """Strategy ``name`` built from the scenario's model, valves and tuning. The scenario's
-    strategy options go to the strategies that declare them; ``options`` are passed as given."""
+    """Strategy ``name`` built from the scenario's controller model (``[controller.model]``,
+    else the plant's), valves and tuning. The scenario's strategy options go to the
+    strategies that declare them; ``options`` are passed as given."""
     declared = strategy_options(name)
     scenario_options = {
         "backlash_estimate": scenario.backlash_estimate,
@@ -62,7 +63,7 @@ def scenario_strategy(scenario: Scenario, name: str, model: Any = None, **option
     passed = {k: v for k, v in scenario_options.items() if k in declared}
     return build_strategy(
         name,
-        scenario.model() if model is None else model,
+        scenario.controller_model() if model is None else model,
         scenario.valve(),
         scenario.settings,
         **passed,
@@ -73,13 +74,17 @@ def scenario_strategy(scenario: Scenario, name: str, model: Any = None, **option
 def simulate_scenario(scenario: Scenario, name: str, **options: Any) -> SimulationResult:
     """Run strategy ``name`` on the scenario (its plant, run length, events and noise)."""
     model = scenario.model()
-    strategy = scenario_strategy(scenario, name, model, **options)
+    strategy = scenario_strategy(scenario, name, **options)  # (the controller's own model)
+    extra: dict[str, Any] = {}
+    if scenario.profiles or scenario.setpoint_profiles:
+        extra = {"profiles": scenario.profiles, "setpoint_profiles": scenario.setpoint_profiles}
     return strategy.run(
         model,
         scenario.steps,
         disturbances=scenario.disturbances,
         setpoint=scenario.settings.setpoint,
         setpoint_changes=scenario.setpoint_changes,
+        **extra,
         noise_std=scenario.noise_std,
         seed=scenario.seed,
     )

@@ -27,13 +27,11 @@ from ..plant.models import LinearModel
 from ..plant.transfer import TransferMatrix
 from ..plant.valves import Valve
 from ..sim.cycles import default_thresholds
-from ..sim.simulation import StepChange
+from ..sim.simulation import Profile, StepChange
 
 KNOWN_STRATEGIES = ("ideal", "standard", "retuned", "inverse", "miqp", "hybrid")
 
 _TOP = {"name", "description", "plant", "valves", "controller", "simulation", "strategies", "metrics"}
-_PLANT = {"sample_time", "inputs", "outputs", "gain", "tau", "delay", "disturbances", "time_unit"}
-_DIST = {"names", "gain", "tau", "delay"}
 _VALVES = {"backlash", "command_min", "command_max", "initial"}
 _CONTROLLER = {
     "prediction_horizon",
@@ -63,8 +61,9 @@ _CONTROLLER = {
     "kalman_state_noise",
     "kalman_disturbance_noise",
     "kalman_measurement_noise",
+    "model",
 }
-_SIM = {"steps", "noise_std", "seed", "disturbance", "setpoint_change"}
+_SIM = {"steps", "noise_std", "seed", "disturbance", "setpoint_change", "profile"}
 _STRATEGIES = {"run", "retuned_move_weight", "backlash_estimate", "retune_grid"}
 _METRICS = {"oscillation_threshold", "reversal_deadband", "tail_fraction", "cycle_window", "cycle_valves"}
 
@@ -109,6 +108,9 @@ class Scenario:
     measured_position: bool = False
     source: str = ""
     data: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
+    profiles: tuple[Profile, ...] = ()
+    setpoint_profiles: tuple[Profile, ...] = ()
+    controller_plant: TransferMatrix | None = None  # [controller.model]; None: the plant
 
     @property
     def input_names(self) -> tuple[str, ...]:
@@ -134,6 +136,13 @@ class Scenario:
     def model(self) -> LinearModel:
         """The plant discretised at the scenario's sample time."""
         return self.plant.discretize(self.sample_time)
+
+    def controller_model(self) -> LinearModel:
+        """The model every controller predicts with: ``[controller.model]`` discretised,
+        else the plant's own."""
+        if self.controller_plant is None:
+            return self.model()
+        return self.controller_plant.discretize(self.sample_time)
 
     def valve(self, backlash: Any = None) -> Valve:
         """The plant's valves (with the scenario's backlash unless another is given)."""
@@ -283,7 +292,7 @@ def _step_changes(
     for n, item in enumerate(raw):
         path = f"simulation.{key}[{n}]"
         it = _table(item, path)
-        _keys(it, path, allowed, allowed)
+        _keys(it, path, allowed | {"ramp"}, allowed)
         name = _str(it, name_key, f"{path}.")
         if name not in names:
             raise ScenarioError(f"{path}.{name_key}", f"{what} ({', '.join(names)})", name)
@@ -292,15 +301,19 @@ def _step_changes(
             raise ScenarioError(
                 f"{path}.time", f"a sample index below simulation.steps ({steps}): the run ends before it", t
             )
-        out.append(StepChange(name, t, _number(it["value"], f"{path}.value")))
+        ramp = _integer(it.get("ramp", 0), f"{path}.ramp", minimum=0, maximum=10_000_000)
+        out.append(StepChange(name, t, _number(it["value"], f"{path}.value"), ramp))
     return out
 
 
 # --- the loader -----------------------------------------------------------------------------
 
 
-def scenario_from_dict(data: Mapping[str, Any], source: str = "") -> Scenario:
-    """Validate a parsed scenario (a dict as TOML gives it) and build a :class:`Scenario`."""
+def scenario_from_dict(data: Mapping[str, Any], source: str = "", base_dir: Path | None = None) -> Scenario:
+    """Validate a parsed scenario (a dict as TOML gives it) and build a :class:`Scenario`.
+
+    Profile files are read relative to ``base_dir`` (default: the current directory) and
+    kept inline in :attr:`Scenario.data`."""
     top = _table(data, "")
     _keys(top, "", _TOP, {"name", "plant", "valves", "controller", "simulation"})
     name = _str(top, "name", "")
@@ -309,51 +322,12 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "") -> Scenario:
     description = _str(top, "description", "", default="")
 
     # plant
-    pl = _table(top["plant"], "plant")
-    _keys(pl, "plant", _PLANT, {"sample_time", "inputs", "outputs", "gain", "tau", "delay"})
-    inputs = _names(pl["inputs"], "plant.inputs")
-    outputs = _names(pl["outputs"], "plant.outputs")
+    from .scenario_plant import controller_model, inline_profiles, plant_from_table, profiles
+
+    top = inline_profiles(dict(top), base_dir)
+    plant, sample_time = plant_from_table(top["plant"], "plant")
+    inputs, outputs, dist_names = plant.input_names, plant.output_names, plant.disturbance_names
     m, p = len(inputs), len(outputs)
-    if m == 0 or p == 0:
-        raise ScenarioError("plant.inputs" if m == 0 else "plant.outputs", "at least one name", "<none>")
-    sample_time = _number(pl["sample_time"], "plant.sample_time", minimum=0.0, strict_minimum=True)
-    gain = _matrix(pl["gain"], "plant.gain", (p, m))
-    tau = _matrix(pl["tau"], "plant.tau", (p, m), minimum=0.0)
-    delay = _matrix(pl["delay"], "plant.delay", (p, m), minimum=0.0)
-    time_unit = _str(pl, "time_unit", "plant.", default="min")
-    dist_kw: dict[str, Any] = {}
-    dist_names: tuple[str, ...] = ()
-    if "disturbances" in pl:
-        dd = _table(pl["disturbances"], "plant.disturbances")
-        _keys(dd, "plant.disturbances", _DIST, _DIST)
-        dist_names = _names(dd["names"], "plant.disturbances.names")
-        nd = len(dist_names)
-        dist_kw = {
-            "disturbance_gain": _matrix(dd["gain"], "plant.disturbances.gain", (p, nd)),
-            "disturbance_tau": _matrix(dd["tau"], "plant.disturbances.tau", (p, nd), minimum=0.0),
-            "disturbance_delay": _matrix(dd["delay"], "plant.disturbances.delay", (p, nd), minimum=0.0),
-            "disturbance_names": list(dist_names),
-        }
-    clash = set(inputs) & set(outputs) | set(inputs) & set(dist_names) | set(outputs) & set(dist_names)
-    if clash:
-        raise ScenarioError("plant", "distinct names for inputs, outputs and disturbances", sorted(clash)[0])
-    try:
-        plant = TransferMatrix(
-            gain,
-            tau,
-            delay,
-            input_names=list(inputs),
-            output_names=list(outputs),
-            sample_time_unit=time_unit,
-            **dist_kw,
-        )
-    except (ValidationError, ValidationTypeError) as exc:
-        raise ScenarioError(f"plant.{exc.field}", exc.expected, exc.got) from None
-    try:  # realisability at this sample time (e.g. dead times of absurd length)
-        plant.discretize(sample_time)
-    except (ValidationError, ValidationTypeError) as exc:
-        field = exc.field.replace("disturbance_", "disturbances.")
-        raise ScenarioError(f"plant.{field}", exc.expected, exc.got) from None
 
     # valves
     va = _table(top["valves"], "valves")
@@ -372,6 +346,7 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "") -> Scenario:
     # controller
     co = _table(top["controller"], "controller")
     _keys(co, "controller", _CONTROLLER, {"prediction_horizon", "control_horizon"})
+    ctrl_plant = controller_model(co["model"], top["plant"], plant) if "model" in co else None
     P = _integer(co["prediction_horizon"], "controller.prediction_horizon", minimum=1, maximum=10_000)
     M = _integer(co["control_horizon"], "controller.control_horizon", minimum=1, maximum=P)
     kw: dict[str, Any] = {"prediction_horizon": P, "control_horizon": M}
@@ -439,8 +414,8 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "") -> Scenario:
     if not isinstance(measured, bool):
         raise ScenarioError("controller.measured_position", "true or false", measured)
     estimator = _str(co, "estimator", "controller.", default="bias")
-    if estimator not in ("bias", "kalman"):
-        raise ScenarioError("controller.estimator", "'bias' or 'kalman'", estimator)
+    if estimator not in ("bias", "kalman", "kalman_input"):
+        raise ScenarioError("controller.estimator", "'bias', 'kalman' or 'kalman_input'", estimator)
     kw["estimator"] = estimator
     for key, strict in (
         ("kalman_state_noise", False),
@@ -469,6 +444,7 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "") -> Scenario:
         si, "disturbance", "channel", sorted(channels), "a disturbance or input name", steps
     )
     changes = _step_changes(si, "setpoint_change", "output", list(outputs), "an output name", steps)
+    dist_profiles, setpoint_profiles = profiles(si, outputs, channels)
 
     # strategies
     st = _table(top.get("strategies", {}), "strategies")
@@ -561,6 +537,9 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "") -> Scenario:
         measured_position=measured,
         source=source,
         data=copy.deepcopy(dict(top)),
+        profiles=dist_profiles,
+        setpoint_profiles=setpoint_profiles,
+        controller_plant=ctrl_plant,
     )
 
 
@@ -579,7 +558,7 @@ def load_scenario(path: str | Path) -> Scenario:
         text = p.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:
         raise ScenarioError(str(path), "a readable UTF-8 scenario file", f"<{exc}>") from None
-    return scenario_from_dict(parse_toml(text, str(p)), source=str(p))
+    return scenario_from_dict(parse_toml(text, str(p)), source=str(p), base_dir=p.parent)
 
 
 def loads_scenario(text: str) -> Scenario:

@@ -40,6 +40,7 @@ from .scenario import (
     parse_toml,
     scenario_from_dict,
 )
+from .scenario_plant import inline_profiles
 
 _STUDY = {"name", "description", "base", "repetitions", "seed", "strategies", "metric", "set", "grid"}
 
@@ -86,6 +87,12 @@ _DEFAULTS: dict[str, Any] = {
     "controller.output_max": math.inf,
     "simulation.noise_std": 0.0,
     "strategies.backlash_estimate": ("valves", "backlash"),
+    # the controller's model: a sweep of one of its elements starts from the plant's
+    "controller.model.gain": ("plant", "gain"),
+    "controller.model.tau": ("plant", "tau"),
+    "controller.model.delay": ("plant", "delay"),
+    "controller.model.num": ("plant", "num"),
+    "controller.model.den": ("plant", "den"),
 }
 
 Token = str | int
@@ -373,8 +380,8 @@ def run_id(data: Mapping[str, Any]) -> str:
 
 def _resolve_base(value: Any, base_dir: Path | None) -> tuple[dict[str, Any], str, str]:
     """The base scenario dict, where it came from, and the error prefix for its fields."""
-    if isinstance(value, Mapping):
-        return copy.deepcopy(dict(value)), "inline", "base."
+    if isinstance(value, Mapping):  # (profile files relative to the study file, read now)
+        return inline_profiles(copy.deepcopy(dict(value)), base_dir), "inline", "base."
     if not isinstance(value, str) or not value.strip():
         raise ScenarioError("base", "a scenario path, a shipped case name, or a [base] table", value)
     candidate = (base_dir or Path.cwd()) / value
@@ -393,7 +400,7 @@ def _resolve_base(value: Any, base_dir: Path | None) -> tuple[dict[str, Any], st
         text = path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:
         raise ScenarioError("base", "a readable UTF-8 scenario file", f"<{exc}>") from None
-    return parse_toml(text, str(path)), str(path), f"base ({value}): "
+    return inline_profiles(parse_toml(text, str(path)), path.parent), str(path), f"base ({value}): "
 
 
 def study_from_dict(data: Mapping[str, Any], source: str = "", base_dir: Path | None = None) -> Study:
