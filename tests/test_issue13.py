@@ -193,3 +193,21 @@ def test_line_progress_rate_limits_plain_updates() -> None:
     assert buf.getvalue() == "sweep: 1/4 1 runs/s\n"  # the first, then nothing within the interval
     bar.update(task, advance=1)
     assert buf.getvalue().splitlines()[-1] == "sweep: 4/4 1 runs/s"  # the end is always printed
+
+
+def test_sweep_summary_counts_the_runs_too_short_to_tell() -> None:
+    import pandas as pd
+
+    from backlash_mpc.workflow.sweep_report import summary_markdown
+
+    study = loads_study(SHELL_STUDY)
+    df = pd.DataFrame(
+        {
+            "valves.backlash[1]": [0.01, 0.025],
+            "strategy": ["standard", "standard"],
+            "iae_total": [1.0, 2.0],
+            "limit_cycle": [False, False],
+            "limit_cycle_verdict": ["no cycle", "too short to tell"],
+        }
+    )
+    assert "| 0 of 2 (1 too short to tell) |" in summary_markdown(study, df, "iae_total")

@@ -83,7 +83,11 @@ def summary_markdown(study: Study, df: pd.DataFrame, metric: str, figures: Itera
             _fmt(float(getattr(sub["_m"], f)())) for f in ("mean", "median", "min", "max")
         ]
         if has_cycle:
-            row.append(f"{int(sub['limit_cycle'].astype(bool).sum())} of {len(sub)}")
+            cell = f"{int(sub['limit_cycle'].astype(bool).sum())} of {len(sub)}"
+            if "limit_cycle_verdict" in sub.columns:
+                short = int((sub["limit_cycle_verdict"] == "too short to tell").sum())
+                cell += f" ({short} too short to tell)" if short else ""
+            row.append(cell)
         lines.append("| " + " | ".join(row) + " |")
     for key in study.swept:
         lines += [
