@@ -162,23 +162,23 @@ def run_loop(
     return rec
 
 
-# --- what the bench reads of a controller that MPC does not name publicly (yet) -----------
+# --- what the bench reads of a controller (its public introspection) ----------------------
 
 
 def extra_start(mpc: Any) -> int:
     """Index of the controller's first extra (binary / direction) variable, after the moves
     and the slacks: the variables whose regularisation :meth:`Instances.objective_of` removes."""
-    return int(mpc._nz + mpc._ns)
+    return int(mpc.extra_start)
 
 
 def solver_of(mpc: Any) -> Any:
     """The controller's solver adapter (a :class:`~backlash_mpc.control.solvers.DaqpSolver`)."""
-    return mpc._solver
+    return mpc.solver
 
 
 def runs_compiled(mpc: Any) -> bool:
     """Whether the controller's steps went through the compiled step (after a first step)."""
-    return mpc._fast is not None
+    return bool(mpc.runs_compiled)
 
 
 # -------------------------------------------------------------------------------------------

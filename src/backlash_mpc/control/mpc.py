@@ -25,10 +25,11 @@ from typing import Any
 
 import numpy as np
 
-from .._validation import FloatArray, as_matrix, as_vector
+from .._validation import FloatArray, as_vector
 from ..errors import ModelError, ValidationError, ValidationTypeError
-from ..fast.loader import NOT_FINITE_INPUT, NOT_FINITE_POINT, UPDATE_FAILED
+from ..fast.abi import NOT_FINITE_INPUT, NOT_FINITE_POINT, UPDATE_FAILED
 from ..plant.models import LinearModel, rest_state
+from . import reference
 from .base import ExtraRows, ExtraVariables, MPCSettings, StepResult
 from .condense import check_memory, condense_cost, parameter_layout, prediction, reachable_states, step_map
 from .estimators import feed_measured, internal_model, make_estimator
@@ -798,47 +799,30 @@ class MPC:
         return prob, float(cres @ cres)
 
     def predict(self, moves: Any, measurement: Any) -> tuple[FloatArray, FloatArray]:
-        """Simulate the internal model directly over the horizon for given moves.
-
-        Returns ``(y_pred, u_pred)`` of shapes (P, p) and (P, m): ``ŷ(k+j|k)`` for
-        ``j = 1 … P`` (with the output bias) and ``u(k+j−1)``. Used to check the
-        condensed QP against the cost computed by plain simulation. The bias is the DMC one,
-        ``y − C x̂`` of the state as it stands (with ``estimator = "kalman"``, pass
-        ``C x̂ + d̂`` after the filter's update to get the filter's prediction).
-        """
-        mv = as_matrix("moves", moves, (self.M, self._m))
-        y = as_vector("measurement", measurement, self._p)
-        x = self._x.copy()
-        b = y - self._C @ x
-        u = self._u.copy()
-        ys = np.zeros((self.P, self._p))
-        us = np.zeros((self.P, self._m))
-        for j in range(self.P):
-            if j < self.M:
-                u = u + mv[j]
-            us[j] = u
-            x = self._A @ x + self._B @ u
-            ys[j] = self._C @ x + b
-        return ys, us
+        """``(ŷ, u)`` over the horizon for given moves, by plain simulation of the internal
+        model (:func:`.reference.predict`: the check on the condensed QP)."""
+        return reference.predict(self, moves, measurement)
 
     def cost(self, moves: Any, measurement: Any, setpoint: Any = None, slack: Any = None) -> float:
-        """The cost ``J`` of a plan, computed by plain simulation (no condensed matrices)."""
-        mv = as_matrix("moves", moves, (self.M, self._m))
-        r = self.default_setpoint if setpoint is None else as_vector("setpoint", setpoint, self._p)
-        ys, us = self.predict(mv, measurement)
-        J = float(np.sum(self.Q * (ys - r) ** 2))
-        J += float(np.sum(self.R * mv**2))
-        J += float(np.sum(self.S * (us[: self.M] - self.irv) ** 2))
-        if np.any(self.Qf != 0):
-            x = self._x.copy()
-            for j in range(self.P):
-                x = self._A @ x + self._B @ us[j]
-            e = x - self._Xss @ us[-1]
-            J += float(e @ self.Qf @ e)
-        if slack is not None:
-            eps = as_vector("slack", slack, len(self._soft_outputs))
-            J += self.rho1 * float(np.sum(eps)) + self.rho2 * float(eps @ eps)
-        return J
+        """The cost ``J`` of a plan by plain simulation (:func:`.reference.cost`)."""
+        return reference.cost(self, moves, measurement, setpoint, slack)
+
+    # --- what the benchmarks read ----------------------------------------------------------
+
+    @property
+    def solver(self) -> QPSolver:
+        """The solver adapter."""
+        return self._solver
+
+    @property
+    def runs_compiled(self) -> bool:
+        """The last step went through the compiled kernel's set-up (``prepare`` made one)."""
+        return self._fast is not None
+
+    @property
+    def extra_start(self) -> int:
+        """Index of the first extra variable (after the moves and the slacks)."""
+        return self._nz + self._ns
 
 
 __all__ = ["MPC", "MPCSettings", "StepResult", "BINARY", "EQUALITY", "INEQUALITY"]

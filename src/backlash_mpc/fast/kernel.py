@@ -9,7 +9,7 @@ from llvmlite import ir
 from numba import njit, types
 from numba.extending import intrinsic
 
-from .loader import (
+from .abi import (
     I_BINARY,
     I_CLAMP,
     I_CONST0,

@@ -14,8 +14,9 @@ from typing import Any
 
 import numpy as np
 
+from . import abi as C
 from . import daqp_c
-from . import loader as C
+from .loader import step_kernel
 
 
 @dataclass(frozen=True)
@@ -70,7 +71,7 @@ class CompiledStep:
 
 def pack(spec: KernelSpec, ws: daqp_c.CWorkspace, has_binary: bool, owner: Any = None) -> CompiledStep:
     """Point DAQP at the spec's buffers and lay out the kernel's arguments."""
-    kernel = C.step_kernel()
+    kernel = step_kernel()
     ws.point(spec.f, spec.lower, spec.upper)
     m, n, nv, nb = spec.m, spec.n, spec.nv, spec.n_backlash
     nall = len(spec.lower)

@@ -1,0 +1,56 @@
+"""The MPC's plan evaluated the plain way: the internal model simulated step by step over the
+horizon, and the cost summed term by term, with no condensed matrix. The tests check the
+condensed QP (:mod:`.condense`) against these."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from .._validation import FloatArray, as_matrix, as_vector
+
+
+def predict(mpc: Any, moves: Any, measurement: Any) -> tuple[FloatArray, FloatArray]:
+    """Simulate the internal model directly over the horizon for given moves.
+
+    Returns ``(y_pred, u_pred)`` of shapes (P, p) and (P, m): ``ŷ(k+j|k)`` for
+    ``j = 1 … P`` (with the output bias) and ``u(k+j−1)``. Used to check the
+    condensed QP against the cost computed by plain simulation. The bias is the DMC one,
+    ``y − C x̂`` of the state as it stands (with ``estimator = "kalman"``, pass
+    ``C x̂ + d̂`` after the filter's update to get the filter's prediction).
+    """
+    mv = as_matrix("moves", moves, (mpc.M, mpc._m))
+    y = as_vector("measurement", measurement, mpc._p)
+    x = mpc._x.copy()
+    b = y - mpc._C @ x
+    u = mpc._u.copy()
+    ys = np.zeros((mpc.P, mpc._p))
+    us = np.zeros((mpc.P, mpc._m))
+    for j in range(mpc.P):
+        if j < mpc.M:
+            u = u + mv[j]
+        us[j] = u
+        x = mpc._A @ x + mpc._B @ u
+        ys[j] = mpc._C @ x + b
+    return ys, us
+
+
+def cost(mpc: Any, moves: Any, measurement: Any, setpoint: Any = None, slack: Any = None) -> float:
+    """The cost ``J`` of a plan, computed by plain simulation (no condensed matrices)."""
+    mv = as_matrix("moves", moves, (mpc.M, mpc._m))
+    r = mpc.default_setpoint if setpoint is None else as_vector("setpoint", setpoint, mpc._p)
+    ys, us = predict(mpc, mv, measurement)
+    J = float(np.sum(mpc.Q * (ys - r) ** 2))
+    J += float(np.sum(mpc.R * mv**2))
+    J += float(np.sum(mpc.S * (us[: mpc.M] - mpc.irv) ** 2))
+    if np.any(mpc.Qf != 0):
+        x = mpc._x.copy()
+        for j in range(mpc.P):
+            x = mpc._A @ x + mpc._B @ us[j]
+        e = x - mpc._Xss @ us[-1]
+        J += float(e @ mpc.Qf @ e)
+    if slack is not None:
+        eps = as_vector("slack", slack, len(mpc._soft_outputs))
+        J += mpc.rho1 * float(np.sum(eps)) + mpc.rho2 * float(eps @ eps)
+    return J
