@@ -29,8 +29,9 @@ def module_name(path: Path, root: Path = PACKAGE) -> str:
 
 
 def imports_of(source: str, module: str, is_package: bool) -> set[str]:
-    """The package-internal modules that ``module``'s source imports (dotted, relative to the
-    package; ``from .x import name`` counts as ``x.name`` when that is a module, else ``x``)."""
+    """The package-internal imports of ``module``'s source (dotted, relative to the package).
+    ``from .x import name`` gives ``"x.name|x"``: the module ``x.name`` if there is one, else
+    ``x`` (:func:`import_graph` decides)."""
     here = module.split(".") if module else []
     if not is_package:
         here = here[:-1]
@@ -46,9 +47,8 @@ def imports_of(source: str, module: str, is_package: bool) -> set[str]:
                 base = (here[: len(here) - up] if up else list(here)) + (
                     node.module.split(".") if node.module else []
                 )
-            for alias in node.names:
-                out.add(".".join([*base, alias.name]))
-                out.add(".".join(base))
+            for alias in node.names:  # a module of that name, else a name in module ``base``
+                out.add(".".join([*base, alias.name]) + "|" + ".".join(base))
         elif isinstance(node, ast.Import):
             for alias in node.names:
                 if alias.name.startswith("backlash_mpc."):
@@ -62,7 +62,11 @@ def import_graph(root: Path = PACKAGE) -> dict[str, set[str]]:
     graph: dict[str, set[str]] = {}
     for name, path in files.items():
         found = imports_of(path.read_text(encoding="utf-8"), name, path.name == "__init__.py")
-        graph[name] = {m for m in found if m in files and m != name}
+        targets = set()
+        for entry in found:
+            module, _, base = entry.partition("|")
+            targets.add(module if module in files else base)
+        graph[name] = {m for m in targets if m in files and m != name}
     return graph
 
 
@@ -191,9 +195,9 @@ def test_the_rules_catch_a_wrong_import(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("source", "module", "package", "expected"),
     [
-        ("from .x import y\n", "control.mpc", False, {"control.x", "control.x.y"}),
-        ("from .. import errors\n", "control.mpc", False, {"", "errors"}),
-        ("from . import kernel\n", "fast", True, {"fast", "fast.kernel"}),
+        ("from .x import y\n", "control.mpc", False, {"control.x.y|control.x"}),
+        ("from .. import errors\n", "control.mpc", False, {"errors|"}),
+        ("from . import kernel\n", "fast", True, {"fast.kernel|fast"}),
         ("import backlash_mpc.sim.metrics as mt\n", "workflow.runner", False, {"sim.metrics"}),
     ],
 )
