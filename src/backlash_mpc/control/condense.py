@@ -178,11 +178,31 @@ def condense_cost(
         lam, V = np.linalg.eigh(Qf)
         const_rows.append(np.sqrt(np.maximum(lam, 0.0))[:, None] * (V.T @ Mf))
     Lc = np.vstack(const_rows)
-    Lc = Lc[np.any(Lc != 0, axis=1)]
-    if Lc.shape[0] > nth:  # same Lcᵀ Lc with at most nth rows
-        Lc = np.linalg.qr(Lc).R
     Hz += 1e-10 * np.eye(nz) * max(1.0, float(np.max(np.abs(np.diag(Hz)))) if nz else 1.0)
-    return Hz, Fz, Lc
+    return Hz, Fz, _compact_rows(Lc, nth)
+
+
+def _compact_rows(Lc: FloatArray, nth: int) -> FloatArray:
+    """The same ``Lcᵀ Lc`` without zero rows and with at most ``nth`` rows."""
+    Lc = Lc[np.any(Lc != 0, axis=1)]
+    return np.linalg.qr(Lc).R if Lc.shape[0] > nth else Lc
+
+
+def add_residuals(
+    H: FloatArray,
+    F: FloatArray,
+    Lc: FloatArray,
+    residuals: tuple[tuple[FloatArray, FloatArray, FloatArray], ...],
+) -> FloatArray:
+    """Add cost terms ``Σ w (L z + Mθ θ)²`` over the full variable vector to ``H`` and ``F``
+    (in place) and to the constant's factor; returns the new factor."""
+    rows = [Lc]
+    for L, Mth, w in residuals:
+        WL = w[:, None] * L
+        H += 2 * L.T @ WL
+        F += 2 * WL.T @ Mth
+        rows.append(np.sqrt(w)[:, None] * Mth)
+    return _compact_rows(np.vstack(rows), F.shape[1])
 
 
 def step_map(

@@ -31,7 +31,15 @@ from ..fast.abi import NOT_FINITE_INPUT, NOT_FINITE_POINT, UPDATE_FAILED
 from ..plant.models import LinearModel, rest_state
 from . import reference
 from .base import ExtraRows, ExtraVariables, MPCSettings, StepResult
-from .condense import check_memory, condense_cost, parameter_layout, prediction, reachable_states, step_map
+from .condense import (
+    add_residuals,
+    check_memory,
+    condense_cost,
+    parameter_layout,
+    prediction,
+    reachable_states,
+    step_map,
+)
 from .estimators import feed_measured, internal_model, make_estimator
 from .solvers import (
     BINARY,
@@ -55,6 +63,15 @@ def _all_finite(a: FloatArray) -> bool:
     """``np.all(np.isfinite(a))``, faster: a NaN or inf makes ``a·a`` non-finite; a finite
     ``a`` whose square overflows takes the exact test."""
     return math.isfinite(a @ a) or bool(np.isfinite(a).all())
+
+
+def _floats(a: Any) -> FloatArray:
+    """``a`` as a float array, or an empty one when it is not numbers (the caller then
+    validates it, naming the field)."""
+    try:
+        return np.asarray(a, dtype=float)
+    except (TypeError, ValueError):
+        return _EMPTY
 
 
 class MPC:
@@ -218,15 +235,8 @@ class MPC:
         F[:nz] = Fz
         F[nz : nz + ns, lay["one"]] = self.rho1
         F[nz + ns :, lay["one"]] = extra.linear[:, None]
-        for L, Mth, w in extra.residuals:  # the subclass's cost terms over all variables
-            WL = w[:, None] * L
-            H += 2 * L.T @ WL
-            F += 2 * WL.T @ Mth
-            Lc = np.vstack([Lc, np.sqrt(w)[:, None] * Mth])
-        if extra.residuals:
-            Lc = Lc[np.any(Lc != 0, axis=1)]
-            if Lc.shape[0] > nth:  # same Lcᵀ Lc with at most nth rows
-                Lc = np.linalg.qr(Lc).R
+        if extra.residuals:  # the subclass's cost terms over all variables
+            Lc = add_residuals(H, F, Lc, extra.residuals)
         self._Lc = Lc
         self._H, self._F = (H + H.T) / 2, F
         # simple bounds
@@ -461,19 +471,13 @@ class MPC:
         measurement holds the last command and reports ``"bad_measurement"``.
         """
         p = self._p
-        try:
-            y = np.asarray(measurement, dtype=float)
-        except (TypeError, ValueError):  # e.g. a string: the project's error, naming the field
-            y = np.zeros(0)
-        if y.shape != (p,):
+        y = _floats(measurement)
+        if y.shape != (p,):  # (as_vector names the field, for a string too)
             y = as_vector("measurement", measurement, p, finite=False, allow_nan=True)
         if setpoint is None:
             r = self.default_setpoint
         else:
-            try:
-                r = np.asarray(setpoint, dtype=float)
-            except (TypeError, ValueError):
-                r = np.zeros(0)
+            r = _floats(setpoint)
             if r.shape != (p,):
                 r = as_vector("setpoint", setpoint, p)
         wm = self._measured_states
@@ -500,29 +504,16 @@ class MPC:
         try:
             out, cres = self._solve_step()
         except Exception as exc:  # noqa: BLE001 - an adapter must not take the controller down
-            return self._hold(
-                SolveStatus.FAILED.value,
-                f"solver raised {type(exc).__name__}: {exc}; held the last command",
-                0.0,
-            )
+            why = f"solver raised {type(exc).__name__}: {exc}; held the last command"
+            return self._hold(SolveStatus.FAILED.value, why, 0.0)
         status = out.status
         if status not in _USABLE:
-            return self._hold(
-                status._value_,
-                f"solver: {out.message}; held the last command",
-                out.solve_time,
-                nodes=out.nodes,
-                iterations=out.iterations,
-            )
+            why = f"solver: {out.message}; held the last command"
+            return self._hold(status._value_, why, out.solve_time, out.nodes, out.iterations)
         z = out.x
         if not _all_finite(z):
-            return self._hold(
-                SolveStatus.FAILED.value,
-                "solver returned a non-finite point; held",
-                out.solve_time,
-                nodes=out.nodes,
-                iterations=out.iterations,
-            )
+            why = "solver returned a non-finite point; held"
+            return self._hold(SolveStatus.FAILED.value, why, out.solve_time, out.nodes, out.iterations)
         m = self._m
         moves = z[: self._nz].reshape(self.M, m)  # z is the step's own (SolveOutcome.x)
         du = moves[0]
@@ -539,18 +530,10 @@ class MPC:
         np.minimum(cu, self._cu_max, out=cu)
         cu.flags.writeable = False
         self._advance(u_new, command, z)
-        return StepResult(
-            command,
-            u_new,
-            moves,
-            status._value_,  # (what .value returns, without the descriptor's cost)
-            True,
-            objective,
-            out.solve_time,
-            out.message if status is not SolveStatus.OPTIMAL else "",
-            out.nodes,
-            out.iterations,
-        )
+        message = out.message if status is not SolveStatus.OPTIMAL else ""
+        # (status._value_: what .value returns, without the descriptor's cost)
+        t, nodes, iters = out.solve_time, out.nodes, out.iterations
+        return StepResult(command, u_new, moves, status._value_, True, objective, t, message, nodes, iters)
 
     @property
     def compiled(self) -> bool:
@@ -650,13 +633,8 @@ class MPC:
         if flag == UPDATE_FAILED:
             return self._hold(SolveStatus.FAILED.value, "DAQP refused the step's data; held", 0.0)
         if flag == NOT_FINITE_POINT:
-            return self._hold(
-                SolveStatus.FAILED.value,
-                "solver returned a non-finite point; held",
-                solve_time,
-                nodes,
-                iterations,
-            )
+            why = "solver returned a non-finite point; held"
+            return self._hold(SolveStatus.FAILED.value, why, solve_time, nodes, iterations)
         entry = DAQP_STATUS.get(flag)
         status, message = (SolveStatus.FAILED, f"DAQP exit flag {flag}") if entry is None else entry
         if status not in _USABLE:
@@ -669,18 +647,9 @@ class MPC:
         self._u, self._c = u_new, command
         seen[0] = command
         self._k += 1
-        return StepResult(
-            command,
-            u_new,
-            moves,
-            status._value_,
-            True,
-            objective,
-            solve_time,
-            message if status is not SolveStatus.OPTIMAL else "",
-            nodes,
-            iterations,
-        )
+        message = message if status is not SolveStatus.OPTIMAL else ""
+        t, iters = solve_time, iterations
+        return StepResult(command, u_new, moves, status._value_, True, objective, t, message, nodes, iters)
 
     #: The compiled kernel reproduces this class's per-step hooks (each class says so itself:
     #: a subclass that changes a hook is not compiled until it declares it).
@@ -754,18 +723,9 @@ class MPC:
         """Keep the last command and intended position; advance the internal model."""
         u = self._u.copy()
         self._advance(u, self._c.copy(), None)
-        return StepResult(
-            self._c.copy(),
-            u,
-            np.zeros((self.M, self._m)),
-            status,
-            False,
-            float("nan"),
-            solve_time,
-            message,
-            nodes,
-            iterations,
-        )
+        no_moves = np.zeros((self.M, self._m))
+        t, iters = solve_time, iterations
+        return StepResult(self._c.copy(), u, no_moves, status, False, math.nan, t, message, nodes, iters)
 
     # --- introspection used by tests and benchmarks ----------------------------------------
 

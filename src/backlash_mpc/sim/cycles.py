@@ -63,7 +63,7 @@ from numpy.typing import ArrayLike
 
 from .._validation import FloatArray, as_scalar, as_vector, to_float_array
 from ..errors import ValidationError, ValidationTypeError
-from .results import SimulationResult
+from .results import SimulationResult, check_result, tail_length, tracking_error
 
 __all__ = [
     "CYCLE",
@@ -375,16 +375,14 @@ def detect_cycle(
     keep_ratio : float, default 0.8
         Smallest ratio of the last period's peak-to-peak to the one before, in ``[0, 1]``.
     """
-    from .metrics import _check_result, _error, _tail_length
-
-    result = _check_result(result)
-    e = _error(result)
+    result = check_result(result)
+    e = tracking_error(result)
     n, p = e.shape
     frac = as_scalar("window", window, minimum=0.0, strict_minimum=True, maximum=1.0)
     thr = np.full(p, 1e-3) if threshold is None else as_vector("threshold", threshold, p, minimum=0.0)
     w = np.ones(p) if weights is None else as_vector("weights", weights, p, minimum=0.0)
     vidx = judged_valves(result, valves)
-    k0 = n - _tail_length(n, frac)
+    k0 = n - tail_length(n, frac)
     c = np.asarray(result.c, dtype=float).reshape(n, -1)[k0:, list(vidx)]
     outs: dict[str, OutputCycle] = {}
     for i, name in enumerate(result.output_names):

@@ -22,9 +22,12 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .._validation import FloatArray, as_int, as_scalar, as_vector, check_values, to_float_array
-from ..errors import ValidationError, ValidationTypeError
+from ..errors import ValidationError
 from .cycles import CycleReport, detect_cycle
 from .results import SimulationResult
+from .results import check_result as _check_result
+from .results import tail_length as _tail_length
+from .results import tracking_error as _error
 
 __all__ = [
     "CycleReport",
@@ -58,32 +61,12 @@ BoolArray = NDArray[np.bool_]
 # ----------------------------------------------------------------------------- helpers
 
 
-def _check_result(result: Any) -> SimulationResult:
-    if not isinstance(result, SimulationResult):
-        raise ValidationTypeError("result", "a SimulationResult", f"<{type(result).__name__}>")
-    if result.steps < 1:
-        raise ValidationError("result", "a SimulationResult with at least one sample", "<0 samples>")
-    return result
-
-
-def _error(result: SimulationResult) -> FloatArray:
-    """``e = y − r``, shape (N, p)."""
-    y = np.asarray(result.y, dtype=float).reshape(result.steps, -1)
-    r = np.asarray(result.r, dtype=float).reshape(result.steps, -1)
-    return y - r
-
-
 def _check_start(start: Any, n: int) -> int:
     return as_int("start", start, minimum=0, maximum=n - 1)
 
 
 def _check_fraction(fraction: Any) -> float:
     return as_scalar("fraction", fraction, minimum=0.0, strict_minimum=True, maximum=1.0)
-
-
-def _tail_length(n: int, fraction: float) -> int:
-    """``ceil(fraction · N)``, at least 1, robust to floating-point round-off."""
-    return min(n, max(1, math.ceil(round(fraction * n, 9))))
 
 
 def _plain(x: Any) -> Any:

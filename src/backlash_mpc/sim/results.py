@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .._validation import FloatArray
+from ..errors import ValidationError, ValidationTypeError
 
 if TYPE_CHECKING:  # pragma: no cover
     import pandas as pd
@@ -118,3 +120,24 @@ class SimulationResult:
         from .plotting import plot_results
 
         return plot_results([self], outputs=outputs, inputs=inputs)
+
+
+def check_result(result: Any) -> SimulationResult:
+    """``result`` itself, checked to be a run with at least one sample."""
+    if not isinstance(result, SimulationResult):
+        raise ValidationTypeError("result", "a SimulationResult", f"<{type(result).__name__}>")
+    if result.steps < 1:
+        raise ValidationError("result", "a SimulationResult with at least one sample", "<0 samples>")
+    return result
+
+
+def tracking_error(result: SimulationResult) -> FloatArray:
+    """``e = y − r``, shape (N, p)."""
+    y = np.asarray(result.y, dtype=float).reshape(result.steps, -1)
+    r = np.asarray(result.r, dtype=float).reshape(result.steps, -1)
+    return y - r
+
+
+def tail_length(n: int, fraction: float) -> int:
+    """``ceil(fraction · N)``, at least 1, robust to floating-point round-off."""
+    return min(n, max(1, math.ceil(round(fraction * n, 9))))
