@@ -529,13 +529,3 @@ def rest_state(A: FloatArray, B: FloatArray, u: FloatArray) -> FloatArray:
             "at rest to start from; start those inputs at 0 (valves.initial) or give an initial state"
         )
     return np.asarray(x, dtype=float)
-
-
-def __getattr__(name: str) -> Any:
-    """``TransferMatrix`` is importable from here as before (it lives in
-    :mod:`backlash_mpc.plant.transfer`, which imports this module)."""
-    if name == "TransferMatrix":
-        from .transfer import TransferMatrix
-
-        return TransferMatrix
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

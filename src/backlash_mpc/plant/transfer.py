@@ -16,7 +16,7 @@ import numpy as np
 from .._validation import FloatArray, as_int, as_matrix, as_scalar
 from ..errors import ValidationError, ValidationTypeError
 from .elements import GAIN_TAU, Elements, assemble, element_matrix
-from .models import LinearModel, import_control
+from .models import LinearModel, import_control, valid_labels
 from .signals import Signals, measured_names
 
 __all__ = ["TransferMatrix"]
@@ -365,8 +365,6 @@ class TransferMatrix(Signals):
         ]
         labels_in = [str(s) for s in getattr(tf, "input_labels", [])]
         labels_out = [str(s) for s in getattr(tf, "output_labels", [])]
-        from .models import valid_labels
-
         ok_in = valid_labels(labels_in, n_in)
         if input_names is None and ok_in is not None:
             input_names = ok_in[:m]

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from .._validation import FloatArray, as_int, as_matrix, as_names, as_scalar, as_vector
+from .._validation import FloatArray
 from ..control.hybrid import MOVE_PENALTIES
 from ..control.miqp import ENCODINGS, largest_moves
 from ..control.mpc import MPCSettings
@@ -28,6 +28,15 @@ from ..plant.transfer import TransferMatrix
 from ..plant.valves import Valve
 from ..sim.cycles import default_thresholds
 from ..sim.simulation import Profile, StepChange
+from .scenario_checks import (
+    ScenarioError,
+    _integer,
+    _keys,
+    _number,
+    _str,
+    _table,
+    _vector,
+)
 
 KNOWN_STRATEGIES = ("ideal", "standard", "retuned", "inverse", "miqp", "hybrid")
 
@@ -69,10 +78,6 @@ _METRICS = {"oscillation_threshold", "reversal_deadband", "tail_fraction", "cycl
 
 #: Multipliers of the move weight tried by the ``retuned`` search (×1, 3, 10, … 1000).
 RETUNE_GRID = (1.0, 3.0, 10.0, 30.0, 100.0, 300.0, 1000.0)
-
-
-class ScenarioError(ValidationError):
-    """A scenario (or study) file is malformed; the message starts with the key's path."""
 
 
 @dataclass(frozen=True)
@@ -157,35 +162,6 @@ class Scenario:
 # --- small checked accessors ----------------------------------------------------------------
 
 
-def _table(data: Any, path: str) -> Mapping[str, Any]:
-    if not isinstance(data, Mapping):
-        raise ScenarioError(path or "scenario", "a table", type(data).__name__)
-    return data
-
-
-def _keys(data: Mapping[str, Any], path: str, allowed: set[str], required: set[str]) -> None:
-    prefix = f"{path}." if path else ""
-    for key in data:
-        if key not in allowed:
-            close = _closest(key, allowed)
-            hint = f" (did you mean '{close}'?)" if close else ""
-            raise ScenarioError(
-                f"{prefix}{key}",
-                f"a known key{hint}; known: {', '.join(sorted(allowed))}",
-                "<an unknown key>",
-            )
-    for key in sorted(required):
-        if key not in data:
-            raise ScenarioError(f"{prefix}{key}", "this required key", "<nothing>")
-
-
-def _closest(key: str, allowed: set[str]) -> str | None:
-    import difflib
-
-    hits = difflib.get_close_matches(key, sorted(allowed), n=1, cutoff=0.75)
-    return hits[0] if hits else None
-
-
 def _valve_checked(
     backlash: FloatArray, cmin: FloatArray, cmax: FloatArray, prefix: str, backlash_field: str = "backlash"
 ) -> None:
@@ -200,72 +176,6 @@ def _valve_checked(
             else exc.field
         )
         raise ScenarioError(f"{prefix}{field}", exc.expected, exc.got) from None
-
-
-def _wrap(path: str, fn: Any, *args: Any, **kwargs: Any) -> Any:
-    """Run a validator whose error names a bare field, and re-raise it with the file path."""
-    try:
-        return fn(path, *args, **kwargs)
-    except ValidationError as exc:
-        raise ScenarioError(exc.field, exc.expected, exc.got) from None
-    except ValidationTypeError as exc:
-        raise ScenarioError(exc.field, exc.expected, exc.got) from None
-
-
-def _str(data: Mapping[str, Any], key: str, path: str, default: str | None = None) -> str:
-    if key not in data:
-        if default is None:
-            raise ScenarioError(f"{path}{key}", "a string", "<nothing>")
-        return default
-    value = data[key]
-    if not isinstance(value, str):
-        raise ScenarioError(f"{path}{key}", "a string", value)
-    return value
-
-
-def _names(value: Any, path: str, count: int | None = None) -> tuple[str, ...]:
-    if not isinstance(value, list):
-        raise ScenarioError(path, "a list of names", value)
-    n = len(value) if count is None else count
-    return tuple(_wrap(path, as_names, value, n, "x"))
-
-
-def _matrix(value: Any, path: str, shape: tuple[int, int], **checks: Any) -> FloatArray:
-    if not isinstance(value, list) or not all(isinstance(r, list) for r in value):
-        raise ScenarioError(path, f"a {shape[0]} x {shape[1]} array (a list of rows)", value)
-    lengths = {len(r) for r in value}
-    if len(value) != shape[0] or lengths != {shape[1]}:
-        got = f"<{len(value)} x {'/'.join(str(n) for n in sorted(lengths)) or 0}>"
-        raise ScenarioError(path, f"{shape[0]} x {shape[1]}", got)
-    for i, row in enumerate(value):
-        for j, x in enumerate(row):
-            if isinstance(x, bool) or not isinstance(x, (int, float)):
-                raise ScenarioError(f"{path}[{i}][{j}]", "a number", x)
-    return np.asarray(_wrap(path, as_matrix, value, shape, **checks))
-
-
-def _vector(value: Any, path: str, length: int, scalar_ok: bool = True, **checks: Any) -> FloatArray:
-    if isinstance(value, list):
-        if len(value) != length:
-            raise ScenarioError(path, f"{length} values", f"<{len(value)} values>")
-        for i, x in enumerate(value):
-            if isinstance(x, bool) or not isinstance(x, (int, float)):
-                raise ScenarioError(f"{path}[{i}]", "a number", x)
-    elif isinstance(value, bool) or not isinstance(value, (int, float)) or not scalar_ok:
-        raise ScenarioError(path, f"a list of {length} numbers", value)
-    return np.asarray(_wrap(path, as_vector, value, length, **checks))
-
-
-def _number(value: Any, path: str, **checks: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ScenarioError(path, "a number", value)
-    return float(_wrap(path, as_scalar, value, **checks))
-
-
-def _integer(value: Any, path: str, minimum: int | None = None, maximum: int | None = None) -> int:
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise ScenarioError(path, "a whole number", value)
-    return int(_wrap(path, as_int, value, minimum=minimum, maximum=maximum))
 
 
 def check_strategy_list(run: Any, path: str) -> list[str]:

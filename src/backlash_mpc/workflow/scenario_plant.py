@@ -17,6 +17,7 @@ import numpy as np
 from ..errors import ValidationError, ValidationTypeError
 from ..plant.transfer import TransferMatrix
 from ..sim.simulation import Profile
+from . import scenario_checks
 
 PLANT_KEYS = {
     "sample_time",
@@ -36,9 +37,7 @@ _PROFILE = {"file", "table", "interpolation"}
 
 
 def _helpers() -> Any:
-    from . import scenario  # (the checked accessors live there; it imports this module lazily)
-
-    return scenario
+    return scenario_checks
 
 
 def _polys(value: Any, path: str, shape: tuple[int, int]) -> list[list[list[float]]]:
