@@ -11,7 +11,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from backlash_mpc.errors import ModelError, ValidationError, ValidationTypeError
-from backlash_mpc.plant.models import LinearModel, TransferMatrix
+from backlash_mpc.plant.models import LinearModel
+from backlash_mpc.plant.transfer import TransferMatrix
 
 # --------------------------------------------------------------------------------------
 # Plants of DESIGN.md §10
