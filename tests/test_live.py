@@ -701,6 +701,26 @@ def test_a_mapping_file_drives_the_loop_by_node_id() -> None:
     assert live.stats["positions"].startswith("not measured")
 
 
+def test_without_a_sample_counter_the_client_runs_on_its_own_clock() -> None:
+    sc, endpoint = scenario(60, noise=0.0), url()
+    sim_ids = default_node_map(sc).ids
+    nodes = {k: sim_ids[k] for k in ("y.xD", "y.xB", "c.reflux", "c.steam", "v.reflux", "v.steam")}
+    speed = 50.0
+    node_map = node_map_from_dict({"nodes": nodes, "period": 1 / speed}, sc)
+
+    async def body(_: PlantServer) -> tuple[LiveRun, float]:
+        started = time.monotonic()
+        live = await client(sc, endpoint, node_map=node_map, steps=30).run()
+        return live, time.monotonic() - started
+
+    live, seconds = asyncio.run(with_server(PlantServer(sc, endpoint, ANON, speed=speed), body))
+    res = live.result
+    assert live.stats["samples"] == 30 and seconds > 29 / speed  # clocked, not as fast as it goes
+    assert np.mean(np.asarray(res.status) == "optimal") > 0.8
+    assert np.all(np.isfinite(res.c)) and np.all(np.abs(res.c) <= 0.5)
+    assert np.all(np.isfinite(res.v[:-1]))  # positions read back at the next sample
+
+
 def test_mapping_files_are_checked() -> None:
     sc = scenario(5)
     with pytest.raises(ValidationError, match=r"nodes.c.steam: expected a node id"):

@@ -134,6 +134,7 @@ class LoopClient:
         self.announce: Callable[[str], None] | None = None
         self._nid: dict[str, Any] = {}
         self.period: float | None = self.node_map.period
+        self._clock0: float | None = None
         self.stats: dict[str, Any] = {
             "mode": "lockstep" if options.lockstep else "realtime",
             "endpoint": options.endpoint,
@@ -402,12 +403,16 @@ class LoopClient:
         """The first snapshot at sample ``k`` or later (real time: sleeping until shortly
         before the sample is due)."""
         period = self.period
-        if not self.options.lockstep and period is not None and after is not None:
-            await asyncio.sleep(max(0.0, after + 0.8 * period - time.monotonic()))
-        if not self.node_map.has("sample"):  # the client's own clock
+        if not self.node_map.has("sample"):  # the client's own clock: sample k due at t0 + k·period
+            assert period is not None  # (a mapping without a counter has a period)
+            if self._clock0 is None:
+                self._clock0 = time.monotonic() - k * period
+            await asyncio.sleep(max(0.0, self._clock0 + k * period - time.monotonic()))
             snap = await self._snapshot()
             snap.k = k
             return snap
+        if not self.options.lockstep and period is not None and after is not None:
+            await asyncio.sleep(max(0.0, after + 0.8 * period - time.monotonic()))
         poll = 2e-4 if period is None else min(max(period / 50, 2e-4), 5e-3)
         start = time.monotonic()
         while True:
