@@ -305,6 +305,38 @@ def test_lockstep_outage_resumes_without_losing_a_sample() -> None:
     np.testing.assert_array_equal(live.result.y, offline.y)
 
 
+def test_a_write_whose_answer_is_lost_is_checked_and_made_again() -> None:
+    """Lockstep: sample 20's write reaches the server but its answer is lost; sample 30's is
+    lost on the way. The client reconnects, sees whether the plant advanced, writes again
+    where it did not, and the run stays equal to simulate."""
+    from backlash_mpc.workflow.live.client import CommsLost
+
+    sc, endpoint = scenario(40), url()
+
+    async def body(_: PlantServer) -> LiveRun:
+        c = client(sc, endpoint, lockstep=True, backoff_first=0.02)
+        write, calls = c._write, {"n": 0}
+
+        async def flaky(names: list[str], values: list[Any]) -> None:
+            calls["n"] += 1
+            if calls["n"] == 21:  # sample 20: written, answer lost
+                await write(names, values)
+                raise CommsLost("answer lost")
+            if calls["n"] == 31:  # sample 30: lost before it arrived
+                raise CommsLost("request lost")
+            await write(names, values)
+
+        c._write = flaky  # type: ignore[method-assign]
+        return await c.run()
+
+    live = asyncio.run(with_server(PlantServer(sc, endpoint, ANON, lockstep=True), body))
+    assert [o["sample"] for o in live.stats["outages"]] == [20, 30]
+    assert live.stats["rewritten_commands"] == 1 and live.stats[COMMS_LOST] == 0
+    offline = simulate_scenario(sc, "standard")
+    np.testing.assert_array_equal(live.result.c, offline.c)
+    np.testing.assert_array_equal(live.result.v, offline.v)
+
+
 def test_real_time_outage_holds_reports_comms_lost_and_resumes() -> None:
     sc, endpoint = scenario(90, noise=0.0), url()
     speed = 50.0

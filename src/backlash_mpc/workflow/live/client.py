@@ -457,6 +457,29 @@ class LoopClient:
             self.stats["gave_up"] = True
         return ok
 
+    async def _deliver(
+        self, rec: _Recorder, k: int, reason: str, names: list[str], values: list[Any], command: np.ndarray
+    ) -> bool | None:
+        """After a write of sample ``k``'s commands failed: reconnect and find out whether
+        the server got them. In lockstep a server still at sample k did not, and the write
+        is made again (as often as it takes); in real time the command nodes are read back.
+        Returns whether the command reached the plant (``None``: gave up)."""
+        k_abs = rec.k0 + k
+        while True:
+            if not await self._reconnect(rec, k, reason):
+                return None
+            try:
+                again = await self._snapshot()
+                if not self.options.lockstep:
+                    return again.c is not None and bool(np.array_equal(again.c, command))
+                if again.k > k_abs:  # it advanced: the step signal (and the commands) arrived
+                    return True
+                self.stats["rewritten_commands"] += 1
+                await self._write(names, values)
+                return True
+            except CommsLost as exc:
+                reason = str(exc)
+
     async def _loop(self, stop: asyncio.Event, left: int) -> LiveRun:
         opts, ctrl, sc = self.options, self.strategy.controller, self.scenario
         lockstep = opts.lockstep
@@ -547,37 +570,16 @@ class LoopClient:
             try:
                 await self._write(names, values)
             except CommsLost as exc:
-                # did the write reach the server? (lockstep: it advanced; else: read back)
-                if not await self._reconnect(rec, k, str(exc)):
+                delivered = await self._deliver(rec, k, str(exc), names, values, command)
+                if delivered is None:  # gave up
                     rec.row(k, snap, r, res, held, COMMS_LOST)
                     k += 1
                     break
-                try:
-                    again = await self._snapshot()
-                except CommsLost:
+                if not delivered:
                     rec.row(k, snap, r, res, held, COMMS_LOST)
                     rec.lost = True
                     k += 1
                     continue
-                if lockstep and again.k == k0 + k:  # not applied: write it again
-                    self.stats["rewritten_commands"] += 1
-                    try:
-                        await self._write(names, values)
-                    except CommsLost:
-                        rec.row(k, snap, r, res, held, COMMS_LOST)
-                        rec.lost = True
-                        k += 1
-                        continue
-                    held = command
-                    rec.row(k, snap, r, res, command, status)
-                else:
-                    applied = again.c is not None and np.allclose(again.c, command, rtol=0, atol=0)
-                    if applied:
-                        held = command
-                    rec.row(k, snap, r, res, held, status if applied else COMMS_LOST)
-                    rec.lost = not applied
-                k += 1
-                continue
             held = command
             rec.row(k, snap, r, res, command, status)
             k += 1
