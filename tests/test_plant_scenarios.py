@@ -373,3 +373,87 @@ def test_simulate_takes_profiles_and_ramps_directly() -> None:
     )
     np.testing.assert_allclose(res.r[:, 0], [0, 0.2, 0.4, 0.6, 0.8, 1.0])
     np.testing.assert_allclose(res.input_disturbance[:, 0], [0, 0, 0.15, 0.3, 0.3, 0.3])
+
+
+# --- the documentation's fragments -----------------------------------------------------------
+
+DOC_BASE = """\
+name = "doc"
+[plant]
+sample_time = 1.0
+inputs = ["reflux", "steam"]
+outputs = ["xD", "T"]
+gain = [[12.8, -18.9], [6.6, -19.4]]
+tau = [[16.7, 21.0], [10.9, 14.4]]
+delay = [[1.0, 3.0], [7.0, 3.0]]
+[plant.disturbances]
+names = ["feed"]
+gain = [[3.8], [4.9]]
+tau = [[14.9], [13.2]]
+delay = [[8.0], [3.0]]
+[valves]
+backlash = [0.0, 0.0]
+command_min = [-1.0, -1.0]
+command_max = [1.0, 1.0]
+[controller]
+prediction_horizon = 30
+control_horizon = 3
+[simulation]
+steps = 150
+"""
+
+
+def _merge(base: dict, frag: dict) -> dict:  # type: ignore[type-arg]
+    out = dict(base)
+    for key, value in frag.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict) and key != "plant":
+            out[key] = _merge(out[key], value)
+        elif key == "plant" and "inputs" not in value:  # (a fragment of the plant table)
+            out[key] = _merge(out[key], value)
+        elif (
+            isinstance(value, list)
+            and value
+            and isinstance(value[0], dict)
+            and isinstance(out.get(key), list)
+        ):
+            out[key] = out[key] + value
+        else:
+            out[key] = value
+    return out
+
+
+def test_the_plant_model_fragments_of_the_scenario_docs_load_and_run() -> None:
+    import re
+    import tomllib
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "scenarios.md").read_text(encoding="utf-8")
+    section = text[text.index("## Plant models") : text.index("## Strategies")]
+    blocks = re.findall(r"```toml\n(.*?)```", section, re.S)
+    assert len(blocks) >= 7
+    base = tomllib.loads(DOC_BASE)
+    ran = 0
+    for block in blocks:
+        frag = tomllib.loads(block)
+        if "grid" in frag or "file =" in block:
+            continue  # (a study's grid; a file that does not exist here)
+        sc = scenario_from_dict(_merge(base, frag))
+        simulate_scenario(sc, "standard")
+        ran += 1
+    assert ran >= 6
+
+
+def test_the_olr_case_has_the_published_elements() -> None:
+    # Ogunnaike, Lemaitre, Morari and Ray (1983): the lead-lag elements, expanded in the file
+    sc = load_scenario("olr-column")
+    g = sc.plant
+    assert g.form == "num/den" and g.input_names == ("reflux", "sidedraw", "steam")
+    np.testing.assert_allclose(
+        g.gain, [[0.66, -0.61, -0.0049], [1.11, -2.36, -0.01], [-34.68, 46.2, 0.87]], rtol=1e-12
+    )
+    np.testing.assert_allclose(g.disturbance_gain, [[0.14, -0.0011], [0.53, -0.0032], [-11.54, 0.32]])
+    t = np.arange(60.0) - 1.0  # T19 <- steam: 0.87 (11.61 s + 1) e^{-s} / ((3.89 s + 1)(18.8 s + 1))
+    a, b, c = 11.61, 3.89, 18.8
+    exact = 0.87 * (1 - (b - a) / (b - c) * np.exp(-t / b) - (c - a) / (c - b) * np.exp(-t / c))
+    y = TransferMatrix(num=[[g.num[2][2]]], den=[[g.den[2][2]]], delay=1.0).discretize(1.0).step_response(60)
+    np.testing.assert_allclose(y[:, 0, 0], np.where(t >= 0, exact, 0.0), atol=1e-12)
+    assert sc.backlash[0] > 0 and np.all(sc.backlash[1:] == 0)  # backlash on the reflux valve
