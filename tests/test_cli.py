@@ -127,6 +127,7 @@ def _check_run_directory(
     assert header == (
         ["strategy", "k", "time"]
         + [f"y.{o}" for o in outputs]
+        + [f"ym.{o}" for o in outputs]
         + [f"r.{o}" for o in outputs]
         + [f"{s}.{i}" for s in ("u", "c", "v") for i in inputs]
     )

@@ -1,14 +1,30 @@
-"""Control valves: command limits, backlash (the play operator) and stroke limits.
+"""Control valves: command limits, backlash (the play operator) or stiction, and stroke limits.
 
 Per input ``j`` and sample, in this order::
 
     c ← clip(c, c_min, c_max)                                  command limits
     v(k) = max(c(k) − d, min(c(k) + d, v(k−1)))                backlash, half-width d
+      or, for a stiction valve (He et al., 2007, f_s ≥ f_d ≥ 0):
+    v(k) = v(k−1)                        if |c(k) − v(k−1)| ≤ f_s   (stuck)
+           c(k) − sign(c(k) − v(k−1))·f_d  otherwise                (slip)
     v ← clip(v, v_min, v_max)                                  stroke (position) limits
 
 The play operator is the paper's three-case backlash model written in one line: the
 position follows the command at a distance ``d`` once the command has crossed the dead
-band, and holds otherwise.
+band, and holds otherwise. The stiction model with ``f_s = f_d = d`` is the play operator
+exactly; with ``f_s > f_d`` the valve sticks until the gap between command and position
+exceeds the static band ``f_s`` and then jumps by ``f_s − f_d`` past the position a backlash
+of half-width ``f_d`` would have.
+
+Choudhury's data-driven stiction parameters map onto these as ``S = f_s + f_d`` (dead band
+plus stick band: the command travel after a reversal before the valve moves) and
+``J = f_s − f_d`` (the slip jump), i.e. ``f_s = (S + J)/2``, ``f_d = (S − J)/2``.
+
+A stiction valve's *backlash-equivalent* half-width, what the backlash-aware strategies
+use as ``d̂`` by default, is ``(f_s + f_d)/2 = S/2``: after a slip the gap is ``f_d``, so a
+reversal needs ``f_d + f_s`` of command travel before the valve moves, as a backlash of
+half-width ``(f_s + f_d)/2`` needs ``2d``; it is the value a backlash fit to the valve's
+command–position loop gives, and it equals ``d`` when ``f_s = f_d = d``.
 """
 
 from __future__ import annotations
@@ -22,13 +38,16 @@ from ..errors import ValidationError
 
 
 class Valve:
-    """A bank of ``m`` valves with backlash and saturation, stepped together.
+    """A bank of ``m`` valves with backlash or stiction and saturation, stepped together.
 
     Parameters
     ----------
     backlash : float or array_like, shape (m,)
         Half-width ``d ≥ 0`` of each valve's dead band (the band is ``2d`` wide), in
         input units. Must satisfy ``d < (command_max − command_min) / 2``.
+    stiction_static, stiction_dynamic : float or array_like, shape (m,), optional
+        The He et al. stiction bands ``f_s ≥ f_d ≥ 0`` (default 0: no stiction), with
+        ``f_s < (command_max − command_min) / 2``. A valve has backlash or stiction, not both.
     command_min, command_max : float or array_like, shape (m,)
         Limits of the command signal; ``command_min < command_max``.
     position_min, position_max : float or array_like, shape (m,), optional
@@ -53,9 +72,20 @@ class Valve:
         initial: Any = None,
         initial_position: Any = None,
         n_inputs: int | None = None,
+        stiction_static: Any = 0.0,
+        stiction_dynamic: Any = 0.0,
     ) -> None:
         m = n_inputs
-        for value in (backlash, command_min, command_max, position_min, position_max, initial):
+        for value in (
+            backlash,
+            command_min,
+            command_max,
+            position_min,
+            position_max,
+            initial,
+            stiction_static,
+            stiction_dynamic,
+        ):
             if value is not None and np.ndim(value) == 1:
                 m = len(value)
                 break
@@ -73,6 +103,31 @@ class Valve:
                     f"a value < half the command range ({half_range:g})",
                     float(self.backlash[j]),
                 )
+        self.stiction_static: FloatArray = as_vector("stiction_static", stiction_static, m, minimum=0.0)
+        self.stiction_dynamic: FloatArray = as_vector("stiction_dynamic", stiction_dynamic, m, minimum=0.0)
+        for j in range(m):
+            fs, fd = self.stiction_static[j], self.stiction_dynamic[j]
+            if not fd <= fs:
+                raise ValidationError(
+                    f"stiction_dynamic[{j}]", f"a value <= stiction_static[{j}] = {fs:g}", float(fd)
+                )
+            half_range = (self.command_max[j] - self.command_min[j]) / 2
+            if not fs < half_range:
+                raise ValidationError(
+                    f"stiction_static[{j}]", f"a value < half the command range ({half_range:g})", float(fs)
+                )
+            if fs > 0 and self.backlash[j] > 0:
+                raise ValidationError(
+                    f"stiction_static[{j}]",
+                    f"0 since backlash[{j}] = {self.backlash[j]:g} "
+                    "(a valve has backlash or stiction, not both)",
+                    float(fs),
+                )
+        self._sticky = self.stiction_static > 0
+        # Per valve: the gap beyond which it moves, and the gap it keeps once moved (both d
+        # for a backlash valve, where the rule below is the play operator).
+        self._band_static = np.where(self._sticky, self.stiction_static, self.backlash)
+        self._band_dynamic = np.where(self._sticky, self.stiction_dynamic, self.backlash)
         self.position_min: FloatArray = (
             self.command_min.copy()
             if position_min is None
@@ -108,13 +163,13 @@ class Valve:
             v0 = c0.copy()
         else:
             v0 = as_vector("initial_position", initial_position, m)
-            gap = np.abs(v0 - c0) - self.backlash
+            band = self._band_static
+            gap = np.abs(v0 - c0) - band
             if np.any(gap > 1e-12):
                 j = int(np.argmax(gap))
                 raise ValidationError(
                     f"initial_position[{j}]",
-                    f"a position within the dead band, [{c0[j] - self.backlash[j]:g}, "
-                    f"{c0[j] + self.backlash[j]:g}]",
+                    f"a position within the dead band, [{c0[j] - band[j]:g}, {c0[j] + band[j]:g}]",
                     float(v0[j]),
                 )
         self.command = c0
@@ -131,14 +186,31 @@ class Valve:
         bad = np.isnan(c)
         if bad.any():
             c = np.where(bad, self.command, c)
-        v = np.maximum(c - self.backlash, np.minimum(c + self.backlash, self.position))
+        if self._sticky.any():
+            gap = c - self.position
+            v = np.where(
+                np.abs(gap) > self._band_static, c - np.sign(gap) * self._band_dynamic, self.position
+            )
+        else:
+            v = np.maximum(c - self.backlash, np.minimum(c + self.backlash, self.position))
         np.clip(v, self.position_min, self.position_max, out=v)
         self.command = c
         self.position = v
         return v.copy()
 
+    @property
+    def has_stiction(self) -> np.ndarray:
+        """Per valve: True for a stiction valve (``f_s > 0``)."""
+        return self._sticky.copy()
+
+    @property
+    def equivalent_backlash(self) -> FloatArray:
+        """Per valve: the backlash, or for a stiction valve ``(f_s + f_d)/2`` (the half-width
+        of the command travel a reversal needs after a slip; see the module docstring)."""
+        return np.where(self._sticky, (self.stiction_static + self.stiction_dynamic) / 2, self.backlash)
+
     def without_backlash(self) -> Valve:
-        """The same valves with zero backlash (for the ``ideal`` strategy)."""
+        """The same valves with zero backlash and stiction (for the ``ideal`` strategy)."""
         return Valve(
             np.zeros(self.n_inputs),
             self.command_min,
@@ -149,7 +221,7 @@ class Valve:
         )
 
     def with_backlash(self, backlash: Any) -> Valve:
-        """The same valves with another backlash."""
+        """The same valves with another backlash (and no stiction)."""
         return Valve(
             backlash,
             self.command_min,
@@ -159,10 +231,29 @@ class Valve:
             initial=self._initial,
         )
 
+    def with_stiction(self, stiction_static: Any, stiction_dynamic: Any) -> Valve:
+        """The same valves with stiction bands ``f_s``, ``f_d`` (and no backlash)."""
+        return Valve(
+            np.zeros(self.n_inputs),
+            self.command_min,
+            self.command_max,
+            position_min=self.position_min,
+            position_max=self.position_max,
+            initial=self._initial,
+            stiction_static=stiction_static,
+            stiction_dynamic=stiction_dynamic,
+        )
+
     def __repr__(self) -> str:
+        extra = (
+            f", stiction_static={self.stiction_static.tolist()}, "
+            f"stiction_dynamic={self.stiction_dynamic.tolist()}"
+            if self._sticky.any()
+            else ""
+        )
         return (
             f"Valve(backlash={self.backlash.tolist()}, command_min={self.command_min.tolist()}, "
-            f"command_max={self.command_max.tolist()})"
+            f"command_max={self.command_max.tolist()}{extra})"
         )
 
 

@@ -55,6 +55,8 @@ class SimulationResult:
         The valves' command limits, for the violation metric.
     backlash : ndarray, shape (m,)
         Backlash half-width of each plant valve in this run.
+    stiction_static, stiction_dynamic : ndarray, shape (m,)
+        The stiction bands ``f_s``, ``f_d`` of each plant valve (0 without stiction).
     input_names, output_names, disturbance_names : tuple of str
     info : dict
         Free-form extras (e.g. the move weights used).
@@ -83,6 +85,8 @@ class SimulationResult:
     output_names: tuple[str, ...]
     disturbance_names: tuple[str, ...] = ()
     info: dict[str, Any] = field(default_factory=dict)
+    stiction_static: FloatArray | None = None
+    stiction_dynamic: FloatArray | None = None
 
     @property
     def steps(self) -> int:
@@ -90,13 +94,16 @@ class SimulationResult:
         return int(self.time.shape[0])
 
     def to_pandas(self) -> pd.DataFrame:
-        """One row per sample: ``k``, ``time``, ``y.NAME``, ``r.NAME`` per output and
-        ``u.NAME``, ``c.NAME``, ``v.NAME`` per input, then the controller's status columns."""
+        """One row per sample: ``k``, ``time``, ``y.NAME``, ``ym.NAME`` (measured), ``r.NAME``
+        per output and ``u.NAME``, ``c.NAME``, ``v.NAME`` per input, then the controller's
+        status columns."""
         import pandas as pd
 
         cols: dict[str, Any] = {"k": np.arange(self.steps), "time": self.time}
         for i, name in enumerate(self.output_names):
             cols[f"y.{name}"] = self.y[:, i]
+        for i, name in enumerate(self.output_names):
+            cols[f"ym.{name}"] = self.y_measured[:, i]
         for i, name in enumerate(self.output_names):
             cols[f"r.{name}"] = self.r[:, i]
         for sig in ("u", "c", "v"):

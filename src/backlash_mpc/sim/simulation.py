@@ -358,6 +358,8 @@ def simulate(
         command_min=valve.command_min.copy(),
         command_max=valve.command_max.copy(),
         backlash=valve.backlash.copy(),
+        stiction_static=valve.stiction_static.copy(),
+        stiction_dynamic=valve.stiction_dynamic.copy(),
         input_names=plant.input_names,
         output_names=plant.output_names,
         disturbance_names=plant.disturbance_names,

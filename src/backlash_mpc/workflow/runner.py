@@ -121,7 +121,7 @@ def retune_search(scenario: Scenario) -> tuple[np.ndarray, list[dict[str, Any]]]
     candidates: list[np.ndarray] = []
     chosen = None
     for mult in scenario.retune_grid:
-        weights = np.where(scenario.backlash > 0, base * mult, base)
+        weights = np.where(scenario.equivalent_backlash > 0, base * mult, base)
         res = simulate_scenario(scenario, "retuned", retuned_move_weight=weights)
         me = _summary(scenario, res)
         tried.append(
@@ -269,7 +269,8 @@ def _json_default(obj: Any) -> Any:
 
 
 def trajectories_frame(run: ScenarioRun) -> Any:
-    """All strategies' trajectories in one table: ``strategy, k, time, y.*, r.*, u.*, c.*, v.*``."""
+    """All strategies' trajectories in one table: ``strategy, k, time, y.*, ym.*, r.*, u.*, c.*,
+    v.*`` (``ym`` the measured outputs, what the controller saw)."""
     import pandas as pd
 
     frames = []
@@ -277,7 +278,7 @@ def trajectories_frame(run: ScenarioRun) -> Any:
         df = res.to_pandas()
         cols = (
             ["k", "time"]
-            + [f"{s}.{n}" for s in ("y", "r") for n in res.output_names]
+            + [f"{s}.{n}" for s in ("y", "ym", "r") for n in res.output_names]
             + [f"{s}.{n}" for s in ("u", "c", "v") for n in res.input_names]
         )
         df = df[cols]

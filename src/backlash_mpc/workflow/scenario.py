@@ -41,7 +41,7 @@ from .scenario_checks import (
 KNOWN_STRATEGIES = ("ideal", "standard", "retuned", "inverse", "miqp", "hybrid")
 
 _TOP = {"name", "description", "plant", "valves", "controller", "simulation", "strategies", "metrics"}
-_VALVES = {"backlash", "command_min", "command_max", "initial"}
+_VALVES = {"backlash", "command_min", "command_max", "initial", "stiction_static", "stiction_dynamic"}
 _CONTROLLER = {
     "prediction_horizon",
     "control_horizon",
@@ -73,8 +73,13 @@ _CONTROLLER = {
     "model",
 }
 _SIM = {"steps", "noise_std", "seed", "disturbance", "setpoint_change", "profile"}
-_STRATEGIES = {"run", "retuned_move_weight", "backlash_estimate", "retune_grid"}
+_STRATEGIES = {"run", "retuned_move_weight", "backlash_estimate", "retune_grid", "identify"}
 _METRICS = {"oscillation_threshold", "reversal_deadband", "tail_fraction", "cycle_window", "cycle_valves"}
+
+#: Where ``identify`` takes d̂ from: ``"none"`` (the valves' own or ``backlash_estimate``),
+#: ``"position"`` (the standard loop's commands and positions), ``"outputs"`` (its commands
+#: and measured outputs only).
+IDENTIFY_SOURCES = ("none", "position", "outputs")
 
 #: Multipliers of the move weight tried by the ``retuned`` search (×1, 3, 10, … 1000).
 RETUNE_GRID = (1.0, 3.0, 10.0, 30.0, 100.0, 300.0, 1000.0)
@@ -116,6 +121,9 @@ class Scenario:
     profiles: tuple[Profile, ...] = ()
     setpoint_profiles: tuple[Profile, ...] = ()
     controller_plant: TransferMatrix | None = None  # [controller.model]; None: the plant
+    stiction_static: FloatArray | None = None
+    stiction_dynamic: FloatArray | None = None
+    identify: str = "none"
 
     @property
     def input_names(self) -> tuple[str, ...]:
@@ -150,25 +158,41 @@ class Scenario:
         return self.controller_plant.discretize(self.sample_time)
 
     def valve(self, backlash: Any = None) -> Valve:
-        """The plant's valves (with the scenario's backlash unless another is given)."""
+        """The plant's valves (with the scenario's backlash and stiction unless another
+        backlash is given, which replaces both)."""
+        if backlash is not None:
+            return Valve(backlash, self.command_min, self.command_max, initial=self.initial)
         return Valve(
-            self.backlash if backlash is None else backlash,
+            self.backlash,
             self.command_min,
             self.command_max,
             initial=self.initial,
+            stiction_static=0.0 if self.stiction_static is None else self.stiction_static,
+            stiction_dynamic=0.0 if self.stiction_dynamic is None else self.stiction_dynamic,
         )
+
+    @property
+    def equivalent_backlash(self) -> FloatArray:
+        """Per valve: the backlash, or a stiction valve's backlash-equivalent ``(f_s + f_d)/2``."""
+        return self.valve().equivalent_backlash
 
 
 # --- small checked accessors ----------------------------------------------------------------
 
 
 def _valve_checked(
-    backlash: FloatArray, cmin: FloatArray, cmax: FloatArray, prefix: str, backlash_field: str = "backlash"
-) -> None:
-    """The valve's own rules (limits in order, backlash below half the command range), its
-    errors renamed to the file's keys."""
+    backlash: FloatArray,
+    cmin: FloatArray,
+    cmax: FloatArray,
+    prefix: str,
+    backlash_field: str = "backlash",
+    stiction: tuple[FloatArray, FloatArray] | None = None,
+) -> Valve:
+    """The valve's own rules (limits in order, backlash and stiction below half the command
+    range, ``f_s ≥ f_d``, backlash or stiction), its errors renamed to the file's keys."""
+    f_s, f_d = stiction if stiction is not None else (0.0, 0.0)
     try:
-        Valve(backlash, cmin, cmax)
+        return Valve(backlash, cmin, cmax, stiction_static=f_s, stiction_dynamic=f_d)
     except (ValidationError, ValidationTypeError) as exc:
         field = (
             exc.field.replace("backlash", backlash_field, 1)
@@ -244,8 +268,11 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "", base_dir: Path
     _keys(va, "valves", _VALVES, {"backlash", "command_min", "command_max"})
     cmin = _vector(va["command_min"], "valves.command_min", m)
     cmax = _vector(va["command_max"], "valves.command_max", m)
-    backlash = _vector(va["backlash"], "valves.backlash", m, minimum=0.0)
-    _valve_checked(backlash, cmin, cmax, "valves.")
+    backlash = _vector(va["backlash"], "valves.backlash", m)
+    f_s = _vector(va.get("stiction_static", 0.0), "valves.stiction_static", m)
+    f_d = _vector(va.get("stiction_dynamic", 0.0), "valves.stiction_dynamic", m)
+    valve = _valve_checked(backlash, cmin, cmax, "valves.", stiction=(f_s, f_d))
+    equivalent = valve.equivalent_backlash
     initial = _vector(va.get("initial", 0.0), "valves.initial", m)
     for j in range(m):
         if not cmin[j] <= initial[j] <= cmax[j]:
@@ -382,8 +409,21 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "", base_dir: Path
         )
         grid = tuple(sorted(float(x) for x in g))
 
-    if "miqp" in run:  # a backlash valve's MIQP move is 0 or at least d̂: the move limit must allow that
-        d_hat = estimate if estimate is not None else backlash
+    identify = _str(st, "identify", "strategies.", default="none")
+    if identify not in IDENTIFY_SOURCES:
+        raise ScenarioError(
+            "strategies.identify", f"one of {', '.join(map(repr, IDENTIFY_SOURCES))}", identify
+        )
+    if identify != "none" and estimate is not None:
+        raise ScenarioError(
+            "strategies.identify",
+            "'none' when strategies.backlash_estimate is given (d-hat comes from one or the other)",
+            identify,
+        )
+
+    if "miqp" in run and identify == "none":
+        # a backlash valve's MIQP move is 0 or at least d̂: the move limit must allow that
+        d_hat = estimate if estimate is not None else equivalent
         try:
             largest_moves(d_hat, kw.get("move_max", np.inf), kw["input_min"], kw["input_max"])
         except ValidationError as exc:
@@ -450,6 +490,9 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "", base_dir: Path
         profiles=dist_profiles,
         setpoint_profiles=setpoint_profiles,
         controller_plant=ctrl_plant,
+        stiction_static=f_s,
+        stiction_dynamic=f_d,
+        identify=identify,
     )
 
 
@@ -502,6 +545,7 @@ def resolve_case_path(path: str | Path) -> Path:
 
 __all__ = [
     "BacklashMPCError",
+    "IDENTIFY_SOURCES",
     "KNOWN_STRATEGIES",
     "RETUNE_GRID",
     "Scenario",

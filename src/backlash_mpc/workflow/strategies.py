@@ -80,9 +80,10 @@ def controller_settings(settings: MPCSettings, valve: Valve) -> MPCSettings:
 
 
 def backlash_estimate_for(valve: Valve, backlash_estimate: Any) -> np.ndarray:
-    """``d̂`` per input: the valves' true backlash unless an estimate is given."""
+    """``d̂`` per input: the valves' true backlash (a stiction valve's backlash-equivalent
+    ``(f_s + f_d)/2``, :attr:`Valve.equivalent_backlash`) unless an estimate is given."""
     if backlash_estimate is None:
-        return valve.backlash.copy()
+        return valve.equivalent_backlash
     return as_vector("backlash_estimate", backlash_estimate, valve.n_inputs, minimum=0.0)
 
 
@@ -120,7 +121,7 @@ def build_retuned(
     m = model.n_inputs
     base = _move_weights(settings, m)
     new = as_vector("retuned_move_weight", retuned_move_weight, m, minimum=0.0)
-    weights = np.where(valve.backlash > 0, new, base)
+    weights = np.where(valve.equivalent_backlash > 0, new, base)
     s = controller_settings(settings.replace(move_weight=weights), valve)
     return Strategy("retuned", MPC(model, s), valve, {"move_weight": weights.tolist()})
 

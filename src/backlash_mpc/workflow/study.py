@@ -58,6 +58,8 @@ _PER_INPUT = {
     "valves.command_min",
     "valves.command_max",
     "valves.initial",
+    "valves.stiction_static",
+    "valves.stiction_dynamic",
     "controller.move_weight",
     "controller.irv_weight",
     "controller.irv",
@@ -76,6 +78,8 @@ _PER_OUTPUT = {
 }
 _DEFAULTS: dict[str, Any] = {
     "valves.initial": 0.0,
+    "valves.stiction_static": 0.0,
+    "valves.stiction_dynamic": 0.0,
     "controller.move_weight": 0.1,
     "controller.irv_weight": 0.0,
     "controller.irv": 0.0,

@@ -1,0 +1,705 @@
+"""Estimating valve backlash or stiction from recorded data (``DESIGN.md`` §11).
+
+Both methods fit a valve model by a *profile over a grid* of its parameters, with the
+nuisance parameters that enter linearly fitted by least squares at every grid point:
+
+- **With the position** (a positioner's readback ``v``): the valve model driven by the
+  recorded command ``c`` must reproduce ``v`` up to a constant readback offset. The valve's
+  unknown initial position is profiled out over five points of its band.
+- **From the outputs only**: the plant's linear model driven by the valve model's position
+  must reproduce the measured outputs, through a one-step predictor (a steady-state Kalman
+  filter with an integrating disturbance on each output, so that an unmeasured step
+  disturbance, at the start or later, is tracked rather than fitted by the valve). The
+  predictor's unknown initial state (the plant's state and the output biases) is fitted by
+  least squares; the valve's initial position is profiled out as above; the disturbance's
+  size relative to the noise (one number) is chosen from a short list by the smallest
+  prediction error, the outputs are weighted by their residual spread.
+
+The interval of each parameter is the profile-likelihood interval: every grid point whose
+sum of squared (weighted) residuals is within the 95 % F-test bound of the best,
+``SSE ≤ SSE_min · (1 + F(0.95; 1, L − k) / (L − k))`` (``L`` residuals, ``k`` fitted
+parameters), widened to the next grid value on either side. An interval that reaches the
+top of the grid means the data bound the parameter from below only: the valve is then
+reported as not identifiable, never with a number.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import linalg
+from threadpoolctl import threadpool_limits
+
+from .._validation import FloatArray
+from ..errors import ModelError, ValidationError
+from ..plant.models import LinearModel
+
+#: Valve models that can be fitted.
+VALVE_MODELS = ("backlash", "stiction")
+
+#: Initial positions tried, as fractions of the static band around the first command.
+INITIAL_GAPS = (-1.0, -0.5, 0.0, 0.5, 1.0)
+
+#: Output-disturbance to noise variance ratios tried by the output-based fit.
+DISTURBANCE_RATIOS = (0.0, 1e-3, 1e-2, 1e-1, 1.0, 10.0)
+
+#: Confidence level of the intervals.
+LEVEL = 0.95
+
+#: At least this many samples.
+MIN_SAMPLES = 30
+
+
+@dataclass(frozen=True)
+class ValveEstimate:
+    """What the data say about one valve.
+
+    ``values`` and ``intervals`` are keyed by parameter (``backlash`` always, the
+    backlash-equivalent ``(f_s + f_d)/2`` for a stiction fit; ``stiction_static`` and
+    ``stiction_dynamic`` for a stiction fit); ``None`` where not identifiable.
+    """
+
+    name: str
+    method: str
+    valve_model: str
+    identifiable: bool
+    values: dict[str, float | None]
+    intervals: dict[str, tuple[float, float] | None]
+    reason: str = ""
+    reversals: int = 0
+    lower_bounds: dict[str, float] = field(default_factory=dict)
+    position: FloatArray | None = None  # the fitted valve's position (reconstructed), shape (N,)
+
+
+@dataclass(frozen=True)
+class FitDiagnostics:
+    """How the fit went: residual sum, count, parameters, and the output-based method's
+    disturbance ratio and output weights."""
+
+    sse: float
+    residuals: int
+    parameters: int
+    threshold: float
+    correlation_time: float = 1.0
+    disturbance_ratio: float | None = None
+    output_weights: tuple[float, ...] = ()
+
+
+# --- valve model on a bank of candidates -----------------------------------------------------------
+
+
+def valve_positions(
+    command: FloatArray,
+    f_static: FloatArray,
+    f_dynamic: FloatArray,
+    initial_position: FloatArray,
+    position_min: float = -np.inf,
+    position_max: float = np.inf,
+) -> FloatArray:
+    """Positions of ``K`` candidate valves driven by one command, shape ``(N, K)``.
+
+    The He et al. stiction rule (backlash where ``f_static = f_dynamic``) with the stroke
+    limits, as :class:`~backlash_mpc.plant.valves.Valve` steps it; ``initial_position`` is
+    ``v(−1)``.
+    """
+    c = np.asarray(command, dtype=float)
+    fs = np.asarray(f_static, dtype=float)
+    fd = np.asarray(f_dynamic, dtype=float)
+    v = np.clip(np.asarray(initial_position, dtype=float).copy(), position_min, position_max)
+    out = np.empty((c.shape[0], fs.shape[0]))
+    for k, ck in enumerate(c):
+        gap = ck - v
+        v = np.where(np.abs(gap) > fs, ck - np.sign(gap) * fd, v)
+        np.clip(v, position_min, position_max, out=v)
+        out[k] = v
+    return out
+
+
+@dataclass
+class _Bank:
+    """Candidate valve parameters of one valve: ``fs``, ``fd = ratio·fs``, the initial gap
+    fraction, and each candidate's grid cell (the distance to its neighbours in ``fs`` and
+    in the ratio), which widens an interval to the grid's resolution."""
+
+    fs: FloatArray
+    ratio: FloatArray
+    gap: FloatArray
+    dfs: FloatArray
+    dratio: FloatArray
+
+    @property
+    def fd(self) -> FloatArray:
+        return self.fs * self.ratio
+
+    @property
+    def size(self) -> int:
+        return int(self.fs.shape[0])
+
+    def concat(self, other: _Bank) -> _Bank:
+        return _Bank(
+            *(
+                np.concatenate([getattr(self, k), getattr(other, k)])
+                for k in ("fs", "ratio", "gap", "dfs", "dratio")
+            )
+        )
+
+    def subset(self, keep: np.ndarray) -> _Bank:
+        return _Bank(*(getattr(self, k)[keep] for k in ("fs", "ratio", "gap", "dfs", "dratio")))
+
+    def quantity(self, name: str) -> FloatArray:
+        if name == "stiction_static":
+            return self.fs
+        if name == "stiction_dynamic":
+            return self.fd
+        return (self.fs + self.fd) / 2  # "backlash": the (equivalent) half-width
+
+    def cell(self, name: str) -> tuple[FloatArray, FloatArray]:
+        """Each candidate's grid cell, as a range of the quantity."""
+        fs_lo, fs_hi = np.maximum(self.fs - self.dfs, 0.0), self.fs + self.dfs
+        r_lo, r_hi = np.clip(self.ratio - self.dratio, 0, 1), np.clip(self.ratio + self.dratio, 0, 1)
+        if name == "stiction_static":
+            return fs_lo, fs_hi
+        if name == "stiction_dynamic":
+            return r_lo * fs_lo, r_hi * fs_hi
+        return (fs_lo + r_lo * fs_lo) / 2, (fs_hi + r_hi * fs_hi) / 2
+
+    def positions(self, c: FloatArray, vmin: float, vmax: float) -> FloatArray:
+        v0 = c[0] + self.gap * self.fs
+        return valve_positions(c, self.fs, self.fd, v0, vmin, vmax)
+
+
+def _grid(top: float, n: int) -> FloatArray:
+    """0, then ``n`` geometrically spaced values up to ``top``."""
+    return np.concatenate([[0.0], np.geomspace(top * 1e-3, top, n)])
+
+
+def _steps(values: FloatArray) -> FloatArray:
+    """Per value of a sorted grid: the larger distance to its neighbours."""
+    v = np.asarray(values, dtype=float)
+    if v.size == 1:
+        return np.zeros(1)
+    d = np.diff(v)
+    return np.maximum(np.concatenate([[d[0]], d]), np.concatenate([d, [d[-1]]]))
+
+
+def _bank(
+    valve_model: str, f_values: FloatArray, ratios: Sequence[float], gaps: Sequence[float] = INITIAL_GAPS
+) -> _Bank:
+    f_values = np.unique(f_values)
+    df = _steps(f_values)
+    rs_all = np.array([1.0]) if valve_model == "backlash" else np.asarray(ratios, dtype=float)
+    dr_all = np.zeros(1) if valve_model == "backlash" else _steps(rs_all)
+    fs, ratio, gap, dfs, dratio = [], [], [], [], []
+    for f, step in zip(f_values, df, strict=True):
+        pairs = list(zip(rs_all, dr_all, strict=True)) if f > 0 else [(1.0, 0.0)]
+        for r, dr in pairs:
+            for g in gaps if f > 0 else (0.0,):
+                fs.append(f)
+                ratio.append(r)
+                gap.append(g)
+                dfs.append(step)
+                dratio.append(dr)
+    return _Bank(np.array(fs), np.array(ratio), np.array(gap), np.array(dfs), np.array(dratio))
+
+
+def _coarse_ratios(valve_model: str) -> tuple[float, ...]:
+    return (1.0,) if valve_model == "backlash" else tuple(np.linspace(0.0, 1.0, 11))
+
+
+def command_reversals(command: FloatArray, tolerance: float) -> int:
+    """Direction changes of the command, moves at or below ``tolerance`` ignored."""
+    dc = np.diff(np.asarray(command, dtype=float))
+    s = np.sign(dc[np.abs(dc) > tolerance])
+    return int(np.count_nonzero(s[1:] != s[:-1])) if s.size > 1 else 0
+
+
+# --- the profile fit -----------------------------------------------------------------------------
+
+
+def _project(Q: FloatArray, X: FloatArray) -> FloatArray:
+    """``X`` minus its projection onto the columns of the orthonormal ``Q``."""
+    if Q.shape[1] == 0:
+        return X
+    return X - Q @ (Q.T @ X)
+
+
+def _joint_fit(z: FloatArray, responses: list[FloatArray]) -> tuple[float, list[FloatArray], list[int]]:
+    """Minimise ``‖z − Σ_j S_j[:, a_j]‖²`` over one candidate ``a_j`` per valve.
+
+    Returns the minimum, per valve the profile (the minimum over the other valves with its
+    own candidate fixed, exact for two valves, by coordinate descent beyond) and the joint
+    best candidates.
+    """
+    m = len(responses)
+    zs = [z @ S for S in responses]
+    ss = [np.einsum("ij,ij->j", S, S) for S in responses]
+    cross = {(j, k): responses[j].T @ responses[k] for j in range(m) for k in range(m) if j != k}
+    zz = float(z @ z)
+
+    def sse_of(choice: list[np.ndarray]) -> FloatArray:
+        """SSE of vectorised choices (each an index array of the same length)."""
+        total = np.full(choice[0].shape, zz)
+        for j in range(m):
+            total += ss[j][choice[j]] - 2 * zs[j][choice[j]]
+            for k in range(j + 1, m):
+                total += 2 * cross[(j, k)][choice[j], choice[k]]
+        return total
+
+    def best_given(j: int, choice: list[np.ndarray]) -> np.ndarray:
+        """Valve j's best candidate for each vectorised choice of the others."""
+        lin = -2 * zs[j][None, :] + ss[j][None, :]
+        for k in range(m):
+            if k != j:
+                lin = lin + 2 * cross[(k, j)][choice[k], :]
+        return np.asarray(np.argmin(lin, axis=1))
+
+    choice = [np.array([int(np.argmin(ss[j] - 2 * zs[j]))]) for j in range(m)]
+    for _ in range(30):
+        before = [int(c[0]) for c in choice]
+        for j in range(m):
+            choice[j] = best_given(j, choice)
+        if [int(c[0]) for c in choice] == before:
+            break
+    best = [int(c[0]) for c in choice]
+    sse_min = float(sse_of(choice)[0])
+    profiles = []
+    for j in range(m):
+        K = responses[j].shape[1]
+        vec = [np.full(K, best[k]) for k in range(m)]
+        vec[j] = np.arange(K)
+        for _ in range(2 if m > 2 else 1):
+            for k in range(m):
+                if k != j:
+                    vec[k] = best_given(k, vec)
+        profiles.append(sse_of(vec))
+    sse_min = min(sse_min, *(float(p.min()) for p in profiles))
+    return sse_min, profiles, best
+
+
+def correlation_time(residuals: FloatArray, max_lag: int = 50) -> float:
+    """Integrated autocorrelation time ``τ = 1 + 2 Σ ρ_k`` of residuals (columns are separate
+    series; summed until the first non-positive ``ρ_k``), at least 1: ``L/τ`` independent
+    residuals carry the information of ``L`` correlated ones."""
+    r = np.asarray(residuals, dtype=float)
+    r = r.reshape(r.shape[0], -1)
+    taus = []
+    for col in r.T:
+        x = col - col.mean()
+        var = float(x @ x)
+        if var == 0:
+            continue
+        tau = 1.0
+        for k in range(1, min(max_lag, x.shape[0] // 4)):
+            rho = float(x[k:] @ x[:-k]) / var
+            if rho <= 0:
+                break
+            tau += 2 * rho
+        taus.append(tau)
+    return max(1.0, float(np.mean(taus))) if taus else 1.0
+
+
+def _threshold(sse_min: float, n_res: float, n_par: int, scale: float) -> float:
+    from scipy import stats
+
+    dof = max(n_res - n_par, 1.0)
+    f = float(stats.f.ppf(LEVEL, 1, dof))
+    return sse_min * (1 + f / dof) + 1e-20 * max(scale, 1.0)
+
+
+def _summarise(
+    name: str,
+    method: str,
+    valve_model: str,
+    bank: _Bank,
+    profile: FloatArray,
+    threshold: float,
+    positions: FloatArray,
+    reversals: int,
+) -> ValveEstimate:
+    best = int(np.argmin(profile))
+    accepted = profile <= threshold
+    names = ["backlash"] if valve_model == "backlash" else ["backlash", "stiction_static", "stiction_dynamic"]
+    values: dict[str, float | None] = {}
+    intervals: dict[str, tuple[float, float] | None] = {}
+    bounded_all = True
+    lower: dict[str, float] = {}
+    top = float(bank.fs.max())
+    unbounded = bool(np.any(accepted & (bank.fs >= top)))
+    for q in names:
+        vals = bank.quantity(q)
+        cell_lo, cell_hi = bank.cell(q)
+        lo, hi = float(cell_lo[accepted].min()), float(cell_hi[accepted].max())
+        values[q] = float(vals[best])
+        intervals[q] = (lo, hi)
+        if unbounded and q != "stiction_dynamic":
+            bounded_all = False
+            lower[q] = lo
+    if not bounded_all:
+        q = next(iter(lower))
+        return ValveEstimate(
+            name,
+            method,
+            valve_model,
+            False,
+            dict.fromkeys(names),
+            dict.fromkeys(names),
+            f"the data bound the {'backlash' if q == 'backlash' else q} from below only "
+            f"(at least {lower[q]:.4g}): the command's reversals do not cross the band clearly",
+            reversals,
+            lower,
+            positions[:, best],
+        )
+    return ValveEstimate(
+        name, method, valve_model, True, values, intervals, "", reversals, {}, positions[:, best]
+    )
+
+
+def _unidentifiable(name: str, method: str, valve_model: str, reason: str, reversals: int) -> ValveEstimate:
+    names = ["backlash"] if valve_model == "backlash" else ["backlash", "stiction_static", "stiction_dynamic"]
+    return ValveEstimate(
+        name, method, valve_model, False, dict.fromkeys(names), dict.fromkeys(names), reason, reversals
+    )
+
+
+def _top(c: FloatArray, vmin: float, vmax: float) -> float:
+    """Top of the parameter grid: a band wider than the command's excursion is never
+    crossed both ways; below half the valve's range."""
+    span = float(np.ptp(c))
+    top = 0.75 * span
+    if np.isfinite(vmax - vmin):
+        top = min(top, 0.999 * (vmax - vmin) / 2)
+    return top
+
+
+def _refine(valve_model: str, bank: _Bank, score: FloatArray, top: float, count: int = 6) -> _Bank:
+    """Finer local grids in the cells of the ``count`` best distinct candidates (the
+    stiction fit's surface is rough: its best coarse point need not lie near the optimum)."""
+    order = np.argsort(score, kind="stable")
+    seen: set[tuple[float, float]] = set()
+    parts = []
+    for i in order:
+        key = (float(bank.fs[i]), float(bank.ratio[i]))
+        if key in seen:
+            continue
+        seen.add(key)
+        fs, dfs = bank.fs[i], bank.dfs[i]
+        f_values = np.linspace(
+            max(fs - dfs, 0.0), min(fs + dfs, top), 25 if valve_model == "backlash" else 13
+        )
+        if valve_model == "backlash":
+            ratios: Sequence[float] = (1.0,)
+        else:
+            r, dr = bank.ratio[i], bank.dratio[i]
+            ratios = tuple(np.linspace(max(r - dr, 0.0), min(r + dr, 1.0), 9))
+        parts.append(_bank(valve_model, f_values, ratios, (-1.0, 0.0, 1.0)))
+        if len(parts) == count:
+            break
+    out = parts[0]
+    for part in parts[1:]:
+        out = out.concat(part)
+    return out
+
+
+# --- with the position ----------------------------------------------------------------------------
+
+
+def fit_from_position(
+    name: str,
+    command: FloatArray,
+    position: FloatArray,
+    *,
+    valve_model: str = "backlash",
+    position_min: float = -np.inf,
+    position_max: float = np.inf,
+) -> tuple[ValveEstimate, FitDiagnostics | None]:
+    """Fit one valve's backlash (or stiction) to its command–position record.
+
+    The readback may carry a constant offset (fitted) and white noise.
+    """
+    c = np.asarray(command, dtype=float)
+    v = np.asarray(position, dtype=float)
+    method = "position: command-position hysteresis, profile over a grid, F-test interval"
+    n = c.shape[0]
+    tol = 1e-9 * max(float(np.ptp(c)), 1e-300)
+    rev = command_reversals(c, tol)
+    if n < MIN_SAMPLES:
+        return _unidentifiable(
+            name, method, valve_model, f"too short: {n} samples (at least {MIN_SAMPLES})", rev
+        ), None
+    if float(np.ptp(v)) == 0.0:
+        return _unidentifiable(name, method, valve_model, "the valve never moved in the record", rev), None
+    if rev == 0:
+        return _unidentifiable(
+            name,
+            method,
+            valve_model,
+            "no reversal of the command: a band is only seen when the valve is driven both ways "
+            "(a one-way record cannot tell a dead band from a readback offset)",
+            rev,
+        ), None
+    top = _top(c, position_min, position_max)
+    ones = np.full((n, 1), 1 / np.sqrt(n))
+
+    def fit(bank: _Bank) -> tuple[FloatArray, FloatArray, float]:
+        V = bank.positions(c, position_min, position_max)
+        S = _project(ones, V)
+        z = _project(ones, v[:, None])[:, 0]
+        r = z[:, None] - S
+        sse = np.einsum("ij,ij->j", r, r)
+        return sse, V, float(z @ z)
+
+    bank = _bank(valve_model, _grid(top, 48), _coarse_ratios(valve_model))
+    sse, _, scale = fit(bank)
+    k = 2 + (valve_model == "stiction")
+    for _ in range(2):
+        bank = bank.concat(_refine(valve_model, bank, sse, top))
+        sse, V, scale = fit(bank)
+    best = int(np.argmin(sse))
+    resid = v - V[:, best]
+    tau = correlation_time(resid)
+    thr = _threshold(float(sse.min()), n / tau, k, scale)
+    est = _summarise(name, method, valve_model, bank, sse, thr, V, rev)
+    return est, FitDiagnostics(float(sse.min()), n, k, thr, correlation_time=tau)
+
+
+# --- from the outputs ------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _Predictor:
+    """One-step output predictor of the model with an integrating output disturbance:
+    ``e = e_y + Σ_j h_j * v_j + Φ x̂(0)``."""
+
+    e_y: FloatArray  # (N, p) prediction error from y alone
+    h: FloatArray  # (N, p, m) impulse responses v_j -> e
+    phi: FloatArray  # (N, p, na) initial-state responses
+
+
+def _predictor(model: LinearModel, y: FloatArray, ratio: float) -> _Predictor:
+    A, B, C = model.A, model.B, model.C
+    n, m, p = A.shape[0], B.shape[1], C.shape[0]
+    N = y.shape[0]
+    # The model's own unmeasured disturbance channels (if any) and one bias per output, each
+    # a random walk: x(k+1) = A x + B v + B_d w, y = C x + C_d w + b.
+    Bd = model.B_d if model.B_d is not None else np.zeros((n, 0))
+    Cd = model.C_d if model.C_d is not None else np.zeros((p, 0))
+    nd = Bd.shape[1]
+    na = n + nd + p
+    Aa = np.eye(na)
+    Aa[:n, :n] = A
+    Aa[:n, n : n + nd] = Bd
+    Ba = np.vstack([B, np.zeros((nd + p, m))])
+    Ca = np.hstack([C, Cd, np.eye(p)])
+    if ratio > 0:
+        Q = np.diag(np.concatenate([np.full(n, 1e-9), np.full(nd + p, ratio)]))
+        try:
+            P = linalg.solve_discrete_are(Aa.T, Ca.T, Q, np.eye(p))
+        except (np.linalg.LinAlgError, ValueError):
+            raise ModelError(
+                "identify: no steady-state predictor for this model (a pure integrator in it?)"
+            ) from None
+        Kf = P @ Ca.T @ np.linalg.inv(Ca @ P @ Ca.T + np.eye(p))
+        Kp = Aa @ Kf
+    else:
+        Kp = np.zeros((na, p))
+    Abar = Aa - Kp @ Ca
+    if np.max(np.abs(np.linalg.eigvals(Abar))) >= 1 - 1e-9 and ratio == 0:
+        if np.max(np.abs(np.linalg.eigvals(A))) >= 1 - 1e-9:
+            raise ModelError(
+                "identify: the plant model is not stable; the output-only fit needs a stable model"
+            )
+    e_y = np.empty((N, p))
+    x = np.zeros(na)
+    for k in range(N):
+        e_y[k] = y[k] - Ca @ x
+        x = Abar @ x + Kp @ y[k]
+    h = np.zeros((N, p, m))
+    phi = np.empty((N, p, na))
+    X = Ba.copy()
+    Z = np.eye(na)
+    for k in range(N):
+        phi[k] = -Ca @ Z
+        Z = Abar @ Z
+        if k >= 1:
+            h[k] = -Ca @ X
+            X = Abar @ X
+    return _Predictor(e_y, h, phi)
+
+
+def fit_from_outputs(
+    model: LinearModel,
+    command: FloatArray,
+    outputs: FloatArray,
+    names: Sequence[str],
+    *,
+    valve_model: str = "backlash",
+    position_min: FloatArray | None = None,
+    position_max: FloatArray | None = None,
+    known_positions: FloatArray | None = None,
+) -> tuple[list[ValveEstimate | None], FitDiagnostics | None]:
+    """Fit every valve's backlash (or stiction) jointly from commands and measured outputs.
+
+    ``command`` is ``(N, m)``, ``outputs`` ``(N, p)``; ``model`` the plant's discrete model
+    (strictly proper, stable). ``known_positions`` ``(N, m)``: measured positions of the
+    valves that have them (NaN columns for the others); those valves are not fitted here
+    (their estimate in the result is ``None``) but drive the model with their position.
+    """
+    # Many small matrix products: one BLAS thread is faster than several contending ones.
+    with threadpool_limits(1, user_api="blas"):
+        return _fit_from_outputs(
+            model,
+            command,
+            outputs,
+            names,
+            valve_model=valve_model,
+            position_min=position_min,
+            position_max=position_max,
+            known_positions=known_positions,
+        )
+
+
+def _fit_from_outputs(
+    model: LinearModel,
+    command: FloatArray,
+    outputs: FloatArray,
+    names: Sequence[str],
+    *,
+    valve_model: str = "backlash",
+    position_min: FloatArray | None = None,
+    position_max: FloatArray | None = None,
+    known_positions: FloatArray | None = None,
+) -> tuple[list[ValveEstimate | None], FitDiagnostics | None]:
+    c = np.asarray(command, dtype=float)
+    y = np.asarray(outputs, dtype=float)
+    N, m = c.shape
+    p = y.shape[1]
+    if model.n_inputs != m or model.n_outputs != p:
+        raise ValidationError(
+            "data", f"{model.n_inputs} commands and {model.n_outputs} outputs", f"<{m}, {p}>"
+        )
+    vmin = np.full(m, -np.inf) if position_min is None else np.asarray(position_min, dtype=float)
+    vmax = np.full(m, np.inf) if position_max is None else np.asarray(position_max, dtype=float)
+    method = (
+        "outputs: model-based, one-step predictor with integrating output disturbances, "
+        "profile over a grid, F-test interval"
+    )
+    revs = [command_reversals(c[:, j], 1e-9 * max(float(np.ptp(c[:, j])), 1e-300)) for j in range(m)]
+    estimates: list[ValveEstimate | None] = [None] * m
+    if N < max(MIN_SAMPLES, 3 * (model.n_states + p)):
+        need = max(MIN_SAMPLES, 3 * (model.n_states + p))
+        return [
+            _unidentifiable(
+                names[j],
+                method,
+                valve_model,
+                f"too short: {N} samples (at least {need} for this model)",
+                revs[j],
+            )
+            for j in range(m)
+        ], None
+    known = np.full((N, m), np.nan) if known_positions is None else np.asarray(known_positions, dtype=float)
+    drive = np.where(np.isfinite(known), known, c)  # what drives the inputs that are not fitted
+    active = []
+    for j in range(m):
+        if np.all(np.isfinite(known[:, j])):
+            continue
+        if float(np.ptp(c[:, j])) == 0.0:
+            estimates[j] = _unidentifiable(names[j], method, valve_model, "the command never moved", revs[j])
+        elif revs[j] == 0:
+            estimates[j] = _unidentifiable(
+                names[j],
+                method,
+                valve_model,
+                "no reversal of the command: a band is only seen when the valve is driven both ways",
+                revs[j],
+            )
+        else:
+            active.append(j)
+    tops = {j: _top(c[:, j], vmin[j], vmax[j]) for j in active}
+    # The disturbance ratio and output weights are chosen on a coarse backlash grid.
+    screen = {j: _bank("backlash", _grid(tops[j], 40), (1.0,)) for j in active}
+    positions = {j: screen[j].positions(c[:, j], vmin[j], vmax[j]) for j in active}
+    # Inputs that are not fitted (no information) enter with their command as the position.
+    fixed = [j for j in range(m) if j not in active]
+
+    def residual_parts(
+        pred: _Predictor, weights: FloatArray, pos: dict[int, FloatArray]
+    ) -> tuple[FloatArray, list[FloatArray], int]:
+        e0 = pred.e_y.copy()
+        for j in fixed:
+            e0 += _convolve(pred.h[:, :, j], drive[:, j][:, None])[:, :, 0]
+        W = weights[None, :]
+        phi = (pred.phi * W[:, :, None]).reshape(N * p, -1)
+        Q, R, _ = linalg.qr(phi, mode="economic", pivoting=True)
+        rank = int(np.sum(np.abs(np.diag(R)) > 1e-10 * max(abs(R[0, 0]), 1e-300)))
+        Q = Q[:, :rank]
+        z = _project(Q, (e0 * W).reshape(-1, 1))[:, 0]
+        S = []
+        for j in active:
+            conv = _convolve(pred.h[:, :, j], pos[j])  # (N, p, K)
+            S.append(-_project(Q, (conv * W[:, :, None]).reshape(N * p, -1)))
+        return z, S, rank
+
+    if not active:
+        return estimates, None
+    # Disturbance ratio and output weights: from the coarse grid.
+    best_ratio, best_sse, weights = DISTURBANCE_RATIOS[0], np.inf, np.ones(p)
+    for ratio in DISTURBANCE_RATIOS:
+        try:
+            pred = _predictor(model, y, ratio)
+        except ModelError:
+            if ratio == 0:
+                raise
+            continue
+        z, S, rank = residual_parts(pred, np.ones(p), positions)
+        sse, _, best = _joint_fit(z, S)
+        # per-output spread of the residual at the best point
+        r = z - sum(S[i][:, best[i]] for i in range(len(active)))
+        spread = np.sqrt(np.mean(r.reshape(N, p) ** 2, axis=0))
+        w = 1 / np.maximum(spread, 1e-12 * max(float(spread.max()), 1e-300))
+        w = w / np.exp(np.mean(np.log(w)))  # geometric mean 1, so SSEs compare across ratios
+        zw, Sw, _ = residual_parts(pred, w, positions)
+        sse_w, _, _ = _joint_fit(zw, Sw)
+        if sse_w < best_sse:
+            best_ratio, best_sse, weights = ratio, sse_w, w
+    pred = _predictor(model, y, best_ratio)
+    gaps = INITIAL_GAPS if valve_model == "backlash" else (-1.0, 0.0, 1.0)
+    banks = {j: _bank(valve_model, _grid(tops[j], 40), _coarse_ratios(valve_model), gaps) for j in active}
+    n_extra = len(active) * (1 + (valve_model == "stiction"))
+
+    def stage() -> tuple[float, list[FloatArray], float, float, int]:
+        for j in active:
+            positions[j] = banks[j].positions(c[:, j], vmin[j], vmax[j])
+        z, S, rank = residual_parts(pred, weights, positions)
+        sse, profiles, best = _joint_fit(z, S)
+        tau = correlation_time((z - sum(S[i][:, best[i]] for i in range(len(active)))).reshape(N, p))
+        thr = _threshold(sse, N * p / tau, rank + n_extra, float(z @ z))
+        return sse, profiles, thr, tau, rank
+
+    sse, profiles, thr, tau, rank = stage()
+    for _ in range(2):
+        for i, j in enumerate(active):
+            # keep the candidates near the optimum (and the 300 best), add finer ones
+            keep = (profiles[i] <= sse + 20 * (thr - sse)) | (np.argsort(np.argsort(profiles[i])) < 300)
+            refined = _refine(valve_model, banks[j], profiles[i], tops[j])
+            banks[j] = banks[j].subset(keep).concat(refined)
+        sse, profiles, thr, tau, rank = stage()
+    n_par = rank + n_extra
+    for i, j in enumerate(active):
+        estimates[j] = _summarise(
+            names[j], method, valve_model, banks[j], profiles[i], thr, positions[j], revs[j]
+        )
+    diag = FitDiagnostics(sse, N * p, n_par, thr, tau, best_ratio, tuple(float(w) for w in weights))
+    return estimates, diag
+
+
+def _convolve(h: FloatArray, v: FloatArray) -> FloatArray:
+    """Causal convolution of impulse responses ``h`` (N, p) with signals ``v`` (N, K):
+    ``(N, p, K)``, truncated to N samples."""
+    from scipy import signal
+
+    N = h.shape[0]
+    out = signal.fftconvolve(h[:, :, None], v[:, None, :], axes=0)
+    return np.asarray(out[:N])
