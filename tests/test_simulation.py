@@ -155,6 +155,8 @@ def test_to_pandas_columns() -> None:
         "time",
         "y.xd",
         "y.xb",
+        "ym.xd",
+        "ym.xb",
         "r.xd",
         "r.xb",
         "u.reflux",
@@ -167,6 +169,7 @@ def test_to_pandas_columns() -> None:
     assert cols[: len(want)] == want
     np.testing.assert_array_equal(df["k"], np.arange(25))
     np.testing.assert_array_equal(df["y.xb"], res.y[:, 1])
+    np.testing.assert_array_equal(df["ym.xb"], res.y_measured[:, 1])
     np.testing.assert_array_equal(df["v.reflux"], res.v[:, 0])
     np.testing.assert_array_equal(df["c.steam"], res.c[:, 1])
     assert "status" in cols and "success" in cols

@@ -323,10 +323,12 @@ def default_thresholds(
 
 def judged_valves(result: SimulationResult, valves: Any = None) -> tuple[int, ...]:
     """Indices of the judged valves: the given names (or indices); by default those with
-    backlash in this run, or every valve when none has."""
+    backlash (or stiction) in this run, or every valve when none has."""
     m = len(result.input_names)
     if valves is None:
         bl = np.asarray(result.backlash, dtype=float).reshape(-1)
+        if result.stiction_static is not None:  # stiction valves count as backlash valves
+            bl = bl + np.asarray(result.stiction_static, dtype=float).reshape(-1)
         idx = tuple(int(j) for j in np.flatnonzero(bl > 0))
         return idx or tuple(range(m))
     if isinstance(valves, (str, bytes)) or not hasattr(valves, "__iter__"):

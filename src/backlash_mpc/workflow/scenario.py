@@ -136,10 +136,10 @@ class Scenario:
     @property
     def cycle_valves(self) -> tuple[str, ...]:
         """The valves the limit-cycle detector requires to reverse with a cycle: those named
-        in ``metrics.cycle_valves``, else those with backlash, else every valve."""
+        in ``metrics.cycle_valves``, else those with backlash or stiction, else every valve."""
         if self.cycle_valves_given:
             return self.cycle_valves_given
-        names = tuple(n for n, d in zip(self.input_names, self.backlash, strict=True) if d > 0)
+        names = tuple(n for n, d in zip(self.input_names, self.equivalent_backlash, strict=True) if d > 0)
         return names or self.input_names
 
     def thresholds(self) -> FloatArray:
