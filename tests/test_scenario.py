@@ -872,3 +872,62 @@ def test_fuzz_broken_toml_text() -> None:
     corrupt_and_load()
     print("\nbroken-TOML fuzz by kind: " + ", ".join(f"{k}={v}" for k, v in sorted(counts.items())))
     assert counts["rejected"] > 0
+
+
+# --- stiction keys and strategies.identify ------------------------------------------------------
+
+
+def _stiction_text(**changes: str) -> str:
+    from importlib import resources
+
+    text = (resources.files("backlash_mpc") / "cases" / "wood-berry-stiction.toml").read_text(
+        encoding="utf-8"
+    )
+    for old, new in changes.items():
+        assert old in text
+        text = text.replace(old, new)
+    return text
+
+
+def test_stiction_keys_load_and_build_the_valve() -> None:
+    sc = loads_scenario(_stiction_text())
+    np.testing.assert_array_equal(sc.stiction_static, [0.025, 0.0])
+    np.testing.assert_array_equal(sc.stiction_dynamic, [0.0125, 0.0])
+    valve = sc.valve()
+    np.testing.assert_array_equal(valve.has_stiction, [True, False])
+    np.testing.assert_allclose(sc.equivalent_backlash, [0.01875, 0.0])
+    assert sc.identify == "outputs"
+    assert sc.cycle_valves == ("reflux",)
+    plain = loads_scenario(MINIMAL)  # the keys default to 0
+    np.testing.assert_array_equal(plain.valve().stiction_static, 0.0)
+
+
+@pytest.mark.parametrize(
+    ("changes", "message"),
+    [
+        (
+            {"backlash         = [0.0, 0.0]": "backlash         = [0.01, 0.0]"},
+            r"^valves\.stiction_static\[0\]: .*backlash or stiction, not both",
+        ),
+        (
+            {"stiction_dynamic = [0.0125, 0.0]": "stiction_dynamic = [0.03, 0.0]"},
+            r"^valves\.stiction_dynamic\[0\]: expected a value <= stiction_static\[0\] = 0.025, got 0.03",
+        ),
+        (
+            {"stiction_static  = [0.025, 0.0]": "stiction_static  = [0.025, 0.6]"},
+            r"^valves\.stiction_static\[1\]: expected a value < half the command range \(0.5\), got 0.6",
+        ),
+        (
+            {"stiction_static  = [0.025, 0.0]": "stiction_static  = [0.025]"},
+            r"^valves\.stiction_static: expected 2 values",
+        ),
+        ({'identify = "outputs"': 'identify = "both"'}, r"^strategies\.identify: expected one of 'none'"),
+        (
+            {'identify = "outputs"': 'identify = "outputs"\nbacklash_estimate = [0.01, 0.0]'},
+            r"^strategies\.identify: expected 'none' when strategies\.backlash_estimate is given",
+        ),
+    ],
+)
+def test_stiction_and_identify_errors_name_the_path(changes: dict[str, str], message: str) -> None:
+    with pytest.raises(ScenarioError, match=message):
+        loads_scenario(_stiction_text(**changes))

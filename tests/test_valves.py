@@ -376,3 +376,80 @@ def test_wrong_command_length_rejected() -> None:
 def test_scalar_command_broadcasts_over_valves() -> None:
     valve = Valve(0.0, -1, 1, n_inputs=3)
     np.testing.assert_array_equal(valve.step(0.5), [0.5, 0.5, 0.5])
+
+
+# --------------------------------------------------------------------------------------
+# Stiction (He et al. two-parameter model)
+# --------------------------------------------------------------------------------------
+
+
+@SETTINGS
+@given(start=start_states(), cmds=commands)
+def test_stiction_with_equal_bands_is_backlash(start: tuple[float, float, float], cmds: list[float]) -> None:
+    d, c0, v0 = start
+    if d == 0:
+        return
+    play = Valve(d, -C_LIM, C_LIM, initial=c0, initial_position=v0)
+    sticky = Valve(0.0, -C_LIM, C_LIM, initial=c0, initial_position=v0, stiction_static=d, stiction_dynamic=d)
+    np.testing.assert_allclose(run(sticky, cmds), run(play, cmds), rtol=0, atol=1e-12)
+
+
+@SETTINGS
+@given(
+    bands=st.tuples(st.floats(0.01, 3.0), st.floats(0.0, 1.0)),
+    cmds=commands,
+)
+def test_stiction_follows_its_definition(bands: tuple[float, float], cmds: list[float]) -> None:
+    """Each step: stuck while |c − v(k−1)| ≤ f_s, else v = c − sign(c − v(k−1))·f_d."""
+    fs, ratio = bands
+    fd = fs * ratio
+    valve = Valve(0.0, -C_LIM, C_LIM, stiction_static=fs, stiction_dynamic=fd)
+    prev = valve.position[0]
+    for c in cmds:
+        v = valve.step([c])[0]
+        gap = c - prev
+        if abs(gap) <= fs:
+            assert v == prev
+        else:
+            assert v == pytest.approx(c - np.sign(gap) * fd, abs=1e-12)
+            assert abs(v - prev) > fs - fd - 1e-12  # the slip jumps by more than f_s − f_d
+        prev = v
+
+
+def test_stiction_slip_by_hand() -> None:
+    """f_s = 0.3, f_d = 0.1 from rest at 0: stuck up to a gap of 0.3, then a jump to c − 0.1."""
+    valve = Valve(0.0, -1, 1, stiction_static=0.3, stiction_dynamic=0.1)
+    got = run(valve, [0.2, 0.3, 0.35, 0.4, 0.6, 0.3, 0.15, 0.1])
+    np.testing.assert_allclose(got, [0.0, 0.0, 0.25, 0.25, 0.5, 0.5, 0.25, 0.25], atol=1e-12)
+
+
+def test_stiction_starts_without_gap_and_reports_its_equivalent_backlash() -> None:
+    valve = Valve([0.0, 0.1], -1, 1, stiction_static=[0.3, 0.0], stiction_dynamic=[0.1, 0.0], initial=0.2)
+    np.testing.assert_array_equal(valve.position, [0.2, 0.2])  # v(0) = c(0)
+    np.testing.assert_allclose(valve.equivalent_backlash, [0.2, 0.1])
+    np.testing.assert_array_equal(valve.has_stiction, [True, False])
+    np.testing.assert_array_equal(valve.without_backlash().equivalent_backlash, [0.0, 0.0])
+    with pytest.raises(ValidationError, match=r"^initial_position\[0\]: expected a position within"):
+        Valve(0.0, -1, 1, stiction_static=0.3, stiction_dynamic=0.1, initial=0.0, initial_position=0.31)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        (
+            {"stiction_static": 0.1, "stiction_dynamic": 0.2},
+            r"^stiction_dynamic\[0\]: expected a value <= stiction_static\[0\]",
+        ),
+        ({"stiction_static": -0.1}, r"^stiction_static(\[0\])?: expected"),
+        ({"stiction_static": 1.0}, r"^stiction_static\[0\]: expected a value < half the command range"),
+        (
+            {"backlash": 0.1, "stiction_static": 0.2},
+            r"^stiction_static\[0\]: .*backlash or stiction, not both",
+        ),
+        ({"stiction_dynamic": 0.1}, r"^stiction_dynamic\[0\]: expected a value <= stiction_static\[0\] = 0"),
+    ],
+)
+def test_stiction_validation_names_the_field(kwargs: dict, message: str) -> None:
+    args = {"backlash": 0.0, **kwargs}
+    with pytest.raises(ValidationError, match=message):
+        Valve(args.pop("backlash"), -1, 1, **args)

@@ -23,8 +23,9 @@ plus stick band: the command travel after a reversal before the valve moves) and
 A stiction valve's *backlash-equivalent* half-width, what the backlash-aware strategies
 use as ``d̂`` by default, is ``(f_s + f_d)/2 = S/2``: after a slip the gap is ``f_d``, so a
 reversal needs ``f_d + f_s`` of command travel before the valve moves, as a backlash of
-half-width ``(f_s + f_d)/2`` needs ``2d``; it is the value a backlash fit to the valve's
-command–position loop gives, and it equals ``d`` when ``f_s = f_d = d``.
+half-width ``(f_s + f_d)/2`` needs ``2d``; it equals ``d`` when ``f_s = f_d = d``. (A
+backlash *fitted* to a stiction valve's data comes out between ``f_d`` and ``(f_s + f_d)/2``:
+most moves of an MPC slip at once and leave the gap ``f_d``.)
 """
 
 from __future__ import annotations

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -148,9 +149,26 @@ def retune_search(scenario: Scenario) -> tuple[np.ndarray, list[dict[str, Any]]]
 def run_scenario(
     scenario: Scenario, strategies: list[str] | None = None, progress: Callable[[str], None] | None = None
 ) -> ScenarioRun:
-    """Run every strategy of the scenario (or the given subset) and compute the metrics."""
+    """Run every strategy of the scenario (or the given subset) and compute the metrics.
+
+    With ``strategies.identify`` set, the standard loop is recorded first, each valve's
+    backlash is identified from that record (:func:`identify_from_run`) and the other
+    strategies get it as ``d̂``; their metrics carry the identification under ``identified``.
+    """
     run = ScenarioRun(scenario)
-    for name in strategies or list(scenario.strategies):
+    names = strategies or list(scenario.strategies)
+    record: dict[str, Any] | None = None
+    if scenario.identify != "none":
+        if progress:
+            progress("standard")
+        recorded = simulate_scenario(scenario, "standard")
+        d_hat, record = identify_from_run(scenario, recorded, scenario.identify)
+        scenario = dataclasses.replace(scenario, backlash_estimate=d_hat)
+    for name in names:
+        if name == "standard" and record is not None:  # the recorded loop
+            run.results[name] = recorded
+            run.metrics[name] = _summary(scenario, recorded)
+            continue
         if progress:
             progress(name)
         extra: dict[str, Any] = {}
@@ -165,8 +183,35 @@ def run_scenario(
         summary = _summary(scenario, res)
         if search is not None:
             summary["retune_search"] = search
+        if record is not None and "backlash_estimate" in strategy_options(name):
+            summary["identified"] = record
         run.metrics[name] = summary
     return run
+
+
+def identify_from_run(
+    scenario: Scenario, result: SimulationResult, source: str
+) -> tuple[Any, dict[str, Any]]:
+    """``d̂`` per valve identified from a recorded run: from the positions (``source =
+    "position"``) or from the measured outputs only (``"outputs"``). A valve that the record
+    cannot identify gets ``d̂ = 0`` (no compensation). Returns ``d̂`` and a record per valve
+    (``backlash``, ``lo``, ``hi``, ``identifiable``)."""
+    from .identify import PlantData, identify
+
+    position = result.v.copy() if source == "position" else np.full(result.v.shape, np.nan)
+    data = PlantData(result.time, result.c, result.y_measured, position, (), "standard loop")
+    found = identify(scenario, data)
+    d_hat = np.zeros(len(found.estimates))
+    record: dict[str, Any] = {}
+    for j, est in enumerate(found.estimates):
+        value = est.values.get("backlash")
+        interval = est.intervals.get("backlash")
+        d_hat[j] = float(value) if est.identifiable and value is not None else 0.0
+        record[f"{est.name}.backlash"] = float(d_hat[j])
+        record[f"{est.name}.lo"] = None if interval is None else float(interval[0])
+        record[f"{est.name}.hi"] = None if interval is None else float(interval[1])
+        record[f"{est.name}.identifiable"] = bool(est.identifiable)
+    return d_hat, record
 
 
 # --- writing ----------------------------------------------------------------------------------

@@ -1,0 +1,168 @@
+"""Tests of valve identification (sim/identification.py, workflow/identify.py): known
+answers from simulated closed loops, intervals that cover the truth, valves without
+backlash near zero, unidentifiable records, the data file's checks and the command line."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from backlash_mpc.cli import main
+from backlash_mpc.sim.identification import fit_from_outputs, fit_from_position
+from backlash_mpc.workflow.identify import DataError, data_from_frame
+from backlash_mpc.workflow.identify_accuracy import AccuracyCase, accuracy_markdown, accuracy_rows
+from backlash_mpc.workflow.runner import run_scenario, simulate_scenario
+from backlash_mpc.workflow.scenario import load_scenario
+
+
+@pytest.fixture(scope="module")
+def base():  # type: ignore[no-untyped-def]
+    return load_scenario("wood-berry-stiction")
+
+
+def test_accuracy_over_a_grid_of_true_valves(base) -> None:  # type: ignore[no-untyped-def]
+    """Backlash valves, with noise and two unmeasured feed steps: every estimate within 10 %,
+    the intervals cover the truth in most records, the steam valve (no backlash) near zero.
+    A stiction valve fitted as backlash lands between f_d and f_s (a backlash fit does not
+    return the backlash-equivalent (f_s + f_d)/2: after a slip the gap is f_d)."""
+    cases = [
+        AccuracyCase(backlash=0.0125, noise=0.002, readback_noise=0.001, seed=1),
+        AccuracyCase(backlash=0.05, noise=0.005, readback_noise=0.002, seed=2),
+        AccuracyCase(
+            stiction_static=0.025, stiction_dynamic=0.0125, noise=0.002, readback_noise=0.001, seed=3
+        ),
+        AccuracyCase(stiction_static=0.04, stiction_dynamic=0.04, noise=0.005, seed=4),
+    ]
+    rows = accuracy_rows(base, cases)
+    assert len(rows) == 2 * len(cases)
+    backlash_like = [r for r in rows if r["stiction_static"] == r["stiction_dynamic"]]
+    for r in rows:
+        assert r["valve.identifiable"], r
+        if r in backlash_like:
+            assert abs(r["valve.estimate"] - r["true"]) <= 0.1 * r["true"], r
+        else:
+            assert r["stiction_dynamic"] <= r["valve.estimate"] <= r["stiction_static"], r
+        assert r["valve.lo"] <= r["valve.estimate"] <= r["valve.hi"]
+        assert r["other1.identifiable"] and r["other1.estimate"] < 0.002, r  # 2 % of the smallest band
+    assert np.mean([r["valve.covered"] for r in backlash_like]) >= 0.75
+    assert np.mean([r["other1.covered"] for r in rows]) >= 0.75
+    text = accuracy_markdown(rows)
+    assert "holds the truth" in text and "| backlash d=0.0125 |" in text
+
+
+def test_no_backlash_comes_out_near_zero(base) -> None:  # type: ignore[no-untyped-def]
+    rows = accuracy_rows(base, [AccuracyCase(noise=0.002, readback_noise=0.001, seed=5)])
+    for r in rows:
+        assert r["valve.identifiable"] and r["valve.estimate"] < 0.002, r
+        assert r["valve.lo"] == 0.0 and r["valve.hi"] < 0.004
+
+
+def test_stiction_bands_from_the_position(base) -> None:  # type: ignore[no-untyped-def]
+    sc = dataclasses.replace(base, noise_std=np.array([0.002, 0.002]), seed=7)
+    res = simulate_scenario(sc, "standard")
+    est, _ = fit_from_position("reflux", res.c[:, 0], res.v[:, 0], valve_model="stiction", position_min=-0.5)
+    assert est.identifiable
+    for key, truth in (("stiction_static", 0.025), ("stiction_dynamic", 0.0125), ("backlash", 0.01875)):
+        lo, hi = est.intervals[key]
+        assert lo <= truth <= hi, (key, est.values, est.intervals)
+        assert est.values[key] == pytest.approx(truth, rel=0.05)
+
+
+def test_unidentifiable_records_say_why_and_give_no_number() -> None:
+    k = np.arange(200, dtype=float)
+    ramp = 0.001 * k  # one way only
+    est, diag = fit_from_position("a", ramp, np.maximum(ramp - 0.02, 0.0))
+    assert not est.identifiable and est.values["backlash"] is None and est.intervals["backlash"] is None
+    assert "no reversal" in est.reason and diag is None
+    short, _ = fit_from_position("a", np.sin(k[:10]), np.sin(k[:10]))
+    assert not short.identifiable and "too short" in short.reason
+    still, _ = fit_from_position("a", np.sin(k / 5), np.zeros(200))
+    assert not still.identifiable and "never moved" in still.reason
+    # reversals far smaller than the band: the valve never moves, bounded from below only
+    sc = load_scenario("wood-berry-stiction")
+    model = sc.model()
+    c = np.column_stack([1e-3 * np.sign(np.sin(k / 7)), np.zeros(200)])
+    y = 1e-3 * np.random.default_rng(0).standard_normal((200, 2))  # the valves never move: noise only
+    ests, _ = fit_from_outputs(
+        model, c, y, sc.input_names, position_min=sc.command_min, position_max=sc.command_max
+    )
+    assert ests[0] is not None and not ests[0].identifiable, ests[0]
+    assert ests[0].values["backlash"] is None and "below only" in ests[0].reason
+    assert ests[1] is not None and "never moved" in ests[1].reason
+
+
+def test_data_checks_name_the_column(base) -> None:  # type: ignore[no-untyped-def]
+    df = pd.DataFrame({"time": [0.0, 1.0, 2.0], "c.reflux": 0.0, "c.steam": 0.0, "y.xD": 0.0, "ym.xB": 0.0})
+    data = data_from_frame(df, base)
+    assert data.output_columns == ("y.xD", "ym.xB") and np.isnan(data.position).all()
+    with pytest.raises(DataError, match=r"^data: c\.steam: expected this column"):
+        data_from_frame(df.drop(columns="c.steam"), base)
+    with pytest.raises(DataError, match=r"^data: y\.xB \(or ym\.xB\): expected this column"):
+        data_from_frame(df.drop(columns="ym.xB"), base)
+    with pytest.raises(DataError, match=r"^data: time\[2\]: expected samples every 1 min"):
+        data_from_frame(df.assign(time=[0.0, 1.0, 2.5]), base)
+    with pytest.raises(DataError, match=r"^data: c\.reflux\[1\]: expected a finite number"):
+        data_from_frame(df.assign(**{"c.reflux": [0.0, np.nan, 0.0]}), base)
+    with pytest.raises(DataError, match=r"^data: strategy: expected the rows of one strategy"):
+        data_from_frame(df.assign(strategy=["a", "b", "a"]), base)
+
+
+def test_simulate_then_identify_on_the_command_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    sim = tmp_path / "sim"
+    scenario = tmp_path / "case.toml"
+    from importlib import resources
+
+    text = (resources.files("backlash_mpc") / "cases" / "wood-berry-stiction.toml").read_text(
+        encoding="utf-8"
+    )
+    scenario.write_text(
+        text.replace(
+            'run = ["ideal", "standard", "inverse", "miqp", "hybrid"]', 'run = ["standard"]'
+        ).replace('identify = "outputs"', ""),
+        encoding="utf-8",
+    )
+    assert main(["simulate", str(scenario), "--out", str(sim)]) == 0
+    traj = pd.read_csv(sim / "trajectories.csv")
+    assert {"ym.xD", "ym.xB", "v.reflux"} <= set(traj.columns)
+    for flag, model in (([], "backlash"), (["--ignore-position"], "stiction")):
+        out = tmp_path / f"id-{model}"
+        args = [
+            "identify",
+            str(scenario),
+            str(sim / "trajectories.csv"),
+            "--out",
+            str(out),
+            "--valve-model",
+            model,
+        ]
+        assert main(args + flag) == 0
+        doc = json.loads((out / "identified.json").read_text(encoding="utf-8"))
+        reflux = doc["valves"]["reflux"]
+        assert reflux["identifiable"] and reflux["method"].startswith("outputs" if flag else "position")
+        lo, hi = reflux["interval"]
+        assert lo <= reflux["backlash"] <= hi and 0.0125 <= reflux["backlash"] <= 0.025  # f_d ... f_s
+        if model == "stiction":
+            assert {"stiction_static", "stiction_dynamic", "stiction_static_interval"} <= set(reflux)
+        assert (out / "identified.png").stat().st_size > 0 and "| reflux |" in (out / "report.md").read_text()
+    bad = tmp_path / "bad.csv"
+    traj.drop(columns="c.steam").to_csv(bad, index=False)
+    assert main(["identify", str(scenario), str(bad), "--out", str(tmp_path / "x")]) == 2
+    assert "c.steam: expected this column" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()  # nothing written
+
+
+def test_record_identify_control_in_one_run(base) -> None:  # type: ignore[no-untyped-def]
+    sc = dataclasses.replace(base, strategies=("standard", "inverse"))
+    run = run_scenario(sc)
+    assert list(run.results) == ["standard", "inverse"]
+    rec = run.metrics["inverse"]["identified"]
+    assert rec["reflux.identifiable"] and 0.0125 <= rec["reflux.backlash"] <= 0.025  # f_d ... f_s
+    assert run.results["inverse"].info["backlash_estimate"][0] == pytest.approx(rec["reflux.backlash"])
+    assert "identified" not in run.metrics["standard"]
