@@ -7,13 +7,15 @@ stiction values are ignored: they are what is estimated). The data is a CSV file
 positioner's readback). ``simulate``'s ``trajectories.csv`` filtered to one strategy is such a
 file. The numerical methods are in :mod:`backlash_mpc.sim.identification`.
 
-Output (written completely or not at all): ``identified.json``, ``identified.png`` (command
-against position per valve) and ``report.md``.
+Output: ``identified.json``, ``identified.png`` (command against position per valve) and
+``report.md``; the command line (:mod:`~backlash_mpc.workflow.identify_command`) writes them
+completely or not at all.
 """
 
 from __future__ import annotations
 
-import argparse
+import json
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -325,68 +327,18 @@ def write_identification(result: Identification, directory: Path) -> list[Path]:
     """Write ``identified.json``, ``identified.png`` and ``report.md`` into ``directory``."""
     import matplotlib.pyplot as plt
 
-    from .runner import write_json, write_text
-
     directory.mkdir(parents=True, exist_ok=True)
-    write_json(directory / "identified.json", result.document())
+    _write_text(
+        directory / "identified.json", json.dumps(result.document(), indent=2, allow_nan=False) + "\n"
+    )
     fig = plot_identification(result)
     fig.savefig(directory / "identified.png", dpi=110)
     plt.close(fig)
-    write_text(directory / "report.md", report_markdown(result))
+    _write_text(directory / "report.md", report_markdown(result))
     return [directory / n for n in ("identified.json", "identified.png", "report.md")]
 
 
-# --- command line -----------------------------------------------------------------------------------
-
-
-def cmd_identify(args: argparse.Namespace) -> int:
-    from .runner import atomic_directory, check_output_directory
-    from .scenario import load_scenario
-
-    scenario = load_scenario(args.scenario)
-    data = load_data(args.data, scenario, ignore_position=args.ignore_position)
-    check_output_directory(Path(args.out), args.force)
-    result = identify(scenario, data, valve_model=args.valve_model)
-    with atomic_directory(Path(args.out), force=args.force) as tmp:
-        write_identification(result, tmp)
-    for est in result.estimates:
-        if est.identifiable:
-            lo, hi = est.intervals["backlash"] or (np.nan, np.nan)
-            text = f"d = {est.values['backlash']:.4g}  [{lo:.4g}, {hi:.4g}]"
-            if result.valve_model == "stiction":
-                text += (
-                    f"  f_s = {est.values['stiction_static']:.4g}  f_d = {est.values['stiction_dynamic']:.4g}"
-                )
-        else:
-            text = f"not identifiable: {est.reason}"
-        print(f"{est.name:12s} {text}")
-    print(f"wrote {args.out}/identified.json, identified.png, report.md")
-    return 0
-
-
-def register(subparsers: Any) -> argparse.ArgumentParser:
-    p: argparse.ArgumentParser = subparsers.add_parser(
-        "identify",
-        help="estimate each valve's backlash (or stiction) from recorded data",
-        description="Estimate each valve's backlash (or stiction) from a CSV of commands, measured "
-        "outputs and optionally positions (columns time, c.NAME, y.NAME or ym.NAME, v.NAME), using the "
-        "scenario's plant model and valve limits. Writes identified.json, identified.png and "
-        "report.md into --out (completely or not at all).",
-    )
-    p.add_argument("scenario", help="scenario TOML file, or the name of a shipped case")
-    p.add_argument("data", help="CSV data file (e.g. simulate's trajectories.csv filtered to one strategy)")
-    p.add_argument("--out", required=True, help="output directory (must be empty unless --force)")
-    p.add_argument(
-        "--ignore-position",
-        action="store_true",
-        help="use commands and outputs only, even where v.NAME is given",
-    )
-    p.add_argument(
-        "--valve-model",
-        choices=list(VALVE_MODELS),
-        default="backlash",
-        help="valve model to fit (default: backlash)",
-    )
-    p.add_argument("--force", action="store_true", help="replace a non-empty output directory")
-    p.set_defaults(func=cmd_identify)
-    return p
+def _write_text(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, path)
