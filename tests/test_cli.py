@@ -153,6 +153,7 @@ def test_simulate_writes_every_file(tmp_path: Path, capsys: pytest.CaptureFixtur
     assert sorted(p.name for p in out.iterdir()) == [
         "metrics.json",
         "report.md",
+        "trajectories-paper.png",  # the scenario has a backlash valve
         "trajectories.csv",
         "trajectories.png",
     ]
@@ -257,7 +258,13 @@ def test_failed_run_leaves_previous_output_intact(
     out = tmp_path / "out"
     assert main(["simulate", str(scenario), "--out", str(out)]) == 0
     before = _snapshot(out)
-    assert set(before) == {"metrics.json", "trajectories.csv", "trajectories.png", "report.md"}
+    assert set(before) == {
+        "metrics.json",
+        "trajectories.csv",
+        "trajectories.png",
+        "trajectories-paper.png",
+        "report.md",
+    }
     real_write_run = runner.write_run
     calls: list[Path] = []
 
@@ -335,6 +342,9 @@ def test_reproduce_quick_writes_the_report(tmp_path: Path, capsys: pytest.Captur
                 sub, tuple(doc["strategies"]), doc["inputs"], doc["outputs"], c["steps"], figure=figure
             )
             assert f"]({plant}/{exp}/{figure})" in report
+            paper = f"{plant}-{exp}-paper.png"  # every experiment has a backlash valve
+            assert (sub / paper).read_bytes().startswith(PNG)
+            assert f"]({plant}/{exp}/{paper})" in report
             assert f"{exp.upper()}" in printed
             assert c["verdict"] in VERDICT_WORDS and c["held"] == (c["verdict"] == "held")
     # the verdict words, not held=no; a summary, then one section per plant

@@ -58,11 +58,11 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         run = run_scenario(scenario, progress=tick)
         bar.update(task, completed=len(scenario.strategies), now="done")
         with atomic_directory(Path(args.out), force=args.force) as tmp:
-            write_run(run, tmp)
+            written = write_run(run, tmp)
     from .workflow.runner import metrics_table
 
     print(metrics_table(run))
-    print(f"wrote {args.out}/metrics.json, trajectories.csv, trajectories.png, report.md")
+    print(f"wrote {', '.join(f'{args.out}/{p.name}' for p in written)}")
     return 0
 
 

@@ -175,7 +175,7 @@ def write_experiments(runs: dict[str, dict[str, ScenarioRun]], directory: Path) 
         claims[plant] = {}
         for exp, run in exps.items():
             sub = directory / plant / exp
-            write_run(
+            written = write_run(
                 run,
                 sub,
                 figure_name=f"{plant}-{exp}.png",
@@ -199,8 +199,12 @@ def write_experiments(runs: dict[str, dict[str, ScenarioRun]], directory: Path) 
                 "",
                 metrics_table(run),
                 "",
-                f"![{plant} {exp}]({plant}/{exp}/{plant}-{exp}.png)",
-                "",
+                *[
+                    f"![{plant} {exp}{' (paper style)' if p.stem.endswith('-paper') else ''}]"
+                    f"({plant}/{exp}/{p.name})\n"
+                    for p in written
+                    if p.suffix == ".png"
+                ],
             ]
     lines[4:4] = ["## Summary", "", summary_table(runs), ""]  # before the first plant's section
     write_json(directory / "claims.json", claims)

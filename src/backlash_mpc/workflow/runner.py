@@ -360,24 +360,61 @@ def metrics_table(run: ScenarioRun) -> str:
     return "\n".join(lines)
 
 
+def plotted_outputs(scenario: Scenario) -> list[str]:
+    """The outputs a figure shows by default: those with a tracking weight (all if none has)."""
+    w = np.broadcast_to(
+        np.asarray(scenario.settings.output_weight, dtype=float), (len(scenario.output_names),)
+    )
+    names = [n for n, wi in zip(scenario.output_names, w, strict=True) if wi > 0]
+    return names or list(scenario.output_names)
+
+
+def figure_kwargs(scenario: Scenario) -> dict[str, Any]:
+    """Labels for the figures: the scenario's time unit and signal units."""
+    return {
+        "time_unit": scenario.time_unit,
+        "output_units": scenario.output_units or None,
+        "input_units": scenario.input_units or None,
+    }
+
+
+def write_figures(run: ScenarioRun, directory: Path, figure_name: str, title: str) -> list[str]:
+    """The trajectories figure (weighted outputs, every input) and, where the scenario has a
+    backlash valve, the paper-style figure ``STEM-paper.png`` (one column per strategy: the
+    first backlash valve and the weighted outputs). Returns the file names written."""
+    import matplotlib.pyplot as plt
+
+    from ..sim.plotting import plot_paper, plot_results
+
+    sc = run.scenario
+    results = list(run.results.values())
+    outputs = plotted_outputs(sc)
+    fig, _ = plot_results(results, outputs=outputs, title=title, **figure_kwargs(sc))
+    fig.savefig(directory / figure_name, dpi=110)
+    plt.close(fig)
+    names = [figure_name]
+    backlash = [n for n, d in zip(sc.input_names, sc.backlash, strict=True) if d > 0]
+    if backlash:
+        paper = f"{Path(figure_name).stem}-paper.png"
+        fig, _ = plot_paper(results, backlash[0], outputs, title=title, **figure_kwargs(sc))
+        fig.savefig(directory / paper, dpi=110)
+        plt.close(fig)
+        names.append(paper)
+    return names
+
+
 def write_run(
     run: ScenarioRun, directory: Path, *, figure_name: str = "trajectories.png", title: str | None = None
 ) -> list[Path]:
-    """Write ``metrics.json``, ``trajectories.csv``, a figure and ``report.md`` into
+    """Write ``metrics.json``, ``trajectories.csv``, the figures and ``report.md`` into
     ``directory`` (which should be a fresh directory from :func:`atomic_directory`)."""
-    from ..sim.plotting import plot_results
-
     directory.mkdir(parents=True, exist_ok=True)
     write_json(directory / "metrics.json", run.metrics_document())
     df = trajectories_frame(run)
     tmp = directory / ".trajectories.csv.tmp"
     df.to_csv(tmp, index=False, float_format="%.10g")
     os.replace(tmp, directory / "trajectories.csv")
-    fig, _ = plot_results(list(run.results.values()), title=title or run.scenario.name)
-    fig.savefig(directory / figure_name, dpi=110)
-    import matplotlib.pyplot as plt
-
-    plt.close(fig)
+    figures = write_figures(run, directory, figure_name, title or run.scenario.name)
     report = [
         f"# {run.scenario.name}",
         "",
@@ -385,8 +422,7 @@ def write_run(
         "",
         metrics_table(run),
         "",
-        f"![trajectories]({figure_name})",
-        "",
+        *[f"![{Path(name).stem}]({name})\n" for name in figures],
     ]
     write_text(directory / "report.md", "\n".join(report))
-    return [directory / n for n in ("metrics.json", "trajectories.csv", figure_name, "report.md")]
+    return [directory / n for n in ("metrics.json", "trajectories.csv", *figures, "report.md")]

@@ -116,6 +116,8 @@ class Scenario:
     move_penalty: str = "position"  # the hybrid's options ([controller] keys)
     command_rate_max: FloatArray | None = None
     measured_position: bool = False
+    input_units: tuple[str, ...] = ()  # per input, "" for none (labels only); () when not given
+    output_units: tuple[str, ...] = ()
     source: str = ""
     data: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
     profiles: tuple[Profile, ...] = ()
@@ -145,6 +147,11 @@ class Scenario:
     def thresholds(self) -> FloatArray:
         """The per-output oscillation thresholds."""
         return np.broadcast_to(np.asarray(self.oscillation_threshold, dtype=float), (len(self.output_names),))
+
+    @property
+    def time_unit(self) -> str:
+        """The plant's time unit (``plant.time_unit``), for labels."""
+        return self.plant.sample_time_unit
 
     def model(self) -> LinearModel:
         """The plant discretised at the scenario's sample time."""
@@ -256,12 +263,14 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "", base_dir: Path
     description = _str(top, "description", "", default="")
 
     # plant
-    from .scenario_plant import controller_model, inline_profiles, plant_from_table, profiles
+    from .scenario_plant import controller_model, inline_profiles, plant_from_table, plant_units, profiles
 
     top = inline_profiles(dict(top), base_dir)
     plant, sample_time = plant_from_table(top["plant"], "plant")
     inputs, outputs, dist_names = plant.input_names, plant.output_names, plant.disturbance_names
     m, p = len(inputs), len(outputs)
+    input_units = plant_units(top["plant"], "input_units", m)
+    output_units = plant_units(top["plant"], "output_units", p)
 
     # valves
     va = _table(top["valves"], "valves")
@@ -485,6 +494,8 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "", base_dir: Path
         move_penalty=move_penalty,
         command_rate_max=rate,
         measured_position=measured,
+        input_units=input_units,
+        output_units=output_units,
         source=source,
         data=copy.deepcopy(dict(top)),
         profiles=dist_profiles,

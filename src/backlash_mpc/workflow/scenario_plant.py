@@ -30,6 +30,8 @@ PLANT_KEYS = {
     "delay",
     "disturbances",
     "time_unit",
+    "input_units",
+    "output_units",
 }
 DIST_KEYS = {"names", "gain", "tau", "num", "den", "delay", "measured"}
 _FORMS = ({"gain", "tau"}, {"num", "den"})
@@ -139,6 +141,23 @@ def plant_from_table(pl_raw: Any, path: str = "plant") -> tuple[TransferMatrix, 
     except (ValidationError, ValidationTypeError) as exc:
         raise sc.ScenarioError(_field(path, exc.field), exc.expected, exc.got) from None
     return plant, sample_time
+
+
+def plant_units(pl: Mapping[str, Any], key: str, count: int) -> tuple[str, ...]:
+    """``plant.KEY`` (``input_units`` / ``output_units``): one unit string per signal, or one
+    string for all; for the figures' labels only. ``()`` when not given."""
+    sc = _helpers()
+    if key not in pl:
+        return ()
+    value = pl[key]
+    if isinstance(value, str):
+        return (value,) * count
+    if not isinstance(value, list) or len(value) != count:
+        raise sc.ScenarioError(f"plant.{key}", f"a unit string or a list of {count} strings", value)
+    for n, unit in enumerate(value):
+        if not isinstance(unit, str):
+            raise sc.ScenarioError(f"plant.{key}[{n}]", 'a string ("" for none)', unit)
+    return tuple(value)
 
 
 def _merge(base: Mapping[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
