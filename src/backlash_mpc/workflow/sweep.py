@@ -591,6 +591,12 @@ def _positive(text: str) -> int:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
+    from .studyset import cmd_study_set, is_study_set
+
+    if is_study_set(args.study):
+        return cmd_study_set(args)
+    if args.quick:
+        raise SweepError("--quick: only a study set with a [quick] table has a quick version")
     study = load_study(args.study)
     out = Path(args.out)
     try:
@@ -640,7 +646,10 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
         "Finished runs are saved in chunks under DIR/results/, so an interrupted sweep continues "
         "with --resume.",
     )
-    p.add_argument("study", help="study TOML file, or the name of a shipped study (e.g. robustness)")
+    p.add_argument(
+        "study",
+        help="study (or study set) TOML file, or the name of a shipped one (e.g. robustness, cycle-map)",
+    )
     p.add_argument("--out", required=True, help="output directory")
     where = p.add_mutually_exclusive_group()
     where.add_argument(
@@ -671,6 +680,9 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
         type=_positive,
         default=DEFAULT_CHUNK_SIZE,
         help=f"finished runs per results/part-*.parquet (default {DEFAULT_CHUNK_SIZE})",
+    )
+    p.add_argument(
+        "--quick", action="store_true", help="a study set's small version (its [quick] table), e.g. for tests"
     )
     p.set_defaults(func=cmd_sweep)
     return p

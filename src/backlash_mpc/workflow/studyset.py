@@ -1,0 +1,488 @@
+"""Study sets: several studies run one after the other and compared on the grid keys they
+share (e.g. the same map on two plants). See ``docs/studies.md``.
+
+A study set is a TOML file with a ``[studies]`` table (label → study file or shipped study
+name) instead of a base and a grid::
+
+    name = "cycle-map"
+    metric = "limit_cycle"
+    [studies]
+    shell = "cycle-map-shell"
+    wood-berry = "cycle-map-wood-berry"
+    [quick]                           # --quick: the same studies on a small grid
+    set = { "simulation.steps" = 600 }
+    grid = { "controller.irv_weight[1]" = [0.3, 10.0] }
+
+Output directory::
+
+    DIR/study-set.json         the set: its studies, metric and whether it ran --quick
+    DIR/LABEL/                 each study's own sweep output (see ``sweep.py``)
+    DIR/results.parquet        every study's results, with a ``study`` column (the label)
+    DIR/summary.md             the metric per study, strategy and value of each shared key
+    DIR/plots/METRIC-by-study-x-KEY.png   heat maps: study × value of the key, per strategy
+
+As for a single study, the combined files are written once every run of every study is done.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import math
+import shutil
+import sys
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from .runner import check_output_directory, write_json, write_text
+from .scenario import ScenarioError, _keys, _str, _table, parse_toml
+from .study import Study, resolve_study_path, study_from_dict, study_names
+
+if TYPE_CHECKING:  # pragma: no cover
+    import pandas as pd
+
+_SET = {"name", "description", "studies", "metric", "quick"}
+_QUICK = {"set", "grid"}
+
+#: The column of the combined results that names each row's study (its label in the set).
+STUDY_COLUMN = "study"
+
+
+@dataclass(frozen=True)
+class StudySet:
+    """A validated study set: its studies, in the order of the file, under their labels."""
+
+    name: str
+    description: str
+    source: str
+    metric: str
+    studies: tuple[tuple[str, Study], ...]
+    quick: bool = False
+
+    @property
+    def labels(self) -> tuple[str, ...]:
+        return tuple(label for label, _ in self.studies)
+
+    @property
+    def shared_keys(self) -> tuple[str, ...]:
+        """Grid keys swept (more than one value) in every study of the set, in the first
+        study's order."""
+        first = self.studies[0][1].swept
+        return tuple(k for k in first if all(k in st.swept for _, st in self.studies[1:]))
+
+    @property
+    def total_runs(self) -> int:
+        return sum(len(st.runs) for _, st in self.studies)
+
+    def describe(self) -> dict[str, Any]:
+        return {
+            "name": self.name,
+            "description": self.description,
+            "source": self.source,
+            "metric": self.metric,
+            "quick": self.quick,
+            "studies": {label: st.source for label, st in self.studies},
+            "runs": {label: len(st.runs) for label, st in self.studies},
+            "shared_keys": list(self.shared_keys),
+        }
+
+
+def _read(path: Path, what: str) -> dict[str, Any]:
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ScenarioError(str(path), f"a readable UTF-8 {what}", f"<{exc}>") from None
+    return parse_toml(text, str(path))
+
+
+def is_study_set(path: str | Path) -> bool:
+    """Whether ``path`` (a file or a shipped study name) is a study set (has ``[studies]``)."""
+    try:
+        p = resolve_study_path(path)
+    except ScenarioError:
+        return False
+    return "studies" in _read(p, "study file")
+
+
+def _apply_quick(data: dict[str, Any], quick: Mapping[str, Any], label: str) -> set[str]:
+    """The study dict with the set's quick ``set`` merged into its ``[set]`` and the quick
+    ``grid`` values replacing those of the keys it sweeps; returns the grid keys replaced."""
+    sets = dict(_table(data.get("set", {}), f"studies.{label} set"))
+    sets.update(quick.get("set", {}))
+    data["set"] = sets
+    grid = dict(_table(data.get("grid", {}), f"studies.{label} grid"))
+    replaced = set()
+    for key, values in quick.get("grid", {}).items():
+        if key in grid:
+            grid[key] = copy.deepcopy(values)
+            replaced.add(key)
+    data["grid"] = grid
+    return replaced
+
+
+def study_set_from_dict(
+    data: Mapping[str, Any], source: str = "", base_dir: Path | None = None, quick: bool = False
+) -> StudySet:
+    """Validate a parsed study set and load its studies (with ``quick``: their small version).
+
+    A study path is relative to ``base_dir`` (the set file's directory), else a shipped study.
+    Errors name the set's key (``studies.shell``, ``quick.grid``) and, inside a study, that
+    study's key as well.
+    """
+    top = _table(data, "")
+    _keys(top, "", _SET, {"name", "studies"})
+    name = _str(top, "name", "")
+    if not name.strip():
+        raise ScenarioError("name", "a non-empty string", name)
+    description = _str(top, "description", "", default="")
+    metric = _str(top, "metric", "", default="iae_total")
+    table = _table(top["studies"], "studies")
+    if not table:
+        raise ScenarioError("studies", "at least one study (label = study file)", "<none>")
+    q: Mapping[str, Any] = {}
+    if "quick" in top:
+        q = _table(top["quick"], "quick")
+        _keys(q, "quick", _QUICK, set())
+        for key in _QUICK & set(q):
+            _table(q[key], f"quick.{key}")
+    elif quick:
+        raise ScenarioError("quick", "a [quick] table (--quick runs the set's small version)", "<nothing>")
+    studies: list[tuple[str, Study]] = []
+    used: set[str] = set()
+    root = base_dir or Path.cwd()
+    for label, ref in table.items():
+        if label == STUDY_COLUMN or not isinstance(ref, str):
+            raise ScenarioError(f"studies.{label}", "a study file or a shipped study name", ref)
+        local = root / ref
+        path = local if local.is_file() else _shipped(ref, f"studies.{label}")
+        sdata = _read(path, "study file")
+        if "studies" in sdata:
+            raise ScenarioError(f"studies.{label}", "a study (a set may not contain a set)", ref)
+        if quick:
+            used |= _apply_quick(sdata, q, label)
+        try:
+            st = study_from_dict(sdata, source=str(path), base_dir=path.parent)
+        except ScenarioError as exc:
+            raise ScenarioError(f"studies.{label} ({ref}): {exc.field}", exc.expected, exc.got) from None
+        if STUDY_COLUMN in st.keys:
+            raise ScenarioError(f"studies.{label}", f"no grid key named {STUDY_COLUMN!r}", ref)
+        studies.append((label, st))
+    if quick:
+        unused = sorted(set(q.get("grid", {})) - used)
+        if unused:
+            raise ScenarioError(
+                f'quick.grid."{unused[0]}"', "a grid key of one of the studies", "<no study has it>"
+            )
+    return StudySet(name, description, source, metric, tuple(studies), quick)
+
+
+def _shipped(ref: str, label: str) -> Path:
+    try:
+        return resolve_study_path(ref)
+    except ScenarioError:
+        raise ScenarioError(
+            label,
+            f"a study file relative to the set file, or a shipped study ({', '.join(study_names())})",
+            ref,
+        ) from None
+
+
+def load_study_set(path: str | Path, quick: bool = False) -> StudySet:
+    """Read and validate a study set file (a path, or the name of a shipped one)."""
+    p = resolve_study_path(path)
+    return study_set_from_dict(_read(p, "study set file"), source=str(p), base_dir=p.parent, quick=quick)
+
+
+# --- combined results ---------------------------------------------------------------------------
+
+
+def _is_flag(values: Any) -> bool:
+    import numpy as np
+
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    return bool(v.size) and bool(np.all((v == 0) | (v == 1)))
+
+
+def _cell(x: float, flag: bool) -> str:
+    if not math.isfinite(x):
+        return "–"
+    return f"{100 * x:.0f} %" if flag else f"{x:.4g}"
+
+
+def combined_frame(frames: Mapping[str, pd.DataFrame]) -> pd.DataFrame:
+    """Every study's results in one table, the study's label first (columns a study lacks
+    are empty for its rows)."""
+    import pandas as pd
+
+    parts = [df.assign(**{STUDY_COLUMN: label}) for label, df in frames.items()]
+    df = pd.concat(parts, ignore_index=True, sort=False)
+    return df[[STUDY_COLUMN] + [c for c in df.columns if c != STUDY_COLUMN]]
+
+
+def _strategies(sset: StudySet) -> list[str]:
+    out: list[str] = []
+    for _, st in sset.studies:
+        out += [s for s in st.strategies if s not in out]
+    return out
+
+
+def _values(df: pd.DataFrame, key: str) -> list[Any]:
+    vals = list(dict.fromkeys(df[key].dropna().tolist()))
+    if all(isinstance(v, (int, float)) for v in vals):
+        vals = sorted(vals)
+    return vals
+
+
+def _mean(df: pd.DataFrame, metric: str) -> float:
+    import pandas as pd
+
+    return float(pd.to_numeric(df[metric].astype(float), errors="coerce").mean()) if len(df) else math.nan
+
+
+def summary_markdown(sset: StudySet, df: pd.DataFrame, metric: str, figures: list[Path]) -> str:
+    """The metric per study and strategy, overall and by each shared key (Markdown). A 0/1
+    metric (``limit_cycle``) is given as the share of runs, in percent."""
+    flag = _is_flag(df[metric])
+    what = f"share of runs with `{metric}`" if flag else f"mean of `{metric}`"
+    strategies = _strategies(sset)
+    lines = [f"# Study set: {sset.name}{' (quick version)' if sset.quick else ''}", ""]
+    if sset.description:
+        lines += [sset.description, ""]
+    lines += [
+        "Studies: "
+        + ", ".join(f"`{label}` ({len(st.runs)} runs, in `{label}/`)" for label, st in sset.studies)
+        + f". Each cell is the {what}.",
+        "",
+        "## Overall",
+        "",
+        "| study | " + " | ".join(strategies) + " |",
+        "|---|" + "---|" * len(strategies),
+    ]
+    for label in sset.labels:
+        sub = df[df[STUDY_COLUMN] == label]
+        cells = [_cell(_mean(sub[sub["strategy"] == s], metric), flag) for s in strategies]
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    for key in sset.shared_keys:
+        cols = [(label, s) for label in sset.labels for s in strategies]
+        lines += [
+            "",
+            f"## By `{key}`",
+            "",
+            f"The {what} over the other grid keys and the seeds.",
+            "",
+            f"| `{key}` | " + " | ".join(f"{label} {s}" for label, s in cols) + " |",
+            "|---|" + "---|" * len(cols),
+        ]
+        for v in _values(df, key):
+            cells = []
+            for label, s in cols:
+                sub = df[(df[STUDY_COLUMN] == label) & (df["strategy"] == s) & (df[key] == v)]
+                cells.append(_cell(_mean(sub, metric), flag))
+            lines.append(f"| {v:g} | " if isinstance(v, float) else f"| {v} | ")
+            lines[-1] += " | ".join(cells) + " |"
+    if figures:
+        lines += ["", "## Figures", ""] + [f"![{p.stem}](plots/{p.name})" for p in figures]
+    return "\n".join(lines) + "\n"
+
+
+def _slug(text: str) -> str:
+    import re
+
+    text = re.sub(r"\[(\d+)\]", r"-\1", re.sub(r"\s*/\s*", "-over-", text))
+    return re.sub(r"[^A-Za-z0-9._-]+", "_", text).strip("_")
+
+
+def plot_by_study(sset: StudySet, df: pd.DataFrame, metric: str, directory: Path) -> list[Path]:
+    """For each shared key, a heat map of the metric: one row per study, one column per value
+    of the key, one panel per strategy, each cell annotated (a 0/1 metric in percent)."""
+    import numpy as np
+    from matplotlib.colors import Normalize
+    from matplotlib.figure import Figure
+
+    directory.mkdir(parents=True, exist_ok=True)
+    flag = _is_flag(df[metric])
+    strategies = _strategies(sset)
+    paths = []
+    for key in sset.shared_keys:
+        vals = _values(df, key)
+        grids = []
+        for s in strategies:
+            g = np.full((len(sset.labels), len(vals)), np.nan)
+            for i, label in enumerate(sset.labels):
+                for j, v in enumerate(vals):
+                    sub = df[(df[STUDY_COLUMN] == label) & (df["strategy"] == s) & (df[key] == v)]
+                    g[i, j] = _mean(sub, metric)
+            grids.append(g)
+        allv = np.concatenate([g.ravel() for g in grids])
+        finite = allv[np.isfinite(allv)]
+        if finite.size == 0:
+            continue
+        norm = Normalize(0.0, 1.0) if flag else Normalize(float(finite.min()), float(finite.max()))
+        n = len(strategies)
+        fig = Figure(figsize=(0.55 * len(vals) * n + 2.4, 0.5 * len(sset.labels) + 2.2), layout="constrained")
+        axes = np.atleast_1d(fig.subplots(1, n, sharey=True))
+        im = None
+        for ax, s, g in zip(axes, strategies, grids, strict=True):
+            im = ax.imshow(g, origin="upper", aspect="auto", norm=norm, cmap="magma_r" if flag else "viridis")
+            ax.set_xticks(range(len(vals)), [f"{v:g}" if isinstance(v, float) else str(v) for v in vals])
+            ax.tick_params(axis="x", labelsize=8, labelrotation=45)
+            ax.set_yticks(range(len(sset.labels)), list(sset.labels))
+            ax.set_xlabel(key, fontsize=8)
+            ax.set_title(s, fontsize=10)
+            for i in range(g.shape[0]):
+                for j in range(g.shape[1]):
+                    if np.isfinite(g[i, j]):
+                        light = float(norm(g[i, j])) < 0.5  # magma_r / viridis: light below half
+                        colour = ("k" if light else "w") if flag else ("w" if light else "k")
+                        text = f"{100 * g[i, j]:.0f}%" if flag else f"{g[i, j]:.3g}"
+                        ax.text(j, i, text, ha="center", va="center", fontsize=7, color=colour)
+        if im is not None:
+            label = f"share of runs with {metric}" if flag else f"mean {metric}"
+            fig.colorbar(im, ax=list(axes), label=label, shrink=0.9)
+        fig.suptitle(
+            f"{sset.name}: {'share of runs with ' if flag else 'mean '}{metric} by study and {key}",
+            fontsize=10,
+        )
+        path = directory / f"{_slug(metric)}-by-study-x-{_slug(key)}.png"
+        fig.savefig(path, dpi=110)
+        paths.append(path)
+    return paths
+
+
+# --- running ------------------------------------------------------------------------------------
+
+
+@dataclass
+class StudySetResult:
+    """What :func:`run_study_set` did; ``parts`` holds each study's :class:`SweepResult`."""
+
+    out: Path
+    parts: dict[str, Any]
+    complete: bool
+    metric: str
+    frame: Any = None
+    summary: str = ""
+    figures: list[Path] = field(default_factory=list)
+
+    @property
+    def ran(self) -> int:
+        return sum(p.ran for p in self.parts.values())
+
+    @property
+    def compute_s(self) -> float:
+        return sum(p.compute_s for p in self.parts.values())
+
+
+def run_study_set(
+    sset: StudySet | str | Path,
+    out: str | Path,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    resume: bool = False,
+    progress: bool = True,
+    *,
+    force: bool = False,
+    metric: str | None = None,
+    max_runs: int | None = None,
+    quick: bool = False,
+) -> StudySetResult:
+    """Sweep each study of the set into ``out/LABEL/`` (as :func:`~.sweep.run_sweep`), then,
+    once every study is complete, write the combined ``results.parquet``, ``summary.md`` and
+    heat maps. ``resume`` continues every study; ``max_runs`` bounds the runs of this call
+    over the whole set; ``quick`` loads the set's small version when given a path."""
+    from .sweep import SweepError, run_sweep
+
+    if not isinstance(sset, StudySet):
+        sset = load_study_set(sset, quick=quick)
+    out = Path(out)
+    metric = metric or sset.metric
+    if resume and not force:
+        if out.exists() and not out.is_dir():
+            raise SweepError(f"{out}: exists and is not a directory")
+    else:
+        check_output_directory(out, force)
+        if force and out.exists():
+            shutil.rmtree(out)
+    out.mkdir(parents=True, exist_ok=True)
+    write_json(out / "study-set.json", sset.describe())
+    parts: dict[str, Any] = {}
+    left = max_runs
+    for label, st in sset.studies:
+        res = run_sweep(
+            st,
+            out / label,
+            workers=workers,
+            scheduler=scheduler,
+            resume=True,
+            progress=progress,
+            metric=metric,
+            max_runs=left,
+        )
+        parts[label] = res
+        if left is not None:
+            left = max(0, left - res.ran)
+    result = StudySetResult(out, parts, all(p.complete for p in parts.values()), metric)
+    for stale in ("results.parquet", "summary.md"):
+        (out / stale).unlink(missing_ok=True)
+    shutil.rmtree(out / "plots", ignore_errors=True)
+    if result.complete:
+        import os
+
+        df = combined_frame({label: p.frame for label, p in parts.items()})
+        tmp = out / ".results.parquet.tmp"
+        df.to_parquet(tmp, index=False)
+        os.replace(tmp, out / "results.parquet")
+        result.figures = plot_by_study(sset, df, metric, out / "plots")
+        result.summary = summary_markdown(sset, df, metric, result.figures)
+        write_text(out / "summary.md", result.summary)
+        result.frame = df
+    return result
+
+
+def cmd_study_set(args: argparse.Namespace) -> int:
+    """``backlash-mpc sweep SET`` for a study set (called by the sweep subcommand)."""
+    sset = load_study_set(args.study, quick=args.quick)
+    out = Path(args.out)
+    try:
+        res = run_study_set(
+            sset,
+            out,
+            workers=args.workers,
+            scheduler=args.scheduler,
+            resume=args.resume,
+            force=args.force,
+            metric=args.metric,
+            max_runs=args.max_runs,
+        )
+    except KeyboardInterrupt:
+        print(
+            f"backlash-mpc: interrupted; finished runs are saved in {out} (continue with --resume)",
+            file=sys.stderr,
+        )
+        return 130
+    if res.ran:
+        print(f"{res.ran} runs in {res.compute_s:.1f} s", file=sys.stderr)
+    if not res.complete:
+        print("some runs are still to do: continue with --resume", file=sys.stderr)
+        return 0
+    print(res.summary.split("\n## Figures")[0].rstrip())
+    print(f"\nwrote {out}/results.parquet, summary.md and {len(res.figures)} plots in {out}/plots")
+    return 0
+
+
+__all__ = [
+    "STUDY_COLUMN",
+    "StudySet",
+    "StudySetResult",
+    "cmd_study_set",
+    "combined_frame",
+    "is_study_set",
+    "load_study_set",
+    "plot_by_study",
+    "run_study_set",
+    "study_set_from_dict",
+    "summary_markdown",
+]
