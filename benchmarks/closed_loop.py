@@ -1,7 +1,7 @@
 """Closed-loop throughput: simulated steps per second of the whole loop (plant, valves,
 controller) for the standard and the MIQP MPC on a shipped case.
 
-    python benchmarks/closed_loop.py [--case shell-e1] [--steps 2000] [--repeat 3]
+    python benchmarks/closed_loop.py [--case shell-strong-irv] [--steps 2000] [--repeat 3]
 
 Reports the best of ``--repeat`` runs per strategy and the ratio MIQP / standard measured
 in the same run.
@@ -20,7 +20,7 @@ from backlash_mpc.workflow.scenario import load_scenario
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--case", default="shell-e1")
+    ap.add_argument("--case", default="shell-strong-irv")
     ap.add_argument("--steps", type=int, default=2000)
     ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args()

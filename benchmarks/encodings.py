@@ -3,7 +3,7 @@ branch-and-bound nodes and wall time per step, and the agreement of the objectiv
 
     python benchmarks/encodings.py [--quick]
 
-Every encoding runs the same closed loop (``shell-e1``, control horizon M, backlash on the
+Every encoding runs the same closed loop (``shell-strong-irv``, control horizon M, backlash on the
 first ``valves`` of u2, u3, u1, as in the bench), each step timed, the fastest of two runs
 kept. The commands of the runs must agree (the encodings have the same optimum).
 """
@@ -55,7 +55,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="three small cells")
     args = ap.parse_args()
-    base = load_scenario("shell-e1")
+    base = load_scenario("shell-strong-irv")
     rows = []
     for M, nval, steps in QUICK if args.quick else CELLS:
         sc = cell_scenario(base, M, BACKLASH_INPUTS[nval])

@@ -2,7 +2,7 @@
 
 Every figure is measured in one run, on one set of instances, and reported as a ratio to
 a baseline measured in that same run. The instances are real closed-loop states: the MIQP
-strategy runs on the Shell case (``shell-e1``), and before each step the controller's
+strategy runs on the Shell case (``shell-strong-irv``), and before each step the controller's
 :meth:`~backlash_mpc.control.mpc.MPC.current_problem` gives exactly the MIQP that step solves —
 Hessian and linear term (including the binaries' regularisation ``ε (x² − x)``), rows,
 bounds, binaries, and the constant of the cost. Every solver gets that MIQP and every
@@ -32,7 +32,7 @@ scaling
     given to Gurobi as well).
 closed_loop
     Steps per second of the whole simulation loop (plant, valves, controller) for the
-    standard and the MIQP MPC on ``shell-e1``.
+    standard and the MIQP MPC on ``shell-strong-irv``.
 
 ``bench.md`` renders the same numbers and checks the targets; nothing in it is written by
 hand.

@@ -18,7 +18,7 @@ from ..control.solvers import BINARY, EQUALITY
 from ..workflow.scenario import Scenario
 from ..workflow.strategies import build_strategy
 
-CASE = "shell-e1"
+CASE = "shell-strong-irv"  # the former shell-e1 (IRV weight 5); docs/bench was measured on it
 #: Inputs with backlash for 1, 2 and 3 backlash valves (the case's own valve first).
 BACKLASH_INPUTS = {1: ("u2",), 2: ("u1", "u2"), 3: ("u1", "u2", "u3")}
 

@@ -87,14 +87,15 @@ def _near_limits(ax: Any, results: Sequence[SimulationResult], j: int) -> None:
     for lim, name in ((first.command_min[j], "min"), (first.command_max[j], "max")):
         if np.isfinite(lim) and lo - 0.5 * span <= lim <= hi + 0.5 * span:
             ax.axhline(lim, color="0.35", lw=0.9, ls=(0, (6, 3)), zorder=0.5)
+            below = name == "max"  # the label on the data's side of the line, inside the axes
             ax.annotate(
                 f"command {name}",
                 (1.0, lim),
                 xycoords=("axes fraction", "data"),
-                xytext=(-3, 2),
+                xytext=(-3, -2 if below else 2),
                 textcoords="offset points",
                 ha="right",
-                va="bottom",
+                va="top" if below else "bottom",
                 fontsize=7,
                 color="0.35",
             )
