@@ -108,10 +108,17 @@ def cmd_cases(args: argparse.Namespace) -> int:
         first = sc.description.split(":")[0] if sc.description else ""
         print(f"  {name:16s} {first}")
     print("\nShipped studies (`backlash-mpc sweep NAME --out DIR`):")
+    from .workflow.studyset import is_study_set, load_study_set
+
     for name in study_names():
+        if is_study_set(name):
+            sset = load_study_set(name)
+            parts = ", ".join(f"{label}: {st.name}" for label, st in sset.studies)
+            print(f"  {name:20s} a study set of {sset.total_runs} runs ({parts})")
+            continue
         st = load_study(name)
         first = re.split(r" \(|: |\. ", st.description)[0] if st.description else ""
-        print(f"  {name:16s} {len(st.runs)} runs; {first}")
+        print(f"  {name:20s} {len(st.runs)} runs; {first}")
     print("\nExperiments run by `backlash-mpc reproduce`:")
     for exp, text in EXPERIMENTS.items():
         cases = [f"{p}-{exp}" for p in PLANTS if f"{p}-{exp}" in case_names()]
