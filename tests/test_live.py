@@ -232,6 +232,7 @@ def test_the_commands_serve_and_control_give_simulate_s_metrics(tmp_path: Path) 
     assert sorted(p.name for p in out.iterdir()) == [
         "metrics.json",
         "report.md",
+        "trajectories-paper.png",  # the scenario has a backlash valve
         "trajectories.csv",
         "trajectories.png",
     ]
@@ -598,6 +599,7 @@ def test_ctrl_c_writes_what_was_recorded(tmp_path: Path) -> None:
     assert sorted(p.name for p in out.iterdir()) == [
         "metrics.json",
         "report.md",
+        "trajectories-paper.png",  # the scenario has a backlash valve
         "trajectories.csv",
         "trajectories.png",
     ]

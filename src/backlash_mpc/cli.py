@@ -17,7 +17,7 @@ from .errors import BacklashMPCError
 
 #: Modules that add their own subcommands through ``register(subparsers)``.
 PLUGINS: tuple[str, ...] = (
-    "backlash_mpc.workflow.sweep",
+    "backlash_mpc.workflow.studyset",  # the sweep subcommand, with study sets
     "backlash_mpc.workflow.identify_command",
     "backlash_mpc.bench.command",
     "backlash_mpc.workflow.live.command",

@@ -473,15 +473,40 @@ def cmd_study_set(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_sweep_or_set(args: argparse.Namespace) -> int:
+    """The ``sweep`` subcommand: a study set (``[studies]``) here, a single study in ``sweep``."""
+    from .sweep import SweepError, cmd_sweep
+
+    if is_study_set(args.study):
+        return cmd_study_set(args)
+    if args.quick:
+        raise SweepError("--quick: only a study set with a [quick] table has a quick version")
+    return cmd_sweep(args)
+
+
+def register(subparsers: Any) -> argparse.ArgumentParser:
+    """Add the ``sweep`` subcommand (``sweep.register``) with study sets and ``--quick``."""
+    from .sweep import register as register_sweep
+
+    p = register_sweep(subparsers)
+    p.add_argument(
+        "--quick", action="store_true", help="a study set's small version (its [quick] table), e.g. for tests"
+    )
+    p.set_defaults(func=cmd_sweep_or_set)
+    return p
+
+
 __all__ = [
     "STUDY_COLUMN",
     "StudySet",
     "StudySetResult",
     "cmd_study_set",
+    "cmd_sweep_or_set",
     "combined_frame",
     "is_study_set",
     "load_study_set",
     "plot_by_study",
+    "register",
     "run_study_set",
     "study_set_from_dict",
     "summary_markdown",

@@ -591,12 +591,6 @@ def _positive(text: str) -> int:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from .studyset import cmd_study_set, is_study_set
-
-    if is_study_set(args.study):
-        return cmd_study_set(args)
-    if args.quick:
-        raise SweepError("--quick: only a study set with a [quick] table has a quick version")
     study = load_study(args.study)
     out = Path(args.out)
     try:
@@ -680,9 +674,6 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
         type=_positive,
         default=DEFAULT_CHUNK_SIZE,
         help=f"finished runs per results/part-*.parquet (default {DEFAULT_CHUNK_SIZE})",
-    )
-    p.add_argument(
-        "--quick", action="store_true", help="a study set's small version (its [quick] table), e.g. for tests"
     )
     p.set_defaults(func=cmd_sweep)
     return p

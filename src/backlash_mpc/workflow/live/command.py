@@ -197,12 +197,12 @@ def cmd_control(args: argparse.Namespace) -> int:
     live = asyncio.run(main())
     run = live_scenario_run(scenario, live)
     with atomic_directory(out, force=args.force) as tmp:
-        write_run(run, tmp)
+        written = write_run(run, tmp)
         report = (tmp / "report.md").read_text(encoding="utf-8")
         write_text(tmp / "report.md", report + "\n" + live_report(live))
     print(metrics_table(run))
     print(live_report(live))
-    print(f"wrote {args.out}/metrics.json, trajectories.csv, trajectories.png, report.md")
+    print(f"wrote {', '.join(f'{args.out}/{p.name}' for p in written)}")
     return 0
 
 
