@@ -172,10 +172,10 @@ def plot_results(
     for row, j in enumerate(ii, start=len(oi)):
         _near_limits(axes[row], results, j)
         d = max(float(r.backlash[j]) for r in results)
-        if d > 0:
-            axes[row].set_title(
-                f"{first.input_names[j]}: the backlash valve (d = {d:g})", fontsize=8, loc="left"
-            )
+        fs = max(0.0 if r.stiction_static is None else float(r.stiction_static[j]) for r in results)
+        what = f"the backlash valve (d = {d:g})" if d > 0 else f"the stiction valve (f_s = {fs:g})"
+        if d > 0 or fs > 0:
+            axes[row].set_title(f"{first.input_names[j]}: {what}", fontsize=8, loc="left")
     for ax in axes:
         ax.grid(True, alpha=0.25)
         ax.tick_params(labelsize=8)

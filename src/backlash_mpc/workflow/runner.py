@@ -380,8 +380,8 @@ def figure_kwargs(scenario: Scenario) -> dict[str, Any]:
 
 def write_figures(run: ScenarioRun, directory: Path, figure_name: str, title: str) -> list[str]:
     """The trajectories figure (weighted outputs, every input) and, where the scenario has a
-    backlash valve, the paper-style figure ``STEM-paper.png`` (one column per strategy: the
-    first backlash valve and the weighted outputs). Returns the file names written."""
+    backlash (or stiction) valve, the paper-style figure ``STEM-paper.png`` (one column per
+    strategy: the first such valve and the weighted outputs). Returns the file names written."""
     import matplotlib.pyplot as plt
 
     from ..sim.plotting import plot_paper, plot_results
@@ -393,7 +393,8 @@ def write_figures(run: ScenarioRun, directory: Path, figure_name: str, title: st
     fig.savefig(directory / figure_name, dpi=110)
     plt.close(fig)
     names = [figure_name]
-    backlash = [n for n, d in zip(sc.input_names, sc.backlash, strict=True) if d > 0]
+    fs = np.zeros(len(sc.input_names)) if sc.stiction_static is None else np.asarray(sc.stiction_static)
+    backlash = [n for n, d, f in zip(sc.input_names, sc.backlash, fs, strict=True) if d > 0 or f > 0]
     if backlash:
         paper = f"{Path(figure_name).stem}-paper.png"
         fig, _ = plot_paper(results, backlash[0], outputs, title=title, **figure_kwargs(sc))
