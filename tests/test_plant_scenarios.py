@@ -457,3 +457,18 @@ def test_the_olr_case_has_the_published_elements() -> None:
     y = TransferMatrix(num=[[g.num[2][2]]], den=[[g.den[2][2]]], delay=1.0).discretize(1.0).step_response(60)
     np.testing.assert_allclose(y[:, 0, 0], np.where(t >= 0, exact, 0.0), atol=1e-12)
     assert sc.backlash[0] > 0 and np.all(sc.backlash[1:] == 0)  # backlash on the reflux valve
+
+
+def test_the_live_loop_refuses_measured_disturbances_it_cannot_serve() -> None:
+    pytest.importorskip("asyncua")
+    from backlash_mpc.errors import ValidationError
+    from backlash_mpc.workflow.live.client import LiveOptions, LoopClient
+    from backlash_mpc.workflow.live.security import Security
+
+    sc = loads_scenario(wb(measured="measured = ['feed']"))
+    with pytest.raises(ValidationError, match=r"^plant\.disturbances\.measured:"):
+        LoopClient(
+            sc,
+            scenario_strategy(sc, "standard"),
+            LiveOptions("opc.tcp://127.0.0.1:4840", Security(anonymous=True)),
+        )

@@ -123,6 +123,12 @@ class LoopClient:
 
     def __init__(self, scenario: Scenario, strategy: Strategy, options: LiveOptions) -> None:
         self.scenario, self.strategy, self.options = scenario, strategy, options
+        if scenario.plant.measured_disturbances:  # (no nodes carry them: the controller would hold)
+            raise ValidationError(
+                "plant.disturbances.measured",
+                "no measured disturbances: the live loop does not serve them",
+                list(scenario.plant.measured_disturbances),
+            )
         self.endpoint = parse_endpoint(options.endpoint)
         options.security.check_endpoint(self.endpoint)
         self.node_map = options.node_map or default_node_map(scenario)
@@ -624,6 +630,7 @@ class _Recorder:
                 max(self.k0 + self.N, sc.steps),
                 setpoint=sc.settings.setpoint,
                 setpoint_changes=sc.setpoint_changes,
+                setpoint_profiles=sc.setpoint_profiles,
             ).r
         return self._schedule[self.k0 + k]
 

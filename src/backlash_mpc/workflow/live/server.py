@@ -97,6 +97,8 @@ class PlantServer:
             disturbances=scenario.disturbances,
             setpoint=scenario.settings.setpoint,
             setpoint_changes=scenario.setpoint_changes,
+            profiles=scenario.profiles,
+            setpoint_profiles=scenario.setpoint_profiles,
             noise_std=scenario.noise_std,
             seed=scenario.seed,
         )
