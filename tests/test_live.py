@@ -374,6 +374,29 @@ def test_real_time_outage_holds_reports_comms_lost_and_resumes() -> None:
     assert run.metrics["standard"]["live"]["samples_in_metrics"] < res.steps
 
 
+def test_a_restarted_plant_ends_the_run_with_what_was_recorded() -> None:
+    """The server process goes and a fresh one (sample 0) comes up on the same port: the
+    client does not carry on against a plant in another state."""
+    sc, endpoint = scenario(40), url()
+
+    async def body(server: PlantServer) -> LiveRun:
+        run = asyncio.create_task(client(sc, endpoint, lockstep=True, backoff_first=0.02).run())
+        while server.sim.k < 15:
+            await asyncio.sleep(0.002)
+        await server.stop()
+        async with PlantServer(sc, endpoint, ANON, lockstep=True):
+            return await run
+
+    live = asyncio.run(with_server(PlantServer(sc, endpoint, ANON, lockstep=True), body))
+    assert "went back" in live.stats["plant_restarted"]
+    assert 15 <= live.stats["samples"] < 40
+    offline = simulate_scenario(sc, "standard")
+    n = live.stats["samples"] - 1  # (the last one's command may not have reached the first plant)
+    np.testing.assert_array_equal(live.result.c[:n], offline.c[:n])
+    run = live_scenario_run(sc, live)
+    assert run.metrics["standard"]["live"]["plant_restarted"]
+
+
 def test_stale_and_non_finite_values_are_held_as_bad_measurement() -> None:
     stale, broken = {10, 11, 12}, 20
 

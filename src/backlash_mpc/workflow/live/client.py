@@ -67,6 +67,10 @@ class CommsLost(Exception):
     """Internal: the connection failed during a request."""
 
 
+class PlantRestarted(Exception):
+    """Internal: the server's sample counter went back (a fresh plant behind it)."""
+
+
 @dataclass(frozen=True)
 class LiveOptions:
     """How the client runs.
@@ -154,6 +158,7 @@ class LoopClient:
             "rewritten_commands": 0,
             "interrupted": False,
             "gave_up": False,
+            "plant_restarted": None,
         }
 
     # --- connection -------------------------------------------------------------------
@@ -423,6 +428,8 @@ class LoopClient:
         start = time.monotonic()
         while True:
             snap = await self._snapshot()
+            if snap.k < k - 1 and k > 0:
+                raise PlantRestarted(f"the server's sample counter went back from {k - 1} to {snap.k}")
             if snap.k >= k or snap.status == "finished":
                 return snap
             if time.monotonic() - start > budget:
@@ -478,6 +485,8 @@ class LoopClient:
                 again = await self._snapshot()
                 if not self.options.lockstep:
                     return again.c is not None and bool(np.array_equal(again.c, command))
+                if again.k < k_abs:
+                    raise PlantRestarted(f"the server's sample counter went back from {k_abs} to {again.k}")
                 if again.k > k_abs:  # it advanced: the step signal (and the commands) arrived
                     return True
                 self.stats["rewritten_commands"] += 1
@@ -533,6 +542,9 @@ class LoopClient:
                     break
                 rec.lost = True
                 continue
+            except PlantRestarted as exc:
+                self.stats["plant_restarted"] = str(exc)
+                break
             if snap.status == "finished" and snap.k < k0 + k:
                 break
             if snap.c is not None and np.all(np.isfinite(snap.c)):
@@ -576,7 +588,13 @@ class LoopClient:
             try:
                 await self._write(names, values)
             except CommsLost as exc:
-                delivered = await self._deliver(rec, k, str(exc), names, values, command)
+                try:
+                    delivered = await self._deliver(rec, k, str(exc), names, values, command)
+                except PlantRestarted as restarted:
+                    self.stats["plant_restarted"] = str(restarted)
+                    rec.row(k, snap, r, res, held, COMMS_LOST)
+                    k += 1
+                    break
                 if delivered is None:  # gave up
                     rec.row(k, snap, r, res, held, COMMS_LOST)
                     k += 1
@@ -597,7 +615,7 @@ class LoopClient:
                 snap = await self._wait_for(k0 + N, after, opts.request_timeout + (self.period or 0.0) * 2)
                 if snap.v is not None:
                     rec.position(N - 1, snap.v)
-            except CommsLost:
+            except (CommsLost, PlantRestarted):
                 pass
         return rec.finish()
 

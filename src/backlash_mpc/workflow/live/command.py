@@ -140,7 +140,8 @@ def live_report(live: LiveRun) -> str:
         + (f", period {st['period_s'] * 1e3:.3g} ms" if "period_s" in st else ""),
         f"- samples {st['samples']} of {st['samples_requested']} requested, from sample {st['first_sample']}"
         + (" (interrupted)" if st["interrupted"] else "")
-        + (" (gave up after a lost connection)" if st["gave_up"] else ""),
+        + (" (gave up after a lost connection)" if st["gave_up"] else "")
+        + (f" (stopped: {st['plant_restarted']}, a fresh plant)" if st["plant_restarted"] else ""),
         f"- comms_lost {st['comms_lost']}, deadline_missed {st['deadline_missed']}, "
         f"bad_measurement {st['bad_measurement']}, unsafe commands corrected {st['unsafe_commands']}",
         f"- reconnects {st['reconnects']}"
