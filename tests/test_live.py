@@ -256,6 +256,19 @@ def test_ideal_is_refused_against_a_plant_with_backlash() -> None:
         lockstep_run(scenario(10), "ideal")
 
 
+def test_ideal_is_refused_against_a_plant_with_stiction() -> None:
+    text = TEXT.replace("STEPS", "10").replace("NOISE", "0.0")
+    sticky = text.replace(
+        "backlash = [0.0, 0.025]",
+        "backlash = [0.0, 0.0]\nstiction_static = [0.0, 0.03]\nstiction_dynamic = [0.0, 0.01]",
+    )
+    sc = loads_scenario(sticky)
+    with pytest.raises(LiveError, match=r"'ideal' needs plant valves with stiction_static \[0.0, 0.0\]"):
+        lockstep_run(sc, "ideal")
+    live = lockstep_run(sc, "standard")  # the plant's own valves: it runs, as simulate does
+    np.testing.assert_array_equal(live.result.v, simulate_scenario(sc, "standard").v)
+
+
 def test_the_mode_must_match_the_server_s() -> None:
     sc, endpoint = scenario(10), url()
 

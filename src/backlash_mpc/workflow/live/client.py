@@ -315,7 +315,14 @@ class LoopClient:
         arr = np.asarray(values[4:], dtype=float).reshape(self.m, len(VALVE_FIELDS))
         from ...plant.valves import Valve
 
-        served = Valve(arr[:, 0], arr[:, 1], arr[:, 2])
+        fields = dict(zip(VALVE_FIELDS, arr.T, strict=True))
+        served = Valve(
+            fields["backlash"],
+            fields["command_min"],
+            fields["command_max"],
+            stiction_static=fields["stiction_static"],
+            stiction_dynamic=fields["stiction_dynamic"],
+        )
         self._check_valves(served, f"the valves of the server's plant ({name})")
         self.stats["server_scenario"] = name
         return int(steps)
@@ -331,8 +338,9 @@ class LoopClient:
                     f"strategy {self.strategy.name!r} needs plant valves with {f} {a.tolist()}, but {what} "
                     f"have {b.tolist()} (input {inp}: {a[j]:g} against {b[j]:g})"
                     + (
-                        "; 'ideal' is the loop without backlash and can only run against such a plant"
-                        if self.strategy.name == "ideal" and f == "backlash"
+                        "; 'ideal' is the loop without backlash or stiction and can only run against "
+                        "such a plant"
+                        if self.strategy.name == "ideal" and f != "command_min" and f != "command_max"
                         else ""
                     )
                 )

@@ -15,7 +15,7 @@ name                        access      meaning
 ``step``                    read/write  lockstep: write ``k`` once the commands of sample k are written
 ``truth.y.NAME``            read        the simulator's true output (without noise), for the record
 ``info.*``, ``valve.NAME.*``  read      mode, speed, sample time, run length; each valve's
-                                        backlash and command limits
+                                        backlash, stiction bands and command limits
 ==========================  ==========  ==================================================
 
 Every value is an OPC UA ``Double`` unless said otherwise. All nodes of one sample carry
@@ -46,7 +46,7 @@ NAMESPACE = "urn:backlash-mpc:plant"
 #: the server-wide nodes besides the per-channel ones
 SERVER_NODES = ("sample", "status", "step")
 INFO_NODES = ("info.scenario", "info.mode", "info.speed", "info.sample_time", "info.steps")
-VALVE_FIELDS = ("backlash", "command_min", "command_max")
+VALVE_FIELDS = ("backlash", "stiction_static", "stiction_dynamic", "command_min", "command_max")
 
 
 def channel_names(scenario: Scenario) -> dict[str, list[str]]:
