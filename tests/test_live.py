@@ -185,6 +185,22 @@ def test_a_controller_that_reads_the_positions_gets_them_over_opc_ua() -> None:
     np.testing.assert_array_equal(live.result.v, offline.v)
 
 
+def test_an_identified_backlash_estimate_is_the_one_simulate_uses() -> None:
+    """A scenario with strategies.identify: d-hat from the simulated standard loop, as the
+    runner identifies it, and the same MIQP run through OPC UA."""
+    from backlash_mpc.workflow.runner import run_scenario
+    from backlash_mpc.workflow.scenario import load_scenario
+
+    sc = load_scenario("wood-berry-stiction")
+    assert sc.identify != "none"
+    sc = dataclasses.replace(sc, steps=250)
+    live = lockstep_run(sc, "miqp")
+    offline = run_scenario(sc, ["miqp"])
+    np.testing.assert_array_equal(live.result.c, offline.results["miqp"].c)
+    mine = live_scenario_run(sc, live).metrics["miqp"]
+    assert mine["identified"] == offline.metrics["miqp"]["identified"]
+
+
 def test_the_commands_serve_and_control_give_simulate_s_metrics(tmp_path: Path) -> None:
     sc_file = tmp_path / "live.toml"
     sc_file.write_text(TEXT.replace("STEPS", "40").replace("NOISE", "0.002"), encoding="utf-8")

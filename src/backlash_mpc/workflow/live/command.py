@@ -97,15 +97,26 @@ def cmd_serve_plant(args: argparse.Namespace) -> int:
 
 
 def live_strategy(scenario: Scenario, name: str) -> Any:
-    """Strategy ``name`` as ``simulate`` builds it (``retuned`` with the scenario's
-    weights, or the offline search's)."""
-    from ..runner import retune_search
+    """Strategy ``name`` as ``simulate`` builds it: ``retuned`` with the scenario's weights
+    or the offline search's; with ``strategies.identify``, ``d̂`` identified from the
+    scenario's simulated standard loop, as ``simulate`` does (not from the live plant), the
+    record in the strategy's info under ``identified``."""
+    from ..runner import identify_from_run, retune_search, simulate_scenario
+    from ..strategies import strategy_options
 
     extra: dict[str, Any] = {}
     if name == "retuned":
         weights = scenario.retuned_move_weight
         extra["retuned_move_weight"] = weights if weights is not None else retune_search(scenario)[0]
-    return scenario_strategy(scenario, name, **extra)
+    record = None
+    if scenario.identify != "none" and "backlash_estimate" in strategy_options(name):
+        recorded = simulate_scenario(scenario, "standard")
+        d_hat, record = identify_from_run(scenario, recorded, scenario.identify)
+        scenario = dataclasses.replace(scenario, backlash_estimate=d_hat)
+    strategy = scenario_strategy(scenario, name, **extra)
+    if record is not None:
+        strategy.info["identified"] = record
+    return strategy
 
 
 def live_scenario_run(scenario: Scenario, live: LiveRun) -> ScenarioRun:
@@ -121,6 +132,8 @@ def live_scenario_run(scenario: Scenario, live: LiveRun) -> ScenarioRun:
         reversal_deadband=scenario.reversal_deadband,
         tail_fraction=scenario.tail_fraction,
     )
+    if "identified" in res.info:
+        summary["identified"] = res.info["identified"]
     weights = res.info.get("move_weight")
     if weights is not None:
         summary["move_weight"] = dict(zip(res.input_names, (float(w) for w in weights), strict=True))
