@@ -10,18 +10,25 @@ means held. With ``V_i = v(k−1) + Σ_{l≤i} Δv_l`` and the gaps ``γ↑ = γ
     −γ↓ ≤ c_i − V_i ≤ γ↑                                   every mode
     c_i − V_i ≥ γ↑ − B (1 − δ↑)       c_i − V_i ≤ −γ↓ + B (1 − δ↓)     (B = γ↑ + γ↓ = 2d̂)
     Δv_i ≤ D δ↑                       Δv_i ≥ −D δ↓                    (D: largest move)
-    |c_i − c_{i−1}| ≤ C (δ↑ + δ↓)     δ↑ + δ↓ ≤ 1                      (c_{−1} = c(k−1))
+    c_i − c_{i−1} ≤ C δ↑              c_i − c_{i−1} ≥ −C δ↓             δ↑ + δ↓ ≤ 1
+
+    δ↑_i + δ↓_i ≥ δ↑_{i−1} + δ↓_{i−1}    (≥ 1 at i = 0 when the valve is in contact now)
 
 so that up: ``c_i = V_i + γ↑``, ``Δv_i ≥ 0``; down: ``c_i = V_i − γ↓``, ``Δv_i ≤ 0``; held:
-``Δv_i = 0`` and ``c_i = c_{i−1}``. Given the commands, ``V_i`` is then exactly the play
-operator ``clip(V_{i−1}, c_i − γ↑, c_i + γ↓)``. ``C`` is the command range, or the command
-rate limit where one is set (so a move also limits ``|Δc| ≤ Δc_max``); ``c_min ≤ c_i ≤ c_max``.
+``Δv_i = 0`` and ``c_i = c_{i−1}`` (``c_{−1} = c(k−1)``). Given the commands, ``V_i`` is then exactly the play
+operator ``clip(V_{i−1}, c_i − γ↑, c_i + γ↓)`` (an up move raises the command, a down move
+lowers it). ``C`` is the largest command move, ``D + B``, or the command rate limit where
+that is smaller (so a move keeps ``|Δc| ≤ Δc_max``); ``c_min ≤ c_i ≤ c_max``.
 After the control horizon the command, and so the position, is held. Valves without
 backlash are ordinary continuous moves (``c = v``; a command rate limit is a move limit
 for them).
 
 **A hold is a hold.** A held mode keeps the previous command in the model too (the command
-moves only when the valve does), and a first move below ``1e-9`` in magnitude is applied
+moves only when the valve does). So once the valve is in contact on one side it stays in
+contact, and a hold there is that side's mode with a zero move: the held mode (both binaries
+0) is left for a valve inside its dead band (at start-up), which the last row enforces. Without
+it each hold from contact would be two identical plans, and branch and bound would explore
+both (2^(valves × M) times the nodes). A first move below ``1e-9`` in magnitude is applied
 as a hold: the command stays ``c(k−1)`` exactly. The modes' closure allows an engaged mode
 with a zero move (the command crossing the dead band without moving the valve); the
 tolerance applies it as a hold as well.
@@ -34,9 +41,11 @@ constant (:class:`ExtraVariables` ``linear_theta``, ``constant_rows``). ``move_m
 limits ``Δv``; ``command_rate_max`` limits ``Δc``; the IRV term acts on ``v``.
 
 **Regularisation.** DAQP needs a positive definite Hessian: each binary gets
-``ε (x² − x)`` (zero at 0 and 1) and every command ``ε (c_i − V_i)²``, which is constant
-within a mode (``γ²`` engaged, the held gap squared otherwise), so it moves no optimum
-within a mode and changes a mode's cost by at most ``ε γ²`` per move. The reported
+``ε (x² − x)`` (zero at 0 and 1) and each move's change of the gap ``c − V``,
+``ε (Δc_i − Δv_i)²``: zero for a hold and a move that keeps its side,
+``ε (γ↑ + γ↓)²`` for a reversal, so it moves no optimum within a mode pattern, and it breaks
+the tie between holding and crossing the dead band without moving the valve (a plan the
+``Δv`` penalty alone does not tell from the hold) in favour of the hold. The reported
 objective subtracts both.
 
 **Valve state.** ``v(k−1)`` is tracked by the play operator with ``d̂`` on the commands sent
@@ -180,7 +189,8 @@ class HybridMPC(MPC):
         # big-M of the engaged rows: the two gaps' sum (2d̂; with a measured position the gaps
         # vary, bounded by the command range)
         self._bigm = np.where(self.measured_position, crange, 2 * self.d_hat)
-        self._bigc = np.minimum(crange, self.command_rate_max)
+        # the largest command move: the position's move and the gap's swing (or the rate limit)
+        self._bigc = np.minimum(np.minimum(crange, dmax + self._bigm), self.command_rate_max)
         user_R = self.R
         self._R_command = (
             np.where(self.d_hat > 0, user_R, 0.0) if self.move_penalty == "command" else np.zeros(m)
@@ -209,6 +219,7 @@ class HybridMPC(MPC):
         diag = 2 * np.einsum("ij,i,ij->j", G, w, G) + 2 * np.tile(self.R, M)
         scale = float(max(1e-12, np.max(diag))) if diag.size else 1.0
         self._eps = eps = self._reg_rel * scale
+        self._eps_gap = eps  # (moves the choice between modes by ε (2γ)² at most)
         H = np.zeros((n, n))
         f = np.zeros(n)
         lower, upper = np.zeros(n), np.ones(n)
@@ -237,13 +248,16 @@ class HybridMPC(MPC):
                     Lr.append(L)
                     Mr.append(Mt)
                     wr.append(float(self._R_command[j]))
-                L, Mt = np.zeros(nv), np.zeros(nth)
+                L, Mt = np.zeros(nv), np.zeros(nth)  # the gap's change, Δc_i − Δv_i
                 L[c] = 1.0
-                L[[l_ * m + j for l_ in range(i + 1)]] = -1.0
-                Mt[lay["u"].start + j] = -1.0
+                L[i * m + j] = -1.0
+                if i == 0:
+                    Mt[col] = -1.0
+                else:
+                    L[self._var(i - 1, b, _C)] = -1.0
                 Lr.append(L)
                 Mr.append(Mt)
-                wr.append(eps)
+                wr.append(self._eps_gap)
                 for which in (_DOWN, _UP):
                     k = self._var(i, b, which) - x0
                     H[k, k] = 2 * eps  # ε (x² − x)
@@ -253,7 +267,7 @@ class HybridMPC(MPC):
         return ExtraVariables(H, f, lower, upper, kind, residuals=residuals)
 
     def _n_extra_params(self) -> int:
-        return 3 * len(self._bl)  # c(k−1), γ↑, γ↓ per backlash valve
+        return 4 * len(self._bl)  # c(k−1), γ↑, γ↓ and in contact (0/1) per backlash valve
 
     def _extra_rows(self, nv: int) -> ExtraRows:
         m, M, nb = self._m, self.M, len(self._bl)
@@ -285,18 +299,22 @@ class HybridMPC(MPC):
                 add({i * m + j: 1.0, up: -D}, -inf, 0.0)  # Δv ≤ D δ↑
                 add({i * m + j: 1.0, dn: D}, 0.0, inf)  # Δv ≥ −D δ↓
                 prev = {self._var(i - 1, b, _C): -1.0} if i else {}
-                kind = "hold" if i == 0 else ""
-                add(
-                    {c: 1.0, **prev, up: -Bc, dn: -Bc},
-                    -inf,
-                    0.0 if i else inf,
-                    kind + "_hi" if kind else "",
-                    b,
-                )
-                add(
-                    {c: 1.0, **prev, up: Bc, dn: Bc}, 0.0 if i else -inf, inf, kind + "_lo" if kind else "", b
-                )
+                # Δc ≤ C δ↑ and Δc ≥ −C δ↓: an up move raises the command, a down move lowers
+                # it, a hold keeps it
+                hi_kind, lo_kind = ("hold_hi", "hold_lo") if i == 0 else ("", "")
+                add({c: 1.0, **prev, up: -Bc}, -inf, 0.0 if i else inf, hi_kind, b)
+                add({c: 1.0, **prev, dn: Bc}, 0.0 if i else -inf, inf, lo_kind, b)
                 add({up: 1.0, dn: 1.0}, -inf, 1.0)
+                # once in contact the valve stays so (its command moves only with it), so a
+                # hold from contact is that side's mode with a zero move, not a mode of its own
+                if i == 0:
+                    add({up: 1.0, dn: 1.0}, -inf, inf, "contact", b)  # ≥ in contact now
+                else:
+                    add(
+                        {up: 1.0, dn: 1.0, self._var(i - 1, b, _UP): -1.0, self._var(i - 1, b, _DOWN): -1.0},
+                        0.0,
+                        inf,
+                    )
         A = np.vstack(rows) if rows else np.zeros((0, nv))
         del nb
         return ExtraRows(A, np.array(lo), np.array(hi), np.full(len(rows), INEQUALITY, dtype=np.int8))
@@ -320,10 +338,12 @@ class HybridMPC(MPC):
                 clo[k], Klo[k, u], Klo[k, gp] = -Bm, 1.0, 1.0
             elif kind == "down":
                 chi[k], Khi[k, u], Khi[k, gm] = Bm, 1.0, -1.0
-            elif kind == "hold_hi":  # c₀ − C(δ↑ + δ↓) ≤ c(k−1)
+            elif kind == "hold_hi":  # c₀ − C δ↑ ≤ c(k−1)
                 chi[k], Khi[k, cp] = 0.0, 1.0
-            else:  # hold_lo: c₀ + C(δ↑ + δ↓) ≥ c(k−1)
+            elif kind == "hold_lo":  # c₀ + C δ↓ ≥ c(k−1)
                 clo[k], Klo[k, cp] = 0.0, 1.0
+            else:  # contact: δ↑ + δ↓ ≥ 1 when in contact now
+                clo[k], Klo[k, e0 + 3 * nb + b] = 0.0, 1.0
 
     def _build_convex(self) -> MPC | None:
         """The convex case's QP: the standard MPC with each backlash valve's position limits
@@ -360,7 +380,7 @@ class HybridMPC(MPC):
         (default ``u0``), internal model at the steady state of ``u0``."""
         super().reset(u0, command0)
         nb = len(self._bl)
-        self._xtheta = np.zeros(3 * nb)
+        self._xtheta = np.zeros(4 * nb)
         self._engaged = np.zeros(nb)  # measured mode: +1 up, −1 down, 0 not engaged
         self._seen_up = self.d_hat[self._bl].copy()  # measured mode: each side's gap when
         self._seen_down = self.d_hat[self._bl].copy()  # last engaged there (d̂ before)
@@ -384,8 +404,10 @@ class HybridMPC(MPC):
             self._seen_down = np.where(eng < 0, gm, self._seen_down)
         else:
             gp = gm = d
-        out[nb : 2 * nb], out[2 * nb :] = gp, gm
-        out[:nb] = np.clip(c, v - gm, v + gp)  # (equal to c(k−1) unless a readback disagrees)
+        out[nb : 2 * nb], out[2 * nb : 3 * nb] = gp, gm
+        out[:nb] = c = np.clip(c, v - gm, v + gp)  # (c(k−1) unless a readback disagrees)
+        tol = 1e-9 * np.maximum(1.0, gp + gm)
+        out[3 * nb :] = (c - v >= gp - tol) | (c - v <= -gm + tol)  # in contact on a side
 
     def _extra_theta(self) -> FloatArray:
         self._gaps()
@@ -438,7 +460,7 @@ class HybridMPC(MPC):
         bl, nb = self._bl, len(self._bl)
         x = self._xtheta
         d = self.d_hat[bl]
-        if np.any(x[nb : 2 * nb] != d) or np.any(x[2 * nb :] != d):
+        if np.any(x[nb : 2 * nb] != d) or np.any(x[2 * nb : 3 * nb] != d):
             return False
         v = self._u[bl]
         return bool(np.all(v >= self._box[0]) and np.all(v <= self._box[1]))
@@ -461,9 +483,11 @@ class HybridMPC(MPC):
         reg = float(x @ (x - 1.0))
         if len(self._bl):
             m, M = self._m, self.M
-            V = self._u + np.cumsum(z[: M * m].reshape(M, m), axis=0)
-            gap = z[self._c_idx] - V[:, self._bl]  # (M, nb)
-            reg += float(np.sum(gap * gap))
+            nb = len(self._bl)
+            dv = z[: M * m].reshape(M, m)[:, self._bl]
+            c = np.vstack([self._xtheta[:nb], z[self._c_idx]])
+            dgap = np.diff(c, axis=0) - dv  # (M, nb)
+            return self._eps * reg + self._eps_gap * float(np.sum(dgap * dgap))
         return self._eps * reg
 
     def _command_from_solution(
