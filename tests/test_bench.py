@@ -116,6 +116,36 @@ def test_bench_md_lists_every_target_with_a_verdict(bench: tuple[Path, dict[str,
     assert md.count("**met**") + md.count("**not met**") == sum(t["met"] is not None for t in doc["targets"])
 
 
+def test_bench_has_the_hybrid_rows(bench: tuple[Path, dict[str, Any]]) -> None:
+    """The hybrid's mixed-integer case (Δc penalty): paper size against Gurobi, CPLEX and SCIP,
+    the scaling cells against Gurobi, every objective within 1e-6, its targets in bench.md."""
+    out, doc = bench
+    hy = doc["hybrid"]
+    ps = hy["paper_size"]
+    assert ps["M"] == 1 and ps["binaries"] == 2 and ps["move_penalty"] == "command"
+    assert ps["statuses"] == {"optimal": 40}
+    assert set(ps["solvers"]) == {"gurobi", "cplex", "scip"}
+    for name, entry in ps["solvers"].items():
+        check_entry(f"hybrid/{name}", entry)
+    assert hy["scaling"]
+    for row in hy["scaling"]:
+        assert row["binaries"] == 2 * row["valves"] * row["M"]
+        for name, entry in row["solvers"].items():
+            check_entry(f"hybrid M={row['M']}x{row['valves']}/{name}", entry)
+    md = (out / "bench.md").read_text(encoding="utf-8")
+    assert "## Hybrid MPC" in md
+    assert {t["target"] for t in hy["targets"]} == {
+        "hybrid_gurobi_speedup",
+        "hybrid_scaling_vs_gurobi",
+        "hybrid_objective_agreement",
+    }
+    for t in hy["targets"]:
+        assert t["description"] in md
+        if t["met"] is not None:
+            higher = t["target"] != "hybrid_objective_agreement"
+            assert t["met"] == (t["measured"] >= t["goal"] if higher else t["measured"] <= t["goal"])
+
+
 def test_bench_refuses_a_busy_output_directory(tmp_path: Path) -> None:
     (tmp_path / "old.txt").write_text("x", encoding="utf-8")
     with pytest.raises(OutputExistsError):

@@ -53,6 +53,7 @@ from pathlib import Path
 from typing import Any
 
 from ..workflow.scenario import load_scenario
+from .hybrid import hybrid_markdown, hybrid_section
 from .instances import CASE
 from .measure import profile_step
 from .report import clean, machine, markdown, targets, versions
@@ -83,6 +84,7 @@ def run_bench(
     doc["paper_size"], _ = paper_size(base, plan, say)
     doc["scaling"] = scaling(base, plan, say)
     doc["closed_loop"] = closed_loop(base, plan, say)
+    doc["hybrid"] = hybrid_section(base, plan, quick, say)  # the hybrid MPC's rows (.hybrid)
     say("profile")
     doc["profile"] = profile_step(base, plan.paper_steps)
     doc["budget_s"] = plan.budget_s
@@ -91,7 +93,7 @@ def run_bench(
     doc = clean(doc)
     with atomic_directory(out, force=force) as tmp:
         write_json(tmp / "bench.json", doc)
-        write_text(tmp / "bench.md", markdown(doc))
+        write_text(tmp / "bench.md", markdown(doc) + hybrid_markdown(doc["hybrid"]))
     return doc
 
 
@@ -100,7 +102,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         print(f"bench: {msg}", file=sys.stderr, flush=True)
 
     doc = run_bench(Path(args.out), quick=args.quick, force=args.force, progress=say)
-    for t in doc["targets"]:
+    for t in doc["targets"] + doc["hybrid"]["targets"]:
         verdict = "–" if t["met"] is None else ("met" if t["met"] else "NOT met")
         print(f"{verdict:8s} {t['description']}: {t['measured']!r} ({t['detail']})")
     print(f"wrote {args.out}/bench.json, bench.md")

@@ -263,6 +263,15 @@ class HybridMPC(MPC):
                     H[k, k] = 2 * eps  # ε (x² − x)
                     f[k] = -eps
         self._bin_idx = np.array([k for k in range(x0, x0 + n) if kind[k - x0] == BINARY], dtype=int)
+        # the same as plain lists, for the per-step hooks
+        self._bin_list = self._bin_idx.tolist()
+        self._c_list = [self._c_idx[:, b].tolist() for b in range(nb)]
+        self._blj = [int(j) for j in self._bl]
+        self._dl = [float(self.d_hat[j]) for j in self._blj]
+        self._cmin_l = [float(self.command_min[j]) for j in self._blj]
+        self._cmax_l = [float(self.command_max[j]) for j in self._blj]
+        self._up0 = [self._var(0, b, _UP) for b in range(nb)]
+        self._dn0 = [self._var(0, b, _DOWN) for b in range(nb)]
         residuals = ((np.array(Lr), np.array(Mr), np.array(wr)),) if Lr else ()
         return ExtraVariables(H, f, lower, upper, kind, residuals=residuals)
 
@@ -402,8 +411,16 @@ class HybridMPC(MPC):
             gm = np.where(eng < 0, np.maximum(-g, 0.0), np.maximum(self._seen_down, -g))
             self._seen_up = np.where(eng > 0, gp, self._seen_up)  # the gap last seen engaged
             self._seen_down = np.where(eng < 0, gm, self._seen_down)
-        else:
-            gp = gm = d
+        else:  # (the hot path: plain floats for the few valves)
+            ul, cl = self._u.tolist(), self._c.tolist()
+            for b, j in enumerate(self._blj):
+                dj, vj = self._dl[b], ul[j]
+                cm = min(max(cl[j], vj - dj), vj + dj)
+                out[b] = cm
+                out[nb + b] = out[2 * nb + b] = dj
+                tol = 1e-9 * max(1.0, 2 * dj)
+                out[3 * nb + b] = 1.0 if (cm - vj >= dj - tol or cm - vj <= tol - dj) else 0.0
+            return
         out[nb : 2 * nb], out[2 * nb : 3 * nb] = gp, gm
         out[:nb] = c = np.clip(c, v - gm, v + gp)  # (c(k−1) unless a readback disagrees)
         tol = 1e-9 * np.maximum(1.0, gp + gm)
@@ -479,39 +496,45 @@ class HybridMPC(MPC):
     def _regularisation(self, z: FloatArray) -> float:
         if len(z) != self._nv:  # the convex case's QP: none
             return 0.0
-        x = z[self._bin_idx]
-        reg = float(x @ (x - 1.0))
-        if len(self._bl):
-            m, M = self._m, self.M
-            nb = len(self._bl)
-            dv = z[: M * m].reshape(M, m)[:, self._bl]
-            c = np.vstack([self._xtheta[:nb], z[self._c_idx]])
-            dgap = np.diff(c, axis=0) - dv  # (M, nb)
-            return self._eps * reg + self._eps_gap * float(np.sum(dgap * dgap))
-        return self._eps * reg
+        zl = z.tolist()
+        reg = 0.0
+        for k in self._bin_list:
+            reg += zl[k] * zl[k] - zl[k]
+        gap = 0.0  # Σ (Δc − Δv)²
+        m = self._m
+        for b, j in enumerate(self._blj):
+            prev = float(self._xtheta[b])
+            for i, c_at in enumerate(self._c_list[b]):
+                c = zl[c_at]
+                r = c - prev - zl[i * m + j]
+                gap += r * r
+                prev = c
+        return self._eps * reg + self._eps_gap * gap
 
     def _command_from_solution(
         self, command: FloatArray, u_new: FloatArray, du: FloatArray, z: FloatArray
     ) -> None:
         nb = len(self._bl)
-        x = self._xtheta
+        x = self._xtheta.tolist()
         convex = len(z) != self._nv
         self._last = (self._u, self._xtheta.copy(), z, convex)
         tol = HOLD_TOLERANCE
-        for b, j in enumerate(int(x_) for x_ in self._bl):
-            dv = du[j]
+        ul = self._u.tolist()
+        for b, j in enumerate(self._blj):
+            dv = float(du[j])
             if convex:
                 up, down = dv > tol, dv < -tol
             else:
-                up = z[self._var(0, b, _UP)] > 0.5 and dv > tol
-                down = z[self._var(0, b, _DOWN)] > 0.5 and dv < -tol
-            v_prev, gp, gm = self._u[j], x[nb + b], x[2 * nb + b]
+                up = z[self._up0[b]] > 0.5 and dv > tol
+                down = z[self._dn0[b]] > 0.5 and dv < -tol
+            v_prev, gp, gm = ul[j], x[nb + b], x[2 * nb + b]
             if up or down:
-                c = u_new[j] + gp if up else u_new[j] - gm
-                c = min(max(c, self.command_min[j]), self.command_max[j])
+                c = v_prev + dv + gp if up else v_prev + dv - gm
+                c = min(max(c, self._cmin_l[b]), self._cmax_l[b])
                 command[j] = c
-                u_new[j] = min(max(v_prev, c - gp), c + gm)  # the play operator on what is sent
-                du[j] = u_new[j] - v_prev
+                v = min(max(v_prev, c - gp), c + gm)  # the play operator on what is sent
+                u_new[j] = v
+                du[j] = v - v_prev
             else:  # a hold is a hold
                 du[j] = 0.0
                 u_new[j] = v_prev

@@ -1,0 +1,344 @@
+"""The bench's hybrid MPC rows: its mixed-integer case (the ``Δc`` move penalty) on the Shell
+case, against Gurobi, CPLEX and SCIP on the same instances.
+
+The instances are recorded as the MIQP's are (:mod:`.instances`): the hybrid strategy with
+``move_penalty = "command"`` runs the closed loop of ``shell-e1`` and before each step
+:meth:`~backlash_mpc.control.mpc.MPC.current_problem` gives exactly the problem that step
+solves (commands, binaries, rows, bounds, the constant). The hybrid's regularisation couples
+its commands with the moves (``ε (Δc − Δv)²``), so the objectives are compared on the problem
+as solved, regularisation included, ``½ zᵀHz + fᵀz + c``, ours from the step's own point.
+
+Sections: ``paper_size`` (M = 1, backlash on u2: our full step against Gurobi, CPLEX and SCIP,
+each on a persistent model updated per step) and ``scaling`` (M ∈ {1, 2, 4, 8} × 1–3 backlash
+valves, against Gurobi). The hybrid runs on the numpy path (the compiled kernel does not
+reproduce its hooks), which the timings include.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from functools import partial
+from typing import Any
+
+import numpy as np
+
+from ..workflow.scenario import Scenario
+from ..workflow.strategies import build_strategy
+from .backends import CplexBackend, GurobiBackend, ScipBackend
+from .instances import BACKLASH_INPUTS, Instances, Recorder, cell_scenario
+from .measure import REL_TOL, ours_summary, run_backend, speedups, subset
+from .sections import QUICK, Plan
+
+#: The hybrid's targets (issue 12): the same goals as the MIQP's.
+HYBRID_TARGETS = {"gurobi_speedup": 50.0, "scaling_vs_gurobi": 1.0, "objective_agreement": REL_TOL}
+#: Scaling cells (M, backlash valves) of the full and the quick run.
+FULL_CELLS = tuple((M, v) for M in (1, 2, 4, 8) for v in (1, 2, 3))
+QUICK_CELLS = ((1, 1), (2, 1), (1, 3))
+
+
+class _PointRecorder(Recorder):
+    """Records the problem before each step and the step's own point after it."""
+
+    def __init__(self, mpc: Any, record: bool = False) -> None:
+        super().__init__(mpc, record)
+        self.points: list[Any] = []
+
+    def step(self, y: Any, r: Any = None, position: Any = None) -> Any:
+        res = super().step(y, r)
+        last = self.mpc._last  # (v(k−1), θ extras, point, convex) of the applied plan
+        self.points.append(last[2] if res.success and last is not None else None)
+        return res
+
+
+def _loop(sc: Scenario, steps: int, record: bool) -> _PointRecorder:
+    from ..sim.simulation import simulate
+
+    model, valve = sc.model(), sc.valve()
+    strategy = build_strategy("hybrid", model, valve, sc.settings, move_penalty="command")
+    rec = _PointRecorder(strategy.controller, record)
+    simulate(
+        model,
+        valve,
+        rec,
+        steps,
+        disturbances=sc.disturbances,
+        setpoint=sc.settings.setpoint,
+        setpoint_changes=sc.setpoint_changes,
+        noise_std=sc.noise_std,
+        seed=sc.seed,
+    )
+    return rec
+
+
+def collect_hybrid(
+    base: Scenario, M: int, valves: tuple[str, ...], steps: int
+) -> tuple[Instances, list[float]]:
+    """The hybrid's closed-loop problems of one cell, with our step's times and the
+    regularised objective of our own point (and the objectives the step reported, to check
+    a re-timing run repeats the recorded one)."""
+    sc = cell_scenario(base, M, valves)
+    rec = _loop(sc, steps, True)
+    probs = [p for p, _ in rec.problems]
+    p0 = probs[0]
+    n = p0.H.shape[0]
+    S = Instances(
+        M=M,
+        valves=valves,
+        binary_horizon=None,
+        encoding="hybrid",
+        H=p0.H,
+        A=p0.A,
+        kind=p0.kind,
+        extra_start=n,  # nothing removed: the objectives are those of the problem as solved
+        f=np.array([p.f for p in probs]),
+        lower=np.array([p.lower for p in probs]),
+        upper=np.array([p.upper for p in probs]),
+        const=np.array([c for _, c in rec.problems]),
+        ours_s=np.array(rec.times),
+        daqp_s=np.array([r.solve_time for r in rec.results]),
+        objective=np.full(len(probs), np.nan),
+        nodes=np.array([r.nodes for r in rec.results]),
+        status=[r.status for r in rec.results],
+    )
+    for k, z in enumerate(rec.points):
+        if z is not None:
+            S.objective[k] = S.objective_of(k, z)
+    return S, [r.objective for r in rec.results]
+
+
+def _retime(base: Scenario, S: Instances, reported: list[float]) -> None:
+    sc = cell_scenario(base, S.M, S.valves)
+    again = _loop(sc, S.steps, False)
+    obj = np.array([r.objective for r in again.results])
+    if np.allclose(obj, reported, rtol=1e-12, atol=0.0, equal_nan=True):
+        np.minimum(S.ours_s, np.array(again.times), out=S.ours_s)
+        np.minimum(S.daqp_s, np.array([r.solve_time for r in again.results]), out=S.daqp_s)
+    else:
+        S.retimings_skipped += 1
+
+
+def hybrid_paper_size(base: Scenario, plan: Plan, say: Callable[[str], None]) -> dict[str, Any]:
+    say(f"hybrid paper size: {plan.paper_steps} closed-loop steps")
+    S, reported = collect_hybrid(base, 1, BACKLASH_INPUTS[1], plan.paper_steps)
+    every = list(range(S.steps))
+    nb = plan.build_solve_instances
+    between = partial(_retime, base, S, reported)
+    say("hybrid paper size: gurobi")
+    gurobi = run_backend(partial(GurobiBackend, S), S, every, nb, None, plan.timing_repeats, between)
+    solvers: dict[str, Any] = {"gurobi": gurobi}
+    some = every if plan is not QUICK else subset(S.steps, plan.external_instances(2))
+    for name, make in (("cplex", partial(CplexBackend, S)), ("scip", partial(ScipBackend, S))):
+        say(f"hybrid paper size: {name}")
+        solvers[name] = run_backend(make, S, some, nb if plan is not QUICK else 0)
+    doc = ours_summary(S)
+    speedups(list(solvers.values()), doc["ours_step_median_s"])
+    doc.update(
+        {
+            "case": base.name,
+            "M": 1,
+            "valves": list(S.valves),
+            "move_penalty": "command",
+            "binaries": int(len(S.binaries)),
+            "variables": S.n,
+            "rows": int(S.A.shape[0]),
+            "steps": S.steps,
+            "ours_over_daqp": doc["ours_step_median_s"] / doc["daqp_solve_median_s"],
+            "solvers": solvers,
+        }
+    )
+    return doc
+
+
+def hybrid_scaling(
+    base: Scenario, plan: Plan, cells: tuple[tuple[int, int], ...], say: Callable[[str], None]
+) -> list[dict[str, Any]]:
+    rows = []
+    for M, nval in cells:
+        valves = BACKLASH_INPUTS[nval]
+        nbin = 2 * nval * M
+        steps = plan.scaling_steps(nbin)
+        say(f"hybrid scaling: M={M} valves={nval} ({steps} steps)")
+        S, reported = collect_hybrid(base, M, valves, steps)
+        every = list(range(S.steps))
+        B = plan.budget_s
+        between = partial(_retime, base, S, reported)
+        g = run_backend(partial(GurobiBackend, S), S, every, 0, 4 * B, plan.timing_repeats, between)
+        sub = subset(S.steps, plan.external_instances(nbin))
+        s = run_backend(partial(ScipBackend, S, time_limit=B), S, sub, 0, B)
+        ours = ours_summary(S)
+        speedups([g, s], ours["ours_step_median_s"])
+        rows.append(
+            {
+                "M": M,
+                "valves": nval,
+                "backlash_inputs": list(valves),
+                "binaries": int(len(S.binaries)),
+                "variables": S.n,
+                "rows": int(S.A.shape[0]),
+                "steps": S.steps,
+                "ours_median_s": ours["ours_step_median_s"],
+                "ours_max_s": ours["ours_step_max_s"],
+                "daqp_solve_median_s": ours["daqp_solve_median_s"],
+                "nodes_median": ours["nodes_median"],
+                "nodes_max": ours["nodes_max"],
+                "gurobi_median_s": g.get("median_s"),
+                "gurobi_speedup": g.get("speedup"),
+                "objective_max_rel_diff": g.get("objective_max_rel_diff"),
+                "statuses": ours["statuses"],
+                "solvers": {"gurobi": g, "scip": s},
+            }
+        )
+    return rows
+
+
+def hybrid_targets(doc: dict[str, Any]) -> list[dict[str, Any]]:
+    out = []
+
+    def add(key: str, text: str, value: float | None, goal: float, higher: bool, detail: str) -> None:
+        met = None if value is None else (value >= goal if higher else value <= goal)
+        out.append(
+            {
+                "target": key,
+                "description": text,
+                "measured": value,
+                "goal": goal,
+                "met": met,
+                "detail": detail,
+            }
+        )
+
+    g = doc["paper_size"]["solvers"]["gurobi"]
+    add(
+        "hybrid_gurobi_speedup",
+        "hybrid, paper size: our full step ≥ 50× faster than Gurobi on the same problem",
+        g.get("speedup"),
+        HYBRID_TARGETS["gurobi_speedup"],
+        True,
+        "Gurobi median solve-only (persistent model) / our median full step"
+        if g["status"] == "ok"
+        else f"gurobi skipped: {g.get('reason')}",
+    )
+    cells = [r for r in doc["scaling"] if r["gurobi_speedup"] is not None]
+    worst = min(cells, key=lambda r: r["gurobi_speedup"]) if cells else None
+    slower = [f"M={r['M']}×{r['valves']}" for r in cells if r["gurobi_speedup"] < 1.0]
+    add(
+        "hybrid_scaling_vs_gurobi",
+        "hybrid, scaling: never slower than Gurobi (every cell, medians)",
+        worst["gurobi_speedup"] if worst else None,
+        HYBRID_TARGETS["scaling_vs_gurobi"],
+        True,
+        (f"smallest Gurobi/ours ratio: M={worst['M']}, {worst['valves']} valves" if worst else "no cell ran")
+        + (f"; slower in {', '.join(slower)}" if slower else ""),
+    )
+    diffs = (
+        [(g["objective_max_rel_diff"], "paper/gurobi")] if g.get("objective_max_rel_diff") is not None else []
+    )
+    for r in doc["scaling"]:
+        e = r["solvers"]["gurobi"]
+        if e.get("objective_max_rel_diff") is not None:
+            diffs.append((e["objective_max_rel_diff"], f"M={r['M']}×{r['valves']}/gurobi"))
+    top = max(diffs) if diffs else (None, "")
+    add(
+        "hybrid_objective_agreement",
+        f"hybrid: Gurobi's objectives within {REL_TOL:g} (relative) of ours, every instance",
+        top[0],
+        HYBRID_TARGETS["objective_agreement"],
+        False,
+        f"largest at {top[1]}" if diffs else "nothing compared",
+    )
+    return out
+
+
+def hybrid_section(base: Scenario, plan: Plan, quick: bool, say: Callable[[str], None]) -> dict[str, Any]:
+    """The hybrid's rows of the bench (``doc["hybrid"]``)."""
+    t0 = time.perf_counter()
+    doc: dict[str, Any] = {"paper_size": hybrid_paper_size(base, plan, say)}
+    doc["scaling"] = hybrid_scaling(base, plan, QUICK_CELLS if quick else FULL_CELLS, say)
+    doc["targets"] = hybrid_targets(doc)
+    doc["elapsed_s"] = time.perf_counter() - t0
+    return doc
+
+
+def _t(x: Any) -> str:
+    if x is None:
+        return "–"
+    if x < 1e-3:
+        return f"{x * 1e6:.3g} µs"
+    if x < 1:
+        return f"{x * 1e3:.3g} ms"
+    return f"{x:.3g} s"
+
+
+def _r(x: Any) -> str:
+    return "–" if x is None else (f"{x:,.3g}×" if x < 1000 else f"{x:,.0f}×")
+
+
+def _e(x: Any) -> str:
+    return "–" if x is None else f"{x:.1e}"
+
+
+def hybrid_markdown(doc: dict[str, Any]) -> str:
+    """The hybrid's section of ``bench.md``."""
+    ps = doc["paper_size"]
+    L = [
+        "",
+        "## Hybrid MPC (Δc penalty, the mixed-integer case)",
+        "",
+        f'Closed loop of {ps["case"]} with the hybrid strategy, `move_penalty = "command"`; every '
+        "solver gets the problem each step solved (regularisation included) and objectives are "
+        "compared on it. Our step runs on the numpy path (the compiled kernel does not cover the "
+        f"hybrid). {doc['elapsed_s']:.0f} s.",
+        "",
+        "| target | goal | measured | verdict | detail |",
+        "|---|---|---|---|---|",
+    ]
+    for t in doc["targets"]:
+        verdict = "–" if t["met"] is None else ("met" if t["met"] else "NOT met")
+        goal = _e(t["goal"]) if "agreement" in t["target"] else _r(t["goal"])
+        meas = _e(t["measured"]) if "agreement" in t["target"] else _r(t["measured"])
+        L.append(f"| {t['description']} | {goal} | {meas} | {verdict} | {t['detail']} |")
+    L += [
+        "",
+        f"Paper size: M = 1, backlash on {', '.join(ps['valves'])}, {ps['binaries']} binaries, "
+        f"{ps['variables']} variables, {ps['rows']} rows, {ps['steps']} steps. Our full step "
+        f"{_t(ps['ours_step_median_s'])} median ({_t(ps['ours_step_p95_s'])} p95), DAQP's own solve "
+        f"{_t(ps['daqp_solve_median_s'])}, nodes {ps['nodes_median']:g} median.",
+        "",
+        "| solver | median | p95 | ratio to ours | objective max rel. diff | timing |",
+        "|---|---|---|---|---|---|",
+    ]
+    for name, e in ps["solvers"].items():
+        if e.get("status") != "ok":
+            L.append(f"| {name} | skipped | | | | {e.get('reason')} |")
+            continue
+        L.append(
+            f"| {name} | {_t(e['median_s'])} | {_t(e['p95_s'])} | {_r(e['speedup'])} | "
+            f"{_e(e['objective_max_rel_diff'])} | {e['timing']} |"
+        )
+    L += [
+        "",
+        "| M | valves | binaries | ours median | ours max | nodes median / max | Gurobi median "
+        "| Gurobi / ours | SCIP median | objective max rel. diff |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in doc["scaling"]:
+        sc = r["solvers"]["scip"]
+        scip = _t(sc.get("median_s")) if sc.get("status") == "ok" else "skipped"
+        cells = [
+            str(r["M"]),
+            str(r["valves"]),
+            str(r["binaries"]),
+            _t(r["ours_median_s"]),
+            _t(r["ours_max_s"]),
+            f"{r['nodes_median']:g} / {r['nodes_max']}",
+            _t(r["gurobi_median_s"]),
+            _r(r["gurobi_speedup"]),
+            scip,
+            _e(r["objective_max_rel_diff"]),
+        ]
+        L.append("| " + " | ".join(cells) + " |")
+    return "\n".join(L) + "\n"
+
+
+__all__ = ["HYBRID_TARGETS", "collect_hybrid", "hybrid_markdown", "hybrid_section", "hybrid_targets"]
