@@ -52,7 +52,8 @@ class ScenarioRun:
 def scenario_strategy(scenario: Scenario, name: str, model: Any = None, **options: Any) -> Strategy:
     """Strategy ``name`` built from the scenario's controller model (``[controller.model]``,
     else the plant's), valves and tuning. The scenario's strategy options go to the
-    strategies that declare them; ``options`` are passed as given."""
+    strategies that declare them; ``options`` are passed as given (and replace the
+    scenario's own of the same name)."""
     declared = strategy_options(name)
     scenario_options = {
         "backlash_estimate": scenario.backlash_estimate,
@@ -61,7 +62,7 @@ def scenario_strategy(scenario: Scenario, name: str, model: Any = None, **option
         "command_rate_max": scenario.command_rate_max,
         "measured_position": scenario.measured_position,
     }
-    passed = {k: v for k, v in scenario_options.items() if k in declared}
+    passed = {k: v for k, v in scenario_options.items() if k in declared and k not in options}
     return build_strategy(
         name,
         scenario.controller_model() if model is None else model,
