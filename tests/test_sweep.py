@@ -110,8 +110,16 @@ def test_paths_expand_scalars_fill_defaults_and_reach_arrays_of_tables():
 def test_shipped_study_loads():
     assert "robustness" in study_names()
     st = load_study("robustness")
-    assert st.strategies == ("standard", "inverse", "miqp")
-    assert st.n_points == 30 and len(st.runs) <= 150
+    assert st.strategies == ("standard", "inverse", "miqp", "hybrid")
+    assert st.n_points == 120 and len(st.runs) <= 600
+    assert {
+        (r.data["controller"]["move_penalty"], r.data["controller"]["measured_position"]) for r in st.runs
+    } == {
+        ("position", False),
+        ("position", True),
+        ("command", False),
+        ("command", True),
+    }
     for r in st.runs:
         d = r.data["valves"]["backlash"][0]
         ratio = r.values[st.keys.index("strategies.backlash_estimate[0] / valves.backlash[0]")]
