@@ -33,7 +33,8 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     (out / "hybrid.json").write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
     mc = doc["machine"]
-    head = f"# Hybrid MPC benchmark\n\n`python benchmarks/hybrid_bench.py --out DIR` on {mc['cpu']} ({mc['cores']} cores).\n"
+    head = "# Hybrid MPC benchmark\n\n`python benchmarks/hybrid_bench.py --out DIR`"
+    head += f" on {mc['cpu']} ({mc['cores']} cores).\n"
     (out / "hybrid.md").write_text(head + hybrid_markdown(doc), encoding="utf-8")
     for t in doc["targets"]:
         verdict = "–" if t["met"] is None else ("met" if t["met"] else "NOT met")
