@@ -536,3 +536,23 @@ def test_scenario_keys_are_checked_and_passed() -> None:
             scenario_from_dict(d2)
     with pytest.raises(ValidationError, match="encoding"):
         build_strategy("hybrid", sc.model(), sc.valve(), sc.settings, encoding="tight")
+
+
+@pytest.mark.parametrize("estimator", ["bias", "kalman", "kalman_input"])
+def test_convex_case_keeps_the_estimator(estimator: str) -> None:
+    """Away from limits the Δv hybrid (its convex case's QP) is the inverse, whatever the
+    estimator: the QP reads the controller's own estimate."""
+    model = wood_berry().discretize(1.0)
+    valve = Valve([0.02, 0.0], -1.0, 1.0)
+    s = MPCSettings(
+        prediction_horizon=30,
+        control_horizon=2,
+        output_weight=[1.0, 1.0],
+        move_weight=[0.05, 0.05],
+        estimator=estimator,
+    )
+    dist = [StepChange("feed", 10, 0.1)]
+    inv = build_strategy("inverse", model, valve, s).run(model, 150, disturbances=dist)
+    hyb = build_strategy("hybrid", model, valve, s).run(model, 150, disturbances=dist)
+    assert np.all(hyb.success)
+    assert np.max(np.abs(hyb.y - inv.y)) <= 1e-9

@@ -378,9 +378,12 @@ class HybridMPC(MPC):
             move_max=self.move_max,
             command_min=self.command_min,
             command_max=self.command_max,
-            estimator="bias",
         )
-        return MPC(self.model, s)
+        inner = MPC(self.model, s)  # (the same model and estimator: the same θ up to r)
+        k = self._sl_r.stop
+        if inner._sl_r.stop != k or inner._theta.shape[0] - 1 != k or not np.array_equal(inner._AB, self._AB):
+            return None  # (never seen: a model the two would realise differently)
+        return inner
 
     # --- state -----------------------------------------------------------------------------
 
