@@ -381,7 +381,7 @@ def test_cases_lists_every_shipped_case(capsys: pytest.CaptureFixture[str]) -> N
     for exp in EXPERIMENTS:
         assert exp.upper() in printed
     assert "  cycle-map            a study set of 504 runs (shell: cycle-map-shell" in printed
-    assert "  robustness           150 runs;" in printed
+    assert "  robustness           600 runs;" in printed
 
 
 @pytest.mark.parametrize(
