@@ -121,9 +121,21 @@ def accuracy_markdown(rows: list[dict[str, Any]]) -> str:
             if r["valve.identifiable"] and r["true"] > 0
         ]
         others = [r["other1.estimate"] for r in sel if r.get("other1.identifiable")]
+        other_cov = np.mean([bool(r.get("other1.covered")) for r in sel])
+        bands = ""
+        if stiction:
+            fs = np.mean([r["valve.stiction_static.covered"] for r in sel])
+            fd = np.mean([r["valve.stiction_dynamic.covered"] for r in sel])
+            bands = f"; the f_s interval holds the true f_s in {fs:.0%}, the f_d interval f_d in {fd:.0%}"
         lines.append(
             f"- {source}: the interval holds the truth in {cov:.0%} of {len(sel)} records; "
             f"relative error of d̂ median {np.median(errs):.1%}, max {np.max(errs):.1%}"
-            + (f"; the valve without backlash: d̂ at most {max(others):.4f}" if others else "")
+            + (
+                f"; the valve without backlash: d̂ at most {max(others):.4f}, its interval holds 0 in "
+                f"{other_cov:.0%}"
+                if others
+                else ""
+            )
+            + bands
         )
     return "\n".join(lines) + "\n"
