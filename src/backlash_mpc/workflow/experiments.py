@@ -76,7 +76,15 @@ def _claim_e2(m: dict[str, dict[str, Any]]) -> tuple[str, str]:
         f"re-tuned {_cycles(rt)}, IAE {_iae(rt):.3g} "
         f"(ideal {_iae(m['ideal']):.3g})"
     )
-    return verdict, text
+    return verdict, text + _beside(m)
+
+
+def _beside(m: dict[str, dict[str, Any]]) -> str:
+    """The exact hybrid MPC's result, where the experiment runs it (beyond the paper: the
+    claims are the MIQP's, so it is reported beside them and decides nothing)."""
+    if "hybrid" not in m:
+        return ""
+    return f"; beyond the paper, the hybrid MPC {_cycles(m['hybrid'])}, IAE {_iae(m['hybrid']):.3g}"
 
 
 def _claim_e3(m: dict[str, dict[str, Any]]) -> tuple[str, str]:
@@ -90,7 +98,7 @@ def _claim_e3(m: dict[str, dict[str, Any]]) -> tuple[str, str]:
         f"inverse {_iae(inv):.3g} ({_cycles(inv)}); "
         f"standard {_iae(m['standard']):.3g}"
     )
-    return verdict, text
+    return verdict, text + _beside(m)
 
 
 #: The paper's claim per experiment, and the rule that decides it from the metrics: a
