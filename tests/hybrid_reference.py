@@ -36,6 +36,7 @@ import quadprog
 from scipy.optimize import linprog
 
 from backlash_mpc import MPC
+from miqp_reference import probe_quadratic
 
 
 @dataclass
@@ -84,26 +85,9 @@ class HybridData:
 def hybrid_data(h: Any, y: np.ndarray, r: np.ndarray) -> HybridData:
     """Read one step's problem off a (tracked-state) hybrid controller before its step."""
     M, m, p, P = h.M, h.n_inputs, h.n_outputs, h.P
-    nz = M * m
-
-    def J(z: np.ndarray) -> float:
-        return float(MPC.cost(h, z.reshape(M, m), y, r))
-
-    const = J(np.zeros(nz))
-    E = np.eye(nz)
-    Jp = np.array([J(E[i]) for i in range(nz)])
-    Jm = np.array([J(-E[i]) for i in range(nz)])
-    gz = (Jp - Jm) / 2
-    Hz = np.zeros((nz, nz))
-    for i in range(nz):
-        Hz[i, i] = Jp[i] + Jm[i] - 2 * const
-        for j in range(i):
-            Hz[i, j] = Hz[j, i] = J(E[i] + E[j]) - Jp[i] - Jp[j] + const
-    y0, _ = h.predict(np.zeros((M, m)), y)
-    G = np.zeros((P, p, nz))
-    for i in range(nz):
-        yi, _ = h.predict(E[i].reshape(M, m), y)
-        G[:, :, i] = yi - y0
+    const, gz, Hz, y0, G = probe_quadratic(
+        lambda z: float(MPC.cost(h, z.reshape(M, m), y, r)), h.predict, (M, m, P, p), y
+    )
     R = np.asarray(h.R, dtype=float).copy()
     return HybridData(
         M=M,

@@ -116,20 +116,18 @@ class ProblemData:
         )
 
 
-def problem_data(mpc: Any, y: np.ndarray, r: np.ndarray) -> ProblemData:
-    """Rebuild the step's problem from ``mpc.cost``/``mpc.predict`` and the limits."""
-    M, m, p, P = mpc.M, mpc.n_inputs, mpc.n_outputs, mpc.P
+def probe_quadratic(
+    J: Callable[[np.ndarray], float],
+    predict: Callable[..., Any],
+    shape: tuple[int, int, int, int],
+    y: np.ndarray,
+) -> tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The plan's cost as ``const + gzᵀz + ½zᵀHz z``, the free response ``y0`` and the outputs'
+    response ``G`` (P × p × Mm) to each move, read off the plain-simulation cost ``J`` and
+    ``predict`` by probing unit moves (exact for a quadratic cost and a linear model);
+    ``shape = (M, m, P, p)``."""
+    M, m, P, p = shape
     nz = M * m
-    d = np.asarray(getattr(mpc, "d_hat", np.zeros(m)), dtype=float).copy()
-    bl = np.flatnonzero(d > 0)
-    s0 = np.zeros(m)
-    if len(bl):
-        direction = np.asarray(mpc.direction, dtype=float)
-        s0[bl] = np.where(direction == 1.0, 1.0, np.where(direction == 0.0, -1.0, 0.0))
-
-    def J(z: np.ndarray) -> float:
-        return float(mpc.cost(z.reshape(M, m), y, r))
-
     const = J(np.zeros(nz))
     E = np.eye(nz)
     Jp = np.array([J(E[i]) for i in range(nz)])
@@ -140,11 +138,27 @@ def problem_data(mpc: Any, y: np.ndarray, r: np.ndarray) -> ProblemData:
         Hz[i, i] = Jp[i] + Jm[i] - 2 * const
         for j in range(i):
             Hz[i, j] = Hz[j, i] = J(E[i] + E[j]) - Jp[i] - Jp[j] + const
-    y0, _ = mpc.predict(np.zeros((M, m)), y)
+    y0, _ = predict(np.zeros((M, m)), y)
     G = np.zeros((P, p, nz))
     for i in range(nz):
-        yi, _ = mpc.predict(E[i].reshape(M, m), y)
+        yi, _ = predict(E[i].reshape(M, m), y)
         G[:, :, i] = yi - y0
+    return const, gz, Hz, y0, G
+
+
+def problem_data(mpc: Any, y: np.ndarray, r: np.ndarray) -> ProblemData:
+    """Rebuild the step's problem from ``mpc.cost``/``mpc.predict`` and the limits."""
+    M, m, p, P = mpc.M, mpc.n_inputs, mpc.n_outputs, mpc.P
+    d = np.asarray(getattr(mpc, "d_hat", np.zeros(m)), dtype=float).copy()
+    bl = np.flatnonzero(d > 0)
+    s0 = np.zeros(m)
+    if len(bl):
+        direction = np.asarray(mpc.direction, dtype=float)
+        s0[bl] = np.where(direction == 1.0, 1.0, np.where(direction == 0.0, -1.0, 0.0))
+
+    const, gz, Hz, y0, G = probe_quadratic(
+        lambda z: float(mpc.cost(z.reshape(M, m), y, r)), mpc.predict, (M, m, P, p), y
+    )
     omin = np.asarray(mpc.output_min, dtype=float).copy()
     omax = np.asarray(mpc.output_max, dtype=float).copy()
     soft = np.flatnonzero(np.isfinite(omin) | np.isfinite(omax))

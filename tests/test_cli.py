@@ -14,30 +14,17 @@ from backlash_mpc.cli import main
 from backlash_mpc.errors import BacklashMPCError
 from backlash_mpc.workflow.experiments import EXPERIMENTS, PLANTS, VERDICT_WORDS
 from backlash_mpc.workflow.scenario import KNOWN_STRATEGIES, case_names
+from plants import WOOD_BERRY_TOML
 
 # A small Wood–Berry run with noise and every strategy (the retuned one through a short grid search).
-SMALL = """\
+SMALL = (
+    """\
 name = "small"
 description = "A short run for the CLI tests: backlash on the steam valve."
 
-[plant]
-sample_time = 1.0
-inputs = ["reflux", "steam"]
-outputs = ["xD", "xB"]
-gain = [[12.8, -18.9], [6.6, -19.4]]
-tau = [[16.7, 21.0], [10.9, 14.4]]
-delay = [[1.0, 3.0], [7.0, 3.0]]
-
-[plant.disturbances]
-names = ["feed"]
-gain = [[3.8], [4.9]]
-tau = [[14.9], [13.2]]
-delay = [[8.0], [3.0]]
-
-[valves]
-backlash = [0.0, 0.025]
-command_min = [-0.5, -0.5]
-command_max = [0.5, 0.5]
+"""
+    + WOOD_BERRY_TOML
+    + """
 
 [controller]
 prediction_horizon = 10
@@ -64,6 +51,7 @@ value = 0.1
 run = ["ideal", "standard", "retuned", "inverse", "miqp", "hybrid"]
 retune_grid = [1.0, 10.0]
 """
+)
 
 STRATEGY_KEYS = {
     "iae",

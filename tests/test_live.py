@@ -40,30 +40,17 @@ from backlash_mpc.workflow.live.server import PlantServer
 from backlash_mpc.workflow.runner import simulate_scenario
 from backlash_mpc.workflow.scenario import Scenario, loads_scenario
 from backlash_mpc.workflow.strategies import Strategy
+from plants import WOOD_BERRY_TOML
 
 # Wood–Berry with backlash on the steam valve, noise, a feed step and a setpoint change.
-TEXT = """\
+TEXT = (
+    """\
 name = "live"
 description = "Wood-Berry for the live-loop tests."
 
-[plant]
-sample_time = 1.0
-inputs = ["reflux", "steam"]
-outputs = ["xD", "xB"]
-gain = [[12.8, -18.9], [6.6, -19.4]]
-tau = [[16.7, 21.0], [10.9, 14.4]]
-delay = [[1.0, 3.0], [7.0, 3.0]]
-
-[plant.disturbances]
-names = ["feed"]
-gain = [[3.8], [4.9]]
-tau = [[14.9], [13.2]]
-delay = [[8.0], [3.0]]
-
-[valves]
-backlash = [0.0, 0.025]
-command_min = [-0.5, -0.5]
-command_max = [0.5, 0.5]
+"""
+    + WOOD_BERRY_TOML
+    + """
 
 [controller]
 prediction_horizon = 10
@@ -89,6 +76,7 @@ value = 0.1
 [strategies]
 run = ["ideal", "standard", "inverse", "miqp"]
 """
+)
 
 ANON = Security(anonymous=True)
 TIMING = {"solve_time_median_s", "solve_time_p95_s", "solve_time_max_s"}
