@@ -103,10 +103,12 @@ def cmd_cases(args: argparse.Namespace) -> int:
     from .workflow.study import load_study, study_names
 
     print("Shipped cases (use the name wherever a scenario path is expected):")
-    for name in case_names():
+    names = case_names()
+    width = max(map(len, names), default=0)
+    for name in names:
         sc = load_scenario(name)
         first = sc.description.split(":")[0] if sc.description else ""
-        print(f"  {name:16s} {first}")
+        print(f"  {name:{width}s} {first}")
     print("\nShipped studies (`backlash-mpc sweep NAME --out DIR`):")
     from .workflow.studyset import is_study_set, load_study_set
 
