@@ -90,9 +90,10 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         bar.update(task, completed=total, now="writing")
         with atomic_directory(Path(args.out), force=args.force) as tmp:
             claims = write_experiments(runs, tmp)
+    wide = max((len(e) for exps in claims.values() for e in exps), default=0)
     for plant, exps in claims.items():
         for exp, c in exps.items():
-            print(f"{plant:11s} {exp.upper()}  {c['verdict']:16s}  {c['evidence']}")
+            print(f"{plant:11s} {exp.upper():{wide}s}  {c['verdict']:16s}  {c['evidence']}")
     print(f"wrote {args.out}/report.md")
     return 0
 
