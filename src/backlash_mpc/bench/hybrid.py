@@ -26,7 +26,7 @@ import numpy as np
 from ..workflow.scenario import Scenario
 from ..workflow.strategies import build_strategy
 from .backends import CplexBackend, GurobiBackend, ScipBackend
-from .instances import BACKLASH_INPUTS, Instances, Recorder, cell_scenario
+from .instances import BACKLASH_INPUTS, Instances, Recorder, cell_scenario, simulate_scenario
 from .measure import REL_TOL, ours_summary, run_backend, speedups, subset
 from .sections import QUICK, Plan
 
@@ -52,22 +52,10 @@ class _PointRecorder(Recorder):
 
 
 def _loop(sc: Scenario, steps: int, record: bool) -> _PointRecorder:
-    from ..sim.simulation import simulate
-
     model, valve = sc.model(), sc.valve()
     strategy = build_strategy("hybrid", model, valve, sc.settings, move_penalty="command")
     rec = _PointRecorder(strategy.controller, record)
-    simulate(
-        model,
-        valve,
-        rec,
-        steps,
-        disturbances=sc.disturbances,
-        setpoint=sc.settings.setpoint,
-        setpoint_changes=sc.setpoint_changes,
-        noise_std=sc.noise_std,
-        seed=sc.seed,
-    )
+    simulate_scenario(sc, model, valve, rec, steps)
     return rec
 
 

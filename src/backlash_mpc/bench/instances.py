@@ -138,8 +138,6 @@ def run_loop(
 ) -> RecorderT:
     """``steps`` samples of the MIQP closed loop of ``sc``, the controller behind
     ``recorder(controller)``; returns the recorder (its ``mpc`` is the controller)."""
-    from ..sim.simulation import simulate
-
     model = sc.model()
     valve = sc.valve()
     strategy = build_strategy(
@@ -148,10 +146,19 @@ def run_loop(
     if not compiled:
         strategy.controller.compiled = False  # type: ignore[attr-defined]
     rec = recorder(strategy.controller)
+    simulate_scenario(sc, model, valve, rec, steps)
+    return rec
+
+
+def simulate_scenario(sc: Scenario, model: Any, valve: Any, controller: Any, steps: int) -> None:
+    """``steps`` samples of ``controller`` on ``model`` and ``valve`` with the disturbances,
+    setpoints, noise and seed of ``sc``."""
+    from ..sim.simulation import simulate
+
     simulate(
         model,
         valve,
-        rec,
+        controller,
         steps,
         disturbances=sc.disturbances,
         setpoint=sc.settings.setpoint,
@@ -159,7 +166,6 @@ def run_loop(
         noise_std=sc.noise_std,
         seed=sc.seed,
     )
-    return rec
 
 
 # --- what the bench reads of a controller (its public introspection) ----------------------
@@ -241,4 +247,5 @@ __all__ = [
     "collect",
     "retime",
     "run_loop",
+    "simulate_scenario",
 ]
