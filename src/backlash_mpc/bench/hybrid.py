@@ -28,6 +28,7 @@ from ..workflow.strategies import build_strategy
 from .backends import CplexBackend, GurobiBackend, ScipBackend
 from .instances import BACKLASH_INPUTS, Instances, Recorder, cell_scenario, simulate_scenario
 from .measure import REL_TOL, ours_summary, run_backend, speedups, subset
+from .report import slowest_vs_gurobi, target_row
 from .sections import QUICK, Plan
 
 #: The hybrid's targets (issue 12): the same goals as the MIQP's.
@@ -184,17 +185,7 @@ def hybrid_targets(doc: dict[str, Any]) -> list[dict[str, Any]]:
     out = []
 
     def add(key: str, text: str, value: float | None, goal: float, higher: bool, detail: str) -> None:
-        met = None if value is None else (value >= goal if higher else value <= goal)
-        out.append(
-            {
-                "target": key,
-                "description": text,
-                "measured": value,
-                "goal": goal,
-                "met": met,
-                "detail": detail,
-            }
-        )
+        out.append(target_row(key, text, value, goal, higher, detail))
 
     g = doc["paper_size"]["solvers"]["gurobi"]
     add(
@@ -207,17 +198,14 @@ def hybrid_targets(doc: dict[str, Any]) -> list[dict[str, Any]]:
         if g["status"] == "ok"
         else f"gurobi skipped: {g.get('reason')}",
     )
-    cells = [r for r in doc["scaling"] if r["gurobi_speedup"] is not None]
-    worst = min(cells, key=lambda r: r["gurobi_speedup"]) if cells else None
-    slower = [f"M={r['M']}×{r['valves']}" for r in cells if r["gurobi_speedup"] < 1.0]
+    worst, detail = slowest_vs_gurobi([r for r in doc["scaling"] if r["gurobi_speedup"] is not None])
     add(
         "hybrid_scaling_vs_gurobi",
         "hybrid, scaling: never slower than Gurobi (every cell, medians)",
-        worst["gurobi_speedup"] if worst else None,
+        worst,
         HYBRID_TARGETS["scaling_vs_gurobi"],
         True,
-        (f"smallest Gurobi/ours ratio: M={worst['M']}, {worst['valves']} valves" if worst else "no cell ran")
-        + (f"; slower in {', '.join(slower)}" if slower else ""),
+        detail,
     )
     diffs = (
         [(g["objective_max_rel_diff"], "paper/gurobi")] if g.get("objective_max_rel_diff") is not None else []

@@ -75,17 +75,32 @@ def machine() -> dict[str, Any]:
     }
 
 
+def target_row(
+    key: str, text: str, value: float | None, goal: float, higher: bool, detail: str
+) -> dict[str, Any]:
+    """One row of the targets table: ``met`` is ``None`` when nothing was measured."""
+    met = None if value is None else (value >= goal if higher else value <= goal)
+    return {"target": key, "description": text, "measured": value, "goal": goal, "met": met, "detail": detail}
+
+
+def slowest_vs_gurobi(cells: list[dict[str, Any]]) -> tuple[float | None, str]:
+    """The smallest Gurobi/ours ratio of the scaling ``cells`` that ran Gurobi, and the
+    detail naming its cell and every cell slower than Gurobi."""
+    worst = min(cells, key=lambda r: r["gurobi_speedup"]) if cells else None
+    slower = [f"M={r['M']}×{r['valves']}" for r in cells if r["gurobi_speedup"] < 1.0]
+    detail = (
+        f"smallest Gurobi/ours ratio: M={worst['M']}, {worst['valves']} valves" if worst else "no cell ran"
+    ) + (f"; slower in {', '.join(slower)}" if slower else "")
+    return (worst["gurobi_speedup"] if worst else None), detail
+
+
 def targets(doc: dict[str, Any]) -> list[dict[str, Any]]:
     ps = doc["paper_size"]
     sv = ps["solvers"]
     out = []
 
     def add(key: str, text: str, value: float | None, goal: float, higher: bool, detail: str) -> None:
-        met = None if value is None else (value >= goal if higher else value <= goal)
-        out.append(
-            {"target": key, "description": text, "measured": value, "goal": goal}
-            | {"met": met, "detail": detail}
-        )
+        out.append(target_row(key, text, value, goal, higher, detail))
 
     g = sv["gurobi"]
     add(
@@ -118,16 +133,14 @@ def targets(doc: dict[str, Any]) -> list[dict[str, Any]]:
         "our median full step / DAQP's median reported solve_time",
     )
     exact = [r for r in doc["scaling"] if r["exact"] and r["gurobi_speedup"] is not None]
-    worst = min(exact, key=lambda r: r["gurobi_speedup"]) if exact else None
-    slower = [f"M={r['M']}×{r['valves']}" for r in exact if r["gurobi_speedup"] < 1.0]
+    worst, detail = slowest_vs_gurobi(exact)
     add(
         "scaling_vs_gurobi",
         "scaling: never slower than Gurobi (exact MIQP, every cell, medians)",
-        worst["gurobi_speedup"] if worst else None,
+        worst,
         TARGETS["scaling_vs_gurobi"],
         True,
-        (f"smallest Gurobi/ours ratio: M={worst['M']}, {worst['valves']} valves" if worst else "no cell ran")
-        + (f"; slower in {', '.join(slower)}" if slower else ""),
+        detail,
     )
     cl = doc["closed_loop"]
     add(
@@ -369,4 +382,13 @@ def clean(x: Any) -> Any:
     return x
 
 
-__all__ = ["TARGETS", "clean", "machine", "markdown", "targets", "versions"]
+__all__ = [
+    "TARGETS",
+    "clean",
+    "machine",
+    "markdown",
+    "slowest_vs_gurobi",
+    "target_row",
+    "targets",
+    "versions",
+]
