@@ -91,9 +91,7 @@ class OutputDisturbanceKalman:
         measurement_noise: float = 1e-2,
     ) -> None:
         n, p = A.shape[0], C.shape[0]
-        qx = as_scalar("kalman_state_noise", state_noise, minimum=0.0)
-        qd = as_scalar("kalman_disturbance_noise", disturbance_noise, minimum=0.0, strict_minimum=True)
-        rv = as_scalar("kalman_measurement_noise", measurement_noise, minimum=0.0, strict_minimum=True)
+        qx, qd, rv = _noise_covariances(state_noise, disturbance_noise, measurement_noise)
         # offset-free needs the augmented model detectable: rank [I − A, 0; C, I] = n + p
         test = np.block([[np.eye(n) - A, np.zeros((n, p))], [C, np.eye(p)]])
         if np.linalg.matrix_rank(test) < n + p:
@@ -102,8 +100,6 @@ class OutputDisturbanceKalman:
                 "output to be detectable (rank [I − A, 0; C, I] = n + p), but the model has an "
                 "integrator (an eigenvalue of A at 1); use estimator = 'bias'"
             )
-        import scipy.linalg
-
         Aa = np.block([[A, np.zeros((n, p))], [np.zeros((p, n)), np.eye(p)]])
         Ca = np.hstack([C, np.eye(p)])
         Q = np.diag(np.concatenate([np.full(n, qx), np.full(p, qd)]))
@@ -168,9 +164,7 @@ class InputDisturbanceKalman:
         disturbance_noise: float = 1e-2,
         measurement_noise: float = 1e-2,
     ) -> None:
-        qx = as_scalar("kalman_state_noise", state_noise, minimum=0.0)
-        qd = as_scalar("kalman_disturbance_noise", disturbance_noise, minimum=0.0, strict_minimum=True)
-        rv = as_scalar("kalman_measurement_noise", measurement_noise, minimum=0.0, strict_minimum=True)
+        qx, qd, rv = _noise_covariances(state_noise, disturbance_noise, measurement_noise)
         n, p = A.shape[0], C.shape[0]
         est = np.setdiff1d(np.arange(n), known)
         Ar, Cr = A[np.ix_(est, est)], C[:, est]
@@ -213,6 +207,18 @@ class InputDisturbanceKalman:
 
     def restore(self, snap: Any) -> None:
         """Nothing to restore (``x̂`` is the caller's)."""
+
+
+def _noise_covariances(
+    state_noise: float, disturbance_noise: float, measurement_noise: float
+) -> tuple[float, float, float]:
+    """The Kalman filters' three covariance scalars, checked (the disturbance's and the
+    measurement's must be positive)."""
+    return (
+        as_scalar("kalman_state_noise", state_noise, minimum=0.0),
+        as_scalar("kalman_disturbance_noise", disturbance_noise, minimum=0.0, strict_minimum=True),
+        as_scalar("kalman_measurement_noise", measurement_noise, minimum=0.0, strict_minimum=True),
+    )
 
 
 def _observable_basis(A: FloatArray, C: FloatArray) -> FloatArray:
