@@ -268,6 +268,8 @@ class HybridMPC(MPC):
         self._c_list = [self._c_idx[:, b].tolist() for b in range(nb)]
         self._blj = [int(j) for j in self._bl]
         self._dl = [float(self.d_hat[j]) for j in self._blj]
+        self._d_bl = self.d_hat[self._bl]  # d̂ of the backlash valves
+        self._gap_max = self._bigm[self._bl] - self._d_bl  # measured mode: |c − v| clipped here
         self._cmin_l = [float(self.command_min[j]) for j in self._blj]
         self._cmax_l = [float(self.command_max[j]) for j in self._blj]
         self._up0 = [self._var(0, b, _UP) for b in range(nb)]
@@ -404,11 +406,10 @@ class HybridMPC(MPC):
     def _gaps(self) -> None:
         """θ's extras for the step: the model's last command, γ↑ and γ↓ per backlash valve."""
         bl, nb = self._bl, len(self._bl)
-        d = self.d_hat[bl]
         v, c = self._u[bl], self._c[bl]
         out = self._xtheta
         if self.measured_position:
-            g = np.clip(c - v, -(self._bigm[bl] - d), self._bigm[bl] - d)
+            g = np.clip(c - v, -self._gap_max, self._gap_max)
             eng = self._engaged
             gp = np.where(eng > 0, np.maximum(g, 0.0), np.maximum(self._seen_up, g))
             gm = np.where(eng < 0, np.maximum(-g, 0.0), np.maximum(self._seen_down, -g))
@@ -444,7 +445,7 @@ class HybridMPC(MPC):
         pos = np.clip(pos, self.input_min, self.input_max)
         self._x += self._B @ (pos - self._u)  # x̂(k) was advanced with the planned v(k−1)
         tol = HOLD_TOLERANCE
-        for b, j in enumerate(int(x) for x in self._bl):
+        for b, j in enumerate(self._blj):
             moved = pos[j] - self._v_seen[j]
             if moved > tol:
                 self._engaged[b] = 1.0
@@ -477,12 +478,12 @@ class HybridMPC(MPC):
     def _convex_now(self) -> bool:
         if self._convex is None:
             return False
-        bl, nb = self._bl, len(self._bl)
+        nb = len(self._bl)
         x = self._xtheta
-        d = self.d_hat[bl]
+        d = self._d_bl
         if np.any(x[nb : 2 * nb] != d) or np.any(x[2 * nb : 3 * nb] != d):
             return False
-        v = self._u[bl]
+        v = self._u[self._bl]
         return bool(np.all(v >= self._box[0]) and np.all(v <= self._box[1]))
 
     def _solve_step(self) -> tuple[SolveOutcome, FloatArray]:
