@@ -125,6 +125,7 @@ class Valve:
                     float(fs),
                 )
         self._sticky = self.stiction_static > 0
+        self._any_sticky = bool(self._sticky.any())  # which rule the per-sample step runs
         # Per valve: the gap beyond which it moves, and the gap it keeps once moved (both d
         # for a backlash valve, where the rule below is the play operator).
         self._band_static = np.where(self._sticky, self.stiction_static, self.backlash)
@@ -187,7 +188,7 @@ class Valve:
         bad = np.isnan(c)
         if bad.any():
             c = np.where(bad, self.command, c)
-        if self._sticky.any():
+        if self._any_sticky:
             gap = c - self.position
             v = np.where(
                 np.abs(gap) > self._band_static, c - np.sign(gap) * self._band_dynamic, self.position
@@ -249,7 +250,7 @@ class Valve:
         extra = (
             f", stiction_static={self.stiction_static.tolist()}, "
             f"stiction_dynamic={self.stiction_dynamic.tolist()}"
-            if self._sticky.any()
+            if self._any_sticky
             else ""
         )
         return (
