@@ -26,7 +26,14 @@ import numpy as np
 from ..workflow.scenario import Scenario
 from ..workflow.strategies import build_strategy
 from .backends import CplexBackend, GurobiBackend, ScipBackend
-from .instances import BACKLASH_INPUTS, Instances, Recorder, cell_scenario, simulate_scenario
+from .instances import (
+    BACKLASH_INPUTS,
+    Instances,
+    Recorder,
+    cell_scenario,
+    keep_fastest,
+    simulate_scenario,
+)
 from .measure import REL_TOL, ours_summary, run_backend, speedups, subset
 from .report import slowest_vs_gurobi, target_row
 from .sections import QUICK, Plan
@@ -97,14 +104,7 @@ def collect_hybrid(
 
 
 def _retime(base: Scenario, S: Instances, reported: list[float]) -> None:
-    sc = cell_scenario(base, S.M, S.valves)
-    again = _loop(sc, S.steps, False)
-    obj = np.array([r.objective for r in again.results])
-    if np.allclose(obj, reported, rtol=1e-12, atol=0.0, equal_nan=True):
-        np.minimum(S.ours_s, np.array(again.times), out=S.ours_s)
-        np.minimum(S.daqp_s, np.array([r.solve_time for r in again.results]), out=S.daqp_s)
-    else:
-        S.retimings_skipped += 1
+    keep_fastest(S, _loop(cell_scenario(base, S.M, S.valves), S.steps, False), reported)
 
 
 def hybrid_paper_size(base: Scenario, plan: Plan, say: Callable[[str], None]) -> dict[str, Any]:

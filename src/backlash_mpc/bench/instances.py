@@ -229,9 +229,14 @@ def retime(base: Scenario, S: Instances) -> None:
     """Run the closed loop of ``S`` once more and keep each step's fastest time (ours and
     DAQP's own); the run must repeat the recorded one (same objectives)."""
     sc = cell_scenario(base, S.M, S.valves)
-    again = run_loop(sc, S.steps, Recorder, S.binary_horizon)
+    keep_fastest(S, run_loop(sc, S.steps, Recorder, S.binary_horizon), S.objective)
+
+
+def keep_fastest(S: Instances, again: Recorder, reference: Any) -> None:
+    """Keep each step's fastest time of ``S`` and of the re-timing run ``again`` (ours and
+    DAQP's own) if ``again`` repeats the recorded run (its objectives are ``reference``)."""
     obj = np.array([r.objective for r in again.results])
-    if np.allclose(obj, S.objective, rtol=1e-12, atol=0.0, equal_nan=True):
+    if np.allclose(obj, reference, rtol=1e-12, atol=0.0, equal_nan=True):
         np.minimum(S.ours_s, np.array(again.times), out=S.ours_s)
         np.minimum(S.daqp_s, np.array([r.solve_time for r in again.results]), out=S.daqp_s)
     else:  # not the same run: its times are not the instances' (reported with the cell)
@@ -245,6 +250,7 @@ __all__ = [
     "Recorder",
     "cell_scenario",
     "collect",
+    "keep_fastest",
     "retime",
     "run_loop",
     "simulate_scenario",
