@@ -12,7 +12,7 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -21,6 +21,9 @@ from ..sim import metrics as mt
 from ..sim.results import SimulationResult
 from .scenario import Scenario
 from .strategies import Strategy, build_strategy, strategy_options
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 
 class OutputExistsError(BacklashMPCError, FileExistsError):
@@ -303,6 +306,13 @@ def read_json(path: Path) -> Any:
 def write_text(path: Path, text: str) -> None:
     tmp = path.with_name(f".{path.name}.tmp")
     tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, path)
+
+
+def write_parquet(path: Path, frame: pd.DataFrame) -> None:
+    """Write ``frame`` (without its index) to ``path`` completely or not at all."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    frame.to_parquet(tmp, index=False)
     os.replace(tmp, path)
 
 

@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from .runner import check_output_directory, write_json, write_text
+from .runner import check_output_directory, write_json, write_parquet, write_text
 from .scenario import ScenarioError, _keys, _str, _table, parse_toml
 from .study import Study, resolve_study_path, study_from_dict, study_names
 
@@ -429,12 +429,8 @@ def run_study_set(
         (out / stale).unlink(missing_ok=True)
     shutil.rmtree(out / "plots", ignore_errors=True)
     if result.complete:
-        import os
-
         df = combined_frame({label: p.frame for label, p in parts.items()})
-        tmp = out / ".results.parquet.tmp"
-        df.to_parquet(tmp, index=False)
-        os.replace(tmp, out / "results.parquet")
+        write_parquet(out / "results.parquet", df)
         result.figures = plot_by_study(sset, df, metric, out / "plots")
         result.summary = summary_markdown(sset, df, metric, result.figures)
         write_text(out / "summary.md", result.summary)

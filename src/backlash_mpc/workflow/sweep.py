@@ -36,7 +36,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from ..errors import BacklashMPCError
-from .runner import check_output_directory, json_text, run_scenario, write_text
+from .runner import check_output_directory, json_text, run_scenario, write_parquet, write_text
 from .scenario import scenario_from_dict
 from .study import Run, Study, load_study
 from .sweep_report import DERIVED_METRICS, grid_value, plot_metric, summary_markdown
@@ -177,9 +177,7 @@ class _PartWriter:
         if not self.rows:
             return
         path = self.directory / f"part-{self.index:05d}.parquet"
-        tmp = self.directory / f".{path.name}.tmp"
-        _frame(self.rows).to_parquet(tmp, index=False)
-        os.replace(tmp, path)
+        write_parquet(path, _frame(self.rows))
         self.written.append(path)
         self.index += 1
         self.rows, self.runs = [], 0
@@ -567,9 +565,7 @@ def run_sweep(
         metric=metric,
     )
     if res.complete:
-        tmp = out / ".results.parquet.tmp"
-        df.to_parquet(tmp, index=False)
-        os.replace(tmp, out / "results.parquet")
+        write_parquet(out / "results.parquet", df)
         res.figures = plot_metric(study, df, metric, out / "plots")
         res.summary = summary_markdown(study, df, metric, res.figures)
         write_text(out / "summary.md", res.summary)
