@@ -440,6 +440,8 @@ def run_study_set(
 
 def cmd_study_set(args: argparse.Namespace) -> int:
     """``backlash-mpc sweep SET`` for a study set (called by the sweep subcommand)."""
+    from .sweep import print_written
+
     sset = load_study_set(args.study, quick=args.quick)
     out = Path(args.out)
     try:
@@ -464,8 +466,7 @@ def cmd_study_set(args: argparse.Namespace) -> int:
     if not res.complete:
         print("some runs are still to do: continue with --resume", file=sys.stderr)
         return 0
-    print(res.summary.split("\n## Figures")[0].rstrip())
-    print(f"\nwrote {out}/results.parquet, summary.md and {len(res.figures)} plots in {out}/plots")
+    print_written(out, res.summary, res.figures)
     return 0
 
 

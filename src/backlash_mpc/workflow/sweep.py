@@ -621,9 +621,14 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         left = res.total_runs - res.skipped - res.ran
         print(f"{left} of {res.total_runs} runs still to do: continue with --resume", file=sys.stderr)
         return 0
-    print(res.summary.split("\n## Figures")[0].rstrip())
-    print(f"\nwrote {out}/results.parquet, summary.md and {len(res.figures)} plots in {out}/plots")
+    print_written(out, res.summary, res.figures)
     return 0
+
+
+def print_written(out: Path, summary: str, figures: list[Path]) -> None:
+    """Print a finished sweep's summary (without its figure list) and what was written in ``out``."""
+    print(summary.split("\n## Figures")[0].rstrip())
+    print(f"\nwrote {out}/results.parquet, summary.md and {len(figures)} plots in {out}/plots")
 
 
 def register(subparsers: Any) -> argparse.ArgumentParser:
@@ -685,6 +690,7 @@ __all__ = [
     "flatten_metrics",
     "metric_names",
     "plot_metric",
+    "print_written",
     "register",
     "run_sweep",
     "run_task",
