@@ -50,9 +50,7 @@ def _wrap(path: str, fn: Any, *args: Any, **kwargs: Any) -> Any:
     """Run a validator whose error names a bare field, and re-raise it with the file path."""
     try:
         return fn(path, *args, **kwargs)
-    except ValidationError as exc:
-        raise ScenarioError(exc.field, exc.expected, exc.got) from None
-    except ValidationTypeError as exc:
+    except (ValidationError, ValidationTypeError) as exc:
         raise ScenarioError(exc.field, exc.expected, exc.got) from None
 
 
