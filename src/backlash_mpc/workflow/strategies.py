@@ -160,7 +160,7 @@ def build_miqp(
         ctrl,
         valve,
         {
-            "move_weight": as_vector("move_weight", s.move_weight, model.n_inputs).tolist(),
+            "move_weight": _move_weights(s, model.n_inputs).tolist(),
             "backlash_estimate": d_hat.tolist(),
             "encoding": ctrl.encoding,  # the one used ("auto" resolved)
         },
@@ -195,7 +195,7 @@ def build_hybrid(
         ctrl,
         valve,
         {
-            "move_weight": as_vector("move_weight", s.move_weight, model.n_inputs).tolist(),
+            "move_weight": _move_weights(s, model.n_inputs).tolist(),
             "backlash_estimate": d_hat.tolist(),
             "move_penalty": move_penalty,
             "command_rate_max": None if command_rate_max is None else ctrl.command_rate_max.tolist(),
