@@ -515,14 +515,20 @@ def parse_toml(text: str, source: str = "<string>") -> dict[str, Any]:
         raise ScenarioError(source, "valid TOML", f"<{exc}>") from None
 
 
+def read_toml(path: Path, what: str, name: str | None = None) -> dict[str, Any]:
+    """Read and parse a TOML file; an unreadable file is a :class:`ScenarioError` on ``name``
+    (default: the path) expecting "a readable UTF-8 ``what``"."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ScenarioError(name or str(path), f"a readable UTF-8 {what}", f"<{exc}>") from None
+    return parse_toml(text, str(path))
+
+
 def load_scenario(path: str | Path) -> Scenario:
     """Read and validate a scenario file (a path, or the name of a shipped case)."""
     p = resolve_case_path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ScenarioError(str(path), "a readable UTF-8 scenario file", f"<{exc}>") from None
-    return scenario_from_dict(parse_toml(text, str(p)), source=str(p), base_dir=p.parent)
+    return scenario_from_dict(read_toml(p, "scenario file", str(path)), source=str(p), base_dir=p.parent)
 
 
 def loads_scenario(text: str) -> Scenario:
@@ -565,6 +571,7 @@ __all__ = [
     "load_scenario",
     "loads_scenario",
     "parse_toml",
+    "read_toml",
     "resolve_case_path",
     "scenario_from_dict",
 ]

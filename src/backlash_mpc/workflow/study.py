@@ -38,6 +38,7 @@ from .scenario import (
     case_names,
     check_strategy_list,
     parse_toml,
+    read_toml,
     scenario_from_dict,
 )
 from .scenario_plant import inline_profiles
@@ -400,11 +401,8 @@ def _resolve_base(value: Any, base_dir: Path | None) -> tuple[dict[str, Any], st
             f"a scenario file relative to the study file, or a shipped case ({', '.join(case_names())})",
             value,
         )
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ScenarioError("base", "a readable UTF-8 scenario file", f"<{exc}>") from None
-    return inline_profiles(parse_toml(text, str(path)), path.parent), str(path), f"base ({value}): "
+    data = read_toml(path, "scenario file", "base")
+    return inline_profiles(data, path.parent), str(path), f"base ({value}): "
 
 
 def study_from_dict(data: Mapping[str, Any], source: str = "", base_dir: Path | None = None) -> Study:
@@ -577,11 +575,7 @@ def resolve_study_path(path: str | Path) -> Path:
 def load_study(path: str | Path) -> Study:
     """Read and validate a study file (a path, or the name of a shipped study)."""
     p = resolve_study_path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ScenarioError(str(path), "a readable UTF-8 study file", f"<{exc}>") from None
-    return study_from_dict(parse_toml(text, str(p)), source=str(p), base_dir=p.parent)
+    return study_from_dict(read_toml(p, "study file", str(path)), source=str(p), base_dir=p.parent)
 
 
 def loads_study(text: str, base_dir: Path | None = None) -> Study:

@@ -37,7 +37,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from .runner import check_output_directory, write_json, write_parquet, write_text
-from .scenario import ScenarioError, _keys, _str, _table, parse_toml
+from .scenario import ScenarioError, _keys, _str, _table, read_toml
 from .study import Study, resolve_study_path, study_from_dict, study_names
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -89,21 +89,13 @@ class StudySet:
         }
 
 
-def _read(path: Path, what: str) -> dict[str, Any]:
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ScenarioError(str(path), f"a readable UTF-8 {what}", f"<{exc}>") from None
-    return parse_toml(text, str(path))
-
-
 def is_study_set(path: str | Path) -> bool:
     """Whether ``path`` (a file or a shipped study name) is a study set (has ``[studies]``)."""
     try:
         p = resolve_study_path(path)
     except ScenarioError:
         return False
-    return "studies" in _read(p, "study file")
+    return "studies" in read_toml(p, "study file")
 
 
 def _apply_quick(data: dict[str, Any], quick: Mapping[str, Any], label: str) -> set[str]:
@@ -157,7 +149,7 @@ def study_set_from_dict(
             raise ScenarioError(f"studies.{label}", "a study file or a shipped study name", ref)
         local = root / ref
         path = local if local.is_file() else _shipped(ref, f"studies.{label}")
-        sdata = _read(path, "study file")
+        sdata = read_toml(path, "study file")
         if "studies" in sdata:
             raise ScenarioError(f"studies.{label}", "a study (a set may not contain a set)", ref)
         if quick:
@@ -192,7 +184,7 @@ def _shipped(ref: str, label: str) -> Path:
 def load_study_set(path: str | Path, quick: bool = False) -> StudySet:
     """Read and validate a study set file (a path, or the name of a shipped one)."""
     p = resolve_study_path(path)
-    return study_set_from_dict(_read(p, "study set file"), source=str(p), base_dir=p.parent, quick=quick)
+    return study_set_from_dict(read_toml(p, "study set file"), source=str(p), base_dir=p.parent, quick=quick)
 
 
 # --- combined results ---------------------------------------------------------------------------
