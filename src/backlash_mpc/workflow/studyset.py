@@ -39,6 +39,7 @@ from typing import TYPE_CHECKING, Any
 from .runner import check_output_directory, write_json, write_parquet, write_text
 from .scenario import ScenarioError, _keys, _str, _table, read_toml
 from .study import Study, resolve_study_path, study_from_dict, study_names
+from .sweep_report import _numeric, _slug
 
 if TYPE_CHECKING:  # pragma: no cover
     import pandas as pd
@@ -229,9 +230,7 @@ def _values(df: pd.DataFrame, key: str) -> list[Any]:
 
 
 def _mean(df: pd.DataFrame, metric: str) -> float:
-    import pandas as pd
-
-    return float(pd.to_numeric(df[metric].astype(float), errors="coerce").mean()) if len(df) else math.nan
+    return float(_numeric(df, metric).mean()) if len(df) else math.nan
 
 
 def summary_markdown(sset: StudySet, df: pd.DataFrame, metric: str, figures: list[Path]) -> str:
@@ -278,13 +277,6 @@ def summary_markdown(sset: StudySet, df: pd.DataFrame, metric: str, figures: lis
     if figures:
         lines += ["", "## Figures", ""] + [f"![{p.stem}](plots/{p.name})" for p in figures]
     return "\n".join(lines) + "\n"
-
-
-def _slug(text: str) -> str:
-    import re
-
-    text = re.sub(r"\[(\d+)\]", r"-\1", re.sub(r"\s*/\s*", "-over-", text))
-    return re.sub(r"[^A-Za-z0-9._-]+", "_", text).strip("_")
 
 
 def plot_by_study(sset: StudySet, df: pd.DataFrame, metric: str, directory: Path) -> list[Path]:
