@@ -80,16 +80,14 @@ def simulate_scenario(scenario: Scenario, name: str, **options: Any) -> Simulati
     """Run strategy ``name`` on the scenario (its plant, run length, events and noise)."""
     model = scenario.model()
     strategy = scenario_strategy(scenario, name, **options)  # (the controller's own model)
-    extra: dict[str, Any] = {}
-    if scenario.profiles or scenario.setpoint_profiles:
-        extra = {"profiles": scenario.profiles, "setpoint_profiles": scenario.setpoint_profiles}
     return strategy.run(
         model,
         scenario.steps,
         disturbances=scenario.disturbances,
         setpoint=scenario.settings.setpoint,
         setpoint_changes=scenario.setpoint_changes,
-        **extra,
+        profiles=scenario.profiles,
+        setpoint_profiles=scenario.setpoint_profiles,
         noise_std=scenario.noise_std,
         seed=scenario.seed,
     )
