@@ -304,6 +304,8 @@ def simulate(
     controller.reset(sim.position.copy(), sim.command0.copy())
     wants_position = bool(getattr(controller, "uses_position", False))
     measured = plant.measured_index
+    # the measured disturbance channels, fed forward: selected once, not per sample
+    Wm = sim.w[:, measured] if measured.size else None
     step_fed: Any = controller.step  # (takes measured_disturbance: see control/base.py)
 
     Y = np.empty((N, p))
@@ -320,12 +322,11 @@ def simulate(
         ym = sim.y_measured
         Y[k] = sim.y
         YM[k] = ym
-        if measured.size:  # (measured disturbance channels, fed forward)
-            wm = sim.w[k, measured]
+        if Wm is not None:
             if wants_position:
-                res = step_fed(ym, sim.setpoint, position=sim.position.copy(), measured_disturbance=wm)
+                res = step_fed(ym, sim.setpoint, position=sim.position.copy(), measured_disturbance=Wm[k])
             else:
-                res = step_fed(ym, sim.setpoint, measured_disturbance=wm)
+                res = step_fed(ym, sim.setpoint, measured_disturbance=Wm[k])
         elif wants_position:  # the valves' position v(k−1), read back by a positioner
             res = controller.step(ym, sim.setpoint, position=sim.position.copy())
         else:
