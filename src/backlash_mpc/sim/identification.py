@@ -35,6 +35,7 @@ from threadpoolctl import threadpool_limits
 from .._validation import FloatArray
 from ..errors import ModelError, ValidationError
 from ..plant.models import LinearModel
+from .metrics import _reversals
 
 #: Valve models that can be fitted.
 VALVE_MODELS = ("backlash", "stiction")
@@ -209,10 +210,9 @@ def _coarse_ratios(valve_model: str) -> tuple[float, ...]:
 
 
 def command_reversals(command: FloatArray, tolerance: float) -> int:
-    """Direction changes of the command, moves at or below ``tolerance`` ignored."""
-    dc = np.diff(np.asarray(command, dtype=float))
-    s = np.sign(dc[np.abs(dc) > tolerance])
-    return int(np.count_nonzero(s[1:] != s[:-1])) if s.size > 1 else 0
+    """Direction changes of the command, moves at or below ``tolerance`` ignored (counted
+    as :func:`~backlash_mpc.sim.metrics.valve_reversals` counts them)."""
+    return int(_reversals(np.asarray(command, dtype=float).reshape(-1, 1), tolerance)[0])
 
 
 # --- the profile fit -----------------------------------------------------------------------------
