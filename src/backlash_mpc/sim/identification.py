@@ -323,21 +323,14 @@ def _summarise(
     names = ["backlash"] if valve_model == "backlash" else ["backlash", "stiction_static", "stiction_dynamic"]
     values: dict[str, float | None] = {}
     intervals: dict[str, tuple[float, float] | None] = {}
-    bounded_all = True
-    lower: dict[str, float] = {}
-    top = float(bank.fs.max())
-    unbounded = bool(np.any(accepted & (bank.fs >= top)))
+    lows: dict[str, float] = {}
     for q in names:
-        vals = bank.quantity(q)
         cell_lo, cell_hi = bank.cell(q)
-        lo, hi = float(cell_lo[accepted].min()), float(cell_hi[accepted].max())
-        values[q] = float(vals[best])
-        intervals[q] = (lo, hi)
-        if unbounded and q != "stiction_dynamic":
-            bounded_all = False
-            lower[q] = lo
-    if not bounded_all:
-        q = next(iter(lower))
+        lows[q] = float(cell_lo[accepted].min())
+        values[q] = float(bank.quantity(q)[best])
+        intervals[q] = (lows[q], float(cell_hi[accepted].max()))
+    if np.any(accepted & (bank.fs >= float(bank.fs.max()))):  # the interval reaches the grid's top
+        lower = {q: lows[q] for q in names if q != "stiction_dynamic"}
         return ValveEstimate(
             name,
             method,
@@ -345,8 +338,8 @@ def _summarise(
             False,
             dict.fromkeys(names),
             dict.fromkeys(names),
-            f"the data bound the {'backlash' if q == 'backlash' else q} from below only "
-            f"(at least {lower[q]:.4g}): the command's reversals do not cross the band clearly",
+            "the data bound the backlash from below only "
+            f"(at least {lower['backlash']:.4g}): the command's reversals do not cross the band clearly",
             reversals,
             lower,
             positions[:, best],
