@@ -434,21 +434,20 @@ def fit_from_position(
         ), None
     top = _top(c, position_min, position_max)
     ones = np.full((n, 1), 1 / np.sqrt(n))
+    z = _project(ones, v[:, None])[:, 0]  # the readback without its offset: the same for every bank
+    scale = float(z @ z)
 
-    def fit(bank: _Bank) -> tuple[FloatArray, FloatArray, float]:
+    def fit(bank: _Bank) -> tuple[FloatArray, FloatArray]:
         V = bank.positions(c, position_min, position_max)
-        S = _project(ones, V)
-        z = _project(ones, v[:, None])[:, 0]
-        r = z[:, None] - S
-        sse = np.einsum("ij,ij->j", r, r)
-        return sse, V, float(z @ z)
+        r = z[:, None] - _project(ones, V)
+        return np.einsum("ij,ij->j", r, r), V
 
     bank = _bank(valve_model, _grid(top, 48), _coarse_ratios(valve_model))
-    sse, _, scale = fit(bank)
+    sse, _ = fit(bank)
     k = 2 + (valve_model == "stiction")
     for _ in range(2):
         bank = bank.concat(_refine(valve_model, bank, sse, top))
-        sse, V, scale = fit(bank)
+        sse, V = fit(bank)
     best = int(np.argmin(sse))
     resid = v - V[:, best]
     tau = correlation_time(resid)
