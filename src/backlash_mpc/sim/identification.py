@@ -638,6 +638,7 @@ def _fit_from_outputs(
         return estimates, None
     # Disturbance ratio and output weights: from the coarse grid.
     best_ratio, best_sse, weights = DISTURBANCE_RATIOS[0], np.inf, np.ones(p)
+    best_pred: _Predictor | None = None
     for ratio in DISTURBANCE_RATIOS:
         try:
             pred = _predictor(model, y, ratio)
@@ -655,8 +656,9 @@ def _fit_from_outputs(
         zw, Sw, _ = residual_parts(pred, w, positions)
         sse_w, _, _ = _joint_fit(zw, Sw)
         if sse_w < best_sse:
-            best_ratio, best_sse, weights = ratio, sse_w, w
-    pred = _predictor(model, y, best_ratio)
+            best_ratio, best_sse, weights, best_pred = ratio, sse_w, w, pred
+    # the chosen ratio's predictor, kept from the loop (ratio 0 never fails without raising)
+    pred = best_pred if best_pred is not None else _predictor(model, y, best_ratio)
     gaps = INITIAL_GAPS if valve_model == "backlash" else (-1.0, 0.0, 1.0)
     banks = {j: _bank(valve_model, _grid(tops[j], 40), _coarse_ratios(valve_model), gaps) for j in active}
     n_extra = len(active) * (1 + (valve_model == "stiction"))
