@@ -14,6 +14,8 @@ completely or not at all.
 
 from __future__ import annotations
 
+import json
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -30,7 +32,6 @@ from ..sim.identification import (
     fit_from_outputs,
     fit_from_position,
 )
-from .runner import write_json, write_text
 from .scenario import Scenario
 
 
@@ -327,9 +328,17 @@ def write_identification(result: Identification, directory: Path) -> list[Path]:
     import matplotlib.pyplot as plt
 
     directory.mkdir(parents=True, exist_ok=True)
-    write_json(directory / "identified.json", result.document())
+    _write_text(
+        directory / "identified.json", json.dumps(result.document(), indent=2, allow_nan=False) + "\n"
+    )
     fig = plot_identification(result)
     fig.savefig(directory / "identified.png", dpi=110)
     plt.close(fig)
-    write_text(directory / "report.md", report_markdown(result))
+    _write_text(directory / "report.md", report_markdown(result))
     return [directory / n for n in ("identified.json", "identified.png", "report.md")]
+
+
+def _write_text(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, path)
