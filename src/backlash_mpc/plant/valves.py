@@ -213,17 +213,20 @@ class Valve:
 
     def without_backlash(self) -> Valve:
         """The same valves with zero backlash and stiction (for the ``ideal`` strategy)."""
-        return Valve(
-            np.zeros(self.n_inputs),
-            self.command_min,
-            self.command_max,
-            position_min=self.position_min,
-            position_max=self.position_max,
-            initial=self._initial,
-        )
+        return self._like(np.zeros(self.n_inputs))
 
     def with_backlash(self, backlash: Any) -> Valve:
         """The same valves with another backlash (and no stiction)."""
+        return self._like(backlash)
+
+    def with_stiction(self, stiction_static: Any, stiction_dynamic: Any) -> Valve:
+        """The same valves with stiction bands ``f_s``, ``f_d`` (and no backlash)."""
+        return self._like(
+            np.zeros(self.n_inputs), stiction_static=stiction_static, stiction_dynamic=stiction_dynamic
+        )
+
+    def _like(self, backlash: Any, **stiction: Any) -> Valve:
+        """Valves with these limits and initial command, and the given backlash (or stiction)."""
         return Valve(
             backlash,
             self.command_min,
@@ -231,19 +234,7 @@ class Valve:
             position_min=self.position_min,
             position_max=self.position_max,
             initial=self._initial,
-        )
-
-    def with_stiction(self, stiction_static: Any, stiction_dynamic: Any) -> Valve:
-        """The same valves with stiction bands ``f_s``, ``f_d`` (and no backlash)."""
-        return Valve(
-            np.zeros(self.n_inputs),
-            self.command_min,
-            self.command_max,
-            position_min=self.position_min,
-            position_max=self.position_max,
-            initial=self._initial,
-            stiction_static=stiction_static,
-            stiction_dynamic=stiction_dynamic,
+            **stiction,
         )
 
     def __repr__(self) -> str:
