@@ -382,8 +382,8 @@ class LoopClient:
             dv = dvs[name]
             x = dv.Value.Value if dv.Value is not None else None
             ok = dv.StatusCode.is_good() and isinstance(x, float) and math.isfinite(x)
-            if ok and check and stamp is not None and dv.SourceTimestamp != stamp:
-                ok = False if dv.SourceTimestamp < stamp else ok
+            if ok and check and stamp is not None and dv.SourceTimestamp < stamp:
+                ok = False  # older than the counter: left from an earlier sample
             if not ok:
                 if check:
                     bad.append(name)
