@@ -7,7 +7,7 @@ from __future__ import annotations
 import copy
 import json
 import math
-import time
+import tracemalloc
 from pathlib import Path
 from typing import Any
 
@@ -111,10 +111,15 @@ def test_step_with_a_string_is_the_projects_error() -> None:
 
 def test_a_huge_horizon_is_refused_before_allocating() -> None:
     sc = load_scenario("shell-e1")
-    t0 = time.perf_counter()
-    with pytest.raises(ValidationError) as err:
-        MPC(sc.model(), sc.settings.replace(prediction_horizon=100_000))
-    assert time.perf_counter() - t0 < 5.0  # nothing of tens of TiB was allocated
+    model = sc.model()
+    tracemalloc.start()
+    try:
+        with pytest.raises(ValidationError) as err:
+            MPC(model, sc.settings.replace(prediction_horizon=100_000))
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert peak < 64 * 2**20  # nothing P-sized was allocated (a memory bound, not a timing)
     msg = str(err.value)
     assert msg.startswith("prediction_horizon: expected a problem that fits in the memory limit of 4 GiB")
     assert "TiB" in msg and "100000" in msg
