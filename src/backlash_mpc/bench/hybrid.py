@@ -32,7 +32,7 @@ from .instances import (
     Recorder,
     cell_scenario,
     keep_fastest,
-    simulate_scenario,
+    simulate_recorded,
 )
 from .measure import REL_TOL, ours_summary, run_backend, speedups, subset
 from .report import slowest_vs_gurobi, target_row
@@ -63,7 +63,7 @@ def _loop(sc: Scenario, steps: int, record: bool) -> _PointRecorder:
     model, valve = sc.model(), sc.valve()
     strategy = build_strategy("hybrid", model, valve, sc.settings, move_penalty="command")
     rec = _PointRecorder(strategy.controller, record)
-    simulate_scenario(sc, model, valve, rec, steps)
+    simulate_recorded(sc, model, valve, rec, steps)
     return rec
 
 

@@ -146,11 +146,11 @@ def run_loop(
     if not compiled:
         strategy.controller.compiled = False  # type: ignore[attr-defined]
     rec = recorder(strategy.controller)
-    simulate_scenario(sc, model, valve, rec, steps)
+    simulate_recorded(sc, model, valve, rec, steps)
     return rec
 
 
-def simulate_scenario(sc: Scenario, model: Any, valve: Any, controller: Any, steps: int) -> None:
+def simulate_recorded(sc: Scenario, model: Any, valve: Any, controller: Any, steps: int) -> None:
     """``steps`` samples of ``controller`` on ``model`` and ``valve`` with the disturbances,
     setpoints, noise and seed of ``sc``."""
     from ..sim.simulation import simulate
@@ -253,5 +253,5 @@ __all__ = [
     "keep_fastest",
     "retime",
     "run_loop",
-    "simulate_scenario",
+    "simulate_recorded",
 ]
