@@ -14,8 +14,6 @@ completely or not at all.
 
 from __future__ import annotations
 
-import json
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -32,6 +30,7 @@ from ..sim.identification import (
     fit_from_outputs,
     fit_from_position,
 )
+from .io import write_json, write_text
 from .scenario import Scenario
 
 
@@ -328,17 +327,9 @@ def write_identification(result: Identification, directory: Path) -> list[Path]:
     import matplotlib.pyplot as plt
 
     directory.mkdir(parents=True, exist_ok=True)
-    _write_text(
-        directory / "identified.json", json.dumps(result.document(), indent=2, allow_nan=False) + "\n"
-    )
+    write_json(directory / "identified.json", result.document())
     fig = plot_identification(result)
     fig.savefig(directory / "identified.png", dpi=110)
     plt.close(fig)
-    _write_text(directory / "report.md", report_markdown(result))
+    write_text(directory / "report.md", report_markdown(result))
     return [directory / n for n in ("identified.json", "identified.png", "report.md")]
-
-
-def _write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)

@@ -3,31 +3,32 @@
 from __future__ import annotations
 
 import dataclasses
-import json
-import math
 import os
-import shutil
-import tempfile
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ..errors import BacklashMPCError
 from ..sim import metrics as mt
 from ..sim.results import SimulationResult
+from .io import (  # noqa: F401  (re-exported: the place callers have always found them)
+    NONFINITE_STRINGS,
+    OutputExistsError,
+    atomic_directory,
+    check_output_directory,
+    json_text,
+    read_json,
+    write_json,
+    write_parquet,
+    write_text,
+)
 from .scenario import Scenario
 from .strategies import Strategy, build_strategy, strategy_options
 
 if TYPE_CHECKING:
-    import pandas as pd
-
-
-class OutputExistsError(BacklashMPCError, FileExistsError):
-    """The output directory is not empty and overwriting was not asked for."""
+    pass
 
 
 @dataclass
@@ -217,109 +218,6 @@ def identify_from_run(
 
 
 # --- writing ----------------------------------------------------------------------------------
-
-
-def check_output_directory(out: Path, force: bool = False) -> None:
-    """Refuse an output path that is a file, or a non-empty directory unless ``force``."""
-    if out.exists() and not out.is_dir():
-        raise OutputExistsError(f"{out}: exists and is not a directory")
-    if out.exists() and any(out.iterdir()) and not force:
-        raise OutputExistsError(f"{out}: directory is not empty (use --force to replace it)")
-
-
-@contextmanager
-def atomic_directory(out: Path, force: bool = False) -> Iterator[Path]:
-    """Yield a fresh temporary directory beside ``out``; on success it replaces ``out``.
-
-    An interrupted or failed run leaves ``out`` as it was (the complete previous result or
-    nothing). A non-empty ``out`` is refused unless ``force``.
-    """
-    out = Path(out)
-    check_output_directory(out, force)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
-    try:
-        yield tmp
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    old = None
-    if out.exists():
-        old = out.with_name(f".{out.name}.old-{os.getpid()}")
-        os.replace(out, old)
-    os.replace(tmp, out)
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)
-
-
-def write_json(path: Path, data: Any, *, nonfinite: str = "error") -> None:
-    """Write JSON through a temporary file renamed into place; non-finite floats are an
-    error (``nonfinite="error"``, the default: no NaN in results) or written as the strings
-    ``"inf"``, ``"-inf"``, ``"nan"`` (``nonfinite="string"``; :func:`read_json` turns them
-    back into floats)."""
-    write_text(path, json_text(data, nonfinite=nonfinite) + "\n")
-
-
-#: How ``nonfinite="string"`` writes the floats JSON has no numbers for.
-NONFINITE_STRINGS = {"inf": math.inf, "-inf": -math.inf, "nan": math.nan}
-
-
-def _encode_nonfinite(obj: Any) -> Any:
-    if isinstance(obj, float | np.floating) and not math.isfinite(float(obj)):
-        return "nan" if math.isnan(float(obj)) else ("inf" if obj > 0 else "-inf")
-    if isinstance(obj, dict):
-        return {k: _encode_nonfinite(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_encode_nonfinite(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return [_encode_nonfinite(v) for v in obj.tolist()]
-    return obj
-
-
-def _decode_nonfinite(obj: Any) -> Any:
-    if isinstance(obj, str) and obj in NONFINITE_STRINGS:
-        return NONFINITE_STRINGS[obj]
-    if isinstance(obj, dict):
-        return {k: _decode_nonfinite(v) for k, v in obj.items()}
-    if isinstance(obj, list):
-        return [_decode_nonfinite(v) for v in obj]
-    return obj
-
-
-def json_text(data: Any, *, nonfinite: str = "error") -> str:
-    """The JSON text :func:`write_json` writes (see there for ``nonfinite``)."""
-    if nonfinite not in ("error", "string"):
-        raise ValueError(f"nonfinite: expected 'error' or 'string', got {nonfinite!r}")
-    if nonfinite == "string":
-        data = _encode_nonfinite(data)
-    return json.dumps(data, indent=2, allow_nan=False, default=_json_default)
-
-
-def read_json(path: Path) -> Any:
-    """Read a file written by :func:`write_json`; the strings ``"inf"``, ``"-inf"`` and
-    ``"nan"`` become floats again (so that ``study.json`` round-trips)."""
-    return _decode_nonfinite(json.loads(Path(path).read_text(encoding="utf-8")))
-
-
-def write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
-
-
-def write_parquet(path: Path, frame: pd.DataFrame) -> None:
-    """Write ``frame`` (without its index) to ``path`` completely or not at all."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    frame.to_parquet(tmp, index=False)
-    os.replace(tmp, path)
-
-
-def _json_default(obj: Any) -> Any:
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
 
 
 def trajectories_frame(run: ScenarioRun) -> Any:
