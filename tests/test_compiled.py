@@ -204,7 +204,7 @@ def test_kernel_failures_hold_the_last_command(flag: int) -> None:
     kernel = mpc._fast.kernel
 
     def failing(*a: Any) -> Any:
-        return flag, np.empty(0), np.empty((0, 0)), np.nan, 1e-6, 3, 1
+        return flag, np.nan, 1e-6, 3, 1
 
     mpc._fast.kernel = failing
     res = mpc.step(np.array([0.2, -0.1]))

@@ -69,7 +69,12 @@ knows the tightened bounds). The controller then solves that QP (no binaries) an
 ``c = v ± d̂`` on the move's sign (hold within 1e-9); ``detect_convex=False`` always solves
 the mixed-integer problem.
 
-The compiled kernel does not reproduce these hooks: the hybrid runs on the numpy path.
+**Compiled step.** The mixed-integer problem's step runs in its own numba kernel
+(:func:`~..fast.kernel.hybrid_kernel`: the tracked valve state, the product, DAQP's branch and
+bound, the first move's command and hold, the objective without the regularisation, the
+state update), with the numpy path as its reference; a measured position's gaps are worked out
+here and handed to it in θ. A step in the convex case runs the numpy path (its QP is another
+DAQP workspace).
 """
 
 from __future__ import annotations
@@ -374,6 +379,7 @@ class HybridMPC(MPC):
         if np.any(lo >= hi):
             return None
         self._box = (self.command_min[bl] + d[bl], self.command_max[bl] - d[bl])
+        self._box_l = [(int(j), float(a), float(b)) for j, a, b in zip(bl, *self._box, strict=True)]
         s = self.settings.replace(
             input_min=lo,
             input_max=hi,
@@ -544,7 +550,37 @@ class HybridMPC(MPC):
                 u_new[j] = v_prev
                 command[j] = self._c[j]
 
-    _kernel_reproduces_hooks = False  # the compiled kernel does not know these hooks
+    # --- the compiled step -------------------------------------------------------------------
+
+    _kernel_reproduces_hooks = True  # (by its own kernel)
+    _kernel_kind = "hybrid"
+
+    def _kernel_backlash(self) -> tuple[list[int], list[float], float, int, int]:
+        """The hybrid kernel's block (:mod:`~..fast.abi`, ``HYB_*``) and floats."""
+        ints = [0 if self.measured_position else 1, len(self._bin_list)]
+        ints += self._blj + self._up0 + self._dn0
+        for cs in self._c_list:
+            ints += cs
+        ints += self._bin_list
+        floats = [self._eps_gap, *self._dl, *self._cmin_l, *self._cmax_l]
+        return ints, floats, self._eps, self._x0, len(self._bl)
+
+    def _step_compiled(self, fast: Any, y: FloatArray, r: FloatArray) -> Any:
+        if self.measured_position:  # the gaps from the readback: here, into θ
+            self._gaps()
+            self._theta[self._sl_extra] = self._xtheta
+            if self._convex is not None and self._convex_now():
+                return None  # the convex case's QP: the numpy path
+        elif self._convex is not None:  # tracked: the gaps are d̂, the box decides
+            ul = self._u.tolist()
+            if all(lo <= ul[j] <= hi for j, lo, hi in self._box_l):
+                return None
+        self._c_before = self._c
+        return super()._step_compiled(fast, y, r)
+
+    def _kernel_applied(self, out: FloatArray) -> None:
+        nz, m = self._nv, self._m
+        self._last = (self._u, out[nz + 2 * m :], out[:nz], False)
 
     # --- introspection -----------------------------------------------------------------------
 

@@ -557,7 +557,7 @@ class MPC:
         """The compiled step and its fixed arguments, where it applies: numba installed, DAQP
         through its C API with an adapter nobody has wrapped, and a controller whose per-step
         hooks the kernel reproduces (the standard MPC; the MIQP MPC but for the paper
-        encoding). ``None`` elsewhere (the numpy path)."""
+        encoding; the hybrid MPC, by its own kernel). ``None`` elsewhere (the numpy path)."""
         from ..fast import layout
         from ..fast import loader as C
         from .solvers import DaqpSolver
@@ -606,6 +606,7 @@ class MPC:
             eps0=eps0,
             extras0=ext0,
             n_backlash=nb,
+            kind=self._kernel_kind,
         )
 
     def _step_compiled(self, fast: Any, y: FloatArray, r: FloatArray) -> StepResult | None:
@@ -625,9 +626,8 @@ class MPC:
             nd = len(self._sud)
             scratch[m : m + nd] = self._sud
             self._sud = seen[1] = scratch[m : m + nd]
-        flag, out, moves, objective, solve_time, iterations, nodes = kernel(
-            theta, y, r, v, mats, F, ints, res_i
-        )
+        out = np.empty(fast.out_size)  # fresh: the command and u are handed out as its views
+        flag, objective, solve_time, iterations, nodes = kernel(theta, y, r, v, mats, F, ints, res_i, out)
         if flag == NOT_FINITE_INPUT:
             return None
         if flag == UPDATE_FAILED:
@@ -643,7 +643,9 @@ class MPC:
             )
         nz = self._nv
         out.flags.writeable = False
-        command, u_new = out[nz : nz + m], out[nz + m :]
+        command, u_new = out[nz : nz + m], out[nz + m : nz + 2 * m]
+        moves = out[: self._nz].reshape(self.M, m)
+        self._kernel_applied(out)
         self._u, self._c = u_new, command
         seen[0] = command
         self._k += 1
@@ -654,6 +656,11 @@ class MPC:
     #: The compiled kernel reproduces this class's per-step hooks (each class says so itself:
     #: a subclass that changes a hook is not compiled until it declares it).
     _kernel_reproduces_hooks = True
+    _kernel_kind = "mpc"  # which compiled kernel (:func:`~..fast.loader.step_kernel`)
+
+    def _kernel_applied(self, out: FloatArray) -> None:
+        """Hook: the kernel's ``[z; c; u; …]`` of a step it applied, before the state moves on
+        (``self._u`` and ``self._c`` are still the previous step's)."""
 
     def _kernel_backlash(self) -> tuple[list[int], list[float], float, int, int]:
         """Hook for the kernel's backlash handling of the first move: the integer data (the

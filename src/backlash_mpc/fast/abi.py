@@ -13,6 +13,15 @@ I_Y0, I_R0, I_LO0, I_HI0, I_CLAMP, I_M, I_N, I_X0, I_EXT0, I_NB, I_S0, I_HAS_S =
 I_UPDATE, I_SOLVE, I_WORK, I_QP, I_RES, I_MASK = range(12, 18)
 I_FVAL, I_TIME, I_FLAG, I_ITER, I_NODES, I_CONST0, I_NCONST, I_BINARY, I_MOVES = range(18, 27)
 I_NVR, I_F_FLTS, I_F_X, I_F_TMP = range(27, 31)  # rows of K that change; offsets into F
-N_INTS = 31
-# after the integers: the backlash inputs' j, up, down (nb each), then the rows of K that change
-# the float parameters: eps0, then move_max (m), cu_min (2m), cu_max (2m), d̂ of each backlash input
+I_ROWS = 31  # where the rows of K that change start in the integers
+N_INTS = 32
+# after the integers: the controller's backlash block, then the rows of K that change. The
+# float parameters: eps0, then move_max (m), cu_min (2m), cu_max (2m), the backlash floats.
+#
+# The MPC / MIQP kernel's blocks: the backlash inputs' j, up, down (nb each); d̂ per input.
+# The hybrid kernel's (HYB_* offsets into its integer block): whether the kernel tracks the
+# valve state itself (1) or θ's extras arrive filled (0), the number of binaries, then per
+# backlash valve j, the first move's up and down binaries (nb each), each valve's commands
+# (M per valve, valve-major) and the binaries' indices. Its floats: ε of the gap, then d̂,
+# c_min and c_max per backlash valve (nb each).
+HYB_TRACK, HYB_NBIN, HYB_VALVES = 0, 1, 2

@@ -1,4 +1,10 @@
-"""The compiled step itself (imported only when numba is; see :mod:`._compiled`)."""
+"""The compiled steps themselves (imported only when numba is; see :mod:`.loader`).
+
+Two kernels share their parts (loading θ, the product, DAQP, the point, the clip and the state
+update): :func:`kernel` for the standard and the MIQP MPC, :func:`hybrid_kernel` for the
+hybrid MPC. Both live in this one file, so that numba's disk cache, keyed on the file, never
+keeps a kernel compiled against an older version of a part.
+"""
 
 from __future__ import annotations
 
@@ -10,6 +16,9 @@ from numba import njit, types
 from numba.extending import intrinsic
 
 from .abi import (
+    HYB_NBIN,
+    HYB_TRACK,
+    HYB_VALVES,
     I_BINARY,
     I_CLAMP,
     I_CONST0,
@@ -34,6 +43,7 @@ from .abi import (
     I_QP,
     I_R0,
     I_RES,
+    I_ROWS,
     I_S0,
     I_SOLVE,
     I_TIME,
@@ -77,6 +87,101 @@ def c_solve(typingctx: Any, addr: Any, res: Any, work: Any) -> Any:
     return sig, codegen
 
 
+_jit = njit(cache=True, nogil=True)
+HOLD_TOLERANCE = 1e-9  # (the hybrid's: a first move at most this large is a hold)
+
+
+@_jit
+def _load(theta: np.ndarray, y: np.ndarray, r: np.ndarray, ints: np.ndarray) -> bool:
+    """Measurement and setpoint into θ; False (nothing else done) when one is not finite."""
+    y0, r0 = ints[I_Y0], ints[I_R0]
+    for i in range(y.shape[0]):
+        if not (np.isfinite(y[i]) and np.isfinite(r[i])):
+            return False
+        theta[y0 + i] = y[i]
+        theta[r0 + i] = r[i]
+    return True
+
+
+@_jit
+def _product_and_solve(
+    theta: np.ndarray, v: np.ndarray, K: np.ndarray, tmp: np.ndarray, flts: np.ndarray, ints: np.ndarray
+) -> int:
+    """``v = K θ`` on the rows that change (the others hold their constants), the first move's
+    box ∩ [−Δu_max, Δu_max], DAQP's update and solve; ``UPDATE_FAILED`` or 0."""
+    np.dot(K, theta, tmp)
+    rows = ints[I_ROWS]
+    for i in range(tmp.shape[0]):
+        v[ints[rows + i]] = tmp[i]
+    if ints[I_CLAMP]:
+        lo0, hi0 = ints[I_LO0], ints[I_HI0]
+        for j in range(ints[I_M]):
+            mm = flts[1 + j]
+            if v[lo0 + j] < -mm:
+                v[lo0 + j] = -mm
+            if v[hi0 + j] > mm:
+                v[hi0 + j] = mm
+    # a refused update (e.g. crossed bounds) leaves old data: hold. -6 (no initial working set
+    # from the new equalities) comes after the data is in: the solve then decides (infeasible)
+    uf: int = c_update(ints[I_UPDATE], np.int32(ints[I_MASK]), ints[I_WORK], ints[I_QP])  # type: ignore[call-arg]
+    if uf < 0 and uf != -6:
+        return UPDATE_FAILED
+    c_solve(ints[I_SOLVE], ints[I_RES], ints[I_WORK])
+    return 0
+
+
+@_jit
+def _result(res_i: np.ndarray, ints: np.ndarray) -> tuple[int, float, int, int, float]:
+    """DAQP's exit flag, solve time, iterations, nodes (an MIQP's) and objective."""
+    res_f = res_i.view(np.float64)
+    nodes = res_i[ints[I_NODES]] if ints[I_BINARY] else 0
+    return res_i[ints[I_FLAG]], res_f[ints[I_TIME]], res_i[ints[I_ITER]], nodes, res_f[ints[I_FVAL]]
+
+
+@_jit
+def _usable(flag: int) -> bool:
+    return flag == 1 or flag == 2 or flag == 4 or flag == 5
+
+
+@_jit
+def _point(xsol: np.ndarray, out: np.ndarray) -> bool:
+    """DAQP's point into the start of ``out``; False when it is not finite."""
+    zz = 0.0
+    for i in range(xsol.shape[0]):
+        out[i] = xsol[i]
+        zz += out[i] * out[i]
+    return bool(np.isfinite(zz))
+
+
+@_jit
+def _finish(
+    out: np.ndarray,
+    theta: np.ndarray,
+    scratch: np.ndarray,
+    flts: np.ndarray,
+    AB: np.ndarray,
+    ints: np.ndarray,
+) -> None:
+    """Clip ``[command; u]`` (after z in ``out``) to their limits, keep them as the last
+    command (in scratch) and u (in θ), then the state update ``x̂⁺ = [A B] [x̂; u]`` in θ."""
+    m, n, x0, nb = ints[I_M], ints[I_N], ints[I_X0], ints[I_NB]
+    nz = ints[I_F_TMP] - ints[I_F_X]
+    cz, uz, u0 = nz, nz + m, x0 + n
+    for i in range(2 * m):
+        k = cz + i
+        if out[k] < flts[1 + m + i]:
+            out[k] = flts[1 + m + i]
+        if out[k] > flts[1 + 3 * m + i]:
+            out[k] = flts[1 + 3 * m + i]
+    for j in range(m):
+        scratch[j] = out[cz + j]
+        theta[u0 + j] = out[uz + j]
+    xn = scratch[m + 2 * nb : m + 2 * nb + n]
+    np.dot(AB, theta[x0 : x0 + n + m], xn)
+    for i in range(n):
+        theta[x0 + i] = xn[i]
+
+
 def _kernel(
     theta: np.ndarray,
     y: np.ndarray,
@@ -86,15 +191,17 @@ def _kernel(
     F: np.ndarray,
     ints: np.ndarray,
     res_i: np.ndarray,
-) -> tuple[int, np.ndarray, np.ndarray, float, float, int, int]:
-    """One step; returns DAQP's exit flag (or ours), ``[z; c; u]`` (empty on failure), the
-    planned moves (a view of it, shape (M, m)), the objective, DAQP's solve time, its
-    iterations and nodes.
+    out: np.ndarray,
+) -> tuple[int, float, float, int, int]:
+    """One step of the standard or the MIQP MPC into ``out`` = ``[z; c; u]`` (a fresh buffer
+    of the caller's: the command and u are handed out as views of it); returns DAQP's exit
+    flag (or ours), the objective, DAQP's solve time, its iterations and nodes. Nothing of
+    ``out`` is to be used after a flag that is not a solution.
 
     θ holds x̂ and u. ``mats`` = the rows of ``K`` that change, then ``[A B]``, both flat.
     ``F`` = ``[scratch | flts | DAQP's point | the changing rows of v]`` with scratch =
     ``[last command (m) | engaged direction (s_up, s_down per backlash input) | next state
-    (n)]`` and flts as laid out in :mod:`._compiled`."""
+    (n)]`` and flts as laid out in :mod:`.abi`."""
     m, n, x0, nb = ints[I_M], ints[I_N], ints[I_X0], ints[I_NB]
     nth, nvr = theta.shape[0], ints[I_NVR]
     scratch = F[: ints[I_F_FLTS]]
@@ -104,52 +211,20 @@ def _kernel(
     K = mats[: nvr * nth].reshape((nvr, nth))
     AB = mats[nvr * nth :].reshape((n, n + m))
     c0, s0 = 0, m  # last command and direction in scratch
-    # θ: measurement, setpoint, engaged direction
-    y0, r0 = ints[I_Y0], ints[I_R0]
-    for i in range(y.shape[0]):
-        if not (np.isfinite(y[i]) and np.isfinite(r[i])):
-            return NOT_FINITE_INPUT, np.empty(0), np.empty((0, 0)), np.nan, 0.0, 0, 0
-        theta[y0 + i] = y[i]
-        theta[r0 + i] = r[i]
-    if ints[I_HAS_S]:
+    if not _load(theta, y, r, ints):
+        return NOT_FINITE_INPUT, np.nan, 0.0, 0, 0
+    if ints[I_HAS_S]:  # the engaged direction into θ
         t0 = ints[I_S0]
         for b in range(2 * nb):
             theta[t0 + b] = scratch[s0 + b]
-    # v = K θ on the rows that change (the others hold their constants)
-    np.dot(K, theta, tmp)
-    rows = N_INTS + 3 * nb
-    for i in range(nvr):
-        v[ints[rows + i]] = tmp[i]
-    if ints[I_CLAMP]:  # the first move's box ∩ [−Δu_max, Δu_max]
-        lo0, hi0 = ints[I_LO0], ints[I_HI0]
-        for j in range(m):
-            mm = flts[1 + j]
-            if v[lo0 + j] < -mm:
-                v[lo0 + j] = -mm
-            if v[hi0 + j] > mm:
-                v[hi0 + j] = mm
-    # DAQP
-    # a refused update (e.g. crossed bounds) leaves old data: hold. -6 (no initial working set
-    # from the new equalities) comes after the data is in: the solve then decides (infeasible)
-    uf: int = c_update(ints[I_UPDATE], np.int32(ints[I_MASK]), ints[I_WORK], ints[I_QP])  # type: ignore[call-arg]
-    if uf < 0 and uf != -6:
-        return UPDATE_FAILED, np.empty(0), np.empty((0, 0)), np.nan, 0.0, 0, 0
-    c_solve(ints[I_SOLVE], ints[I_RES], ints[I_WORK])
-    res_f = res_i.view(np.float64)
-    flag = res_i[ints[I_FLAG]]
-    solve_time = res_f[ints[I_TIME]]
-    iterations = res_i[ints[I_ITER]]
-    nodes = res_i[ints[I_NODES]] if ints[I_BINARY] else 0
-    if not (flag == 1 or flag == 2 or flag == 4 or flag == 5):
-        return flag, np.empty(0), np.empty((0, 0)), np.nan, solve_time, iterations, nodes
+    if _product_and_solve(theta, v, K, tmp, flts, ints) == UPDATE_FAILED:
+        return UPDATE_FAILED, np.nan, 0.0, 0, 0
+    flag, solve_time, iterations, nodes, fval = _result(res_i, ints)
+    if not _usable(flag):
+        return flag, np.nan, solve_time, iterations, nodes
+    if not _point(xsol, out):  # out = [z; command; u]
+        return NOT_FINITE_POINT, np.nan, solve_time, iterations, nodes
     nz = xsol.shape[0]
-    out = np.empty(nz + 2 * m)  # [z; command; u]
-    zz = 0.0
-    for i in range(nz):
-        out[i] = xsol[i]
-        zz += out[i] * out[i]
-    if not np.isfinite(zz):
-        return NOT_FINITE_POINT, np.empty(0), np.empty((0, 0)), np.nan, solve_time, iterations, nodes
     cz, uz = nz, nz + m  # command and intended position in out
     u0 = x0 + n  # u in θ
     for j in range(m):
@@ -174,23 +249,109 @@ def _kernel(
         reg += out[i] * out[i] - out[i]
     k0 = ints[I_CONST0]
     cres = v[k0 : k0 + ints[I_NCONST]]
-    objective = res_f[ints[I_FVAL]] + np.dot(cres, cres) - flts[0] * reg
-    for i in range(2 * m):
-        k = cz + i
-        if out[k] < flts[1 + m + i]:
-            out[k] = flts[1 + m + i]
-        if out[k] > flts[1 + 3 * m + i]:
-            out[k] = flts[1 + 3 * m + i]
+    objective = fval + np.dot(cres, cres) - flts[0] * reg
+    _finish(out, theta, scratch, flts, AB, ints)
+    return flag, objective, solve_time, iterations, nodes
+
+
+def _hybrid_kernel(
+    theta: np.ndarray,
+    y: np.ndarray,
+    r: np.ndarray,
+    v: np.ndarray,
+    mats: np.ndarray,
+    F: np.ndarray,
+    ints: np.ndarray,
+    res_i: np.ndarray,
+    out: np.ndarray,
+) -> tuple[int, float, float, int, int]:
+    """One step of the hybrid MPC's mixed-integer problem (``control/hybrid.py``), the
+    arguments and the answer as :func:`kernel`'s, with ``out`` = ``[z; c; u; θ's extras]``.
+
+    θ's extras (c(k−1), γ↑, γ↓ and in contact, nb each) are the play operator's with d̂ on the
+    last command sent, or arrive filled (a measured position). The first move's command: an
+    engaged move of more than 1e-9 sends ``v ± γ`` (clipped to the command limits, the
+    position then the play operator's on it), anything else holds ``c(k−1)``. The objective
+    leaves out the binaries' ``ε (x² − x)`` and the gaps' ``ε (Δc − Δv)²``."""
+    m, n, x0, nb = ints[I_M], ints[I_N], ints[I_X0], ints[I_NB]
+    nth, nvr = theta.shape[0], ints[I_NVR]
+    scratch = F[: ints[I_F_FLTS]]
+    flts = F[ints[I_F_FLTS] : ints[I_F_X]]
+    xsol = F[ints[I_F_X] : ints[I_F_TMP]]
+    tmp = F[ints[I_F_TMP] : ints[I_F_TMP] + nvr]
+    K = mats[: nvr * nth].reshape((nvr, nth))
+    AB = mats[nvr * nth :].reshape((n, n + m))
+    hb = N_INTS  # the hybrid block
+    jv, upv, dnv = hb + HYB_VALVES, hb + HYB_VALVES + nb, hb + HYB_VALVES + 2 * nb
+    cv = hb + HYB_VALVES + 3 * nb  # the commands' indices, M per valve
+    M = ints[I_MOVES] // m
+    bins = cv + M * nb
+    fb = 1 + 5 * m  # ε of the gap, then d̂, c_min, c_max (nb each)
+    e0 = ints[I_S0]  # θ's extras
+    u0 = x0 + n
+    if not _load(theta, y, r, ints):
+        return NOT_FINITE_INPUT, np.nan, 0.0, 0, 0
+    if ints[hb + HYB_TRACK]:  # the play operator with d̂ on the last command
+        for b in range(nb):
+            j, d = ints[jv + b], flts[fb + 1 + b]
+            vj = theta[u0 + j]
+            cm = min(max(scratch[j], vj - d), vj + d)
+            theta[e0 + b] = cm
+            theta[e0 + nb + b] = d
+            theta[e0 + 2 * nb + b] = d
+            tol = 1e-9 * max(1.0, 2 * d)
+            contact = cm - vj >= d - tol or cm - vj <= tol - d
+            theta[e0 + 3 * nb + b] = 1.0 if contact else 0.0
+    if _product_and_solve(theta, v, K, tmp, flts, ints) == UPDATE_FAILED:
+        return UPDATE_FAILED, np.nan, 0.0, 0, 0
+    flag, solve_time, iterations, nodes, fval = _result(res_i, ints)
+    if not _usable(flag):
+        return flag, np.nan, solve_time, iterations, nodes
+    if not _point(xsol, out):
+        return NOT_FINITE_POINT, np.nan, solve_time, iterations, nodes
+    nz = xsol.shape[0]
+    cz, uz = nz, nz + m
+    for i in range(4 * nb):
+        out[uz + m + i] = theta[e0 + i]
     for j in range(m):
-        scratch[c0 + j] = out[cz + j]
-        theta[u0 + j] = out[uz + j]
-    # state update on [x̂; u_new] (θ holds x̂ then u)
-    xn = scratch[s0 + 2 * nb : s0 + 2 * nb + n]
-    np.dot(AB, theta[x0 : x0 + n + m], xn)
-    for i in range(n):
-        theta[x0 + i] = xn[i]
-    moves = out[: ints[I_MOVES]].reshape((ints[I_MOVES] // m, m))
-    return flag, out, moves, objective, solve_time, iterations, nodes
+        out[uz + j] = theta[u0 + j] + out[j]
+        out[cz + j] = out[uz + j]
+    for b in range(nb):
+        j = ints[jv + b]
+        dv = out[j]
+        up = out[ints[upv + b]] > 0.5 and dv > HOLD_TOLERANCE
+        down = out[ints[dnv + b]] > 0.5 and dv < -HOLD_TOLERANCE
+        v_prev, gp, gm = theta[u0 + j], theta[e0 + nb + b], theta[e0 + 2 * nb + b]
+        if up or down:
+            c = v_prev + dv + gp if up else v_prev + dv - gm
+            c = min(max(c, flts[fb + 1 + nb + b]), flts[fb + 1 + 2 * nb + b])
+            out[cz + j] = c
+            vv = min(max(v_prev, c - gp), c + gm)  # the play operator on what is sent
+            out[uz + j] = vv
+            out[j] = vv - v_prev
+        else:  # a hold is a hold
+            out[j] = 0.0
+            out[uz + j] = v_prev
+            out[cz + j] = scratch[j]
+    reg = 0.0
+    for k in range(ints[hb + HYB_NBIN]):
+        zk = out[ints[bins + k]]
+        reg += zk * zk - zk
+    gap = 0.0  # Σ (Δc − Δv)²
+    for b in range(nb):
+        j = ints[jv + b]
+        prev = theta[e0 + b]
+        for i in range(M):
+            c = out[ints[cv + b * M + i]]
+            res = c - prev - out[i * m + j]
+            gap += res * res
+            prev = c
+    k0 = ints[I_CONST0]
+    cres = v[k0 : k0 + ints[I_NCONST]]
+    objective = fval + np.dot(cres, cres) - (flts[0] * reg + flts[fb] * gap)
+    _finish(out, theta, scratch, flts, AB, ints)
+    return flag, objective, solve_time, iterations, nodes
 
 
-kernel = njit(cache=True, nogil=True)(_kernel)
+kernel = _jit(_kernel)
+hybrid_kernel = _jit(_hybrid_kernel)

@@ -50,11 +50,12 @@ class KernelSpec:
     cu_min: np.ndarray  # [command_min; input_min]
     cu_max: np.ndarray
     AB: np.ndarray  # [A B], contiguous
-    backlash_ints: list[int]  # the backlash inputs, then their up and down binaries' offsets
-    backlash_d: list[float]  # d̂ of each backlash input
+    backlash_ints: list[int]  # the kernel's backlash block (its layout: :mod:`.abi`)
+    backlash_d: list[float]  # its backlash floats
     eps0: float  # the binaries' regularisation
     extras0: int  # where the first move's extra variables start
     n_backlash: int
+    kind: str = "mpc"  # which kernel: "mpc" (standard and MIQP) or "hybrid"
 
 
 @dataclass
@@ -67,11 +68,12 @@ class CompiledStep:
     kernel: Any
     args: tuple[np.ndarray, ...]  # (θ, v, mats, F, ints, result's integers)
     scratch: np.ndarray  # F: [last command | engaged direction | next state | floats | x | tmp]
+    out_size: int  # the length of the fresh ``out`` each step passes: [z; c; u; the kind's tail]
 
 
 def pack(spec: KernelSpec, ws: daqp_c.CWorkspace, has_binary: bool, owner: Any = None) -> CompiledStep:
     """Point DAQP at the spec's buffers and lay out the kernel's arguments."""
-    kernel = step_kernel()
+    kernel = step_kernel(spec.kind)
     ws.point(spec.f, spec.lower, spec.upper)
     m, n, nv, nb = spec.m, spec.n, spec.nv, spec.n_backlash
     nall = len(spec.lower)
@@ -118,6 +120,7 @@ def pack(spec: KernelSpec, ws: daqp_c.CWorkspace, has_binary: bool, owner: Any =
     fields[C.I_F_X] = n_scratch + len(flts)
     fields[C.I_F_TMP] = n_scratch + len(flts) + nv
     F[n_scratch : n_scratch + len(flts)] = flts
+    fields[C.I_ROWS] = C.N_INTS + len(spec.backlash_ints)
     ints = np.zeros(C.N_INTS + len(spec.backlash_ints) + len(changing), dtype=np.int64)
     for k, val in fields.items():
         ints[k] = val
@@ -129,7 +132,8 @@ def pack(spec: KernelSpec, ws: daqp_c.CWorkspace, has_binary: bool, owner: Any =
     res_i = np.frombuffer(
         memoryview((ctypes.c_char * ctypes.sizeof(R)).from_buffer(ws.result)), dtype=np.int32
     )
-    return CompiledStep(owner, ws, kernel, (spec.theta, spec.v, mats, F, ints, res_i), F)
+    tail = 4 * nb if spec.kind == "hybrid" else 0  # the hybrid's: θ's extras of the step
+    return CompiledStep(owner, ws, kernel, (spec.theta, spec.v, mats, F, ints, res_i), F, nv + 2 * m + tail)
 
 
 __all__ = ["CompiledStep", "KernelSpec", "pack"]

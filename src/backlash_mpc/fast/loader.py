@@ -26,7 +26,7 @@ from .abi import NOT_FINITE_INPUT, NOT_FINITE_POINT, UPDATE_FAILED  # noqa: F401
 
 _numba: Any = None
 _reason: str | None = None
-_kernel: Any = None
+_kernels: dict[str, Any] = {}
 
 def available() -> tuple[bool, str | None]:
     """Whether the compiled step can be used here, and why not."""
@@ -44,14 +44,14 @@ def available() -> tuple[bool, str | None]:
     return _numba is not None, _reason
 
 
-def step_kernel() -> Any:
-    """The compiled step (compiled on first use, cached on disk by numba)."""
-    global _kernel
-    if _kernel is None:
+def step_kernel(kind: str = "mpc") -> Any:
+    """The compiled step of the standard and MIQP MPC (``kind = "mpc"``) or of the hybrid MPC
+    (``"hybrid"``), compiled on first use, cached on disk by numba."""
+    if kind not in _kernels:
         ok, reason = available()
         if not ok:
             raise RuntimeError(f"the compiled step is unavailable: {reason}")
-        from .kernel import kernel
+        from . import kernel
 
-        _kernel = kernel
-    return _kernel
+        _kernels.update(mpc=kernel.kernel, hybrid=kernel.hybrid_kernel)
+    return _kernels[kind]
