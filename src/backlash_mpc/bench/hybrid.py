@@ -10,8 +10,8 @@ as solved, regularisation included, ``½ zᵀHz + fᵀz + c``, ours from the ste
 
 Sections: ``paper_size`` (M = 1, backlash on u2: our full step against Gurobi, CPLEX and SCIP,
 each on a persistent model updated per step) and ``scaling`` (M ∈ {1, 2, 4, 8} × 1–3 backlash
-valves, against Gurobi). The hybrid runs on the numpy path (the compiled kernel does not
-reproduce its hooks), which the timings include.
+valves, against Gurobi). The hybrid's mixed-integer step runs on its compiled kernel where
+that applies (the section records the path its steps took).
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ from .instances import (
     keep_fastest,
     simulate_recorded,
 )
-from .measure import REL_TOL, ours_summary, run_backend, speedups, subset
+from .measure import REL_TOL, ours_summary, path_label, run_backend, speedups, subset
 from .report import slowest_vs_gurobi, target_row
 from .sections import QUICK, Plan
 
@@ -69,10 +69,10 @@ def _loop(sc: Scenario, steps: int, record: bool) -> _PointRecorder:
 
 def collect_hybrid(
     base: Scenario, M: int, valves: tuple[str, ...], steps: int
-) -> tuple[Instances, list[float]]:
+) -> tuple[Instances, list[float], str]:
     """The hybrid's closed-loop problems of one cell, with our step's times and the
     regularised objective of our own point (and the objectives the step reported, to check
-    a re-timing run repeats the recorded one)."""
+    a re-timing run repeats the recorded one, and how the steps ran)."""
     sc = cell_scenario(base, M, valves)
     rec = _loop(sc, steps, True)
     probs = [p for p, _ in rec.problems]
@@ -100,7 +100,7 @@ def collect_hybrid(
     for k, z in enumerate(rec.points):
         if z is not None:
             S.objective[k] = S.objective_of(k, z)
-    return S, [r.objective for r in rec.results]
+    return S, [r.objective for r in rec.results], path_label(rec.mpc)
 
 
 def _retime(base: Scenario, S: Instances, reported: list[float]) -> None:
@@ -109,7 +109,7 @@ def _retime(base: Scenario, S: Instances, reported: list[float]) -> None:
 
 def hybrid_paper_size(base: Scenario, plan: Plan, say: Callable[[str], None]) -> dict[str, Any]:
     say(f"hybrid paper size: {plan.paper_steps} closed-loop steps")
-    S, reported = collect_hybrid(base, 1, BACKLASH_INPUTS[1], plan.paper_steps)
+    S, reported, path = collect_hybrid(base, 1, BACKLASH_INPUTS[1], plan.paper_steps)
     every = list(range(S.steps))
     nb = plan.build_solve_instances
     between = partial(_retime, base, S, reported)
@@ -128,6 +128,7 @@ def hybrid_paper_size(base: Scenario, plan: Plan, say: Callable[[str], None]) ->
             "M": 1,
             "valves": list(S.valves),
             "move_penalty": "command",
+            "path": path,
             "binaries": int(len(S.binaries)),
             "variables": S.n,
             "rows": int(S.A.shape[0]),
@@ -148,7 +149,7 @@ def hybrid_scaling(
         nbin = 2 * nval * M
         steps = plan.scaling_steps(nbin)
         say(f"hybrid scaling: M={M} valves={nval} ({steps} steps)")
-        S, reported = collect_hybrid(base, M, valves, steps)
+        S, reported, path = collect_hybrid(base, M, valves, steps)
         every = list(range(S.steps))
         B = plan.budget_s
         between = partial(_retime, base, S, reported)
@@ -166,6 +167,7 @@ def hybrid_scaling(
                 "variables": S.n,
                 "rows": int(S.A.shape[0]),
                 "steps": S.steps,
+                "path": path,
                 "ours_median_s": ours["ours_step_median_s"],
                 "ours_max_s": ours["ours_step_max_s"],
                 "daqp_solve_median_s": ours["daqp_solve_median_s"],
@@ -263,8 +265,7 @@ def hybrid_markdown(doc: dict[str, Any]) -> str:
         "",
         f'Closed loop of {ps["case"]} with the hybrid strategy, `move_penalty = "command"`; every '
         "solver gets the problem each step solved (regularisation included) and objectives are "
-        "compared on it. Our step runs on the numpy path (the compiled kernel does not cover the "
-        f"hybrid). {doc['elapsed_s']:.0f} s.",
+        f"compared on it. Our step: {ps.get('path', 'not recorded')}. {doc['elapsed_s']:.0f} s.",
         "",
         "| target | goal | measured | verdict | detail |",
         "|---|---|---|---|---|",

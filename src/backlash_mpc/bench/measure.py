@@ -271,7 +271,7 @@ def profile_step(base: Scenario, steps: int) -> dict[str, Any]:
         "step_median_s": float(np.median(t)),
         "daqp_solve_median_s": float(np.median(solve)),
         "compiled": runs_compiled(as_run.mpc),
-        "path": _path_label(as_run.mpc),
+        "path": path_label(as_run.mpc),
     }
     rec = run_loop(sc, steps, partial(SplitRecorder, profiler=None), compiled=False)
     t = np.array(rec.times)
@@ -298,7 +298,8 @@ def profile_step(base: Scenario, steps: int) -> dict[str, Any]:
     return split
 
 
-def _path_label(mpc: Any) -> str:
+def path_label(mpc: Any) -> str:
+    """How the controller's steps ran: the compiled step or the numpy path (and why)."""
     from ..fast import loader as _compiled
 
     if runs_compiled(mpc):
@@ -319,6 +320,7 @@ __all__ = [
     "OBJ_FLOOR",
     "REL_TOL",
     "ours_summary",
+    "path_label",
     "profile_step",
     "rel_diff",
     "run_backend",

@@ -406,7 +406,8 @@ class HybridMPC(MPC):
         self._seen_down = self.d_hat[self._bl].copy()  # last engaged there (d̂ before)
         self._v_seen = self._u.copy()  # measured mode: the last position read
         self._c_before = self._c.copy()  # the command before the last one
-        self._last: tuple[Any, ...] | None = None
+        self._last_numpy: tuple[Any, ...] | None = None  # (see _last)
+        self._kernel_out = None
         self._gaps()
 
     def _gaps(self) -> None:
@@ -466,15 +467,6 @@ class HybridMPC(MPC):
         self._u = pos
         self._theta[self._sl_u] = pos
 
-    def step(
-        self, measurement: Any, setpoint: Any = None, position: Any = None, measured_disturbance: Any = None
-    ) -> Any:
-        """One control step (see :meth:`MPC.step`); ``position``, the valves' measured
-        ``v(k−1)``, is used when the controller was built with ``measured_position=True``."""
-        if self.measured_position and position is not None:
-            self._take_position(position)
-        return super().step(measurement, setpoint, measured_disturbance=measured_disturbance)
-
     def _advance(self, u_new: FloatArray, command: FloatArray, z: FloatArray | None) -> None:
         self._c_before = self._c
         super()._advance(u_new, command, z)
@@ -527,7 +519,8 @@ class HybridMPC(MPC):
         nb = len(self._bl)
         x = self._xtheta.tolist()
         convex = len(z) != self._nv
-        self._last = (self._u, self._xtheta.copy(), z, convex)
+        self._last_numpy = (self._u, self._xtheta.copy(), z, convex)
+        self._kernel_out = None
         tol = HOLD_TOLERANCE
         ul = self._u.tolist()
         for b, j in enumerate(self._blj):
@@ -567,6 +560,7 @@ class HybridMPC(MPC):
 
     def _step_compiled(self, fast: Any, y: FloatArray, r: FloatArray) -> Any:
         if self.measured_position:  # the gaps from the readback: here, into θ
+            self._c_before = self._c
             self._gaps()
             self._theta[self._sl_extra] = self._xtheta
             if self._convex is not None and self._convex_now():
@@ -575,12 +569,16 @@ class HybridMPC(MPC):
             ul = self._u.tolist()
             if all(lo <= ul[j] <= hi for j, lo, hi in self._box_l):
                 return None
-        self._c_before = self._c
-        return super()._step_compiled(fast, y, r)
+        return MPC._step_compiled(self, fast, y, r)
 
-    def _kernel_applied(self, out: FloatArray) -> None:
+    @property
+    def _last(self) -> tuple[Any, ...] | None:
+        """The last applied plan: ``(v(k−1), θ's extras, point, convex case)``."""
+        out = self._kernel_out
+        if out is None:
+            return self._last_numpy
         nz, m = self._nv, self._m
-        self._last = (self._u, out[nz + 2 * m :], out[:nz], False)
+        return (self._kernel_u_prev, out[nz + 2 * m :], out[:nz], False)
 
     # --- introspection -----------------------------------------------------------------------
 

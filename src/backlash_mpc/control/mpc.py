@@ -27,10 +27,10 @@ import numpy as np
 
 from .._validation import FloatArray, as_vector
 from ..errors import ModelError, ValidationError, ValidationTypeError
-from ..fast.abi import NOT_FINITE_INPUT, NOT_FINITE_POINT, UPDATE_FAILED
 from ..plant.models import LinearModel, rest_state
 from . import reference
 from .base import ExtraRows, ExtraVariables, MPCSettings, StepResult
+from .compiled import CompiledStep
 from .condense import (
     add_residuals,
     check_memory,
@@ -43,7 +43,6 @@ from .condense import (
 from .estimators import feed_measured, internal_model, make_estimator
 from .solvers import (
     BINARY,
-    DAQP_STATUS,
     EQUALITY,
     INEQUALITY,
     QPProblem,
@@ -74,7 +73,7 @@ def _floats(a: Any) -> FloatArray:
         return _EMPTY
 
 
-class MPC:
+class MPC(CompiledStep):
     """Standard MPC with move suppression, IRVs, input/move limits and soft output limits.
 
     Parameters
@@ -448,6 +447,11 @@ class MPC:
         return self._u.copy()
 
     _has_extra_bounds = False  # a subclass that overrides _extra_bounds sets it
+    _kernel_reproduces_hooks = True  # (see CompiledStep: each class says so itself)
+    uses_position = False  # whether step() takes the valves' measured position
+
+    def _take_position(self, position: Any) -> None:
+        """Hook: a measured valve position ``v(k−1)``, for a controller that uses it."""
 
     def _extra_bounds(self, lower: FloatArray, upper: FloatArray, offset: int) -> None:
         """Hook: per-step changes to the bounds that are not affine in θ (called on the
@@ -462,8 +466,9 @@ class MPC:
     ) -> StepResult:
         """One control step: measurement ``y(k)`` (shape (p,)) → command ``c(k)``.
 
-        ``position`` (the valves' measured position) is not used by this controller.
-        ``measured_disturbance`` (shape (nm,), the model's measured disturbance channels in
+        ``position`` (the valves' measured position) is used by controllers whose
+        ``uses_position`` is true (the hybrid MPC with a measured position); the others ignore
+        it. ``measured_disturbance`` (shape (nm,), the model's measured disturbance channels in
         the order of ``model.measured_disturbances``) is required when the model has any:
         it is fed forward, held over the horizon.
 
@@ -471,7 +476,12 @@ class MPC:
         measurement holds the last command and reports ``"bad_measurement"``.
         """
         p = self._p
-        y = _floats(measurement)
+        if position is not None and self.uses_position:
+            self._take_position(position)
+        try:
+            y = np.asarray(measurement, dtype=float)
+        except (TypeError, ValueError):
+            y = _EMPTY
         if y.shape != (p,):  # (as_vector names the field, for a string too)
             y = as_vector("measurement", measurement, p, finite=False, allow_nan=True)
         if setpoint is None:
@@ -534,140 +544,6 @@ class MPC:
         # (status._value_: what .value returns, without the descriptor's cost)
         t, nodes, iters = out.solve_time, out.nodes, out.iterations
         return StepResult(command, u_new, moves, status._value_, True, objective, t, message, nodes, iters)
-
-    @property
-    def compiled(self) -> bool:
-        """Use the compiled step where it applies (default True); False: the numpy path."""
-        return self._compiled
-
-    @compiled.setter
-    def compiled(self, value: bool) -> None:
-        self._compiled = bool(value)
-        self._fast_for = None  # decided again at the next step
-
-    def prepare(self) -> None:
-        """Set up the compiled step now rather than at the first step (which then takes the
-        time of loading numba's cached kernel, or compiling it on a new machine). Call it
-        again after wrapping or replacing the solver adapter."""
-        self._fast = self._compiled_step()
-        self._fast_for = self._solver
-        self._fast_seen: list[Any] = [None, None]  # the command and direction the kernel holds
-
-    def _compiled_step(self) -> Any:
-        """The compiled step and its fixed arguments, where it applies: numba installed, DAQP
-        through its C API with an adapter nobody has wrapped, and a controller whose per-step
-        hooks the kernel reproduces (the standard MPC; the MIQP MPC but for the paper
-        encoding; the hybrid MPC, by its own kernel). ``None`` elsewhere (the numpy path)."""
-        from ..fast import layout
-        from ..fast import loader as C
-        from .solvers import DaqpSolver
-
-        s = self._solver
-        if not self.compiled or not C.available()[0] or type(s) is not DaqpSolver:
-            return None
-        ws = s.c_workspace
-        if ws is None:
-            return None  # the adapter runs DAQP through daqp.Model, or it has been wrapped
-        if not type(self).__dict__.get("_kernel_reproduces_hooks", False):
-            return None  # a subclass whose per-step hooks the kernel does not know
-        if self._has_extra_bounds or not self.estimator.compiled:
-            return None
-        return layout.pack(self._kernel_spec(), ws, s.has_binary, owner=s)
-
-    def _kernel_spec(self) -> Any:
-        """This controller described for the compiled step (:class:`~..fast.layout.KernelSpec`)."""
-        from ..fast.layout import KernelSpec
-
-        bl_ints, bl_d, eps0, ext0, nb = self._kernel_backlash()
-        return KernelSpec(
-            theta=self._theta,
-            v=self._v,
-            f=self._v_f,
-            lower=self._v_lower,
-            upper=self._v_upper,
-            K=self._K_step,
-            one=self._lay["one"].start,
-            y0=self._sl_y.start,
-            r0=self._sl_r.start,
-            x0=self._sl_x.start,
-            extra0=self._sl_extra.start,
-            has_extra=self._has_extra_theta,
-            m=self._m,
-            n=self._n,
-            nv=self._nv,
-            n_moves=self._nz,
-            clamp_moves=self._clamp_moves,
-            move_max=self.move_max,
-            cu_min=self._cu_min,
-            cu_max=self._cu_max,
-            AB=self._AB,
-            backlash_ints=bl_ints,
-            backlash_d=bl_d,
-            eps0=eps0,
-            extras0=ext0,
-            n_backlash=nb,
-            kind=self._kernel_kind,
-        )
-
-    def _step_compiled(self, fast: Any, y: FloatArray, r: FloatArray) -> StepResult | None:
-        """One step through the compiled kernel; ``None`` (nothing changed) when the
-        measurement or setpoint is not finite, which the numpy path then reports."""
-        kernel = fast.kernel
-        theta, v, mats, F, ints, res_i = fast.args
-        seen = self._fast_seen
-        m = self._m
-        scratch = F
-        # the kernel keeps the last command and the engaged direction in scratch; the
-        # direction is a view of it, the command a copy: take them over when something else
-        # (a hold, a reset) has replaced them since
-        if self._c is not seen[0]:
-            scratch[:m] = self._c
-        if self._sud is not seen[1]:
-            nd = len(self._sud)
-            scratch[m : m + nd] = self._sud
-            self._sud = seen[1] = scratch[m : m + nd]
-        out = np.empty(fast.out_size)  # fresh: the command and u are handed out as its views
-        flag, objective, solve_time, iterations, nodes = kernel(theta, y, r, v, mats, F, ints, res_i, out)
-        if flag == NOT_FINITE_INPUT:
-            return None
-        if flag == UPDATE_FAILED:
-            return self._hold(SolveStatus.FAILED.value, "DAQP refused the step's data; held", 0.0)
-        if flag == NOT_FINITE_POINT:
-            why = "solver returned a non-finite point; held"
-            return self._hold(SolveStatus.FAILED.value, why, solve_time, nodes, iterations)
-        entry = DAQP_STATUS.get(flag)
-        status, message = (SolveStatus.FAILED, f"DAQP exit flag {flag}") if entry is None else entry
-        if status not in _USABLE:
-            return self._hold(
-                status._value_, f"solver: {message}; held the last command", solve_time, nodes, iterations
-            )
-        nz = self._nv
-        out.flags.writeable = False
-        command, u_new = out[nz : nz + m], out[nz + m : nz + 2 * m]
-        moves = out[: self._nz].reshape(self.M, m)
-        self._kernel_applied(out)
-        self._u, self._c = u_new, command
-        seen[0] = command
-        self._k += 1
-        message = message if status is not SolveStatus.OPTIMAL else ""
-        t, iters = solve_time, iterations
-        return StepResult(command, u_new, moves, status._value_, True, objective, t, message, nodes, iters)
-
-    #: The compiled kernel reproduces this class's per-step hooks (each class says so itself:
-    #: a subclass that changes a hook is not compiled until it declares it).
-    _kernel_reproduces_hooks = True
-    _kernel_kind = "mpc"  # which compiled kernel (:func:`~..fast.loader.step_kernel`)
-
-    def _kernel_applied(self, out: FloatArray) -> None:
-        """Hook: the kernel's ``[z; c; u; …]`` of a step it applied, before the state moves on
-        (``self._u`` and ``self._c`` are still the previous step's)."""
-
-    def _kernel_backlash(self) -> tuple[list[int], list[float], float, int, int]:
-        """Hook for the kernel's backlash handling of the first move: the integer data (the
-        inputs, then the up and the down binaries' offsets in the first move's extras), each
-        input's d̂, the regularisation ε, where the extras start and how many inputs. The
-        standard MPC has none."""
-        return [], [], 0.0, self._nv, 0
 
     def _fill_theta(self, y: FloatArray, r: FloatArray) -> None:
         """Put measurement ``y`` and setpoint ``r`` into θ (which holds x̂ and u already)."""

@@ -183,15 +183,15 @@ def _finish(
 
 
 def _kernel(
-    theta: np.ndarray,
     y: np.ndarray,
     r: np.ndarray,
+    out: np.ndarray,
+    theta: np.ndarray,
     v: np.ndarray,
     mats: np.ndarray,
     F: np.ndarray,
     ints: np.ndarray,
     res_i: np.ndarray,
-    out: np.ndarray,
 ) -> tuple[int, float, float, int, int]:
     """One step of the standard or the MIQP MPC into ``out`` = ``[z; c; u]`` (a fresh buffer
     of the caller's: the command and u are handed out as views of it); returns DAQP's exit
@@ -255,15 +255,15 @@ def _kernel(
 
 
 def _hybrid_kernel(
-    theta: np.ndarray,
     y: np.ndarray,
     r: np.ndarray,
+    out: np.ndarray,
+    theta: np.ndarray,
     v: np.ndarray,
     mats: np.ndarray,
     F: np.ndarray,
     ints: np.ndarray,
     res_i: np.ndarray,
-    out: np.ndarray,
 ) -> tuple[int, float, float, int, int]:
     """One step of the hybrid MPC's mixed-integer problem (``control/hybrid.py``), the
     arguments and the answer as :func:`kernel`'s, with ``out`` = ``[z; c; u; θ's extras]``.

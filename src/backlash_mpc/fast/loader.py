@@ -28,6 +28,7 @@ _numba: Any = None
 _reason: str | None = None
 _kernels: dict[str, Any] = {}
 
+
 def available() -> tuple[bool, str | None]:
     """Whether the compiled step can be used here, and why not."""
     global _numba, _reason

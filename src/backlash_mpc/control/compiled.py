@@ -1,0 +1,179 @@
+"""The compiled step's side of the controllers (:class:`CompiledStep`, a base of
+:class:`~.mpc.MPC`): whether it applies, the controller described for it
+(:class:`~..fast.layout.KernelSpec`), and one step through it with the status handling and
+holds of the numpy path (:meth:`~.mpc.MPC.step`, the reference the tests compare it with).
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from .._validation import FloatArray
+from ..fast.abi import NOT_FINITE_INPUT, NOT_FINITE_POINT, UPDATE_FAILED
+from .base import StepResult
+from .solvers import DAQP_STATUS, SolveStatus
+
+_USABLE = frozenset(s for s in SolveStatus if s.usable)
+_OPTIMAL = SolveStatus.OPTIMAL.value
+
+
+class CompiledStep:
+    """The compiled step of a controller (mixed into :class:`~.mpc.MPC`, whose state it reads)."""
+
+    if TYPE_CHECKING:  # the controller's state this part reads and writes
+        _compiled: bool
+        _fast: Any
+        _fast_for: Any
+        _solver: Any
+        _c: FloatArray
+        _u: FloatArray
+        _sud: FloatArray
+        _k: int
+        _m: int
+        _nv: int
+        _nz: int
+        M: int
+
+        def __getattr__(self, name: str) -> Any: ...
+
+    @property
+    def compiled(self) -> bool:
+        """Use the compiled step where it applies (default True); False: the numpy path."""
+        return self._compiled
+
+    @compiled.setter
+    def compiled(self, value: bool) -> None:
+        self._compiled = bool(value)
+        self._fast_for = None  # decided again at the next step
+
+    def prepare(self) -> None:
+        """Set up the compiled step now rather than at the first step (which then takes the
+        time of loading numba's cached kernel, or compiling it on a new machine). Call it
+        again after wrapping or replacing the solver adapter."""
+        self._fast = self._compiled_step()
+        self._fast_for = self._solver
+        self._fast_seen: list[Any] = [None, None]  # the command and direction the kernel holds
+
+    def _compiled_step(self) -> Any:
+        """The compiled step and its fixed arguments, where it applies: numba installed, DAQP
+        through its C API with an adapter nobody has wrapped, and a controller whose per-step
+        hooks the kernel reproduces (the standard MPC; the MIQP MPC but for the paper
+        encoding; the hybrid MPC, by its own kernel). ``None`` elsewhere (the numpy path)."""
+        from ..fast import layout
+        from ..fast import loader as C
+        from .solvers import DaqpSolver
+
+        s = self._solver
+        if not self.compiled or not C.available()[0] or type(s) is not DaqpSolver:
+            return None
+        ws = s.c_workspace
+        if ws is None:
+            return None  # the adapter runs DAQP through daqp.Model, or it has been wrapped
+        if not type(self).__dict__.get("_kernel_reproduces_hooks", False):
+            return None  # a subclass whose per-step hooks the kernel does not know
+        if self._has_extra_bounds or not self.estimator.compiled:
+            return None
+        return layout.pack(self._kernel_spec(), ws, s.has_binary, owner=s)
+
+    def _kernel_spec(self) -> Any:
+        """This controller described for the compiled step (:class:`~..fast.layout.KernelSpec`)."""
+        from ..fast.layout import KernelSpec
+
+        bl_ints, bl_d, eps0, ext0, nb = self._kernel_backlash()
+        return KernelSpec(
+            theta=self._theta,
+            v=self._v,
+            f=self._v_f,
+            lower=self._v_lower,
+            upper=self._v_upper,
+            K=self._K_step,
+            one=self._lay["one"].start,
+            y0=self._sl_y.start,
+            r0=self._sl_r.start,
+            x0=self._sl_x.start,
+            extra0=self._sl_extra.start,
+            has_extra=self._has_extra_theta,
+            m=self._m,
+            n=self._n,
+            nv=self._nv,
+            n_moves=self._nz,
+            clamp_moves=self._clamp_moves,
+            move_max=self.move_max,
+            cu_min=self._cu_min,
+            cu_max=self._cu_max,
+            AB=self._AB,
+            backlash_ints=bl_ints,
+            backlash_d=bl_d,
+            eps0=eps0,
+            extras0=ext0,
+            n_backlash=nb,
+            kind=self._kernel_kind,
+        )
+
+    def _step_compiled(self, fast: Any, y: FloatArray, r: FloatArray) -> StepResult | None:
+        """One step through the compiled kernel; ``None`` (nothing changed) when the
+        measurement or setpoint is not finite, which the numpy path then reports."""
+        kernel, args = fast.kernel, fast.args
+        F = args[3]
+        seen = self._fast_seen
+        m = self._m
+        scratch = F
+        # the kernel keeps the last command and the engaged direction in scratch; the
+        # direction is a view of it, the command a copy: take them over when something else
+        # (a hold, a reset) has replaced them since
+        if self._c is not seen[0]:
+            scratch[:m] = self._c
+        if self._sud is not seen[1]:
+            nd = len(self._sud)
+            scratch[m : m + nd] = self._sud
+            self._sud = seen[1] = scratch[m : m + nd]
+        out = np.empty(fast.out_size)  # fresh: the command and u are handed out as its views
+        flag, objective, solve_time, iterations, nodes = kernel(y, r, out, *args)
+        if flag == 1:  # optimal: the usual case, decided first
+            value, message = _OPTIMAL, ""
+        else:
+            if flag == NOT_FINITE_INPUT:
+                return None
+            if flag == UPDATE_FAILED:
+                return self._hold(SolveStatus.FAILED.value, "DAQP refused the step's data; held", 0.0)
+            if flag == NOT_FINITE_POINT:
+                why = "solver returned a non-finite point; held"
+                return self._hold(SolveStatus.FAILED.value, why, solve_time, nodes, iterations)
+            entry = DAQP_STATUS.get(flag)
+            status, message = (SolveStatus.FAILED, f"DAQP exit flag {flag}") if entry is None else entry
+            if status not in _USABLE:
+                why = f"solver: {message}; held the last command"
+                return self._hold(status._value_, why, solve_time, nodes, iterations)
+            value = status._value_
+        nz = self._nv
+        out.flags.writeable = False
+        command, u_new = out[nz : nz + m], out[nz + m : nz + 2 * m]
+        moves = out[: self._nz].reshape(self.M, m)
+        self._kernel_out = out
+        self._kernel_u_prev = self._u
+        self._u, self._c = u_new, command
+        seen[0] = command
+        self._k += 1
+        t, iters = solve_time, iterations
+        return StepResult(command, u_new, moves, value, True, objective, t, message, nodes, iters)
+
+    #: The compiled kernel reproduces this class's per-step hooks (each class says so itself:
+    #: a subclass that changes a hook is not compiled until it declares it).
+    _kernel_reproduces_hooks = False  # (read from each class's own dict, never inherited)
+    _kernel_kind = "mpc"  # which compiled kernel (:func:`~..fast.loader.step_kernel`)
+    #: The kernel's ``[z; c; u; …]`` of the last step it applied (None: the numpy path's was
+    #: the last applied step) and u before that step
+    _kernel_out: FloatArray | None = None
+    _kernel_u_prev: FloatArray | None = None
+
+    def _kernel_backlash(self) -> tuple[list[int], list[float], float, int, int]:
+        """Hook for the kernel's backlash handling of the first move: the integer data (the
+        inputs, then the up and the down binaries' offsets in the first move's extras), each
+        input's d̂, the regularisation ε, where the extras start and how many inputs. The
+        standard MPC has none."""
+        return [], [], 0.0, self._nv, 0
+
+
+__all__ = ["CompiledStep"]
