@@ -31,18 +31,28 @@ pytestmark = pytest.mark.skipif(
 
 
 class Counting:
-    """Wraps a controller's kernel and counts the steps it ran."""
+    """Wraps a controller's kernels and counts the steps each ran: ``calls`` the
+    mixed-integer problem's, ``convex_calls`` the convex case's."""
 
     def __init__(self, ctrl: HybridMPC) -> None:
         ctrl.prepare()
         assert ctrl._fast is not None, "the hybrid's compiled step did not set up"
-        self.inner = ctrl._fast.kernel
-        self.calls = 0
-        ctrl._fast.kernel = self
+        self.calls = self.convex_calls = 0
+        mixed, convex = ctrl._fast.kernel, None
 
-    def __call__(self, *args: Any) -> Any:
-        self.calls += 1
-        return self.inner(*args)
+        def count_mixed(*args: Any) -> Any:
+            self.calls += 1
+            return mixed(*args)
+
+        ctrl._fast.kernel = count_mixed
+        if ctrl._fast_convex is not None:
+            convex = ctrl._fast_convex.kernel
+
+            def count_convex(*args: Any) -> Any:
+                self.convex_calls += 1
+                return convex(*args)
+
+            ctrl._fast_convex.kernel = count_convex
 
 
 def pair(make: Any) -> tuple[HybridMPC, HybridMPC, Counting]:
@@ -104,7 +114,7 @@ def test_closed_loop_is_the_numpy_paths(case: str, options: dict[str, Any]) -> N
         res = simulate(model, valve, ctrl, 300, disturbances=sc.disturbances, setpoint=sc.settings.setpoint)
         runs.append(res)
     a, b = runs
-    assert counter is not None and counter.calls > 0
+    assert counter is not None and counter.calls + counter.convex_calls == 300  # every step compiled
     np.testing.assert_allclose(a.c, b.c, rtol=0, atol=1e-10)
     np.testing.assert_allclose(a.y, b.y, rtol=0, atol=1e-10)
     assert list(a.status) == list(b.status)
@@ -112,7 +122,7 @@ def test_closed_loop_is_the_numpy_paths(case: str, options: dict[str, Any]) -> N
 
 def test_random_hybrids_step_alike() -> None:
     rng = np.random.default_rng(12)
-    done = kernel_steps = measured = 0
+    done = kernel_steps = convex_steps = measured = 0
     while done < 60:
         case = random_case(rng)
         opts = dict(case.options)
@@ -141,8 +151,9 @@ def test_random_hybrids_step_alike() -> None:
             measured += 1
         run_pair(fast, slow, ys, rs, pos)
         kernel_steps += counter.calls
+        convex_steps += counter.convex_calls
         done += 1
-    assert kernel_steps > 200 and measured > 10
+    assert kernel_steps > 200 and convex_steps > 50 and measured > 10
 
 
 def test_holds_resets_and_bad_measurements_keep_both_paths_alike() -> None:
@@ -209,16 +220,21 @@ def test_kernel_failures_hold_the_last_command(flag: int) -> None:
     assert ctrl.step(y).success
 
 
-def test_the_convex_case_runs_the_numpy_path_and_the_rest_the_kernel() -> None:
+def test_each_step_runs_the_kernel_of_its_case() -> None:
     sc = load_scenario("wood-berry-cycle")
     model = sc.model()
-    ctrl = build_strategy("hybrid", model, sc.valve(), sc.settings).controller
-    ctrl.reset(u0=ctrl.command_max - 0.5 * ctrl.d_hat)  # start-up inside the band at the limit
-    counter = Counting(ctrl)
+    fast, slow, counter = pair(lambda: build_strategy("hybrid", model, sc.valve(), sc.settings).controller)
+    for c in (fast, slow):
+        c.reset(u0=c.command_max - 0.5 * c.d_hat)  # start-up inside the band at the limit
     convex = 0
     y = np.zeros(model.n_outputs)
     for k in range(40):
-        convex += ctrl.convex_case
-        ctrl.step(y + 0.01 * k)
+        case = fast.convex_case
+        assert case == slow.convex_case
+        convex += case
+        a, b = fast.step(y + 0.01 * k), slow.step(y + 0.01 * k)
+        assert_same(a, b, k)
+        same_state(fast, slow, k)
+        assert fast._last is not None and fast._last[3] == case
     assert 0 < convex < 40
-    assert counter.calls == 40 - convex
+    assert counter.calls == 40 - convex and counter.convex_calls == convex

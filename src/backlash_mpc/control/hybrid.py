@@ -73,8 +73,9 @@ the mixed-integer problem.
 (:func:`~..fast.kernel.hybrid_kernel`: the tracked valve state, the product, DAQP's branch and
 bound, the first move's command and hold, the objective without the regularisation, the
 state update), with the numpy path as its reference; a measured position's gaps are worked out
-here and handed to it in θ. A step in the convex case runs the numpy path (its QP is another
-DAQP workspace).
+here and handed to it in θ. A step in the convex case runs a second kernel
+(:func:`~..fast.kernel.hybrid_convex_kernel`), which solves the convex case's QP (its own DAQP
+workspace) from the hybrid's θ and applies its first move as the numpy path does.
 """
 
 from __future__ import annotations
@@ -558,17 +559,31 @@ class HybridMPC(MPC):
         floats = [self._eps_gap, *self._dl, *self._cmin_l, *self._cmax_l]
         return ints, floats, self._eps, self._x0, len(self._bl)
 
+    def prepare(self) -> None:
+        super().prepare()
+        self._fast_convex = None  # the convex case's compiled step
+        inner = self._convex
+        if self._fast is not None and inner is not None:
+            from ..fast.layout import pair
+
+            q = inner._compiled_step()
+            if q is not None:
+                self._fast_convex = pair(self._fast, q, "hybrid_convex")
+
     def _step_compiled(self, fast: Any, y: FloatArray, r: FloatArray) -> Any:
+        convex = False
         if self.measured_position:  # the gaps from the readback: here, into θ
             self._c_before = self._c
             self._gaps()
             self._theta[self._sl_extra] = self._xtheta
-            if self._convex is not None and self._convex_now():
-                return None  # the convex case's QP: the numpy path
+            convex = self._convex is not None and self._convex_now()
         elif self._convex is not None:  # tracked: the gaps are d̂, the box decides
             ul = self._u.tolist()
-            if all(lo <= ul[j] <= hi for j, lo, hi in self._box_l):
-                return None
+            convex = all(lo <= ul[j] <= hi for j, lo, hi in self._box_l)
+        if convex:
+            fast = self._fast_convex
+            if fast is None:
+                return None  # (the numpy path)
         return MPC._step_compiled(self, fast, y, r)
 
     @property
@@ -578,7 +593,10 @@ class HybridMPC(MPC):
         if out is None:
             return self._last_numpy
         nz, m = self._nv, self._m
-        return (self._kernel_u_prev, out[nz + 2 * m :], out[:nz], False)
+        if out[-1] > 0.5:  # the convex case: the QP's point
+            assert self._convex is not None
+            return (self._kernel_u_prev, out[nz + 2 * m : -1], out[: self._convex._nv], True)
+        return (self._kernel_u_prev, out[nz + 2 * m : -1], out[:nz], False)
 
     # --- introspection -----------------------------------------------------------------------
 

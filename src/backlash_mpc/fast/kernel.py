@@ -1,9 +1,10 @@
 """The compiled steps themselves (imported only when numba is; see :mod:`.loader`).
 
-Two kernels share their parts (loading θ, the product, DAQP, the point, the clip and the state
+The kernels share their parts (loading θ, the product, DAQP, the point, the clip and the state
 update): :func:`kernel` for the standard and the MIQP MPC, :func:`hybrid_kernel` for the
-hybrid MPC. Both live in this one file, so that numba's disk cache, keyed on the file, never
-keeps a kernel compiled against an older version of a part.
+hybrid MPC's mixed-integer problem and :func:`hybrid_convex_kernel` for its convex case. All
+live in this one file, so that numba's disk cache, keyed on the file, never keeps a kernel
+compiled against an older version of a part.
 """
 
 from __future__ import annotations
@@ -254,73 +255,50 @@ def _kernel(
     return flag, objective, solve_time, iterations, nodes
 
 
-def _hybrid_kernel(
-    y: np.ndarray,
-    r: np.ndarray,
-    out: np.ndarray,
-    theta: np.ndarray,
-    v: np.ndarray,
-    mats: np.ndarray,
-    F: np.ndarray,
-    ints: np.ndarray,
-    res_i: np.ndarray,
-) -> tuple[int, float, float, int, int]:
-    """One step of the hybrid MPC's mixed-integer problem (``control/hybrid.py``), the
-    arguments and the answer as :func:`kernel`'s, with ``out`` = ``[z; c; u; θ's extras]``.
+@_jit
+def _hybrid_extras(theta: np.ndarray, scratch: np.ndarray, flts: np.ndarray, ints: np.ndarray) -> None:
+    """θ's extras (c(k−1), γ↑, γ↓, in contact; nb each) by the play operator with d̂ on the last
+    command sent, when the kernel tracks the valve state (else they arrive filled)."""
+    m, nb, hb = ints[I_M], ints[I_NB], N_INTS
+    if not ints[hb + HYB_TRACK]:
+        return
+    e0, u0, fb = ints[I_S0], ints[I_X0] + ints[I_N], 1 + 5 * m
+    for b in range(nb):
+        j, d = ints[hb + HYB_VALVES + b], flts[fb + 1 + b]
+        vj = theta[u0 + j]
+        cm = min(max(scratch[j], vj - d), vj + d)
+        theta[e0 + b] = cm
+        theta[e0 + nb + b] = d
+        theta[e0 + 2 * nb + b] = d
+        tol = 1e-9 * max(1.0, 2 * d)
+        contact = cm - vj >= d - tol or cm - vj <= tol - d
+        theta[e0 + 3 * nb + b] = 1.0 if contact else 0.0
 
-    θ's extras (c(k−1), γ↑, γ↓ and in contact, nb each) are the play operator's with d̂ on the
-    last command sent, or arrive filled (a measured position). The first move's command: an
-    engaged move of more than 1e-9 sends ``v ± γ`` (clipped to the command limits, the
-    position then the play operator's on it), anything else holds ``c(k−1)``. The objective
-    leaves out the binaries' ``ε (x² − x)`` and the gaps' ``ε (Δc − Δv)²``."""
-    m, n, x0, nb = ints[I_M], ints[I_N], ints[I_X0], ints[I_NB]
-    nth, nvr = theta.shape[0], ints[I_NVR]
-    scratch = F[: ints[I_F_FLTS]]
-    flts = F[ints[I_F_FLTS] : ints[I_F_X]]
-    xsol = F[ints[I_F_X] : ints[I_F_TMP]]
-    tmp = F[ints[I_F_TMP] : ints[I_F_TMP] + nvr]
-    K = mats[: nvr * nth].reshape((nvr, nth))
-    AB = mats[nvr * nth :].reshape((n, n + m))
-    hb = N_INTS  # the hybrid block
-    jv, upv, dnv = hb + HYB_VALVES, hb + HYB_VALVES + nb, hb + HYB_VALVES + 2 * nb
-    cv = hb + HYB_VALVES + 3 * nb  # the commands' indices, M per valve
-    M = ints[I_MOVES] // m
-    bins = cv + M * nb
-    fb = 1 + 5 * m  # ε of the gap, then d̂, c_min, c_max (nb each)
-    e0 = ints[I_S0]  # θ's extras
-    u0 = x0 + n
-    if not _load(theta, y, r, ints):
-        return NOT_FINITE_INPUT, np.nan, 0.0, 0, 0
-    if ints[hb + HYB_TRACK]:  # the play operator with d̂ on the last command
-        for b in range(nb):
-            j, d = ints[jv + b], flts[fb + 1 + b]
-            vj = theta[u0 + j]
-            cm = min(max(scratch[j], vj - d), vj + d)
-            theta[e0 + b] = cm
-            theta[e0 + nb + b] = d
-            theta[e0 + 2 * nb + b] = d
-            tol = 1e-9 * max(1.0, 2 * d)
-            contact = cm - vj >= d - tol or cm - vj <= tol - d
-            theta[e0 + 3 * nb + b] = 1.0 if contact else 0.0
-    if _product_and_solve(theta, v, K, tmp, flts, ints) == UPDATE_FAILED:
-        return UPDATE_FAILED, np.nan, 0.0, 0, 0
-    flag, solve_time, iterations, nodes, fval = _result(res_i, ints)
-    if not _usable(flag):
-        return flag, np.nan, solve_time, iterations, nodes
-    if not _point(xsol, out):
-        return NOT_FINITE_POINT, np.nan, solve_time, iterations, nodes
-    nz = xsol.shape[0]
+
+@_jit
+def _hybrid_command(
+    out: np.ndarray, theta: np.ndarray, scratch: np.ndarray, flts: np.ndarray, ints: np.ndarray, convex: bool
+) -> None:
+    """The first move's command and position into ``out`` = ``[z (nv); c; u; θ's extras; convex]``:
+    an engaged move (the mixed-integer plan's binary and the move's sign; the convex case's
+    sign alone) of more than 1e-9 sends ``v ± γ`` clipped to the command limits, the position
+    then the play operator's on it; anything else holds ``c(k−1)``."""
+    m, nb, hb = ints[I_M], ints[I_NB], N_INTS
+    nz = ints[I_F_TMP] - ints[I_F_X]
     cz, uz = nz, nz + m
+    e0, u0, fb = ints[I_S0], ints[I_X0] + ints[I_N], 1 + 5 * m
+    jv, upv, dnv = hb + HYB_VALVES, hb + HYB_VALVES + nb, hb + HYB_VALVES + 2 * nb
     for i in range(4 * nb):
         out[uz + m + i] = theta[e0 + i]
+    out[uz + m + 4 * nb] = 1.0 if convex else 0.0
     for j in range(m):
         out[uz + j] = theta[u0 + j] + out[j]
         out[cz + j] = out[uz + j]
     for b in range(nb):
         j = ints[jv + b]
         dv = out[j]
-        up = out[ints[upv + b]] > 0.5 and dv > HOLD_TOLERANCE
-        down = out[ints[dnv + b]] > 0.5 and dv < -HOLD_TOLERANCE
+        up = (convex or out[ints[upv + b]] > 0.5) and dv > HOLD_TOLERANCE
+        down = (convex or out[ints[dnv + b]] > 0.5) and dv < -HOLD_TOLERANCE
         v_prev, gp, gm = theta[u0 + j], theta[e0 + nb + b], theta[e0 + 2 * nb + b]
         if up or down:
             c = v_prev + dv + gp if up else v_prev + dv - gm
@@ -333,6 +311,49 @@ def _hybrid_kernel(
             out[j] = 0.0
             out[uz + j] = v_prev
             out[cz + j] = scratch[j]
+
+
+def _hybrid_kernel(
+    y: np.ndarray,
+    r: np.ndarray,
+    out: np.ndarray,
+    theta: np.ndarray,
+    v: np.ndarray,
+    mats: np.ndarray,
+    F: np.ndarray,
+    ints: np.ndarray,
+    res_i: np.ndarray,
+) -> tuple[int, float, float, int, int]:
+    """One step of the hybrid MPC's mixed-integer problem (``control/hybrid.py``), the
+    arguments and the answer as :func:`kernel`'s, with ``out`` =
+    ``[z; c; u; θ's extras; 0 (not the convex case)]`` (:func:`_hybrid_command`). The objective
+    leaves out the binaries' ``ε (x² − x)`` and the gaps' ``ε (Δc − Δv)²``."""
+    m, n, nb = ints[I_M], ints[I_N], ints[I_NB]
+    nth, nvr = theta.shape[0], ints[I_NVR]
+    scratch = F[: ints[I_F_FLTS]]
+    flts = F[ints[I_F_FLTS] : ints[I_F_X]]
+    xsol = F[ints[I_F_X] : ints[I_F_TMP]]
+    tmp = F[ints[I_F_TMP] : ints[I_F_TMP] + nvr]
+    K = mats[: nvr * nth].reshape((nvr, nth))
+    AB = mats[nvr * nth :].reshape((n, n + m))
+    hb = N_INTS  # the hybrid block
+    jv = hb + HYB_VALVES
+    cv = hb + HYB_VALVES + 3 * nb  # the commands' indices, M per valve
+    M = ints[I_MOVES] // m
+    bins = cv + M * nb
+    fb = 1 + 5 * m  # ε of the gap, then d̂, c_min, c_max (nb each)
+    e0 = ints[I_S0]  # θ's extras
+    if not _load(theta, y, r, ints):
+        return NOT_FINITE_INPUT, np.nan, 0.0, 0, 0
+    _hybrid_extras(theta, scratch, flts, ints)
+    if _product_and_solve(theta, v, K, tmp, flts, ints) == UPDATE_FAILED:
+        return UPDATE_FAILED, np.nan, 0.0, 0, 0
+    flag, solve_time, iterations, nodes, fval = _result(res_i, ints)
+    if not _usable(flag):
+        return flag, np.nan, solve_time, iterations, nodes
+    if not _point(xsol, out):
+        return NOT_FINITE_POINT, np.nan, solve_time, iterations, nodes
+    _hybrid_command(out, theta, scratch, flts, ints, False)
     reg = 0.0
     for k in range(ints[hb + HYB_NBIN]):
         zk = out[ints[bins + k]]
@@ -353,5 +374,61 @@ def _hybrid_kernel(
     return flag, objective, solve_time, iterations, nodes
 
 
+def _hybrid_convex_kernel(
+    y: np.ndarray,
+    r: np.ndarray,
+    out: np.ndarray,
+    theta: np.ndarray,
+    v: np.ndarray,
+    mats: np.ndarray,
+    F: np.ndarray,
+    ints: np.ndarray,
+    res_i: np.ndarray,
+    q_theta: np.ndarray,
+    q_v: np.ndarray,
+    q_mats: np.ndarray,
+    q_F: np.ndarray,
+    q_ints: np.ndarray,
+    q_res_i: np.ndarray,
+) -> tuple[int, float, float, int, int]:
+    """One step of the hybrid MPC in its convex case: the hybrid's arguments (as
+    :func:`_hybrid_kernel`'s), then those of the convex case's QP (a standard MPC's, ``q_*``),
+    which solves the step from the hybrid's θ (the two share its first entries: x̂, u, y, r).
+    The point is the QP's (zeros after it in ``z``), the command the inverse's on each move's
+    sign (:func:`_hybrid_command`), the objective the QP's; the state update the hybrid's."""
+    m, n = ints[I_M], ints[I_N]
+    nth = theta.shape[0]
+    nvr = ints[I_NVR]
+    scratch = F[: ints[I_F_FLTS]]
+    flts = F[ints[I_F_FLTS] : ints[I_F_X]]
+    AB = mats[nvr * nth :].reshape((n, n + m))
+    q_nth, q_nvr = q_theta.shape[0], q_ints[I_NVR]
+    q_flts = q_F[q_ints[I_F_FLTS] : q_ints[I_F_X]]
+    q_xsol = q_F[q_ints[I_F_X] : q_ints[I_F_TMP]]
+    q_tmp = q_F[q_ints[I_F_TMP] : q_ints[I_F_TMP] + q_nvr]
+    q_K = q_mats[: q_nvr * q_nth].reshape((q_nvr, q_nth))
+    if not _load(theta, y, r, ints):
+        return NOT_FINITE_INPUT, np.nan, 0.0, 0, 0
+    _hybrid_extras(theta, scratch, flts, ints)
+    for i in range(ints[I_R0] + y.shape[0]):  # x̂, u, y, r
+        q_theta[i] = theta[i]
+    if _product_and_solve(q_theta, q_v, q_K, q_tmp, q_flts, q_ints) == UPDATE_FAILED:
+        return UPDATE_FAILED, np.nan, 0.0, 0, 0
+    flag, solve_time, iterations, nodes, fval = _result(q_res_i, q_ints)
+    if not _usable(flag):
+        return flag, np.nan, solve_time, iterations, nodes
+    if not _point(q_xsol, out):
+        return NOT_FINITE_POINT, np.nan, solve_time, iterations, nodes
+    for i in range(q_xsol.shape[0], ints[I_F_TMP] - ints[I_F_X]):
+        out[i] = 0.0
+    _hybrid_command(out, theta, scratch, flts, ints, True)
+    k0 = q_ints[I_CONST0]
+    cres = q_v[k0 : k0 + q_ints[I_NCONST]]
+    objective = fval + np.dot(cres, cres)
+    _finish(out, theta, scratch, flts, AB, ints)
+    return flag, objective, solve_time, iterations, nodes
+
+
 kernel = _jit(_kernel)
 hybrid_kernel = _jit(_hybrid_kernel)
+hybrid_convex_kernel = _jit(_hybrid_convex_kernel)

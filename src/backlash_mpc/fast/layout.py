@@ -132,8 +132,21 @@ def pack(spec: KernelSpec, ws: daqp_c.CWorkspace, has_binary: bool, owner: Any =
     res_i = np.frombuffer(
         memoryview((ctypes.c_char * ctypes.sizeof(R)).from_buffer(ws.result)), dtype=np.int32
     )
-    tail = 4 * nb if spec.kind == "hybrid" else 0  # the hybrid's: θ's extras of the step
+    tail = 4 * nb + 1 if spec.kind == "hybrid" else 0  # the hybrid's: θ's extras, convex case
     return CompiledStep(owner, ws, kernel, (spec.theta, spec.v, mats, F, ints, res_i), F, nv + 2 * m + tail)
 
 
-__all__ = ["CompiledStep", "KernelSpec", "pack"]
+def pair(outer: CompiledStep, inner: CompiledStep, kind: str) -> CompiledStep:
+    """A kernel ``kind`` that takes ``outer``'s arguments and then ``inner``'s (the hybrid's
+    convex case: the hybrid's state, the convex QP's data and DAQP workspace)."""
+    return CompiledStep(
+        (outer.owner, inner),  # (inner holds its workspace)
+        outer.workspace,
+        step_kernel(kind),
+        outer.args + inner.args,
+        outer.scratch,
+        outer.out_size,
+    )
+
+
+__all__ = ["CompiledStep", "KernelSpec", "pack", "pair"]

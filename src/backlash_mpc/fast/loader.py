@@ -47,12 +47,15 @@ def available() -> tuple[bool, str | None]:
 
 def step_kernel(kind: str = "mpc") -> Any:
     """The compiled step of the standard and MIQP MPC (``kind = "mpc"``) or of the hybrid MPC
-    (``"hybrid"``), compiled on first use, cached on disk by numba."""
+    (``"hybrid"``; ``"hybrid_convex"`` for its convex case), compiled on first use, cached on
+    disk by numba."""
     if kind not in _kernels:
         ok, reason = available()
         if not ok:
             raise RuntimeError(f"the compiled step is unavailable: {reason}")
         from . import kernel
 
-        _kernels.update(mpc=kernel.kernel, hybrid=kernel.hybrid_kernel)
+        _kernels.update(
+            mpc=kernel.kernel, hybrid=kernel.hybrid_kernel, hybrid_convex=kernel.hybrid_convex_kernel
+        )
     return _kernels[kind]
