@@ -40,18 +40,13 @@ the first one's ``c(k−1)`` is a parameter of θ, giving a θ-dependent linear 
 constant (:class:`ExtraVariables` ``linear_theta``, ``constant_rows``). ``move_max``
 limits ``Δv``; ``command_rate_max`` limits ``Δc``; the IRV term acts on ``v``.
 
-**Regularisation.** DAQP needs a positive definite Hessian: each binary gets ``ε x²``
-and each move's change of the gap ``c − V``, ``ε (Δc_i − Δv_i)²``: zero for a hold and a
-move that keeps its side, ``ε (γ↑ + γ↓)²`` for a reversal, so it moves no optimum within a
-mode pattern, and it breaks the tie between holding and crossing the dead band without moving
-the valve (a plan the ``Δv`` penalty alone does not tell from the hold) in favour of the hold.
-``ε x²`` is ``ε`` for every engaged mode: a constant once the valve is in contact (one binary
-per move is 1), a preference of ``ε`` per engaged move for staying in the dead band before
-that. Where nothing else decides, it pulls the relaxation's binaries to 0 (the held mode,
-integral), where ``ε (x² − x)`` (zero at 0 and at 1) would pull them to ½: a steady state
-inside the band is then proved in one node instead of hundreds, and over the bench's
-scaling cells (100 closed-loop steps each, both penalties) branch and bound explores a fifth
-of the nodes. The reported objective subtracts both terms.
+**Regularisation.** DAQP needs a positive definite Hessian: each binary gets
+``ε (x² − x)`` (zero at 0 and 1) and each move's change of the gap ``c − V``,
+``ε (Δc_i − Δv_i)²``: zero for a hold and a move that keeps its side,
+``ε (γ↑ + γ↓)²`` for a reversal, so it moves no optimum within a mode pattern, and it breaks
+the tie between holding and crossing the dead band without moving the valve (a plan the
+``Δv`` penalty alone does not tell from the hold) in favour of the hold. The reported
+objective subtracts both.
 
 **Valve state.** ``v(k−1)`` is tracked by the play operator with ``d̂`` on the commands sent
 (default), or, with ``measured_position=True``, taken from the ``position`` argument of
@@ -271,7 +266,8 @@ class HybridMPC(MPC):
                 wr.append(self._eps_gap)
                 for which in (_DOWN, _UP):
                     k = self._var(i, b, which) - x0
-                    H[k, k] = 2 * eps  # ε x²
+                    H[k, k] = 2 * eps  # ε (x² − x)
+                    f[k] = -eps
         self._bin_idx = np.array([k for k in range(x0, x0 + n) if kind[k - x0] == BINARY], dtype=int)
         # the same as plain lists, for the per-step hooks
         self._bin_list = self._bin_idx.tolist()
@@ -506,7 +502,7 @@ class HybridMPC(MPC):
         zl = z.tolist()
         reg = 0.0
         for k in self._bin_list:
-            reg += zl[k] * zl[k]
+            reg += zl[k] * zl[k] - zl[k]
         gap = 0.0  # Σ (Δc − Δv)²
         m = self._m
         for b, j in enumerate(self._blj):

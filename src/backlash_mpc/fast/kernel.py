@@ -327,7 +327,7 @@ def _hybrid_kernel(
     """One step of the hybrid MPC's mixed-integer problem (``control/hybrid.py``), the
     arguments and the answer as :func:`kernel`'s, with ``out`` =
     ``[z; c; u; θ's extras; 0 (not the convex case)]`` (:func:`_hybrid_command`). The objective
-    leaves out the binaries' ``ε x²`` and the gaps' ``ε (Δc − Δv)²``."""
+    leaves out the binaries' ``ε (x² − x)`` and the gaps' ``ε (Δc − Δv)²``."""
     m, n, nb = ints[I_M], ints[I_N], ints[I_NB]
     nth, nvr = theta.shape[0], ints[I_NVR]
     scratch = F[: ints[I_F_FLTS]]
@@ -357,7 +357,7 @@ def _hybrid_kernel(
     reg = 0.0
     for k in range(ints[hb + HYB_NBIN]):
         zk = out[ints[bins + k]]
-        reg += zk * zk
+        reg += zk * zk - zk
     gap = 0.0  # Σ (Δc − Δv)²
     for b in range(nb):
         j = ints[jv + b]
