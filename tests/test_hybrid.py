@@ -556,3 +556,23 @@ def test_convex_case_keeps_the_estimator(estimator: str) -> None:
     hyb = build_strategy("hybrid", model, valve, s).run(model, 150, disturbances=dist)
     assert np.all(hyb.success)
     assert np.max(np.abs(hyb.y - inv.y)) <= 1e-9
+
+
+def test_the_regularisation_decides_nothing_so_a_cheap_move_is_made() -> None:
+    """The binaries' regularisation is zero at every integral point: on the Wood–Berry cycling
+    case, where a move of the reflux valve is worth little more than its travel, the Δc hybrid
+    still makes it and tracks about as well as the MIQP (with ``ε x²``, which charges ``ε`` per
+    engaged binary, the valve never moved and the IAE was four times the MIQP's)."""
+    sc = load_scenario("wood-berry-cycle")
+    model = sc.model()
+    r = np.asarray(sc.settings.setpoint, dtype=float)
+    out = {}
+    for name, kw in (("hybrid", {"move_penalty": "command"}), ("miqp", {})):
+        valve = sc.valve()
+        ctrl = build_strategy(name, model, valve, sc.settings, **kw).controller
+        res = simulate(model, valve, ctrl, 400, disturbances=sc.disturbances, setpoint=r)
+        assert np.all(res.success)
+        out[name] = (float(np.sum(np.abs(res.y[:, :2] - r[:2]))), float(np.sum(np.abs(np.diff(res.c[:, 0])))))
+    (iae_h, travel_h), (iae_m, _) = out["hybrid"], out["miqp"]
+    assert travel_h > 0.005
+    assert iae_h <= 1.5 * iae_m
