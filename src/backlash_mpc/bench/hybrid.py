@@ -296,12 +296,14 @@ def hybrid_markdown(doc: dict[str, Any]) -> str:
     L += [
         "",
         "| M | valves | binaries | ours median | ours max | nodes median / max | Gurobi median "
-        "| Gurobi / ours | SCIP median | objective max rel. diff |",
+        "| Gurobi / ours | SCIP median (instances; failed) | objective max rel. diff |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in doc["scaling"]:
         sc = r["solvers"]["scip"]
-        scip = _t(sc.get("median_s")) if sc.get("status") == "ok" else "skipped"
+        scip = "skipped"
+        if sc.get("status") == "ok":  # (a subset of the instances, within a time limit)
+            scip = f"{_t(sc.get('median_s'))} ({sc.get('instances')}; {sc.get('failures', 0)})"
         cells = [
             str(r["M"]),
             str(r["valves"]),

@@ -148,7 +148,7 @@ class CompiledStep:
                 return self._hold(status._value_, why, solve_time, nodes, iterations)
             value = status._value_
         nz = self._nv
-        out.flags.writeable = False
+        out.setflags(write=False)  # (faster than the flags attribute)
         command, u_new = out[nz : nz + m], out[nz + m : nz + 2 * m]
         moves = out[: self._nz].reshape(self.M, m)
         self._kernel_out = out

@@ -538,7 +538,7 @@ class MPC(CompiledStep):
         # (np.clip's own dispatch costs more than the two ufuncs)
         np.maximum(cu, self._cu_min, out=cu)
         np.minimum(cu, self._cu_max, out=cu)
-        cu.flags.writeable = False
+        cu.setflags(write=False)
         self._advance(u_new, command, z)
         message = out.message if status is not SolveStatus.OPTIMAL else ""
         # (status._value_: what .value returns, without the descriptor's cost)
@@ -594,8 +594,8 @@ class MPC(CompiledStep):
         xu = self._xu
         xu[self._n :] = u_new
         np.matmul(self._AB, xu, out=self._x)  # (numpy buffers the overlap of out and xu)
-        u_new.flags.writeable = False  # results share them
-        command.flags.writeable = False
+        u_new.setflags(write=False)  # results share them
+        command.setflags(write=False)
         self._u = u_new
         self._c = command
         self._k += 1

@@ -93,6 +93,22 @@ HOLD_TOLERANCE = 1e-9  # (the hybrid's: a first move at most this large is a hol
 
 
 @_jit
+def _views(
+    theta: np.ndarray, mats: np.ndarray, F: np.ndarray, ints: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The views the kernels work on: of ``F`` the scratch, the floats, DAQP's point and the
+    product's rows; of ``mats`` the changing rows of ``K`` and ``[A B]``."""
+    m, n, nth, nvr = ints[I_M], ints[I_N], theta.shape[0], ints[I_NVR]
+    scratch = F[: ints[I_F_FLTS]]
+    flts = F[ints[I_F_FLTS] : ints[I_F_X]]
+    xsol = F[ints[I_F_X] : ints[I_F_TMP]]
+    tmp = F[ints[I_F_TMP] : ints[I_F_TMP] + nvr]
+    K = mats[: nvr * nth].reshape((nvr, nth))
+    AB = mats[nvr * nth :].reshape((n, n + m))
+    return scratch, flts, xsol, tmp, K, AB
+
+
+@_jit
 def _load(theta: np.ndarray, y: np.ndarray, r: np.ndarray, ints: np.ndarray) -> bool:
     """Measurement and setpoint into θ; False (nothing else done) when one is not finite."""
     y0, r0 = ints[I_Y0], ints[I_R0]
@@ -204,13 +220,7 @@ def _kernel(
     ``[last command (m) | engaged direction (s_up, s_down per backlash input) | next state
     (n)]`` and flts as laid out in :mod:`.abi`."""
     m, n, x0, nb = ints[I_M], ints[I_N], ints[I_X0], ints[I_NB]
-    nth, nvr = theta.shape[0], ints[I_NVR]
-    scratch = F[: ints[I_F_FLTS]]
-    flts = F[ints[I_F_FLTS] : ints[I_F_X]]
-    xsol = F[ints[I_F_X] : ints[I_F_TMP]]
-    tmp = F[ints[I_F_TMP] : ints[I_F_TMP] + nvr]
-    K = mats[: nvr * nth].reshape((nvr, nth))
-    AB = mats[nvr * nth :].reshape((n, n + m))
+    scratch, flts, xsol, tmp, K, AB = _views(theta, mats, F, ints)
     c0, s0 = 0, m  # last command and direction in scratch
     if not _load(theta, y, r, ints):
         return NOT_FINITE_INPUT, np.nan, 0.0, 0, 0
@@ -328,14 +338,8 @@ def _hybrid_kernel(
     arguments and the answer as :func:`kernel`'s, with ``out`` =
     ``[z; c; u; θ's extras; 0 (not the convex case)]`` (:func:`_hybrid_command`). The objective
     leaves out the binaries' ``ε (x² − x)`` and the gaps' ``ε (Δc − Δv)²``."""
-    m, n, nb = ints[I_M], ints[I_N], ints[I_NB]
-    nth, nvr = theta.shape[0], ints[I_NVR]
-    scratch = F[: ints[I_F_FLTS]]
-    flts = F[ints[I_F_FLTS] : ints[I_F_X]]
-    xsol = F[ints[I_F_X] : ints[I_F_TMP]]
-    tmp = F[ints[I_F_TMP] : ints[I_F_TMP] + nvr]
-    K = mats[: nvr * nth].reshape((nvr, nth))
-    AB = mats[nvr * nth :].reshape((n, n + m))
+    m, nb = ints[I_M], ints[I_NB]
+    scratch, flts, xsol, tmp, K, AB = _views(theta, mats, F, ints)
     hb = N_INTS  # the hybrid block
     jv = hb + HYB_VALVES
     cv = hb + HYB_VALVES + 3 * nb  # the commands' indices, M per valve
@@ -396,17 +400,8 @@ def _hybrid_convex_kernel(
     which solves the step from the hybrid's θ (the two share its first entries: x̂, u, y, r).
     The point is the QP's (zeros after it in ``z``), the command the inverse's on each move's
     sign (:func:`_hybrid_command`), the objective the QP's; the state update the hybrid's."""
-    m, n = ints[I_M], ints[I_N]
-    nth = theta.shape[0]
-    nvr = ints[I_NVR]
-    scratch = F[: ints[I_F_FLTS]]
-    flts = F[ints[I_F_FLTS] : ints[I_F_X]]
-    AB = mats[nvr * nth :].reshape((n, n + m))
-    q_nth, q_nvr = q_theta.shape[0], q_ints[I_NVR]
-    q_flts = q_F[q_ints[I_F_FLTS] : q_ints[I_F_X]]
-    q_xsol = q_F[q_ints[I_F_X] : q_ints[I_F_TMP]]
-    q_tmp = q_F[q_ints[I_F_TMP] : q_ints[I_F_TMP] + q_nvr]
-    q_K = q_mats[: q_nvr * q_nth].reshape((q_nvr, q_nth))
+    scratch, flts, _, _, _, AB = _views(theta, mats, F, ints)
+    _, q_flts, q_xsol, q_tmp, q_K, _ = _views(q_theta, q_mats, q_F, q_ints)
     if not _load(theta, y, r, ints):
         return NOT_FINITE_INPUT, np.nan, 0.0, 0, 0
     _hybrid_extras(theta, scratch, flts, ints)
