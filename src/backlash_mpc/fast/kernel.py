@@ -171,6 +171,31 @@ def _point(xsol: np.ndarray, out: np.ndarray) -> bool:
 
 
 @_jit
+def _solve(
+    theta: np.ndarray,
+    v: np.ndarray,
+    K: np.ndarray,
+    tmp: np.ndarray,
+    flts: np.ndarray,
+    ints: np.ndarray,
+    res_i: np.ndarray,
+    xsol: np.ndarray,
+    out: np.ndarray,
+) -> tuple[bool, int, float, int, int, float]:
+    """Product, DAQP and the point into ``out``: whether there is a solution to apply, the
+    flag to return (DAQP's, or ours when DAQP refused the update or its point is not finite),
+    DAQP's solve time, iterations, nodes and objective."""
+    if _product_and_solve(theta, v, K, tmp, flts, ints) == UPDATE_FAILED:
+        return False, UPDATE_FAILED, 0.0, 0, 0, np.nan
+    flag, solve_time, iterations, nodes, fval = _result(res_i, ints)
+    if not _usable(flag):
+        return False, flag, solve_time, iterations, nodes, fval
+    if not _point(xsol, out):
+        return False, NOT_FINITE_POINT, solve_time, iterations, nodes, fval
+    return True, flag, solve_time, iterations, nodes, fval
+
+
+@_jit
 def _finish(
     out: np.ndarray,
     theta: np.ndarray,
@@ -228,13 +253,9 @@ def _kernel(
         t0 = ints[I_S0]
         for b in range(2 * nb):
             theta[t0 + b] = scratch[s0 + b]
-    if _product_and_solve(theta, v, K, tmp, flts, ints) == UPDATE_FAILED:
-        return UPDATE_FAILED, np.nan, 0.0, 0, 0
-    flag, solve_time, iterations, nodes, fval = _result(res_i, ints)
-    if not _usable(flag):
+    ok, flag, solve_time, iterations, nodes, fval = _solve(theta, v, K, tmp, flts, ints, res_i, xsol, out)
+    if not ok:
         return flag, np.nan, solve_time, iterations, nodes
-    if not _point(xsol, out):  # out = [z; command; u]
-        return NOT_FINITE_POINT, np.nan, solve_time, iterations, nodes
     nz = xsol.shape[0]
     cz, uz = nz, nz + m  # command and intended position in out
     u0 = x0 + n  # u in θ
@@ -350,13 +371,9 @@ def _hybrid_kernel(
     if not _load(theta, y, r, ints):
         return NOT_FINITE_INPUT, np.nan, 0.0, 0, 0
     _hybrid_extras(theta, scratch, flts, ints)
-    if _product_and_solve(theta, v, K, tmp, flts, ints) == UPDATE_FAILED:
-        return UPDATE_FAILED, np.nan, 0.0, 0, 0
-    flag, solve_time, iterations, nodes, fval = _result(res_i, ints)
-    if not _usable(flag):
+    ok, flag, solve_time, iterations, nodes, fval = _solve(theta, v, K, tmp, flts, ints, res_i, xsol, out)
+    if not ok:
         return flag, np.nan, solve_time, iterations, nodes
-    if not _point(xsol, out):
-        return NOT_FINITE_POINT, np.nan, solve_time, iterations, nodes
     _hybrid_command(out, theta, scratch, flts, ints, False)
     reg = 0.0
     for k in range(ints[hb + HYB_NBIN]):
@@ -407,13 +424,10 @@ def _hybrid_convex_kernel(
     _hybrid_extras(theta, scratch, flts, ints)
     for i in range(ints[I_R0] + y.shape[0]):  # x̂, u, y, r
         q_theta[i] = theta[i]
-    if _product_and_solve(q_theta, q_v, q_K, q_tmp, q_flts, q_ints) == UPDATE_FAILED:
-        return UPDATE_FAILED, np.nan, 0.0, 0, 0
-    flag, solve_time, iterations, nodes, fval = _result(q_res_i, q_ints)
-    if not _usable(flag):
+    q = (q_theta, q_v, q_K, q_tmp, q_flts, q_ints, q_res_i, q_xsol)
+    ok, flag, solve_time, iterations, nodes, fval = _solve(*q, out)
+    if not ok:
         return flag, np.nan, solve_time, iterations, nodes
-    if not _point(q_xsol, out):
-        return NOT_FINITE_POINT, np.nan, solve_time, iterations, nodes
     for i in range(q_xsol.shape[0], ints[I_F_TMP] - ints[I_F_X]):
         out[i] = 0.0
     _hybrid_command(out, theta, scratch, flts, ints, True)
