@@ -13,28 +13,23 @@ import numpy as np
 from .._validation import FloatArray
 from ..fast.abi import NOT_FINITE_INPUT, NOT_FINITE_POINT, UPDATE_FAILED
 from .base import StepResult
-from .solvers import DAQP_STATUS, SolveStatus
+from .solvers import DAQP_STATUS, USABLE, SolveStatus
 
-_USABLE = frozenset(s for s in SolveStatus if s.usable)
 _OPTIMAL = SolveStatus.OPTIMAL.value
 
 
 class CompiledStep:
     """The compiled step of a controller (mixed into :class:`~.mpc.MPC`, whose state it reads)."""
 
-    if TYPE_CHECKING:  # the controller's state this part reads and writes
+    if TYPE_CHECKING:  # the controller's state (MPC's attributes): declared where this part
+        # assigns them, read through __getattr__ otherwise
         _compiled: bool
         _fast: Any
         _fast_for: Any
-        _solver: Any
         _c: FloatArray
         _u: FloatArray
         _sud: FloatArray
         _k: int
-        _m: int
-        _nv: int
-        _nz: int
-        M: int
 
         def __getattr__(self, name: str) -> Any: ...
 
@@ -115,11 +110,9 @@ class CompiledStep:
     def _step_compiled(self, fast: Any, y: FloatArray, r: FloatArray) -> StepResult | None:
         """One step through the compiled kernel; ``None`` (nothing changed) when the
         measurement or setpoint is not finite, which the numpy path then reports."""
-        kernel, args = fast.kernel, fast.args
-        F = args[3]
+        kernel, args, scratch = fast.kernel, fast.args, fast.scratch
         seen = self._fast_seen
         m = self._m
-        scratch = F
         # the kernel keeps the last command and the engaged direction in scratch; the
         # direction is a view of it, the command a copy: take them over when something else
         # (a hold, a reset) has replaced them since
@@ -143,7 +136,7 @@ class CompiledStep:
                 return self._hold(SolveStatus.FAILED.value, why, solve_time, nodes, iterations)
             entry = DAQP_STATUS.get(flag)
             status, message = (SolveStatus.FAILED, f"DAQP exit flag {flag}") if entry is None else entry
-            if status not in _USABLE:
+            if status not in USABLE:
                 why = f"solver: {message}; held the last command"
                 return self._hold(status._value_, why, solve_time, nodes, iterations)
             value = status._value_

@@ -45,6 +45,7 @@ from .solvers import (
     BINARY,
     EQUALITY,
     INEQUALITY,
+    USABLE,
     QPProblem,
     QPSolver,
     SolveOutcome,
@@ -55,7 +56,6 @@ from .tuning import resolve_tuning
 
 STATUS_HELD_BAD_MEASUREMENT = "bad_measurement"
 _EMPTY = np.zeros(0)
-_USABLE = frozenset(s for s in SolveStatus if s.usable)
 
 
 def _all_finite(a: FloatArray) -> bool:
@@ -478,10 +478,7 @@ class MPC(CompiledStep):
         p = self._p
         if position is not None and self.uses_position:
             self._take_position(position)
-        try:
-            y = np.asarray(measurement, dtype=float)
-        except (TypeError, ValueError):
-            y = _EMPTY
+        y = _floats(measurement)
         if y.shape != (p,):  # (as_vector names the field, for a string too)
             y = as_vector("measurement", measurement, p, finite=False, allow_nan=True)
         if setpoint is None:
@@ -517,7 +514,7 @@ class MPC(CompiledStep):
             why = f"solver raised {type(exc).__name__}: {exc}; held the last command"
             return self._hold(SolveStatus.FAILED.value, why, 0.0)
         status = out.status
-        if status not in _USABLE:
+        if status not in USABLE:
             why = f"solver: {out.message}; held the last command"
             return self._hold(status._value_, why, out.solve_time, out.nodes, out.iterations)
         z = out.x

@@ -46,6 +46,11 @@ class SolveStatus(enum.Enum):
         return self in (SolveStatus.OPTIMAL, SolveStatus.FEASIBLE)
 
 
+#: The statuses whose solution may be applied, as a set (``status in USABLE`` is a hash
+#: lookup, cheaper on the per-step path than the property).
+USABLE = frozenset(s for s in SolveStatus if s.usable)
+
+
 @dataclass(frozen=True)
 class QPProblem:
     """A (mixed-binary) QP in the layout described in the module docstring."""
