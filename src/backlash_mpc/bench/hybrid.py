@@ -35,7 +35,7 @@ from .instances import (
     simulate_recorded,
 )
 from .measure import REL_TOL, ours_summary, path_label, run_backend, speedups, subset
-from .report import slowest_vs_gurobi, target_row
+from .report import slowest_vs_gurobi, subset_cell, target_row
 from .sections import QUICK, Plan
 
 #: The hybrid's targets (issue 12): the same goals as the MIQP's.
@@ -296,14 +296,10 @@ def hybrid_markdown(doc: dict[str, Any]) -> str:
     L += [
         "",
         "| M | valves | binaries | ours median | ours max | nodes median / max | Gurobi median "
-        "| Gurobi / ours | SCIP median (instances; failed) | objective max rel. diff |",
+        "| Gurobi / ours | SCIP median (instances solved) | objective max rel. diff |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in doc["scaling"]:
-        sc = r["solvers"]["scip"]
-        scip = "skipped"
-        if sc.get("status") == "ok":  # (a subset of the instances, within a time limit)
-            scip = f"{_t(sc.get('median_s'))} ({sc.get('instances')}; {sc.get('failures', 0)})"
         cells = [
             str(r["M"]),
             str(r["valves"]),
@@ -313,7 +309,7 @@ def hybrid_markdown(doc: dict[str, Any]) -> str:
             f"{r['nodes_median']:g} / {r['nodes_max']}",
             _t(r["gurobi_median_s"]),
             _r(r["gurobi_speedup"]),
-            scip,
+            subset_cell(r["solvers"]["scip"]),
             _e(r["objective_max_rel_diff"]),
         ]
         L.append("| " + " | ".join(cells) + " |")

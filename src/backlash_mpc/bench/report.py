@@ -189,7 +189,7 @@ def _f(x: Any, unit: str = "s", digits: int = 3) -> str:
     return f"{x:.{digits}g}"
 
 
-def _sub(e: dict[str, Any]) -> str:
+def subset_cell(e: dict[str, Any]) -> str:
     """Median of a subset run, with the number of instances solved."""
     if e.get("status") != "ok":
         return "skipped"
@@ -299,7 +299,7 @@ def markdown(doc: dict[str, Any]) -> str:
             f"{_f(r['ours_median_s'])} | {_f(r['ours_max_s'])} | {r['nodes_median']:g} | "
             f"{_f(r['gurobi_median_s'])} | {_f(r['gurobi_nodes_median'], '')} | "
             f"{_f(r['gurobi_speedup'], 'x')} | "
-            f"{_sub(c)} | {_sub(s)} | {_f(r['objective_max_rel_diff'], 'e')} | "
+            f"{subset_cell(c)} | {subset_cell(s)} | {_f(r['objective_max_rel_diff'], 'e')} | "
             f"{_f(r['enumeration_max_rel_diff'], 'e') if enum_ok else 'n/a'} | "
             f"{_f(r['unregularised_max_rel_diff'], 'e')} |"
         )
@@ -388,6 +388,7 @@ __all__ = [
     "machine",
     "markdown",
     "slowest_vs_gurobi",
+    "subset_cell",
     "target_row",
     "targets",
     "versions",
