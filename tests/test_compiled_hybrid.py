@@ -1,4 +1,5 @@
-"""The hybrid MPC's compiled step (``fast.kernel.hybrid_kernel``) against its numpy path.
+"""The hybrid MPC's compiled step (``fast.kernel.hybrid_kernel`` and, in the convex case,
+``hybrid_convex_kernel``) against its numpy path.
 
 As in ``test_compiled``: two controllers built alike, one with ``compiled = False``, through
 the same measurements (and valve readbacks); every field of every ``StepResult``, the internal
@@ -86,7 +87,7 @@ def run_pair(
 
 CASES = [
     ("shell-e1", {"move_penalty": "command"}),
-    # Δv: the convex case's steps run the numpy path, the others the kernel
+    # Δv: the convex case's steps run the convex kernel, the others the mixed-integer one
     ("shell-e2", {"measured_position": True, "backlash_estimate": [0.0, 1.5, 0.0]}),
     ("wood-berry-cycle", {"move_penalty": "command", "command_rate_max": [0.05, 1.0]}),
     ("wood-berry-cycle", {"measured_position": True, "backlash_estimate": [0.3, 0.0]}),
@@ -114,7 +115,10 @@ def test_closed_loop_is_the_numpy_paths(case: str, options: dict[str, Any]) -> N
         res = simulate(model, valve, ctrl, 300, disturbances=sc.disturbances, setpoint=sc.settings.setpoint)
         runs.append(res)
     a, b = runs
+    assert not ctrl.runs_compiled  # (the last one built: the numpy path's)
     assert counter is not None and counter.calls + counter.convex_calls == 300  # every step compiled
+    if "move_penalty" not in options:  # Δv: both kernels ran
+        assert counter.calls > 0 and counter.convex_calls > 0
     np.testing.assert_allclose(a.c, b.c, rtol=0, atol=1e-10)
     np.testing.assert_allclose(a.y, b.y, rtol=0, atol=1e-10)
     assert list(a.status) == list(b.status)

@@ -196,6 +196,14 @@ def _solve(
 
 
 @_jit
+def _constant(v: np.ndarray, ints: np.ndarray) -> float:
+    """The cost's constant: the squared norm of ``Lc θ``, the last rows of the product."""
+    k0 = ints[I_CONST0]
+    cres = v[k0 : k0 + ints[I_NCONST]]
+    return float(np.dot(cres, cres))
+
+
+@_jit
 def _finish(
     out: np.ndarray,
     theta: np.ndarray,
@@ -279,9 +287,7 @@ def _kernel(
     reg = 0.0
     for i in range(ints[I_EXT0], nz):
         reg += out[i] * out[i] - out[i]
-    k0 = ints[I_CONST0]
-    cres = v[k0 : k0 + ints[I_NCONST]]
-    objective = fval + np.dot(cres, cres) - flts[0] * reg
+    objective = fval + _constant(v, ints) - flts[0] * reg
     _finish(out, theta, scratch, flts, AB, ints)
     return flag, objective, solve_time, iterations, nodes
 
@@ -388,9 +394,7 @@ def _hybrid_kernel(
             res = c - prev - out[i * m + j]
             gap += res * res
             prev = c
-    k0 = ints[I_CONST0]
-    cres = v[k0 : k0 + ints[I_NCONST]]
-    objective = fval + np.dot(cres, cres) - (flts[0] * reg + flts[fb] * gap)
+    objective = fval + _constant(v, ints) - (flts[0] * reg + flts[fb] * gap)
     _finish(out, theta, scratch, flts, AB, ints)
     return flag, objective, solve_time, iterations, nodes
 
@@ -431,9 +435,7 @@ def _hybrid_convex_kernel(
     for i in range(q_xsol.shape[0], ints[I_F_TMP] - ints[I_F_X]):
         out[i] = 0.0
     _hybrid_command(out, theta, scratch, flts, ints, True)
-    k0 = q_ints[I_CONST0]
-    cres = q_v[k0 : k0 + q_ints[I_NCONST]]
-    objective = fval + np.dot(cres, cres)
+    objective = fval + _constant(q_v, q_ints)
     _finish(out, theta, scratch, flts, AB, ints)
     return flag, objective, solve_time, iterations, nodes
 
