@@ -13,6 +13,7 @@ import backlash_mpc.workflow.runner as runner
 from backlash_mpc.cli import main
 from backlash_mpc.errors import BacklashMPCError
 from backlash_mpc.workflow.experiments import EXPERIMENTS, PLANTS, VERDICT_WORDS
+from backlash_mpc.workflow.output import MARKER
 from backlash_mpc.workflow.scenario import KNOWN_STRATEGIES, case_names
 from plants import WOOD_BERRY_TOML
 
@@ -139,6 +140,7 @@ def test_simulate_writes_every_file(tmp_path: Path, capsys: pytest.CaptureFixtur
     out = tmp_path / "out"
     assert main(["simulate", str(scenario), "--out", str(out)]) == 0
     assert sorted(p.name for p in out.iterdir()) == [
+        MARKER,
         "metrics.json",
         "report.md",
         "trajectories-paper.png",  # the scenario has a backlash valve
@@ -213,7 +215,13 @@ def test_non_empty_out_is_refused_unless_force(tmp_path: Path, capsys: pytest.Ca
     err = capsys.readouterr().err
     assert "not empty" in err and "--force" in err and err.count("\n") == 1
     assert sorted(p.name for p in out.iterdir()) == ["keep.txt"]
-    # --force replaces the whole directory (the stale file goes), and leaves nothing behind
+    # --force does not replace a directory backlash-mpc did not write
+    assert main(["simulate", str(scenario), "--out", str(out), "--force"]) == 2
+    err = capsys.readouterr().err
+    assert f"only a directory backlash-mpc wrote (one holding {MARKER})" in err and err.count("\n") == 1
+    assert sorted(p.name for p in out.iterdir()) == ["keep.txt"]
+    # one it wrote it replaces whole (the stale file goes), and leaves nothing behind
+    (out / MARKER).write_text("", encoding="utf-8")
     assert main(["simulate", str(scenario), "--out", str(out), "--force"]) == 0
     assert not (out / "keep.txt").exists()
     assert (out / "metrics.json").exists()
@@ -247,6 +255,7 @@ def test_failed_run_leaves_previous_output_intact(
     assert main(["simulate", str(scenario), "--out", str(out)]) == 0
     before = _snapshot(out)
     assert set(before) == {
+        MARKER,
         "metrics.json",
         "trajectories.csv",
         "trajectories.png",
@@ -266,9 +275,10 @@ def test_failed_run_leaves_previous_output_intact(
     monkeypatch.setattr(runner, "write_run", write_half_then_fail)
     changed = _scenario(tmp_path, steps=16, name="changed.toml")
     argv = ["simulate", str(changed), "--out", str(out), "--force"]
-    if isinstance(error, OSError):
-        with pytest.raises(OSError, match="disk full"):
-            main(argv)
+    if isinstance(error, OSError):  # one line naming --out and the cause
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert err.endswith(f"--out {out}: writing the results failed (disk full); nothing was written\n")
     elif isinstance(error, KeyboardInterrupt):
         assert main(argv) == 130
         assert "nothing was written" in capsys.readouterr().err

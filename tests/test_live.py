@@ -37,6 +37,7 @@ from backlash_mpc.workflow.live.command import live_scenario_run, live_strategy
 from backlash_mpc.workflow.live.nodes import default_node_map, node_map_from_dict
 from backlash_mpc.workflow.live.security import PASSWORD_ENV, Security, parse_endpoint, security_from_args
 from backlash_mpc.workflow.live.server import PlantServer
+from backlash_mpc.workflow.output import MARKER
 from backlash_mpc.workflow.runner import simulate_scenario
 from backlash_mpc.workflow.scenario import Scenario, loads_scenario
 from backlash_mpc.workflow.strategies import Strategy
@@ -234,6 +235,7 @@ def test_the_commands_serve_and_control_give_simulate_s_metrics(tmp_path: Path) 
         text = server.communicate(timeout=20)[0]
     assert "serving live on" in text
     assert sorted(p.name for p in out.iterdir()) == [
+        MARKER,
         "metrics.json",
         "report.md",
         "trajectories-paper.png",  # the scenario has a backlash valve
@@ -637,6 +639,7 @@ def test_ctrl_c_writes_what_was_recorded(tmp_path: Path) -> None:
         server.close()
     assert ctrl.returncode == 0, text
     assert sorted(p.name for p in out.iterdir()) == [
+        MARKER,
         "metrics.json",
         "report.md",
         "trajectories-paper.png",  # the scenario has a backlash valve

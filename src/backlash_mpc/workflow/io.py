@@ -1,62 +1,25 @@
-"""Writing results completely or not at all: an output directory built beside its place
-and renamed into it, files written through a temporary name, JSON whose non-finite floats
-round-trip."""
+"""Writing results completely or not at all: files written through a temporary name, JSON
+whose non-finite floats round-trip (the output directory itself: :mod:`.output`)."""
 
 from __future__ import annotations
 
 import json
 import math
 import os
-import shutil
-import tempfile
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ..errors import BacklashMPCError
+from .output import (  # noqa: F401  (re-exported: the place callers have always found them)
+    OutputError,
+    OutputExistsError,
+    atomic_directory,
+    check_output_directory,
+)
 
 if TYPE_CHECKING:
     import pandas as pd
-
-
-class OutputExistsError(BacklashMPCError, FileExistsError):
-    """The output directory is not empty and overwriting was not asked for."""
-
-
-def check_output_directory(out: Path, force: bool = False) -> None:
-    """Refuse an output path that is a file, or a non-empty directory unless ``force``."""
-    if out.exists() and not out.is_dir():
-        raise OutputExistsError(f"{out}: exists and is not a directory")
-    if out.exists() and any(out.iterdir()) and not force:
-        raise OutputExistsError(f"{out}: directory is not empty (use --force to replace it)")
-
-
-@contextmanager
-def atomic_directory(out: Path, force: bool = False) -> Iterator[Path]:
-    """Yield a fresh temporary directory beside ``out``; on success it replaces ``out``.
-
-    An interrupted or failed run leaves ``out`` as it was (the complete previous result or
-    nothing). A non-empty ``out`` is refused unless ``force``.
-    """
-    out = Path(out)
-    check_output_directory(out, force)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
-    try:
-        yield tmp
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    old = None
-    if out.exists():
-        old = out.with_name(f".{out.name}.old-{os.getpid()}")
-        os.replace(out, old)
-    os.replace(tmp, out)
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)
 
 
 def write_json(path: Path, data: Any, *, nonfinite: str = "error") -> None:

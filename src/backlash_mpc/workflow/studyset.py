@@ -36,7 +36,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from .runner import check_output_directory, write_json, write_parquet, write_text
+from .output import make_output_directory
+from .runner import write_json, write_parquet, write_text
 from .scenario import ScenarioError, _keys, _str, _table, read_toml
 from .study import Study, resolve_study_path, study_from_dict, study_names
 from .sweep_report import _numeric, _slug
@@ -386,11 +387,8 @@ def run_study_set(
     if resume and not force:
         if out.exists() and not out.is_dir():
             raise SweepError(f"{out}: exists and is not a directory")
-    else:
-        check_output_directory(out, force)
-        if force and out.exists():
-            shutil.rmtree(out)
-    out.mkdir(parents=True, exist_ok=True)
+    if not out.is_dir() or not resume or force:
+        make_output_directory(out, force)
     write_json(out / "study-set.json", sset.describe())
     parts: dict[str, Any] = {}
     left = max_runs

@@ -36,7 +36,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from ..errors import BacklashMPCError
-from .runner import check_output_directory, json_text, run_scenario, write_parquet, write_text
+from .output import is_output_directory, make_output_directory, mark
+from .runner import json_text, run_scenario, write_parquet, write_text
 from .scenario import scenario_from_dict
 from .study import Run, Study, load_study
 from .sweep_report import DERIVED_METRICS, grid_value, plot_metric, summary_markdown
@@ -268,10 +269,11 @@ def _prepare(out: Path, resume: bool, force: bool) -> None:
     else:
         if not force and results.is_dir() and any(results.iterdir()):
             raise SweepError(f"{out}: holds a sweep (use --resume to continue it, or --force to start over)")
-        check_output_directory(out, force)
-        if force and out.exists():
-            shutil.rmtree(out)
+    if not out.is_dir() or not resume or force:
+        make_output_directory(out, force)
     results.mkdir(parents=True, exist_ok=True)
+    if not is_output_directory(out):  # a sweep an earlier version started
+        mark(out)
     for tmp in results.glob(".part-*.tmp"):  # a part being written when the last sweep stopped
         tmp.unlink()
 

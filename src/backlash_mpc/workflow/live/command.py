@@ -10,7 +10,8 @@ from pathlib import Path
 from typing import Any
 
 from ...sim import metrics as mt
-from ..runner import ScenarioRun, atomic_directory, check_output_directory, scenario_strategy, write_run
+from ..output import check_output_directory, write_with_fallback
+from ..runner import ScenarioRun, scenario_strategy, write_run
 from ..scenario import Scenario
 from .client import LiveError, LiveOptions, LiveRun, LoopClient, observed, validate_timeouts
 from .security import PASSWORD_ENV, parse_endpoint, security_from_args
@@ -210,10 +211,14 @@ def cmd_control(args: argparse.Namespace) -> int:
 
     live = asyncio.run(main())
     run = live_scenario_run(scenario, live)
-    with atomic_directory(out, force=args.force) as tmp:
-        written = write_run(run, tmp)
-        report = (tmp / "report.md").read_text(encoding="utf-8")
-        write_text(tmp / "report.md", report + "\n" + live_report(live))
+
+    def write(directory: Path) -> list[Path]:
+        written = write_run(run, directory)
+        report = (directory / "report.md").read_text(encoding="utf-8")
+        write_text(directory / "report.md", report + "\n" + live_report(live))
+        return written
+
+    written = write_with_fallback(out, args.force, write)  # a live run cannot be run again
     print(metrics_table(run))
     print(live_report(live))
     print(f"wrote {', '.join(f'{args.out}/{p.name}' for p in written)}")
