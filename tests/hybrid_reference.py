@@ -1,4 +1,4 @@
-"""Exhaustive-enumeration reference for the hybrid MPC (``DESIGN.md`` §6).
+"""Exhaustive-enumeration reference for the hybrid MPC (``docs/design.md``, "The exact hybrid MPC").
 
 Shares nothing with DAQP or with ``backlash_mpc.control.hybrid``'s formulation: the problem
 is rebuilt from its definition, using only what the controller exposes.

@@ -1,4 +1,4 @@
-"""Exhaustive-enumeration reference for the MIQP MPC (``DESIGN.md`` §4–5).
+"""Exhaustive-enumeration reference for the MIQP MPC (``docs/design.md``, "The standard MPC" and "The paper's MIQP").
 
 Shares nothing with DAQP or with ``backlash_mpc.control.miqp``: the problem is rebuilt here from
 its definition, using only what a controller exposes about itself.
@@ -10,7 +10,7 @@ its definition, using only what a controller exposes about itself.
   ``ρ₁ 1ᵀε + ρ₂ ‖ε‖²`` is added here, one slack per output with a finite soft limit.
 * The predicted outputs ``ŷ = ŷ₀ + G z`` come from :meth:`MPC.predict` the same way (they
   are affine in the moves).
-* The constraints are re-derived from the DESIGN text, not read from the package's
+* The constraints are re-derived from docs/design.md, not read from the package's
   ``QPProblem``: move limits ``|Δu| ≤ Δu_max``, input limits ``u_min ≤ u(k+i) ≤ u_max`` for
   every ``i < M``, soft output limits ``y_min − ε ≤ ŷ ≤ y_max + ε`` with ``ε ≥ 0`` on the
   predictions some move can change (those inside the dead time are left out), and for

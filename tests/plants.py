@@ -4,7 +4,7 @@ from backlash_mpc import TransferMatrix
 
 
 def wood_berry() -> TransferMatrix:
-    """DESIGN.md §10, minutes, with the feed disturbance channel."""
+    """The Wood–Berry column (minutes), with the feed disturbance channel."""
     return TransferMatrix(
         [[12.8, -18.9], [6.6, -19.4]],
         [[16.7, 21.0], [10.9, 14.4]],

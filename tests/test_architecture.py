@@ -1,6 +1,6 @@
 """The package's shape: layers that import only downwards, no import circles, small files.
 
-Layers, lowest first (DESIGN.md §12): the shared helpers (``errors``, ``_validation``) →
+Layers, lowest first (docs/design.md, "Architecture"): the shared helpers (``errors``, ``_validation``) →
 ``plant`` and ``fast`` → ``control`` → ``sim`` → ``workflow`` → ``cli``; ``bench`` beside the
 core, imported by none of it (the CLI finds it by name). ``fast`` knows the solver's workspace
 and never the controllers. The package's ``__init__`` is the public façade and may import

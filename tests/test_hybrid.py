@@ -1,4 +1,4 @@
-"""Correctness proofs of the exact hybrid MPC (``DESIGN.md`` §6).
+"""Correctness proofs of the exact hybrid MPC (``docs/design.md``, "The exact hybrid MPC").
 
 * On 500 random instances (both move penalties, command rate limits, input limits apart
   from the command limits, soft output limits, starts at a limit) the step's objective

@@ -1,4 +1,4 @@
-"""Correctness proofs of the MIQP MPC (``DESIGN.md`` §5, the paper's §4).
+"""Correctness proofs of the MIQP MPC (``docs/design.md``, "The paper's MIQP"; the paper's §4).
 
 * On 500 random instances the MIQP step's objective equals the best of an exhaustive
   enumeration of the ``3^(backlash inputs × M)`` move patterns (``miqp_reference``, which
@@ -185,7 +185,7 @@ def _command_errors(
     direction_before: np.ndarray,
     direction_after: np.ndarray,
 ) -> list[str]:
-    """The step's command against the DESIGN: c = u ± d̂ after a move, the last command held
+    """The step's command against docs/design.md: c = u ± d̂ after a move, the last command held
     exactly on a zero move, the direction updated, always within the command limits."""
     errs: list[str] = []
     c = res.command
@@ -664,7 +664,7 @@ def test_scip_agrees_with_the_miqp_and_the_enumeration() -> None:
 
 
 def shell_3x3() -> TransferMatrix:
-    """The Shell fractionator's u1–u3 on y1, y2, y7 with disturbances d1, d2 (DESIGN.md §10)."""
+    """The Shell fractionator's u1–u3 on y1, y2, y7 with disturbances d1, d2 (the shipped case, after Prett & Morari 1987)."""
     rows = [
         ["4.05/50/27", "1.77/60/28", "5.88/50/27", "1.20/45/27", "1.44/40/27"],
         ["5.39/50/18", "5.72/60/14", "6.90/40/15", "1.52/25/15", "1.83/20/15"],

@@ -15,7 +15,7 @@ from backlash_mpc.plant.models import LinearModel
 from backlash_mpc.plant.transfer import TransferMatrix
 
 # --------------------------------------------------------------------------------------
-# Plants of DESIGN.md §10
+# The shipped plants (Wood–Berry; Shell, after Prett & Morari 1987)
 # --------------------------------------------------------------------------------------
 
 # Shell heavy-oil fractionator (Prett & Morari 1987): K / tau / theta in minutes,

@@ -1,4 +1,4 @@
-"""Tests of backlash_mpc.sim.simulation, SimulationResult and the strategies of DESIGN.md §7."""
+"""Tests of backlash_mpc.sim.simulation, SimulationResult and the strategies of docs/design.md."""
 
 from __future__ import annotations
 
@@ -322,7 +322,7 @@ def test_simulate_validation() -> None:
 
 
 # --------------------------------------------------------------------------------------
-# Strategies (DESIGN.md §7) on Wood–Berry with backlash on the reflux valve
+# Strategies (docs/design.md, "Strategies") on Wood–Berry with backlash on the reflux valve
 # --------------------------------------------------------------------------------------
 
 REFLUX_BACKLASH = Valve([0.025, 0.0], -1, 1)

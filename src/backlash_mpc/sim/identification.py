@@ -1,4 +1,4 @@
-"""Estimating valve backlash or stiction from recorded data (``DESIGN.md`` §11).
+"""Estimating valve backlash or stiction from recorded data (``docs/design.md``, "Identification").
 
 Both methods fit a valve model by a *profile over a grid* of its parameters, with the
 nuisance parameters that enter linearly fitted by least squares at every grid point:

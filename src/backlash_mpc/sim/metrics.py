@@ -1,4 +1,4 @@
-"""Loop-performance metrics of one closed-loop run (DESIGN §9).
+"""Loop-performance metrics of one closed-loop run (docs/design.md, "Metrics").
 
 Plain functions over a :class:`~backlash_mpc.sim.results.SimulationResult`. Throughout,
 ``Ts`` is ``result.sample_time``, ``N`` the number of samples, and the control error is

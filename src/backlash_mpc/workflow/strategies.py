@@ -1,5 +1,5 @@
 """The strategies compared: compositions of a controller, an optional compensator and
-the plant's valves (``DESIGN.md`` §7).
+the plant's valves (``docs/design.md``, "Strategies").
 
 =========  ===================  ==========================================================
 name       plant valve          controller
