@@ -1,11 +1,21 @@
 """The documentation's examples must stay true."""
 
+import importlib.util
 import re
 from pathlib import Path
 
 from backlash_mpc.workflow.scenario import loads_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+def _results_pages():
+    """docs/_ext/results_pages.py: the renderer of the Results pages and the README block."""
+    spec = importlib.util.spec_from_file_location("results_pages", ROOT / "docs" / "_ext" / "results_pages.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
 def test_full_example_in_scenario_docs_loads():
@@ -51,13 +61,45 @@ def _summary_rows(text: str) -> list[list[str]]:
     return rows
 
 
-def test_readme_experiment_table_is_what_reproduce_gives(tmp_path):
-    """The README's results table is reproduced by `backlash-mpc reproduce` (the full run)."""
+def test_shipped_experiment_results_are_what_reproduce_gives(tmp_path):
+    """The shipped run (docs/results), from which the Results pages and the README's headline
+    table are rendered, is reproduced by `backlash-mpc reproduce` (the full run)."""
     from backlash_mpc.cli import main
 
     assert main(["reproduce", "--out", str(tmp_path / "rep")]) == 0
     fresh = (tmp_path / "rep" / "report.md").read_text(encoding="utf-8")
-    readme = (ROOT / "README.md").read_text(encoding="utf-8")
     committed = (ROOT / "docs" / "results" / "report.md").read_text(encoding="utf-8")
-    assert _summary_rows(readme) == _summary_rows(fresh)
+    rendered = _results_pages().experiments_table()
     assert _summary_rows(committed) == _summary_rows(fresh)
+    assert _summary_rows(rendered) == _summary_rows(fresh)
+
+
+def test_readme_is_a_short_front_door():
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    assert len(readme.splitlines()) <= 150
+    for page in re.findall(r"\]\((docs/[^)#]+)", readme):
+        assert (ROOT / page).exists(), f"README links to {page}, which does not exist"
+
+
+def test_readme_headline_results_are_rendered_from_the_shipped_files():
+    """Every number of the README's results block comes from docs/results: the block is
+    exactly what the renderer gives from claims.json and the metrics.json files."""
+    pages = _results_pages()
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    start, end = readme.index(pages.README_BEGIN), readme.index(pages.README_END) + len(pages.README_END)
+    assert readme[start:end] == pages.readme_block()
+    # and nothing else in the README's prose is a measured number
+    prose = re.sub(r"```.*?```", "", readme[:start] + readme[end:], flags=re.S)
+    numbers = set(re.findall(r"(?<![\w.])\d+(?:\.\d+)?(?:e[+-]?\d+)?(?![\w])", prose))
+    assert numbers <= {"3.11", "150"} | {str(i) for i in range(1, 4)}, numbers
+
+
+def test_no_reference_to_documents_outside_the_repository():
+    """The package, the docs and the README cite only the project's own pages."""
+    paths = [ROOT / "README.md", *(ROOT / "src").rglob("*.py"), *(ROOT / "src").rglob("*.toml")]
+    paths += [p for p in (ROOT / "docs").rglob("*") if p.suffix in {".md", ".py", ".txt", ".rst"}]
+    paths = [p for p in paths if "_build" not in p.parts and "auto_tutorials" not in p.parts]
+    for path in paths:
+        text = path.read_text(encoding="utf-8")
+        for needle in ("DESIGN.md", "DESIGN §", "../shared", "shared/DESIGN"):
+            assert needle not in text, f"{path.relative_to(ROOT)} cites {needle!r}"

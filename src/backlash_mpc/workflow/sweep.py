@@ -676,7 +676,7 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
         "--chunk-size",
         type=_positive,
         default=DEFAULT_CHUNK_SIZE,
-        help=f"finished runs per results/part-*.parquet (default {DEFAULT_CHUNK_SIZE})",
+        help=f"finished runs per part file results/part-NNNNN.parquet (default {DEFAULT_CHUNK_SIZE})",
     )
     p.set_defaults(func=cmd_sweep)
     return p
