@@ -35,12 +35,16 @@ print("strategies:", scenario.strategies, "| samples:", scenario.steps)
 # plot.
 e1 = run_scenario(scenario)
 for name, m in e1.metrics.items():
-    print(f"{name:9s} IAE {m['iae_weighted']:8.3g}   limit cycle: {m['limit_cycle_verdict']}")
+    print(
+        f"{name:9s} IAE {m['iae_weighted']:8.3g}   limit cycle: {m['limit_cycle_verdict']}"
+    )
 
 # %%
 # The paper's kind of figure: one column per strategy, the backlash valve (position full,
 # command thin) on top and the weighted outputs below.
-fig, axes = plot_paper(list(e1.results.values()), valve="u2", outputs=["y1", "y2"], time_unit="min")
+fig, axes = plot_paper(
+    list(e1.results.values()), valve="u2", outputs=["y1", "y2"], time_unit="min"
+)
 
 # %%
 # E2: the MIQP against re-tuning
@@ -52,9 +56,13 @@ if QUICK:
     scenario = quick_version(scenario)
 e2 = run_scenario(scenario)
 for name, m in e2.metrics.items():
-    print(f"{name:9s} IAE {m['iae_weighted']:8.3g}   reversals of u2: {m['valve_reversals']['u2']:4d}"
-          f"   limit cycle: {m['limit_cycle_verdict']}")
-fig, axes = plot_paper(list(e2.results.values()), valve="u2", outputs=["y1", "y2"], time_unit="min")
+    print(
+        f"{name:9s} IAE {m['iae_weighted']:8.3g}   reversals of u2: {m['valve_reversals']['u2']:4d}"
+        f"   limit cycle: {m['limit_cycle_verdict']}"
+    )
+fig, axes = plot_paper(
+    list(e2.results.values()), valve="u2", outputs=["y1", "y2"], time_unit="min"
+)
 
 # %%
 # The claims are judged from the metrics by fixed rules, the same ones ``reproduce`` applies.

@@ -17,7 +17,14 @@ import os
 
 import numpy as np
 
-from backlash_mpc import MPCSettings, StepChange, TransferMatrix, Valve, build_strategy, metrics
+from backlash_mpc import (
+    MPCSettings,
+    StepChange,
+    TransferMatrix,
+    Valve,
+    build_strategy,
+    metrics,
+)
 
 QUICK = os.environ.get("BACKLASH_MPC_DOCS_QUICK") == "1"  # the docs' quick build
 STEPS = 150 if QUICK else 300
@@ -29,23 +36,33 @@ plant = TransferMatrix(
     input_names=["fuel", "feed"],
     output_names=["temperature", "level"],
 ).discretize(1.0)  # exact zero-order hold, fractional dead time included
-print(plant.n_states, "states; inputs", plant.input_names, "outputs", plant.output_names)
+print(
+    plant.n_states, "states; inputs", plant.input_names, "outputs", plant.output_names
+)
 
 # %%
 # The valves: 2 % backlash on the fuel valve, none on the feed valve, both limited to ±1.
 # The tuning is shared by every strategy.
 valve = Valve(backlash=[0.02, 0.0], command_min=-1.0, command_max=1.0)
 settings = MPCSettings(
-    prediction_horizon=30, control_horizon=2, move_weight=[0.5, 0.5], move_max=0.2,
-    setpoint=[0.0, 0.0], estimator="kalman_input",
+    prediction_horizon=30,
+    control_horizon=2,
+    move_weight=[0.5, 0.5],
+    move_max=0.2,
+    setpoint=[0.0, 0.0],
+    estimator="kalman_input",
 )
 setpoint = [StepChange("temperature", 20, 0.3)]
 
 runs = {}
 for name in ["standard", "inverse", "miqp", "hybrid"]:
-    runs[name] = build_strategy(name, plant, valve, settings).run(plant, STEPS, setpoint_changes=setpoint)
+    runs[name] = build_strategy(name, plant, valve, settings).run(
+        plant, STEPS, setpoint_changes=setpoint
+    )
     summary = metrics.summary(runs[name])
-    print(f"{name:9s} IAE {summary['iae_weighted']:7.3f}  limit cycle: {metrics.limit_cycle(runs[name])}")
+    print(
+        f"{name:9s} IAE {summary['iae_weighted']:7.3f}  limit cycle: {metrics.limit_cycle(runs[name])}"
+    )
 fig, axes = runs["miqp"].plot()
 
 # %%
@@ -60,9 +77,15 @@ model = TransferMatrix(
     input_names=["fuel", "feed"],
     output_names=["temperature", "level"],
 ).discretize(1.0)
-wrong = build_strategy("miqp", model, valve, settings).run(plant, STEPS, setpoint_changes=setpoint)
-print("MIQP with the right model:", round(metrics.summary(runs["miqp"])["iae_weighted"], 3),
-      "| with the wrong one:", round(metrics.summary(wrong)["iae_weighted"], 3))
+wrong = build_strategy("miqp", model, valve, settings).run(
+    plant, STEPS, setpoint_changes=setpoint
+)
+print(
+    "MIQP with the right model:",
+    round(metrics.summary(runs["miqp"])["iae_weighted"], 3),
+    "| with the wrong one:",
+    round(metrics.summary(wrong)["iae_weighted"], 3),
+)
 
 # %%
 # The same as a scenario file
@@ -112,7 +135,9 @@ run = ["standard", "inverse", "miqp"]
 scenario = loads_scenario(TOML)
 result = run_scenario(scenario)
 for name, m in result.metrics.items():
-    print(f"{name:9s} IAE {m['iae_weighted']:7.3f}  fuel valve reversals {m['valve_reversals']['fuel']}")
+    print(
+        f"{name:9s} IAE {m['iae_weighted']:7.3f}  fuel valve reversals {m['valve_reversals']['fuel']}"
+    )
 
 try:
     loads_scenario(TOML.replace("command_max = [1.0, 1.0]", "command_max = [1.0]"))

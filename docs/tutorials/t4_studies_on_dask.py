@@ -57,7 +57,11 @@ print(f"{result.ran} runs in {result.compute_s:.1f} s on {result.workers} worker
 # seed and every metric (per-signal ones as ``iae.NAME``, ``valve_reversals.NAME``, ...).
 df = result.frame
 ratio = "strategies.backlash_estimate[0] / valves.backlash[0]"
-table = df.pivot_table(index=["strategy", "controller.measured_position"], columns=ratio, values="iae_total")
+table = df.pivot_table(
+    index=["strategy", "controller.measured_position"],
+    columns=ratio,
+    values="iae_total",
+)
 print(table.round(3).to_string())
 
 # %%

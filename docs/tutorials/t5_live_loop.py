@@ -23,14 +23,36 @@ from pathlib import Path
 
 ENDPOINT = "opc.tcp://127.0.0.1:4840"
 server = subprocess.Popen(
-    [sys.executable, "-m", "backlash_mpc.cli", "serve-plant", "wood-berry-cycle",
-     "--endpoint", ENDPOINT, "--lockstep", "--allow-anonymous"]
+    [
+        sys.executable,
+        "-m",
+        "backlash_mpc.cli",
+        "serve-plant",
+        "wood-berry-cycle",
+        "--endpoint",
+        ENDPOINT,
+        "--lockstep",
+        "--allow-anonymous",
+    ]
 )
 try:
     subprocess.run(
-        [sys.executable, "-m", "backlash_mpc.cli", "control", "wood-berry-cycle",
-         "--strategy", "miqp", "--endpoint", ENDPOINT, "--lockstep", "--allow-anonymous",
-         "--out", "out/live", "--force"],
+        [
+            sys.executable,
+            "-m",
+            "backlash_mpc.cli",
+            "control",
+            "wood-berry-cycle",
+            "--strategy",
+            "miqp",
+            "--endpoint",
+            ENDPOINT,
+            "--lockstep",
+            "--allow-anonymous",
+            "--out",
+            "out/live",
+            "--force",
+        ],
         check=True,
     )
 finally:
