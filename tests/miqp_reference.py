@@ -1,4 +1,4 @@
-"""Exhaustive-enumeration reference for the MIQP MPC (``docs/design.md``, "The standard MPC" and "The paper's MIQP").
+"""Exhaustive-enumeration reference for the MIQP MPC (``docs/design.md``, the standard MPC and the MIQP).
 
 Shares nothing with DAQP or with ``backlash_mpc.control.miqp``: the problem is rebuilt here from
 its definition, using only what a controller exposes about itself.

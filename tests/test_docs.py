@@ -11,7 +11,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def _results_pages():
     """docs/_ext/results_pages.py: the renderer of the Results pages and the README block."""
-    spec = importlib.util.spec_from_file_location("results_pages", ROOT / "docs" / "_ext" / "results_pages.py")
+    path = ROOT / "docs" / "_ext" / "results_pages.py"
+    spec = importlib.util.spec_from_file_location("results_pages", path)
     assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)

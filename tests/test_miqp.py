@@ -664,7 +664,7 @@ def test_scip_agrees_with_the_miqp_and_the_enumeration() -> None:
 
 
 def shell_3x3() -> TransferMatrix:
-    """The Shell fractionator's u1–u3 on y1, y2, y7 with disturbances d1, d2 (the shipped case, after Prett & Morari 1987)."""
+    """The Shell fractionator's u1–u3 on y1, y2, y7 with disturbances d1, d2 (Prett & Morari 1987)."""
     rows = [
         ["4.05/50/27", "1.77/60/28", "5.88/50/27", "1.20/45/27", "1.44/40/27"],
         ["5.39/50/18", "5.72/60/14", "6.90/40/15", "1.52/25/15", "1.83/20/15"],

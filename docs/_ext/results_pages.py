@@ -143,33 +143,30 @@ def _figures_to(markdown: str, prefix: str) -> str:
     return re.sub(r"\]\(plots/", f"]({prefix}/plots/", markdown)
 
 
-def study_summary(name: str, directory: str) -> str:
-    """A shipped study's summary, rendered by the package from its results.parquet."""
+def _summary(directory: str, load: Any, render: Any, name: str) -> str:
     import pandas as pd
 
+    base = DOCS / directory
+    shipped = load(name)
+    df = pd.read_parquet(base / "results.parquet")
+    figures = sorted((base / "plots").glob("*.png"))
+    text = render(shipped, df, shipped.metric, figures)
+    return _figures_to(_drop_title(text), f"../{directory}")
+
+
+def study_summary(name: str, directory: str) -> str:
+    """A shipped study's summary, rendered by the package from its results.parquet."""
     from backlash_mpc.workflow.study import load_study
     from backlash_mpc.workflow.sweep_report import summary_markdown
 
-    base = DOCS / directory
-    study = load_study(name)
-    df = pd.read_parquet(base / "results.parquet")
-    figures = sorted((base / "plots").glob("*.png"))
-    text = summary_markdown(study, df, study.metric, figures)
-    return _figures_to(_drop_title(text), f"../{directory}")
+    return _summary(directory, load_study, summary_markdown, name)
 
 
 def study_set_summary(name: str, directory: str) -> str:
     """A shipped study set's summary, rendered by the package from its results.parquet."""
-    import pandas as pd
-
     from backlash_mpc.workflow.studyset import load_study_set, summary_markdown
 
-    base = DOCS / directory
-    sset = load_study_set(name)
-    df = pd.read_parquet(base / "results.parquet")
-    figures = sorted((base / "plots").glob("*.png"))
-    text = summary_markdown(sset, df, sset.metric, figures)
-    return _figures_to(_drop_title(text), f"../{directory}")
+    return _summary(directory, load_study_set, summary_markdown, name)
 
 
 def bench_summary(path: str) -> str:

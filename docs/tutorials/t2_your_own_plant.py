@@ -29,13 +29,21 @@ from backlash_mpc import (
 QUICK = os.environ.get("BACKLASH_MPC_DOCS_QUICK") == "1"  # the docs' quick build
 STEPS = 150 if QUICK else 300
 
-plant = TransferMatrix(
-    num=[[[2.0], [1.5, 0.5]], [[0.8], [0.05]]],
-    den=[[[10.0, 1.0], [8.0, 1.0]], [[25.0, 4.0, 1.0], [1.0, 0.0]]],
-    delay=[[1.5, 2.0], [3.0, 1.0]],
-    input_names=["fuel", "feed"],
-    output_names=["temperature", "level"],
-).discretize(1.0)  # exact zero-order hold, fractional dead time included
+
+
+def furnace(fuel_gain=2.0, level_delay=1.0):
+    """The plant's transfer matrix, discretised exactly (zero-order hold, fractional
+    dead time included); the arguments let us write a mismatched model below."""
+    return TransferMatrix(
+        num=[[[fuel_gain], [1.5, 0.5]], [[0.8], [0.05]]],
+        den=[[[10.0, 1.0], [8.0, 1.0]], [[25.0, 4.0, 1.0], [1.0, 0.0]]],
+        delay=[[1.5, 2.0], [3.0, level_delay]],
+        input_names=["fuel", "feed"],
+        output_names=["temperature", "level"],
+    ).discretize(1.0)
+
+
+plant = furnace()
 print(
     plant.n_states, "states; inputs", plant.input_names, "outputs", plant.output_names
 )
@@ -70,13 +78,7 @@ fig, axes = runs["miqp"].plot()
 # --------------
 # The controllers predict with their own model: here the fuel gain is 30 % too high and the
 # level's dead time one sample too long, while the simulator runs the true plant.
-model = TransferMatrix(
-    num=[[[2.6], [1.5, 0.5]], [[0.8], [0.05]]],
-    den=[[[10.0, 1.0], [8.0, 1.0]], [[25.0, 4.0, 1.0], [1.0, 0.0]]],
-    delay=[[1.5, 2.0], [3.0, 2.0]],
-    input_names=["fuel", "feed"],
-    output_names=["temperature", "level"],
-).discretize(1.0)
+model = furnace(fuel_gain=2.6, level_delay=2.0)
 wrong = build_strategy("miqp", model, valve, settings).run(
     plant, STEPS, setpoint_changes=setpoint
 )

@@ -1,4 +1,4 @@
-"""The exact hybrid MPC: the valve's play operator inside the prediction (``docs/design.md``, "The exact hybrid MPC").
+"""The exact hybrid MPC: the valve's play operator inside the prediction (``docs/design.md``).
 
 The MPC's intended position ``u`` is the valve position ``v`` here: the moves are
 ``Δv(k+i)``, the input limits are position limits and the internal model is driven by ``v``.

@@ -1,4 +1,4 @@
-"""Limit-cycle detection (docs/design.md, "The limit-cycle detector"): is the loop still cycling after its transient?
+"""Limit-cycle detection (``docs/design.md``): is the loop still cycling after its transient?
 
 The detector judges the *window*, the last ``ceil(window · N)`` samples of the run (by
 default everything after the first quarter; the ``tail_*`` metrics keep their own,
