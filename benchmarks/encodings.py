@@ -17,6 +17,7 @@ import time
 import numpy as np
 
 from backlash_mpc.bench.instances import BACKLASH_INPUTS, cell_scenario
+from backlash_mpc.plant.plant import Plant
 from backlash_mpc.sim.simulation import simulate
 from backlash_mpc.workflow.scenario import load_scenario
 from backlash_mpc.workflow.strategies import build_strategy
@@ -27,7 +28,7 @@ QUICK = [(1, 1, 100), (2, 2, 60), (4, 3, 20)]
 
 def run(sc: object, steps: int, encoding: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     model, valve = sc.model(), sc.valve()  # type: ignore[attr-defined]
-    strategy = build_strategy("miqp", model, valve, sc.settings, encoding=encoding)  # type: ignore[attr-defined]
+    strategy = build_strategy("miqp", Plant(model, valve), sc.settings, encoding=encoding)  # type: ignore[attr-defined]
     ctrl = strategy.controller
     times: list[float] = []
     results = []

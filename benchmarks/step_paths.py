@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from backlash_mpc.bench.instances import Recorder, simulate_recorded
+from backlash_mpc.plant.plant import Plant
 from backlash_mpc.workflow.scenario import load_scenario
 from backlash_mpc.workflow.strategies import build_strategy
 
@@ -32,7 +33,7 @@ def median_step(
     """Median seconds per controller step, and whether the steps ran compiled."""
     sc = load_scenario(case)
     model, valve = sc.model(), sc.valve()
-    ctrl = build_strategy(strategy, model, valve, sc.settings, **options).controller
+    ctrl = build_strategy(strategy, Plant(model, valve), sc.settings, **options).controller
     ctrl.compiled = compiled  # type: ignore[attr-defined]
     rec = Recorder(ctrl)
     simulate_recorded(sc, model, valve, rec, steps)

@@ -93,7 +93,7 @@ def hybrid_data(h: Any, y: np.ndarray, r: np.ndarray) -> HybridData:
         M=M,
         m=m,
         p=p,
-        d=np.asarray(h.d_hat, dtype=float).copy(),
+        d=np.asarray(h.backlash_estimate, dtype=float).copy(),
         v_prev=np.asarray(h.last_intended, dtype=float).copy(),
         c_prev=np.asarray(h.last_command, dtype=float).copy(),
         R=R,

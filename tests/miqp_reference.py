@@ -149,7 +149,7 @@ def probe_quadratic(
 def problem_data(mpc: Any, y: np.ndarray, r: np.ndarray) -> ProblemData:
     """Rebuild the step's problem from ``mpc.cost``/``mpc.predict`` and the limits."""
     M, m, p, P = mpc.M, mpc.n_inputs, mpc.n_outputs, mpc.P
-    d = np.asarray(getattr(mpc, "d_hat", np.zeros(m)), dtype=float).copy()
+    d = np.asarray(getattr(mpc, "backlash_estimate", np.zeros(m)), dtype=float).copy()
     bl = np.flatnonzero(d > 0)
     s0 = np.zeros(m)
     if len(bl):

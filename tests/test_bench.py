@@ -242,7 +242,9 @@ def reference_step_data(mpc: MPC, y: np.ndarray, r: np.ndarray) -> tuple[np.ndar
         for row, _i, bb in mpc._cmd_rows:
             j = mpc._bl[bb]
             k = base + row
-            off_d = mpc.d_hat[j] if mpc.encoding == "paper" else 0.0  # tight: c = u + d(σ_up − σ_down)
+            off_d = (
+                mpc.backlash_estimate[j] if mpc.encoding == "paper" else 0.0
+            )  # tight: c = u + d(σ_up − σ_down)
             lower[k] = mpc.command_min[j] - u[j] + off_d
             upper[k] = mpc.command_max[j] - u[j] + off_d
     # the constant is the cost of the zero plan, by plain simulation
@@ -276,7 +278,7 @@ def random_controller(rng: np.random.Generator) -> MPC:
     if rng.random() < 0.3:
         return MPC(model, **kw)
     d = np.where(rng.random(m) < 0.6, rng.uniform(0.01, 0.1, m), 0.0)
-    return MIQPMPC(model, backlash=d, encoding=str(rng.choice(["compact", "tight", "paper"])), **kw)
+    return MIQPMPC(model, backlash_estimate=d, encoding=str(rng.choice(["compact", "tight", "paper"])), **kw)
 
 
 def test_step_data_equals_the_term_by_term_formulation() -> None:
@@ -311,7 +313,7 @@ def shell_miqp(**kw: Any) -> tuple[Any, MIQPMPC]:
     sc = load_scenario("shell-e1")
     s = sc.settings.replace(control_horizon=4, command_min=sc.command_min, command_max=sc.command_max)
     backlash = np.array([0.025, 0.025, 0.0])
-    return sc, MIQPMPC(sc.model(), s, backlash=backlash, **kw)
+    return sc, MIQPMPC(sc.model(), s, backlash_estimate=backlash, **kw)
 
 
 def test_binary_horizon_equal_to_m_is_the_default_problem() -> None:

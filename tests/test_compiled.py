@@ -16,6 +16,7 @@ from backlash_mpc.control.solvers import DaqpSolver
 from backlash_mpc.errors import ValidationError
 from backlash_mpc.fast import daqp_c as _daqp_c
 from backlash_mpc.fast import loader as _compiled
+from backlash_mpc.plant.plant import Plant
 from backlash_mpc.sim.simulation import simulate
 from backlash_mpc.workflow.scenario import load_scenario
 from backlash_mpc.workflow.strategies import build_strategy
@@ -76,7 +77,7 @@ def test_closed_loop_is_the_numpy_paths(case: str, strategy: str, encoding: str 
     for compiled in (True, False):
         valve = sc.valve()
         kw = {"encoding": encoding} if encoding else {}
-        st = build_strategy(strategy, model, valve, sc.settings, **kw)
+        st = build_strategy(strategy, Plant(model, valve), sc.settings, **kw)
         st.controller.compiled = compiled
         res = simulate(
             model, valve, st.controller, 200, disturbances=sc.disturbances, setpoint=sc.settings.setpoint
@@ -112,7 +113,7 @@ def test_holds_resets_and_bad_measurements_keep_both_paths_alike() -> None:
     sc = load_scenario("shell-e1")
     d = np.array([0.025, 0.025, 0.0])
     s = sc.settings.replace(control_horizon=2, command_min=sc.command_min, command_max=sc.command_max)
-    fast, slow = pair(lambda: MIQPMPC(sc.model(), s, backlash=d))
+    fast, slow = pair(lambda: MIQPMPC(sc.model(), s, backlash_estimate=d))
     rng = np.random.default_rng(1)
     ys = [rng.normal(0, 0.3, 7) for _ in range(30)]
     ys[7] = np.full(7, np.nan)  # held: bad measurement (the numpy path reports it)
@@ -140,18 +141,18 @@ def test_an_infeasible_step_holds_alike() -> None:
 def test_where_the_compiled_step_does_not_apply_it_is_not_used() -> None:
     sc = load_scenario("wood-berry-e3")
     s = sc.settings
-    paper = MIQPMPC(sc.model(), s, backlash=sc.backlash, encoding="paper")
+    paper = MIQPMPC(sc.model(), s, backlash_estimate=sc.backlash, encoding="paper")
     paper.step(np.zeros(2))
     assert paper._fast is None
-    off = MIQPMPC(sc.model(), s, backlash=sc.backlash)
+    off = MIQPMPC(sc.model(), s, backlash_estimate=sc.backlash)
     off.compiled = False
     off.step(np.zeros(2))
     assert off._fast is None
-    wrapped = MIQPMPC(sc.model(), s, backlash=sc.backlash)
+    wrapped = MIQPMPC(sc.model(), s, backlash_estimate=sc.backlash)
     wrapped._solver.raw_solve = wrapped._solver.raw_solve  # type: ignore[method-assign]
     wrapped.step(np.zeros(2))
     assert wrapped._fast is None
-    plain = MIQPMPC(sc.model(), s, backlash=sc.backlash)
+    plain = MIQPMPC(sc.model(), s, backlash_estimate=sc.backlash)
     plain.step(np.zeros(2))
     assert plain._fast is not None
 
@@ -166,7 +167,7 @@ def test_the_switch_off_is_honoured(monkeypatch: pytest.MonkeyPatch) -> None:
 
 def test_a_solver_replaced_after_the_first_step_is_used() -> None:
     sc = load_scenario("wood-berry-e3")
-    mpc = MIQPMPC(sc.model(), sc.settings, backlash=sc.backlash)
+    mpc = MIQPMPC(sc.model(), sc.settings, backlash_estimate=sc.backlash)
     mpc.step(np.zeros(2))
     first = mpc._fast
     assert first is not None
@@ -182,7 +183,7 @@ def test_a_solver_replaced_after_the_first_step_is_used() -> None:
 
 def test_switching_compiled_after_stepping_takes_effect_and_prepare_sets_it_up() -> None:
     sc = load_scenario("wood-berry-e3")
-    mpc = MIQPMPC(sc.model(), sc.settings, backlash=sc.backlash)
+    mpc = MIQPMPC(sc.model(), sc.settings, backlash_estimate=sc.backlash)
     mpc.prepare()
     assert mpc._fast is not None
     mpc.step(np.zeros(2))
@@ -197,7 +198,7 @@ def test_switching_compiled_after_stepping_takes_effect_and_prepare_sets_it_up()
 @pytest.mark.parametrize("flag", [_compiled.NOT_FINITE_POINT, _compiled.UPDATE_FAILED])
 def test_kernel_failures_hold_the_last_command(flag: int) -> None:
     sc = load_scenario("wood-berry-e3")
-    mpc = MIQPMPC(sc.model(), sc.settings, backlash=sc.backlash)
+    mpc = MIQPMPC(sc.model(), sc.settings, backlash_estimate=sc.backlash)
     for _ in range(3):
         mpc.step(np.array([0.2, -0.1]))
     before = mpc.last_command
@@ -224,7 +225,7 @@ def test_an_infeasible_miqp_step_holds_alike_and_keeps_the_direction() -> None:
         terminal="output",
         setpoint=[0.2],
     )
-    fast, slow = pair(lambda: MIQPMPC(model, s, backlash=[0.05, 0.0]))
+    fast, slow = pair(lambda: MIQPMPC(model, s, backlash_estimate=[0.05, 0.0]))
     ys = [np.zeros(1)] * 4 + [np.full(1, -5.0)] * 3 + [np.zeros(1)] * 4
     run_pair(fast, slow, ys, [None] * 4 + [[3.0]] * 3 + [None] * 4)  # setpoint 3: out of reach
     assert fast._fast is not None

@@ -19,6 +19,7 @@ from backlash_mpc.control.hybrid import HybridMPC
 from backlash_mpc.errors import ValidationError
 from backlash_mpc.fast import daqp_c as _daqp_c
 from backlash_mpc.fast import loader as _compiled
+from backlash_mpc.plant.plant import Plant
 from backlash_mpc.sim.simulation import simulate
 from backlash_mpc.workflow.scenario import load_scenario
 from backlash_mpc.workflow.strategies import build_strategy
@@ -108,7 +109,7 @@ def test_closed_loop_is_the_numpy_paths(case: str, options: dict[str, Any]) -> N
             opts["backlash_estimate"] = [
                 q * d for q, d in zip(opts["backlash_estimate"], sc.backlash, strict=True)
             ]
-        ctrl = build_strategy("hybrid", model, valve, sc.settings, **opts).controller
+        ctrl = build_strategy("hybrid", Plant(model, valve), sc.settings, **opts).controller
         ctrl.compiled = compiled
         if compiled:
             counter = Counting(ctrl)
@@ -134,7 +135,7 @@ def test_random_hybrids_step_alike() -> None:
         opts["detect_convex"] = bool(rng.random() < 0.7)
         try:
             fast, slow, counter = pair(
-                lambda c=case, o=opts: HybridMPC(c.model, c.settings, backlash=c.d, **o)
+                lambda c=case, o=opts: HybridMPC(c.model, c.settings, backlash_estimate=c.d, **o)
             )
         except ValidationError:
             continue
@@ -164,7 +165,7 @@ def test_holds_resets_and_bad_measurements_keep_both_paths_alike() -> None:
     sc = load_scenario("shell-e1")
     d = np.array([0.025, 0.025, 0.0])
     s = sc.settings.replace(control_horizon=2, command_min=sc.command_min, command_max=sc.command_max)
-    fast, slow, counter = pair(lambda: HybridMPC(sc.model(), s, backlash=d, move_penalty="command"))
+    fast, slow, counter = pair(lambda: HybridMPC(sc.model(), s, backlash_estimate=d, move_penalty="command"))
     rng = np.random.default_rng(3)
     ys = [rng.normal(0, 0.3, 7) for _ in range(30)]
     ys[7] = np.full(7, np.nan)  # held: bad measurement (the numpy path reports it)
@@ -188,7 +189,9 @@ def test_an_infeasible_step_holds_alike() -> None:
         terminal="output",
         setpoint=[0.2],
     )
-    fast, slow, counter = pair(lambda: HybridMPC(model, s, backlash=[0.05, 0.0], move_penalty="command"))
+    fast, slow, counter = pair(
+        lambda: HybridMPC(model, s, backlash_estimate=[0.05, 0.0], move_penalty="command")
+    )
     ys = [np.zeros(1)] * 4 + [np.full(1, -5.0)] * 3 + [np.zeros(1)] * 4
     rs = [None] * 4 + [[3.0]] * 3 + [None] * 4  # setpoint 3: out of reach
     for k, (y, r) in enumerate(zip(ys, rs, strict=True)):
@@ -204,7 +207,9 @@ def test_an_infeasible_step_holds_alike() -> None:
 @pytest.mark.parametrize("flag", [_compiled.NOT_FINITE_POINT, _compiled.UPDATE_FAILED])
 def test_kernel_failures_hold_the_last_command(flag: int) -> None:
     sc = load_scenario("shell-e1")
-    ctrl = build_strategy("hybrid", sc.model(), sc.valve(), sc.settings, move_penalty="command").controller
+    ctrl = build_strategy(
+        "hybrid", Plant(sc.model(), sc.valve()), sc.settings, move_penalty="command"
+    ).controller
     y = np.full(sc.model().n_outputs, 0.05)
     for _ in range(3):
         ctrl.step(y)
@@ -227,9 +232,11 @@ def test_kernel_failures_hold_the_last_command(flag: int) -> None:
 def test_each_step_runs_the_kernel_of_its_case() -> None:
     sc = load_scenario("wood-berry-cycle")
     model = sc.model()
-    fast, slow, counter = pair(lambda: build_strategy("hybrid", model, sc.valve(), sc.settings).controller)
+    fast, slow, counter = pair(
+        lambda: build_strategy("hybrid", Plant(model, sc.valve()), sc.settings).controller
+    )
     for c in (fast, slow):
-        c.reset(u0=c.command_max - 0.5 * c.d_hat)  # start-up inside the band at the limit
+        c.reset(u0=c.command_max - 0.5 * c.backlash_estimate)  # start-up inside the band at the limit
     convex = 0
     y = np.zeros(model.n_outputs)
     for k in range(40):

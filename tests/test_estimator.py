@@ -73,7 +73,9 @@ def test_current_problem_leaves_the_filter_state_alone() -> None:
 def test_a_bad_measurement_holds_and_corrects_nothing() -> None:
     plant = wood_berry().discretize(1.0)
     mpc = MIQPMPC(
-        plant, SETTINGS.replace(estimator="kalman", command_min=-0.5, command_max=0.5), backlash=[0.02, 0]
+        plant,
+        SETTINGS.replace(estimator="kalman", command_min=-0.5, command_max=0.5),
+        backlash_estimate=[0.02, 0],
     )
     mpc.step(np.array([0.1, -0.1]))
     d = mpc.estimator.disturbance.copy()

@@ -37,6 +37,7 @@ from backlash_mpc import (
     simulate,
 )
 from backlash_mpc.errors import ValidationError
+from backlash_mpc.plant.plant import Plant
 from backlash_mpc.workflow.scenario import ScenarioError, load_scenario
 from hybrid_reference import enumerate_hybrid, hybrid_data
 from plants import wood_berry
@@ -124,7 +125,9 @@ def _instances(seed: int, n: int) -> list[dict[str, Any]]:
     out = []
     while len(out) < n:
         case = random_case(rng)
-        h = HybridMPC(case.model, case.settings, backlash=case.d, detect_convex=False, **case.options)
+        h = HybridMPC(
+            case.model, case.settings, backlash_estimate=case.d, detect_convex=False, **case.options
+        )
         h.reset(case.u0)
         p = case.model.n_outputs
         for _ in range(case.n_warm):
@@ -211,7 +214,7 @@ def test_applied_step_is_a_hold_or_the_engaged_command() -> None:
     n_hold = n_move = 0
     for _ in range(40):
         case = random_case(rng)
-        h = HybridMPC(case.model, case.settings, backlash=case.d, **case.options)
+        h = HybridMPC(case.model, case.settings, backlash_estimate=case.d, **case.options)
         h.reset(case.u0)
         for _ in range(8):
             v0, c0 = h.last_intended, h.last_command
@@ -334,7 +337,9 @@ def test_scip_agrees_with_the_hybrid_and_the_enumeration() -> None:
     n = 0
     while n < 12:
         case = random_case(rng, max_bin=3)
-        h = HybridMPC(case.model, case.settings, backlash=case.d, detect_convex=False, **case.options)
+        h = HybridMPC(
+            case.model, case.settings, backlash_estimate=case.d, detect_convex=False, **case.options
+        )
         h.reset(case.u0)
         for _ in range(case.n_warm):
             h.step(*signal(rng, case.model.n_outputs))
@@ -360,7 +365,7 @@ def test_zero_backlash_is_the_standard_mpc() -> None:
         case = random_case(rng)
         m, p = case.model.n_inputs, case.model.n_outputs
         opts = {k: v for k, v in case.options.items() if k != "command_rate_max"}
-        h = HybridMPC(case.model, case.settings, backlash=np.zeros(m), **opts)
+        h = HybridMPC(case.model, case.settings, backlash_estimate=np.zeros(m), **opts)
         std = MPC(case.model, case.settings)
         assert h.n_binaries == 0
         h.reset(case.u0)
@@ -396,9 +401,9 @@ def _wood_berry_free() -> tuple[Any, Valve, MPCSettings, list[StepChange]]:
 @pytest.mark.parametrize("plant", ["wood-berry", "shell"])
 def test_with_the_true_backlash_the_loop_is_the_ideal_loop(plant: str) -> None:
     model, valve, s, dist = _shell_free() if plant == "shell" else _wood_berry_free()
-    ideal = build_strategy("ideal", model, valve, s).run(model, 400, disturbances=dist)
-    hyb = build_strategy("hybrid", model, valve, s)
-    res = hyb.run(model, 400, disturbances=dist)
+    ideal = build_strategy("ideal", Plant(model, valve), s).run(400, disturbances=dist)
+    hyb = build_strategy("hybrid", Plant(model, valve), s)
+    res = hyb.run(400, disturbances=dist)
     assert np.all(res.success)
     assert np.max(np.abs(res.y - ideal.y)) <= 1e-8
     assert np.max(np.abs(res.v - ideal.v)) <= 1e-8
@@ -412,9 +417,9 @@ def test_convex_case_plans_the_same_positions_as_the_mixed_integer_problem() -> 
     n_convex = 0
     for _ in range(60):
         case = random_case(rng)
-        h = HybridMPC(case.model, case.settings, backlash=case.d, move_penalty="position")
+        h = HybridMPC(case.model, case.settings, backlash_estimate=case.d, move_penalty="position")
         g = HybridMPC(
-            case.model, case.settings, backlash=case.d, move_penalty="position", detect_convex=False
+            case.model, case.settings, backlash_estimate=case.d, move_penalty="position", detect_convex=False
         )
         u0 = np.clip(case.u0, case.settings.command_min + case.d, case.settings.command_max - case.d)
         h.reset(u0)
@@ -447,10 +452,10 @@ def test_measured_position_makes_same_direction_moves_exact(ratio: float) -> Non
         prediction_horizon=30, control_horizon=1, output_weight=[1.0, 1.0], move_weight=[0.05, 0.05]
     )
     strat = build_strategy(
-        "hybrid", model, valve, s, backlash_estimate=[ratio * d, 0.0], measured_position=True
+        "hybrid", Plant(model, valve), s, backlash_estimate=[ratio * d, 0.0], measured_position=True
     )
     assert strat.controller.uses_position
-    res = strat.run(model, 300, disturbances=[StepChange("feed", 10, 0.1)], noise_std=0.0)
+    res = strat.run(300, disturbances=[StepChange("feed", 10, 0.1)], noise_std=0.0)
     v, u = res.v[:, 0], res.u[:, 0]
     same = [k for k in range(2, len(v)) if (v[k] - v[k - 1]) * (v[k - 1] - v[k - 2]) > 1e-18]
     assert len(same) > 5
@@ -460,8 +465,8 @@ def test_measured_position_makes_same_direction_moves_exact(ratio: float) -> Non
     both = max(int(np.argmax(dv > 1e-12)), int(np.argmax(dv < -1e-12))) + 1  # engaged both ways once
     assert 0 < both < 100
     np.testing.assert_allclose(v[both + 1 :], u[both + 1 :], rtol=0, atol=1e-9)  # then every move
-    tracked = build_strategy("hybrid", model, valve, s, backlash_estimate=[ratio * d, 0.0]).run(
-        model, 300, disturbances=[StepChange("feed", 10, 0.1)]
+    tracked = build_strategy("hybrid", Plant(model, valve), s, backlash_estimate=[ratio * d, 0.0]).run(
+        300, disturbances=[StepChange("feed", 10, 0.1)]
     )
     iae = lambda r: float(np.sum(np.abs(r.y - r.r)))  # noqa: E731
     assert iae(res) < iae(tracked)  # knowing the position helps with a wrong d̂
@@ -491,17 +496,19 @@ def test_simulator_passes_the_position_only_to_controllers_that_use_it() -> None
 def test_bad_options_name_the_field() -> None:
     model = wood_berry().discretize(1.0)
     with pytest.raises(ValidationError, match="move_penalty"):
-        HybridMPC(model, backlash=[0.02, 0.0], move_penalty="valve", command_min=-1, command_max=1)
+        HybridMPC(model, backlash_estimate=[0.02, 0.0], move_penalty="valve", command_min=-1, command_max=1)
     with pytest.raises(ValidationError, match="command_min"):
-        HybridMPC(model, backlash=[0.02, 0.0])  # infinite command limits on a backlash valve
+        HybridMPC(model, backlash_estimate=[0.02, 0.0])  # infinite command limits on a backlash valve
     with pytest.raises(ValidationError, match="backlash"):
-        HybridMPC(model, backlash=[1.0, 0.0], command_min=-1, command_max=1)
+        HybridMPC(model, backlash_estimate=[1.0, 0.0], command_min=-1, command_max=1)
     with pytest.raises(ValidationError, match="command_rate_max"):
-        HybridMPC(model, backlash=[0.02, 0.0], command_min=-1, command_max=1, command_rate_max=[0.0, 1.0])
-    with pytest.raises(ValidationError, match="position"):
-        HybridMPC(model, backlash=[0.02, 0.0], command_min=-1, command_max=1, measured_position=True).step(
-            [0, 0], position=[0.0]
+        HybridMPC(
+            model, backlash_estimate=[0.02, 0.0], command_min=-1, command_max=1, command_rate_max=[0.0, 1.0]
         )
+    with pytest.raises(ValidationError, match="position"):
+        HybridMPC(
+            model, backlash_estimate=[0.02, 0.0], command_min=-1, command_max=1, measured_position=True
+        ).step([0, 0], position=[0.0])
 
 
 def test_scenario_keys_are_checked_and_passed() -> None:
@@ -535,7 +542,7 @@ def test_scenario_keys_are_checked_and_passed() -> None:
         with pytest.raises(ScenarioError, match=field.replace(".", r"\.")):
             scenario_from_dict(d2)
     with pytest.raises(ValidationError, match="encoding"):
-        build_strategy("hybrid", sc.model(), sc.valve(), sc.settings, encoding="tight")
+        build_strategy("hybrid", Plant(sc.model(), sc.valve()), sc.settings, encoding="tight")
 
 
 @pytest.mark.parametrize("estimator", ["bias", "kalman", "kalman_input"])
@@ -552,8 +559,8 @@ def test_convex_case_keeps_the_estimator(estimator: str) -> None:
         estimator=estimator,
     )
     dist = [StepChange("feed", 10, 0.1)]
-    inv = build_strategy("inverse", model, valve, s).run(model, 150, disturbances=dist)
-    hyb = build_strategy("hybrid", model, valve, s).run(model, 150, disturbances=dist)
+    inv = build_strategy("inverse", Plant(model, valve), s).run(150, disturbances=dist)
+    hyb = build_strategy("hybrid", Plant(model, valve), s).run(150, disturbances=dist)
     assert np.all(hyb.success)
     assert np.max(np.abs(hyb.y - inv.y)) <= 1e-9
 
@@ -569,7 +576,7 @@ def test_the_regularisation_decides_nothing_so_a_cheap_move_is_made() -> None:
     out = {}
     for name, kw in (("hybrid", {"move_penalty": "command"}), ("miqp", {})):
         valve = sc.valve()
-        ctrl = build_strategy(name, model, valve, sc.settings, **kw).controller
+        ctrl = build_strategy(name, Plant(model, valve), sc.settings, **kw).controller
         res = simulate(model, valve, ctrl, 400, disturbances=sc.disturbances, setpoint=r)
         assert np.all(res.success)
         out[name] = (float(np.sum(np.abs(res.y[:, :2] - r[:2]))), float(np.sum(np.abs(np.diff(res.c[:, 0])))))

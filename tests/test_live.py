@@ -23,6 +23,7 @@ import pytest
 from backlash_mpc.cli import main
 from backlash_mpc.control.base import StepResult
 from backlash_mpc.errors import ValidationError
+from backlash_mpc.plant.plant import Plant
 from backlash_mpc.sim import metrics as mt
 from backlash_mpc.workflow.live.client import (
     BAD_MEASUREMENT,
@@ -456,7 +457,7 @@ class Slow:
 def test_a_step_past_its_deadline_is_skipped_and_the_command_held() -> None:
     sc, endpoint = scenario(40, noise=0.0), url()
     strategy = live_strategy(sc, "standard")
-    slow = Strategy("standard", Slow(strategy.controller, at=12, delay=0.03), strategy.valve, strategy.info)
+    slow = Strategy("standard", Slow(strategy.controller, at=12, delay=0.03), strategy.plant, strategy.info)
 
     async def body(server: PlantServer) -> LiveRun:
         commands: dict[int, np.ndarray] = {}  # at each sample k, the command of sample k - 1
@@ -510,7 +511,7 @@ def test_the_client_never_writes_nan_or_out_of_range() -> None:
 
     async def body(server: PlantServer) -> LiveRun:
         server.tamper = lambda k, values: (seen.append(server._command.copy()), values)[1]
-        strategy = Strategy("wild", Wild(), valve, {})
+        strategy = Strategy("wild", Wild(), Plant(sc.model(), valve), {})
         return await LoopClient(
             sc, strategy, LiveOptions(endpoint, ANON, lockstep=True, connect_timeout=5)
         ).run()

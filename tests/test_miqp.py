@@ -46,6 +46,7 @@ from backlash_mpc import (
     build_strategy,
 )
 from backlash_mpc.errors import ValidationError
+from backlash_mpc.plant.plant import Plant
 from miqp_reference import (
     ProblemData,
     enumerate_miqp,
@@ -318,7 +319,7 @@ def warmed_controllers(
     """Both encodings on the case, driven through the same random warm-up steps, and the
     measurement and setpoint of the step to check."""
     p = case.model.n_outputs
-    ctrs = {e: MIQPMPC(case.model, case.settings, backlash=case.d, encoding=e) for e in ENCODINGS}
+    ctrs = {e: MIQPMPC(case.model, case.settings, backlash_estimate=case.d, encoding=e) for e in ENCODINGS}
     for c in ctrs.values():
         c.reset(case.u0)
     for _ in range(case.n_warm):
@@ -442,7 +443,7 @@ def test_reference_feasibility_and_cost_recovery_are_exact() -> None:
     n_lp = 0
     for _ in range(40):
         case = random_case(rng)
-        c = MIQPMPC(case.model, case.settings, backlash=case.d)
+        c = MIQPMPC(case.model, case.settings, backlash_estimate=case.d)
         c.reset(case.u0)
         for _ in range(case.n_warm):
             c.step(*signal(rng, case.model.n_outputs))
@@ -471,7 +472,7 @@ def test_reference_fallback_path_gives_the_same_optimum(monkeypatch: pytest.Monk
     checked = 0
     while checked < 8:
         case = random_case(rng, max_bin=2)
-        c = MIQPMPC(case.model, case.settings, backlash=case.d)
+        c = MIQPMPC(case.model, case.settings, backlash_estimate=case.d)
         c.reset(case.u0)
         data = problem_data(c, *signal(rng, case.model.n_outputs))
         ref = enumerate_miqp(data)
@@ -498,7 +499,7 @@ def test_zero_backlash_is_the_standard_mpc() -> None:
         case = random_case(rng)
         m, p = case.model.n_inputs, case.model.n_outputs
         for e in ENCODINGS:
-            miqp = MIQPMPC(case.model, case.settings, backlash=np.zeros(m), encoding=e)
+            miqp = MIQPMPC(case.model, case.settings, backlash_estimate=np.zeros(m), encoding=e)
             std = MPC(case.model, case.settings)
             assert miqp.n_binaries == 0
             miqp.reset(case.u0)
@@ -726,8 +727,8 @@ def test_closed_loop_moves_skip_the_dead_band_and_commands_respect_limits(name: 
     spec = CLOSED_LOOPS[name]
     plant = spec["plant"]()
     valve = Valve(**spec["valve"])
-    strategy = build_strategy("miqp", plant, valve, MPCSettings(**spec["settings"]), encoding=encoding)
-    res = strategy.run(plant, spec["steps"], disturbances=spec["disturbances"])
+    strategy = build_strategy("miqp", Plant(plant, valve), MPCSettings(**spec["settings"]), encoding=encoding)
+    res = strategy.run(spec["steps"], disturbances=spec["disturbances"])
     d = valve.backlash
     assert np.all(np.isfinite(res.c)) and np.all(np.isfinite(res.u))
     assert np.all(res.c >= valve.command_min - 1e-12) and np.all(res.c <= valve.command_max + 1e-12)
@@ -776,7 +777,7 @@ def test_impossible_terminal_equality_reports_infeasible_and_holds() -> None:
     for e in ENCODINGS:
         ctrl = MIQPMPC(
             model,
-            backlash=[0.1],
+            backlash_estimate=[0.1],
             encoding=e,
             prediction_horizon=6,
             control_horizon=2,
@@ -849,7 +850,7 @@ def test_solver_time_limit_never_crashes_and_never_applies_an_unfinished_point()
     )
     seen: Counter = Counter()
     for e in ENCODINGS:
-        ctrl = MIQPMPC(model, settings, backlash=[0.1, 0.15, 0.2], encoding=e)
+        ctrl = MIQPMPC(model, settings, backlash_estimate=[0.1, 0.15, 0.2], encoding=e)
         assert ctrl.n_binaries == (4 if e == "paper" else 2) * 3 * 4
         for _ in range(40):
             y, r = signal(rng, p)
@@ -875,8 +876,8 @@ def test_solver_time_limit_never_crashes_and_never_applies_an_unfinished_point()
 def test_auto_encoding_is_compact_where_it_applies_and_tight_elsewhere() -> None:
     model = TransferMatrix([[1.5]], [[5.0]], [[1.0]]).discretize(1.0)
     limited = MPCSettings(prediction_horizon=8, command_min=-1.0, command_max=1.0)
-    assert MIQPMPC(model, limited, backlash=[0.1]).encoding == "compact"
+    assert MIQPMPC(model, limited, backlash_estimate=[0.1]).encoding == "compact"
     free = limited.replace(input_min=-np.inf, input_max=np.inf, move_max=0.5)
-    assert MIQPMPC(model, free, backlash=[0.1]).encoding == "tight"
+    assert MIQPMPC(model, free, backlash_estimate=[0.1]).encoding == "tight"
     with pytest.raises(ValidationError, match="input_max"):
-        MIQPMPC(model, free, backlash=[0.1], encoding="compact")
+        MIQPMPC(model, free, backlash_estimate=[0.1], encoding="compact")

@@ -23,6 +23,7 @@ from backlash_mpc import (
 )
 from backlash_mpc.control.solvers import EQUALITY, QPProblem
 from backlash_mpc.errors import ValidationError, ValidationTypeError
+from backlash_mpc.plant.plant import Plant
 from plants import wood_berry
 
 SETTINGS = settings(max_examples=30, deadline=None)
@@ -358,9 +359,9 @@ def test_hard_limits_hold_in_long_random_closed_loops(seed: int) -> None:
         StepChange(str(rng.choice(plant.output_names)), int(rng.integers(0, 300)), float(rng.normal()))
         for _ in range(4)
     ]
-    strat = build_strategy("standard", plant, valve, s)
+    strat = build_strategy("standard", Plant(plant, valve), s)
     res = strat.run(
-        plant, 320, disturbances=changes, setpoint_changes=setpoints, noise_std=0.05, seed=int(seed % 1000)
+        320, disturbances=changes, setpoint_changes=setpoints, noise_std=0.05, seed=int(seed % 1000)
     )
     assert np.all(np.isfinite(res.c)) and np.all(np.isfinite(res.u))
     du = np.diff(np.vstack([np.zeros(m), res.u]), axis=0)

@@ -25,6 +25,7 @@ from backlash_mpc import MPCSettings, StepChange, TransferMatrix, Valve, build_s
 from backlash_mpc.control.compensators import CompensatedController
 from backlash_mpc.control.mpc import MPC
 from backlash_mpc.control.solvers import DaqpSolver, SolverOptions
+from backlash_mpc.plant.plant import Plant
 from backlash_mpc.sim.simulation import simulate
 
 STRATEGIES = ["ideal", "standard", "retuned", "inverse", "miqp"]
@@ -140,7 +141,9 @@ def test_fault_campaign_never_hands_the_valve_a_bad_command() -> None:
         name = STRATEGIES[trials % len(STRATEGIES)]
         trials += 1
         extra = {"retuned_move_weight": 10.0} if name == "retuned" else {}
-        strategy = build_strategy(name, case["model"], case["valve"], case["settings"], **extra)
+        strategy = build_strategy(
+            name, Plant(case["plant"], case["valve"]), case["settings"], model=case["model"], **extra
+        )
         mpc = _mpc_of(strategy.controller)
         solver = mpc._solver
         assert isinstance(solver, DaqpSolver)
@@ -249,13 +252,12 @@ def test_same_seed_gives_bit_identical_trajectories() -> None:
     for _ in range(2):
         strategy = build_strategy(
             "miqp",
-            case["model"],
-            case["valve"],
+            Plant(case["plant"], case["valve"]),
             case["settings"].replace(terminal="none", solver_options=SolverOptions()),
+            model=case["model"],
         )
         runs.append(
             strategy.run(
-                case["plant"],
                 200,
                 noise_std=0.01,
                 seed=7,

@@ -29,6 +29,7 @@ from backlash_mpc import (  # noqa: E402
     simulate,
 )
 from backlash_mpc.errors import ModelError, ValidationError, ValidationTypeError  # noqa: E402
+from backlash_mpc.plant.plant import Plant
 from plants import wood_berry
 
 WB = wood_berry().discretize(1.0)
@@ -75,8 +76,8 @@ def array_fields(res: SimulationResult) -> dict[str, np.ndarray]:
 
 
 def run_standard(seed: int, noise: float = 0.01, steps: int = 120) -> SimulationResult:
-    strat = build_strategy("standard", WB, Valve([0.025, 0.01], -1, 1), WB_SETTINGS)
-    return strat.run(WB, steps, disturbances=FEED_STEP, noise_std=noise, seed=seed)
+    strat = build_strategy("standard", Plant(WB, Valve([0.025, 0.01], -1, 1)), WB_SETTINGS)
+    return strat.run(steps, disturbances=FEED_STEP, noise_std=noise, seed=seed)
 
 
 def test_same_seed_gives_bit_identical_runs() -> None:
@@ -330,8 +331,8 @@ N_CYCLE = 400
 
 
 def run_strategy(name: str, **options: Any) -> SimulationResult:
-    strat = build_strategy(name, WB, REFLUX_BACKLASH, WB_SETTINGS, **options)
-    return strat.run(WB, N_CYCLE, disturbances=FEED_STEP)
+    strat = build_strategy(name, Plant(WB, REFLUX_BACKLASH), WB_SETTINGS, **options)
+    return strat.run(N_CYCLE, disturbances=FEED_STEP)
 
 
 @pytest.fixture(scope="module")
@@ -385,65 +386,67 @@ def test_inverse_with_zero_estimate_is_standard(cycle_runs: dict[str, Simulation
 
 def test_retuned_requires_its_move_weight() -> None:
     with pytest.raises(ValidationError) as info:
-        build_strategy("retuned", WB, REFLUX_BACKLASH, WB_SETTINGS)
+        build_strategy("retuned", Plant(WB, REFLUX_BACKLASH), WB_SETTINGS)
     assert info.value.field == "retuned_move_weight"
     with pytest.raises(ValidationError) as info:
-        build_strategy("retuned", WB, REFLUX_BACKLASH, WB_SETTINGS, retuned_move_weight=-1.0)
+        build_strategy("retuned", Plant(WB, REFLUX_BACKLASH), WB_SETTINGS, retuned_move_weight=-1.0)
     assert info.value.field.startswith("retuned_move_weight")
 
 
 def test_retuned_changes_only_backlash_inputs(cycle_runs: dict[str, SimulationResult]) -> None:
     base = WB_SETTINGS.replace(move_weight=[0.1, 0.3])
-    strat = build_strategy("retuned", WB, REFLUX_BACKLASH, base, retuned_move_weight=5.0)
+    strat = build_strategy("retuned", Plant(WB, REFLUX_BACKLASH), base, retuned_move_weight=5.0)
     assert strat.name == "retuned"
     assert isinstance(strat.controller, MPC)
     np.testing.assert_array_equal(strat.controller.R, [5.0, 0.3])
     assert strat.info["move_weight"] == [5.0, 0.3]
-    both = build_strategy("retuned", WB, Valve([0.025, 0.02], -1, 1), base, retuned_move_weight=[5.0, 7.0])
+    both = build_strategy(
+        "retuned", Plant(WB, Valve([0.025, 0.02], -1, 1)), base, retuned_move_weight=[5.0, 7.0]
+    )
     np.testing.assert_array_equal(both.controller.R, [5.0, 7.0])
-    none = build_strategy("retuned", WB, Valve(0.0, -1, 1, n_inputs=2), base, retuned_move_weight=5.0)
+    none = build_strategy("retuned", Plant(WB, Valve(0.0, -1, 1, n_inputs=2)), base, retuned_move_weight=5.0)
     np.testing.assert_array_equal(none.controller.R, [0.1, 0.3])
-    res = strat.run(WB, N_CYCLE, disturbances=FEED_STEP)
+    res = strat.run(N_CYCLE, disturbances=FEED_STEP)
     assert res.strategy == "retuned"
     assert not np.allclose(res.c, cycle_runs["standard"].c)
 
 
 def test_strategies_take_command_limits_from_the_valve() -> None:
     valve = Valve([0.025, 0.0], [-0.2, -0.5], [0.05, 0.5])
-    strat = build_strategy("standard", WB, valve, WB_SETTINGS)
+    strat = build_strategy("standard", Plant(WB, valve), WB_SETTINGS)
     assert isinstance(strat.controller, MPC)
     np.testing.assert_array_equal(strat.controller.command_min, [-0.2, -0.5])
     np.testing.assert_array_equal(strat.controller.command_max, [0.05, 0.5])
-    res = strat.run(WB, 100, disturbances=[StepChange("feed", 5, -0.3)])
+    res = strat.run(100, disturbances=[StepChange("feed", 5, -0.3)])
     assert np.all(res.c >= [-0.2, -0.5]) and np.all(res.c <= [0.05, 0.5])
 
 
 def test_unknown_strategy_rejected() -> None:
     with pytest.raises(ValidationError) as info:
-        build_strategy("bogus", WB, REFLUX_BACKLASH, WB_SETTINGS)
+        build_strategy("bogus", Plant(WB, REFLUX_BACKLASH), WB_SETTINGS)
     assert info.value.field == "strategy"
     assert "bogus" in str(info.value)
     assert {"ideal", "standard", "retuned", "inverse"} <= set(STRATEGIES)
 
 
 def test_strategy_run_passes_info_through() -> None:
-    strat = build_strategy("standard", WB, REFLUX_BACKLASH, WB_SETTINGS)
-    res = strat.run(WB, 5, info={"case": "unit"})
+    strat = build_strategy("standard", Plant(WB, REFLUX_BACKLASH), WB_SETTINGS)
+    res = strat.run(5, info={"case": "unit"})
     assert res.info["case"] == "unit"
     assert res.info["move_weight"] == [0.1, 0.1]
 
 
 def test_a_builder_refuses_an_option_it_does_not_declare() -> None:
     with pytest.raises(ValidationError, match="encoding"):
-        build_strategy("standard", WB, REFLUX_BACKLASH, WB_SETTINGS, encoding="compact")
+        build_strategy("standard", Plant(WB, REFLUX_BACKLASH), WB_SETTINGS, encoding="compact")
     with pytest.raises(ValidationError, match="retuned_move_weight"):
-        build_strategy("miqp", WB, REFLUX_BACKLASH, WB_SETTINGS, retuned_move_weight=3.0)
+        build_strategy("miqp", Plant(WB, REFLUX_BACKLASH), WB_SETTINGS, retuned_move_weight=3.0)
 
 
 def test_the_miqp_strategy_records_the_encoding_it_used() -> None:
-    strat = build_strategy("miqp", WB, REFLUX_BACKLASH, WB_SETTINGS)  # the default, "auto"
+    strat = build_strategy("miqp", Plant(WB, REFLUX_BACKLASH), WB_SETTINGS)  # the default, "auto"
     assert strat.info["encoding"] == strat.controller.encoding == "compact"
-    strat = build_strategy("miqp", WB, REFLUX_BACKLASH, WB_SETTINGS, encoding="paper")
+    strat = build_strategy("miqp", Plant(WB, REFLUX_BACKLASH), WB_SETTINGS, encoding="paper")
     assert strat.info["encoding"] == "paper"
 
 

@@ -16,6 +16,7 @@ import pytest
 from backlash_mpc.control.solvers import DaqpSolver, SolverOptions
 from backlash_mpc.errors import ValidationError
 from backlash_mpc.fast import daqp_c as _daqp_c
+from backlash_mpc.plant.plant import Plant
 from backlash_mpc.sim.simulation import simulate
 from backlash_mpc.workflow.scenario import load_scenario
 from backlash_mpc.workflow.strategies import build_strategy
@@ -84,7 +85,7 @@ def test_the_closed_loop_is_the_same_through_either_binding() -> None:
     runs = []
     for binding in ("auto", "model"):
         valve = sc.valve()
-        strategy = build_strategy("miqp", model, valve, sc.settings, encoding=sc.encoding)
+        strategy = build_strategy("miqp", Plant(model, valve), sc.settings, encoding=sc.encoding)
         ctrl = strategy.controller
         solver = DaqpSolver(binding=binding)
         solver.setup(ctrl.problem)
@@ -101,7 +102,7 @@ def test_the_closed_loop_is_the_same_through_either_binding() -> None:
 @pytest.mark.skipif(not _daqp_c.available()[0], reason="the C path is off here")
 def test_update_takes_strided_arrays_and_partial_updates() -> None:
     sc = load_scenario("wood-berry-e3")
-    strategy = build_strategy("miqp", sc.model(), sc.valve(), sc.settings, encoding=sc.encoding)
+    strategy = build_strategy("miqp", Plant(sc.model(), sc.valve()), sc.settings, encoding=sc.encoding)
     mpc = strategy.controller
     prob, _ = mpc.current_problem(np.array([0.3, -0.2]))
     c, m = _pair(mpc)

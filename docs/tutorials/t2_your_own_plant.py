@@ -19,6 +19,7 @@ import numpy as np
 
 from backlash_mpc import (
     MPCSettings,
+    Plant,
     StepChange,
     TransferMatrix,
     Valve,
@@ -64,8 +65,8 @@ setpoint = [StepChange("temperature", 20, 0.3)]
 
 runs = {}
 for name in ["standard", "inverse", "miqp", "hybrid"]:
-    runs[name] = build_strategy(name, plant, valve, settings).run(
-        plant, STEPS, setpoint_changes=setpoint
+    runs[name] = build_strategy(name, Plant(plant, valve), settings).run(
+        STEPS, setpoint_changes=setpoint
     )
     summary = metrics.summary(runs[name])
     print(
@@ -79,8 +80,8 @@ fig, axes = runs["miqp"].plot()
 # The controllers predict with their own model: here the fuel gain is 30 % too high and the
 # level's dead time one sample too long, while the simulator runs the true plant.
 model = furnace(fuel_gain=2.6, level_delay=2.0)
-wrong = build_strategy("miqp", model, valve, settings).run(
-    plant, STEPS, setpoint_changes=setpoint
+wrong = build_strategy("miqp", Plant(plant, valve), settings, model=model).run(
+    STEPS, setpoint_changes=setpoint
 )
 print(
     "MIQP with the right model:",

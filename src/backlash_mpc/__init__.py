@@ -8,6 +8,7 @@ from .control.mpc import MPC
 from .control.solvers import SolverOptions, SolveStatus
 from .errors import BacklashMPCError, ModelError, SolverError, ValidationError, ValidationTypeError
 from .plant.models import LinearModel
+from .plant.plant import Plant
 from .plant.transfer import TransferMatrix
 from .plant.valves import Valve
 from .sim import metrics
@@ -26,6 +27,7 @@ __all__ = [
     "MIQPMPC",
     "MPC",
     "MPCSettings",
+    "Plant",
     "ModelError",
     "STRATEGIES",
     "SimulationResult",

@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from ..plant.plant import Plant
 from ..workflow.scenario import Scenario
 from ..workflow.strategies import build_strategy
 from .backends import CplexBackend, GurobiBackend, ScipBackend
@@ -61,7 +62,7 @@ class _PointRecorder(Recorder):
 
 def _loop(sc: Scenario, steps: int, record: bool) -> _PointRecorder:
     model, valve = sc.model(), sc.valve()
-    strategy = build_strategy("hybrid", model, valve, sc.settings, move_penalty="command")
+    strategy = build_strategy("hybrid", Plant(model, valve), sc.settings, move_penalty="command")
     rec = _PointRecorder(strategy.controller, record)
     simulate_recorded(sc, model, valve, rec, steps)
     return rec

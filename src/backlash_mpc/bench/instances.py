@@ -15,6 +15,7 @@ import numpy as np
 
 from .._validation import FloatArray
 from ..control.solvers import BINARY, EQUALITY
+from ..plant.plant import Plant
 from ..workflow.scenario import Scenario
 from ..workflow.strategies import build_strategy
 
@@ -141,7 +142,7 @@ def run_loop(
     model = sc.model()
     valve = sc.valve()
     strategy = build_strategy(
-        "miqp", model, valve, sc.settings, encoding=sc.encoding, binary_horizon=binary_horizon
+        "miqp", Plant(model, valve), sc.settings, encoding=sc.encoding, binary_horizon=binary_horizon
     )
     if not compiled:
         strategy.controller.compiled = False  # type: ignore[attr-defined]

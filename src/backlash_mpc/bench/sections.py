@@ -171,7 +171,6 @@ def closed_loop(base: Scenario, plan: Plan, say: Callable[[str], None]) -> dict[
             strategy = scenario_strategy(base, name, model)
             t0 = time.perf_counter()
             strategy.run(
-                model,
                 plan.closed_loop_steps,
                 disturbances=base.disturbances,
                 setpoint=base.settings.setpoint,

@@ -14,7 +14,10 @@ from typing import Any
 import numpy as np
 
 from .._validation import FloatArray, as_scalar, as_vector
+from ..errors import ValidationError, ValidationTypeError
+from ..plant.valves import Valve
 from .base import StepResult
+from .tuning import backlash_estimate_from
 
 
 class BacklashInverse:
@@ -22,19 +25,39 @@ class BacklashInverse:
 
     Parameters
     ----------
-    backlash_estimate : array_like, shape (m,)
-        ``d̂ ≥ 0`` per input (0 = no compensation on that input).
-    command_min, command_max : array_like, shape (m,)
-        The valves' command limits; the compensated command is clipped to them.
+    backlash_estimate : array_like, shape (m,), optional
+        ``d̂ ≥ 0`` per input (0 = no compensation on that input); default: from ``valve``.
+    command_min, command_max : array_like, shape (m,), optional
+        The valves' command limits; the compensated command is clipped to them (default:
+        ``valve``'s, else none).
     tolerance : float
         Moves with ``|Δu| ≤ tolerance`` count as zero moves (hold the command).
+    valve : Valve, optional
+        The valves it drives: ``d̂`` and the command limits where not given.
     """
 
     def __init__(
-        self, backlash_estimate: Any, command_min: Any, command_max: Any, tolerance: float = 1e-9
+        self,
+        backlash_estimate: Any = None,
+        command_min: Any = None,
+        command_max: Any = None,
+        tolerance: float = 1e-9,
+        *,
+        valve: Valve | None = None,
     ) -> None:
-        self.d = as_vector("backlash_estimate", backlash_estimate, None, minimum=0.0)
+        if valve is not None and not isinstance(valve, Valve):
+            raise ValidationTypeError("valve", "a Valve", type(valve).__name__)
+        if backlash_estimate is None:
+            self.d = backlash_estimate_from(None, valve, None)
+        else:
+            self.d = as_vector("backlash_estimate", backlash_estimate, None, minimum=0.0)
         m = len(self.d)
+        if valve is not None and valve.n_inputs != m:
+            raise ValidationError("valve", f"{m} valves (one per d̂)", f"<{valve.n_inputs} valves>")
+        if command_min is None:
+            command_min = valve.command_min if valve is not None else -np.inf
+        if command_max is None:
+            command_max = valve.command_max if valve is not None else np.inf
         self.command_min = as_vector("command_min", command_min, m, finite=False)
         self.command_max = as_vector("command_max", command_max, m, finite=False)
         self.tolerance = as_scalar("tolerance", tolerance, minimum=0.0)

@@ -87,9 +87,11 @@ import numpy as np
 from .._validation import FloatArray, as_scalar, as_vector
 from ..errors import ValidationError, ValidationTypeError
 from ..plant.models import LinearModel
+from ..plant.valves import Valve
 from .base import ExtraRows, ExtraVariables, MPCSettings
 from .mpc import MPC
 from .solvers import BINARY, INEQUALITY, SolveOutcome
+from .tuning import backlash_estimate_from, refuse_backlash_keyword, require_command_limits
 
 MOVE_PENALTIES = ("position", "command")
 HOLD_TOLERANCE = 1e-9  # position moves at most this large are holds
@@ -106,8 +108,12 @@ class HybridMPC(MPC):
     settings : MPCSettings, optional
         Common tuning (keyword arguments override fields). Input limits are position limits
         (default: the command limits); the command limits must be finite on backlash valves.
-    backlash : array_like, shape (m,)
-        ``d̂ ≥ 0`` per valve, below half its command range; 0: an ordinary input.
+    valve : Valve, optional
+        The valves it drives: ``d̂`` (their backlash, or a stiction valve's
+        backlash-equivalent) and their command limits, unless given here or in the settings.
+    backlash_estimate : array_like, shape (m,), optional
+        ``d̂ ≥ 0`` per valve (default: from ``valve``), below half its command range; 0: an
+        ordinary input.
     move_penalty : {"position", "command"}
         What the move weight ``R`` penalises on backlash valves: ``Δv`` or ``Δc``.
     command_rate_max : array_like, shape (m,), optional
@@ -125,7 +131,8 @@ class HybridMPC(MPC):
         model: LinearModel,
         settings: MPCSettings | None = None,
         *,
-        backlash: Any,
+        valve: Valve | None = None,
+        backlash_estimate: Any = None,
         move_penalty: str = "position",
         command_rate_max: Any = None,
         measured_position: bool = False,
@@ -141,15 +148,16 @@ class HybridMPC(MPC):
             raise ValidationError("move_penalty", "'position' or 'command'", move_penalty)
         if not isinstance(measured_position, bool):
             raise ValidationTypeError("measured_position", "true or false", measured_position)
+        refuse_backlash_keyword(overrides)
         self.move_penalty = move_penalty
-        self.d_hat = as_vector("backlash", backlash, model.n_inputs, minimum=0.0)
-        self._bl = np.flatnonzero(self.d_hat > 0)
+        self.backlash_estimate = backlash_estimate_from(backlash_estimate, valve, model.n_inputs)
+        self._bl = np.flatnonzero(self.backlash_estimate > 0)
         self._rate_setting = command_rate_max
         self.measured_position = measured_position
         self.uses_position = measured_position  # the simulator passes the valves' position
         self.detect_convex = bool(detect_convex)
         self._reg_rel = as_scalar("regularisation", regularisation, minimum=0.0, strict_minimum=True)
-        super().__init__(model, settings, **overrides)
+        super().__init__(model, settings, valve=valve, **overrides)
         self._convex = self._build_convex()
 
     # --- construction --------------------------------------------------------------------
@@ -167,20 +175,16 @@ class HybridMPC(MPC):
         )
         # a valve without backlash sends its position: its command rate is its move
         self.move_max = np.where(
-            self.d_hat > 0, self.move_max, np.minimum(self.move_max, self.command_rate_max)
+            self.backlash_estimate > 0, self.move_max, np.minimum(self.move_max, self.command_rate_max)
         )
         cmin, cmax = self.command_min, self.command_max
+        require_command_limits(self.backlash_estimate, cmin, cmax)
         for j in (int(x) for x in bl):
-            for name, val in (("command_min", cmin[j]), ("command_max", cmax[j])):
-                if not np.isfinite(val):
-                    raise ValidationError(
-                        f"{name}[{j}]", "a finite command limit for a backlash valve", float(val)
-                    )
-            if not self.d_hat[j] < (cmax[j] - cmin[j]) / 2:
+            if not self.backlash_estimate[j] < (cmax[j] - cmin[j]) / 2:
                 raise ValidationError(
-                    f"backlash[{j}]",
+                    f"backlash_estimate[{j}]",
                     f"a value < half the command range ({(cmax[j] - cmin[j]) / 2:g})",
-                    float(self.d_hat[j]),
+                    float(self.backlash_estimate[j]),
                 )
         dmax = np.minimum(self.move_max, self.input_max - self.input_min)
         for j in (int(x) for x in bl):
@@ -194,12 +198,14 @@ class HybridMPC(MPC):
         crange = cmax - cmin
         # big-M of the engaged rows: the two gaps' sum (2d̂; with a measured position the gaps
         # vary, bounded by the command range)
-        self._bigm = np.where(self.measured_position, crange, 2 * self.d_hat)
+        self._bigm = np.where(self.measured_position, crange, 2 * self.backlash_estimate)
         # the largest command move: the position's move and the gap's swing (or the rate limit)
         self._bigc = np.minimum(np.minimum(crange, dmax + self._bigm), self.command_rate_max)
         user_R = self.R
         self._R_command = (
-            np.where(self.d_hat > 0, user_R, 0.0) if self.move_penalty == "command" else np.zeros(m)
+            np.where(self.backlash_estimate > 0, user_R, 0.0)
+            if self.move_penalty == "command"
+            else np.zeros(m)
         )
         self.R = user_R - self._R_command  # what the base class puts on Δv
         try:
@@ -273,8 +279,8 @@ class HybridMPC(MPC):
         self._bin_list = self._bin_idx.tolist()
         self._c_list = [self._c_idx[:, b].tolist() for b in range(nb)]
         self._blj = [int(j) for j in self._bl]
-        self._dl = [float(self.d_hat[j]) for j in self._blj]
-        self._d_bl = self.d_hat[self._bl]  # d̂ of the backlash valves
+        self._dl = [float(self.backlash_estimate[j]) for j in self._blj]
+        self._d_bl = self.backlash_estimate[self._bl]  # d̂ of the backlash valves
         self._gap_max = self._bigm[self._bl] - self._d_bl  # measured mode: |c − v| clipped here
         self._cmin_l = [float(self.command_min[j]) for j in self._blj]
         self._cmax_l = [float(self.command_max[j]) for j in self._blj]
@@ -373,7 +379,7 @@ class HybridMPC(MPC):
             return None
         if not len(self._bl):
             return None
-        bl, d = self._bl, self.d_hat
+        bl, d = self._bl, self.backlash_estimate
         lo, hi = self.input_min.copy(), self.input_max.copy()
         lo[bl] = np.maximum(lo[bl], self.command_min[bl] + d[bl])
         hi[bl] = np.minimum(hi[bl], self.command_max[bl] - d[bl])
@@ -403,8 +409,8 @@ class HybridMPC(MPC):
         nb = len(self._bl)
         self._xtheta = np.zeros(4 * nb)
         self._engaged = np.zeros(nb)  # measured mode: +1 up, −1 down, 0 not engaged
-        self._seen_up = self.d_hat[self._bl].copy()  # measured mode: each side's gap when
-        self._seen_down = self.d_hat[self._bl].copy()  # last engaged there (d̂ before)
+        self._seen_up = self.backlash_estimate[self._bl].copy()  # measured mode: each side's gap when
+        self._seen_down = self.backlash_estimate[self._bl].copy()  # last engaged there (d̂ before)
         self._v_seen = self._u.copy()  # measured mode: the last position read
         self._c_before = self._c.copy()  # the command before the last one
         self._last_numpy: tuple[Any, ...] | None = None  # (see _last)

@@ -63,12 +63,14 @@ from typing import Any
 
 import numpy as np
 
-from .._validation import FloatArray, as_int, as_vector
-from ..errors import ValidationError
+from .._validation import FloatArray, as_int
+from ..errors import ValidationError, ValidationTypeError
 from ..plant.models import LinearModel
+from ..plant.valves import Valve
 from .base import ExtraRows, ExtraVariables, MPCSettings
 from .mpc import MPC
 from .solvers import BINARY, EQUALITY, INEQUALITY
+from .tuning import backlash_estimate_from, refuse_backlash_keyword, require_command_limits
 
 ENCODINGS = ("tight", "paper", "compact")
 # position of block (0 δ1, 1 δ2, 2 and 3 the direction variables) within an input's four
@@ -111,8 +113,12 @@ class MIQPMPC(MPC):
         Internal model, driven by the intended positions ``u``.
     settings : MPCSettings, optional
         Common tuning (keyword arguments override fields).
-    backlash : array_like, shape (m,)
-        ``d̂ ≥ 0`` per input; inputs with 0 are handled exactly as in the standard MPC.
+    valve : Valve, optional
+        The valves it drives: ``d̂`` (their backlash, or a stiction valve's
+        backlash-equivalent) and their command limits, unless given here or in the settings.
+    backlash_estimate : array_like, shape (m,), optional
+        ``d̂ ≥ 0`` per input (default: from ``valve``); inputs with 0 are handled exactly as
+        in the standard MPC. Inputs with ``d̂ > 0`` need finite command limits.
     encoding : {"auto", "compact", "tight", "paper"}
         Mixed-integer encoding (same feasible set, same optimum). ``"auto"`` (default):
         ``"compact"`` where it applies (finite input limits where it needs them), else
@@ -129,7 +135,8 @@ class MIQPMPC(MPC):
         model: LinearModel,
         settings: MPCSettings | None = None,
         *,
-        backlash: Any,
+        valve: Valve | None = None,
+        backlash_estimate: Any = None,
         encoding: str = "auto",
         regularisation: float = 1e-7,
         binary_horizon: int | None = None,
@@ -137,23 +144,28 @@ class MIQPMPC(MPC):
     ) -> None:
         if encoding not in (*ENCODINGS, "auto"):
             raise ValidationError("encoding", f"one of {(*ENCODINGS, 'auto')}", encoding)
+        refuse_backlash_keyword(overrides)
+        if not isinstance(model, LinearModel):
+            raise ValidationTypeError(
+                "model", "a LinearModel (use TransferMatrix.discretize)", type(model).__name__
+            )
         self.encoding = encoding
         self._binary_horizon_setting = binary_horizon
-        self.d_hat = as_vector("backlash", backlash, model.n_inputs, minimum=0.0)
-        self._bl = np.flatnonzero(self.d_hat > 0)
+        self.backlash_estimate = backlash_estimate_from(backlash_estimate, valve, model.n_inputs)
+        self._bl = np.flatnonzero(self.backlash_estimate > 0)
         self._reg_rel = float(regularisation)
-        super().__init__(model, settings, **overrides)
+        super().__init__(model, settings, valve=valve, **overrides)
 
     # --- layout of the extra variables -----------------------------------------------------
 
     def _delta_max(self) -> FloatArray:
-        return largest_moves(self.d_hat, self.move_max, self.input_min, self.input_max)
+        return largest_moves(self.backlash_estimate, self.move_max, self.input_min, self.input_max)
 
     def _compact_applies(self) -> bool:
         """The compact encoding needs a finite input limit wherever a compensated command
         limit is tighter than it (its big-M rows are sized by the input limits)."""
         for j in self._bl:
-            d = float(self.d_hat[j])
+            d = float(self.backlash_estimate[j])
             for offset in (d, -d):
                 if self.command_max[j] - offset < self.input_max[j] and not np.isfinite(self.input_max[j]):
                     return False
@@ -162,6 +174,7 @@ class MIQPMPC(MPC):
         return True
 
     def _build_problem(self) -> None:
+        require_command_limits(self.backlash_estimate, self.command_min, self.command_max)
         if self.encoding == "auto":  # the limits are known now
             self.encoding = "compact" if self._compact_applies() else "tight"
         super()._build_problem()
@@ -230,7 +243,7 @@ class MIQPMPC(MPC):
             for b, j_np in enumerate(self._bl):
                 j = int(j_np)
                 du = i * m + j
-                d = float(self.d_hat[j])
+                d = float(self.backlash_estimate[j])
                 Dmax = float(dmax[j])
                 Dmin = -Dmax
                 d1, d2 = self._var(0, i, b), self._var(1, i, b)
@@ -302,7 +315,13 @@ class MIQPMPC(MPC):
         first = self._nz + self._ns  # the first move's extras come first
         self._first_slice = slice(first, first + self._nblocks * len(self._bl))
         self._first_moves = [
-            (b, int(j), self._var(0, 0, b) - first, self._var(1, 0, b) - first, float(self.d_hat[j]))
+            (
+                b,
+                int(j),
+                self._var(0, 0, b) - first,
+                self._var(1, 0, b) - first,
+                float(self.backlash_estimate[j]),
+            )
             for b, j in enumerate(self._bl)
         ]
         return ExtraRows(A, np.array(lo), np.array(hi), np.array(kind, dtype=np.int8))
@@ -318,7 +337,7 @@ class MIQPMPC(MPC):
         (the input limits bound ``u(i)``); rows the input limits imply are left out.
         """
         m = self._m
-        d = float(self.d_hat[j])
+        d = float(self.backlash_estimate[j])
         umin, umax = float(self.input_min[j]), float(self.input_max[j])
         cmin, cmax = float(self.command_min[j]), float(self.command_max[j])
         T = {l_ * m + j: 1.0 for l_ in range(i + 1)}
@@ -402,7 +421,7 @@ class MIQPMPC(MPC):
                 clo[k], Klo[k, u_col + j] = const, -1.0
         for row, _i, b in self._cmd_rows:  # c_min − u + d ≤ T_i z + 2dσ ≤ c_max − u + d (paper)
             j = int(self._bl[b])
-            d = float(self.d_hat[j]) if self.encoding == "paper" else 0.0  # tight: no + d
+            d = float(self.backlash_estimate[j]) if self.encoding == "paper" else 0.0  # tight: no + d
             k = base + row
             clo[k], Klo[k, u_col + j] = self.command_min[j] + d, -1.0
             chi[k], Khi[k, u_col + j] = self.command_max[j] + d, -1.0

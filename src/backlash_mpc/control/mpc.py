@@ -28,6 +28,7 @@ import numpy as np
 from .._validation import FloatArray, as_vector
 from ..errors import ModelError, ValidationError, ValidationTypeError
 from ..plant.models import LinearModel, rest_state
+from ..plant.valves import Valve
 from . import reference
 from .base import ExtraRows, ExtraVariables, MPCSettings, StepResult
 from .compiled import CompiledStep
@@ -52,7 +53,7 @@ from .solvers import (
     SolveStatus,
     make_solver,
 )
-from .tuning import resolve_tuning
+from .tuning import refuse_backlash_keyword, resolve_tuning, with_valve_limits
 
 STATUS_HELD_BAD_MEASUREMENT = "bad_measurement"
 _EMPTY = np.zeros(0)
@@ -83,6 +84,9 @@ class MPC(CompiledStep):
         only the states reachable from the inputs are kept.
     settings : MPCSettings, optional
         Tuning; keyword arguments override single fields.
+    valve : Valve, optional
+        The valves the controller drives: their command limits are used where the settings
+        give none.
 
     Examples
     --------
@@ -95,17 +99,26 @@ class MPC(CompiledStep):
     (True, (1,))
     """
 
-    def __init__(self, model: LinearModel, settings: MPCSettings | None = None, **overrides: Any) -> None:
+    def __init__(
+        self,
+        model: LinearModel,
+        settings: MPCSettings | None = None,
+        *,
+        valve: Valve | None = None,
+        **overrides: Any,
+    ) -> None:
         if not isinstance(model, LinearModel):
             raise ValidationTypeError(
                 "model", "a LinearModel (use TransferMatrix.discretize)", type(model).__name__
             )
         settings = settings or MPCSettings()
         if overrides:
+            refuse_backlash_keyword(overrides)
             unknown = sorted(set(overrides) - set(MPCSettings.__dataclass_fields__))
             if unknown:
                 raise ValidationError(unknown[0], "one of the MPCSettings fields", unknown[0])
             settings = settings.replace(**overrides)
+        settings = with_valve_limits(settings, valve, model.n_inputs)
         self.settings = settings
         if np.any(model.D != 0):
             raise ModelError(

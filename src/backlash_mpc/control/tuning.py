@@ -9,7 +9,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .._validation import FloatArray, as_int, as_matrix, as_scalar, as_vector, check_ordered
-from ..errors import ValidationError
+from ..errors import ValidationError, ValidationTypeError
+from ..plant.valves import Valve
 from .base import MPCSettings
 
 
@@ -117,4 +118,68 @@ def resolve_tuning(s: MPCSettings, m: int, p: int, n_model_states: int, keep: np
     )
 
 
-__all__ = ["Tuning", "resolve_tuning"]
+def with_valve_limits(settings: MPCSettings, valve: Valve | None, m: int) -> MPCSettings:
+    """``settings`` with the valves' command limits filled in where the settings have none
+    (``valve`` None: unchanged)."""
+    if valve is None:
+        return settings
+    if not isinstance(valve, Valve):
+        raise ValidationTypeError("valve", "a Valve", type(valve).__name__)
+    if valve.n_inputs != m:
+        raise ValidationError("valve", f"{m} valves (one per model input)", f"<{valve.n_inputs} valves>")
+    changes: dict[str, object] = {}
+    if settings.command_min is None:
+        changes["command_min"] = valve.command_min
+    if settings.command_max is None:
+        changes["command_max"] = valve.command_max
+    return settings.replace(**changes) if changes else settings
+
+
+def backlash_estimate_from(backlash_estimate: object, valve: Valve | None, m: int | None) -> FloatArray:
+    """``d̂`` per input: ``backlash_estimate`` where given, else the valves' true backlash (a
+    stiction valve's backlash-equivalent ``(f_s + f_d)/2``, :attr:`Valve.equivalent_backlash`)."""
+    if backlash_estimate is not None:
+        return as_vector("backlash_estimate", backlash_estimate, m, minimum=0.0)
+    if valve is None:
+        raise ValidationError(
+            "backlash_estimate", "d̂ per input, or valve= to take it from the valves' backlash", None
+        )
+    return valve.equivalent_backlash
+
+
+def refuse_backlash_keyword(overrides: dict[str, object]) -> None:
+    """``backlash=`` given to a controller: the word means a valve's true half-width."""
+    if "backlash" in overrides:
+        raise ValidationError(
+            "backlash",
+            "no such controller option: a controller's d̂ is backlash_estimate=, and the true "
+            "backlash belongs to the valve (pass valve= to take d̂ and the command limits from it)",
+            overrides["backlash"],
+        )
+
+
+def require_command_limits(d_hat: FloatArray, command_min: FloatArray, command_max: FloatArray) -> None:
+    """Finite command limits on every input with ``d̂ > 0``: the controller keeps the
+    compensated command ``c = u ± d̂`` within them, which is how it sees the saturation."""
+    for jj in np.flatnonzero(d_hat > 0):
+        j = int(jj)
+        for name, value in (("command_min", command_min[j]), ("command_max", command_max[j])):
+            if not np.isfinite(value):
+                raise ValidationError(
+                    f"{name}[{j}]",
+                    f"a finite command limit for backlash input {j} (d̂ = {d_hat[j]:g}): the "
+                    "controller keeps its compensated command c = u ± d̂ within the valve's "
+                    "command limits, so without them it would plan commands the valve clips; "
+                    "pass valve= (its limits) or command_min/command_max (or input limits)",
+                    float(value),
+                )
+
+
+__all__ = [
+    "Tuning",
+    "backlash_estimate_from",
+    "refuse_backlash_keyword",
+    "require_command_limits",
+    "resolve_tuning",
+    "with_valve_limits",
+]

@@ -11,6 +11,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from ..plant.plant import Plant
 from ..sim import metrics as mt
 from ..sim.results import SimulationResult
 from .io import (  # noqa: F401  (re-exported: the place callers have always found them)
@@ -69,9 +70,9 @@ def scenario_strategy(scenario: Scenario, name: str, model: Any = None, **option
     passed = {k: v for k, v in scenario_options.items() if k in declared and k not in options}
     return build_strategy(
         name,
-        scenario.controller_model() if model is None else model,
-        scenario.valve(),
+        Plant(scenario.model(), scenario.valve()),
         scenario.settings,
+        model=scenario.controller_model() if model is None else model,
         **passed,
         **options,
     )
@@ -79,10 +80,8 @@ def scenario_strategy(scenario: Scenario, name: str, model: Any = None, **option
 
 def simulate_scenario(scenario: Scenario, name: str, **options: Any) -> SimulationResult:
     """Run strategy ``name`` on the scenario (its plant, run length, events and noise)."""
-    model = scenario.model()
     strategy = scenario_strategy(scenario, name, **options)  # (the controller's own model)
     return strategy.run(
-        model,
         scenario.steps,
         disturbances=scenario.disturbances,
         setpoint=scenario.settings.setpoint,

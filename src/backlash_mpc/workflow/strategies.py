@@ -1,5 +1,5 @@
 """The strategies compared: compositions of a controller, an optional compensator and
-the plant's valves (``docs/design.md``, "Strategies").
+the plant they run on (``docs/design.md``, "Strategies").
 
 =========  ===================  ==========================================================
 name       plant valve          controller
@@ -12,10 +12,16 @@ miqp       backlash             the MIQP MPC (:mod:`backlash_mpc.control.miqp`)
 hybrid     backlash             the exact hybrid MPC (:mod:`backlash_mpc.control.hybrid`)
 =========  ===================  ==========================================================
 
+A strategy is built on a :class:`~backlash_mpc.plant.plant.Plant` (model and valves) and runs
+on the plant it names, :attr:`Strategy.plant`: the given one, or for ``ideal`` a new plant
+whose valves have no backlash (the given plant is never changed). The controllers take the
+plant's valves (``valve=``): their command limits and, as ``d̂``, their backlash.
+
 New strategies register a builder with :func:`register_strategy`; the simulator never
-needs to know about them. A builder takes ``(model, valve, settings)`` and its own options as
-keyword-only parameters (no ``**kwargs``): :func:`build_strategy` refuses any other option,
-naming it, and :func:`strategy_options` tells a caller (the scenario runner) which to pass.
+needs to know about them. A builder takes ``(plant, model, settings)`` (``model``: the
+controller's internal model) and its own options as keyword-only parameters (no
+``**kwargs``): :func:`build_strategy` refuses any other option, naming it, and
+:func:`strategy_options` tells a caller (the scenario runner) which to pass.
 """
 
 from __future__ import annotations
@@ -33,8 +39,10 @@ from ..control.compensators import BacklashInverse, CompensatedController
 from ..control.hybrid import HybridMPC
 from ..control.miqp import MIQPMPC
 from ..control.mpc import MPC
-from ..errors import ValidationError
+from ..control.tuning import backlash_estimate_from
+from ..errors import ValidationError, ValidationTypeError
 from ..plant.models import LinearModel
+from ..plant.plant import Plant
 from ..plant.valves import Valve
 from ..sim.results import SimulationResult
 from ..sim.simulation import simulate
@@ -42,17 +50,32 @@ from ..sim.simulation import simulate
 
 @dataclass
 class Strategy:
-    """A controller (with its compensator, if any) and the valves it drives."""
+    """A controller (with its compensator, if any) and the plant it runs on."""
 
     name: str
     controller: Controller
-    valve: Valve
+    plant: Plant
     info: dict[str, Any] = field(default_factory=dict)
 
-    def run(self, plant: LinearModel, steps: int, **kwargs: Any) -> SimulationResult:
-        """Simulate this strategy on ``plant`` (keyword arguments go to :func:`simulate`)."""
+    @property
+    def valve(self) -> Valve:
+        """The valves the strategy runs on (``plant.valve``)."""
+        return self.plant.valve
+
+    def run(self, steps: int, *extra: Any, **kwargs: Any) -> SimulationResult:
+        """Simulate this strategy on its plant for ``steps`` samples (keyword arguments go to
+        :func:`simulate`)."""
+        if isinstance(steps, (LinearModel, Plant)) or extra:  # (the old run(plant, steps))
+            raise ValidationTypeError(
+                "steps",
+                "the number of samples (a strategy runs on its own plant, Strategy.plant: run(steps, ...))",
+                type(steps).__name__,
+            )
         info = {**self.info, **kwargs.pop("info", {})}
-        return simulate(plant, self.valve, self.controller, steps, strategy=self.name, info=info, **kwargs)
+        plant = self.plant
+        return simulate(
+            plant.model, plant.valve, self.controller, steps, strategy=self.name, info=info, **kwargs
+        )
 
 
 Builder = Callable[..., Strategy]
@@ -69,50 +92,29 @@ def register_strategy(name: str) -> Callable[[Builder], Builder]:
     return deco
 
 
-def controller_settings(settings: MPCSettings, valve: Valve) -> MPCSettings:
-    """Settings with the valves' command limits filled in where the settings have none."""
-    changes: dict[str, Any] = {}
-    if settings.command_min is None:
-        changes["command_min"] = valve.command_min
-    if settings.command_max is None:
-        changes["command_max"] = valve.command_max
-    return settings.replace(**changes) if changes else settings
-
-
-def backlash_estimate_for(valve: Valve, backlash_estimate: Any) -> np.ndarray:
-    """``d̂`` per input: the valves' true backlash (a stiction valve's backlash-equivalent
-    ``(f_s + f_d)/2``, :attr:`Valve.equivalent_backlash`) unless an estimate is given."""
-    if backlash_estimate is None:
-        return valve.equivalent_backlash
-    return as_vector("backlash_estimate", backlash_estimate, valve.n_inputs, minimum=0.0)
-
-
 def _move_weights(settings: MPCSettings, m: int) -> np.ndarray:
     return as_vector("move_weight", settings.move_weight, m, minimum=0.0)
 
 
+def _mpc(name: str, plant: Plant, model: LinearModel, settings: MPCSettings) -> Strategy:
+    """A standard MPC on ``plant`` (its valves' command limits where the settings have none)."""
+    ctrl = MPC(model, settings, valve=plant.valve)
+    return Strategy(name, ctrl, plant, {"move_weight": _move_weights(ctrl.settings, model.n_inputs).tolist()})
+
+
 @register_strategy("ideal")
-def build_ideal(model: LinearModel, valve: Valve, settings: MPCSettings) -> Strategy:
-    s = controller_settings(settings, valve)
-    return Strategy(
-        "ideal",
-        MPC(model, s),
-        valve.without_backlash(),
-        {"move_weight": _move_weights(s, model.n_inputs).tolist()},
-    )
+def build_ideal(plant: Plant, model: LinearModel, settings: MPCSettings) -> Strategy:
+    return _mpc("ideal", plant.without_backlash(), model, settings)
 
 
 @register_strategy("standard")
-def build_standard(model: LinearModel, valve: Valve, settings: MPCSettings) -> Strategy:
-    s = controller_settings(settings, valve)
-    return Strategy(
-        "standard", MPC(model, s), valve, {"move_weight": _move_weights(s, model.n_inputs).tolist()}
-    )
+def build_standard(plant: Plant, model: LinearModel, settings: MPCSettings) -> Strategy:
+    return _mpc("standard", plant, model, settings)
 
 
 @register_strategy("retuned")
 def build_retuned(
-    model: LinearModel, valve: Valve, settings: MPCSettings, *, retuned_move_weight: Any = None
+    plant: Plant, model: LinearModel, settings: MPCSettings, *, retuned_move_weight: Any = None
 ) -> Strategy:
     """Standard MPC with the move weight of every backlash input set to
     ``retuned_move_weight`` (scalar, or per input; inputs without backlash keep theirs)."""
@@ -121,30 +123,28 @@ def build_retuned(
     m = model.n_inputs
     base = _move_weights(settings, m)
     new = as_vector("retuned_move_weight", retuned_move_weight, m, minimum=0.0)
-    weights = np.where(valve.equivalent_backlash > 0, new, base)
-    s = controller_settings(settings.replace(move_weight=weights), valve)
-    return Strategy("retuned", MPC(model, s), valve, {"move_weight": weights.tolist()})
+    weights = np.where(plant.valve.equivalent_backlash > 0, new, base)
+    return _mpc("retuned", plant, model, settings.replace(move_weight=weights))
 
 
 @register_strategy("inverse")
 def build_inverse(
-    model: LinearModel, valve: Valve, settings: MPCSettings, *, backlash_estimate: Any = None
+    plant: Plant, model: LinearModel, settings: MPCSettings, *, backlash_estimate: Any = None
 ) -> Strategy:
-    s = controller_settings(settings, valve)
-    d_hat = backlash_estimate_for(valve, backlash_estimate)
-    ctrl = CompensatedController(MPC(model, s), BacklashInverse(d_hat, valve.command_min, valve.command_max))
-    return Strategy(
-        "inverse",
-        ctrl,
-        valve,
-        {"move_weight": _move_weights(s, model.n_inputs).tolist(), "backlash_estimate": d_hat.tolist()},
-    )
+    valve = plant.valve
+    d_hat = backlash_estimate_from(backlash_estimate, valve, valve.n_inputs)
+    ctrl = CompensatedController(MPC(model, settings, valve=valve), BacklashInverse(d_hat, valve=valve))
+    info = {
+        "move_weight": _move_weights(settings, model.n_inputs).tolist(),
+        "backlash_estimate": d_hat.tolist(),
+    }
+    return Strategy("inverse", ctrl, plant, info)
 
 
 @register_strategy("miqp")
 def build_miqp(
+    plant: Plant,
     model: LinearModel,
-    valve: Valve,
     settings: MPCSettings,
     *,
     backlash_estimate: Any = None,
@@ -152,25 +152,26 @@ def build_miqp(
     binary_horizon: int | None = None,
 ) -> Strategy:
     """MIQP MPC on the backlash valves, with ``d̂`` = the true backlash unless estimated."""
-    s = controller_settings(settings, valve)
-    d_hat = backlash_estimate_for(valve, backlash_estimate)
-    ctrl = MIQPMPC(model, s, backlash=d_hat, encoding=encoding, binary_horizon=binary_horizon)
-    return Strategy(
-        "miqp",
-        ctrl,
-        valve,
-        {
-            "move_weight": _move_weights(s, model.n_inputs).tolist(),
-            "backlash_estimate": d_hat.tolist(),
-            "encoding": ctrl.encoding,  # the one used ("auto" resolved)
-        },
+    ctrl = MIQPMPC(
+        model,
+        settings,
+        valve=plant.valve,
+        backlash_estimate=backlash_estimate,
+        encoding=encoding,
+        binary_horizon=binary_horizon,
     )
+    info = {
+        "move_weight": _move_weights(settings, model.n_inputs).tolist(),
+        "backlash_estimate": ctrl.backlash_estimate.tolist(),
+        "encoding": ctrl.encoding,  # the one used ("auto" resolved)
+    }
+    return Strategy("miqp", ctrl, plant, info)
 
 
 @register_strategy("hybrid")
 def build_hybrid(
+    plant: Plant,
     model: LinearModel,
-    valve: Valve,
     settings: MPCSettings,
     *,
     backlash_estimate: Any = None,
@@ -180,32 +181,32 @@ def build_hybrid(
 ) -> Strategy:
     """The exact hybrid MPC (the play operator with ``d̂`` in the prediction), ``d̂`` = the
     true backlash unless estimated; ``measured_position`` takes ``v(k−1)`` from the valves."""
-    s = controller_settings(settings, valve)
-    d_hat = backlash_estimate_for(valve, backlash_estimate)
     ctrl = HybridMPC(
         model,
-        s,
-        backlash=d_hat,
+        settings,
+        valve=plant.valve,
+        backlash_estimate=backlash_estimate,
         move_penalty=move_penalty,
         command_rate_max=command_rate_max,
         measured_position=measured_position,
     )
-    return Strategy(
-        "hybrid",
-        ctrl,
-        valve,
-        {
-            "move_weight": _move_weights(s, model.n_inputs).tolist(),
-            "backlash_estimate": d_hat.tolist(),
-            "move_penalty": move_penalty,
-            "command_rate_max": None if command_rate_max is None else ctrl.command_rate_max.tolist(),
-            "measured_position": measured_position,
-        },
-    )
+    info = {
+        "move_weight": _move_weights(settings, model.n_inputs).tolist(),
+        "backlash_estimate": ctrl.backlash_estimate.tolist(),
+        "move_penalty": move_penalty,
+        "command_rate_max": None if command_rate_max is None else ctrl.command_rate_max.tolist(),
+        "measured_position": measured_position,
+    }
+    return Strategy("hybrid", ctrl, plant, info)
 
 
 def build_strategy(
-    name: str, model: LinearModel, valve: Valve, settings: MPCSettings | None = None, **options: Any
+    name: str,
+    plant: Plant,
+    settings: MPCSettings | None = None,
+    *extra: Any,
+    model: LinearModel | None = None,
+    **options: Any,
 ) -> Strategy:
     """Build a registered strategy by name.
 
@@ -213,25 +214,42 @@ def build_strategy(
     ----------
     name : str
         ``"ideal"``, ``"standard"``, ``"retuned"``, ``"inverse"``, ``"miqp"``, …
-    model : LinearModel
-        The controller's internal model (usually the plant's own).
-    valve : Valve
-        The plant's valves (with their true backlash).
+    plant : Plant
+        The plant (model and valves, with their true backlash) the strategy runs on.
     settings : MPCSettings
         The common tuning.
+    model : LinearModel, optional
+        The controller's internal model; default: the plant's own.
     options
         Per-strategy options: ``retuned_move_weight``, ``backlash_estimate``, MIQP options.
+
+    Examples
+    --------
+    >>> from backlash_mpc import Plant, TransferMatrix, Valve, build_strategy
+    >>> model = TransferMatrix([[2.0]], [[10.0]], [[1.0]]).discretize(1.0)
+    >>> build_strategy("miqp", Plant(model, Valve(0.01, -1, 1))).run(20).strategy
+    'miqp'
     """
+    if not isinstance(plant, Plant) or extra:  # (extra: the old (model, valve, settings) call)
+        raise ValidationTypeError(
+            "plant", "a Plant (the model and its valves: Plant(model, valve))", type(plant).__name__
+        )
+    if model is None:
+        model = plant.model
+    elif not isinstance(model, LinearModel):
+        raise ValidationTypeError(
+            "model", "a LinearModel (the controller's internal model)", type(model).__name__
+        )
     unknown = sorted(set(options) - strategy_options(name))
     if unknown:
         raise ValidationError(
             unknown[0], f"an option of strategy {name!r}: one of {sorted(strategy_options(name))}", unknown[0]
         )
-    return STRATEGIES[name](model, valve, settings or MPCSettings(), **options)
+    return STRATEGIES[name](plant, model, settings or MPCSettings(), **options)
 
 
 def strategy_options(name: str) -> set[str]:
-    """The keyword options strategy ``name``'s builder declares (after model, valve and
+    """The keyword options strategy ``name``'s builder declares (after plant, model and
     settings)."""
     if name not in STRATEGIES:
         raise ValidationError("strategy", f"one of {sorted(STRATEGIES)}", name)

@@ -1,0 +1,98 @@
+"""The controllers' API as a control engineer meets it: controllers take the valve, one word
+per meaning (``backlash`` the truth, ``backlash_estimate`` d̂), one plant object that no
+strategy changes. Each test here is a misuse that main before issue 20 accepted silently."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from backlash_mpc import (
+    MIQPMPC,
+    MPC,
+    BacklashInverse,
+    HybridMPC,
+    MPCSettings,
+    Plant,
+    StepChange,
+    Valve,
+    build_strategy,
+    simulate,
+)
+from backlash_mpc.errors import ValidationError, ValidationTypeError
+from backlash_mpc.workflow.scenario import load_scenario
+
+MODEL = load_scenario("wood-berry-cycle").model()
+TIGHT = Valve([0.025, 0.0], -0.05, 0.05)  # a reflux valve with a small command range
+SETTINGS = MPCSettings(prediction_horizon=20, control_horizon=2, move_weight=0.5, move_max=0.1)
+FEED = [StepChange("feed", 10, 0.1)]
+
+
+def test_miqp_takes_the_command_limits_and_d_hat_from_the_valve() -> None:
+    ctrl = MIQPMPC(MODEL, SETTINGS, valve=TIGHT)
+    np.testing.assert_array_equal(ctrl.backlash_estimate, TIGHT.backlash)
+    np.testing.assert_array_equal(ctrl.command_min, TIGHT.command_min)
+    np.testing.assert_array_equal(ctrl.command_max, TIGHT.command_max)
+    assert ctrl.encoding == "compact"  # the limits are known: "auto" does not fall back
+    res = simulate(MODEL, TIGHT, ctrl, 200, disturbances=FEED)
+    # what it plans is what the valve gets: no command beyond the limits it knows
+    assert np.all(res.c <= 0.05 + 1e-12) and np.all(res.c >= -0.05 - 1e-12)
+    assert np.all(res.success)
+
+
+def test_the_settings_limits_win_over_the_valve() -> None:
+    ctrl = MIQPMPC(MODEL, SETTINGS.replace(command_min=-0.04, command_max=0.04), valve=TIGHT)
+    np.testing.assert_array_equal(ctrl.command_max, [0.04, 0.04])
+    est = MIQPMPC(MODEL, SETTINGS, valve=TIGHT, backlash_estimate=[0.02, 0.0])
+    np.testing.assert_array_equal(est.backlash_estimate, [0.02, 0.0])
+
+
+def test_backlash_keyword_is_refused_and_names_backlash_estimate() -> None:
+    # ``backlash`` is the valve's true half-width; main took it as d̂ here
+    for cls in (MIQPMPC, HybridMPC, MPC):
+        with pytest.raises(ValidationError, match="backlash_estimate"):
+            cls(MODEL, SETTINGS, backlash=TIGHT.backlash)
+
+
+def test_backlash_input_without_command_limits_says_why() -> None:
+    with pytest.raises(ValidationError, match=r"command_min\[0\].*compensated command"):
+        MIQPMPC(MODEL, SETTINGS, backlash_estimate=[0.025, 0.0])
+    with pytest.raises(ValidationError, match=r"command_min\[0\].*compensated command"):
+        HybridMPC(MODEL, SETTINGS, backlash_estimate=[0.025, 0.0])
+    with pytest.raises(ValidationError, match="backlash_estimate.*valve="):
+        MIQPMPC(MODEL, SETTINGS)  # neither d̂ nor a valve to take it from
+    # no backlash input: nothing to keep within limits
+    MIQPMPC(MODEL, SETTINGS, backlash_estimate=[0.0, 0.0])
+
+
+def test_hybrid_and_inverse_take_the_valve() -> None:
+    h = HybridMPC(MODEL, SETTINGS, valve=TIGHT)
+    np.testing.assert_array_equal(h.backlash_estimate, TIGHT.backlash)
+    np.testing.assert_array_equal(h.command_max, TIGHT.command_max)
+    inv = BacklashInverse(valve=TIGHT)
+    np.testing.assert_array_equal(inv.d, TIGHT.backlash)
+    np.testing.assert_array_equal(inv.command_max, TIGHT.command_max)
+    assert MPC(MODEL, SETTINGS, valve=TIGHT).command_max.tolist() == [0.05, 0.05]
+    with pytest.raises(ValidationError, match="valve"):
+        MPC(MODEL, SETTINGS, valve=Valve(0.0, -1, 1, n_inputs=3))
+
+
+def test_a_strategy_runs_on_its_plant_given_once() -> None:
+    plant = Plant(MODEL, TIGHT)
+    # main: build_strategy(name, model, valve, settings).run(model, ...) took the plant twice
+    with pytest.raises(ValidationTypeError, match="Plant"):
+        build_strategy("standard", MODEL, TIGHT, SETTINGS)  # type: ignore[arg-type]
+    strategy = build_strategy("standard", plant, SETTINGS)
+    with pytest.raises(ValidationTypeError, match="own plant"):
+        strategy.run(MODEL, 10)  # type: ignore[arg-type]
+    assert strategy.run(10).y.shape == (10, 2)
+
+
+def test_no_strategy_changes_the_plant() -> None:
+    plant = Plant(MODEL, TIGHT)
+    ideal = build_strategy("ideal", plant, SETTINGS)
+    assert ideal.plant is not plant and ideal.plant.model is MODEL
+    np.testing.assert_array_equal(ideal.plant.valve.backlash, [0.0, 0.0])
+    np.testing.assert_array_equal(plant.valve.backlash, [0.025, 0.0])
+    for name in ("standard", "inverse", "miqp", "hybrid"):
+        assert build_strategy(name, plant, SETTINGS).plant is plant
