@@ -141,6 +141,15 @@ def build_inverse(
     return Strategy("inverse", ctrl, plant, info)
 
 
+def _compensating(
+    name: str, ctrl: MIQPMPC | HybridMPC, plant: Plant, settings: MPCSettings, **info: Any
+) -> Strategy:
+    """A strategy whose controller knows d̂: its info records the move weights, d̂ and ``info``."""
+    weights = _move_weights(settings, plant.n_inputs).tolist()
+    head = {"move_weight": weights, "backlash_estimate": ctrl.backlash_estimate.tolist()}
+    return Strategy(name, ctrl, plant, {**head, **info})
+
+
 @register_strategy("miqp")
 def build_miqp(
     plant: Plant,
@@ -152,20 +161,16 @@ def build_miqp(
     binary_horizon: int | None = None,
 ) -> Strategy:
     """MIQP MPC on the backlash valves, with ``d̂`` = the true backlash unless estimated."""
+    valve, d_hat = plant.valve, backlash_estimate
     ctrl = MIQPMPC(
         model,
         settings,
-        valve=plant.valve,
-        backlash_estimate=backlash_estimate,
+        valve=valve,
+        backlash_estimate=d_hat,
         encoding=encoding,
         binary_horizon=binary_horizon,
     )
-    info = {
-        "move_weight": _move_weights(settings, model.n_inputs).tolist(),
-        "backlash_estimate": ctrl.backlash_estimate.tolist(),
-        "encoding": ctrl.encoding,  # the one used ("auto" resolved)
-    }
-    return Strategy("miqp", ctrl, plant, info)
+    return _compensating("miqp", ctrl, plant, settings, encoding=ctrl.encoding)  # ("auto" resolved)
 
 
 @register_strategy("hybrid")
@@ -190,14 +195,16 @@ def build_hybrid(
         command_rate_max=command_rate_max,
         measured_position=measured_position,
     )
-    info = {
-        "move_weight": _move_weights(settings, model.n_inputs).tolist(),
-        "backlash_estimate": ctrl.backlash_estimate.tolist(),
-        "move_penalty": move_penalty,
-        "command_rate_max": None if command_rate_max is None else ctrl.command_rate_max.tolist(),
-        "measured_position": measured_position,
-    }
-    return Strategy("hybrid", ctrl, plant, info)
+    rate = None if command_rate_max is None else ctrl.command_rate_max.tolist()
+    return _compensating(
+        "hybrid",
+        ctrl,
+        plant,
+        settings,
+        move_penalty=move_penalty,
+        command_rate_max=rate,
+        measured_position=measured_position,
+    )
 
 
 def build_strategy(
