@@ -11,7 +11,20 @@ from __future__ import annotations
 
 
 class BacklashMPCError(Exception):
-    """Base class of every error raised by backlash-mpc."""
+    """Base class of every error raised by backlash-mpc.
+
+    Catch it to handle any of the library's own errors in one place; the command line turns
+    it into one line on standard error and exit code 2.
+
+    Examples
+    --------
+    >>> from backlash_mpc import Valve
+    >>> try:
+    ...     Valve(backlash=-0.1, command_min=-1.0, command_max=1.0)
+    ... except BacklashMPCError as error:
+    ...     print(type(error).__name__)
+    ValidationError
+    """
 
 
 class ValidationError(BacklashMPCError, ValueError):
@@ -19,6 +32,25 @@ class ValidationError(BacklashMPCError, ValueError):
 
     The message names the field (``valves.backlash[1]``, ``gain``), what was expected
     and what was given.
+
+    Parameters
+    ----------
+    field : str
+        The argument or file field, with its index where it has one (``move_max[2]``).
+    expected : str
+        What the field must be, in words (``"a value >= 0"``, ``"2 x 2"``).
+    got : object
+        What was given. A string in angle brackets is taken as a description of it
+        (``"<shape 1 x 2>"``); anything else is shown by its ``repr``, shortened to 80
+        characters.
+
+    Examples
+    --------
+    >>> error = ValidationError("valves.backlash[1]", "a value >= 0", -0.1)
+    >>> print(error)
+    valves.backlash[1]: expected a value >= 0, got -0.1
+    >>> isinstance(error, ValueError), error.field
+    (True, 'valves.backlash[1]')
     """
 
     def __init__(self, field: str, expected: str, got: object) -> None:
@@ -29,7 +61,22 @@ class ValidationError(BacklashMPCError, ValueError):
 
 
 class ValidationTypeError(BacklashMPCError, TypeError):
-    """A value handed to the library has the wrong type."""
+    """A value handed to the library has the wrong type.
+
+    Parameters
+    ----------
+    field : str
+        The argument or file field.
+    expected : str
+        The type it must have, in words.
+    got : object
+        What was given (described as for :class:`ValidationError`).
+
+    Examples
+    --------
+    >>> print(ValidationTypeError("steps", "an integer", "<str 'ten'>"))
+    steps: expected an integer, got str 'ten'
+    """
 
     def __init__(self, field: str, expected: str, got: object) -> None:
         self.field = field
@@ -40,11 +87,27 @@ class ValidationTypeError(BacklashMPCError, TypeError):
 
 class ModelError(BacklashMPCError, ValueError):
     """A model cannot be used the way it was asked to (e.g. a controller needs a
-    strictly proper model)."""
+    strictly proper model).
+
+    Examples
+    --------
+    >>> issubclass(ModelError, ValueError)
+    True
+    """
 
 
 class SolverError(BacklashMPCError, RuntimeError):
-    """A solver backend is missing or failed in a way that is not a normal exit status."""
+    """A solver backend is missing or failed in a way that is not a normal exit status.
+
+    A controller step never raises it for an infeasible or failed solve: the step holds the
+    last command and reports the status. It is raised where no step can be made at all, for
+    example when the requested solver is not installed.
+
+    Examples
+    --------
+    >>> issubclass(SolverError, RuntimeError)
+    True
+    """
 
 
 def _describe(value: object) -> str:

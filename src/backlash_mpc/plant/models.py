@@ -41,7 +41,23 @@ _DISCRETE = (
 
 
 def import_control() -> Any:
-    """Import python-control lazily, with an install hint when it is missing."""
+    """Import python-control lazily, with an install hint when it is missing.
+
+    Returns
+    -------
+    module
+        The ``control`` package.
+
+    Raises
+    ------
+    ImportError
+        python-control is not installed; the message names the install command.
+
+    Examples
+    --------
+    >>> import_control().__name__
+    'control'
+    """
     try:
         import control
     except ImportError:
@@ -81,6 +97,9 @@ class LinearModel(Signals):
         ``d1..``, ``x1..``. Input and disturbance names must not overlap.
     time_unit : str
         Unit of ``sample_time``, default ``"min"``.
+    measured_disturbances : sequence of str, optional
+        The disturbance channels that are measured (the controllers feed them forward);
+        default none.
 
     Attributes
     ----------
@@ -88,6 +107,27 @@ class LinearModel(Signals):
         Read-only float arrays.
     B_d, C_d : numpy.ndarray or None
         ``None`` when there are no disturbances.
+
+    Raises
+    ------
+    ValidationError
+        Matrices of mismatched shapes or with non-finite entries, a sample time that is not
+        positive, or invalid or repeated names.
+
+    See Also
+    --------
+    TransferMatrix.discretize : the usual way to build one.
+
+    Examples
+    --------
+    A first-order lag sampled at 1 (``y = x``, ``x⁺ = 0.9 x + 0.1 u``):
+
+    >>> model = LinearModel([[0.9]], [[0.1]], [[1.0]], 1.0, input_names=["u"], output_names=["y"])
+    >>> model.steady_state_gain().round(6).tolist()
+    [[1.0]]
+    >>> x, y = model.simulate([[1.0]] * 3)
+    >>> y[:, 0].round(3).tolist()
+    [0.0, 0.1, 0.19]
     """
 
     __slots__ = (
@@ -228,13 +268,23 @@ class LinearModel(Signals):
     # -- analysis ------------------------------------------------------------------------
 
     def is_stable(self) -> bool:
-        """``True`` when every eigenvalue of ``A`` lies strictly inside the unit circle."""
+        """Whether every eigenvalue of ``A`` lies strictly inside the unit circle.
+
+        Returns
+        -------
+        bool
+            ``True`` for a stable model (a model without states is stable).
+        """
         if self.n_states == 0:
             return True
         return bool(np.max(np.abs(scipy.linalg.eigvals(self._A))) < 1.0)
 
     def steady_state_gain(self) -> FloatArray:
-        """Steady-state gain from ``u`` to ``y``: ``C (I - A)^{-1} B + D``, shape (p, m).
+        """Steady-state gain from ``u`` to ``y``: ``C (I - A)^{-1} B + D``.
+
+        Returns
+        -------
+        numpy.ndarray, shape (p, m)
 
         Raises
         ------
@@ -244,7 +294,11 @@ class LinearModel(Signals):
         return self._dc_gain(self._B, self._D, "steady_state_gain")
 
     def disturbance_steady_state_gain(self) -> FloatArray:
-        """Steady-state gain from ``w`` to ``y``: ``C (I - A)^{-1} B_d + C_d``, shape (p, nd).
+        """Steady-state gain from ``w`` to ``y``: ``C (I - A)^{-1} B_d + C_d``.
+
+        Returns
+        -------
+        numpy.ndarray, shape (p, nd)
 
         Raises
         ------
@@ -256,8 +310,23 @@ class LinearModel(Signals):
         return self._dc_gain(self._B_d, self._C_d, "disturbance_steady_state_gain")
 
     def rest_state(self, u: Any) -> FloatArray:
-        """The state at rest under constant inputs ``u`` (no disturbances): see
-        :func:`rest_state`."""
+        """The state at rest under constant inputs ``u`` (no disturbances).
+
+        Parameters
+        ----------
+        u : float or array_like, shape (m,)
+            The constant inputs.
+
+        Returns
+        -------
+        numpy.ndarray, shape (n,)
+            See :func:`rest_state`.
+
+        Raises
+        ------
+        ModelError
+            ``u`` drives an integrator, so there is no state at rest.
+        """
         return rest_state(self._A, self._B, as_vector("u", u, self.n_inputs))
 
     def _dc_gain(self, b: FloatArray, d: FloatArray, what: str) -> FloatArray:
@@ -293,6 +362,11 @@ class LinearModel(Signals):
             States ``x(0) .. x(N-1)``.
         y : numpy.ndarray, shape (N, p)
             Outputs ``y(0) .. y(N-1)``.
+
+        Raises
+        ------
+        ValidationError
+            Arrays of the wrong shape, or ``w`` for a model without disturbances.
         """
         uu = as_matrix("u", u, (None, self.n_inputs))
         steps = uu.shape[0]
@@ -351,6 +425,11 @@ class LinearModel(Signals):
         With disturbances its inputs are ``[u; w]``, i.e. ``B_ext = [B  B_d]`` and
         ``D_ext = [D  C_d]``. Signal and state names are carried over.
 
+        Returns
+        -------
+        control.StateSpace
+            Discrete time, ``dt = sample_time``.
+
         Raises
         ------
         ImportError
@@ -405,12 +484,23 @@ class LinearModel(Signals):
         time_unit : str
             Unit of the sample time.
 
+        Returns
+        -------
+        LinearModel
+
         Raises
         ------
         ValidationError
             ``sys`` is continuous-time, or its sample time is unknown or inconsistent.
         ValidationTypeError
             ``sys`` is not a python-control system.
+
+        Examples
+        --------
+        >>> import control
+        >>> sys = control.ss([[0.9]], [[0.1]], [[1.0]], [[0.0]], 1.0)
+        >>> LinearModel.from_control(sys, input_names=["u"]).input_names
+        ('u',)
         """
         ct = import_control()
         if isinstance(sys, ct.TransferFunction):
@@ -466,7 +556,25 @@ class LinearModel(Signals):
 
 
 def valid_labels(labels: Any, count: int) -> tuple[str, ...] | None:
-    """python-control signal labels if they are usable names here, else ``None``."""
+    """python-control signal labels if they are usable names here, else ``None``.
+
+    Parameters
+    ----------
+    labels : sequence of str or None
+        The labels.
+    count : int
+        How many there must be.
+
+    Returns
+    -------
+    tuple of str or None
+        The labels, or ``None`` when there are not ``count`` unique valid names.
+
+    Examples
+    --------
+    >>> valid_labels(["u[0]", "u[1]"], 2) is None, valid_labels(["fuel", "feed"], 2)
+    (True, ('fuel', 'feed'))
+    """
     if labels is None:
         return None
     out = tuple(str(s) for s in labels)
@@ -510,6 +618,35 @@ def rest_state(A: FloatArray, B: FloatArray, u: FloatArray) -> FloatArray:
     exists, i.e. if ``u`` drives no integrator (``u = 0`` always gives ``x = 0``); otherwise
     there is no state at rest and :class:`~backlash_mpc.errors.ModelError` says so. Never a
     silent zero.
+
+    Parameters
+    ----------
+    A : numpy.ndarray, shape (n, n)
+        The state matrix.
+    B : numpy.ndarray, shape (n, m)
+        The input matrix.
+    u : numpy.ndarray, shape (m,)
+        The constant inputs.
+
+    Returns
+    -------
+    numpy.ndarray, shape (n,)
+        The state at rest.
+
+    Raises
+    ------
+    ModelError
+        ``u`` drives an integrator.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> rest_state(np.array([[0.5]]), np.array([[1.0]]), np.array([1.0])).tolist()
+    [2.0]
+    >>> rest_state(np.array([[1.0]]), np.array([[1.0]]), np.array([1.0]))
+    Traceback (most recent call last):
+    ...
+    backlash_mpc.errors.ModelError: ...
     """
     n = A.shape[0]
     if n == 0 or not np.any(u):

@@ -64,6 +64,19 @@ class TransferMatrix(Signals):
     measured_disturbances : sequence of str, keyword only
         Disturbance channels that are measured (the controllers feed them forward).
 
+    Raises
+    ------
+    ValidationError
+        A shape that does not match, a negative time constant or dead time, an improper
+        element, an element with ``deg N = deg D`` and no dead time, or invalid names
+        (each error names its field and element, e.g. ``tau[1][0]``).
+    ValidationTypeError
+        Neither ``gain`` nor ``num``/``den`` given, or a value of the wrong type.
+
+    See Also
+    --------
+    LinearModel : what :meth:`discretize` returns.
+
     Examples
     --------
     >>> g = TransferMatrix([[12.8, -18.9]], [[16.7, 21.0]], [[1.0, 3.0]])
@@ -256,6 +269,17 @@ class TransferMatrix(Signals):
         LinearModel
             With state names ``u1_lag3`` (``u1(k-3)``), ``x_y2_u1`` (first-order element
             ``y2 <- u1``) and ``x_y2_u1_1``, ``x_y2_u1_2`` (a second-order one).
+
+        Raises
+        ------
+        ValidationError
+            ``sample_time`` not positive and finite.
+
+        Examples
+        --------
+        >>> model = TransferMatrix([[2.0]], [[10.0]], [[2.5]]).discretize(1.0)
+        >>> model.state_names  # u1(k-1), u1(k-2), u1(k-3) and the lag
+        ('u1_lag1', 'u1_lag2', 'u1_lag3', 'x_y1_u1')
         """
         ts = as_scalar("sample_time", sample_time, minimum=0.0, strict_minimum=True)
         p, m, nd = self.n_outputs, self.n_inputs, self.n_disturbances
@@ -295,7 +319,23 @@ class TransferMatrix(Signals):
         )
 
     def to_control(self, sample_time: float) -> Any:
-        """``self.discretize(sample_time).to_control()``: a discrete ``control.StateSpace``."""
+        """``self.discretize(sample_time).to_control()``: a discrete ``control.StateSpace``.
+
+        Parameters
+        ----------
+        sample_time : float
+            ``Ts > 0`` in :attr:`sample_time_unit`.
+
+        Returns
+        -------
+        control.StateSpace
+            Discrete time (``dt = sample_time``), with the signal names as labels.
+
+        Raises
+        ------
+        ImportError
+            python-control is not installed (the message says how to install it).
+        """
         return self.discretize(sample_time).to_control()
 
     # -- python-control ---------------------------------------------------------------------
@@ -331,12 +371,25 @@ class TransferMatrix(Signals):
         sample_time_unit : str
             Unit of the dead times (and of ``tf``'s time constants).
 
+        Returns
+        -------
+        TransferMatrix
+            In the ``num``/``den`` form.
+
         Raises
         ------
         ValidationError
             ``tf`` is discrete-time (use :meth:`LinearModel.from_control`), or a shape is wrong.
         ValidationTypeError
             ``tf`` is not a ``control.TransferFunction``.
+
+        Examples
+        --------
+        >>> import control
+        >>> tf = control.tf([[[2.0], [1.0]]], [[[10.0, 1.0], [5.0, 1.0]]])
+        >>> g = TransferMatrix.from_control(tf, delay=[[1.0, 0.5]], input_names=["a", "b"])
+        >>> g.form, g.input_names, g.gain.tolist()
+        ('num/den', ('a', 'b'), [[2.0, 1.0]])
         """
         ct = import_control()
         if not isinstance(tf, ct.TransferFunction):
@@ -397,7 +450,37 @@ def replace_elements(base: TransferMatrix, changes: dict[str, Any]) -> TransferM
     element form given in ``changes`` (``gain``/``tau`` or ``num``/``den``, with or without
     ``delay``) replaces the plant's elements, ``delay`` alone only its dead times; likewise
     for ``disturbance_*``; names, units and measured channels as ``changes`` say, else the
-    plant's."""
+    plant's.
+
+    Parameters
+    ----------
+    base : TransferMatrix
+        The plant.
+    changes : dict
+        Constructor keywords to replace (``gain``, ``tau``, ``num``, ``den``, ``delay`` and
+        their ``disturbance_`` versions, names, ``measured_disturbances``).
+
+    Returns
+    -------
+    TransferMatrix
+        A new transfer matrix; ``base`` is not changed.
+
+    Raises
+    ------
+    ValidationError
+        Dead times for disturbance channels the plant does not have, or a replacement that
+        the constructor refuses.
+
+    Examples
+    --------
+    >>> plant = TransferMatrix([[12.8, -18.9]], [[16.7, 21.0]], [[1.0, 3.0]])
+    >>> longer = replace_elements(plant, {"delay": [[1.0, 4.0]]})  # dead times only
+    >>> longer.gain.tolist(), longer.delay.tolist()
+    ([[12.8, -18.9]], [[1.0, 4.0]])
+    >>> first_order = replace_elements(plant, {"gain": [[15.0, -18.9]], "tau": [[16.7, 21.0]]})
+    >>> first_order.gain.tolist(), first_order.delay.tolist()  # the form replaced, delay kept
+    ([[15.0, -18.9]], [[1.0, 3.0]])
+    """
     kw: dict[str, Any] = {
         "input_names": base.input_names,
         "output_names": base.output_names,

@@ -60,6 +60,41 @@ class Valve:
         Initial position, within ``[initial − d, initial + d]``.
     n_inputs : int, optional
         Number of valves, when every other argument is a scalar.
+
+    Attributes
+    ----------
+    command, position : ndarray, shape (m,)
+        The last command applied (after the command limits) and the valves' positions.
+
+    Raises
+    ------
+    ValidationError
+        A negative band, ``command_min ≥ command_max``, a band not below half the command
+        range, ``f_d > f_s``, backlash and stiction on the same valve, or an initial
+        position outside the dead band around the initial command.
+
+    See Also
+    --------
+    backlash_three_case : the paper's three-case model, which ``step`` equals for backlash.
+
+    Examples
+    --------
+    One valve with a backlash of 0.1: a reversal is lost in the dead band until the
+    command has travelled ``2d``.
+
+    >>> valve = Valve(backlash=0.1, command_min=-1.0, command_max=1.0)
+    >>> [round(float(valve.step([c])[0]), 3) for c in (0.5, 0.45, 0.35, 0.2)]
+    [0.4, 0.4, 0.4, 0.3]
+
+    Two valves given as lists; the second has stiction instead (``f_s = 0.05``,
+    ``f_d = 0.02``):
+
+    >>> bank = Valve(backlash=[0.02, 0.0], stiction_static=[0.0, 0.05],
+    ...              stiction_dynamic=[0.0, 0.02], command_min=-1.0, command_max=1.0)
+    >>> bank.step([0.03, 0.03]).round(3).tolist(), bank.step([0.1, 0.1]).round(3).tolist()
+    ([0.01, 0.0], [0.08, 0.08])
+    >>> bank.equivalent_backlash.tolist()
+    [0.02, 0.035]
     """
 
     def __init__(
@@ -149,10 +184,26 @@ class Valve:
         self.reset(initial, initial_position)
 
     def reset(self, initial: Any = None, initial_position: Any = None) -> FloatArray:
-        """Put the valves back at rest: command ``initial`` (default: the constructor's,
-        else 0) and position ``initial_position`` (default: equal to the command).
+        """Put the valves back at rest.
 
-        Returns the position.
+        Parameters
+        ----------
+        initial : float or array_like, shape (m,), optional
+            The command (clipped into the command limits); default the constructor's,
+            else 0.
+        initial_position : float or array_like, shape (m,), optional
+            The position, within the dead band around the command; default the
+            constructor's, else equal to the command.
+
+        Returns
+        -------
+        ndarray, shape (m,)
+            The positions (a copy).
+
+        Raises
+        ------
+        ValidationError
+            A position outside the dead band around the command, or a wrong shape.
         """
         m = self.n_inputs
         if initial is None:
@@ -179,7 +230,27 @@ class Valve:
         return self.position.copy()
 
     def step(self, command: Any) -> FloatArray:
-        """Apply one command per valve; return the new positions, shape (m,)."""
+        """Apply one command per valve and move the valves.
+
+        The command is clipped into the command limits; a NaN command holds the previous
+        one; the position follows the play operator (or the stiction rule) and is clipped
+        into the stroke limits.
+
+        Parameters
+        ----------
+        command : array_like, shape (m,)
+            One command per valve.
+
+        Returns
+        -------
+        ndarray, shape (m,)
+            The new positions (a copy).
+
+        Raises
+        ------
+        ValidationError
+            A command of the wrong shape.
+        """
         c = np.asarray(command, dtype=float)
         if c.shape != (self.n_inputs,):
             c = as_vector("command", command, self.n_inputs, finite=False, allow_nan=True)
@@ -212,15 +283,43 @@ class Valve:
         return np.where(self._sticky, (self.stiction_static + self.stiction_dynamic) / 2, self.backlash)
 
     def without_backlash(self) -> Valve:
-        """The same valves with zero backlash and stiction (for the ``ideal`` strategy)."""
+        """The same valves with zero backlash and stiction (for the ``ideal`` strategy).
+
+        Returns
+        -------
+        Valve
+            New valves with the same limits and initial command.
+        """
         return self._like(np.zeros(self.n_inputs))
 
     def with_backlash(self, backlash: Any) -> Valve:
-        """The same valves with another backlash (and no stiction)."""
+        """The same valves with another backlash (and no stiction).
+
+        Parameters
+        ----------
+        backlash : float or array_like, shape (m,)
+            The new half-widths ``d``.
+
+        Returns
+        -------
+        Valve
+            New valves with the same limits and initial command.
+        """
         return self._like(backlash)
 
     def with_stiction(self, stiction_static: Any, stiction_dynamic: Any) -> Valve:
-        """The same valves with stiction bands ``f_s``, ``f_d`` (and no backlash)."""
+        """The same valves with stiction bands ``f_s``, ``f_d`` (and no backlash).
+
+        Parameters
+        ----------
+        stiction_static, stiction_dynamic : float or array_like, shape (m,)
+            The new bands ``f_s ≥ f_d ≥ 0``.
+
+        Returns
+        -------
+        Valve
+            New valves with the same limits and initial command.
+        """
         return self._like(
             np.zeros(self.n_inputs), stiction_static=stiction_static, stiction_dynamic=stiction_dynamic
         )
@@ -256,6 +355,26 @@ def backlash_three_case(command: FloatArray, d: float, c0: float, v0: float) -> 
     ``u_p(t) = u_I(t) − d`` if ``Δu_I(t) > d_p(t−1)``; ``u_I(t) + d`` if
     ``Δu_I(t) < d_n(t−1)``; else ``u_p(t−1)``, with ``d_p = u_p + d − u_I`` and
     ``d_n = u_p − d − u_I``. Kept as an executable reference for the play operator.
+
+    Parameters
+    ----------
+    command : ndarray, shape (N,)
+        The commands ``u_I`` of one valve.
+    d : float
+        The backlash half-width.
+    c0, v0 : float
+        The command and position before the first sample.
+
+    Returns
+    -------
+    ndarray, shape (N,)
+        The positions ``u_p``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> backlash_three_case(np.array([0.5, 0.45, 0.35, 0.2]), 0.1, 0.0, 0.0).round(3).tolist()
+    [0.4, 0.4, 0.4, 0.3]
     """
     out = np.empty(len(command))
     prev_c, prev_v = c0, v0

@@ -137,11 +137,42 @@ def plot_results(
     """One row per output (``y`` and its setpoint) and per input (position ``v`` full,
     command ``c`` thin where they differ), every strategy on the same axes.
 
-    ``outputs`` / ``inputs``: the names to plot (default all). ``time_unit`` labels the
-    time axis; ``output_units`` / ``input_units`` (one string per output / input of the
-    results, ``""`` for none) label the panels.
+    Parameters
+    ----------
+    results : sequence of SimulationResult
+        The runs, of the same plant; the legend names each by its ``strategy``.
+    outputs, inputs : sequence of str, optional
+        The signals to plot, by name; default all.
+    title : str, optional
+        The figure's title.
+    time_unit : str, optional
+        Labels the time axis (e.g. ``"min"``).
+    output_units, input_units : sequence of str, optional
+        One string per output / input of the results (``""`` for none), for the panels'
+        labels.
 
-    Returns ``(figure, axes)``; ``axes`` is a 1-D array of matplotlib axes.
+    Returns
+    -------
+    figure : matplotlib.figure.Figure
+    axes : ndarray of matplotlib.axes.Axes, shape (rows,)
+        One panel per plotted output, then per plotted input.
+
+    Raises
+    ------
+    ValidationError
+        No runs, nothing to plot, an unknown signal name, or units of the wrong length.
+
+    Examples
+    --------
+    >>> import dataclasses
+    >>> from backlash_mpc.workflow.scenario import load_scenario
+    >>> from backlash_mpc.workflow.runner import simulate_scenario
+    >>> scenario = dataclasses.replace(load_scenario("wood-berry-cycle"), steps=60)
+    >>> runs = [simulate_scenario(scenario, name) for name in ("standard", "inverse")]
+    >>> fig, axes = plot_results(runs, outputs=["xD"], time_unit="min")
+    >>> len(axes), [ax.get_ylabel() for ax in axes]
+    (3, ['xD', 'reflux', 'steam'])
+    >>> plt.close(fig)
     """
     if not results:
         raise ValidationError("results", "at least one SimulationResult", "<none>")
@@ -200,7 +231,42 @@ def plot_paper(
     (position and command) on top and the given outputs below, each row on one y scale, so
     that the strategies compare panel by panel.
 
-    Returns ``(figure, axes)``; ``axes`` has shape ``(1 + len(outputs), len(results))``.
+    Parameters
+    ----------
+    results : sequence of SimulationResult
+        The runs, one column each.
+    valve : str
+        The input whose valve is drawn on top.
+    outputs : sequence of str
+        The outputs drawn below it.
+    title : str, optional
+        The figure's title.
+    time_unit : str, optional
+        Labels the time axis.
+    output_units, input_units : sequence of str, optional
+        One string per output / input of the results, for the labels.
+
+    Returns
+    -------
+    figure : matplotlib.figure.Figure
+    axes : ndarray of matplotlib.axes.Axes, shape (1 + len(outputs), len(results))
+
+    Raises
+    ------
+    ValidationError
+        No runs, an unknown signal name, or units of the wrong length.
+
+    Examples
+    --------
+    >>> import dataclasses
+    >>> from backlash_mpc.workflow.scenario import load_scenario
+    >>> from backlash_mpc.workflow.runner import simulate_scenario
+    >>> scenario = dataclasses.replace(load_scenario("wood-berry-cycle"), steps=60)
+    >>> runs = [simulate_scenario(scenario, name) for name in ("standard", "inverse")]
+    >>> fig, axes = plot_paper(runs, valve="reflux", outputs=["xD", "xB"])
+    >>> axes.shape
+    (3, 2)
+    >>> plt.close(fig)
     """
     if not results:
         raise ValidationError("results", "at least one SimulationResult", "<none>")

@@ -20,15 +20,17 @@ if TYPE_CHECKING:  # pragma: no cover
 class SimulationResult:
     """Trajectories of one closed-loop run, sample ``k = 0 … N−1``.
 
-    Signals are in deviation units, one row per sample.
+    Signals are in deviation units, one row per sample. :func:`~backlash_mpc.simulate` (and
+    a strategy's ``run``) builds it; the arrays are read-only.
 
-    Attributes
+    Parameters
     ----------
     strategy : str
         Name of the strategy that produced the run.
     sample_time : float
         ``Ts``; ``time = k · Ts``.
     time : ndarray, shape (N,)
+        Sample times ``k · Ts``, in the model's time unit.
     y : ndarray, shape (N, p)
         True plant outputs (without measurement noise).
     y_measured : ndarray, shape (N, p)
@@ -44,11 +46,13 @@ class SimulationResult:
     w : ndarray, shape (N, nd)
         Disturbance-channel values; input disturbances (added to ``v``) are in ``input_disturbance``.
     input_disturbance : ndarray, shape (N, m)
+        Disturbance steps entering at the inputs (added to the valve positions).
     status : ndarray of str, shape (N,)
         Controller status per step (``"optimal"``, ``"infeasible"``, …).
     success : ndarray of bool, shape (N,)
         False where the controller held its last command because the solve failed.
     objective, solve_time : ndarray, shape (N,)
+        The controller's optimal cost and its solve time in seconds, per step.
     nodes : ndarray of int, shape (N,)
         Branch-and-bound nodes (0 for plain QPs).
     command_min, command_max : ndarray, shape (m,)
@@ -58,8 +62,25 @@ class SimulationResult:
     stiction_static, stiction_dynamic : ndarray, shape (m,)
         The stiction bands ``f_s``, ``f_d`` of each plant valve (0 without stiction).
     input_names, output_names, disturbance_names : tuple of str
+        The signal names, as in the model.
     info : dict
         Free-form extras (e.g. the move weights used).
+
+    See Also
+    --------
+    backlash_mpc.sim.metrics : the loop and valve metrics of a run.
+
+    Examples
+    --------
+    >>> import dataclasses
+    >>> from backlash_mpc.workflow.scenario import load_scenario
+    >>> from backlash_mpc.workflow.runner import simulate_scenario
+    >>> scenario = dataclasses.replace(load_scenario("wood-berry-cycle"), steps=30)
+    >>> run = simulate_scenario(scenario, "standard")
+    >>> run.strategy, run.steps, run.input_names, run.y.shape
+    ('standard', 30, ('reflux', 'steam'), (30, 2))
+    >>> run.to_pandas().columns[:6].tolist()
+    ['k', 'time', 'y.xD', 'y.xB', 'ym.xD', 'ym.xB']
     """
 
     strategy: str
@@ -94,9 +115,16 @@ class SimulationResult:
         return int(self.time.shape[0])
 
     def to_pandas(self) -> pd.DataFrame:
-        """One row per sample: ``k``, ``time``, ``y.NAME``, ``ym.NAME`` (measured), ``r.NAME``
-        per output and ``u.NAME``, ``c.NAME``, ``v.NAME`` per input, then the controller's
-        status columns."""
+        """The run as a table, one row per sample.
+
+        Returns
+        -------
+        pandas.DataFrame
+            Columns ``k``, ``time``, then ``y.NAME``, ``ym.NAME`` (measured), ``r.NAME`` per
+            output, ``u.NAME``, ``c.NAME``, ``v.NAME`` per input, ``w.NAME`` per disturbance,
+            and the controller's ``status``, ``success``, ``objective``, ``solve_time`` and
+            ``nodes``.
+        """
         import pandas as pd
 
         cols: dict[str, Any] = {"k": np.arange(self.steps), "time": self.time}
@@ -122,7 +150,25 @@ class SimulationResult:
     def plot(self, outputs: list[str] | None = None, inputs: list[str] | None = None) -> tuple[Figure, Any]:
         """Outputs with setpoints, and per input the command and valve position.
 
-        Returns ``(figure, axes)``; axes is an array with one row per plotted signal.
+        Parameters
+        ----------
+        outputs, inputs : list of str, optional
+            The signals to plot, by name; default all.
+
+        Returns
+        -------
+        figure : matplotlib.figure.Figure
+        axes : ndarray of matplotlib.axes.Axes
+            One row per plotted signal.
+
+        Raises
+        ------
+        ValidationError
+            An unknown signal name.
+
+        See Also
+        --------
+        backlash_mpc.sim.plotting.plot_results : several runs on the same axes.
         """
         from .plotting import plot_results
 
@@ -130,7 +176,32 @@ class SimulationResult:
 
 
 def check_result(result: Any) -> SimulationResult:
-    """``result`` itself, checked to be a run with at least one sample."""
+    """``result`` itself, checked to be a run with at least one sample.
+
+    Parameters
+    ----------
+    result : object
+        What a metric was given.
+
+    Returns
+    -------
+    SimulationResult
+        ``result``, unchanged.
+
+    Raises
+    ------
+    ValidationTypeError
+        ``result`` is not a :class:`SimulationResult`.
+    ValidationError
+        The run has no samples.
+
+    Examples
+    --------
+    >>> check_result("a run")
+    Traceback (most recent call last):
+    ...
+    backlash_mpc.errors.ValidationTypeError: result: expected a SimulationResult, got str
+    """
     if not isinstance(result, SimulationResult):
         raise ValidationTypeError("result", "a SimulationResult", f"<{type(result).__name__}>")
     if result.steps < 1:
@@ -139,12 +210,51 @@ def check_result(result: Any) -> SimulationResult:
 
 
 def tracking_error(result: SimulationResult) -> FloatArray:
-    """``e = y − r``, shape (N, p)."""
+    """The tracking error ``e = y − r`` of a run.
+
+    Parameters
+    ----------
+    result : SimulationResult
+        The run.
+
+    Returns
+    -------
+    ndarray, shape (N, p)
+        The true outputs (without measurement noise) minus the setpoints.
+
+    Examples
+    --------
+    >>> import dataclasses
+    >>> from backlash_mpc.workflow.scenario import load_scenario
+    >>> from backlash_mpc.workflow.runner import simulate_scenario
+    >>> run = simulate_scenario(dataclasses.replace(load_scenario("wood-berry-cycle"), steps=30), "ideal")
+    >>> tracking_error(run).shape
+    (30, 2)
+    """
     y = np.asarray(result.y, dtype=float).reshape(result.steps, -1)
     r = np.asarray(result.r, dtype=float).reshape(result.steps, -1)
     return y - r
 
 
 def tail_length(n: int, fraction: float) -> int:
-    """``ceil(fraction · N)``, at least 1, robust to floating-point round-off."""
+    """The number of samples in the tail of a run: ``ceil(fraction · N)``, at least 1.
+
+    Parameters
+    ----------
+    n : int
+        The run's length ``N``.
+    fraction : float
+        The tail's share of the run, in ``(0, 1]``.
+
+    Returns
+    -------
+    int
+        Between 1 and ``n``; a product that round-off puts just above a whole number
+        (``0.3 · 10 = 3.0000000000000004``) counts as that number.
+
+    Examples
+    --------
+    >>> tail_length(400, 0.25), tail_length(10, 0.3), tail_length(3, 0.01)
+    (100, 3, 1)
+    """
     return min(n, max(1, math.ceil(round(fraction * n, 9))))

@@ -112,11 +112,49 @@ CLAIMS: dict[str, tuple[str, Callable[[dict[str, dict[str, Any]]], tuple[str, st
 
 
 def case_file(plant: str, experiment: str) -> str:
+    """The name of the shipped case that holds an experiment.
+
+    Parameters
+    ----------
+    plant : str
+        A key of :data:`PLANTS` (``"wood-berry"``, ``"shell"``).
+    experiment : str
+        A key of :data:`EXPERIMENTS` (``"e1"``, ``"e2"``, ``"e3"``, ``"cycle"``).
+
+    Returns
+    -------
+    str
+        The case's name, for :func:`~backlash_mpc.workflow.scenario.load_scenario`.
+
+    Examples
+    --------
+    >>> case_file("shell", "e2")
+    'shell-e2'
+    >>> load_scenario(case_file("shell", "e2")).strategies
+    ('ideal', 'standard', 'retuned', 'miqp', 'hybrid')
+    """
     return f"{plant}-{experiment}"
 
 
 def quick_version(scenario: Scenario) -> Scenario:
-    """A shorter run of the same scenario for tests (half the samples, at least 80)."""
+    """A shorter run of the same scenario for tests (half the samples, at least 80).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The experiment.
+
+    Returns
+    -------
+    Scenario
+        A copy with fewer samples; everything else unchanged.
+
+    Examples
+    --------
+    >>> scenario = load_scenario("shell-e1")
+    >>> scenario.steps, quick_version(scenario).steps
+    (1500, 750)
+    """
     return dataclasses.replace(scenario, steps=max(80, scenario.steps // 2))
 
 
@@ -130,7 +168,35 @@ def _prefixed(progress: Callable[[str], None], prefix: str) -> Callable[[str], N
 def run_experiments(
     plants: list[str], quick: bool = False, progress: Callable[[str], None] | None = None
 ) -> dict[str, dict[str, ScenarioRun]]:
-    """Run E1–E3 for each plant; returns ``{plant: {experiment: run}}``."""
+    """Run E1–E3 (and the extra cycle case) for each plant.
+
+    Parameters
+    ----------
+    plants : list of str
+        Keys of :data:`PLANTS`; an experiment a plant has no case for is left out.
+    quick : bool
+        Shorter runs (:func:`quick_version`), as the test suite uses.
+    progress : callable, optional
+        Called with ``"PLANT EXPERIMENT STRATEGY"`` as each strategy's run starts.
+
+    Returns
+    -------
+    dict
+        ``{plant: {experiment: ScenarioRun}}``.
+
+    Raises
+    ------
+    ScenarioError
+        A shipped case that does not load (a packaging fault).
+
+    Examples
+    --------
+    >>> runs = run_experiments(["wood-berry"], quick=True)
+    >>> sorted(runs["wood-berry"])
+    ['cycle', 'e1', 'e2', 'e3']
+    >>> CLAIMS["e1"][1](runs["wood-berry"]["e1"].metrics)[0]
+    'did not hold'
+    """
     out: dict[str, dict[str, ScenarioRun]] = {}
     for plant in plants:
         out[plant] = {}
@@ -148,7 +214,26 @@ def run_experiments(
 def summary_table(runs: dict[str, dict[str, ScenarioRun]]) -> str:
     """One compact row per plant, experiment and strategy: IAE over the weighted outputs,
     the largest tail peak-to-peak of the outputs, reversals of the backlash valves, the
-    limit-cycle verdict."""
+    limit-cycle verdict.
+
+    Parameters
+    ----------
+    runs : dict
+        ``{plant: {experiment: ScenarioRun}}``, as :func:`run_experiments` returns.
+
+    Returns
+    -------
+    str
+        A Markdown table.
+
+    Examples
+    --------
+    >>> from backlash_mpc.workflow.runner import run_scenario
+    >>> e1 = run_scenario(quick_version(load_scenario(case_file("wood-berry", "e1"))))
+    >>> runs = {"wood-berry": {"e1": e1}}
+    >>> print(summary_table(runs).splitlines()[2])
+    | wood-berry | E1 | ideal | 10.8 | 0.00052 | steam: 0 | no cycle |
+    """
     lines = [
         "| plant | exp. | strategy | IAE (weighted outputs) | max tail p-p (outputs) "
         "| backlash-valve reversals | limit cycle |",
@@ -168,7 +253,34 @@ def summary_table(runs: dict[str, dict[str, ScenarioRun]]) -> str:
 
 
 def write_experiments(runs: dict[str, dict[str, ScenarioRun]], directory: Path) -> dict[str, Any]:
-    """Write every experiment's files, ``claims.json`` and the combined ``report.md``."""
+    """Write every experiment's files, ``claims.json`` and the combined ``report.md``.
+
+    Parameters
+    ----------
+    runs : dict
+        ``{plant: {experiment: ScenarioRun}}``, as :func:`run_experiments` returns.
+    directory : pathlib.Path
+        Where to write (``DIR/PLANT/EXPERIMENT/`` per experiment); the command line writes
+        into a temporary directory and renames it into place.
+
+    Returns
+    -------
+    dict
+        The content of ``claims.json``: per plant and experiment the claim, its verdict
+        (one of :data:`VERDICT_WORDS`) and the evidence.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> from pathlib import Path
+    >>> from backlash_mpc.workflow.runner import run_scenario
+    >>> e1 = run_scenario(quick_version(load_scenario(case_file("wood-berry", "e1"))))
+    >>> runs = {"wood-berry": {"e1": e1}}
+    >>> out = Path(tempfile.mkdtemp())
+    >>> claims = write_experiments(runs, out)
+    >>> claims["wood-berry"]["e1"]["verdict"], sorted(p.name for p in out.iterdir())
+    ('did not hold', ['claims.json', 'report.md', 'wood-berry'])
+    """
     claims: dict[str, Any] = {}
     lines = [
         "# The paper's experiments on public plants",
