@@ -36,6 +36,7 @@ COMPLETE = [
     "backlash_mpc.sim.plotting",
     "backlash_mpc.sim.results",
     "backlash_mpc.workflow.experiments",
+    "backlash_mpc.workflow.identify",
 ]
 
 SECTION = re.compile(r"^(\w[\w ]*)\n-{3,}\s*$", re.M)

@@ -35,12 +35,54 @@ from .scenario import Scenario
 
 
 class DataError(ValidationError):
-    """The data file does not fit the scenario; the message names the column."""
+    """The data file does not fit the scenario; the message names the column.
+
+    Parameters
+    ----------
+    field : str
+        The file, or ``FILE: COLUMN``.
+    expected : str
+        What the column must hold.
+    got : object
+        What the file has.
+
+    Examples
+    --------
+    >>> print(DataError("data.csv: c.reflux", "a column of numbers", "<missing>"))
+    data.csv: c.reflux: expected a column of numbers, got missing
+    """
 
 
 @dataclass(frozen=True)
 class PlantData:
-    """Recorded commands, outputs and (where read back) positions, one row per sample."""
+    """Recorded commands, outputs and (where read back) positions, one row per sample.
+
+    Parameters
+    ----------
+    time : ndarray, shape (N,)
+        Sample times, in the scenario's time unit.
+    command : ndarray, shape (N, m)
+        The commands ``c`` sent to the valves.
+    outputs : ndarray, shape (N, p)
+        The measured outputs.
+    position : ndarray, shape (N, m)
+        The positioners' readback ``v``; a column of NaN where a valve has none.
+    output_columns : tuple of str
+        The columns the outputs were read from (``ym.NAME`` or ``y.NAME``).
+    source : str
+        Where the data came from, for messages and the report.
+
+    Examples
+    --------
+    >>> import dataclasses
+    >>> from backlash_mpc.workflow.scenario import load_scenario
+    >>> from backlash_mpc.workflow.runner import simulate_scenario
+    >>> scenario = dataclasses.replace(load_scenario("wood-berry-cycle"), steps=200)
+    >>> run = simulate_scenario(scenario, "standard")  # a record of the standard loop
+    >>> data = PlantData(run.time, run.c, run.y_measured, run.v, (), "record")
+    >>> data.samples
+    200
+    """
 
     time: FloatArray
     command: FloatArray  # (N, m)
@@ -68,7 +110,42 @@ def _column(df: Any, name: str, source: str) -> FloatArray:
 def data_from_frame(
     df: Any, scenario: Scenario, *, ignore_position: bool = False, source: str = "data"
 ) -> PlantData:
-    """Check a data table against the scenario and extract the signals."""
+    """Check a data table against the scenario and extract the signals.
+
+    Parameters
+    ----------
+    df : pandas.DataFrame
+        Columns ``time``, ``c.NAME`` per input, ``ym.NAME`` or ``y.NAME`` per output and,
+        optionally, ``v.NAME`` per input; ``simulate``'s trajectories of one strategy are such
+        a table.
+    scenario : Scenario
+        Gives the signal names (and the model the identification uses).
+    ignore_position : bool
+        Leave out the ``v.NAME`` columns (identify from the outputs only).
+    source : str
+        Names the data in error messages.
+
+    Returns
+    -------
+    PlantData
+
+    Raises
+    ------
+    DataError
+        A missing or non-numeric column, rows of several strategies, fewer than 2 rows, or
+        times not spaced by the scenario's sample time; the message names the column.
+
+    Examples
+    --------
+    >>> import dataclasses
+    >>> from backlash_mpc.workflow.scenario import load_scenario
+    >>> from backlash_mpc.workflow.runner import simulate_scenario
+    >>> scenario = dataclasses.replace(load_scenario("wood-berry-cycle"), steps=200)
+    >>> run = simulate_scenario(scenario, "standard")  # a record of the standard loop
+    >>> data = data_from_frame(run.to_pandas(), scenario)
+    >>> data.samples, data.output_columns
+    (200, ('ym.xD', 'ym.xB'))
+    """
     if "strategy" in df.columns and df["strategy"].nunique() > 1:
         names = sorted(map(str, df["strategy"].unique()))
         raise DataError(
@@ -117,7 +194,41 @@ def data_from_frame(
 
 
 def load_data(path: str | Path, scenario: Scenario, *, ignore_position: bool = False) -> PlantData:
-    """Read a CSV data file and check it against the scenario."""
+    """Read a CSV data file and check it against the scenario.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The CSV file (a header row, one row per sample).
+    scenario : Scenario
+        Gives the signal names.
+    ignore_position : bool
+        Leave out the ``v.NAME`` columns.
+
+    Returns
+    -------
+    PlantData
+
+    Raises
+    ------
+    DataError
+        The file cannot be read as CSV, or does not fit the scenario (see
+        :func:`data_from_frame`).
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> from pathlib import Path
+    >>> import dataclasses
+    >>> from backlash_mpc.workflow.scenario import load_scenario
+    >>> from backlash_mpc.workflow.runner import simulate_scenario
+    >>> scenario = dataclasses.replace(load_scenario("wood-berry-cycle"), steps=200)
+    >>> run = simulate_scenario(scenario, "standard")  # a record of the standard loop
+    >>> path = Path(tempfile.mkdtemp()) / "record.csv"
+    >>> run.to_pandas().to_csv(path, index=False)
+    >>> load_data(path, scenario, ignore_position=True).position[0].tolist()
+    [nan, nan]
+    """
     import pandas as pd
 
     p = Path(path)
@@ -130,7 +241,33 @@ def load_data(path: str | Path, scenario: Scenario, *, ignore_position: bool = F
 
 @dataclass
 class Identification:
-    """The estimates of every valve, and how they were obtained."""
+    """The estimates of every valve, and how they were obtained.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario whose model and valve names were used.
+    data : PlantData
+        The record.
+    valve_model : str
+        ``"backlash"`` or ``"stiction"``.
+    estimates : list of ValveEstimate
+        One per valve: values and intervals per parameter, or the reason there are none.
+    diagnostics : dict
+        Per valve fitted from the outputs, the fit's details.
+
+    Examples
+    --------
+    >>> import dataclasses
+    >>> from backlash_mpc.workflow.scenario import load_scenario
+    >>> from backlash_mpc.workflow.runner import simulate_scenario
+    >>> scenario = dataclasses.replace(load_scenario("wood-berry-cycle"), steps=200)
+    >>> run = simulate_scenario(scenario, "standard")  # a record of the standard loop
+    >>> found = identify(scenario, PlantData(run.time, run.c, run.y_measured, run.v, (), "record"))
+    >>> est = found.estimates[0]
+    >>> est.name, est.identifiable, round(est.values["backlash"], 3)
+    ('reflux', True, 0.025)
+    """
 
     scenario: Scenario
     data: PlantData
@@ -139,7 +276,14 @@ class Identification:
     diagnostics: dict[str, FitDiagnostics] = field(default_factory=dict)
 
     def document(self) -> dict[str, Any]:
-        """The content of ``identified.json``."""
+        """The content of ``identified.json``.
+
+        Returns
+        -------
+        dict
+            The scenario and data names, the valve model, and per valve its estimates,
+            intervals, method and reason.
+        """
         valves: dict[str, Any] = {}
         for est in self.estimates:
             entry: dict[str, Any] = {
@@ -182,7 +326,14 @@ class Identification:
         }
 
     def backlash_estimate(self) -> FloatArray | None:
-        """``d̂`` per valve for the strategies, or None if some valve is not identifiable."""
+        """``d̂`` per valve for the strategies.
+
+        Returns
+        -------
+        ndarray, shape (m,) or None
+            The identified backlash (a stiction fit's backlash-equivalent) per valve, or
+            ``None`` if some valve is not identifiable.
+        """
         if not all(e.identifiable for e in self.estimates):
             return None
         return np.array([float(e.values["backlash"] or 0.0) for e in self.estimates])
@@ -198,7 +349,42 @@ def _pair(x: tuple[float, float] | None) -> list[float] | None:
 
 def identify(scenario: Scenario, data: PlantData, *, valve_model: str = "backlash") -> Identification:
     """Estimate every valve of the scenario from the data: from the position where it was
-    read back, else jointly from the outputs through the scenario's model."""
+    read back, else jointly from the outputs through the scenario's model.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The plant model and the valves' names and limits (its backlash values are ignored:
+        they are what is estimated).
+    data : PlantData
+        The record.
+    valve_model : {"backlash", "stiction"}
+        Fit a backlash, or the two stiction bands ``f_s``, ``f_d``.
+
+    Returns
+    -------
+    Identification
+
+    Raises
+    ------
+    ValidationError
+        An unknown ``valve_model``.
+
+    See Also
+    --------
+    backlash_mpc.sim.identification : the numerical methods.
+
+    Examples
+    --------
+    >>> import dataclasses
+    >>> from backlash_mpc.workflow.scenario import load_scenario
+    >>> from backlash_mpc.workflow.runner import simulate_scenario
+    >>> scenario = dataclasses.replace(load_scenario("wood-berry-cycle"), steps=200)
+    >>> run = simulate_scenario(scenario, "standard")  # a record of the standard loop
+    >>> found = identify(scenario, PlantData(run.time, run.c, run.y_measured, run.v, (), "record"))
+    >>> found.backlash_estimate().round(3).tolist()
+    [0.025, 0.0]
+    """
     if valve_model not in VALVE_MODELS:
         raise ValidationError("valve_model", f"one of {', '.join(VALVE_MODELS)}", valve_model)
     m = len(scenario.input_names)
@@ -243,7 +429,30 @@ def identify(scenario: Scenario, data: PlantData, *, valve_model: str = "backlas
 
 def plot_identification(result: Identification) -> Any:
     """Command against position per valve: the measured position where read back (with the
-    fitted model's), else the position the fitted valve model reconstructs."""
+    fitted model's), else the position the fitted valve model reconstructs.
+
+    Parameters
+    ----------
+    result : Identification
+        What :func:`identify` returned.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        One panel per valve.
+
+    Examples
+    --------
+    >>> import dataclasses
+    >>> from backlash_mpc.workflow.scenario import load_scenario
+    >>> from backlash_mpc.workflow.runner import simulate_scenario
+    >>> scenario = dataclasses.replace(load_scenario("wood-berry-cycle"), steps=200)
+    >>> run = simulate_scenario(scenario, "standard")  # a record of the standard loop
+    >>> found = identify(scenario, PlantData(run.time, run.c, run.y_measured, run.v, (), "record"))
+    >>> fig = plot_identification(found)
+    >>> len(fig.axes)
+    2
+    """
     import matplotlib.pyplot as plt
 
     m = len(result.estimates)
@@ -282,6 +491,32 @@ def plot_identification(result: Identification) -> Any:
 
 
 def report_markdown(result: Identification, figure: str = "identified.png") -> str:
+    """The identification as a Markdown report (``report.md``).
+
+    Parameters
+    ----------
+    result : Identification
+        What :func:`identify` returned.
+    figure : str
+        The figure's file name, linked from the report.
+
+    Returns
+    -------
+    str
+        A table of the estimates and intervals per valve, with notes where a valve is not
+        identifiable, and the figure.
+
+    Examples
+    --------
+    >>> import dataclasses
+    >>> from backlash_mpc.workflow.scenario import load_scenario
+    >>> from backlash_mpc.workflow.runner import simulate_scenario
+    >>> scenario = dataclasses.replace(load_scenario("wood-berry-cycle"), steps=200)
+    >>> run = simulate_scenario(scenario, "standard")  # a record of the standard loop
+    >>> found = identify(scenario, PlantData(run.time, run.c, run.y_measured, run.v, (), "record"))
+    >>> report_markdown(found).splitlines()[0]
+    '# Valve identification: wood-berry-cycle'
+    """
     model = result.valve_model
     head = ["valve", "source", "backlash d̂", f"{LEVEL:.0%} interval"]
     if model == "stiction":
@@ -323,7 +558,34 @@ def report_markdown(result: Identification, figure: str = "identified.png") -> s
 
 
 def write_identification(result: Identification, directory: Path) -> list[Path]:
-    """Write ``identified.json``, ``identified.png`` and ``report.md`` into ``directory``."""
+    """Write ``identified.json``, ``identified.png`` and ``report.md`` into ``directory``.
+
+    Parameters
+    ----------
+    result : Identification
+        What :func:`identify` returned.
+    directory : pathlib.Path
+        Created if missing (the command line passes a temporary directory that it renames
+        into place).
+
+    Returns
+    -------
+    list of pathlib.Path
+        The three files.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> from pathlib import Path
+    >>> import dataclasses
+    >>> from backlash_mpc.workflow.scenario import load_scenario
+    >>> from backlash_mpc.workflow.runner import simulate_scenario
+    >>> scenario = dataclasses.replace(load_scenario("wood-berry-cycle"), steps=200)
+    >>> run = simulate_scenario(scenario, "standard")  # a record of the standard loop
+    >>> found = identify(scenario, PlantData(run.time, run.c, run.y_measured, run.v, (), "record"))
+    >>> [p.name for p in write_identification(found, Path(tempfile.mkdtemp()))]
+    ['identified.json', 'identified.png', 'report.md']
+    """
     import matplotlib.pyplot as plt
 
     directory.mkdir(parents=True, exist_ok=True)
