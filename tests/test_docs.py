@@ -104,3 +104,18 @@ def test_no_reference_to_documents_outside_the_repository():
         text = path.read_text(encoding="utf-8")
         for needle in ("DESIGN.md", "DESIGN §", "../shared", "shared/DESIGN"):
             assert needle not in text, f"{path.relative_to(ROOT)} cites {needle!r}"
+
+
+def test_api_reference_lists_every_public_name():
+    """Every name of ``backlash_mpc.__all__`` has its entry in the site's API reference (the
+    errors on their own page, which documents all of ``backlash_mpc.errors``)."""
+    import backlash_mpc
+    from backlash_mpc import errors
+
+    api = (ROOT / "docs" / "reference" / "api.md").read_text(encoding="utf-8")
+    listed = set(re.findall(r"^   ([\w.]+)$", api, re.M)) | set(re.findall(r"backlash_mpc\.(\w+)", api))
+    pages = (ROOT / "docs" / "reference" / "errors.md").read_text(encoding="utf-8")
+    if ".. automodule:: backlash_mpc.errors" in pages:
+        listed |= {name for name in vars(errors) if not name.startswith("_")}
+    missing = [name for name in backlash_mpc.__all__ if name not in listed and f"sim.{name}" not in listed]
+    assert not missing, f"not in docs/reference/api.md: {missing}"

@@ -37,6 +37,7 @@ COMPLETE = [
     "backlash_mpc.sim.results",
     "backlash_mpc.workflow.experiments",
     "backlash_mpc.workflow.identify",
+    "backlash_mpc.workflow.strategies",
 ]
 
 SECTION = re.compile(r"^(\w[\w ]*)\n-{3,}\s*$", re.M)
@@ -205,7 +206,7 @@ def test_the_checker_finds_what_is_missing():
     assert problems_of("bare", bare, needs_example=True) == ["bare: no docstring"]
     bare.__doc__ = "Only a summary."
     found = problems_of("bare", bare, needs_example=True)
-    assert any("parameters not documented: x, y" in p for p in found)
+    assert any("parameters not documented: x, y" in p for p in found), found
     assert any("no Returns" in p for p in found)
     assert any("no Raises" in p for p in found)
     assert any("no Examples" in p for p in found)

@@ -89,7 +89,32 @@ class SolveOutcome:
 
 @dataclass
 class SolverOptions:
-    """Settings every adapter understands (each maps them to its own)."""
+    """Settings every adapter understands (each maps them to its own).
+
+    Parameters
+    ----------
+    time_limit : float, optional
+        Seconds per solve; default no limit. A branch and bound stopped on time applies
+        its best point if it has one (status ``feasible``) and holds otherwise.
+    rel_subopt : float, default 0.0
+        Relative suboptimality branch and bound may accept (0: prove the optimum).
+    abs_subopt : float, default 0.0
+        Absolute suboptimality it may accept.
+    iter_limit : int, optional
+        Iteration limit of each solve; default the solver's.
+    extra : dict, optional
+        Solver-specific settings, passed through unchanged.
+
+    Raises
+    ------
+    ValidationError
+        A time limit that is not positive, or a negative suboptimality.
+
+    Examples
+    --------
+    >>> SolverOptions(time_limit=0.05).time_limit
+    0.05
+    """
 
     time_limit: float | None = None  # seconds per solve; None = no limit
     rel_subopt: float = 0.0  # relative suboptimality accepted by branch and bound

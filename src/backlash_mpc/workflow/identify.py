@@ -372,7 +372,7 @@ def identify(scenario: Scenario, data: PlantData, *, valve_model: str = "backlas
 
     See Also
     --------
-    backlash_mpc.sim.identification : the numerical methods.
+    data_from_frame : the record from a table.
 
     Examples
     --------

@@ -50,7 +50,27 @@ from ..sim.simulation import simulate
 
 @dataclass
 class Strategy:
-    """A controller (with its compensator, if any) and the plant it runs on."""
+    """A controller (with its compensator, if any) and the plant it runs on.
+
+    Parameters
+    ----------
+    name : str
+        The strategy's registered name.
+    controller : Controller
+        What computes the commands.
+    plant : Plant
+        The plant the strategy runs on (for ``ideal``, the plant without backlash).
+    info : dict
+        What the builder chose (move weights, ``d̂``, options), carried into the results.
+
+    Examples
+    --------
+    >>> from backlash_mpc import MPCSettings, Plant, TransferMatrix, Valve
+    >>> plant = Plant(TransferMatrix([[2.0]], [[10.0]], [[1.0]]).discretize(1.0), Valve(0.01, -1, 1))
+    >>> strategy = build_strategy("inverse", plant)
+    >>> strategy.name, strategy.valve.backlash.tolist(), strategy.info["backlash_estimate"]
+    ('inverse', [0.01], [0.01])
+    """
 
     name: str
     controller: Controller
@@ -63,8 +83,35 @@ class Strategy:
         return self.plant.valve
 
     def run(self, steps: int, *extra: Any, **kwargs: Any) -> SimulationResult:
-        """Simulate this strategy on its plant for ``steps`` samples (keyword arguments go to
-        :func:`simulate`)."""
+        """Simulate this strategy on its plant.
+
+        Parameters
+        ----------
+        steps : int
+            The number of samples.
+        *extra
+            Not accepted: the old ``run(plant, steps)`` call is refused with a message.
+        **kwargs
+            Passed to :func:`~backlash_mpc.simulate`: disturbances, setpoint changes,
+            profiles, noise, seed, ``info``.
+
+        Returns
+        -------
+        SimulationResult
+
+        Raises
+        ------
+        ValidationTypeError
+            ``steps`` is a plant or model (the old call form).
+
+        Examples
+        --------
+        >>> from backlash_mpc import Plant, TransferMatrix, Valve
+        >>> model = TransferMatrix([[2.0]], [[10.0]], [[1.0]]).discretize(1.0)
+        >>> plant = Plant(model, Valve(0.01, -1, 1))
+        >>> build_strategy("standard", plant).run(30).steps
+        30
+        """
         if isinstance(steps, (LinearModel, Plant)) or extra:  # (the old run(plant, steps))
             raise ValidationTypeError(
                 "steps",
@@ -83,7 +130,34 @@ STRATEGIES: dict[str, Builder] = {}
 
 
 def register_strategy(name: str) -> Callable[[Builder], Builder]:
-    """Decorator: make ``build_strategy(name, …)`` call this builder."""
+    """Decorator: make ``build_strategy(name, …)`` call this builder.
+
+    A builder takes ``(plant, model, settings)`` and its own options as keyword-only
+    parameters with defaults; scenario files may then set them under ``[strategies.NAME]``.
+
+    Parameters
+    ----------
+    name : str
+        The strategy's name (a new one, or an existing one to replace).
+
+    Returns
+    -------
+    callable
+        The decorator; it returns the builder unchanged.
+
+    Examples
+    --------
+    >>> from backlash_mpc import MPCSettings, Plant, TransferMatrix, Valve
+    >>> plant = Plant(TransferMatrix([[2.0]], [[10.0]], [[1.0]]).discretize(1.0), Valve(0.01, -1, 1))
+    >>> @register_strategy("slow-standard")
+    ... def build_slow(plant, model, settings, *, factor=10.0):
+    ...     return build_standard(plant, model, settings.replace(move_weight=factor * 0.1))
+    >>> sorted(strategy_options("slow-standard"))
+    ['factor']
+    >>> build_strategy("slow-standard", plant, factor=3.0).run(10).steps
+    10
+    >>> del STRATEGIES["slow-standard"]
+    """
 
     def deco(fn: Builder) -> Builder:
         STRATEGIES[name] = fn
@@ -104,11 +178,58 @@ def _mpc(name: str, plant: Plant, model: LinearModel, settings: MPCSettings) -> 
 
 @register_strategy("ideal")
 def build_ideal(plant: Plant, model: LinearModel, settings: MPCSettings) -> Strategy:
+    """The standard MPC on the plant with its valves' backlash and stiction removed: the
+    reference of what the loop could do without a dead band. No options.
+
+    Parameters
+    ----------
+    plant : Plant
+        The plant (model and valves, with their true backlash) the strategy runs on.
+    model : LinearModel
+        The controller's internal model (the plant's own, or a mismatched one).
+    settings : MPCSettings
+        The tuning shared by every strategy.
+    Returns
+    -------
+    Strategy
+        Its plant is a new one (``plant.without_backlash()``); ``plant`` is not changed.
+
+    Examples
+    --------
+    >>> from backlash_mpc import MPCSettings, Plant, TransferMatrix, Valve
+    >>> plant = Plant(TransferMatrix([[2.0]], [[10.0]], [[1.0]]).discretize(1.0), Valve(0.01, -1, 1))
+    >>> strategy = build_ideal(plant, plant.model, MPCSettings())
+    >>> strategy.name, strategy.run(20).steps
+    ('ideal', 20)
+    """
     return _mpc("ideal", plant.without_backlash(), model, settings)
 
 
 @register_strategy("standard")
 def build_standard(plant: Plant, model: LinearModel, settings: MPCSettings) -> Strategy:
+    """The standard MPC on the plant as it is, sending ``c = u``: it does not know about
+    the dead band. No options.
+
+    Parameters
+    ----------
+    plant : Plant
+        The plant (model and valves, with their true backlash) the strategy runs on.
+    model : LinearModel
+        The controller's internal model (the plant's own, or a mismatched one).
+    settings : MPCSettings
+        The tuning shared by every strategy.
+    Returns
+    -------
+    Strategy
+
+    Examples
+    --------
+    >>> from backlash_mpc import MPCSettings, Plant, TransferMatrix, Valve
+    >>> plant = Plant(TransferMatrix([[2.0]], [[10.0]], [[1.0]]).discretize(1.0), Valve(0.01, -1, 1))
+    >>> strategy = build_standard(plant, plant.model, MPCSettings())
+    >>> strategy.name, strategy.run(20).steps
+    ('standard', 20)
+    """
     return _mpc("standard", plant, model, settings)
 
 
@@ -117,7 +238,39 @@ def build_retuned(
     plant: Plant, model: LinearModel, settings: MPCSettings, *, retuned_move_weight: Any = None
 ) -> Strategy:
     """Standard MPC with the move weight of every backlash input set to
-    ``retuned_move_weight`` (scalar, or per input; inputs without backlash keep theirs)."""
+    ``retuned_move_weight`` (scalar, or per input; inputs without backlash keep theirs).
+
+    Parameters
+    ----------
+    plant : Plant
+        The plant (model and valves, with their true backlash) the strategy runs on.
+    model : LinearModel
+        The controller's internal model (the plant's own, or a mismatched one).
+    settings : MPCSettings
+        The tuning shared by every strategy.
+    retuned_move_weight : float or array_like, shape (m,)
+        The move weight ``R`` of the backlash inputs, per (input unit)². Required: a
+        scenario's runner finds it by a search over multiples of the move weight (the
+        smallest that removes the limit cycle, else the lowest IAE) unless the file gives
+        ``strategies.retuned_move_weight``.
+
+    Returns
+    -------
+    Strategy
+
+    Raises
+    ------
+    ValidationError
+        No ``retuned_move_weight``, or a negative one.
+
+    Examples
+    --------
+    >>> from backlash_mpc import MPCSettings, Plant, TransferMatrix, Valve
+    >>> plant = Plant(TransferMatrix([[2.0]], [[10.0]], [[1.0]]).discretize(1.0), Valve(0.01, -1, 1))
+    >>> strategy = build_retuned(plant, plant.model, MPCSettings(), retuned_move_weight=10.0)
+    >>> strategy.name, strategy.run(20).steps
+    ('retuned', 20)
+    """
     if retuned_move_weight is None:
         raise ValidationError("retuned_move_weight", "a move weight for the backlash inputs", None)
     m = model.n_inputs
@@ -131,6 +284,34 @@ def build_retuned(
 def build_inverse(
     plant: Plant, model: LinearModel, settings: MPCSettings, *, backlash_estimate: Any = None
 ) -> Strategy:
+    """The standard MPC followed by the nonlinear backlash inverse: ``c = u + d̂`` after an
+    upward move, ``u − d̂`` after a downward one, the last command held on a zero move, then
+    clipped into the command limits.
+
+    Parameters
+    ----------
+    plant : Plant
+        The plant (model and valves, with their true backlash) the strategy runs on.
+    model : LinearModel
+        The controller's internal model (the plant's own, or a mismatched one).
+    settings : MPCSettings
+        The tuning shared by every strategy.
+    backlash_estimate : float or array_like, shape (m,), optional
+        ``d̂`` per input, in input units; default the valves' true backlash (a stiction
+        valve's backlash-equivalent ``(f_s + f_d)/2``). Inputs with ``d̂ = 0`` are treated
+        as free of backlash.
+    Returns
+    -------
+    Strategy
+
+    Examples
+    --------
+    >>> from backlash_mpc import MPCSettings, Plant, TransferMatrix, Valve
+    >>> plant = Plant(TransferMatrix([[2.0]], [[10.0]], [[1.0]]).discretize(1.0), Valve(0.01, -1, 1))
+    >>> strategy = build_inverse(plant, plant.model, MPCSettings(), backlash_estimate=0.01)
+    >>> strategy.name, strategy.run(20).steps
+    ('inverse', 20)
+    """
     valve = plant.valve
     d_hat = backlash_estimate_from(backlash_estimate, valve, valve.n_inputs)
     ctrl = CompensatedController(MPC(model, settings, valve=valve), BacklashInverse(d_hat, valve=valve))
@@ -160,7 +341,43 @@ def build_miqp(
     encoding: str = "auto",
     binary_horizon: int | None = None,
 ) -> Strategy:
-    """MIQP MPC on the backlash valves, with ``d̂`` = the true backlash unless estimated."""
+    """The paper's MIQP MPC on the backlash valves: every move of a valve with ``d̂ > 0`` is
+    zero or at least ``d̂``, and the compensated command ``c = u ± d̂`` stays within the
+    command limits.
+
+    Parameters
+    ----------
+    plant : Plant
+        The plant (model and valves, with their true backlash) the strategy runs on.
+    model : LinearModel
+        The controller's internal model (the plant's own, or a mismatched one).
+    settings : MPCSettings
+        The tuning shared by every strategy.
+    backlash_estimate : float or array_like, shape (m,), optional
+        ``d̂`` per input, in input units; default the valves' true backlash (a stiction
+        valve's backlash-equivalent ``(f_s + f_d)/2``). Inputs with ``d̂ = 0`` are treated
+        as free of backlash.
+    encoding : {"auto", "compact", "tight", "paper"}, default "auto"
+        How the dead band is written with binaries (same feasible set and optimum):
+        ``"compact"`` two binaries per move, ``"tight"`` two binaries and two direction
+        flags, ``"paper"`` the paper's three binaries and a direction; ``"auto"`` is
+        ``"compact"`` where the input limits it needs are finite, else ``"tight"``.
+    binary_horizon : int, optional
+        Binaries on the first ``K`` moves only (``1 ≤ K ≤ M``); the later moves are
+        ordinary continuous moves. Default all ``M`` moves.
+
+    Returns
+    -------
+    Strategy
+
+    Examples
+    --------
+    >>> from backlash_mpc import MPCSettings, Plant, TransferMatrix, Valve
+    >>> plant = Plant(TransferMatrix([[2.0]], [[10.0]], [[1.0]]).discretize(1.0), Valve(0.01, -1, 1))
+    >>> strategy = build_miqp(plant, plant.model, MPCSettings(), binary_horizon=1)
+    >>> strategy.name, strategy.run(20).steps
+    ('miqp', 20)
+    """
     valve, d_hat = plant.valve, backlash_estimate
     ctrl = MIQPMPC(
         model,
@@ -184,8 +401,42 @@ def build_hybrid(
     command_rate_max: Any = None,
     measured_position: bool = False,
 ) -> Strategy:
-    """The exact hybrid MPC (the play operator with ``d̂`` in the prediction), ``d̂`` = the
-    true backlash unless estimated; ``measured_position`` takes ``v(k−1)`` from the valves."""
+    """The exact hybrid MPC: the play operator with ``d̂`` in the prediction, planning the
+    commands (``docs/design.md``, "The exact hybrid MPC").
+
+    Parameters
+    ----------
+    plant : Plant
+        The plant (model and valves, with their true backlash) the strategy runs on.
+    model : LinearModel
+        The controller's internal model (the plant's own, or a mismatched one).
+    settings : MPCSettings
+        The tuning shared by every strategy.
+    backlash_estimate : float or array_like, shape (m,), optional
+        ``d̂`` per input, in input units; default the valves' true backlash (a stiction
+        valve's backlash-equivalent ``(f_s + f_d)/2``). Inputs with ``d̂ = 0`` are treated
+        as free of backlash.
+    move_penalty : {"position", "command"}, default "position"
+        What the move weight ``R`` charges on the backlash valves: the valve's travel ``Δv``
+        or the command's travel ``Δc`` (a reversal then costs its ``2d̂``).
+    command_rate_max : float or array_like, shape (m,), optional
+        A limit on ``|Δc|`` per sample, in input units; default none.
+    measured_position : bool, default False
+        Take ``v(k−1)`` from the valves' positioners instead of tracking it with the play
+        operator and ``d̂``.
+
+    Returns
+    -------
+    Strategy
+
+    Examples
+    --------
+    >>> from backlash_mpc import MPCSettings, Plant, TransferMatrix, Valve
+    >>> plant = Plant(TransferMatrix([[2.0]], [[10.0]], [[1.0]]).discretize(1.0), Valve(0.01, -1, 1))
+    >>> strategy = build_hybrid(plant, plant.model, MPCSettings(), move_penalty="command")
+    >>> strategy.name, strategy.run(20).steps
+    ('hybrid', 20)
+    """
     ctrl = HybridMPC(
         model,
         settings,
@@ -225,10 +476,30 @@ def build_strategy(
         The plant (model and valves, with their true backlash) the strategy runs on.
     settings : MPCSettings
         The common tuning.
+    *extra
+        Not accepted: the old ``(name, model, valve, settings)`` call is refused with a
+        message saying what to pass instead.
     model : LinearModel, optional
         The controller's internal model; default: the plant's own.
-    options
-        Per-strategy options: ``retuned_move_weight``, ``backlash_estimate``, MIQP options.
+    **options
+        The strategy's own options, as its builder declares them: ``retuned_move_weight``
+        (:func:`build_retuned`), ``backlash_estimate`` (:func:`build_inverse`),
+        ``encoding`` and ``binary_horizon`` (:func:`build_miqp`), ``move_penalty``,
+        ``command_rate_max`` and ``measured_position`` (:func:`build_hybrid`).
+
+    Returns
+    -------
+    Strategy
+        The controller and the plant it runs on; ``run(steps, ...)`` simulates it.
+
+    Raises
+    ------
+    ValidationTypeError
+        ``plant`` is not a :class:`~backlash_mpc.plant.plant.Plant`, or ``model`` not a
+        :class:`~backlash_mpc.LinearModel`.
+    ValidationError
+        An unregistered strategy name, an option the strategy does not declare (named), or
+        a value its controller refuses.
 
     Examples
     --------
@@ -257,7 +528,27 @@ def build_strategy(
 
 def strategy_options(name: str) -> set[str]:
     """The keyword options strategy ``name``'s builder declares (after plant, model and
-    settings)."""
+    settings).
+
+    Parameters
+    ----------
+    name : str
+        A registered strategy.
+
+    Returns
+    -------
+    set of str
+
+    Raises
+    ------
+    ValidationError
+        An unregistered name.
+
+    Examples
+    --------
+    >>> sorted(strategy_options("miqp"))
+    ['backlash_estimate', 'binary_horizon', 'encoding']
+    """
     if name not in STRATEGIES:
         raise ValidationError("strategy", f"one of {sorted(STRATEGIES)}", name)
     params = inspect.signature(STRATEGIES[name]).parameters
