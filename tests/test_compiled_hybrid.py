@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from backlash_mpc import MPCSettings, TransferMatrix
+from backlash_mpc.control.base import Measurement
 from backlash_mpc.control.hybrid import HybridMPC
 from backlash_mpc.errors import ValidationError
 from backlash_mpc.fast import daqp_c as _daqp_c
@@ -81,7 +82,7 @@ def run_pair(
 ) -> None:
     for k, (y, r) in enumerate(zip(ys, rs, strict=True)):
         p = None if pos is None else pos[k]
-        a, b = fast.step(y, r, position=p), slow.step(y, r, position=p)
+        a, b = fast.step(Measurement(y, p), r), slow.step(Measurement(y, p), r)
         assert_same(a, b, k)
         same_state(fast, slow, k)
 

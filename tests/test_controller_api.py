@@ -4,6 +4,8 @@ strategy changes. Each test here is a misuse that main before issue 20 accepted 
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pytest
 
@@ -11,10 +13,15 @@ from backlash_mpc import (
     MIQPMPC,
     MPC,
     BacklashInverse,
+    CompensatedController,
     HybridMPC,
+    Measurement,
     MPCSettings,
     Plant,
+    PlantSimulator,
     StepChange,
+    StepResult,
+    TransferMatrix,
     Valve,
     build_strategy,
     simulate,
@@ -96,3 +103,65 @@ def test_no_strategy_changes_the_plant() -> None:
     np.testing.assert_array_equal(plant.valve.backlash, [0.025, 0.0])
     for name in ("standard", "inverse", "miqp", "hybrid"):
         assert build_strategy(name, plant, SETTINGS).plant is plant
+
+
+# --- one step protocol -----------------------------------------------------------------------
+
+
+class Spy:
+    """A controller that records what it is given and holds its command."""
+
+    n_inputs, n_outputs = 2, 2
+
+    def __init__(self, uses_position: bool) -> None:
+        self.uses_position = uses_position
+        self.seen: list[Measurement] = []
+
+    def reset(self, u0: Any = None, command0: Any = None) -> None:
+        self.seen = []
+
+    def step(self, measurement: Measurement, setpoint: Any = None) -> StepResult:
+        self.seen.append(measurement)
+        c = np.zeros(2)
+        return StepResult(c, c.copy(), np.zeros((1, 2)), "optimal", True, 0.0, 0.0)
+
+
+def test_the_compensated_controller_hands_on_the_positions() -> None:
+    # main: CompensatedController.step(y, r, position) dropped the position without a word
+    inner = Spy(uses_position=True)
+    ctrl = CompensatedController(inner, BacklashInverse(valve=TIGHT))
+    assert ctrl.uses_position
+    res = simulate(MODEL, TIGHT, ctrl, 4)
+    assert [m.positions.tolist() for m in inner.seen[1:]] == res.v[:-1].tolist()
+
+
+def test_every_controller_takes_measured_disturbances_in_the_measurement() -> None:
+    # main: simulate called step(y, r, measured_disturbance=w) on a model with measured
+    # disturbances, a form the Controller protocol did not declare
+    model = TransferMatrix(
+        [[12.8, -18.9], [6.6, -19.4]],
+        [[16.7, 21.0], [10.9, 14.4]],
+        [[1, 3], [7, 3]],
+        disturbance_gain=[[3.8], [4.9]],
+        disturbance_tau=[[14.9], [13.2]],
+        disturbance_delay=[[8], [3]],
+        disturbance_names=["feed"],
+        measured_disturbances=["feed"],
+    ).discretize(1.0)
+    spy = Spy(uses_position=False)
+    simulate(model, Valve(0.0, -1, 1, n_inputs=2), spy, 20, disturbances=[StepChange("feed", 5, 0.1)])
+    assert [float(m.measured_disturbances[0]) for m in spy.seen[4:7]] == [0.0, 0.1, 0.1]
+
+
+def test_simulate_is_the_plant_simulator_loop() -> None:
+    plant = Plant(MODEL, TIGHT)
+    run = build_strategy("miqp", plant, SETTINGS).run(60, disturbances=FEED)
+    ctrl = MIQPMPC(MODEL, SETTINGS, valve=TIGHT)
+    sim = PlantSimulator(MODEL, TIGHT, 60, disturbances=FEED)
+    ctrl.reset(sim.position, sim.command0)
+    commands = []
+    while not sim.finished:
+        res = ctrl.step(sim.measurement(), sim.setpoint)
+        commands.append(res.command)
+        sim.step(res.command)
+    np.testing.assert_array_equal(np.array(commands), run.c)  # bit for bit

@@ -36,6 +36,7 @@ from backlash_mpc import (
     build_strategy,
     simulate,
 )
+from backlash_mpc.control.base import Measurement
 from backlash_mpc.errors import ValidationError
 from backlash_mpc.plant.plant import Plant
 from backlash_mpc.workflow.scenario import ScenarioError, load_scenario
@@ -472,25 +473,30 @@ def test_measured_position_makes_same_direction_moves_exact(ratio: float) -> Non
     assert iae(res) < iae(tracked)  # knowing the position helps with a wrong d̂
 
 
-def test_simulator_passes_the_position_only_to_controllers_that_use_it() -> None:
+def test_simulator_measures_the_position_and_only_a_user_reads_it() -> None:
     model = wood_berry().discretize(1.0)
     valve = Valve([0.02, 0.0], -1.0, 1.0)
     seen: list[Any] = []
+    taken: list[Any] = []
 
     class Spy(MPC):
         uses_position = True
 
-        def step(self, measurement: Any, setpoint: Any = None, position: Any = None) -> Any:
-            seen.append(None if position is None else np.array(position))
+        def step(self, measurement: Any, setpoint: Any = None) -> Any:
+            seen.append(np.array(measurement.positions))
             return super().step(measurement, setpoint)
 
+        def _take_position(self, position: Any) -> None:
+            taken.append(np.array(position))
+
     res = simulate(model, valve, Spy(model, command_min=-1, command_max=1), 5)
-    assert all(p is not None for p in seen)
-    np.testing.assert_array_equal(seen[1], res.v[0])
+    np.testing.assert_array_equal(seen[1], res.v[0])  # v(k−1) in the measurement
+    assert len(taken) == 5
     seen.clear()
-    Spy.uses_position = False
+    taken.clear()
+    Spy.uses_position = False  # declared: the position is not read
     simulate(model, valve, Spy(model, command_min=-1, command_max=1), 3)
-    assert seen == [None, None, None]
+    assert len(seen) == 3 and taken == []
 
 
 def test_bad_options_name_the_field() -> None:
@@ -508,7 +514,7 @@ def test_bad_options_name_the_field() -> None:
     with pytest.raises(ValidationError, match="position"):
         HybridMPC(
             model, backlash_estimate=[0.02, 0.0], command_min=-1, command_max=1, measured_position=True
-        ).step([0, 0], position=[0.0])
+        ).step(Measurement([0, 0], positions=[0.0]))
 
 
 def test_scenario_keys_are_checked_and_passed() -> None:

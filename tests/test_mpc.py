@@ -21,6 +21,7 @@ from backlash_mpc import (
     build_strategy,
     simulate,
 )
+from backlash_mpc.control.base import Measurement
 from backlash_mpc.control.solvers import EQUALITY, QPProblem
 from backlash_mpc.errors import ValidationError, ValidationTypeError
 from backlash_mpc.plant.plant import Plant
@@ -630,9 +631,9 @@ def test_bad_measurement_in_closed_loop_is_recorded() -> None:
             self.inner.reset(u0, command0)
             self.k = 0
 
-        def step(self, y: Any, r: Any = None) -> StepResult:
+        def step(self, y: Measurement, r: Any = None) -> StepResult:
             self.k += 1
-            return self.inner.step(np.full_like(y, np.nan) if 21 <= self.k <= 23 else y, r)
+            return self.inner.step(np.full_like(y.outputs, np.nan) if 21 <= self.k <= 23 else y, r)
 
     plant = wood_berry().discretize(1.0)
     res = simulate(plant, Valve(0.0, n_inputs=2), Dropout(MPC(plant, WB_SETTINGS)), 60, setpoint=[0.3, 0.0])

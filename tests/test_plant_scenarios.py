@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from backlash_mpc import MPC, MPCSettings, StepChange, TransferMatrix, Valve, metrics, simulate
+from backlash_mpc.control.base import Measurement
 from backlash_mpc.errors import ModelError
 from backlash_mpc.workflow.runner import scenario_strategy, simulate_scenario
 from backlash_mpc.workflow.scenario import ScenarioError, load_scenario, loads_scenario, scenario_from_dict
@@ -200,7 +201,7 @@ def test_feedforward_is_the_same_on_the_compiled_and_the_numpy_path() -> None:
 def test_a_non_finite_measured_disturbance_holds() -> None:
     model = loads_scenario(wb(measured="measured = ['feed']")).model()
     ctrl = MPC(model, prediction_horizon=10)
-    res = ctrl.step(np.zeros(2), measured_disturbance=[np.nan])
+    res = ctrl.step(Measurement(np.zeros(2), measured_disturbances=[np.nan]))
     assert not res.success and res.status == "bad_measurement"
     assert not ctrl.step(np.zeros(2)).success  # (none given: held too)
 

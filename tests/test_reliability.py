@@ -22,6 +22,7 @@ import numpy as np
 import pytest
 
 from backlash_mpc import MPCSettings, StepChange, TransferMatrix, Valve, build_strategy, metrics
+from backlash_mpc.control.base import Measurement
 from backlash_mpc.control.compensators import CompensatedController
 from backlash_mpc.control.mpc import MPC
 from backlash_mpc.control.solvers import DaqpSolver, SolverOptions
@@ -78,13 +79,14 @@ class FaultyMeasurement:
         self.k = 0
         self.inner.reset(u0, command0)
 
-    def step(self, y: np.ndarray, r: Any = None) -> Any:
+    def step(self, measurement: Measurement, r: Any = None) -> Any:
         bad = self.faults.get(self.k)
         self.k += 1
         if bad is not None:
-            y = y.copy()
+            y = np.array(measurement.outputs)
             y[0] = bad
-        return self.inner.step(y, r)
+            measurement = Measurement(y, measurement.positions, measurement.measured_disturbances)
+        return self.inner.step(measurement, r)
 
 
 def _mpc_of(controller: Any) -> MPC:

@@ -55,7 +55,7 @@ class Scripted:
 
     def step(self, measurement: Any, setpoint: Any = None) -> StepResult:
         k = min(len(self.seen), len(self.commands) - 1)
-        self.seen.append(np.array(measurement, dtype=float))
+        self.seen.append(np.array(measurement.outputs, dtype=float))
         self.setpoints.append(np.array(setpoint, dtype=float))
         c = self.commands[k].copy()
         return StepResult(c, c.copy(), np.zeros((1, self.n_inputs)), "optimal", True, 0.0, 0.0)

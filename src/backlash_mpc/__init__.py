@@ -1,6 +1,6 @@
 """backlash-mpc: model predictive control of plants whose valves have backlash and saturation."""
 
-from .control.base import MPCSettings, StepResult
+from .control.base import Measurement, MPCSettings, StepResult
 from .control.compensators import BacklashInverse, CompensatedController
 from .control.hybrid import HybridMPC
 from .control.miqp import MIQPMPC
@@ -13,7 +13,7 @@ from .plant.transfer import TransferMatrix
 from .plant.valves import Valve
 from .sim import metrics
 from .sim.results import SimulationResult
-from .sim.simulation import StepChange, simulate
+from .sim.simulation import PlantSimulator, StepChange, simulate
 from .workflow.strategies import STRATEGIES, Strategy, build_strategy, register_strategy
 
 __version__ = "0.1.0"
@@ -27,7 +27,9 @@ __all__ = [
     "MIQPMPC",
     "MPC",
     "MPCSettings",
+    "Measurement",
     "Plant",
+    "PlantSimulator",
     "ModelError",
     "STRATEGIES",
     "SimulationResult",

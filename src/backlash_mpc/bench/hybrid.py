@@ -53,7 +53,7 @@ class _PointRecorder(Recorder):
         super().__init__(mpc, record)
         self.points: list[Any] = []
 
-    def step(self, y: Any, r: Any = None, position: Any = None) -> Any:
+    def step(self, y: Any, r: Any = None) -> Any:
         res = super().step(y, r)
         last = self.mpc._last  # (v(k−1), θ extras, point, convex) of the applied plan
         self.points.append(last[2] if res.success and last is not None else None)

@@ -117,7 +117,7 @@ class Recorder:
     def reset(self, u0: Any = None, command0: Any = None) -> None:
         self.mpc.reset(u0, command0)
 
-    def step(self, y: Any, r: Any = None, position: Any = None) -> Any:
+    def step(self, y: Any, r: Any = None) -> Any:
         if self.record:
             self.problems.append(self.mpc.current_problem(y, r))
         t0 = time.perf_counter()

@@ -236,7 +236,7 @@ class SplitRecorder(Recorder):
         self.profiler = profiler
         self.binding: list[float] = []
 
-    def step(self, y: Any, r: Any = None, position: Any = None) -> Any:
+    def step(self, y: Any, r: Any = None) -> Any:
         before = self.timed.wall
         if self.profiler is not None:
             self.profiler.enable()

@@ -1,5 +1,5 @@
-"""The types every controller shares: its settings, what one step returns, and the protocol
-the simulator (and the live loop) drive a controller through."""
+"""The types every controller shares: its settings, what one step is given and what it
+returns, and the protocol the simulator (and the live loop) drive a controller through."""
 
 from __future__ import annotations
 
@@ -10,6 +10,36 @@ import numpy as np
 
 from .._validation import FloatArray
 from .solvers import SolverOptions
+
+
+@dataclass(slots=True)
+class Measurement:
+    """What a controller is given at sample ``k``.
+
+    Made once per step on the hot path: a plain slotted record, its arrays taken as given
+    (the controller validates them).
+
+    Attributes
+    ----------
+    outputs : array_like, shape (p,)
+        The measured outputs ``y(k)`` (NaN where a reading is bad: the step then holds).
+    positions : array_like, shape (m,), optional
+        The valves' measured positions ``v(k−1)`` where a positioner reports them; used by
+        controllers whose ``uses_position`` is true (the others declare that they do not).
+    measured_disturbances : array_like, shape (nm,), optional
+        The model's measured disturbance channels, in the order of
+        ``model.measured_disturbances``; required when the model has any.
+    """
+
+    outputs: Any
+    positions: Any = None
+    measured_disturbances: Any = None
+
+
+def outputs_of(measurement: Measurement | Any) -> Any:
+    """The measured outputs of a :class:`Measurement`, or the argument itself (the outputs
+    given alone)."""
+    return measurement.outputs if type(measurement) is Measurement else measurement
 
 
 @dataclass(slots=True)
@@ -247,21 +277,30 @@ class ExtraRows:
 
 
 class Controller(Protocol):
-    """What the simulator needs from a controller.
+    """What the simulator (and the live loop) needs from a controller: one step protocol.
 
-    ``position`` is the valves' measured position ``v(k−1)`` where a positioner reports it
-    (``None``: not measured); controllers that do not use it ignore it.
+    ``step(measurement, setpoint)`` takes a :class:`Measurement` (or the outputs alone, an
+    array of shape (p,)); ``uses_position`` says whether the controller reads the valves'
+    positions from it (a controller that does not declares so here).
     """
 
     n_inputs: int
     n_outputs: int
 
+    @property
+    def uses_position(self) -> bool: ...
+
     def reset(self, u0: Any = None, command0: Any = None) -> None: ...
 
-    def step(self, measurement: Any, setpoint: Any = None, position: Any = None) -> StepResult: ...
-
-    # A controller whose model has measured disturbances also takes them, by keyword:
-    # ``step(y, r, measured_disturbance=w_m)`` (the simulator passes them only then).
+    def step(self, measurement: Any, setpoint: Any = None) -> StepResult: ...
 
 
-__all__ = ["Controller", "ExtraRows", "ExtraVariables", "MPCSettings", "StepResult"]
+__all__ = [
+    "Controller",
+    "ExtraRows",
+    "ExtraVariables",
+    "MPCSettings",
+    "Measurement",
+    "StepResult",
+    "outputs_of",
+]

@@ -16,7 +16,7 @@ import numpy as np
 from .._validation import FloatArray, as_scalar, as_vector
 from ..errors import ValidationError, ValidationTypeError
 from ..plant.valves import Valve
-from .base import StepResult
+from .base import Measurement, StepResult
 from .tuning import backlash_estimate_from
 
 
@@ -82,7 +82,11 @@ class BacklashInverse:
 
 
 class CompensatedController:
-    """A controller followed by a compensator, seen by the simulator as one controller."""
+    """A controller followed by a compensator, seen by the simulator as one controller.
+
+    Its step hands the whole :class:`~.base.Measurement` (positions and measured
+    disturbances included) to the controller, which reads what it uses; it uses the
+    positions where that controller does."""
 
     def __init__(self, controller: Any, compensator: BacklashInverse) -> None:
         self.controller = controller
@@ -90,16 +94,15 @@ class CompensatedController:
         self.n_inputs = controller.n_inputs
         self.n_outputs = controller.n_outputs
 
+    @property
+    def uses_position(self) -> bool:
+        return bool(getattr(self.controller, "uses_position", False))
+
     def reset(self, u0: Any = None, command0: Any = None) -> None:
         self.controller.reset(u0, command0)
         self.compensator.reset(self.controller.last_command if command0 is None else command0)
 
-    def step(
-        self, measurement: Any, setpoint: Any = None, position: Any = None, measured_disturbance: Any = None
-    ) -> StepResult:
-        if measured_disturbance is None:
-            res = self.controller.step(measurement, setpoint)
-        else:
-            res = self.controller.step(measurement, setpoint, measured_disturbance=measured_disturbance)
+    def step(self, measurement: Measurement | Any, setpoint: Any = None) -> StepResult:
+        res = self.controller.step(measurement, setpoint)
         c = self.compensator.apply(res.intended, res.moves[0]) if res.success else self.compensator.hold()
         return replace(res, command=c)

@@ -30,7 +30,7 @@ from ..errors import ModelError, ValidationError, ValidationTypeError
 from ..plant.models import LinearModel, rest_state
 from ..plant.valves import Valve
 from . import reference
-from .base import ExtraRows, ExtraVariables, MPCSettings, StepResult
+from .base import ExtraRows, ExtraVariables, Measurement, MPCSettings, StepResult, outputs_of
 from .compiled import CompiledStep
 from .condense import (
     add_residuals,
@@ -474,23 +474,26 @@ class MPC(CompiledStep):
     def _extra_theta(self) -> FloatArray:
         return np.zeros(0)
 
-    def step(
-        self, measurement: Any, setpoint: Any = None, position: Any = None, measured_disturbance: Any = None
-    ) -> StepResult:
-        """One control step: measurement ``y(k)`` (shape (p,)) → command ``c(k)``.
+    def step(self, measurement: Measurement | Any, setpoint: Any = None) -> StepResult:
+        """One control step: a :class:`~.base.Measurement` (or the outputs ``y(k)`` alone,
+        shape (p,)) → command ``c(k)``.
 
-        ``position`` (the valves' measured position) is used by controllers whose
-        ``uses_position`` is true (the hybrid MPC with a measured position); the others ignore
-        it. ``measured_disturbance`` (shape (nm,), the model's measured disturbance channels in
-        the order of ``model.measured_disturbances``) is required when the model has any:
-        it is fed forward, held over the horizon.
+        Its ``positions`` (the valves' measured ``v(k−1)``) are read by controllers whose
+        ``uses_position`` is true (the hybrid MPC with a measured position). Its
+        ``measured_disturbances`` (shape (nm,), the model's measured disturbance channels in
+        the order of ``model.measured_disturbances``) are required when the model has any:
+        they are fed forward, held over the horizon.
 
         ``setpoint`` (shape (p,)) defaults to the settings' setpoint. A non-finite
         measurement holds the last command and reports ``"bad_measurement"``.
         """
         p = self._p
-        if position is not None and self.uses_position:
-            self._take_position(position)
+        measured_disturbance = None
+        if type(measurement) is Measurement:
+            if measurement.positions is not None and self.uses_position:
+                self._take_position(measurement.positions)
+            measured_disturbance = measurement.measured_disturbances
+            measurement = measurement.outputs
         y = _floats(measurement)
         if y.shape != (p,):  # (as_vector names the field, for a string too)
             y = as_vector("measurement", measurement, p, finite=False, allow_nan=True)
@@ -633,7 +636,7 @@ class MPC(CompiledStep):
 
         Does not change the controller's state.
         """
-        y = as_vector("measurement", measurement, self._p)
+        y = as_vector("measurement", outputs_of(measurement), self._p)
         r = self.default_setpoint if setpoint is None else as_vector("setpoint", setpoint, self._p)
         est = self.estimator
         x0, snap = self._x.copy(), est.snapshot()  # the corrected estimate, without keeping it

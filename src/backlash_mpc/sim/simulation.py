@@ -4,13 +4,13 @@ Each sample ``k``::
 
     y(k)   = C x(k) + C_d w(k)                  true output
     y_m(k) = y(k) + noise(k)                    what the controller sees
-    c(k)   = controller.step(y_m(k), r(k))      command (plus v(k−1) for a controller
-                                                whose ``uses_position`` is true)
+    c(k)   = controller.step(meas(k), r(k))     command; meas(k) = Measurement(y_m(k),
+                                                v(k−1), w_m(k)): PlantSimulator.measurement()
     v(k)   = valve.step(c(k))                   position (limits, backlash, stroke)
     x(k+1) = A x(k) + B (v(k) + d_in(k)) + B_d w(k)
 
-``w`` are the plant's disturbance channels (the measured ones are also handed to the
-controller, ``step(y_m, r, measured_disturbance=w_m)``) and ``d_in`` input disturbances,
+``w`` are the plant's disturbance channels (the measured ones ``w_m`` are also handed to the
+controller, in the measurement) and ``d_in`` input disturbances,
 added to the valve position. Their levels and the setpoints follow steps, ramps
 (:class:`StepChange`) and sampled profiles (:class:`Profile`). All arrays are preallocated.
 
@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from .._validation import FloatArray, as_int, as_scalar, as_vector
-from ..control.base import Controller
+from ..control.base import Controller, Measurement
 from ..errors import ModelError, ValidationError, ValidationTypeError
 from ..plant.models import LinearModel
 from ..plant.valves import Valve
@@ -139,10 +139,25 @@ class PlantSimulator:
     loop (``workflow/live``) serves it over OPC UA.
 
     At sample ``k`` (``0 ≤ k < steps``) it shows ``y`` (true output), ``y_measured``,
-    ``setpoint`` and ``position`` (the valves' position ``v(k−1)``); :meth:`step` applies
-    the command ``c(k)``, returns ``v(k)`` and moves to ``k + 1``.
+    ``setpoint`` and ``position`` (the valves' position ``v(k−1)``), and
+    :meth:`measurement`, what a controller is given; :meth:`step` applies the command
+    ``c(k)``, returns ``v(k)`` and moves to ``k + 1``.
 
     Parameters are those of :func:`simulate` (without the controller).
+
+    Examples
+    --------
+    A closed loop by hand (what :func:`simulate` does, recording the signals):
+
+    >>> from backlash_mpc import MPC, PlantSimulator, TransferMatrix, Valve
+    >>> model = TransferMatrix([[2.0]], [[10.0]], [[1.0]]).discretize(1.0)
+    >>> sim = PlantSimulator(model, Valve(0.01, -1, 1), 30, setpoint=0.5)
+    >>> mpc = MPC(model, valve=sim.valve)
+    >>> mpc.reset(sim.position, sim.command0)
+    >>> while not sim.finished:
+    ...     v = sim.step(mpc.step(sim.measurement(), sim.setpoint).command)
+    >>> sim.k, bool(abs(sim.y[0] - 0.5) < 0.01)
+    (30, True)
     """
 
     def __init__(
@@ -196,6 +211,9 @@ class PlantSimulator:
         self._Bd = plant.B_d if plant.B_d is not None else np.zeros((plant.n_states, 0))
         self._Cd = plant.C_d if plant.C_d is not None else np.zeros((p, 0))
         self._x0 = None if x0 is None else as_vector("x0", x0, plant.n_states)
+        measured = plant.measured_index
+        # the measured disturbance channels, fed forward: selected once, not per sample
+        self._w_measured = self.w[:, measured] if measured.size else None
         self.reset()
 
     def reset(self) -> FloatArray:
@@ -218,6 +236,12 @@ class PlantSimulator:
             self.y: FloatArray = y
             self.y_measured: FloatArray = y + self.noise[k]
             self.setpoint: FloatArray = self.r[k]
+
+    def measurement(self) -> Measurement:
+        """What a controller is given at this sample: the measured outputs, the valves'
+        positions ``v(k−1)`` and the measured disturbance channels (None without any)."""
+        wm = self._w_measured
+        return Measurement(self.y_measured, self.position, None if wm is None else wm[self.k])
 
     @property
     def finished(self) -> bool:
@@ -263,7 +287,8 @@ def simulate(
     valve : Valve
         The plant's valves; reset to their initial position first.
     controller
-        Anything with ``reset(u0, command0)`` and ``step(y, r) -> StepResult``.
+        Anything with ``reset(u0, command0)`` and ``step(measurement, r) -> StepResult``
+        (the :class:`~backlash_mpc.control.base.Controller` protocol).
     steps : int
         Number of samples ``N``.
     disturbances : sequence of StepChange
@@ -302,11 +327,6 @@ def simulate(
             f"<{controller.n_inputs} inputs, {controller.n_outputs} outputs>",
         )
     controller.reset(sim.position.copy(), sim.command0.copy())
-    wants_position = bool(getattr(controller, "uses_position", False))
-    measured = plant.measured_index
-    # the measured disturbance channels, fed forward: selected once, not per sample
-    Wm = sim.w[:, measured] if measured.size else None
-    step_fed: Any = controller.step  # (takes measured_disturbance: see control/base.py)
 
     Y = np.empty((N, p))
     YM = np.empty((N, p))
@@ -319,18 +339,9 @@ def simulate(
     solve_time = np.empty(N)
     nodes = np.empty(N, dtype=np.int64)
     for k in range(N):
-        ym = sim.y_measured
         Y[k] = sim.y
-        YM[k] = ym
-        if Wm is not None:
-            if wants_position:
-                res = step_fed(ym, sim.setpoint, position=sim.position.copy(), measured_disturbance=Wm[k])
-            else:
-                res = step_fed(ym, sim.setpoint, measured_disturbance=Wm[k])
-        elif wants_position:  # the valves' position v(k−1), read back by a positioner
-            res = controller.step(ym, sim.setpoint, position=sim.position.copy())
-        else:
-            res = controller.step(ym, sim.setpoint)
+        YM[k] = sim.y_measured
+        res = controller.step(sim.measurement(), sim.setpoint)
         V[k] = sim.step(res.command)
         U[k] = res.intended
         Cc[k] = res.command

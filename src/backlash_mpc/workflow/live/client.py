@@ -37,6 +37,7 @@ from typing import Any
 
 import numpy as np
 
+from ...control.base import Measurement
 from ...errors import BacklashMPCError, ValidationError
 from ...sim.results import SimulationResult
 from ...sim.simulation import PlantSimulator
@@ -572,10 +573,7 @@ class LoopClient:
                 rec.position(k - 1, snap.v)
             r = rec.setpoint(k, snap.r)
             ym = snap.y if not snap.bad else nan_y
-            if uses_position and snap.v is not None:
-                res = ctrl.step(ym, r, position=snap.v)
-            else:
-                res = ctrl.step(ym, r)
+            res = ctrl.step(Measurement(ym, snap.v if uses_position else None), r)
             command = np.asarray(res.command, dtype=float)
             if not np.all(np.isfinite(command)) or np.any(command < cmin) or np.any(command > cmax):
                 self.stats["unsafe_commands"] += 1
