@@ -334,7 +334,7 @@ def test_shorter_binary_horizon_keeps_the_applied_move_out_of_the_dead_band(enco
     per = 4 if encoding == "paper" else 2
     assert full.n_binaries == per * 2 * 4 and short.n_binaries == per * 2 * 1
     valve = Valve([0.025, 0.025, 0.0], sc.command_min, sc.command_max)
-    res = simulate(sc.model(), valve, short, 120, disturbances=[StepChange("u2", 5, 0.025)])
+    res = simulate(sc.model(), valve, short, 120, disturbances=[StepChange("u2", at_sample=5, value=0.025)])
     assert np.all(res.success)
     du = np.diff(np.vstack([np.zeros(3), res.u]), axis=0)[:, :2]
     moved = np.abs(du) > 1e-9

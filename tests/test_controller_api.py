@@ -4,6 +4,8 @@ strategy changes. Each test here is a misuse that main before issue 20 accepted 
 
 from __future__ import annotations
 
+import dataclasses
+import typing
 from typing import Any
 
 import numpy as np
@@ -14,14 +16,18 @@ from backlash_mpc import (
     MPC,
     BacklashInverse,
     CompensatedController,
+    EstimatorSettings,
     HybridMPC,
+    LimitSettings,
     Measurement,
     MPCSettings,
     Plant,
     PlantSimulator,
+    SolverSettings,
     StepChange,
     StepResult,
     TransferMatrix,
+    TuningSettings,
     Valve,
     build_strategy,
     simulate,
@@ -32,7 +38,7 @@ from backlash_mpc.workflow.scenario import load_scenario
 MODEL = load_scenario("wood-berry-cycle").model()
 TIGHT = Valve([0.025, 0.0], -0.05, 0.05)  # a reflux valve with a small command range
 SETTINGS = MPCSettings(prediction_horizon=20, control_horizon=2, move_weight=0.5, move_max=0.1)
-FEED = [StepChange("feed", 10, 0.1)]
+FEED = [StepChange("feed", at_sample=10, value=0.1)]
 
 
 def test_miqp_takes_the_command_limits_and_d_hat_from_the_valve() -> None:
@@ -149,7 +155,13 @@ def test_every_controller_takes_measured_disturbances_in_the_measurement() -> No
         measured_disturbances=["feed"],
     ).discretize(1.0)
     spy = Spy(uses_position=False)
-    simulate(model, Valve(0.0, -1, 1, n_inputs=2), spy, 20, disturbances=[StepChange("feed", 5, 0.1)])
+    simulate(
+        model,
+        Valve(0.0, -1, 1, n_inputs=2),
+        spy,
+        20,
+        disturbances=[StepChange("feed", at_sample=5, value=0.1)],
+    )
     assert [float(m.measured_disturbances[0]) for m in spy.seen[4:7]] == [0.0, 0.1, 0.1]
 
 
@@ -165,3 +177,45 @@ def test_simulate_is_the_plant_simulator_loop() -> None:
         commands.append(res.command)
         sim.step(res.command)
     np.testing.assert_array_equal(np.array(commands), run.c)  # bit for bit
+
+
+# --- typed settings, split by concern ------------------------------------------------------
+
+
+def test_settings_are_typed_and_split_by_concern() -> None:
+    # main: MPCSettings had 30 fields typed Any, one flat bag
+    hints = typing.get_type_hints(MPCSettings)
+    assert not [name for name, hint in hints.items() if hint is Any]
+    parts = (TuningSettings, LimitSettings, EstimatorSettings, SolverSettings)
+    names = [f.name for part in parts for f in dataclasses.fields(part)]
+    assert sorted(names) == sorted(f.name for f in dataclasses.fields(MPCSettings))  # one field each
+    flat = MPCSettings()
+    for part in parts:  # the flat form's defaults are the parts'
+        assert (
+            getattr(
+                flat,
+                {
+                    TuningSettings: "tuning",
+                    LimitSettings: "limits",
+                    EstimatorSettings: "estimation",
+                    SolverSettings: "solving",
+                }[part],
+            )
+            == part()
+        )
+
+
+def test_settings_from_parts_equal_the_flat_keywords() -> None:
+    flat = MPCSettings(
+        prediction_horizon=20, control_horizon=2, move_weight=0.5, move_max=0.1, estimator="kalman"
+    )
+    parts = MPCSettings.from_parts(
+        tuning=TuningSettings(prediction_horizon=20, control_horizon=2, move_weight=0.5),
+        limits=LimitSettings(move_max=0.1),
+        estimation=EstimatorSettings(estimator="kalman"),
+    )
+    assert parts == flat
+    assert flat.limits.move_max == 0.1 and flat.tuning.control_horizon == 2
+    assert flat.solving == SolverSettings()
+    with pytest.raises(ValidationError, match="limits"):
+        MPCSettings.from_parts(limits=TuningSettings())  # type: ignore[arg-type]

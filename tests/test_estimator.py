@@ -24,7 +24,7 @@ def run(estimator: str, noise: float = 0.0, **kw: float) -> object:
         valve,
         MPC(plant, s),
         400,
-        disturbances=[StepChange("feed", 20, 0.02)],
+        disturbances=[StepChange("feed", at_sample=20, value=0.02)],
         setpoint=[0.0, 0.0],
         noise_std=noise,
         seed=3,

@@ -396,7 +396,7 @@ def _wood_berry_free() -> tuple[Any, Valve, MPCSettings, list[StepChange]]:
     s = MPCSettings(
         prediction_horizon=30, control_horizon=1, output_weight=[1.0, 1.0], move_weight=[0.05, 0.05]
     )
-    return model, valve, s, [StepChange("feed", 10, 0.1)]
+    return model, valve, s, [StepChange("feed", at_sample=10, value=0.1)]
 
 
 @pytest.mark.parametrize("plant", ["wood-berry", "shell"])
@@ -456,7 +456,7 @@ def test_measured_position_makes_same_direction_moves_exact(ratio: float) -> Non
         "hybrid", Plant(model, valve), s, backlash_estimate=[ratio * d, 0.0], measured_position=True
     )
     assert strat.controller.uses_position
-    res = strat.run(300, disturbances=[StepChange("feed", 10, 0.1)], noise_std=0.0)
+    res = strat.run(300, disturbances=[StepChange("feed", at_sample=10, value=0.1)], noise_std=0.0)
     v, u = res.v[:, 0], res.u[:, 0]
     same = [k for k in range(2, len(v)) if (v[k] - v[k - 1]) * (v[k - 1] - v[k - 2]) > 1e-18]
     assert len(same) > 5
@@ -467,7 +467,7 @@ def test_measured_position_makes_same_direction_moves_exact(ratio: float) -> Non
     assert 0 < both < 100
     np.testing.assert_allclose(v[both + 1 :], u[both + 1 :], rtol=0, atol=1e-9)  # then every move
     tracked = build_strategy("hybrid", Plant(model, valve), s, backlash_estimate=[ratio * d, 0.0]).run(
-        300, disturbances=[StepChange("feed", 10, 0.1)]
+        300, disturbances=[StepChange("feed", at_sample=10, value=0.1)]
     )
     iae = lambda r: float(np.sum(np.abs(r.y - r.r)))  # noqa: E731
     assert iae(res) < iae(tracked)  # knowing the position helps with a wrong d̂
@@ -564,7 +564,7 @@ def test_convex_case_keeps_the_estimator(estimator: str) -> None:
         move_weight=[0.05, 0.05],
         estimator=estimator,
     )
-    dist = [StepChange("feed", 10, 0.1)]
+    dist = [StepChange("feed", at_sample=10, value=0.1)]
     inv = build_strategy("inverse", Plant(model, valve), s).run(150, disturbances=dist)
     hyb = build_strategy("hybrid", Plant(model, valve), s).run(150, disturbances=dist)
     assert np.all(hyb.success)

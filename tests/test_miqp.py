@@ -691,14 +691,17 @@ CLOSED_LOOPS = {
         plant=lambda: wood_berry().discretize(1.0),
         valve=dict(backlash=[0.02, 0.0], command_min=[-0.12, -0.12], command_max=[0.12, 0.12]),
         settings=dict(prediction_horizon=20, control_horizon=1, move_weight=[0.5, 0.5], move_max=0.08),
-        disturbances=[StepChange("feed", 5, 0.3)],
+        disturbances=[StepChange("feed", at_sample=5, value=0.3)],
         steps=90,
     ),
     "wood-berry-two-valves-M2": dict(
         plant=lambda: wood_berry().discretize(1.0),
         valve=dict(backlash=[0.02, 0.03], command_min=[-0.12, -0.1], command_max=[0.12, 0.1]),
         settings=dict(prediction_horizon=20, control_horizon=2, move_weight=[0.5, 0.5], move_max=0.08),
-        disturbances=[StepChange("feed", 5, 0.3), StepChange("feed", 50, -0.2)],
+        disturbances=[
+            StepChange("feed", at_sample=5, value=0.3),
+            StepChange("feed", at_sample=50, value=-0.2),
+        ],
         steps=100,
         saturates=True,  # the steam valve's compensated command sits on its limit
     ),
@@ -715,7 +718,10 @@ CLOSED_LOOPS = {
             output_min=[-np.inf, -np.inf, -0.5],
             move_max=0.2,
         ),
-        disturbances=[StepChange("intermediate_reflux", 3, 0.5), StepChange("upper_reflux", 30, -0.5)],
+        disturbances=[
+            StepChange("intermediate_reflux", at_sample=3, value=0.5),
+            StepChange("upper_reflux", at_sample=30, value=-0.5),
+        ],
         steps=70,
     ),
 }

@@ -357,7 +357,11 @@ def test_hard_limits_hold_in_long_random_closed_loops(seed: int) -> None:
         for _ in range(8)
     ]
     setpoints = [
-        StepChange(str(rng.choice(plant.output_names)), int(rng.integers(0, 300)), float(rng.normal()))
+        StepChange(
+            str(rng.choice(plant.output_names)),
+            at_sample=int(rng.integers(0, 300)),
+            value=float(rng.normal()),
+        )
         for _ in range(4)
     ]
     strat = build_strategy("standard", Plant(plant, valve), s)
@@ -387,10 +391,20 @@ WB_SETTINGS = MPCSettings(prediction_horizon=20, control_horizon=2, move_weight=
 @pytest.mark.parametrize(
     "kwargs",
     [
-        {"disturbances": [StepChange("feed", 10, 0.1)]},
-        {"disturbances": [StepChange("reflux", 10, 0.05)]},
-        {"disturbances": [StepChange("steam", 5, -0.03), StepChange("feed", 40, 0.1)]},
-        {"setpoint_changes": [StepChange("xd", 10, 0.5), StepChange("xb", 60, -0.2)]},
+        {"disturbances": [StepChange("feed", at_sample=10, value=0.1)]},
+        {"disturbances": [StepChange("reflux", at_sample=10, value=0.05)]},
+        {
+            "disturbances": [
+                StepChange("steam", at_sample=5, value=-0.03),
+                StepChange("feed", at_sample=40, value=0.1),
+            ]
+        },
+        {
+            "setpoint_changes": [
+                StepChange("xd", at_sample=10, value=0.5),
+                StepChange("xb", at_sample=60, value=-0.2),
+            ]
+        },
     ],
     ids=["feed", "input", "both", "setpoint"],
 )
@@ -418,7 +432,9 @@ def test_offset_free_with_model_mismatch() -> None:
         disturbance_names=plant.disturbance_names,
     ).discretize(1.0)
     mpc = MPC(plant.discretize(1.0), WB_SETTINGS.replace(move_weight=1.0))
-    res = simulate(true, Valve(0.0, n_inputs=2), mpc, 400, disturbances=[StepChange("feed", 10, 0.1)])
+    res = simulate(
+        true, Valve(0.0, n_inputs=2), mpc, 400, disturbances=[StepChange("feed", at_sample=10, value=0.1)]
+    )
     np.testing.assert_allclose(res.y[-1], 0.0, atol=1e-5)
 
 

@@ -370,7 +370,7 @@ def test_simulate_takes_profiles_and_ramps_directly() -> None:
         MPC(model, MPCSettings(prediction_horizon=5)),
         6,
         setpoint_profiles=[Profile("y1", (0.0, 5.0), (0.0, 1.0))],
-        disturbances=[StepChange("u1", 1, 0.3, ramp=2)],
+        disturbances=[StepChange("u1", at_sample=1, value=0.3, ramp_samples=2)],
     )
     np.testing.assert_allclose(res.r[:, 0], [0, 0.2, 0.4, 0.6, 0.8, 1.0])
     np.testing.assert_allclose(res.input_disturbance[:, 0], [0, 0, 0.15, 0.3, 0.3, 0.3])

@@ -161,7 +161,11 @@ def test_fault_campaign_never_hands_the_valve_a_bad_command() -> None:
         # the measurement faults come first: on those steps the solver is not called at all
         controller = FaultyMeasurement(strategy.controller, meas_faults)
         dist = [
-            StepChange(case["plant"].input_names[0], int(rng.integers(1, 50)), float(rng.uniform(-0.1, 0.1)))
+            StepChange(
+                case["plant"].input_names[0],
+                at_sample=int(rng.integers(1, 50)),
+                value=float(rng.uniform(-0.1, 0.1)),
+            )
         ]
         res = simulate(
             case["plant"],
@@ -263,7 +267,7 @@ def test_same_seed_gives_bit_identical_trajectories() -> None:
                 200,
                 noise_std=0.01,
                 seed=7,
-                disturbances=[StepChange(case["plant"].input_names[0], 5, 0.05)],
+                disturbances=[StepChange(case["plant"].input_names[0], at_sample=5, value=0.05)],
             )
         )
     a, b = runs
@@ -293,8 +297,16 @@ def test_solver_options_are_validated(kwargs: dict[str, Any], field: str) -> Non
 
 @pytest.mark.parametrize(
     ("args", "field"),
-    [((3, 1, 0.1), "channel"), (("u1", -1, 0.1), "time"), (("u1", 1, float("inf")), "value")],
+    [((3, 1, 0.1), "channel"), (("u1", -1, 0.1), "at_sample"), (("u1", 1, float("inf")), "value")],
 )
 def test_step_changes_are_validated(args: tuple[Any, ...], field: str) -> None:
+    channel, at_sample, value = args
     with pytest.raises((ValueError, TypeError), match=field):
-        StepChange(*args)
+        StepChange(channel, at_sample=at_sample, value=value)
+
+
+def test_a_step_change_names_its_sample_index() -> None:
+    # main: StepChange("feed", 10, 0.1) left open whether 10 was a sample or a time in minutes
+    with pytest.raises(TypeError):
+        StepChange("feed", 10, 0.1)  # type: ignore[misc]
+    assert StepChange("feed", at_sample=10, value=0.1).at_sample == 10

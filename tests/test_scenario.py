@@ -211,8 +211,11 @@ def test_full_example_loads_with_every_optional_key() -> None:
     # simulation
     assert sc.steps == 30 and sc.seed == 42
     np.testing.assert_array_equal(sc.noise_std, [0.001, 0.002])
-    assert [(d.channel, d.time, d.value) for d in sc.disturbances] == [("feed", 3, 0.1), ("steam", 5, 0.025)]
-    assert [(c.channel, c.time, c.value) for c in sc.setpoint_changes] == [("xB", 10, -0.2)]
+    assert [(d.channel, d.at_sample, d.value) for d in sc.disturbances] == [
+        ("feed", 3, 0.1),
+        ("steam", 5, 0.025),
+    ]
+    assert [(c.channel, c.at_sample, c.value) for c in sc.setpoint_changes] == [("xB", 10, -0.2)]
     # strategies and metrics
     assert sc.strategies == ("ideal", "standard", "retuned", "inverse", "miqp")
     np.testing.assert_array_equal(sc.retuned_move_weight, [0.5, 5.0])

@@ -34,7 +34,7 @@ from plants import wood_berry
 
 WB = wood_berry().discretize(1.0)
 WB_SETTINGS = MPCSettings(prediction_horizon=20, control_horizon=2, move_weight=0.1)
-FEED_STEP = [StepChange("feed", 10, 0.1)]
+FEED_STEP = [StepChange("feed", at_sample=10, value=0.1)]
 
 
 class Scripted:
@@ -209,10 +209,10 @@ def test_channel_and_input_disturbances_match_open_loop_simulation() -> None:
     N = 80
     command = np.array([0.2, -0.1])
     changes = [
-        StepChange("feed", 5, 0.1),
-        StepChange("reflux", 12, 0.05),
-        StepChange("steam", 30, -0.02),
-        StepChange("feed", 50, -0.04),
+        StepChange("feed", at_sample=5, value=0.1),
+        StepChange("reflux", at_sample=12, value=0.05),
+        StepChange("steam", at_sample=30, value=-0.02),
+        StepChange("feed", at_sample=50, value=-0.04),
     ]
     ctrl = Scripted(command[None, :], 2)
     res = simulate(WB, Valve(0.0, -1, 1, n_inputs=2), ctrl, N, disturbances=changes)
@@ -238,7 +238,11 @@ def test_closed_loop_signals_match_open_loop_replay(seed: int) -> None:
     cmds[rng.random((N, 2)) < 0.3] = 0.0
     d = rng.uniform(0.0, 0.3, 2)
     changes = [
-        StepChange(str(rng.choice(["feed", "reflux", "steam"])), int(rng.integers(0, N)), float(rng.normal()))
+        StepChange(
+            str(rng.choice(["feed", "reflux", "steam"])),
+            at_sample=int(rng.integers(0, N)),
+            value=float(rng.normal()),
+        )
         for _ in range(4)
     ]
     res = simulate(WB, Valve(d, -1, 1), Scripted(cmds, 2), N, disturbances=changes)
@@ -259,7 +263,10 @@ def test_setpoint_changes_reach_the_controller() -> None:
         ctrl,
         N,
         setpoint=[0.1, -0.2],
-        setpoint_changes=[StepChange("xb", 10, 0.5), StepChange("xd", 20, 0.0)],
+        setpoint_changes=[
+            StepChange("xb", at_sample=10, value=0.5),
+            StepChange("xd", at_sample=20, value=0.0),
+        ],
     )
     want = np.tile([0.1, -0.2], (N, 1))
     want[10:, 1] = 0.5
@@ -303,10 +310,10 @@ def test_simulate_validation() -> None:
         simulate(WB, valve, Scripted(np.zeros((1, 2)), 3), 5)
     assert info.value.field == "controller"
     with pytest.raises(ValidationError) as info:
-        simulate(WB, valve, ctrl, 5, disturbances=[StepChange("rain", 1, 1.0)])
+        simulate(WB, valve, ctrl, 5, disturbances=[StepChange("rain", at_sample=1, value=1.0)])
     assert info.value.field == "disturbances[0].channel"
     with pytest.raises(ValidationError) as info:
-        simulate(WB, valve, ctrl, 5, setpoint_changes=[StepChange("feed", 1, 1.0)])
+        simulate(WB, valve, ctrl, 5, setpoint_changes=[StepChange("feed", at_sample=1, value=1.0)])
     assert info.value.field == "setpoint_changes[0].channel"
     with pytest.raises(ValidationError) as info:
         simulate(WB, valve, ctrl, 0)
@@ -417,7 +424,7 @@ def test_strategies_take_command_limits_from_the_valve() -> None:
     assert isinstance(strat.controller, MPC)
     np.testing.assert_array_equal(strat.controller.command_min, [-0.2, -0.5])
     np.testing.assert_array_equal(strat.controller.command_max, [0.05, 0.5])
-    res = strat.run(100, disturbances=[StepChange("feed", 5, -0.3)])
+    res = strat.run(100, disturbances=[StepChange("feed", at_sample=5, value=-0.3)])
     assert np.all(res.c >= [-0.2, -0.5]) and np.all(res.c <= [0.05, 0.5])
 
 

@@ -31,7 +31,6 @@ QUICK = os.environ.get("BACKLASH_MPC_DOCS_QUICK") == "1"  # the docs' quick buil
 STEPS = 150 if QUICK else 300
 
 
-
 def furnace(fuel_gain=2.0, level_delay=1.0):
     """The plant's transfer matrix, discretised exactly (zero-order hold, fractional
     dead time included); the arguments let us write a mismatched model below."""
@@ -45,9 +44,7 @@ def furnace(fuel_gain=2.0, level_delay=1.0):
 
 
 plant = furnace()
-print(
-    plant.n_states, "states; inputs", plant.input_names, "outputs", plant.output_names
-)
+print(plant.n_states, "states; inputs", plant.input_names, "outputs", plant.output_names)
 
 # %%
 # The valves: 2 % backlash on the fuel valve, none on the feed valve, both limited to ±1.
@@ -61,17 +58,13 @@ settings = MPCSettings(
     setpoint=[0.0, 0.0],
     estimator="kalman_input",
 )
-setpoint = [StepChange("temperature", 20, 0.3)]
+setpoint = [StepChange("temperature", at_sample=20, value=0.3)]
 
 runs = {}
 for name in ["standard", "inverse", "miqp", "hybrid"]:
-    runs[name] = build_strategy(name, Plant(plant, valve), settings).run(
-        STEPS, setpoint_changes=setpoint
-    )
+    runs[name] = build_strategy(name, Plant(plant, valve), settings).run(STEPS, setpoint_changes=setpoint)
     summary = metrics.summary(runs[name])
-    print(
-        f"{name:9s} IAE {summary['iae_weighted']:7.3f}  limit cycle: {metrics.limit_cycle(runs[name])}"
-    )
+    print(f"{name:9s} IAE {summary['iae_weighted']:7.3f}  limit cycle: {metrics.limit_cycle(runs[name])}")
 fig, axes = runs["miqp"].plot()
 
 # %%
@@ -138,9 +131,7 @@ run = ["standard", "inverse", "miqp"]
 scenario = loads_scenario(TOML)
 result = run_scenario(scenario)
 for name, m in result.metrics.items():
-    print(
-        f"{name:9s} IAE {m['iae_weighted']:7.3f}  fuel valve reversals {m['valve_reversals']['fuel']}"
-    )
+    print(f"{name:9s} IAE {m['iae_weighted']:7.3f}  fuel valve reversals {m['valve_reversals']['fuel']}")
 
 try:
     loads_scenario(TOML.replace("command_max = [1.0, 1.0]", "command_max = [1.0]"))

@@ -5,6 +5,7 @@ from .control.compensators import BacklashInverse, CompensatedController
 from .control.hybrid import HybridMPC
 from .control.miqp import MIQPMPC
 from .control.mpc import MPC
+from .control.settings import EstimatorSettings, LimitSettings, SolverSettings, TuningSettings
 from .control.solvers import SolverOptions, SolveStatus
 from .errors import BacklashMPCError, ModelError, SolverError, ValidationError, ValidationTypeError
 from .plant.models import LinearModel
@@ -22,7 +23,9 @@ __all__ = [
     "BacklashInverse",
     "BacklashMPCError",
     "CompensatedController",
+    "EstimatorSettings",
     "HybridMPC",
+    "LimitSettings",
     "LinearModel",
     "MIQPMPC",
     "MPC",
@@ -36,10 +39,12 @@ __all__ = [
     "SolveStatus",
     "SolverError",
     "SolverOptions",
+    "SolverSettings",
     "StepChange",
     "StepResult",
     "Strategy",
     "TransferMatrix",
+    "TuningSettings",
     "ValidationError",
     "ValidationTypeError",
     "Valve",

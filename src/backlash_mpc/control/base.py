@@ -3,13 +3,13 @@ returns, and the protocol the simulator (and the live loop) drive a controller t
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass
 from typing import Any, Protocol
 
 import numpy as np
 
 from .._validation import FloatArray
-from .solvers import SolverOptions
+from .settings import MPCSettings
 
 
 @dataclass(slots=True)
@@ -84,145 +84,6 @@ class StepResult:
     message: str = ""
     nodes: int = 0
     iterations: int = 0
-
-
-@dataclass(frozen=True)
-class MPCSettings:
-    """Tuning of a standard (or MIQP) MPC; every field a plain keyword.
-
-    Scalars broadcast over inputs or outputs. ``None`` limits mean unbounded (input
-    limits default to the command limits when those are given). Units are the model's:
-    "input units" are those of the valve commands and positions, "output units" those of
-    the outputs, and horizons count samples of the model's sample time. The fields are
-    checked when a controller is built from them (errors name the field and index, e.g.
-    ``move_max[1]``); the objective is the one of ``docs/design.md`` ("The standard MPC").
-
-    Parameters
-    ----------
-    prediction_horizon : int, default 20
-        ``P``, in samples.
-    control_horizon : int, default 1
-        ``M ≤ P``, in samples; the intended positions are held after it.
-    output_weight : float or array_like, shape (p,), default 1.0
-        ``Q``, the diagonal weight of each output's squared tracking error, per (output
-        unit)² and sample.
-    move_weight : float or array_like, shape (m,), default 0.1
-        ``R``, the move suppression: the weight of each input's squared move ``Δu``, per
-        (input unit)².
-    irv_weight : float or array_like, shape (m,), default 0.0
-        ``S``, the weight of each input's squared distance from its ideal resting value.
-    irv : float or array_like, shape (m,), default 0.0
-        The ideal resting values ``u_irv``, in input units.
-    input_min, input_max : float or array_like, shape (m,), optional
-        Hard limits on the intended positions ``u``, in input units; default the command
-        limits where those are known, else unbounded.
-    move_max : float or array_like, shape (m,), optional
-        Hard limit on ``|Δu|`` per sample, in input units; default unbounded.
-    command_min, command_max : float or array_like, shape (m,), optional
-        The valves' command limits, in input units; default the valves' (when the
-        controller is given ``valve=``), else the input limits. The backlash-aware
-        controllers keep the compensated command ``c = u ± d̂`` within them.
-    output_min, output_max : float or array_like, shape (p,), optional
-        Soft output limits, in output units (``-inf``/``inf`` for none on one output);
-        default none.
-    soft_linear_penalty : float, default 1e3
-        ``ρ₁``, the cost per output unit of violation of a soft limit.
-    soft_quadratic_penalty : float, default 1e4
-        ``ρ₂``, the cost per (output unit)² of violation.
-    terminal_weight : float or array_like, shape (n, n), default 0.0
-        ``Q_f`` on the predicted final state's distance from the steady state at the
-        setpoint: a scalar (times the identity) or a matrix over the model's states.
-    setpoint : float or array_like, shape (p,), default 0.0
-        The setpoint of each output, in output units, where a step does not give one.
-    terminal : {"none", "output", "state"}, default "none"
-        ``"output"``: the predicted outputs end at steady state on the setpoint;
-        ``"state"``: the predicted state at sample ``terminal_step`` equals the steady state
-        (the MIQP paper's stability condition). A step that the condition makes infeasible
-        holds and says so.
-    terminal_step : int, optional
-        ``N ≤ P`` for ``terminal = "state"``, in samples; default ``P``.
-    estimator : {"bias", "kalman", "kalman_input"}, default "bias"
-        ``"bias"``: the DMC output bias (the model run open loop, ``y − C x̂`` held over the
-        horizon). ``"kalman"``: a steady-state Kalman filter with an integrating
-        disturbance on each output (offset-free). ``"kalman_input"``: the same with an
-        integrating disturbance on each input, for integrating plants.
-    kalman_state_noise : float, default 1e-4
-        The Kalman filters' process-noise covariance on the model's states (times the
-        identity), in (state unit)².
-    kalman_disturbance_noise : float, default 1e-2
-        Their covariance of the integrating disturbances' random walk.
-    kalman_measurement_noise : float, default 1e-2
-        Their measurement-noise covariance, in (output unit)².
-    solver : str, default "daqp"
-        The name of a registered solver adapter (``backlash_mpc.control.solvers.SOLVERS``);
-        the package registers DAQP.
-    solver_options : SolverOptions
-        Time and iteration limits and the accepted suboptimality of each solve.
-    memory_limit : float, default 4 GiB
-        The most memory, in bytes, the controller's prediction and QP matrices may take; a
-        larger problem is refused when the controller is built, before allocating.
-
-    See Also
-    --------
-    backlash_mpc.MPC, backlash_mpc.MIQPMPC, backlash_mpc.HybridMPC : what takes them.
-
-    Examples
-    --------
-    >>> settings = MPCSettings(prediction_horizon=30, control_horizon=2, move_weight=[0.5, 0.1])
-    >>> settings.move_max is None, settings.estimator
-    (True, 'bias')
-    >>> settings.replace(move_max=0.1).move_max
-    0.1
-    """
-
-    prediction_horizon: int = 20
-    control_horizon: int = 1
-    output_weight: Any = 1.0  # Q diagonal, per output
-    move_weight: Any = 0.1  # R diagonal, per input
-    irv_weight: Any = 0.0  # S diagonal, per input
-    irv: Any = 0.0  # ideal resting values, per input
-    input_min: Any = None
-    input_max: Any = None
-    move_max: Any = None
-    command_min: Any = None  # valve command limits; default: input limits
-    command_max: Any = None
-    output_min: Any = None  # soft limits, per output (use -inf/inf for none)
-    output_max: Any = None
-    soft_linear_penalty: float = 1e3  # ρ₁
-    soft_quadratic_penalty: float = 1e4  # ρ₂
-    terminal_weight: Any = 0.0  # Q_f: scalar (× I) or n × n over the model's states
-    setpoint: Any = 0.0  # default setpoint, per output
-    terminal: str = "none"  # "none", "output" (steady state at setpoint) or "state" (x̂(k+N) = x_ss)
-    terminal_step: int | None = None  # N for terminal = "state"; default P
-    # estimator: "bias" (DMC: d = y − C x̂ of the open-loop model, held over the horizon) or
-    # "kalman" (steady-state Kalman filter on the model with an integrating disturbance on
-    # each output: offset-free; the covariances are these scalars times identities) or
-    # "kalman_input" (the same filter with an integrating disturbance on each input: for
-    # integrating plants; see control/estimators.py)
-    estimator: str = "bias"
-    kalman_state_noise: float = 1e-4  # process noise on the model's states
-    kalman_disturbance_noise: float = 1e-2  # on the output disturbances (their random walk)
-    kalman_measurement_noise: float = 1e-2  # on the measurements
-    solver: str = "daqp"
-    solver_options: SolverOptions = field(default_factory=SolverOptions)
-    # largest memory, in bytes, the controller's prediction and QP matrices may need; a
-    # larger problem (e.g. a horizon of 100,000) is refused at construction, before allocating
-    memory_limit: float = 4 * 2**30
-
-    def replace(self, **changes: Any) -> MPCSettings:
-        """A copy with some fields changed.
-
-        Parameters
-        ----------
-        **changes
-            Fields and their new values.
-
-        Returns
-        -------
-        MPCSettings
-            A new settings object; this one is not changed.
-        """
-        return replace(self, **changes)
 
 
 @dataclass(frozen=True)

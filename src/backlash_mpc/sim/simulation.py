@@ -37,24 +37,30 @@ from ..plant.valves import Valve
 from .results import SimulationResult
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class StepChange:
-    """A step to ``value`` at sample ``time`` in a disturbance channel, an input (added to
-    that valve's position) or, for setpoint changes, an output; held from then on. With
-    ``ramp = R > 0`` samples the level moves linearly from its level before ``time`` to
-    ``value`` at sample ``time + R`` instead."""
+    """A step to ``value`` at sample ``at_sample`` (a sample index, not a time in the model's
+    unit) in a disturbance channel, an input (added to that valve's position) or, for
+    setpoint changes, an output; held from then on. With ``ramp_samples = R > 0`` the level
+    moves linearly from its level before ``at_sample`` to ``value`` at sample
+    ``at_sample + R`` instead. Everything but the channel is a keyword:
+    ``StepChange("feed", at_sample=10, value=0.1)``."""
 
     channel: str
-    time: int
+    at_sample: int
     value: float
-    ramp: int = 0
+    ramp_samples: int = 0
 
-    def __post_init__(self) -> None:
-        if not isinstance(self.channel, str):
-            raise ValidationTypeError("channel", "a signal name", self.channel)
-        as_int("time", self.time, minimum=0)
-        as_scalar("value", self.value)
-        as_int("ramp", self.ramp, minimum=0)
+    def __init__(self, channel: str, *, at_sample: int, value: float, ramp_samples: int = 0) -> None:
+        if not isinstance(channel, str):
+            raise ValidationTypeError("channel", "a signal name", channel)
+        as_int("at_sample", at_sample, minimum=0)
+        as_scalar("value", value)
+        as_int("ramp_samples", ramp_samples, minimum=0)
+        object.__setattr__(self, "channel", channel)
+        object.__setattr__(self, "at_sample", at_sample)
+        object.__setattr__(self, "value", value)
+        object.__setattr__(self, "ramp_samples", ramp_samples)
 
 
 @dataclass(frozen=True)
@@ -93,19 +99,19 @@ def _apply_changes(
 ) -> None:
     """Write each step change into its signal's level array, in time order."""
     steps = next(iter(levels.values())).shape[0]
-    for n_change, ch in sorted(enumerate(changes), key=lambda item: getattr(item[1], "time", 0)):
+    for n_change, ch in sorted(enumerate(changes), key=lambda item: getattr(item[1], "at_sample", 0)):
         if not isinstance(ch, StepChange):
             raise ValidationTypeError(f"{what}[{n_change}]", "a StepChange", type(ch).__name__)
         if ch.channel not in names:
             raise ValidationError(f"{what}[{n_change}].channel", f"one of {sorted(names)}", ch.channel)
-        t = as_int(f"{what}[{n_change}].time", ch.time, minimum=0)
+        t = as_int(f"{what}[{n_change}].at_sample", ch.at_sample, minimum=0)
         if t >= steps:
             raise ValidationError(
-                f"{what}[{n_change}].time", f"a sample index below the run's length ({steps} samples)", t
+                f"{what}[{n_change}].at_sample", f"a sample index below the run's length ({steps} samples)", t
             )
         value = as_scalar(f"{what}[{n_change}].value", ch.value)
         kind, idx = names[ch.channel]
-        ramp = as_int(f"{what}[{n_change}].ramp", ch.ramp, minimum=0)
+        ramp = as_int(f"{what}[{n_change}].ramp_samples", ch.ramp_samples, minimum=0)
         level = levels[kind][:, idx]
         if ramp == 0:
             level[t:] = value

@@ -243,7 +243,9 @@ def _step_changes(
                 f"{path}.time", f"a sample index below simulation.steps ({steps}): the run ends before it", t
             )
         ramp = _integer(it.get("ramp", 0), f"{path}.ramp", minimum=0, maximum=10_000_000)
-        out.append(StepChange(name, t, _number(it["value"], f"{path}.value"), ramp))
+        out.append(
+            StepChange(name, at_sample=t, value=_number(it["value"], f"{path}.value"), ramp_samples=ramp)
+        )
     return out
 
 

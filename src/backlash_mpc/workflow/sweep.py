@@ -219,7 +219,7 @@ def metric_names(study: Study) -> list[str]:
     """Every metric column a run of this study produces (from a short trial run that reaches
     the scenario's last event)."""
     sc = scenario_from_dict(study.runs[0].data)
-    last = max((e.time for e in (*sc.disturbances, *sc.setpoint_changes)), default=0)
+    last = max((e.at_sample for e in (*sc.disturbances, *sc.setpoint_changes)), default=0)
     sc = dataclasses.replace(sc, steps=max(2, last + 1))
     row = flatten_metrics(run_scenario(sc, ["standard"]).metrics["standard"])
     names = [k for k, v in row.items() if not isinstance(v, str)]

@@ -85,7 +85,7 @@ class PlantServer:
         self.scenario, self.security = scenario, security
         self.lockstep = lockstep
         self.speed = None if speed is None else float(speed)
-        last = max((ch.time for ch in (*scenario.disturbances, *scenario.setpoint_changes)), default=-1)
+        last = max((ch.at_sample for ch in (*scenario.disturbances, *scenario.setpoint_changes)), default=-1)
         if steps is not None and not (isinstance(steps, int) and steps > last and steps >= 1):
             raise ValidationError(
                 "--steps", f"a whole number above the scenario's last event (sample {last}) and >= 1", steps
