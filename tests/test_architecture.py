@@ -205,3 +205,89 @@ def test_imports_are_resolved_relative_to_the_module(
     source: str, module: str, package: bool, expected: set[str]
 ) -> None:
     assert imports_of(source, module, package) == expected
+
+
+CONTROL_MAX_LINES = 600  # control/ (issue 20): every file of it at most this long
+
+
+def test_control_files_are_at_most_600_lines() -> None:
+    long = {
+        str(p.relative_to(PACKAGE)): n
+        for p in (PACKAGE / "control").rglob("*.py")
+        if (n := len(p.read_text(encoding="utf-8").splitlines())) > CONTROL_MAX_LINES
+    }
+    assert not long, long
+
+
+def private_overrides() -> set[str]:
+    """``module.Class._method`` for every method or property a class of the package defines
+    that overrides a private one of a base class from another module."""
+    import importlib
+    import inspect
+
+    found: set[str] = set()
+    for path in sorted(PACKAGE.rglob("*.py")):
+        name = module_name(path)
+        if name.startswith("bench") or name == "":
+            continue
+        mod = importlib.import_module("backlash_mpc." + name if name else "backlash_mpc")
+        for _, cls in inspect.getmembers(mod, inspect.isclass):
+            if cls.__module__ != mod.__name__:
+                continue
+            for attr, value in vars(cls).items():
+                if (
+                    not attr.startswith("_")
+                    or attr.startswith("__")
+                    or not callable(value)
+                    and not isinstance(value, property)
+                ):
+                    continue
+                for base in cls.__mro__[1:]:
+                    if attr in vars(base):
+                        if base.__module__ != cls.__module__ and base.__module__.startswith("backlash_mpc"):
+                            found.add(f"{cls.__module__.removeprefix('backlash_mpc.')}.{cls.__name__}.{attr}")
+                        break
+    return found
+
+
+# The template-method hooks the MIQP and hybrid MPCs still override (issue 20 item 1 replaces
+# them with a described problem); this list may only shrink: a new override of another
+# module's private method fails here.
+KNOWN_PRIVATE_OVERRIDES = {
+    "control.miqp.MIQPMPC." + h
+    for h in (
+        "_build_problem",
+        "_extra_variables",
+        "_extra_rows",
+        "_n_extra_params",
+        "_extra_theta",
+        "_extra_bounds_affine",
+        "_extra_bounds",
+        "_regularisation",
+        "_command_from_solution",
+        "_kernel_backlash",
+    )
+} | {
+    "control.hybrid.HybridMPC." + h
+    for h in (
+        "_build_problem",
+        "_extra_variables",
+        "_extra_rows",
+        "_n_extra_params",
+        "_extra_theta",
+        "_extra_bounds_affine",
+        "_take_position",
+        "_advance",
+        "_solve_step",
+        "_regularisation",
+        "_command_from_solution",
+        "_kernel_backlash",
+        "_step_compiled",
+        "_last",
+    )
+}
+
+
+def test_no_class_overrides_another_modules_private_methods_beyond_the_known_hooks() -> None:
+    found = private_overrides()
+    assert found <= KNOWN_PRIVATE_OVERRIDES, sorted(found - KNOWN_PRIVATE_OVERRIDES)

@@ -3,6 +3,7 @@ returns, and the protocol the simulator (and the live loop) drive a controller t
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -34,6 +35,21 @@ class Measurement:
     outputs: Any
     positions: Any = None
     measured_disturbances: Any = None
+
+
+def all_finite(a: FloatArray) -> bool:
+    """``np.all(np.isfinite(a))``, faster (a step's hot path): a NaN or inf makes ``a·a``
+    non-finite; a finite ``a`` whose square overflows takes the exact test."""
+    return math.isfinite(a @ a) or bool(np.isfinite(a).all())
+
+
+def floats(a: Any) -> FloatArray:
+    """``a`` as a float array, or an empty one when it is not numbers (the caller then
+    validates it, naming the field)."""
+    try:
+        return np.asarray(a, dtype=float)
+    except (TypeError, ValueError):
+        return np.zeros(0)
 
 
 def outputs_of(measurement: Measurement | Any) -> Any:

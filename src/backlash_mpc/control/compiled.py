@@ -43,6 +43,11 @@ class CompiledStep:
         self._compiled = bool(value)
         self._fast_for = None  # decided again at the next step
 
+    @property
+    def runs_compiled(self) -> bool:
+        """The last step went through the compiled kernel's set-up (``prepare`` made one)."""
+        return self._fast is not None
+
     def prepare(self) -> None:
         """Set up the compiled step now rather than at the first step (which then takes the
         time of loading numba's cached kernel, or compiling it on a new machine). Call it

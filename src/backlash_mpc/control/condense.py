@@ -233,4 +233,116 @@ def step_map(
     return np.ascontiguousarray(K)
 
 
-__all__ = ["Prediction", "condense_cost", "parameter_layout", "prediction", "reachable_states", "step_map"]
+def soft_limit_rows(
+    G: FloatArray,
+    soft_outputs: np.ndarray,
+    output_min: FloatArray,
+    output_max: FloatArray,
+    P: int,
+    p: int,
+    nv: int,
+) -> list[tuple[float, int, np.ndarray, FloatArray]]:
+    """The rows of the soft output limits over ``nv`` variables (the moves first, then one
+    slack per soft-limited output): per limited side ``(side, output, prediction rows, A)``
+    with ``A z = G_j z − side·ε``.
+
+    Predictions that no move can change (inside the dead time) are left out: constraining
+    them would only fix the slack and let the rest of the horizon sit above the limit."""
+    nz = G.shape[1]
+    out = []
+    for k_s, i in enumerate(soft_outputs):
+        for side, finite in ((1.0, np.isfinite(output_max[i])), (-1.0, np.isfinite(output_min[i]))):
+            if not finite:
+                continue
+            idx = np.arange(P) * p + i
+            idx = idx[np.any(np.abs(G[idx]) > 1e-12 * max(1.0, float(np.abs(G).max())), axis=1)]
+            if len(idx) == 0:
+                continue
+            Ar = np.zeros((len(idx), nv))
+            Ar[:, :nz] = G[idx]
+            Ar[:, nz + k_s] = -side
+            out.append((side, int(i), idx, Ar))
+    return out
+
+
+def terminal_rows(
+    terminal: str, Q: FloatArray, C: FloatArray, Xss: FloatArray, GzNt: Any, m: int, M: int, n: int, nv: int
+) -> tuple[FloatArray, np.ndarray]:
+    """The terminal equality's rows over ``nv`` variables: the steady state of the final input
+    at the setpoint on the tracked outputs (``"output"``), or ``x̂(k+N) = x_ss`` (``"state"``);
+    and the tracked outputs (empty unless ``"output"``)."""
+    nz = M * m
+    last = np.kron(np.ones((1, M)), np.eye(m))
+    tracked = np.zeros(0, dtype=int)
+    if terminal == "output":
+        tracked = np.flatnonzero(Q > 0)
+        At = np.zeros((len(tracked), nv))
+        At[:, :nz] = (C @ Xss @ last)[tracked]
+    elif terminal == "state":
+        At = np.zeros((n, nv))
+        At[:, :nz] = GzNt - Xss @ last
+    else:
+        At = np.zeros((0, nv))
+    return At, tracked
+
+
+def soft_limit_bounds(
+    bounds: tuple[FloatArray, FloatArray, FloatArray, FloatArray],
+    soft_rows: list[tuple[slice, float, int, np.ndarray]],
+    output_min: FloatArray,
+    output_max: FloatArray,
+    free: tuple[FloatArray, FloatArray],
+    lay: dict[str, slice],
+    nv: int,
+) -> None:
+    """The soft limits' bounds as affine maps of θ, into ``bounds = (Klo, clo, Khi, chi)``:
+    ``y_max − ŷ₀`` (upper side) or ``y_min − ŷ₀`` (lower side), with the free response
+    ``ŷ₀ = CΦ x + CG_u u + b`` (``free = (CΦ, CG_u)``)."""
+    Klo, clo, Khi, chi = bounds
+    CPhi, CGu = free
+    ux = np.arange(lay["u"].start, lay["u"].stop)
+    for rsl, side, out, idx in soft_rows:
+        rows = np.arange(nv + rsl.start, nv + rsl.stop)
+        K, c = (Khi, chi) if side > 0 else (Klo, clo)
+        c[rows] = output_max[out] if side > 0 else output_min[out]
+        K[rows, lay["x"]] = -CPhi[idx]
+        K[np.ix_(rows, ux)] = -CGu[idx]
+        K[rows, lay["b"].start + out] = -1.0
+
+
+def terminal_bounds(
+    terminal: str,
+    tracked: np.ndarray,
+    C: FloatArray,
+    Xss: FloatArray,
+    pred: Prediction,
+    lay: dict[str, slice],
+) -> FloatArray:
+    """The terminal equality's right-hand side as a map of θ (both bounds): ``r − b −
+    C x_ss(u)`` on the tracked outputs (``"output"``), else ``−(A^N x̂ + (S^N − X_ss) u)``."""
+    ux = np.arange(lay["u"].start, lay["u"].stop)
+    rs, bs = lay["r"], lay["b"]
+    if terminal == "output":
+        Kt = np.zeros((len(tracked), lay["one"].stop))
+        Kt[np.arange(len(tracked)), rs.start + tracked] = 1.0
+        Kt[np.arange(len(tracked)), bs.start + tracked] = -1.0
+        Kt[:, ux] = -(C @ Xss)[tracked]
+        return Kt
+    Kt = np.zeros((pred.ANt.shape[0], lay["one"].stop))
+    Kt[:, lay["x"]] = -pred.ANt
+    Kt[:, ux] = -(pred.SNt - Xss)
+    return Kt
+
+
+__all__ = [
+    "Prediction",
+    "condense_cost",
+    "parameter_layout",
+    "prediction",
+    "reachable_states",
+    "soft_limit_bounds",
+    "soft_limit_rows",
+    "step_map",
+    "terminal_bounds",
+    "terminal_rows",
+]

@@ -88,17 +88,18 @@ from .._validation import FloatArray, as_scalar, as_vector
 from ..errors import ValidationError, ValidationTypeError
 from ..plant.models import LinearModel
 from ..plant.valves import Valve
+from . import hybrid_plan
 from .base import ExtraRows, ExtraVariables, MPCSettings
+from .hybrid_plan import HOLD_TOLERANCE
 from .mpc import MPC
 from .solvers import BINARY, INEQUALITY, SolveOutcome
 from .tuning import backlash_estimate_from, refuse_backlash_keyword, require_command_limits
 
 MOVE_PENALTIES = ("position", "command")
-HOLD_TOLERANCE = 1e-9  # position moves at most this large are holds
 _C, _DOWN, _UP = 0, 1, 2  # positions within a (move, valve) block of extras
 
 
-class HybridMPC(MPC):
+class HybridMPC(MPC):  # (the convex case's box: _box, _box_l, set by hybrid_plan.convex_qp)
     """MPC that plans the backlash valves' commands with the play operator in the model.
 
     Parameters
@@ -159,8 +160,6 @@ class HybridMPC(MPC):
         self._reg_rel = as_scalar("regularisation", regularisation, minimum=0.0, strict_minimum=True)
         super().__init__(model, settings, valve=valve, **overrides)
         self._convex = self._build_convex()
-
-    # --- construction --------------------------------------------------------------------
 
     def _build_problem(self) -> None:
         m, bl = self._m, self._bl
@@ -369,36 +368,8 @@ class HybridMPC(MPC):
                 clo[k], Klo[k, e0 + 3 * nb + b] = 0.0, 1.0
 
     def _build_convex(self) -> MPC | None:
-        """The convex case's QP: the standard MPC with each backlash valve's position limits
-        tightened to ``[c_min + d̂, c_max − d̂]`` (``None`` where the case cannot arise)."""
-        if (
-            not self.detect_convex
-            or self.move_penalty != "position"
-            or np.any(np.isfinite(self.command_rate_max))
-        ):
-            return None
-        if not len(self._bl):
-            return None
-        bl, d = self._bl, self.backlash_estimate
-        lo, hi = self.input_min.copy(), self.input_max.copy()
-        lo[bl] = np.maximum(lo[bl], self.command_min[bl] + d[bl])
-        hi[bl] = np.minimum(hi[bl], self.command_max[bl] - d[bl])
-        if np.any(lo >= hi):
-            return None
-        self._box = (self.command_min[bl] + d[bl], self.command_max[bl] - d[bl])
-        self._box_l = [(int(j), float(a), float(b)) for j, a, b in zip(bl, *self._box, strict=True)]
-        s = self.settings.replace(
-            input_min=lo,
-            input_max=hi,
-            move_max=self.move_max,
-            command_min=self.command_min,
-            command_max=self.command_max,
-        )
-        inner = MPC(self.model, s)  # (the same model and estimator: the same θ up to r)
-        k = self._sl_r.stop
-        if inner._sl_r.stop != k or inner._theta.shape[0] - 1 != k or not np.array_equal(inner._AB, self._AB):
-            return None  # (never seen: a model the two would realise differently)
-        return inner
+        """The convex case's QP (:func:`.hybrid_plan.convex_qp`; ``None``: it cannot arise)."""
+        return hybrid_plan.convex_qp(self)
 
     # --- state -----------------------------------------------------------------------------
 
@@ -478,8 +449,6 @@ class HybridMPC(MPC):
         self._c_before = self._c
         super()._advance(u_new, command, z)
 
-    # --- per step --------------------------------------------------------------------------
-
     def _convex_now(self) -> bool:
         if self._convex is None:
             return False
@@ -550,8 +519,6 @@ class HybridMPC(MPC):
                 u_new[j] = v_prev
                 command[j] = self._c[j]
 
-    # --- the compiled step -------------------------------------------------------------------
-
     _kernel_reproduces_hooks = True  # (by its own kernel)
     _kernel_kind = "hybrid"
 
@@ -604,8 +571,6 @@ class HybridMPC(MPC):
             return (self._kernel_u_prev, out[nz + 2 * m : -1], out[: self._convex._nv], True)
         return (self._kernel_u_prev, out[nz + 2 * m : -1], out[:nz], False)
 
-    # --- introspection -----------------------------------------------------------------------
-
     @property
     def convex_case(self) -> bool:
         """Whether the next step is the convex case (solved as a QP)."""
@@ -613,44 +578,14 @@ class HybridMPC(MPC):
         return self._convex_now()
 
     def last_plan(self) -> tuple[FloatArray, FloatArray]:
-        """The last applied step's plan: predicted positions and commands, each (M, m).
-
-        From the mixed-integer solution, the commands are its ``c_i``; from the convex
-        case's QP, the inverse ``v ± d̂`` on each planned move's sign (held within 1e-9)."""
-        if self._last is None:
-            raise ValidationError("last_plan", "a step that applied a plan first", None)
-        v0, xt, z, convex = self._last
-        m, M, nb = self._m, self.M, len(self._bl)
-        moves = z[: M * m].reshape(M, m)
-        pos = v0 + np.cumsum(moves, axis=0)
-        cmd = pos.copy()
-        for b, j in enumerate(int(x) for x in self._bl):
-            if not convex:
-                cmd[:, j] = z[self._c_idx[:, b]]
-                continue
-            c = xt[b]
-            for i in range(M):
-                if moves[i, j] > HOLD_TOLERANCE:
-                    c = pos[i, j] + xt[nb + b]
-                elif moves[i, j] < -HOLD_TOLERANCE:
-                    c = pos[i, j] - xt[2 * nb + b]
-                cmd[i, j] = c
-        return pos, cmd
+        """The last applied plan: positions and commands, (M, m) each (:func:`.hybrid_plan.last_plan`)."""
+        return hybrid_plan.last_plan(self)
 
     def plan_cost(
         self, moves: Any, commands: Any, measurement: Any, setpoint: Any = None, slack: Any = None
     ) -> float:
-        """The hybrid's cost ``J`` of a plan (position moves and commands, each (M, m)) by
-        plain simulation: :meth:`MPC.cost` with ``R`` on the moves it penalises, plus ``R``
-        on the backlash valves' command moves with the ``"command"`` penalty."""
-        from .._validation import as_matrix
-
-        mv = as_matrix("moves", moves, (self.M, self._m))
-        cm = as_matrix("commands", commands, (self.M, self._m))
-        J = self.cost(mv, measurement, setpoint, slack)
-        J -= float(np.sum(self._R_command * mv**2))
-        dc = np.diff(np.vstack([self._c, cm]), axis=0)
-        return J + float(np.sum(self._R_command * dc**2))
+        """The hybrid's cost ``J`` of a plan by plain simulation (:func:`.hybrid_plan.plan_cost`)."""
+        return hybrid_plan.plan_cost(self, moves, commands, measurement, setpoint, slack)
 
     @property
     def n_binaries(self) -> int:

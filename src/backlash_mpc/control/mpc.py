@@ -30,7 +30,7 @@ from ..errors import ModelError, ValidationError, ValidationTypeError
 from ..plant.models import LinearModel, rest_state
 from ..plant.valves import Valve
 from . import reference
-from .base import ExtraRows, ExtraVariables, Measurement, MPCSettings, StepResult, outputs_of
+from .base import ExtraRows, ExtraVariables, Measurement, MPCSettings, StepResult, all_finite, floats
 from .compiled import CompiledStep
 from .condense import (
     add_residuals,
@@ -39,7 +39,11 @@ from .condense import (
     parameter_layout,
     prediction,
     reachable_states,
+    soft_limit_bounds,
+    soft_limit_rows,
     step_map,
+    terminal_bounds,
+    terminal_rows,
 )
 from .estimators import feed_measured, internal_model, make_estimator
 from .solvers import (
@@ -56,22 +60,6 @@ from .solvers import (
 from .tuning import refuse_backlash_keyword, resolve_tuning, with_valve_limits
 
 STATUS_HELD_BAD_MEASUREMENT = "bad_measurement"
-_EMPTY = np.zeros(0)
-
-
-def _all_finite(a: FloatArray) -> bool:
-    """``np.all(np.isfinite(a))``, faster: a NaN or inf makes ``a·a`` non-finite; a finite
-    ``a`` whose square overflows takes the exact test."""
-    return math.isfinite(a @ a) or bool(np.isfinite(a).all())
-
-
-def _floats(a: Any) -> FloatArray:
-    """``a`` as a float array, or an empty one when it is not numbers (the caller then
-    validates it, naming the field)."""
-    try:
-        return np.asarray(a, dtype=float)
-    except (TypeError, ValueError):
-        return _EMPTY
 
 
 class MPC(CompiledStep):
@@ -269,50 +257,21 @@ class MPC(CompiledStep):
             rhi.append(np.full((M - 1) * m, np.inf))
             rkind.append(np.zeros((M - 1) * m, dtype=np.int8))
         # soft output limits: G_j z − ε ≤ y_max − F_j and G_j z + ε ≥ y_min − F_j
-        start = (M - 1) * m
-        sel = []
-        for k_s, i in enumerate(self._soft_outputs):
-            for side, finite in (
-                (1.0, np.isfinite(self.output_max[i])),
-                (-1.0, np.isfinite(self.output_min[i])),
-            ):
-                if not finite:
-                    continue
-                # Predictions that no move can change (inside the dead time) are left out:
-                # constraining them would only fix the slack and let the rest of the
-                # horizon sit above the limit.
-                idx = np.arange(P) * p + i
-                idx = idx[
-                    np.any(np.abs(self._G[idx]) > 1e-12 * max(1.0, float(np.abs(self._G).max())), axis=1)
-                ]
-                nr = len(idx)
-                if nr == 0:
-                    continue
-                Ar = np.zeros((nr, nv))
-                Ar[:, :nz] = self._G[idx]
-                Ar[:, nz + k_s] = -side
-                rows.append(Ar)
-                rlo.append(np.full(nr, -np.inf))  # one-sided: _bounds sets only the limited side
-                rhi.append(np.full(nr, np.inf))
-                rkind.append(np.zeros(nr, dtype=np.int8))
-                sel.append((side, i, idx))
+        limited = soft_limit_rows(self._G, self._soft_outputs, self.output_min, self.output_max, P, p, nv)
         self._soft_rows = []
-        pos = start
-        for side, i, idx in sel:
-            self._soft_rows.append((slice(pos, pos + len(idx)), side, i, idx))
-            pos += len(idx)
+        pos = (M - 1) * m
+        for side, i, idx, Ar in limited:
+            nr = len(idx)
+            rows.append(Ar)
+            rlo.append(np.full(nr, -np.inf))  # one-sided: _bounds sets only the limited side
+            rhi.append(np.full(nr, np.inf))
+            rkind.append(np.zeros(nr, dtype=np.int8))
+            self._soft_rows.append((slice(pos, pos + nr), side, i, idx))
+            pos += nr
         # terminal equality: steady state of the final input at the setpoint, or x̂(k+N) = x_ss
-        last = np.kron(np.ones((1, M)), np.eye(m))
-        if self.terminal == "output":
-            tracked = np.flatnonzero(self.Q > 0)
-            At = np.zeros((len(tracked), nv))
-            At[:, :nz] = (self._C @ self._Xss @ last)[tracked]
-            self._terminal_outputs = tracked
-        elif self.terminal == "state":
-            At = np.zeros((n, nv))
-            At[:, :nz] = self._pred.GzNt - self._Xss @ last
-        else:
-            At = np.zeros((0, nv))
+        At, self._terminal_outputs = terminal_rows(
+            self.terminal, self.Q, self._C, self._Xss, self._pred.GzNt, m, M, n, nv
+        )
         self._terminal_rows = slice(pos, pos + At.shape[0])
         if At.shape[0]:
             rows.append(At)
@@ -368,26 +327,12 @@ class MPC(CompiledStep):
                 k = nv + (i - 1) * m + j
                 clo[k], chi[k] = self.input_min[j], self.input_max[j]
                 Klo[k, ux[j]] = Khi[k, ux[j]] = -1.0
-        # soft output limits: y_max − ŷ₀ (upper side) or y_min − ŷ₀ (lower side), with the
-        # free response ŷ₀ = CΦ x + CG_u u + b
-        for rsl, side, out, idx in self._soft_rows:
-            rows = np.arange(nv + rsl.start, nv + rsl.stop)
-            K, c = (Khi, chi) if side > 0 else (Klo, clo)
-            c[rows] = self.output_max[out] if side > 0 else self.output_min[out]
-            K[rows, xs] = -self._CPhi[idx]
-            K[np.ix_(rows, ux)] = -self._CGu[idx]
-            K[rows, bs.start + out] = -1.0
+        bounds = (Klo, clo, Khi, chi)
+        free = (self._CPhi, self._CGu)
+        soft_limit_bounds(bounds, self._soft_rows, self.output_min, self.output_max, free, lay, nv)
         if self.terminal != "none":
             rows = np.arange(nv + self._terminal_rows.start, nv + self._terminal_rows.stop)
-            Kt = np.zeros((len(rows), nth))
-            if self.terminal == "output":
-                t = self._terminal_outputs
-                Kt[np.arange(len(t)), rs.start + t] = 1.0
-                Kt[np.arange(len(t)), bs.start + t] = -1.0
-                Kt[:, ux] = -(self._C @ self._Xss)[t]
-            else:
-                Kt[:, xs] = -self._pred.ANt
-                Kt[:, ux] = -(self._pred.SNt - self._Xss)
+            Kt = terminal_bounds(self.terminal, self._terminal_outputs, self._C, self._Xss, self._pred, lay)
             Klo[rows], Khi[rows] = Kt, Kt
             clo[rows], chi[rows] = 0.0, 0.0
         self._extra_bounds_affine(Klo, clo, Khi, chi, nv)
@@ -494,20 +439,20 @@ class MPC(CompiledStep):
                 self._take_position(measurement.positions)
             measured_disturbance = measurement.measured_disturbances
             measurement = measurement.outputs
-        y = _floats(measurement)
+        y = floats(measurement)
         if y.shape != (p,):  # (as_vector names the field, for a string too)
             y = as_vector("measurement", measurement, p, finite=False, allow_nan=True)
         if setpoint is None:
             r = self.default_setpoint
         else:
-            r = _floats(setpoint)
+            r = floats(setpoint)
             if r.shape != (p,):
                 r = as_vector("setpoint", setpoint, p)
         wm = self._measured_states
         if wm.size and not feed_measured(self._x, wm, measured_disturbance):
             msg = "measured disturbance is not finite; held the last command"
             return self._hold(STATUS_HELD_BAD_MEASUREMENT, msg, 0.0)
-        if self.estimator.corrects and _all_finite(y):  # (a bad measurement corrects nothing)
+        if self.estimator.corrects and all_finite(y):  # (a bad measurement corrects nothing)
             y = self.estimator.correct(self._x, y)
         if self._fast_for is not self._solver:  # first step, or a new solver adapter
             self.prepare()
@@ -518,8 +463,8 @@ class MPC(CompiledStep):
                 return res
         self._fill_theta(y, r)
         # the rest of θ (state, u, direction) is finite: one test covers y and r
-        if not _all_finite(self._theta):
-            if not _all_finite(r):
+        if not all_finite(self._theta):
+            if not all_finite(r):
                 as_vector("setpoint", setpoint, p)  # raises, naming the field
             return self._hold(
                 STATUS_HELD_BAD_MEASUREMENT, "measurement is not finite; held the last command", 0.0
@@ -534,7 +479,7 @@ class MPC(CompiledStep):
             why = f"solver: {out.message}; held the last command"
             return self._hold(status._value_, why, out.solve_time, out.nodes, out.iterations)
         z = out.x
-        if not _all_finite(z):
+        if not all_finite(z):
             why = "solver returned a non-finite point; held"
             return self._hold(SolveStatus.FAILED.value, why, out.solve_time, out.nodes, out.iterations)
         m = self._m
@@ -623,7 +568,7 @@ class MPC(CompiledStep):
         t, iters = solve_time, iterations
         return StepResult(self._c.copy(), u, no_moves, status, False, math.nan, t, message, nodes, iters)
 
-    # --- introspection used by tests and benchmarks ----------------------------------------
+    # --- introspection used by tests and benchmarks (and the solver they read) --------------
 
     @property
     def problem(self) -> QPProblem:
@@ -631,39 +576,16 @@ class MPC(CompiledStep):
         return self._problem
 
     def current_problem(self, measurement: Any, setpoint: Any = None) -> tuple[QPProblem, float]:
-        """The QP this step would solve, and the constant ``c`` such that
-        ``½zᵀHz + fᵀz + c`` is the cost ``J`` (before regularisation of binaries).
-
-        Does not change the controller's state.
-        """
-        y = as_vector("measurement", outputs_of(measurement), self._p)
-        r = self.default_setpoint if setpoint is None else as_vector("setpoint", setpoint, self._p)
-        est = self.estimator
-        x0, snap = self._x.copy(), est.snapshot()  # the corrected estimate, without keeping it
-        self._fill_theta(est.correct(self._x, y), r)
-        f, lower, upper, cres = self._step_data()
-        self._x[:] = x0
-        est.restore(snap)
-        prob = QPProblem(
-            self._H.copy(),
-            f.copy(),
-            self._problem.A.copy(),
-            lower.copy(),
-            upper.copy(),
-            self._problem.kind.copy(),
-        )
-        return prob, float(cres @ cres)
+        """The QP this step would solve and its cost constant (:func:`.reference.current_problem`)."""
+        return reference.current_problem(self, measurement, setpoint)
 
     def predict(self, moves: Any, measurement: Any) -> tuple[FloatArray, FloatArray]:
-        """``(ŷ, u)`` over the horizon for given moves, by plain simulation of the internal
-        model (:func:`.reference.predict`: the check on the condensed QP)."""
+        """``(ŷ, u)`` over the horizon for given moves by plain simulation (:func:`.reference.predict`)."""
         return reference.predict(self, moves, measurement)
 
     def cost(self, moves: Any, measurement: Any, setpoint: Any = None, slack: Any = None) -> float:
         """The cost ``J`` of a plan by plain simulation (:func:`.reference.cost`)."""
         return reference.cost(self, moves, measurement, setpoint, slack)
-
-    # --- what the benchmarks read ----------------------------------------------------------
 
     @property
     def solver(self) -> QPSolver:
@@ -671,13 +593,7 @@ class MPC(CompiledStep):
         return self._solver
 
     @property
-    def runs_compiled(self) -> bool:
-        """The last step went through the compiled kernel's set-up (``prepare`` made one)."""
-        return self._fast is not None
-
-    @property
-    def extra_start(self) -> int:
-        """Index of the first extra variable (after the moves and the slacks)."""
+    def extra_start(self) -> int:  # (after the moves and the slacks)
         return self._nz + self._ns
 
 

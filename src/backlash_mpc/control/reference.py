@@ -9,6 +9,8 @@ from typing import Any
 import numpy as np
 
 from .._validation import FloatArray, as_matrix, as_vector
+from .base import outputs_of
+from .solvers import QPProblem
 
 
 def predict(mpc: Any, moves: Any, measurement: Any) -> tuple[FloatArray, FloatArray]:
@@ -54,3 +56,19 @@ def cost(mpc: Any, moves: Any, measurement: Any, setpoint: Any = None, slack: An
         eps = as_vector("slack", slack, len(mpc._soft_outputs))
         J += mpc.rho1 * float(np.sum(eps)) + mpc.rho2 * float(eps @ eps)
     return J
+
+
+def current_problem(mpc: Any, measurement: Any, setpoint: Any = None) -> tuple[QPProblem, float]:
+    """The QP ``mpc``'s next step would solve, and the constant ``c`` such that
+    ``½zᵀHz + fᵀz + c`` is the cost ``J`` (before regularisation of binaries); the
+    controller's state is left as it was."""
+    y = as_vector("measurement", outputs_of(measurement), mpc._p)
+    r = mpc.default_setpoint if setpoint is None else as_vector("setpoint", setpoint, mpc._p)
+    est = mpc.estimator
+    x0, snap = mpc._x.copy(), est.snapshot()  # the corrected estimate, without keeping it
+    mpc._fill_theta(est.correct(mpc._x, y), r)
+    f, lower, upper, cres = mpc._step_data()
+    mpc._x[:] = x0
+    est.restore(snap)
+    A, kind = mpc._problem.A.copy(), mpc._problem.kind.copy()
+    return QPProblem(mpc._H.copy(), f.copy(), A, lower.copy(), upper.copy(), kind), float(cres @ cres)

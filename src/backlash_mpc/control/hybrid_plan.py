@@ -1,0 +1,88 @@
+"""The hybrid MPC's parts outside its step: the convex case's QP, and the last plan and the
+cost of a plan as the tests and figures read them (:class:`~.hybrid.HybridMPC`)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from .._validation import FloatArray, as_matrix
+from ..errors import ValidationError
+from .mpc import MPC
+
+HOLD_TOLERANCE = 1e-9  # position moves at most this large are holds
+
+
+def convex_qp(self: Any) -> MPC | None:
+    """The convex case's QP: the standard MPC with each backlash valve's position limits
+    tightened to ``[c_min + d̂, c_max − d̂]`` (``None`` where the case cannot arise)."""
+    if (
+        not self.detect_convex
+        or self.move_penalty != "position"
+        or np.any(np.isfinite(self.command_rate_max))
+    ):
+        return None
+    if not len(self._bl):
+        return None
+    bl, d = self._bl, self.backlash_estimate
+    lo, hi = self.input_min.copy(), self.input_max.copy()
+    lo[bl] = np.maximum(lo[bl], self.command_min[bl] + d[bl])
+    hi[bl] = np.minimum(hi[bl], self.command_max[bl] - d[bl])
+    if np.any(lo >= hi):
+        return None
+    box = (self.command_min[bl] + d[bl], self.command_max[bl] - d[bl])
+    self._box = box
+    self._box_l = [(int(j), float(a), float(b)) for j, a, b in zip(bl, *box, strict=True)]
+    s = self.settings.replace(
+        input_min=lo,
+        input_max=hi,
+        move_max=self.move_max,
+        command_min=self.command_min,
+        command_max=self.command_max,
+    )
+    inner = MPC(self.model, s)  # (the same model and estimator: the same θ up to r)
+    k = self._sl_r.stop
+    if inner._sl_r.stop != k or inner._theta.shape[0] - 1 != k or not np.array_equal(inner._AB, self._AB):
+        return None  # (never seen: a model the two would realise differently)
+    return inner
+
+
+def last_plan(self: Any) -> tuple[FloatArray, FloatArray]:
+    """The last applied step's plan: predicted positions and commands, each (M, m).
+
+    From the mixed-integer solution, the commands are its ``c_i``; from the convex
+    case's QP, the inverse ``v ± d̂`` on each planned move's sign (held within 1e-9)."""
+    if self._last is None:
+        raise ValidationError("last_plan", "a step that applied a plan first", None)
+    v0, xt, z, convex = self._last
+    m, M, nb = self._m, self.M, len(self._bl)
+    moves = z[: M * m].reshape(M, m)
+    pos = v0 + np.cumsum(moves, axis=0)
+    cmd = pos.copy()
+    for b, j in enumerate(int(x) for x in self._bl):
+        if not convex:
+            cmd[:, j] = z[self._c_idx[:, b]]
+            continue
+        c = xt[b]
+        for i in range(M):
+            if moves[i, j] > HOLD_TOLERANCE:
+                c = pos[i, j] + xt[nb + b]
+            elif moves[i, j] < -HOLD_TOLERANCE:
+                c = pos[i, j] - xt[2 * nb + b]
+            cmd[i, j] = c
+    return pos, cmd
+
+
+def plan_cost(
+    self: Any, moves: Any, commands: Any, measurement: Any, setpoint: Any = None, slack: Any = None
+) -> float:
+    """The hybrid's cost ``J`` of a plan (position moves and commands, each (M, m)) by
+    plain simulation: :meth:`MPC.cost` with ``R`` on the moves it penalises, plus ``R``
+    on the backlash valves' command moves with the ``"command"`` penalty."""
+    mv = as_matrix("moves", moves, (self.M, self._m))
+    cm = as_matrix("commands", commands, (self.M, self._m))
+    J = self.cost(mv, measurement, setpoint, slack)
+    J -= float(np.sum(self._R_command * mv**2))
+    dc = np.diff(np.vstack([self._c, cm]), axis=0)
+    return J + float(np.sum(self._R_command * dc**2))
