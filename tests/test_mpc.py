@@ -353,7 +353,9 @@ def test_hard_limits_hold_in_long_random_closed_loops(seed: int) -> None:
     )
     names = list(plant.disturbance_names) + list(plant.input_names)
     changes = [
-        StepChange(str(rng.choice(names)), int(rng.integers(0, 300)), float(rng.normal(scale=1.5)))
+        StepChange(
+            str(rng.choice(names)), at_sample=int(rng.integers(0, 300)), value=float(rng.normal(scale=1.5))
+        )
         for _ in range(8)
     ]
     setpoints = [

@@ -778,7 +778,7 @@ def _check_loaded(sc: Scenario) -> None:
         assert lim is None or not np.any(np.isnan(lim))
     assert sc.steps >= 1 and sc.seed >= 0
     for ch in sc.disturbances + sc.setpoint_changes:
-        assert ch.time >= 0 and math.isfinite(ch.value)
+        assert ch.at_sample >= 0 and math.isfinite(ch.value)
     assert sc.strategies and set(sc.strategies) <= set(KNOWN_STRATEGIES)
     assert all(math.isfinite(g) and g > 0 for g in sc.retune_grid)
     assert 0 < sc.tail_fraction <= 1

@@ -200,8 +200,8 @@ def test_plot_has_one_axis_per_output_and_input() -> None:
 
 def expected_levels(changes: list[StepChange], names: list[str], N: int) -> np.ndarray:
     out = np.zeros((N, len(names)))
-    for ch in sorted(changes, key=lambda c: c.time):
-        out[ch.time :, names.index(ch.channel)] = ch.value
+    for ch in sorted(changes, key=lambda c: c.at_sample):
+        out[ch.at_sample :, names.index(ch.channel)] = ch.value
     return out
 
 
