@@ -1,0 +1,320 @@
+"""The valve-parameter profile shared by the fits of a valve's backlash or stiction
+(:mod:`backlash_mpc.sim.identification` with a plant model, :mod:`backlash_mpc.sim.hammerstein`
+without one): the valve model driven by a command for a bank of candidate parameters, the
+grid and its local refinement, and the profile-likelihood interval (the F-test bound on the
+sum of squared residuals, the residuals' correlation discounted).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .._validation import FloatArray
+from .metrics import _reversals
+
+#: Valve models that can be fitted.
+VALVE_MODELS = ("backlash", "stiction")
+
+#: Initial positions tried, as fractions of the static band around the first command.
+INITIAL_GAPS = (-1.0, -0.5, 0.0, 0.5, 1.0)
+
+
+#: Confidence level of the intervals.
+LEVEL = 0.95
+
+#: What a profile that accepts every band from 0 to the grid's top says.
+FLAT_PROFILE = "the data carry no information about this valve's band"
+
+#: At least this many samples.
+MIN_SAMPLES = 30
+
+
+@dataclass(frozen=True)
+class ValveEstimate:
+    """What the data say about one valve.
+
+    ``values`` and ``intervals`` are keyed by parameter (``backlash`` always, the
+    backlash-equivalent ``(f_s + f_d)/2`` for a stiction fit; ``stiction_static`` and
+    ``stiction_dynamic`` for a stiction fit); ``None`` where not identifiable.
+    """
+
+    name: str
+    method: str
+    valve_model: str
+    identifiable: bool
+    values: dict[str, float | None]
+    intervals: dict[str, tuple[float, float] | None]
+    reason: str = ""
+    reversals: int = 0
+    lower_bounds: dict[str, float] = field(default_factory=dict)
+    position: FloatArray | None = None  # the fitted valve's position (reconstructed), shape (N,)
+
+
+@dataclass(frozen=True)
+class FitDiagnostics:
+    """How the fit went: residual sum, count, parameters, and the output-based method's
+    disturbance ratio and output weights."""
+
+    sse: float
+    residuals: int
+    parameters: int
+    threshold: float
+    correlation_time: float = 1.0
+    disturbance_ratio: float | None = None
+    output_weights: tuple[float, ...] = ()
+
+
+# --- valve model on a bank of candidates -----------------------------------------------------------
+
+
+def valve_positions(
+    command: FloatArray,
+    f_static: FloatArray,
+    f_dynamic: FloatArray,
+    initial_position: FloatArray,
+    position_min: float = -np.inf,
+    position_max: float = np.inf,
+) -> FloatArray:
+    """Positions of ``K`` candidate valves driven by one command, shape ``(N, K)``.
+
+    The He et al. stiction rule (backlash where ``f_static = f_dynamic``) with the stroke
+    limits, as :class:`~backlash_mpc.plant.valves.Valve` steps it; ``initial_position`` is
+    ``v(−1)``.
+    """
+    c = np.asarray(command, dtype=float)
+    fs = np.asarray(f_static, dtype=float)
+    fd = np.asarray(f_dynamic, dtype=float)
+    v = np.clip(np.asarray(initial_position, dtype=float).copy(), position_min, position_max)
+    out = np.empty((c.shape[0], fs.shape[0]))
+    for k, ck in enumerate(c):
+        gap = ck - v
+        v = np.where(np.abs(gap) > fs, ck - np.sign(gap) * fd, v)
+        np.clip(v, position_min, position_max, out=v)
+        out[k] = v
+    return out
+
+
+@dataclass
+class _Bank:
+    """Candidate valve parameters of one valve: ``fs``, ``fd = ratio·fs``, the initial gap
+    fraction, and each candidate's grid cell (the distance to its neighbours in ``fs`` and
+    in the ratio), which widens an interval to the grid's resolution."""
+
+    fs: FloatArray
+    ratio: FloatArray
+    gap: FloatArray
+    dfs: FloatArray
+    dratio: FloatArray
+
+    @property
+    def fd(self) -> FloatArray:
+        return self.fs * self.ratio
+
+    @property
+    def size(self) -> int:
+        return int(self.fs.shape[0])
+
+    def concat(self, other: _Bank) -> _Bank:
+        return _Bank(
+            *(
+                np.concatenate([getattr(self, k), getattr(other, k)])
+                for k in ("fs", "ratio", "gap", "dfs", "dratio")
+            )
+        )
+
+    def subset(self, keep: np.ndarray) -> _Bank:
+        return _Bank(*(getattr(self, k)[keep] for k in ("fs", "ratio", "gap", "dfs", "dratio")))
+
+    def quantity(self, name: str) -> FloatArray:
+        if name == "stiction_static":
+            return self.fs
+        if name == "stiction_dynamic":
+            return self.fd
+        return (self.fs + self.fd) / 2  # "backlash": the (equivalent) half-width
+
+    def cell(self, name: str) -> tuple[FloatArray, FloatArray]:
+        """Each candidate's grid cell, as a range of the quantity."""
+        fs_lo, fs_hi = np.maximum(self.fs - self.dfs, 0.0), self.fs + self.dfs
+        r_lo, r_hi = np.clip(self.ratio - self.dratio, 0, 1), np.clip(self.ratio + self.dratio, 0, 1)
+        if name == "stiction_static":
+            return fs_lo, fs_hi
+        if name == "stiction_dynamic":
+            return r_lo * fs_lo, r_hi * fs_hi
+        return (fs_lo + r_lo * fs_lo) / 2, (fs_hi + r_hi * fs_hi) / 2
+
+    def positions(self, c: FloatArray, vmin: float, vmax: float) -> FloatArray:
+        v0 = c[0] + self.gap * self.fs
+        return valve_positions(c, self.fs, self.fd, v0, vmin, vmax)
+
+
+def _grid(top: float, n: int) -> FloatArray:
+    """0, then ``n`` geometrically spaced values up to ``top``."""
+    return np.concatenate([[0.0], np.geomspace(top * 1e-3, top, n)])
+
+
+def _steps(values: FloatArray) -> FloatArray:
+    """Per value of a sorted grid: the larger distance to its neighbours."""
+    v = np.asarray(values, dtype=float)
+    if v.size == 1:
+        return np.zeros(1)
+    d = np.diff(v)
+    return np.maximum(np.concatenate([[d[0]], d]), np.concatenate([d, [d[-1]]]))
+
+
+def _bank(
+    valve_model: str, f_values: FloatArray, ratios: Sequence[float], gaps: Sequence[float] = INITIAL_GAPS
+) -> _Bank:
+    f_values = np.unique(f_values)
+    df = _steps(f_values)
+    rs_all = np.array([1.0]) if valve_model == "backlash" else np.asarray(ratios, dtype=float)
+    dr_all = np.zeros(1) if valve_model == "backlash" else _steps(rs_all)
+    fs, ratio, gap, dfs, dratio = [], [], [], [], []
+    for f, step in zip(f_values, df, strict=True):
+        pairs = list(zip(rs_all, dr_all, strict=True)) if f > 0 else [(1.0, 0.0)]
+        for r, dr in pairs:
+            for g in gaps if f > 0 else (0.0,):
+                fs.append(f)
+                ratio.append(r)
+                gap.append(g)
+                dfs.append(step)
+                dratio.append(dr)
+    return _Bank(np.array(fs), np.array(ratio), np.array(gap), np.array(dfs), np.array(dratio))
+
+
+def _coarse_ratios(valve_model: str) -> tuple[float, ...]:
+    return (1.0,) if valve_model == "backlash" else tuple(np.linspace(0.0, 1.0, 11))
+
+
+def command_reversals(command: FloatArray, tolerance: float) -> int:
+    """Direction changes of the command, moves at or below ``tolerance`` ignored (counted
+    as :func:`~backlash_mpc.sim.metrics.valve_reversals` counts them)."""
+    return int(_reversals(np.asarray(command, dtype=float).reshape(-1, 1), tolerance)[0])
+
+
+def _project(Q: FloatArray, X: FloatArray) -> FloatArray:
+    """``X`` minus its projection onto the columns of the orthonormal ``Q``."""
+    if Q.shape[1] == 0:
+        return X
+    return X - Q @ (Q.T @ X)
+
+
+def correlation_time(residuals: FloatArray, max_lag: int = 50) -> float:
+    """Integrated autocorrelation time ``τ = 1 + 2 Σ ρ_k`` of residuals (columns are separate
+    series; summed until the first non-positive ``ρ_k``), at least 1: ``L/τ`` independent
+    residuals carry the information of ``L`` correlated ones."""
+    r = np.asarray(residuals, dtype=float)
+    r = r.reshape(r.shape[0], -1)
+    taus = []
+    for col in r.T:
+        x = col - col.mean()
+        var = float(x @ x)
+        if var == 0:
+            continue
+        tau = 1.0
+        for k in range(1, min(max_lag, x.shape[0] // 4)):
+            rho = float(x[k:] @ x[:-k]) / var
+            if rho <= 0:
+                break
+            tau += 2 * rho
+        taus.append(tau)
+    return max(1.0, float(np.mean(taus))) if taus else 1.0
+
+
+def _threshold(sse_min: float, n_res: float, n_par: int, scale: float) -> float:
+    from scipy import stats
+
+    dof = max(n_res - n_par, 1.0)
+    f = float(stats.f.ppf(LEVEL, 1, dof))
+    return sse_min * (1 + f / dof) + 1e-20 * max(scale, 1.0)
+
+
+def _summarise(
+    name: str,
+    method: str,
+    valve_model: str,
+    bank: _Bank,
+    profile: FloatArray,
+    threshold: float,
+    positions: FloatArray,
+    reversals: int,
+) -> ValveEstimate:
+    best = int(np.argmin(profile))
+    accepted = profile <= threshold
+    names = ["backlash"] if valve_model == "backlash" else ["backlash", "stiction_static", "stiction_dynamic"]
+    values: dict[str, float | None] = {}
+    intervals: dict[str, tuple[float, float] | None] = {}
+    lows: dict[str, float] = {}
+    for q in names:
+        cell_lo, cell_hi = bank.cell(q)
+        lows[q] = float(cell_lo[accepted].min())
+        values[q] = float(bank.quantity(q)[best])
+        intervals[q] = (lows[q], float(cell_hi[accepted].max()))
+    if np.any(accepted & (bank.fs >= float(bank.fs.max()))):  # the interval reaches the grid's top
+        lower = {q: lows[q] for q in names if q != "stiction_dynamic"}
+        return ValveEstimate(
+            name,
+            method,
+            valve_model,
+            False,
+            dict.fromkeys(names),
+            dict.fromkeys(names),
+            FLAT_PROFILE
+            if lower["backlash"] <= 0.0
+            else "the data bound the backlash from below only "
+            f"(at least {lower['backlash']:.4g}): the command's reversals do not cross the band clearly",
+            reversals,
+            lower,
+            positions[:, best],
+        )
+    return ValveEstimate(
+        name, method, valve_model, True, values, intervals, "", reversals, {}, positions[:, best]
+    )
+
+
+def _unidentifiable(name: str, method: str, valve_model: str, reason: str, reversals: int) -> ValveEstimate:
+    names = ["backlash"] if valve_model == "backlash" else ["backlash", "stiction_static", "stiction_dynamic"]
+    return ValveEstimate(
+        name, method, valve_model, False, dict.fromkeys(names), dict.fromkeys(names), reason, reversals
+    )
+
+
+def _top(c: FloatArray, vmin: float, vmax: float) -> float:
+    """Top of the parameter grid: a band wider than the command's excursion is never
+    crossed both ways; below half the valve's range."""
+    span = float(np.ptp(c))
+    top = 0.75 * span
+    if np.isfinite(vmax - vmin):
+        top = min(top, 0.999 * (vmax - vmin) / 2)
+    return top
+
+
+def _refine(valve_model: str, bank: _Bank, score: FloatArray, top: float, count: int = 6) -> _Bank:
+    """Finer local grids in the cells of the ``count`` best distinct candidates (the
+    stiction fit's surface is rough: its best coarse point need not lie near the optimum)."""
+    order = np.argsort(score, kind="stable")
+    seen: set[tuple[float, float]] = set()
+    parts = []
+    for i in order:
+        key = (float(bank.fs[i]), float(bank.ratio[i]))
+        if key in seen:
+            continue
+        seen.add(key)
+        fs, dfs = bank.fs[i], bank.dfs[i]
+        f_values = np.linspace(
+            max(fs - dfs, 0.0), min(fs + dfs, top), 25 if valve_model == "backlash" else 13
+        )
+        if valve_model == "backlash":
+            ratios: Sequence[float] = (1.0,)
+        else:
+            r, dr = bank.ratio[i], bank.dratio[i]
+            ratios = tuple(np.linspace(max(r - dr, 0.0), min(r + dr, 1.0), 9))
+        parts.append(_bank(valve_model, f_values, ratios, (-1.0, 0.0, 1.0)))
+        if len(parts) == count:
+            break
+    out = parts[0]
+    for part in parts[1:]:
+        out = out.concat(part)
+    return out
