@@ -112,6 +112,20 @@ def test_data_checks_name_the_column(base) -> None:  # type: ignore[no-untyped-d
         data_from_frame(df.assign(strategy=["a", "b", "a"]), base)
 
 
+def test_commands_outside_the_command_limits_are_an_error_naming_them(base) -> None:  # type: ignore[no-untyped-def]
+    from backlash_mpc.workflow.identify import identify
+
+    k = np.arange(60, dtype=float)
+    df = pd.DataFrame(
+        {"time": k, "c.reflux": 72.0 + np.sin(k / 5), "c.steam": 0.0, "y.xD": 0.0, "y.xB": 0.0}
+    )  # OP in %, the scenario's limits are deviation units of the order of 1
+    data = data_from_frame(df, base)
+    with pytest.raises(DataError, match=r"c\.reflux: expected commands within the scenario's command limits"):
+        identify(base, data)
+    inside = data_from_frame(df.assign(**{"c.reflux": 0.01 * np.sin(k / 5)}), base)
+    identify(base, inside)  # within the limits: no error
+
+
 def test_simulate_then_identify_on_the_command_line(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -19,6 +19,7 @@ from .errors import BacklashMPCError
 PLUGINS: tuple[str, ...] = (
     "backlash_mpc.workflow.studyset",  # the sweep subcommand, with study sets
     "backlash_mpc.workflow.identify_command",
+    "backlash_mpc.workflow.diagnose_command",
     "backlash_mpc.bench.command",
     "backlash_mpc.workflow.live.command",
 )

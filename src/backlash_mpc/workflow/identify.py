@@ -347,6 +347,24 @@ def _pair(x: tuple[float, float] | None) -> list[float] | None:
     return None if x is None else [float(x[0]), float(x[1])]
 
 
+def check_command_limits(scenario: Scenario, data: PlantData) -> None:
+    """Refuse data whose commands leave the scenario's command limits (beyond a rounding
+    margin): the limits are the fitted valve's stroke, and a record outside them is of
+    another valve or another scaling."""
+    for j, name in enumerate(scenario.input_names):
+        c = data.command[:, j]
+        lo, hi = float(scenario.command_min[j]), float(scenario.command_max[j])
+        margin = 1e-6 * max(abs(lo) if np.isfinite(lo) else 0.0, abs(hi) if np.isfinite(hi) else 0.0, 1.0)
+        cmin, cmax = float(np.min(c)), float(np.max(c))
+        if cmin < lo - margin or cmax > hi + margin:
+            raise DataError(
+                f"{data.source}: c.{name}",
+                f"commands within the scenario's command limits [{lo:g}, {hi:g}] "
+                f"(command_min, command_max of input {name!r})",
+                f"<commands from {cmin:.6g} to {cmax:.6g}>",
+            )
+
+
 def identify(scenario: Scenario, data: PlantData, *, valve_model: str = "backlash") -> Identification:
     """Estimate every valve of the scenario from the data: from the position where it was
     read back, else jointly from the outputs through the scenario's model.
@@ -389,6 +407,7 @@ def identify(scenario: Scenario, data: PlantData, *, valve_model: str = "backlas
         raise ValidationError("valve_model", f"one of {', '.join(VALVE_MODELS)}", valve_model)
     m = len(scenario.input_names)
     vmin, vmax = scenario.command_min, scenario.command_max
+    check_command_limits(scenario, data)
     estimates: list[ValveEstimate | None] = [None] * m
     diagnostics: dict[str, FitDiagnostics] = {}
     read_back = [bool(np.all(np.isfinite(data.position[:, j]))) for j in range(m)]

@@ -1,0 +1,182 @@
+"""Data-driven stiction detectors that need no model (``docs/diagnosis.md``).
+
+Each takes one contiguous record of controller output ``op`` and process value ``pv`` and
+returns a :class:`Detection`: its own verdict (``"stiction"``, ``"no stiction"`` or
+``"cannot tell"``), a score and the reason. The thresholds are the methods' own.
+
+- :func:`oscillation`: the project's cycle detector
+  (:func:`backlash_mpc.sim.cycles.signal_cycle`) on the control error and on the
+  controller output. It comes first: the two oscillation-based detectors below only judge a
+  loop that oscillates.
+- :func:`cross_correlation` (Horch): in a self-regulating loop oscillating because of
+  stiction the cross-correlation between OP and PV is odd (an extremum a quarter period from
+  lag 0, PV lagging a triangular OP by about 90°); an oscillation from tuning or an external
+  disturbance gives an even one (an extremum at or near lag 0). The nearest extremum beyond
+  an eighth of the period, the midpoint, is called odd. Not applicable to integrating
+  processes, whose phase is shifted by 90° anyway.
+- :func:`curve_fit` (He et al.): each half cycle of the signal that a sticky valve makes
+  triangular (the OP of a self-regulating loop, the PV of an integrating one) is fitted with
+  a half sine and with a triangle; the stiction index ``SI = MSE_sine / (MSE_sine +
+  MSE_triangle)`` is at least 0.6 for stiction, at most 0.4 for none, between them undecided.
+- :func:`shape` (Yamashita's qualitative shape): after smoothing, each sample's OP and PV
+  (for an integrating process the PV's rate of change) are classed increasing, decreasing or
+  steady; stick-slip shows as OP moving while PV holds. The index is the share of moving
+  samples in which OP moves and PV holds; above 0.25 stiction, below it none.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .._validation import FloatArray
+from .cycles import CYCLE, signal_cycle
+
+STICTION = "stiction"
+NO_STICTION = "no stiction"
+CANNOT_TELL = "cannot tell"
+VERDICTS = (STICTION, NO_STICTION, CANNOT_TELL)
+
+#: He et al.'s bounds on the stiction index.
+SI_STICTION, SI_NO_STICTION = 0.6, 0.4
+#: Yamashita's bound on the share of "OP moves, PV holds".
+SHAPE_LIMIT = 0.25
+
+
+@dataclass(frozen=True)
+class Detection:
+    verdict: str
+    score: float | None
+    reason: str
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"verdict": self.verdict, "score": self.score, "reason": self.reason, **self.extra}
+
+
+def _noise_level(x: FloatArray) -> float:
+    """Standard deviation of the white part of ``x`` (the median absolute second difference,
+    scaled: a slow signal's second difference is small, white noise's is √6 σ)."""
+    d2 = np.diff(x, 2)
+    return float(1.4826 * np.median(np.abs(d2 - np.median(d2))) / np.sqrt(6.0)) if d2.size else 0.0
+
+
+def oscillation(op: FloatArray, pv: FloatArray, sp: FloatArray | None = None) -> Detection:
+    """Whether the loop oscillates regularly (on the control error), with its period."""
+    e = np.asarray(pv, dtype=float) - (0.0 if sp is None else np.asarray(sp, dtype=float))
+    c = np.asarray(op, dtype=float)
+    thr_e = 3 * _noise_level(e)
+    on_e = signal_cycle(e, thr_e, c, deadband=_noise_level(c))
+    on_c = signal_cycle(c, 3 * _noise_level(c), None)
+    extra: dict[str, Any] = {
+        "pv": {"verdict": on_e.verdict, "period_samples": on_e.period, "regularity": on_e.regularity},
+        "op": {"verdict": on_c.verdict, "period_samples": on_c.period, "regularity": on_c.regularity},
+    }
+    best = on_e if on_e.verdict == CYCLE else on_c
+    if best.verdict == CYCLE:
+        extra["period_samples"] = best.period
+        return Detection(
+            "oscillating", best.regularity, f"regular oscillation, period {best.period:.1f} samples", extra
+        )
+    return Detection("not oscillating", on_e.regularity, on_e.reason, extra)
+
+
+def cross_correlation(op: FloatArray, pv: FloatArray, period: float | None, integrating: bool) -> Detection:
+    """Horch's test (see the module's docstring); ``period`` in samples, None: no oscillation."""
+    if period is None:
+        return Detection(CANNOT_TELL, None, "not applicable: the loop does not oscillate")
+    if integrating:
+        return Detection(CANNOT_TELL, None, "not applicable: an integrating process")
+    u = np.asarray(op, dtype=float)
+    y = np.asarray(pv, dtype=float)
+    u, y = u - u.mean(), y - y.mean()
+    n = u.shape[0]
+    half = int(min(max(2, round(period / 2)), n // 3))
+    lags = np.arange(-half, half + 1)
+    r = np.array([np.dot(u[max(0, -k) : n - max(0, k)], y[max(0, k) : n - max(0, -k)]) for k in lags])
+    r = r / max(float(np.sqrt((u @ u) * (y @ y))), 1e-300)
+    # the extremum of |r| nearest lag 0: a local maximum of |r|
+    a = np.abs(r)
+    peaks = [i for i in range(1, len(a) - 1) if a[i] >= a[i - 1] and a[i] >= a[i + 1]]
+    if not peaks:
+        return Detection(CANNOT_TELL, None, "the cross-correlation has no extremum within half a period")
+    i = min(peaks, key=lambda j: abs(lags[j]))
+    score = float(abs(lags[i]) / period)  # 0: even, 1/4: odd
+    verdict = STICTION if score > 0.125 else NO_STICTION
+    kind = "odd" if verdict == STICTION else "even"
+    return Detection(
+        verdict, score, f"cross-correlation {kind}: nearest extremum at {score:.2f} of the period"
+    )
+
+
+def _half_cycles(x: FloatArray) -> list[tuple[int, int]]:
+    """Index ranges between consecutive zero crossings of ``x`` (de-meaned, smoothed)."""
+    s = np.sign(x)
+    idx = np.flatnonzero(s[1:] * s[:-1] < 0) + 1
+    return [(int(a), int(b)) for a, b in zip(idx[:-1], idx[1:], strict=True) if b - a >= 4]
+
+
+def curve_fit(op: FloatArray, pv: FloatArray, period: float | None, integrating: bool) -> Detection:
+    """He et al.'s curve fitting (see the module's docstring)."""
+    if period is None:
+        return Detection(CANNOT_TELL, None, "not applicable: the loop does not oscillate")
+    x = np.asarray(pv if integrating else op, dtype=float)
+    x = x - np.polyval(np.polyfit(np.arange(x.shape[0]), x, 1), np.arange(x.shape[0]))
+    w = max(1, int(period // 16))
+    xs = np.convolve(x, np.ones(w) / w, mode="same") if w > 1 else x
+    halves = [(a, b) for a, b in _half_cycles(xs) if b - a >= period / 6]
+    if len(halves) < 2:
+        return Detection(CANNOT_TELL, None, "fewer than two half cycles to fit")
+    e_sin = e_tri = 0.0
+    for a, b in halves:
+        seg = x[a:b]
+        t = (np.arange(b - a) + 0.5) / (b - a)
+        sine = np.sin(np.pi * t)
+        e_sin += float(np.sum((seg - sine * (seg @ sine) / (sine @ sine)) ** 2))
+        best = np.inf
+        for p in np.linspace(0.1, 0.9, 17):
+            tri = np.where(t < p, t / p, (1 - t) / (1 - p))
+            best = min(best, float(np.sum((seg - tri * (seg @ tri) / (tri @ tri)) ** 2)))
+        e_tri += best
+    si = e_sin / max(e_sin + e_tri, 1e-300)
+    signal = "PV" if integrating else "OP"
+    if si >= SI_STICTION:
+        verdict = STICTION
+    elif si <= SI_NO_STICTION:
+        verdict = NO_STICTION
+    else:
+        verdict = CANNOT_TELL
+    return Detection(
+        verdict, float(si), f"stiction index {si:.2f} on the {signal} ({len(halves)} half cycles)"
+    )
+
+
+def _classes(x: FloatArray, width: int) -> np.ndarray:
+    """+1 increasing, −1 decreasing, 0 steady, per sample, after a moving average."""
+    k = np.ones(width) / width
+    s = np.convolve(x, k, mode="same")
+    ds = np.gradient(s)
+    # on white noise of deviation σ the moving average's central-difference slope has deviation σ/width
+    noise = _noise_level(x) / width
+    thr = max(3 * noise, 1e-12 * max(float(np.ptp(s)), 1e-300))
+    return np.where(ds > thr, 1, np.where(ds < -thr, -1, 0))[width:-width]
+
+
+def shape(op: FloatArray, pv: FloatArray, integrating: bool, width: int = 9) -> Detection:
+    """Yamashita's qualitative shape index (see the module's docstring)."""
+    u = np.asarray(op, dtype=float)
+    y = np.asarray(pv, dtype=float)
+    if integrating:
+        y = np.gradient(np.convolve(y, np.ones(width) / width, mode="same"))
+    if u.shape[0] < 4 * width:
+        return Detection(CANNOT_TELL, None, "too short")
+    cu, cy = _classes(u, width), _classes(y, width)
+    moving = (cu != 0) | (cy != 0)
+    if int(moving.sum()) < 2 * width:
+        return Detection(CANNOT_TELL, None, "neither OP nor PV moves beyond the noise")
+    stuck = (cu != 0) & (cy == 0)
+    index = float(stuck.sum() / moving.sum())
+    verdict = STICTION if index > SHAPE_LIMIT else NO_STICTION
+    return Detection(verdict, index, f"OP moves while PV holds in {100 * index:.0f} % of the moving samples")

@@ -1,0 +1,272 @@
+"""``backlash-mpc diagnose``: is a loop's valve sticky, from its historian record alone
+(``docs/diagnosis.md``).
+
+Per loop: the oscillation test first (the project's cycle detector), then the joint
+valve-and-process fit (:mod:`backlash_mpc.sim.hammerstein`) and the established detectors
+(:mod:`backlash_mpc.sim.stiction_detectors`), each with its own verdict, and one combined
+verdict from them by a fixed vote.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..sim import stiction_detectors as det
+from ..sim.hammerstein import HammersteinFit, fit_hammerstein
+from ..sim.valve_profile import FLAT_PROFILE, ValveEstimate
+from .diagnose_data import LoopData
+
+#: The band (f_s) the joint fit must show, as a share of the controller output's span (its
+#: 2–98 % percentile range), at the lower end of its 95 % interval, to say "stiction": above
+#: what the fit finds on simulated stiction-free loops (``benchmarks/diagnose_accuracy.py``
+#: prints their distribution).
+BAND_SHARE = 0.3
+#: Votes of the combined verdict: the joint fit counts twice, each other detector once; a
+#: verdict needs MARGIN more votes than the other (the joint fit alone, or two detectors
+#: agreeing against none), else "cannot tell".
+WEIGHTS = {"hammerstein": 2, "cross_correlation": 1, "curve_fit": 1, "shape": 1}
+MARGIN = 2
+
+
+@dataclass(frozen=True)
+class LoopDiagnosis:
+    data: LoopData
+    verdict: str
+    reason: str
+    fit: HammersteinFit | None
+    valve: ValveEstimate
+    oscillation: det.Detection
+    detectors: dict[str, det.Detection]
+
+
+def op_span(op: np.ndarray) -> float:
+    """The controller output's span: its 2–98 % percentile range."""
+    return float(np.percentile(op, 98) - np.percentile(op, 2)) if op.size else 0.0
+
+
+def hammerstein_verdict(fit: HammersteinFit | ValveEstimate, span: float) -> det.Detection:
+    """The joint fit's own verdict (see BAND_SHARE and FIT_GAIN)."""
+    if not isinstance(fit, HammersteinFit):
+        return det.Detection(det.CANNOT_TELL, None, fit.reason)
+    v = fit.valve
+    gain = (fit.sse_linear - fit.sse) / max(fit.sse_linear, 1e-300)
+    extra = {"fit_gain": gain}
+    if v.reason == FLAT_PROFILE:
+        return det.Detection(det.CANNOT_TELL, None, FLAT_PROFILE, extra)
+    iv = v.intervals.get("stiction_static")
+    low = iv[0] if iv is not None else v.lower_bounds.get("stiction_static", 0.0)
+    share = low / span if span > 0 else 0.0
+    extra["band_share_low"] = share
+    if share >= BAND_SHARE:
+        return det.Detection(
+            det.STICTION,
+            share,
+            f"band at least {100 * share:.0f} % of the OP span, removes {100 * gain:.0f} % of the SSE",
+            extra,
+        )
+    if iv is None:
+        return det.Detection(det.CANNOT_TELL, share, v.reason, extra)
+    fs = v.values["stiction_static"] or 0.0
+    if fs / span >= BAND_SHARE:
+        return det.Detection(
+            det.CANNOT_TELL, share, "a wide band, but its interval reaches down to a narrow one", extra
+        )
+    return det.Detection(
+        det.NO_STICTION,
+        share,
+        f"band {100 * fs / span:.0f} % of the OP span, removes {100 * gain:.1f} % of the SSE",
+        extra,
+    )
+
+
+def combine(verdicts: dict[str, str]) -> tuple[str, str]:
+    """The combined verdict: a weighted vote of the detectors that decided (see MARGIN)."""
+    votes = {det.STICTION: 0, det.NO_STICTION: 0}
+    for name, v in verdicts.items():
+        if v in votes:
+            votes[v] += WEIGHTS[name]
+    margin = votes[det.STICTION] - votes[det.NO_STICTION]
+    if margin >= MARGIN:
+        verdict = det.STICTION
+    elif margin <= -MARGIN:
+        verdict = det.NO_STICTION
+    else:
+        verdict = det.CANNOT_TELL
+    said = ", ".join(f"{k}: {v}" for k, v in verdicts.items())
+    return verdict, f"votes {votes[det.STICTION]} stiction / {votes[det.NO_STICTION]} none ({said})"
+
+
+def diagnose_loop(data: LoopData) -> LoopDiagnosis:
+    """Every detector on one record, and the combined verdict."""
+    longest = max(data.segments, key=lambda s: s[1] - s[0]) if data.segments else (0, 0)
+    a, b = longest
+    op, pv = data.op[a:b], data.pv[a:b]
+    sp = None if data.sp is None else data.sp[a:b]
+    osc = det.oscillation(op, pv, sp) if b - a >= 8 else det.Detection("not oscillating", None, "too short")
+    fit = fit_hammerstein(data.op, data.pv, data.segments, sample_time=data.sample_time)
+    integrating = isinstance(fit, HammersteinFit) and fit.process.kind == "integrating"
+    period = osc.extra.get("period_samples") if osc.verdict == "oscillating" else None
+    detectors = {
+        "hammerstein": hammerstein_verdict(fit, op_span(data.op)),
+        "cross_correlation": det.cross_correlation(op, pv, period, integrating),
+        "curve_fit": det.curve_fit(op, pv, period, integrating),
+        "shape": det.shape(op, pv, integrating)
+        if b - a >= 40
+        else det.Detection(det.CANNOT_TELL, None, "too short"),
+    }
+    verdict, reason = combine({k: d.verdict for k, d in detectors.items()})
+    valve = fit.valve if isinstance(fit, HammersteinFit) else fit
+    return LoopDiagnosis(
+        data, verdict, reason, fit if isinstance(fit, HammersteinFit) else None, valve, osc, detectors
+    )
+
+
+def _num(x: Any) -> float | None:
+    return None if x is None or not np.isfinite(x) else float(x)
+
+
+def _pair(x: Any) -> list[float] | None:
+    return None if x is None else [float(x[0]), float(x[1])]
+
+
+def loop_json(d: LoopDiagnosis) -> dict[str, Any]:
+    """The loop's entry in ``diagnosis.json``."""
+    v = d.valve
+    valve: dict[str, Any] = {"units": "OP", "identifiable": v.identifiable, "reason": v.reason}
+    for q in ("stiction_static", "stiction_dynamic", "backlash"):
+        valve[q] = _num(v.values.get(q))
+        valve[f"{q}_interval"] = _pair(v.intervals.get(q))
+        if q in v.lower_bounds:
+            valve[f"{q}_at_least"] = float(v.lower_bounds[q])
+    model: dict[str, Any] | None = None
+    if d.fit is not None:
+        p = d.fit.process
+        model = {
+            "kind": p.kind,
+            "parameters": {k: _num(x) for k, x in p.parameters.items()},
+            "intervals": {k: _pair(x) for k, x in p.intervals.items()},
+            "fit": p.fit,
+            "time_unit": "s",
+        }
+    return {
+        "file": d.data.file,
+        "samples": int(d.data.op.shape[0]),
+        "rows_read": d.data.rows_read,
+        "rows_dropped": d.data.rows_dropped,
+        "segments": len(d.data.segments),
+        "sample_time": d.data.sample_time,
+        "verdict": d.verdict,
+        "reason": d.reason,
+        "valve": valve,
+        "model": model,
+        "oscillation": d.oscillation.as_dict(),
+        "detectors": {k: x.as_dict() for k, x in d.detectors.items()},
+    }
+
+
+def figure_name(d: LoopDiagnosis, index: int) -> str:
+    stem = "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in Path(d.data.file).stem)
+    return f"loop-{index:03d}-{stem[:60]}.png"
+
+
+def summary_markdown(diagnoses: list[LoopDiagnosis], figures: list[str]) -> str:
+    def f(x: float | None) -> str:
+        return "–" if x is None else f"{x:.3g}"
+
+    lines = [
+        "# Valve diagnosis",
+        "",
+        "One row per loop. f_s, f_d in OP units (95 % intervals in diagnosis.json); detectors: "
+        "joint fit (Hammerstein) / cross-correlation (Horch) / curve fit (He et al.) / shape (Yamashita).",
+        "",
+        "| file | samples | verdict | f_s | f_d | process | fit | oscillation | detectors |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    short = {det.STICTION: "S", det.NO_STICTION: "N", det.CANNOT_TELL: "?"}
+    for d in diagnoses:
+        v = d.valve.values
+        kind = d.fit.process.kind if d.fit else "–"
+        fit = f"{d.fit.process.fit:.2f}" if d.fit else "–"
+        dets = " / ".join(short[x.verdict] for x in d.detectors.values())
+        lines.append(
+            f"| {Path(d.data.file).name} | {d.data.op.shape[0]} | **{d.verdict}** | "
+            f"{f(v.get('stiction_static'))} | "
+            f"{f(v.get('stiction_dynamic'))} | {kind} | {fit} | {d.oscillation.verdict} | {dets} |"
+        )
+    lines += ["", "S stiction, N no stiction, ? cannot tell.", ""]
+    for d, fig in zip(diagnoses, figures, strict=True):
+        lines += [f"## {Path(d.data.file).name}: {d.verdict}", "", d.reason + ".", ""]
+        for name, x in d.detectors.items():
+            lines.append(f"- {name}: {x.verdict} ({x.reason})")
+        lines += ["", f"![{Path(d.data.file).name}]({fig})", ""]
+    return "\n".join(lines)
+
+
+def plot_loop(d: LoopDiagnosis) -> Any:
+    """The loop at a glance: OP, the fitted valve position and PV against time; the model's
+    PV over the data; PV against OP; the fitted position against OP with the band drawn."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    data = d.data
+    t = np.arange(data.op.shape[0]) * data.sample_time / 60.0
+    fig, axes = plt.subplots(2, 2, figsize=(11, 7), gridspec_kw={"width_ratios": [2.2, 1]})
+    title = f"{Path(data.file).name}: {d.verdict}"
+    v = d.valve.values
+    if v.get("stiction_static") is not None:
+        title += f"   (f_s = {v['stiction_static']:.3g}, f_d = {v['stiction_dynamic']:.3g} % OP)"
+    fig.suptitle(title, fontsize=12, fontweight="bold")
+    ax = axes[0, 0]
+    ax.plot(t, data.op, color="C0", lw=1.0, label="OP (controller output)")
+    if d.fit is not None:
+        ax.plot(t, d.fit.position, color="C3", lw=1.2, label="fitted valve position")
+    ax.set_ylabel("OP, %")
+    ax.legend(loc="upper left", fontsize=8)
+    ax.set_title("controller output and the valve the fit reconstructs", fontsize=10)
+    ax = axes[1, 0]
+    ax.plot(t, data.pv, color="0.45", lw=0.8, label="PV (measured)")
+    if data.sp is not None:
+        ax.plot(t, data.sp, color="k", lw=0.8, ls="--", label="SP")
+    if d.fit is not None:
+        sim = d.fit.simulated
+        ok = np.isfinite(sim)
+        r2 = (
+            1 - float(np.var(data.pv[ok] - sim[ok])) / max(float(np.var(data.pv[ok])), 1e-300)
+            if ok.any()
+            else np.nan
+        )
+        ax.plot(t, sim, color="C2", lw=1.3, label=f"model ({d.fit.process.kind}), free run, R² {r2:.2f}")
+    ax.set_xlabel("time, min")
+    ax.set_ylabel("PV")
+    ax.legend(loc="upper left", fontsize=8)
+    ax.set_title("process value and the fitted model's", fontsize=10)
+    ax = axes[0, 1]
+    ax.plot(data.op, data.pv, color="C0", lw=0.5, alpha=0.7)
+    ax.set_xlabel("OP, %")
+    ax.set_ylabel("PV")
+    ax.set_title("PV against OP", fontsize=10)
+    ax = axes[1, 1]
+    if d.fit is not None:
+        ax.plot(data.op, d.fit.position, color="C3", lw=0.9)
+        lo, hi = float(np.min(data.op)), float(np.max(data.op))
+        fs = v.get("stiction_static") or d.valve.lower_bounds.get("stiction_static", 0.0)
+        xs = np.array([lo, hi])
+        for sign in (-1, 1):
+            ax.plot(xs, xs + sign * fs, color="k", lw=0.8, ls=":")
+        ax.plot(xs, xs, color="0.6", lw=0.6)
+        ax.set_title("fitted position against OP (band ±f_s dotted)", fontsize=10)
+    else:
+        ax.text(
+            0.5, 0.5, d.valve.reason, ha="center", va="center", wrap=True, fontsize=9, transform=ax.transAxes
+        )
+        ax.set_title("no fit", fontsize=10)
+    ax.set_xlabel("OP, %")
+    ax.set_ylabel("valve position, % OP")
+    fig.tight_layout()
+    return fig
