@@ -274,18 +274,20 @@ def _fit(
 
     def evaluate(
         bank: _Bank, kind: str, shapes: list[int], delays: list[int]
-    ) -> tuple[FloatArray, FloatArray]:
-        """SSE over (shape, dead time, candidate) of one process, and the candidates' positions;
-        the shapes and dead times not asked for are left at infinity."""
+    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """SSE, gain and ``s·s`` over (shape, dead time, candidate) of one process, and the
+        candidates' positions; the shapes and dead times not asked for are left at infinity."""
         V = _positions(bank, c, segs)
         all_shapes = _shapes(kind)
         table = np.full((len(all_shapes), dmax + 1, bank.size), np.inf)
+        gains = np.zeros_like(table)
+        sss = np.zeros_like(table)
         for i in shapes:
             tau, r = all_shapes[i]
             R = _response(kind, tau, r, lam, V, segs)
             for d in delays:
-                table[i, d] = _sse(setups[(kind, tau, r)], R, rows, d)[0]
-        return table, V
+                table[i, d], gains[i, d], sss[i, d] = _sse(setups[(kind, tau, r)], R, rows, d)
+        return table, V, gains, sss
 
     every = list(range(dmax + 1))
     coarse_d = sorted({d for d in (0, 1, 2, 3, 4, 6, 8, 11, 15, 20) if d <= dmax})
@@ -297,7 +299,7 @@ def _fit(
     }  # lag(s), dead time, gain, level, transient
     tables = {}
     for k in kinds:
-        tables[k], V = evaluate(bank, k, list(range(len(_shapes(k)))), coarse_d)
+        tables[k], V, _, _ = evaluate(bank, k, list(range(len(_shapes(k)))), coarse_d)
     bic = {k: n * np.log(max(float(t.min()), 1e-300) / n) + n_coef[k] * np.log(n) for k, t in tables.items()}
     kind = min(bic, key=lambda k: bic[k])
     sub = tables[kind]
@@ -309,7 +311,7 @@ def _fit(
         by_shape = sub.min(axis=(1, 2))
         near = [int(i) for i in np.argsort(by_shape)[:4]]
         d0 = int(np.argmin(sub.min(axis=(0, 2))))
-        sub, V = evaluate(bank, kind, near, [d for d in every if abs(d - d0) <= 3])
+        sub, V, _, _ = evaluate(bank, kind, near, [d for d in every if abs(d - d0) <= 3])
     # the final profile: every shape and dead time, on the candidates near the optimum
     i_best, d_best, k_best = np.unravel_index(int(np.argmin(sub)), sub.shape)
     tau, r = shapes[int(i_best)]
@@ -323,12 +325,13 @@ def _fit(
     n_par = n_coef[kind] + 3  # and f_s, f_d, the valve's initial offset
     thr = _threshold(sse, n / tau_c, n_par, float(st.z @ st.z))
     profile = sub.min(axis=(0, 1))
-    keep = (profile <= sse + 4 * (thr - sse)) | (np.argsort(np.argsort(profile)) < 40)
+    rank = np.argsort(np.argsort(profile))
+    keep = ((profile <= sse + 2 * (thr - sse)) & (rank < 800)) | (rank < 40)
     zero = np.flatnonzero(bank.fs == 0)
     keep[zero[np.argmin(profile[zero])]] = True
     keep |= bank.fs >= float(bank.fs.max())  # the grid's top: an interval reaching it is open above
     bank = bank.subset(keep)
-    sub, V = evaluate(bank, kind, list(range(len(shapes))), every)
+    sub, V, gains, sss = evaluate(bank, kind, list(range(len(shapes))), every)
     i_best, d_best, k_best = np.unravel_index(int(np.argmin(sub)), sub.shape)
     tau, r = shapes[int(i_best)]
     v_best = V[:, int(k_best)].copy()
@@ -338,7 +341,14 @@ def _fit(
     valve = _summarise(name, METHOD, "stiction", bank, sub.min(axis=(0, 1)), thr, V, rev)
     linear = float(sub[:, :, bank.fs == 0].min())
     process = _process(kind, shapes, sub, thr, int(i_best), int(d_best), float(gain_b[0]), dt, lam, sse, st)
-    process = _with_gain_interval(process, kind, shapes, setups, bank, V, sub, thr, lam, rows, segs, dt)
+    room = thr - sub
+    ok = room >= 0
+    if np.any(ok):  # the gain's profile: sse + (K − K̂)² s·s within the bound, over everything else
+        w = np.sqrt(np.where(ok, room, 0.0) / np.where(sss > 0, sss, np.inf))
+        scale = 1 / dt if kind == "integrating" else 1.0
+        key = "integrating_gain" if kind == "integrating" else "gain"
+        lo, hi = float(np.min((gains - w)[ok])) * scale, float(np.max((gains + w)[ok])) * scale
+        process.intervals[key] = (lo, hi)
     sim = _simulate(kind, tau, r, float(gain_b[0]), int(d_best), y, v_best, segs)
     return HammersteinFit(valve, process, sse, linear, n, v_best, sim)
 
@@ -372,45 +382,6 @@ def _process(
         params["gain"] = gain
     fit = 1.0 - sse / max(float(st.z @ st.z), 1e-300)
     return ProcessFit(kind, d_best, params, intervals, float(fit), lam)
-
-
-def _with_gain_interval(
-    process: ProcessFit,
-    kind: str,
-    shapes: list[tuple[float, float]],
-    setups: dict[tuple[str, float, float], _Setup],
-    bank: _Bank,
-    V: FloatArray,
-    sub: FloatArray,
-    thr: float,
-    lam: float,
-    rows: np.ndarray,
-    segs: list[tuple[int, int]],
-    dt: float,
-) -> ProcessFit:
-    """The gain's profile interval: for every (lag, dead time, candidate) near the optimum the
-    gains whose SSE ``sse + (K − K̂)² s·s`` is within the bound, their union."""
-    lo, hi = np.inf, -np.inf
-    for i, (tau, r) in enumerate(shapes):
-        near = np.flatnonzero(sub[i].min(axis=0) <= thr)
-        if near.size == 0:
-            continue
-        R = _response(kind, tau, r, lam, V[:, near], segs)
-        for d in range(sub.shape[1]):
-            sse, g, ss = _sse(setups[(kind, tau, r)], R, rows, d)
-            room = thr - sse
-            m = room >= 0
-            if np.any(m):
-                w = np.sqrt(room[m] / ss[m])
-                lo, hi = min(lo, float(np.min(g[m] - w))), max(hi, float(np.max(g[m] + w)))
-    if not np.isfinite(lo):
-        return process
-    key = "integrating_gain" if kind == "integrating" else "gain"
-    scale = 1 / dt if kind == "integrating" else 1.0
-    intervals = {**process.intervals, key: (lo * scale, hi * scale)}
-    return ProcessFit(
-        process.kind, process.dead_time, process.parameters, intervals, process.fit, process.load_memory
-    )
 
 
 def _simulate(

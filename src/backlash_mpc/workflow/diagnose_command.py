@@ -14,14 +14,15 @@ def cmd_diagnose(args: argparse.Namespace) -> int:
 
     from .diagnose import diagnose_loop, figure_name, loop_json, plot_loop, summary_markdown
     from .diagnose_data import Columns, loop_files, read_loop
-    from .io import atomic_directory, check_output_directory, write_json, write_text
+    from .io import write_json, write_text
+    from .output import atomic_directory, check_output_directory
 
+    check_output_directory(args.out, args.force)  # before any work
     if args.sample_time is not None and not args.sample_time > 0:
         raise ValidationError("--sample-time", "a positive number", args.sample_time)
     columns = Columns(args.op, args.pv, args.sp, args.mode, args.time)
     files, notes = loop_files(args.data, columns)
     loops = [read_loop(f, columns, args.sample_time) for f in files]  # every file read before any work
-    check_output_directory(Path(args.out), args.force)
     for note in notes:
         print(note)
     diagnoses = []
@@ -30,7 +31,7 @@ def cmd_diagnose(args: argparse.Namespace) -> int:
         diagnoses.append(d)
         print(f"{Path(loop.file).name:40s} {d.verdict:12s} {d.reason}")
     figures = [figure_name(d, i) for i, d in enumerate(diagnoses)]
-    with atomic_directory(Path(args.out), force=args.force) as tmp:
+    with atomic_directory(args.out, force=args.force) as tmp:
         for d, name in zip(diagnoses, figures, strict=True):
             fig = plot_loop(d)
             fig.savefig(tmp / name, dpi=90)
