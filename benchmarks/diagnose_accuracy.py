@@ -45,7 +45,7 @@ def verdicts(d: dg.LoopDiagnosis, share: float | None = None) -> dict[str, str]:
         dg.BAND_SHARE = share
         try:
             fit = d.fit if d.fit is not None else d.valve
-            out["hammerstein"] = dg.hammerstein_verdict(fit, dg.op_span(d.data.op)).verdict
+            out["hammerstein"] = dg.hammerstein_verdict(fit, dg.op_span(d.data.op, d.data.segments)).verdict
         finally:
             dg.BAND_SHARE = saved
     out["combined"] = dg.combine({k: out[k] for k in dg.WEIGHTS})[0]

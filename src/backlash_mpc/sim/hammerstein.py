@@ -291,6 +291,7 @@ def _fit(
 
     every = list(range(dmax + 1))
     coarse_d = sorted({d for d in (0, 1, 2, 3, 4, 6, 8, 11, 15, 20) if d <= dmax})
+    top_fs = 0.75 * span
     bank = _bank("stiction", _grid(0.75 * span, 30), _coarse_ratios("stiction")[::2], (-1.0, 0.0, 1.0))
     n_coef = {
         "first order": 4,
@@ -306,7 +307,8 @@ def _fit(
     shapes = _shapes(kind)
     for _ in range(2):
         profile = sub.min(axis=(0, 1))
-        keep = (profile <= np.quantile(profile, 0.1)) | (bank.fs == 0)
+        # near the optimum, no band, and the grid's top (an interval reaching it is open above)
+        keep = (profile <= np.quantile(profile, 0.1)) | (bank.fs == 0) | (bank.fs >= top_fs)
         bank = bank.subset(keep).concat(_refine("stiction", bank, profile, 0.75 * span))
         by_shape = sub.min(axis=(1, 2))
         near = [int(i) for i in np.argsort(by_shape)[:4]]
@@ -329,7 +331,7 @@ def _fit(
     keep = ((profile <= sse + 2 * (thr - sse)) & (rank < 800)) | (rank < 40)
     zero = np.flatnonzero(bank.fs == 0)
     keep[zero[np.argmin(profile[zero])]] = True
-    keep |= bank.fs >= float(bank.fs.max())  # the grid's top: an interval reaching it is open above
+    keep |= bank.fs >= top_fs
     bank = bank.subset(keep)
     sub, V, gains, sss = evaluate(bank, kind, list(range(len(shapes))), every)
     i_best, d_best, k_best = np.unravel_index(int(np.argmin(sub)), sub.shape)

@@ -56,7 +56,7 @@ class Detection:
         return {"verdict": self.verdict, "score": self.score, "reason": self.reason, **self.extra}
 
 
-def _noise_level(x: FloatArray) -> float:
+def noise_level(x: FloatArray) -> float:
     """Standard deviation of the white part of ``x`` (the median absolute second difference,
     scaled: a slow signal's second difference is small, white noise's is √6 σ)."""
     d2 = np.diff(x, 2)
@@ -67,9 +67,9 @@ def oscillation(op: FloatArray, pv: FloatArray, sp: FloatArray | None = None) ->
     """Whether the loop oscillates regularly (on the control error), with its period."""
     e = np.asarray(pv, dtype=float) - (0.0 if sp is None else np.asarray(sp, dtype=float))
     c = np.asarray(op, dtype=float)
-    thr_e = 3 * _noise_level(e)
-    on_e = signal_cycle(e, thr_e, c, deadband=_noise_level(c))
-    on_c = signal_cycle(c, 3 * _noise_level(c), None)
+    thr_e = 3 * noise_level(e)
+    on_e = signal_cycle(e, thr_e, c, deadband=noise_level(c))
+    on_c = signal_cycle(c, 3 * noise_level(c), None)
     extra: dict[str, Any] = {
         "pv": {"verdict": on_e.verdict, "period_samples": on_e.period, "regularity": on_e.regularity},
         "op": {"verdict": on_c.verdict, "period_samples": on_c.period, "regularity": on_c.regularity},
@@ -159,7 +159,7 @@ def _classes(x: FloatArray, width: int) -> np.ndarray:
     s = np.convolve(x, k, mode="same")
     ds = np.gradient(s)
     # on white noise of deviation σ the moving average's central-difference slope has deviation σ/width
-    noise = _noise_level(x) / width
+    noise = noise_level(x) / width
     thr = max(3 * noise, 1e-12 * max(float(np.ptp(s)), 1e-300))
     return np.where(ds > thr, 1, np.where(ds < -thr, -1, 0))[width:-width]
 

@@ -20,11 +20,16 @@ from ..sim.hammerstein import HammersteinFit, fit_hammerstein
 from ..sim.valve_profile import FLAT_PROFILE, ValveEstimate
 from .diagnose_data import LoopData
 
-#: The band (f_s) the joint fit must show, as a share of the controller output's span (its
-#: 2–98 % percentile range), at the lower end of its 95 % interval, to say "stiction": above
-#: what the fit finds on simulated stiction-free loops (``benchmarks/diagnose_accuracy.py``
-#: prints their distribution).
-BAND_SHARE = 0.3
+#: The band (f_s) the joint fit must show, at the lower end of its 95 % interval, as a share
+#: of the controller output's span (:func:`op_span`), to say "stiction". From the stiction
+#: rule: between two slips in opposite directions the command travels at least
+#: ``f_s + f_d``, so in a stick-slip cycle (whose span is that travel) a sticky valve's
+#: ``f_s`` is between about a third and the whole of the span (a half for pure backlash);
+#: half of the backlash case is the bound. A healthy valve's band is near 0.
+#: ``benchmarks/diagnose_accuracy.py`` prints what the fit finds on simulated stiction-free
+#: loops. (Setpoint steps widen the span and make the bound stricter.)
+BAND_SHARE = 0.25
+
 #: Votes of the combined verdict: the joint fit counts twice, each other detector once; a
 #: verdict needs MARGIN more votes than the other (the joint fit alone, or two detectors
 #: agreeing against none), else "cannot tell".
@@ -43,9 +48,15 @@ class LoopDiagnosis:
     detectors: dict[str, det.Detection]
 
 
-def op_span(op: np.ndarray) -> float:
-    """The controller output's span: its 2–98 % percentile range."""
-    return float(np.percentile(op, 98) - np.percentile(op, 2)) if op.size else 0.0
+def op_span(op: np.ndarray, segments: list[tuple[int, int]] | None = None) -> float:
+    """The controller output's span: the largest of its segments' 2–98 % percentile ranges."""
+    x = np.asarray(op, dtype=float)
+    spans = [
+        float(np.percentile(x[a:b], 98) - np.percentile(x[a:b], 2))
+        for a, b in segments or [(0, x.size)]
+        if b > a
+    ]
+    return max(spans, default=0.0)
 
 
 def hammerstein_verdict(fit: HammersteinFit | ValveEstimate, span: float) -> det.Detection:
@@ -111,7 +122,7 @@ def diagnose_loop(data: LoopData) -> LoopDiagnosis:
     integrating = isinstance(fit, HammersteinFit) and fit.process.kind == "integrating"
     period = osc.extra.get("period_samples") if osc.verdict == "oscillating" else None
     detectors = {
-        "hammerstein": hammerstein_verdict(fit, op_span(data.op)),
+        "hammerstein": hammerstein_verdict(fit, op_span(data.op, data.segments)),
         "cross_correlation": det.cross_correlation(op, pv, period, integrating),
         "curve_fit": det.curve_fit(op, pv, period, integrating),
         "shape": det.shape(op, pv, integrating)
