@@ -48,7 +48,7 @@ def verdicts(d: dg.LoopDiagnosis, share: float | None = None) -> dict[str, str]:
             out["hammerstein"] = dg.hammerstein_verdict(fit, dg.op_span(d.data.op, d.data.segments)).verdict
         finally:
             dg.BAND_SHARE = saved
-    out["combined"] = dg.combine({k: out[k] for k in dg.WEIGHTS})[0]
+    out["combined"] = dg.combine({k: out[k] for k in ("hammerstein", *dg.OTHERS)})[0]
     return out
 
 

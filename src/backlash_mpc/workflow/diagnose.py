@@ -30,11 +30,12 @@ from .diagnose_data import LoopData
 #: loops. (Setpoint steps widen the span and make the bound stricter.)
 BAND_SHARE = 0.25
 
-#: Votes of the combined verdict: the joint fit counts twice, each other detector once; a
-#: verdict needs MARGIN more votes than the other (the joint fit alone, or two detectors
-#: agreeing against none), else "cannot tell".
-WEIGHTS = {"hammerstein": 2, "cross_correlation": 1, "curve_fit": 1, "shape": 1}
-MARGIN = 2
+#: The detectors beside the joint fit, in the order reported.
+OTHERS = ("cross_correlation", "curve_fit", "shape")
+#: The combined verdict: the joint fit's where it decided, unless at least CONTRADICTION
+#: other detectors contradict it and none agrees (then "cannot tell"); where it did not,
+#: the others' where one verdict has at least CONTRADICTION more votes than the other.
+CONTRADICTION = 2
 
 
 @dataclass(frozen=True)
@@ -95,20 +96,24 @@ def hammerstein_verdict(fit: HammersteinFit | ValveEstimate, span: float) -> det
 
 
 def combine(verdicts: dict[str, str]) -> tuple[str, str]:
-    """The combined verdict: a weighted vote of the detectors that decided (see MARGIN)."""
-    votes = {det.STICTION: 0, det.NO_STICTION: 0}
-    for name, v in verdicts.items():
-        if v in votes:
-            votes[v] += WEIGHTS[name]
-    margin = votes[det.STICTION] - votes[det.NO_STICTION]
-    if margin >= MARGIN:
-        verdict = det.STICTION
-    elif margin <= -MARGIN:
-        verdict = det.NO_STICTION
-    else:
-        verdict = det.CANNOT_TELL
+    """The combined verdict from every detector's (see CONTRADICTION)."""
     said = ", ".join(f"{k}: {v}" for k, v in verdicts.items())
-    return verdict, f"votes {votes[det.STICTION]} stiction / {votes[det.NO_STICTION]} none ({said})"
+    others = [verdicts[k] for k in OTHERS if k in verdicts]
+    n_s, n_n = others.count(det.STICTION), others.count(det.NO_STICTION)
+    own = verdicts.get("hammerstein", det.CANNOT_TELL)
+    if own != det.CANNOT_TELL:
+        agree, against = (n_s, n_n) if own == det.STICTION else (n_n, n_s)
+        if against >= CONTRADICTION and agree == 0:
+            return (
+                det.CANNOT_TELL,
+                f"the joint fit says {own}, {against} other detectors contradict it ({said})",
+            )
+        return own, f"the joint fit's verdict ({said})"
+    if n_s - n_n >= CONTRADICTION:
+        return det.STICTION, f"the joint fit cannot tell, {n_s} other detectors say stiction ({said})"
+    if n_n - n_s >= CONTRADICTION:
+        return det.NO_STICTION, f"the joint fit cannot tell, {n_n} other detectors say no stiction ({said})"
+    return det.CANNOT_TELL, f"the joint fit cannot tell and the others do not agree ({said})"
 
 
 def diagnose_loop(data: LoopData) -> LoopDiagnosis:
