@@ -106,3 +106,18 @@ def test_refuses_a_non_empty_output_and_a_bad_sample_time(
 
 def test_columns_default_names() -> None:
     assert Columns() == Columns("op", "pv", "sp", "mode", "time")
+
+
+def test_combined_verdict_rules() -> None:
+    from backlash_mpc.workflow.diagnose import combine
+
+    S, N, C = "stiction", "no stiction", "cannot tell"
+
+    def v(h: str, x: str, c: str, s: str) -> str:
+        return combine({"hammerstein": h, "cross_correlation": x, "curve_fit": c, "shape": s})[0]
+
+    assert v(S, C, C, N) == S  # one dissent does not overrule the joint fit
+    assert v(N, S, S, C) == C  # two against and none agreeing: cannot tell
+    assert v(N, S, S, N) == N
+    assert v(C, S, C, C) == C  # a lone detector does not decide
+    assert v(C, S, S, C) == S and v(C, N, N, S) == C and v(C, N, N, N) == N
