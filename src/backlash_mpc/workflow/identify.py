@@ -347,7 +347,7 @@ def _pair(x: tuple[float, float] | None) -> list[float] | None:
     return None if x is None else [float(x[0]), float(x[1])]
 
 
-def check_command_limits(scenario: Scenario, data: PlantData) -> None:
+def _check_command_limits(scenario: Scenario, data: PlantData) -> None:
     """Refuse data whose commands leave the scenario's command limits (beyond a rounding
     margin): the limits are the fitted valve's stroke, and a record outside them is of
     another valve or another scaling."""
@@ -407,7 +407,7 @@ def identify(scenario: Scenario, data: PlantData, *, valve_model: str = "backlas
         raise ValidationError("valve_model", f"one of {', '.join(VALVE_MODELS)}", valve_model)
     m = len(scenario.input_names)
     vmin, vmax = scenario.command_min, scenario.command_max
-    check_command_limits(scenario, data)
+    _check_command_limits(scenario, data)
     estimates: list[ValveEstimate | None] = [None] * m
     diagnostics: dict[str, FitDiagnostics] = {}
     read_back = [bool(np.all(np.isfinite(data.position[:, j]))) for j in range(m)]
