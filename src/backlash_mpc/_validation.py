@@ -17,6 +17,12 @@ from .errors import ValidationError, ValidationTypeError
 
 FloatArray = NDArray[np.float64]
 
+#: The longest run (samples) a simulation, a plant server or a scenario file may ask for.
+MAX_STEPS = 10_000_000
+#: The memory a run's recorded trajectories may take (the controllers' own limit is
+#: ``MPCSettings.memory_limit``, of the same default).
+MAX_RUN_BYTES = 4 * 2**30
+
 _NAME_RE = re.compile(r"^[A-Za-z0-9_-]+$")
 
 
@@ -38,7 +44,46 @@ def to_float_array(field: str, value: Any) -> FloatArray:
         raise ValidationError(field, "a finite number", "<a number too large for a float>") from None
     except (TypeError, ValueError):
         raise ValidationTypeError(field, "a number or an array of numbers", value) from None
+    if isinstance(value, (list, tuple)) and arr.size and np.isnan(arr).any():
+        where = _find_none(value)  # numpy turns None into NaN
+        if where is not None:
+            raise ValidationTypeError(field + "".join(f"[{i}]" for i in where), "a number", None)
     return arr
+
+
+def _find_none(value: Any) -> tuple[int, ...] | None:
+    for i, item in enumerate(value):
+        if item is None:
+            return (i,)
+        if isinstance(item, (list, tuple)):
+            inner = _find_none(item)
+            if inner is not None:
+                return (i, *inner)
+    return None
+
+
+def ndim(value: Any) -> int | None:
+    """``np.ndim(value)``, or ``None`` for what is no array (ragged lists, strings)."""
+    try:
+        return int(np.ndim(value))
+    except (TypeError, ValueError):
+        return None
+
+
+def check_steps(field: str, steps: Any, floats_per_step: int = 0) -> int:
+    """A run length: a whole number in ``[1, MAX_STEPS]`` whose recorded trajectories
+    (``floats_per_step`` float64 values a sample) fit in :data:`MAX_RUN_BYTES`; checked
+    before anything is allocated."""
+    n = as_int(field, steps, minimum=1, maximum=MAX_STEPS)
+    need = 8.0 * n * floats_per_step
+    if need > MAX_RUN_BYTES:
+        raise ValidationError(
+            field,
+            f"a run whose trajectories fit in {MAX_RUN_BYTES / 2**30:g} GiB "
+            f"({floats_per_step} values a sample would need {need / 2**30:.3g} GiB)",
+            n,
+        )
+    return n
 
 
 def check_values(
@@ -124,8 +169,6 @@ def as_vector(
     arr = to_float_array(field, value)
     if arr.ndim == 0 and broadcast and length is not None:
         arr = np.full(length, float(arr))
-    if arr.ndim == 2 and 1 in arr.shape:
-        arr = arr.reshape(-1)
     if arr.ndim != 1:
         want = f"length {length}" if length is not None else "a vector"
         raise ValidationError(field, want, f"<shape {_shape_text(arr.shape)}>")

@@ -45,7 +45,13 @@ def _progress(total: int, description: str) -> Any:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from .workflow.runner import atomic_directory, check_output_directory, run_scenario, write_run
+    from .workflow.runner import (
+        atomic_directory,
+        check_output_directory,
+        refuse_failed_run,
+        run_scenario,
+        write_run,
+    )
     from .workflow.scenario import load_scenario
 
     scenario = load_scenario(args.scenario)
@@ -58,6 +64,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
         run = run_scenario(scenario, progress=tick)
         bar.update(task, completed=len(scenario.strategies), now="done")
+        refuse_failed_run(run)
         with atomic_directory(Path(args.out), force=args.force) as tmp:
             written = write_run(run, tmp)
     from .workflow.runner import metrics_table

@@ -114,6 +114,8 @@ def _describe(value: object) -> str:
     """Short, readable description of a user-supplied value for error messages."""
     if isinstance(value, str) and value.startswith("<") and value.endswith(">"):
         return value[1:-1]  # already a description, e.g. "<shape 2 x 3>"
+    if type(value).__module__ == "numpy" and hasattr(value, "item") and getattr(value, "ndim", 1) == 0:
+        value = value.item()  # 1.5, not np.float64(1.5)
     text = repr(value)
     if len(text) > 80:
         text = text[:77] + "..."

@@ -99,7 +99,11 @@ class MPC(CompiledStep):
             raise ValidationTypeError(
                 "model", "a LinearModel (use TransferMatrix.discretize)", type(model).__name__
             )
-        settings = settings or MPCSettings()
+        settings = MPCSettings() if settings is None else settings
+        if not isinstance(settings, MPCSettings):
+            raise ValidationTypeError(
+                "settings", "an MPCSettings (MPCSettings(prediction_horizon=...))", type(settings).__name__
+            )
         if overrides:
             refuse_backlash_keyword(overrides)
             unknown = sorted(set(overrides) - set(MPCSettings.__dataclass_fields__))

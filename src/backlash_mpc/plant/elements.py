@@ -32,7 +32,7 @@ import numpy as np
 import scipy.linalg
 import scipy.signal
 
-from .._validation import FloatArray, as_matrix, as_scalar
+from .._validation import FloatArray, as_matrix, as_scalar, ndim
 from ..errors import ValidationError, ValidationTypeError
 from .signals import readonly
 
@@ -251,7 +251,7 @@ def element_matrix(field: str, value: Any, shape: tuple[int, int]) -> FloatArray
     """A ``shape`` matrix of values ``>= 0``; a scalar is broadcast to every element."""
     if value is None:
         raise ValidationTypeError(field, f"a {shape[0]} x {shape[1]} matrix of numbers >= 0", None)
-    if np.ndim(value) == 0 and shape != (1, 1):
+    if ndim(value) == 0 and shape != (1, 1):
         scalar = as_scalar(field, value, minimum=0.0)
         return np.full(shape, scalar)
     return as_matrix(field, value, shape, minimum=0.0)

@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from .._validation import FloatArray, as_vector, check_ordered
+from .._validation import FloatArray, as_int, as_vector, check_ordered, ndim
 from ..errors import ValidationError
 
 
@@ -111,7 +111,7 @@ class Valve:
         stiction_static: Any = 0.0,
         stiction_dynamic: Any = 0.0,
     ) -> None:
-        m = n_inputs
+        m = None if n_inputs is None else as_int("n_inputs", n_inputs, minimum=1, maximum=100_000)
         for value in (
             backlash,
             command_min,
@@ -122,7 +122,7 @@ class Valve:
             stiction_static,
             stiction_dynamic,
         ):
-            if value is not None and np.ndim(value) == 1:
+            if value is not None and m is None and ndim(value) == 1:
                 m = len(value)
                 break
         if m is None:

@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from .._validation import FloatArray, as_int, as_scalar, as_vector
+from .._validation import FloatArray, as_int, as_scalar, as_vector, check_steps
 from ..control.base import Controller, Measurement
 from ..errors import ModelError, ValidationError, ValidationTypeError
 from ..plant.models import LinearModel
@@ -187,8 +187,9 @@ class PlantSimulator:
             raise ValidationTypeError("valve", "a Valve", type(valve).__name__)
         if np.any(plant.D != 0):
             raise ModelError("simulate: the plant has direct feedthrough from an input; give it a delay")
-        N = as_int("steps", steps, minimum=1)
         m, p, nd = plant.n_inputs, plant.n_outputs, plant.n_disturbances
+        # the schedules and the record: about 6 per input, 6 per output, 2 per disturbance, the states
+        N = check_steps("steps", steps, 6 * m + 6 * p + 2 * nd + plant.n_states)
         if valve.n_inputs != m:
             raise ValidationError("valve", f"{m} valves (one per plant input)", f"<{valve.n_inputs} valves>")
         noise = as_vector("noise_std", noise_std, p, minimum=0.0)

@@ -30,6 +30,7 @@ from ..sim.identification import (
     fit_from_outputs,
     fit_from_position,
 )
+from .files import read_csv
 from .io import write_json, write_text
 from .scenario import Scenario
 
@@ -229,13 +230,8 @@ def load_data(path: str | Path, scenario: Scenario, *, ignore_position: bool = F
     >>> load_data(path, scenario, ignore_position=True).position[0].tolist()
     [nan, nan]
     """
-    import pandas as pd
 
-    p = Path(path)
-    try:
-        df = pd.read_csv(p)
-    except (OSError, UnicodeDecodeError, pd.errors.ParserError, pd.errors.EmptyDataError) as exc:
-        raise DataError(str(path), "a readable CSV file with a header row", f"<{exc}>") from None
+    df = read_csv(path, str(path), "CSV file", error=DataError)
     return data_from_frame(df, scenario, ignore_position=ignore_position, source=str(path))
 
 

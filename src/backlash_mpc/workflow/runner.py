@@ -11,6 +11,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from ..errors import BacklashMPCError
 from ..plant.plant import Plant
 from ..sim import metrics as mt
 from ..sim.results import SimulationResult
@@ -107,6 +108,23 @@ def _summary(scenario: Scenario, result: SimulationResult) -> dict[str, Any]:
     if weights is not None:
         out["move_weight"] = dict(zip(result.input_names, (float(w) for w in weights), strict=True))
     return out
+
+
+class RunFailedError(BacklashMPCError):
+    """Every step of a strategy fell back: the run is no control result."""
+
+
+def refuse_failed_run(run: ScenarioRun) -> None:
+    """Refuse a run in which some strategy's solver failed at every step (values so large
+    that no step could be solved, e.g. gains of 1e308): not a result to write as if normal."""
+    steps = run.scenario.steps
+    for name, m in run.metrics.items():
+        if m.get("fallbacks", 0) >= steps:
+            raise RunFailedError(
+                f"strategy {name}: every one of the {steps} steps fell back (the solver found no "
+                "solution): no result was written; check the scenario's magnitudes (plant.gain, "
+                "simulation.noise_std, the weights and limits)"
+            )
 
 
 def retune_search(scenario: Scenario) -> tuple[np.ndarray, list[dict[str, Any]]]:

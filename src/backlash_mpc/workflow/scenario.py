@@ -8,7 +8,6 @@ and every error names its path in the file (``valves.backlash[1]``, ``plant.gain
 from __future__ import annotations
 
 import copy
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from importlib import resources
@@ -28,6 +27,7 @@ from ..plant.transfer import TransferMatrix
 from ..plant.valves import Valve
 from ..sim.cycles import default_thresholds
 from ..sim.simulation import Profile, StepChange
+from . import files
 from .scenario_checks import (
     ScenarioError,
     _integer,
@@ -35,6 +35,7 @@ from .scenario_checks import (
     _number,
     _str,
     _table,
+    _text,
     _vector,
 )
 
@@ -259,10 +260,10 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "", base_dir: Path
     kept inline in :attr:`Scenario.data`."""
     top = _table(data, "")
     _keys(top, "", _TOP, {"name", "plant", "valves", "controller", "simulation"})
-    name = _str(top, "name", "")
+    name = _text(top, "name", "")
     if not name.strip():
         raise ScenarioError("name", "a non-empty string", name)
-    description = _str(top, "description", "", default="")
+    description = _text(top, "description", "", default="")
 
     # plant
     from .scenario_plant import controller_model, inline_profiles, plant_from_table, plant_units, profiles
@@ -510,21 +511,15 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "", base_dir: Path
 
 
 def parse_toml(text: str, source: str = "<string>") -> dict[str, Any]:
-    """Parse TOML text, turning a syntax error into a :class:`ScenarioError`."""
-    try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(source, "valid TOML", f"<{exc}>") from None
+    """Parse TOML text, turning a syntax error (or nesting too deep) into a :class:`ScenarioError`."""
+    return files.parse_toml(text, source, error=ScenarioError)
 
 
 def read_toml(path: Path, what: str, name: str | None = None) -> dict[str, Any]:
-    """Read and parse a TOML file; an unreadable file is a :class:`ScenarioError` on ``name``
-    (default: the path) expecting "a readable UTF-8 ``what``"."""
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ScenarioError(name or str(path), f"a readable UTF-8 {what}", f"<{exc}>") from None
-    return parse_toml(text, str(path))
+    """Read and parse a TOML file (a regular UTF-8 file, a byte-order mark allowed, at most
+    :data:`~.files.MAX_TEXT_BYTES`); an unreadable file is a :class:`ScenarioError` on
+    ``name`` (default: the path)."""
+    return files.read_toml(path, name or str(path), what, error=ScenarioError)
 
 
 def load_scenario(path: str | Path) -> Scenario:

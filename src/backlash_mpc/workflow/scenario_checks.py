@@ -65,6 +65,22 @@ def _str(data: Mapping[str, Any], key: str, path: str, default: str | None = Non
     return value
 
 
+def _text(data: Mapping[str, Any], key: str, path: str, default: str | None = None) -> str:
+    """A name or description: a string without control or formatting characters (no NUL,
+    no terminal escapes, no right-to-left override); a description may hold line breaks
+    and tabs."""
+    import unicodedata
+
+    value = _str(data, key, path, default)
+    allowed = "\n\t" if key == "description" else ""
+    for i, ch in enumerate(value):
+        if ch not in allowed and unicodedata.category(ch) in ("Cc", "Cf", "Zl", "Zp", "Cs", "Co", "Cn"):
+            raise ScenarioError(
+                f"{path}{key}", "text without control or formatting characters", f"<{ch!r} at character {i}>"
+            )
+    return value
+
+
 def _names(value: Any, path: str, count: int | None = None) -> tuple[str, ...]:
     if not isinstance(value, list):
         raise ScenarioError(path, "a list of names", value)

@@ -18,6 +18,7 @@ from ..errors import ValidationError, ValidationTypeError
 from ..plant.transfer import TransferMatrix
 from ..sim.simulation import Profile
 from . import scenario_checks
+from .files import read_csv
 
 PLANT_KEYS = {
     "sample_time",
@@ -209,10 +210,7 @@ def read_profile_csv(path: Path, where: str) -> dict[str, list[float]]:
     import pandas as pd
 
     sc = _helpers()
-    try:
-        df = pd.read_csv(path)
-    except (OSError, ValueError, UnicodeDecodeError) as exc:
-        raise sc.ScenarioError(where, "a readable CSV file with a header row", f"<{exc}>") from None
+    df = read_csv(path, where, "CSV file", error=sc.ScenarioError)
     if not len(df.columns) or df.columns[0] != "time":
         raise sc.ScenarioError(where, "a first column named 'time'", list(df.columns)[:1])
     out: dict[str, list[float]] = {}

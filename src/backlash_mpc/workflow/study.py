@@ -35,6 +35,7 @@ from .scenario import (
     _keys,
     _str,
     _table,
+    _text,
     case_names,
     check_strategy_list,
     parse_toml,
@@ -48,8 +49,22 @@ _STUDY = {"name", "description", "base", "repetitions", "seed", "strategies", "m
 #: Columns of ``results.parquet`` besides the grid keys and the metrics.
 RESERVED_COLUMNS = ("seed", "strategy", "point", "repetition", "run_id")
 
-#: At most this many runs (grid points × repetitions) in one study.
-MAX_RUNS = 1_000_000
+#: At most this many runs (grid points × repetitions) in one study, unless the caller raises
+#: the limit (``run_limit=``, ``sweep --run-limit``): a larger grid is refused before it is
+#: expanded.
+MAX_RUNS = 20_000
+
+
+def check_run_count(count: int, limit: int | None, path: str = "grid") -> None:
+    """Refuse ``count`` runs above ``limit`` (default :data:`MAX_RUNS`), saying how to raise it."""
+    limit = MAX_RUNS if limit is None else limit
+    if count > limit:
+        raise ScenarioError(
+            path,
+            f"at most {limit:,} runs (grid points × repetitions; raise the limit with "
+            "--run-limit N, or run_limit=N in the API)",
+            count,
+        )
 
 # Per-signal fields of a scenario: indexing one that the base gives as a scalar expands it to
 # a full list first; indexing one the base leaves out fills it with its default (a number, or
@@ -277,6 +292,10 @@ class GridKey:
         ref = get_field(data, self.reference, label)
         if isinstance(ref, bool) or not isinstance(ref, (int, float)):
             raise ScenarioError(label, f"{format_path(self.reference)} to be a number", ref)
+        if ref == 0:  # every ratio would give the same run
+            raise ScenarioError(
+                label, f"a ratio of a non-zero reference ({format_path(self.reference)} is 0 here)", ref
+            )
         set_field(data, self.target, float(value) * float(ref), label)
 
 
@@ -370,10 +389,6 @@ def _validate(data: dict[str, Any], candidates: list[tuple[str, FieldPath]], con
         raise _blame(exc, candidates, context) from None
 
 
-def _same(a: Any, b: Any) -> bool:
-    return json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)
-
-
 def run_id(data: Mapping[str, Any]) -> str:
     """A short hash of a scenario dict: the key under which a run's results are stored."""
     text = json.dumps(data, sort_keys=True, default=str, separators=(",", ":"))
@@ -405,7 +420,9 @@ def _resolve_base(value: Any, base_dir: Path | None) -> tuple[dict[str, Any], st
     return inline_profiles(data, path.parent), str(path), f"base ({value}): "
 
 
-def study_from_dict(data: Mapping[str, Any], source: str = "", base_dir: Path | None = None) -> Study:
+def study_from_dict(
+    data: Mapping[str, Any], source: str = "", base_dir: Path | None = None, *, run_limit: int | None = None
+) -> Study:
     """Validate a parsed study (a dict as TOML gives it) and expand it into its runs.
 
     ``base_dir`` is the directory a base path is relative to (the study file's; default: the
@@ -413,10 +430,10 @@ def study_from_dict(data: Mapping[str, Any], source: str = "", base_dir: Path | 
     """
     top = _table(data, "")
     _keys(top, "", _STUDY, {"name", "base"})
-    name = _str(top, "name", "")
+    name = _text(top, "name", "")
     if not name.strip():
         raise ScenarioError("name", "a non-empty string", name)
-    description = _str(top, "description", "", default="")
+    description = _text(top, "description", "", default="")
     repetitions = _integer(top.get("repetitions", 1), "repetitions", minimum=1, maximum=100_000)
     metric = _str(top, "metric", "", default="iae_total")
 
@@ -471,12 +488,14 @@ def study_from_dict(data: Mapping[str, Any], source: str = "", base_dir: Path | 
             raise ScenarioError(label, f"a key other than {', '.join(RESERVED_COLUMNS)}", key)
         if not isinstance(values, list) or not values:
             raise ScenarioError(label, "a non-empty list of values", values)
+        check_run_count(len(values) * repetitions, run_limit)
+        first: dict[str, int] = {}
         for i, v in enumerate(values):
             if reference is not None and (isinstance(v, bool) or not isinstance(v, (int, float))):
                 raise ScenarioError(f"{label}[{i}]", "a number (a ratio)", v)
-            for j in range(i):
-                if _same(values[j], v):
-                    raise ScenarioError(f"{label}[{i}]", f"each value once (same as [{j}])", v)
+            j = first.setdefault(json.dumps(v, sort_keys=True), i)
+            if j != i:
+                raise ScenarioError(f"{label}[{i}]", f"each value once (same as [{j}])", v)
         if reference is not None and _overlap(target, reference):
             raise ScenarioError(label, "a ratio of two different fields", key)
         for other in grid:
@@ -501,6 +520,8 @@ def study_from_dict(data: Mapping[str, Any], source: str = "", base_dir: Path | 
     order = [k for k in grid if not k.is_ratio] + [k for k in grid if k.is_ratio]
     labels = {k.name: f"grid.{_quoted(k.name)}" for k in grid}
 
+    check_run_count(math.prod(len(k.values) for k in grid) * repetitions, run_limit)
+
     # Each value on its own (the others at the base), so that an error names the value.
     # (A path that does not fit the base is the key's error; a value the scenario rejects is
     # the value's.)
@@ -509,12 +530,6 @@ def study_from_dict(data: Mapping[str, Any], source: str = "", base_dir: Path | 
             d = copy.deepcopy(base)
             k.apply(d, v, labels[k.name])
             _validate(d, [(f"{labels[k.name]}[{i}]", k.target)])
-
-    n_points = math.prod(len(k.values) for k in grid)
-    if n_points * repetitions > MAX_RUNS:
-        raise ScenarioError(
-            "grid", f"at most {MAX_RUNS:,} runs (grid points × repetitions)", n_points * repetitions
-        )
 
     runs: list[Run] = []
     for point, idx in enumerate(itertools.product(*(range(len(k.values)) for k in grid))):
@@ -572,10 +587,12 @@ def resolve_study_path(path: str | Path) -> Path:
     raise ScenarioError(str(path), f"an existing study file or a shipped study ({shipped})", "<no such file>")
 
 
-def load_study(path: str | Path) -> Study:
-    """Read and validate a study file (a path, or the name of a shipped study)."""
+def load_study(path: str | Path, run_limit: int | None = None) -> Study:
+    """Read and validate a study file (a path, or the name of a shipped study); more than
+    ``run_limit`` runs (default :data:`MAX_RUNS`) are refused before they are expanded."""
     p = resolve_study_path(path)
-    return study_from_dict(read_toml(p, "study file", str(path)), source=str(p), base_dir=p.parent)
+    data = read_toml(p, "study file", str(path))
+    return study_from_dict(data, source=str(p), base_dir=p.parent, run_limit=run_limit)
 
 
 def loads_study(text: str, base_dir: Path | None = None) -> Study:

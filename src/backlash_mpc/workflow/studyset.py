@@ -38,7 +38,7 @@ from typing import TYPE_CHECKING, Any
 
 from .output import make_output_directory
 from .runner import write_json, write_parquet, write_text
-from .scenario import ScenarioError, _keys, _str, _table, read_toml
+from .scenario import ScenarioError, _keys, _str, _table, _text, read_toml
 from .study import Study, resolve_study_path, study_from_dict, study_names
 from .sweep_report import _numeric, _slug
 
@@ -117,7 +117,11 @@ def _apply_quick(data: dict[str, Any], quick: Mapping[str, Any], label: str) -> 
 
 
 def study_set_from_dict(
-    data: Mapping[str, Any], source: str = "", base_dir: Path | None = None, quick: bool = False
+    data: Mapping[str, Any],
+    source: str = "",
+    base_dir: Path | None = None,
+    quick: bool = False,
+    run_limit: int | None = None,
 ) -> StudySet:
     """Validate a parsed study set and load its studies (with ``quick``: their small version).
 
@@ -127,10 +131,10 @@ def study_set_from_dict(
     """
     top = _table(data, "")
     _keys(top, "", _SET, {"name", "studies"})
-    name = _str(top, "name", "")
+    name = _text(top, "name", "")
     if not name.strip():
         raise ScenarioError("name", "a non-empty string", name)
-    description = _str(top, "description", "", default="")
+    description = _text(top, "description", "", default="")
     metric = _str(top, "metric", "", default="iae_total")
     table = _table(top["studies"], "studies")
     if not table:
@@ -157,7 +161,7 @@ def study_set_from_dict(
         if quick:
             used |= _apply_quick(sdata, q, label)
         try:
-            st = study_from_dict(sdata, source=str(path), base_dir=path.parent)
+            st = study_from_dict(sdata, source=str(path), base_dir=path.parent, run_limit=run_limit)
         except ScenarioError as exc:
             raise ScenarioError(f"studies.{label} ({ref}): {exc.field}", exc.expected, exc.got) from None
         if STUDY_COLUMN in st.keys:
@@ -183,10 +187,12 @@ def _shipped(ref: str, label: str) -> Path:
         ) from None
 
 
-def load_study_set(path: str | Path, quick: bool = False) -> StudySet:
-    """Read and validate a study set file (a path, or the name of a shipped one)."""
+def load_study_set(path: str | Path, quick: bool = False, run_limit: int | None = None) -> StudySet:
+    """Read and validate a study set file (a path, or the name of a shipped one); each study
+    of more than ``run_limit`` runs is refused (default: :data:`~.study.MAX_RUNS`)."""
     p = resolve_study_path(path)
-    return study_set_from_dict(read_toml(p, "study set file"), source=str(p), base_dir=p.parent, quick=quick)
+    data = read_toml(p, "study set file")
+    return study_set_from_dict(data, source=str(p), base_dir=p.parent, quick=quick, run_limit=run_limit)
 
 
 # --- combined results ---------------------------------------------------------------------------
@@ -378,11 +384,13 @@ def run_study_set(
     once every study is complete, write the combined ``results.parquet``, ``summary.md`` and
     heat maps. ``resume`` continues every study; ``max_runs`` bounds the runs of this call
     over the whole set; ``quick`` loads the set's small version when given a path."""
-    from .sweep import SweepError, run_sweep
+    from .sweep import SweepError, check_scheduler, run_sweep
 
     if not isinstance(sset, StudySet):
         sset = load_study_set(sset, quick=quick)
     out = Path(out)
+    if scheduler is not None:
+        check_scheduler(scheduler)
     metric = metric or sset.metric
     if resume and not force:
         if out.exists() and not out.is_dir():
@@ -424,7 +432,7 @@ def cmd_study_set(args: argparse.Namespace) -> int:
     """``backlash-mpc sweep SET`` for a study set (called by the sweep subcommand)."""
     from .sweep import print_written
 
-    sset = load_study_set(args.study, quick=args.quick)
+    sset = load_study_set(args.study, quick=args.quick, run_limit=args.run_limit)
     out = Path(args.out)
     try:
         res = run_study_set(

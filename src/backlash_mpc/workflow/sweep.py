@@ -39,7 +39,7 @@ from ..errors import BacklashMPCError
 from .output import is_output_directory, make_output_directory, mark
 from .runner import json_text, run_scenario, write_parquet, write_text
 from .scenario import scenario_from_dict
-from .study import Run, Study, load_study
+from .study import MAX_RUNS, Run, Study, load_study
 from .sweep_report import DERIVED_METRICS, grid_value, plot_metric, summary_markdown
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -252,6 +252,18 @@ class SweepResult:
         return self.ran / self.compute_s if self.compute_s > 0 else float("nan")
 
 
+_SCHEDULER = re.compile(r"((tcp|tls|ucx|ws|wss)://)?([A-Za-z0-9._-]+|\[[0-9A-Fa-f:.]+\]):(\d{1,5})/?")
+
+
+def check_scheduler(address: Any) -> str:
+    """A Dask scheduler address, ``[tcp://]HOST:PORT`` (or tls, ucx, ws, wss); refused here,
+    before anything is created, instead of by Dask after the output directory exists."""
+    m = _SCHEDULER.fullmatch(address) if isinstance(address, str) else None
+    if m is None or not 0 < int(m.group(4)) < 65536:
+        raise SweepError(f"--scheduler: expected a Dask scheduler address tcp://HOST:PORT, got {address!r}")
+    return address
+
+
 def _default_workers() -> int:
     try:
         return max(1, len(os.sched_getaffinity(0)))
@@ -353,7 +365,7 @@ def _dask_client(workers: int, scheduler: str | None) -> Iterator[tuple[Any, int
         if scheduler:
             try:
                 client = Client(scheduler, timeout="20s")
-            except (OSError, TimeoutError) as exc:
+            except (OSError, TimeoutError, ValueError, TypeError) as exc:
                 raise SweepError(f"--scheduler: cannot connect to {scheduler} ({exc})") from None
         else:
             import dask
@@ -479,6 +491,8 @@ def run_sweep(
     out = Path(out)
     if workers is not None and scheduler is not None:
         raise SweepError("--workers and --scheduler: give one or the other")
+    if scheduler is not None:
+        check_scheduler(scheduler)
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
         raise SweepError(f"--workers: expected a whole number >= 1, got {workers!r}")
     if max_runs is not None and max_runs < 0:
@@ -589,7 +603,7 @@ def _positive(text: str) -> int:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    study = load_study(args.study)
+    study = load_study(args.study, run_limit=args.run_limit)
     out = Path(args.out)
     try:
         res = run_sweep(
@@ -671,6 +685,12 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--max-runs", type=int, default=None, help="stop after this many runs (continue with --resume)"
+    )
+    p.add_argument(
+        "--run-limit",
+        type=_positive,
+        default=None,
+        help=f"refuse a study of more runs than this (default {MAX_RUNS:,})",
     )
     p.add_argument(
         "--chunk-size",

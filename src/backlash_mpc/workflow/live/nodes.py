@@ -33,13 +33,13 @@ Against another server, a small TOML mapping file gives the node id of each role
 
 from __future__ import annotations
 
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from ...errors import ValidationError
+from ..files import read_toml
 from ..scenario import Scenario
 
 NAMESPACE = "urn:backlash-mpc:plant"
@@ -100,13 +100,7 @@ def load_node_map(path: str | Path, scenario: Scenario) -> NodeMap:
     """Read a mapping file: ``[nodes]`` with a node id for every ``y.NAME`` and ``c.NAME``
     of the scenario, optionally ``v.NAME``, ``r.NAME``, ``sample``, ``status`` and
     ``step``; ``period`` (seconds) where the server has no sample counter."""
-    p = Path(path)
-    try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ValidationError(str(path), "a readable UTF-8 mapping file", f"<{exc}>") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ValidationError(str(path), "valid TOML", f"<{exc}>") from None
+    data = read_toml(path, str(path), "mapping file")
     return node_map_from_dict(data, scenario, source=str(path))
 
 

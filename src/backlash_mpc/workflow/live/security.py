@@ -35,6 +35,7 @@ from typing import Any
 from urllib.parse import urlparse
 
 from ...errors import ValidationError
+from ..files import read_text
 
 PASSWORD_ENV = "BACKLASH_MPC_OPCUA_PASSWORD"
 DEFAULT_USER = "operator"
@@ -59,14 +60,15 @@ def parse_endpoint(url: str, field: str = "--endpoint") -> Endpoint:
     """Check an OPC UA endpoint URL (scheme ``opc.tcp``, a host and a port)."""
     if not isinstance(url, str):
         raise ValidationError(field, "an opc.tcp://HOST:PORT URL", url)
-    parts = urlparse(url)
     try:
+        parts = urlparse(url)
         port = parts.port
-    except ValueError:
-        port = None
-    if parts.scheme != "opc.tcp" or not parts.hostname or port is None or not 0 < port < 65536:
+        host = parts.hostname
+    except ValueError:  # e.g. "opc.tcp://[::1" (an unclosed IPv6 address)
+        raise ValidationError(field, "an opc.tcp://HOST:PORT URL (port 1-65535)", url) from None
+    if parts.scheme != "opc.tcp" or not host or port is None or not 0 < port < 65536:
         raise ValidationError(field, "an opc.tcp://HOST:PORT URL (port 1-65535)", url)
-    return Endpoint(url, parts.hostname, port)
+    return Endpoint(url, host, port)
 
 
 def is_loopback(host: str) -> bool:
@@ -110,10 +112,7 @@ class Security:
 def read_password(password_file: str | None) -> str:
     """The password from ``password_file`` (first line) or the environment."""
     if password_file:
-        try:
-            text = Path(password_file).read_text(encoding="utf-8")
-        except (OSError, UnicodeDecodeError) as exc:
-            raise ValidationError("--password-file", "a readable UTF-8 file", f"<{exc}>") from None
+        text = read_text(password_file, "--password-file", "UTF-8 file")
         password = text.splitlines()[0] if text else ""
         if not password:
             raise ValidationError("--password-file", "a file whose first line is the password", "<empty>")

@@ -29,6 +29,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from ..._validation import MAX_STEPS
 from ...errors import BacklashMPCError, ValidationError
 from ...sim.simulation import PlantSimulator
 from ..scenario import Scenario
@@ -86,9 +87,11 @@ class PlantServer:
         self.lockstep = lockstep
         self.speed = None if speed is None else float(speed)
         last = max((ch.at_sample for ch in (*scenario.disturbances, *scenario.setpoint_changes)), default=-1)
-        if steps is not None and not (isinstance(steps, int) and steps > last and steps >= 1):
+        if steps is not None and not (isinstance(steps, int) and last < steps <= MAX_STEPS and steps >= 1):
             raise ValidationError(
-                "--steps", f"a whole number above the scenario's last event (sample {last}) and >= 1", steps
+                "--steps",
+                f"a whole number above the scenario's last event (sample {last}), >= 1 and <= {MAX_STEPS}",
+                steps,
             )
         self.sim = PlantSimulator(
             scenario.model(),
@@ -223,7 +226,11 @@ class PlantServer:
         """Listen on the endpoint and publish the current sample."""
         if self._built is None:
             self._built = await self._build()
-        await self._built.start()
+        try:
+            await self._built.start()
+        except OSError as exc:  # the port is taken, the address is not this machine's, ...
+            why = f"<{self.endpoint.url}: {exc.strerror or exc}>"
+            raise ValidationError("--endpoint", "an address and port to listen on", why) from None
         self._server = self._built
         await self._publish()
 
