@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ..errors import BacklashMPCError
+from ..errors import BacklashMPCError, ValidationError, ValidationTypeError
 from ..plant.plant import Plant
 from ..sim import metrics as mt
 from ..sim.results import SimulationResult
@@ -26,7 +26,7 @@ from .io import (  # noqa: F401  (re-exported: the place callers have always fou
     write_parquet,
     write_text,
 )
-from .scenario import Scenario
+from .scenario import Scenario, ScenarioError
 from .strategies import Strategy, build_strategy, strategy_options
 
 if TYPE_CHECKING:
@@ -57,26 +57,32 @@ class ScenarioRun:
 
 def scenario_strategy(scenario: Scenario, name: str, model: Any = None, **options: Any) -> Strategy:
     """Strategy ``name`` built from the scenario's controller model (``[controller.model]``,
-    else the plant's), valves and tuning. The scenario's strategy options go to the
-    strategies that declare them; ``options`` are passed as given (and replace the
-    scenario's own of the same name)."""
+    else the plant's), valves and tuning. The scenario's shared strategy options go to the
+    strategies that declare them, its ``[strategies.NAME]`` table's to that strategy (in
+    place of the shared ones); ``options`` are passed as given (and replace both)."""
     declared = strategy_options(name)
-    scenario_options = {
+    shared = {
         "backlash_estimate": scenario.backlash_estimate,
         "encoding": scenario.encoding,
         "move_penalty": scenario.move_penalty,
         "command_rate_max": scenario.command_rate_max,
         "measured_position": scenario.measured_position,
     }
-    passed = {k: v for k, v in scenario_options.items() if k in declared and k not in options}
-    return build_strategy(
-        name,
-        Plant(scenario.model(), scenario.valve()),
-        scenario.settings,
-        model=scenario.controller_model() if model is None else model,
-        **passed,
-        **options,
-    )
+    own = scenario.strategy_options.get(name, {})
+    passed = {k: v for k, v in {**shared, **own}.items() if k in declared and k not in options}
+    try:
+        return build_strategy(
+            name,
+            Plant(scenario.model(), scenario.valve()),
+            scenario.settings,
+            model=scenario.controller_model() if model is None else model,
+            **passed,
+            **options,
+        )
+    except (ValidationError, ValidationTypeError) as exc:  # an option of [strategies.NAME]
+        if exc.field.split("[")[0] in own and exc.field.split("[")[0] not in options:
+            raise ScenarioError(f"strategies.{name}.{exc.field}", exc.expected, exc.got) from None
+        raise
 
 
 def simulate_scenario(scenario: Scenario, name: str, **options: Any) -> SimulationResult:

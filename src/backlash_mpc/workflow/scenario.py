@@ -17,8 +17,7 @@ from typing import Any
 import numpy as np
 
 from .._validation import FloatArray
-from ..control.hybrid import MOVE_PENALTIES
-from ..control.miqp import ENCODINGS, largest_moves
+from ..control.miqp import largest_moves
 from ..control.mpc import MPCSettings
 from ..control.solvers import SolverOptions
 from ..errors import BacklashMPCError, ValidationError, ValidationTypeError
@@ -28,6 +27,7 @@ from ..plant.valves import Valve
 from ..sim.cycles import default_thresholds
 from ..sim.simulation import Profile, StepChange
 from . import files
+from . import scenario_schema as schema
 from .scenario_checks import (
     ScenarioError,
     _integer,
@@ -38,49 +38,15 @@ from .scenario_checks import (
     _text,
     _vector,
 )
+from .scenario_schema import IDENTIFY_SOURCES
+from .strategies import STRATEGIES
 
-KNOWN_STRATEGIES = ("ideal", "standard", "retuned", "inverse", "miqp", "hybrid")
+#: The strategies a file without ``strategies.run`` runs: the registry's built-in ones
+#: (any strategy registered with :func:`~.strategies.register_strategy` may be named).
+KNOWN_STRATEGIES = tuple(STRATEGIES)
 
 _TOP = {"name", "description", "plant", "valves", "controller", "simulation", "strategies", "metrics"}
-_VALVES = {"backlash", "command_min", "command_max", "initial", "stiction_static", "stiction_dynamic"}
-_CONTROLLER = {
-    "prediction_horizon",
-    "control_horizon",
-    "output_weight",
-    "move_weight",
-    "irv_weight",
-    "irv",
-    "move_max",
-    "input_min",
-    "input_max",
-    "output_min",
-    "output_max",
-    "setpoint",
-    "encoding",
-    "move_penalty",
-    "command_rate_max",
-    "measured_position",
-    "terminal",
-    "terminal_step",
-    "terminal_weight",
-    "soft_linear_penalty",
-    "soft_quadratic_penalty",
-    "time_limit",
-    "rel_subopt",
-    "estimator",
-    "kalman_state_noise",
-    "kalman_disturbance_noise",
-    "kalman_measurement_noise",
-    "model",
-}
-_SIM = {"steps", "noise_std", "seed", "disturbance", "setpoint_change", "profile"}
-_STRATEGIES = {"run", "retuned_move_weight", "backlash_estimate", "retune_grid", "identify"}
-_METRICS = {"oscillation_threshold", "reversal_deadband", "tail_fraction", "cycle_window", "cycle_valves"}
 
-#: Where ``identify`` takes d̂ from: ``"none"`` (the valves' own or ``backlash_estimate``),
-#: ``"position"`` (the standard loop's commands and positions), ``"outputs"`` (its commands
-#: and measured outputs only).
-IDENTIFY_SOURCES = ("none", "position", "outputs")
 
 #: Multipliers of the move weight tried by the ``retuned`` search (×1, 3, 10, … 1000).
 RETUNE_GRID = (1.0, 3.0, 10.0, 30.0, 100.0, 300.0, 1000.0)
@@ -127,6 +93,8 @@ class Scenario:
     stiction_static: FloatArray | None = None
     stiction_dynamic: FloatArray | None = None
     identify: str = "none"
+    #: ``[strategies.NAME]`` tables: options for one strategy (they replace the shared ones)
+    strategy_options: dict[str, dict[str, Any]] = field(default_factory=dict, compare=False)
 
     @property
     def input_names(self) -> tuple[str, ...]:
@@ -215,8 +183,8 @@ def check_strategy_list(run: Any, path: str) -> list[str]:
     if not isinstance(run, list) or not run:
         raise ScenarioError(path, "a non-empty list of strategy names", run)
     for n, name in enumerate(run):
-        if name not in KNOWN_STRATEGIES:
-            raise ScenarioError(f"{path}[{n}]", f"one of {', '.join(KNOWN_STRATEGIES)}", name)
+        if name not in STRATEGIES:
+            raise ScenarioError(f"{path}[{n}]", f"one of {', '.join(STRATEGIES)}", name)
     if len(set(run)) != len(run):
         raise ScenarioError(path, "each strategy once", run)
     return list(run)
@@ -256,8 +224,9 @@ def _step_changes(
 def scenario_from_dict(data: Mapping[str, Any], source: str = "", base_dir: Path | None = None) -> Scenario:
     """Validate a parsed scenario (a dict as TOML gives it) and build a :class:`Scenario`.
 
-    Profile files are read relative to ``base_dir`` (default: the current directory) and
-    kept inline in :attr:`Scenario.data`."""
+    Each table's keys are declared in :mod:`.scenario_schema`; this function adds the
+    rules between keys. Profile files are read relative to ``base_dir`` (default: the
+    current directory) and kept inline in :attr:`Scenario.data`."""
     top = _table(data, "")
     _keys(top, "", _TOP, {"name", "plant", "valves", "controller", "simulation"})
     name = _text(top, "name", "")
@@ -272,20 +241,15 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "", base_dir: Path
     plant, sample_time = plant_from_table(top["plant"], "plant")
     inputs, outputs, dist_names = plant.input_names, plant.output_names, plant.disturbance_names
     m, p = len(inputs), len(outputs)
+    sizes = {"inputs": m, "outputs": p}
     input_units = plant_units(top["plant"], "input_units", m)
     output_units = plant_units(top["plant"], "output_units", p)
 
     # valves
-    va = _table(top["valves"], "valves")
-    _keys(va, "valves", _VALVES, {"backlash", "command_min", "command_max"})
-    cmin = _vector(va["command_min"], "valves.command_min", m)
-    cmax = _vector(va["command_max"], "valves.command_max", m)
-    backlash = _vector(va["backlash"], "valves.backlash", m)
-    f_s = _vector(va.get("stiction_static", 0.0), "valves.stiction_static", m)
-    f_d = _vector(va.get("stiction_dynamic", 0.0), "valves.stiction_dynamic", m)
+    va = schema.read_table(_table(top["valves"], "valves"), "valves", schema.VALVES, sizes)
+    cmin, cmax, backlash = va["command_min"], va["command_max"], va["backlash"]
+    f_s, f_d, initial = va["stiction_static"], va["stiction_dynamic"], va["initial"]
     valve = _valve_checked(backlash, cmin, cmax, "valves.", stiction=(f_s, f_d))
-    equivalent = valve.equivalent_backlash
-    initial = _vector(va.get("initial", 0.0), "valves.initial", m)
     for j in range(m):
         if not cmin[j] <= initial[j] <= cmax[j]:
             raise ScenarioError(
@@ -294,100 +258,26 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "", base_dir: Path
 
     # controller
     co = _table(top["controller"], "controller")
-    _keys(co, "controller", _CONTROLLER, {"prediction_horizon", "control_horizon"})
+    ctrl = schema.read_table(co, "controller", schema.CONTROLLER, sizes, more={"model"})
     ctrl_plant = controller_model(co["model"], top["plant"], plant) if "model" in co else None
-    P = _integer(co["prediction_horizon"], "controller.prediction_horizon", minimum=1, maximum=10_000)
-    M = _integer(co["control_horizon"], "controller.control_horizon", minimum=1, maximum=P)
-    kw: dict[str, Any] = {"prediction_horizon": P, "control_horizon": M}
-    per_out = {"output_weight": 1.0, "setpoint": 0.0}
-    per_in = {"move_weight": 0.1, "irv_weight": 0.0, "irv": 0.0}
-    for key, default in per_out.items():
-        checks: dict[str, Any] = {"minimum": 0.0} if key == "output_weight" else {}
-        kw[key] = _vector(co.get(key, default), f"controller.{key}", p, **checks)
-    for key, default in per_in.items():
-        checks = {"minimum": 0.0} if key.endswith("weight") else {}
-        kw[key] = _vector(co.get(key, default), f"controller.{key}", m, **checks)
-    if "move_max" in co:
-        kw["move_max"] = _vector(co["move_max"], "controller.move_max", m, minimum=0.0, strict_minimum=True)
-    for key in ("input_min", "input_max"):
-        kw[key] = (
-            _vector(co[key], f"controller.{key}", m) if key in co else (cmin if key == "input_min" else cmax)
-        )
-    for j in range(m):
-        if not kw["input_min"][j] < kw["input_max"][j]:
-            raise ScenarioError(
-                f"controller.input_max[{j}]", f"a value > input_min[{j}]", float(kw["input_max"][j])
-            )
-    for key in ("output_min", "output_max"):
-        if key in co:
-            kw[key] = _vector(co[key], f"controller.{key}", p, finite=False)
+    kw = {k.name: ctrl[k.name] for k in schema.CONTROLLER if k.to == "settings" and k.name in ctrl}
+    kw.setdefault("input_min", cmin)
+    kw.setdefault("input_max", cmax)
+    _check_order(kw, "input_min", "input_max", m, strict=True)
     if "output_min" in kw and "output_max" in kw:
-        for i in range(p):
-            if not kw["output_min"][i] <= kw["output_max"][i]:
-                raise ScenarioError(
-                    f"controller.output_max[{i}]", f"a value >= output_min[{i}]", float(kw["output_max"][i])
-                )
-    for key in ("soft_linear_penalty", "soft_quadratic_penalty"):
-        if key in co:
-            kw[key] = _number(
-                co[key], f"controller.{key}", minimum=0.0, strict_minimum=key.endswith("c_penalty")
-            )
-    if "terminal_weight" in co:
-        kw["terminal_weight"] = _number(co["terminal_weight"], "controller.terminal_weight", minimum=0.0)
-    terminal = co.get("terminal", "none")
-    if terminal is False:
-        terminal = "none"
-    if terminal not in ("none", "output", "state"):
-        raise ScenarioError("controller.terminal", "one of 'none', 'output', 'state'", terminal)
-    kw["terminal"] = terminal
-    if "terminal_step" in co:
-        kw["terminal_step"] = _integer(co["terminal_step"], "controller.terminal_step", minimum=1, maximum=P)
-    encoding = _str(co, "encoding", "controller.", default="auto")
-    if encoding not in (*ENCODINGS, "auto"):
-        allowed = ", ".join(map(repr, (*ENCODINGS, "auto")))
-        raise ScenarioError("controller.encoding", f"one of {allowed}", encoding)
-    move_penalty = _str(co, "move_penalty", "controller.", default="position")
-    if move_penalty not in MOVE_PENALTIES:
-        raise ScenarioError("controller.move_penalty", "'position' or 'command'", move_penalty)
-    rate = None
-    if "command_rate_max" in co:
-        rate = _vector(
-            co["command_rate_max"],
-            "controller.command_rate_max",
-            m,
-            minimum=0.0,
-            strict_minimum=True,
-            finite=False,
-        )
-    measured = co.get("measured_position", False)
-    if not isinstance(measured, bool):
-        raise ScenarioError("controller.measured_position", "true or false", measured)
-    estimator = _str(co, "estimator", "controller.", default="bias")
-    if estimator not in ("bias", "kalman", "kalman_input"):
-        raise ScenarioError("controller.estimator", "'bias', 'kalman' or 'kalman_input'", estimator)
-    kw["estimator"] = estimator
-    for key, strict in (
-        ("kalman_state_noise", False),
-        ("kalman_disturbance_noise", True),
-        ("kalman_measurement_noise", True),
-    ):
-        if key in co:
-            kw[key] = _number(co[key], f"controller.{key}", minimum=0.0, strict_minimum=strict)
+        _check_order(kw, "output_min", "output_max", p, strict=False)
     opts = SolverOptions()
-    if "time_limit" in co:
-        opts.time_limit = _number(co["time_limit"], "controller.time_limit", minimum=0.0, strict_minimum=True)
-    if "rel_subopt" in co:
-        opts.rel_subopt = _number(co["rel_subopt"], "controller.rel_subopt", minimum=0.0)
+    for k in schema.CONTROLLER:
+        if k.to == "solver" and k.name in ctrl:
+            setattr(opts, k.name, ctrl[k.name])
     kw["solver_options"] = opts
     kw["command_min"], kw["command_max"] = cmin, cmax
     settings = MPCSettings(**kw)
 
     # simulation
     si = _table(top["simulation"], "simulation")
-    _keys(si, "simulation", _SIM, {"steps"})
-    steps = _integer(si["steps"], "simulation.steps", minimum=1, maximum=10_000_000)
-    noise = _vector(si.get("noise_std", 0.0), "simulation.noise_std", p, minimum=0.0)
-    seed = _integer(si.get("seed", 0), "simulation.seed", minimum=0, maximum=2**63 - 1)
+    sim = schema.read_table(si, "simulation", schema.SIMULATION, sizes, more=_SIM_EVENTS)
+    steps = sim["steps"]
     channels = set(dist_names) | set(inputs)
     disturbances = _step_changes(
         si, "disturbance", "channel", sorted(channels), "a disturbance or input name", steps
@@ -396,78 +286,45 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "", base_dir: Path
     dist_profiles, setpoint_profiles = profiles(si, outputs, channels)
 
     # strategies
-    st = _table(top.get("strategies", {}), "strategies")
-    _keys(st, "strategies", _STRATEGIES, set())
-    run = check_strategy_list(st.get("run", list(KNOWN_STRATEGIES)), "strategies.run")
-    retuned = None
-    if "retuned_move_weight" in st:
-        retuned = _vector(st["retuned_move_weight"], "strategies.retuned_move_weight", m, minimum=0.0)
-    estimate = None
-    if "backlash_estimate" in st:
-        estimate = _vector(st["backlash_estimate"], "strategies.backlash_estimate", m, minimum=0.0)
-        _valve_checked(estimate, cmin, cmax, "strategies.", backlash_field="backlash_estimate")
-    grid: tuple[float, ...] = RETUNE_GRID
-    if "retune_grid" in st:
-        if not isinstance(st["retune_grid"], list) or not st["retune_grid"]:
+    st_table = _table(top.get("strategies", {}), "strategies")
+    more = {"run", "retune_grid", *STRATEGIES}
+    st = schema.read_table(st_table, "strategies", schema.STRATEGIES_TABLE, sizes, more=more)
+    run = check_strategy_list(st_table.get("run", list(KNOWN_STRATEGIES)), "strategies.run")
+    options = schema.strategy_tables(st_table, sizes, ctrl)
+    retuned = st.get("retuned_move_weight")
+    if "retuned_move_weight" in options.get("retuned", {}):
+        if retuned is not None:
             raise ScenarioError(
-                "strategies.retune_grid", "a non-empty list of multipliers", st["retune_grid"]
+                "strategies.retuned.retuned_move_weight",
+                "no second value (strategies.retuned_move_weight is given)",
+                "<both>",
             )
-        g = _vector(
-            st["retune_grid"],
-            "strategies.retune_grid",
-            len(st["retune_grid"]),
-            minimum=0.0,
-            strict_minimum=True,
-        )
-        grid = tuple(sorted(float(x) for x in g))
-
-    identify = _str(st, "identify", "strategies.", default="none")
-    if identify not in IDENTIFY_SOURCES:
-        raise ScenarioError(
-            "strategies.identify", f"one of {', '.join(map(repr, IDENTIFY_SOURCES))}", identify
-        )
-    if identify != "none" and estimate is not None:
-        raise ScenarioError(
-            "strategies.identify",
-            "'none' when strategies.backlash_estimate is given (d-hat comes from one or the other)",
-            identify,
-        )
+        retuned = options["retuned"].pop("retuned_move_weight")
+    estimate, identify = st.get("backlash_estimate"), st["identify"]
+    for n, opt in [("", {"backlash_estimate": estimate}), *((f"{k}.", v) for k, v in options.items())]:
+        if opt.get("backlash_estimate") is not None:
+            _valve_checked(opt["backlash_estimate"], cmin, cmax, f"strategies.{n}", "backlash_estimate")
+            if identify != "none":
+                why = f"'none' when strategies.{n}backlash_estimate is given "
+                why += "(d-hat comes from one or the other)"
+                raise ScenarioError("strategies.identify", why, identify)
+    grid = _retune_grid(st_table)
 
     if "miqp" in run and identify == "none":
         # a backlash valve's MIQP move is 0 or at least d̂: the move limit must allow that
-        d_hat = estimate if estimate is not None else equivalent
+        d_hat = options.get("miqp", {}).get("backlash_estimate", estimate)
+        d_hat = valve.equivalent_backlash if d_hat is None else d_hat
         try:
             largest_moves(d_hat, kw.get("move_max", np.inf), kw["input_min"], kw["input_max"])
         except ValidationError as exc:
             raise ScenarioError(f"controller.{exc.field}", exc.expected, exc.got) from None
 
     # metrics
-    me = _table(top.get("metrics", {}), "metrics")
-    _keys(me, "metrics", _METRICS, set())
-    if "oscillation_threshold" in me:
-        osc = _vector(me["oscillation_threshold"], "metrics.oscillation_threshold", p, minimum=0.0)
-    else:  # 1e-3 of each output's range where its limits give one, else 1e-3
-        osc = default_thresholds(p, kw.get("output_min"), kw.get("output_max"))
-    window = _number(
-        me.get("cycle_window", 0.75), "metrics.cycle_window", minimum=0.0, strict_minimum=True, maximum=1.0
-    )
-    cycle_valves = None
-    if "cycle_valves" in me:
-        cv = me["cycle_valves"]
-        if not isinstance(cv, list) or not cv:
-            raise ScenarioError("metrics.cycle_valves", "a non-empty list of input names", cv)
-        for n, name_j in enumerate(cv):
-            if name_j not in inputs:
-                raise ScenarioError(
-                    f"metrics.cycle_valves[{n}]", f"an input name ({', '.join(inputs)})", name_j
-                )
-        if len(set(cv)) != len(cv):
-            raise ScenarioError("metrics.cycle_valves", "each input once", cv)
-        cycle_valves = tuple(cv)
-    dead = _number(me.get("reversal_deadband", 1e-6), "metrics.reversal_deadband", minimum=0.0)
-    tail = _number(
-        me.get("tail_fraction", 0.25), "metrics.tail_fraction", minimum=0.0, strict_minimum=True, maximum=1.0
-    )
+    me_table = _table(top.get("metrics", {}), "metrics")
+    me = schema.read_table(me_table, "metrics", schema.METRICS, sizes, more={"cycle_valves"})
+    if "oscillation_threshold" not in me:  # 1e-3 of each output's range where its limits give one
+        me["oscillation_threshold"] = default_thresholds(p, kw.get("output_min"), kw.get("output_max"))
+    cycle_valves = _cycle_valves(me_table, inputs)
 
     return Scenario(
         name=name,
@@ -479,24 +336,24 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "", base_dir: Path
         command_max=cmax,
         initial=initial,
         settings=settings,
-        encoding=encoding,
+        encoding=ctrl["encoding"],
         steps=steps,
-        noise_std=noise,
-        seed=seed,
+        noise_std=sim["noise_std"],
+        seed=sim["seed"],
         disturbances=tuple(disturbances),
         setpoint_changes=tuple(changes),
         strategies=tuple(run),
         retuned_move_weight=retuned,
         backlash_estimate=estimate,
-        oscillation_threshold=osc,
-        reversal_deadband=dead,
-        tail_fraction=tail,
-        cycle_window=window,
+        oscillation_threshold=me["oscillation_threshold"],
+        reversal_deadband=me["reversal_deadband"],
+        tail_fraction=me["tail_fraction"],
+        cycle_window=me["cycle_window"],
         cycle_valves_given=cycle_valves,
         retune_grid=grid,
-        move_penalty=move_penalty,
-        command_rate_max=rate,
-        measured_position=measured,
+        move_penalty=ctrl["move_penalty"],
+        command_rate_max=ctrl.get("command_rate_max"),
+        measured_position=ctrl["measured_position"],
         input_units=input_units,
         output_units=output_units,
         source=source,
@@ -507,7 +364,45 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "", base_dir: Path
         stiction_static=f_s,
         stiction_dynamic=f_d,
         identify=identify,
+        strategy_options=options,
     )
+
+
+_SIM_EVENTS = {"disturbance", "setpoint_change", "profile"}
+
+
+def _check_order(kw: Mapping[str, Any], low: str, high: str, n: int, strict: bool) -> None:
+    """``controller.LOW[i] < controller.HIGH[i]`` (``<=`` unless ``strict``) for each signal."""
+    for i in range(n):
+        lo, hi = kw[low][i], kw[high][i]
+        if not (lo < hi if strict else lo <= hi):
+            raise ScenarioError(
+                f"controller.{high}[{i}]", f"a value {'>' if strict else '>='} {low}[{i}]", float(hi)
+            )
+
+
+def _retune_grid(st: Mapping[str, Any]) -> tuple[float, ...]:
+    if "retune_grid" not in st:
+        return RETUNE_GRID
+    raw = st["retune_grid"]
+    if not isinstance(raw, list) or not raw:
+        raise ScenarioError("strategies.retune_grid", "a non-empty list of multipliers", raw)
+    g = _vector(raw, "strategies.retune_grid", len(raw), minimum=0.0, strict_minimum=True)
+    return tuple(sorted(float(x) for x in g))
+
+
+def _cycle_valves(me: Mapping[str, Any], inputs: tuple[str, ...]) -> tuple[str, ...] | None:
+    if "cycle_valves" not in me:
+        return None
+    cv = me["cycle_valves"]
+    if not isinstance(cv, list) or not cv:
+        raise ScenarioError("metrics.cycle_valves", "a non-empty list of input names", cv)
+    for n, name_j in enumerate(cv):
+        if name_j not in inputs:
+            raise ScenarioError(f"metrics.cycle_valves[{n}]", f"an input name ({', '.join(inputs)})", name_j)
+    if len(set(cv)) != len(cv):
+        raise ScenarioError("metrics.cycle_valves", "each input once", cv)
+    return tuple(cv)
 
 
 def parse_toml(text: str, source: str = "<string>") -> dict[str, Any]:

@@ -43,6 +43,7 @@ from .scenario import (
     scenario_from_dict,
 )
 from .scenario_plant import inline_profiles
+from .scenario_schema import file_default, per_signal_keys
 
 _STUDY = {"name", "description", "base", "repetitions", "seed", "strategies", "metric", "set", "grid"}
 
@@ -69,43 +70,14 @@ def check_run_count(count: int, limit: int | None, path: str = "grid") -> None:
 # Per-signal fields of a scenario: indexing one that the base gives as a scalar expands it to
 # a full list first; indexing one the base leaves out fills it with its default (a number, or
 # the current value of another field).
-_PER_INPUT = {
-    "valves.backlash",
-    "valves.command_min",
-    "valves.command_max",
-    "valves.initial",
-    "valves.stiction_static",
-    "valves.stiction_dynamic",
-    "controller.move_weight",
-    "controller.irv_weight",
-    "controller.irv",
-    "controller.move_max",
-    "controller.input_min",
-    "controller.input_max",
-    "strategies.retuned_move_weight",
-    "strategies.backlash_estimate",
-}
-_PER_OUTPUT = {
-    "controller.output_weight",
-    "controller.setpoint",
-    "controller.output_min",
-    "controller.output_max",
-    "simulation.noise_std",
-}
+_PER_INPUT = per_signal_keys("inputs")
+_PER_OUTPUT = per_signal_keys("outputs")
 _DEFAULTS: dict[str, Any] = {
-    "valves.initial": 0.0,
-    "valves.stiction_static": 0.0,
-    "valves.stiction_dynamic": 0.0,
-    "controller.move_weight": 0.1,
-    "controller.irv_weight": 0.0,
-    "controller.irv": 0.0,
+    **{f: file_default(f) for f in sorted(_PER_INPUT | _PER_OUTPUT) if file_default(f) is not None},
     "controller.input_min": ("valves", "command_min"),
     "controller.input_max": ("valves", "command_max"),
-    "controller.output_weight": 1.0,
-    "controller.setpoint": 0.0,
     "controller.output_min": -math.inf,
     "controller.output_max": math.inf,
-    "simulation.noise_std": 0.0,
     "strategies.backlash_estimate": ("valves", "backlash"),
     # the controller's model: a sweep of one of its elements starts from the plant's
     "controller.model.gain": ("plant", "gain"),

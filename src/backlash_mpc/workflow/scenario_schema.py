@@ -1,0 +1,275 @@
+"""The scenario file's keys, declared once: for each table, every key with its kind (a whole
+number, a number, a value per input or per output, a choice, a flag), its checks and its
+default. The loader (:func:`~.scenario.scenario_from_dict`) reads a table with
+:func:`read_table` and keeps only the rules that tie keys together; the study loader takes
+the per-signal keys and their defaults from here too.
+
+Defaults are not repeated: a controller key without one of its own takes ``MPCSettings``'
+(:data:`SETTING`), a strategy option its builder's (:data:`BUILDER`), a metrics key the
+:class:`~.scenario.Scenario` field's (:data:`FIELD`).
+"""
+
+from __future__ import annotations
+
+import inspect
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from ..control.hybrid import MOVE_PENALTIES
+from ..control.miqp import ENCODINGS
+from ..control.mpc import MPCSettings
+from .scenario_checks import ScenarioError, _integer, _keys, _number, _vector
+from .strategies import STRATEGIES, strategy_options
+
+
+class _Marker:
+    def __init__(self, name: str) -> None:
+        self.name = name
+
+    def __repr__(self) -> str:
+        return self.name
+
+
+REQUIRED = _Marker("REQUIRED")  # the key must be there
+OPTIONAL = _Marker("OPTIONAL")  # absent: not set (the code that uses it decides)
+SETTING = _Marker("SETTING")  # absent: MPCSettings' default of the same name
+BUILDER = _Marker("BUILDER")  # absent: the strategy builders' default of the same name
+FIELD = _Marker("FIELD")  # absent: the Scenario field's default of the same name
+
+
+@dataclass(frozen=True)
+class Key:
+    """One key of a table. ``kind``: ``"int"``, ``"number"``, ``"inputs"``/``"outputs"``
+    (one number per input/output, or one for all), ``"choice"`` (a string of ``choices``),
+    ``"bool"``. ``checks`` go to the validators (``minimum``, ``strict_minimum``,
+    ``maximum``, ``finite``); an ``"int"``'s ``maximum`` may name a key read before it.
+    ``to``: where the value goes (``"settings"``: an ``MPCSettings`` keyword, ``"solver"``:
+    a ``SolverOptions`` attribute, ``"option"``: a strategy option, ``""``: the scenario)."""
+
+    name: str
+    kind: str
+    default: Any = OPTIONAL
+    checks: Mapping[str, Any] = field(default_factory=dict)
+    choices: tuple[Any, ...] = ()
+    to: str = ""
+
+    def default_value(self) -> Any:
+        if self.default is SETTING:
+            return inspect.signature(MPCSettings).parameters[self.name].default
+        if self.default is BUILDER:
+            return builder_default(self.name)
+        if self.default is FIELD:
+            from .scenario import Scenario
+
+            return Scenario.__dataclass_fields__[self.name].default
+        return self.default
+
+    def read(self, value: Any, path: str, sizes: Mapping[str, int], done: Mapping[str, Any]) -> Any:
+        """Check ``value`` (given in the file at ``path``) and return it as the loader keeps it."""
+        if self.kind == "int":
+            top = self.checks.get("maximum")
+            top = done[top] if isinstance(top, str) else top
+            return _integer(value, path, minimum=self.checks.get("minimum"), maximum=top)
+        if self.kind == "number":
+            return _number(value, path, **self.checks)
+        if self.kind in ("inputs", "outputs"):
+            return _vector(value, path, sizes[self.kind], **self.checks)
+        if self.kind == "bool":
+            if not isinstance(value, bool):
+                raise ScenarioError(path, "true or false", value)
+            return value
+        if self.kind == "choice":
+            if value is False and "none" in self.choices:  # `terminal = false`
+                return "none"
+            if not isinstance(value, str) or value not in self.choices:
+                raise ScenarioError(path, "one of " + ", ".join(map(repr, self.choices)), value)
+            return value
+        raise AssertionError(self.kind)  # pragma: no cover - a schema error
+
+
+def builder_default(option: str) -> Any:
+    """The default the registered builders give ``option`` (the first that declares it)."""
+    for builder in STRATEGIES.values():
+        param = inspect.signature(builder).parameters.get(option)
+        if param is not None and param.kind is inspect.Parameter.KEYWORD_ONLY:
+            return param.default
+    raise KeyError(option)  # pragma: no cover - a schema error
+
+
+_NON_NEGATIVE = {"minimum": 0.0}
+_POSITIVE = {"minimum": 0.0, "strict_minimum": True}
+
+VALVES = (
+    Key("backlash", "inputs", REQUIRED),
+    Key("command_min", "inputs", REQUIRED),
+    Key("command_max", "inputs", REQUIRED),
+    Key("stiction_static", "inputs", 0.0),
+    Key("stiction_dynamic", "inputs", 0.0),
+    Key("initial", "inputs", 0.0),
+)
+
+CONTROLLER = (
+    Key("prediction_horizon", "int", REQUIRED, {"minimum": 1, "maximum": 10_000}, to="settings"),
+    Key("control_horizon", "int", REQUIRED, {"minimum": 1, "maximum": "prediction_horizon"}, to="settings"),
+    Key("output_weight", "outputs", SETTING, _NON_NEGATIVE, to="settings"),
+    Key("setpoint", "outputs", SETTING, to="settings"),
+    Key("move_weight", "inputs", SETTING, _NON_NEGATIVE, to="settings"),
+    Key("irv_weight", "inputs", SETTING, _NON_NEGATIVE, to="settings"),
+    Key("irv", "inputs", SETTING, to="settings"),
+    Key("move_max", "inputs", OPTIONAL, _POSITIVE, to="settings"),
+    Key("input_min", "inputs", to="settings"),  # default: the valves' command limits
+    Key("input_max", "inputs", to="settings"),
+    Key("output_min", "outputs", OPTIONAL, {"finite": False}, to="settings"),
+    Key("output_max", "outputs", OPTIONAL, {"finite": False}, to="settings"),
+    Key("soft_linear_penalty", "number", OPTIONAL, _NON_NEGATIVE, to="settings"),
+    Key("soft_quadratic_penalty", "number", OPTIONAL, _POSITIVE, to="settings"),
+    Key("terminal_weight", "number", OPTIONAL, _NON_NEGATIVE, to="settings"),
+    Key("terminal", "choice", SETTING, choices=("none", "output", "state"), to="settings"),
+    Key("terminal_step", "int", OPTIONAL, {"minimum": 1, "maximum": "prediction_horizon"}, to="settings"),
+    Key("estimator", "choice", SETTING, choices=("bias", "kalman", "kalman_input"), to="settings"),
+    Key("kalman_state_noise", "number", OPTIONAL, _NON_NEGATIVE, to="settings"),
+    Key("kalman_disturbance_noise", "number", OPTIONAL, _POSITIVE, to="settings"),
+    Key("kalman_measurement_noise", "number", OPTIONAL, _POSITIVE, to="settings"),
+    Key("time_limit", "number", OPTIONAL, _POSITIVE, to="solver"),
+    Key("rel_subopt", "number", OPTIONAL, _NON_NEGATIVE, to="solver"),
+    # strategy options every strategy that declares them gets
+    Key("encoding", "choice", BUILDER, choices=(*ENCODINGS, "auto"), to="option"),
+    Key("move_penalty", "choice", BUILDER, choices=MOVE_PENALTIES, to="option"),
+    Key("command_rate_max", "inputs", OPTIONAL, {**_POSITIVE, "finite": False}, to="option"),
+    Key("measured_position", "bool", BUILDER, to="option"),
+)
+
+SIMULATION = (
+    Key("steps", "int", REQUIRED, {"minimum": 1, "maximum": 10_000_000}),
+    Key("noise_std", "outputs", 0.0, _NON_NEGATIVE),
+    Key("seed", "int", 0, {"minimum": 0, "maximum": 2**63 - 1}),
+)
+
+#: Where ``identify`` takes d̂ from: ``"none"`` (the valves' own or ``backlash_estimate``),
+#: ``"position"`` (the standard loop's commands and positions), ``"outputs"`` (its commands
+#: and measured outputs only).
+IDENTIFY_SOURCES = ("none", "position", "outputs")
+
+STRATEGIES_TABLE = (
+    Key("retuned_move_weight", "inputs", OPTIONAL, _NON_NEGATIVE),
+    Key("backlash_estimate", "inputs", OPTIONAL, _NON_NEGATIVE),
+    Key("identify", "choice", "none", choices=IDENTIFY_SOURCES),
+)
+
+METRICS = (
+    Key("oscillation_threshold", "outputs", OPTIONAL, _NON_NEGATIVE),  # default: from the output range
+    Key("cycle_window", "number", FIELD, {**_POSITIVE, "maximum": 1.0}),
+    Key("reversal_deadband", "number", FIELD, _NON_NEGATIVE),
+    Key("tail_fraction", "number", FIELD, {**_POSITIVE, "maximum": 1.0}),
+)
+
+#: The options a ``[strategies.NAME]`` table may set, with their checks; an option a
+#: registered builder declares that is not here is passed as the file gives it (the builder
+#: checks it when the strategy is built).
+STRATEGY_OPTIONS = {
+    k.name: k
+    for k in (
+        Key("backlash_estimate", "inputs", OPTIONAL, _NON_NEGATIVE),
+        Key("retuned_move_weight", "inputs", OPTIONAL, _NON_NEGATIVE),
+        Key("binary_horizon", "int", OPTIONAL, {"minimum": 1, "maximum": "control_horizon"}),
+        *(k for k in CONTROLLER if k.to == "option"),
+    )
+}
+
+TABLES: dict[str, tuple[Key, ...]] = {
+    "valves": VALVES,
+    "controller": CONTROLLER,
+    "simulation": SIMULATION,
+    "strategies": STRATEGIES_TABLE,
+    "metrics": METRICS,
+}
+
+
+def read_table(
+    table: Mapping[str, Any],
+    path: str,
+    keys: tuple[Key, ...],
+    sizes: Mapping[str, int],
+    *,
+    more: Iterable[str] = (),
+    done: Mapping[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Check a table's keys (unknown ones refused, required ones there; ``more`` are keys
+    the caller reads itself) and read each: the result has every key given or defaulted,
+    without the :data:`OPTIONAL` ones left out."""
+    _keys(table, path, {k.name for k in keys} | set(more), {k.name for k in keys if k.default is REQUIRED})
+    out: dict[str, Any] = {}
+    context = dict(done or {})
+    for k in keys:
+        if k.name in table:
+            value = table[k.name]
+        elif k.default is OPTIONAL:
+            continue
+        else:
+            value = k.default_value()
+            if value is None:  # a builder's "not given"
+                continue
+        out[k.name] = context[k.name] = k.read(value, f"{path}.{k.name}", sizes, context)
+    return out
+
+
+def strategy_tables(
+    table: Mapping[str, Any], sizes: Mapping[str, int], done: Mapping[str, Any]
+) -> dict[str, dict[str, Any]]:
+    """The ``[strategies.NAME]`` tables: options of one registered strategy each, checked
+    against what its builder declares."""
+    out: dict[str, dict[str, Any]] = {}
+    for name in STRATEGIES:
+        if name not in table:
+            continue
+        path = f"strategies.{name}"
+        if not isinstance(table[name], Mapping):
+            raise ScenarioError(path, f"a table of options of strategy {name!r}", table[name])
+        declared = strategy_options(name)
+        keys = tuple(STRATEGY_OPTIONS.get(o, Key(o, "raw")) for o in sorted(declared))
+        _keys(table[name], path, declared, set())
+        options: dict[str, Any] = {}
+        for k in keys:
+            if k.name in table[name]:
+                value = table[name][k.name]
+                options[k.name] = value if k.kind == "raw" else k.read(value, f"{path}.{k.name}", sizes, done)
+        out[name] = options
+    return out
+
+
+def per_signal_keys(kind: str) -> set[str]:
+    """``"section.key"`` of every key with one value per input (``kind="inputs"``) or output."""
+    return {f"{section}.{k.name}" for section, keys in TABLES.items() for k in keys if k.kind == kind}
+
+
+def file_default(path: str) -> Any:
+    """The default of ``"section.key"`` as a file reads it (``None``: none of its own)."""
+    section, _, name = path.partition(".")
+    for k in TABLES.get(section, ()):
+        if k.name == name and k.default not in (REQUIRED, OPTIONAL):
+            return k.default_value()
+    return None
+
+
+__all__ = [
+    "BUILDER",
+    "CONTROLLER",
+    "FIELD",
+    "IDENTIFY_SOURCES",
+    "Key",
+    "METRICS",
+    "OPTIONAL",
+    "REQUIRED",
+    "SETTING",
+    "SIMULATION",
+    "STRATEGIES_TABLE",
+    "STRATEGY_OPTIONS",
+    "TABLES",
+    "VALVES",
+    "builder_default",
+    "file_default",
+    "per_signal_keys",
+    "read_table",
+    "strategy_tables",
+]
