@@ -40,3 +40,20 @@ backlash = [0.0, 0.025]
 command_min = [-0.5, -0.5]
 command_max = [0.5, 0.5]
 """
+
+#: A tiny scenario on that plant: one strategy, six samples (the bad-input tests' base).
+TINY_TOML = (
+    'name = "tiny"\n\n'
+    + WOOD_BERRY_TOML
+    + """
+[controller]
+prediction_horizon = 5
+control_horizon = 1
+
+[simulation]
+steps = 6
+
+[strategies]
+run = ["standard"]
+"""
+)

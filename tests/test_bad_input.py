@@ -20,23 +20,9 @@ from backlash_mpc.plant.valves import Valve
 from backlash_mpc.sim.simulation import simulate
 from backlash_mpc.workflow.scenario import ScenarioError, load_scenario, loads_scenario
 from backlash_mpc.workflow.study import loads_study
-from plants import WOOD_BERRY_TOML
+from plants import TINY_TOML
 
-TINY = (
-    'name = "tiny"\n\n'
-    + WOOD_BERRY_TOML
-    + """
-[controller]
-prediction_horizon = 5
-control_horizon = 1
-
-[simulation]
-steps = 6
-
-[strategies]
-run = ["standard"]
-"""
-)
+TINY = TINY_TOML
 
 
 def _cli_error(capsys: pytest.CaptureFixture[str], argv: list[str]) -> str:

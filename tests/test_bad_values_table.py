@@ -92,6 +92,12 @@ def test_the_api_names_the_field(label: str, call: Callable[[], Any], field: str
     assert "np.float64" not in str(info.value)
 
 
+def _control(*args: str) -> list[str]:
+    """``control`` against a port nobody listens on (each case is refused before connecting)."""
+    given = [*args, *(["--out", "OUT"] if "--out" not in args else [])]
+    return ["control", "wood-berry-e1", "--endpoint", "opc.tcp://127.0.0.1:1", "--allow-anonymous", *given]
+
+
 COMMANDS = [
     (["simulate", "no-such-case", "--out", "OUT"], "no-such-case: expected an existing file"),
     (["simulate", "wood-berry-e1", "--out", "/proc/x"], "--out /proc/x"),
@@ -117,50 +123,9 @@ COMMANDS = [
         ],
         "--speed: expected",
     ),
-    (
-        [
-            "control",
-            "wood-berry-e1",
-            "--strategy",
-            "pid",
-            "--endpoint",
-            "opc.tcp://127.0.0.1:1",
-            "--out",
-            "OUT",
-            "--allow-anonymous",
-        ],
-        "strategy",
-    ),
-    (
-        [
-            "control",
-            "wood-berry-e1",
-            "--strategy",
-            "standard",
-            "--endpoint",
-            "opc.tcp://127.0.0.1:1",
-            "--steps",
-            "0",
-            "--out",
-            "OUT",
-            "--allow-anonymous",
-        ],
-        "--steps: expected",
-    ),
-    (
-        [
-            "control",
-            "wood-berry-e1",
-            "--strategy",
-            "standard",
-            "--endpoint",
-            "opc.tcp://127.0.0.1:1",
-            "--out",
-            "/proc/x",
-            "--allow-anonymous",
-        ],
-        "--out /proc/x",
-    ),
+    (_control("--strategy", "pid"), "strategy"),
+    (_control("--strategy", "standard", "--steps", "0"), "--steps: expected"),
+    (_control("--strategy", "standard", "--out", "/proc/x"), "--out /proc/x"),
 ]
 
 

@@ -22,23 +22,9 @@ from backlash_mpc.workflow.output import (
     check_output_directory,
     write_with_fallback,
 )
-from plants import WOOD_BERRY_TOML
+from plants import TINY_TOML
 
-TINY = (
-    'name = "tiny"\n\n'
-    + WOOD_BERRY_TOML
-    + """
-[controller]
-prediction_horizon = 5
-control_horizon = 1
-
-[simulation]
-steps = 6
-
-[strategies]
-run = ["standard"]
-"""
-)
+TINY = TINY_TOML
 
 
 @pytest.fixture
