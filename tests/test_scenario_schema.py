@@ -109,8 +109,8 @@ def test_the_registry_is_the_strategy_list() -> None:
 
 
 def test_defaults_are_declared_once() -> None:
-    """A controller key's default is MPCSettings' own, a strategy option's its builder's,
-    a metrics key's the Scenario field's: the file repeats none of them."""
+    """A controller key's default is MPCSettings' own, a strategy option's its builder's;
+    the Scenario's metrics fields take the schema's: none is repeated."""
     params = inspect.signature(MPCSettings).parameters
     sc = _scenario()
     for key in ("move_weight", "output_weight", "irv_weight", "irv", "setpoint"):
@@ -123,7 +123,9 @@ def test_defaults_are_declared_once() -> None:
     assert sc.encoding == inspect.signature(STRATEGIES["miqp"]).parameters["encoding"].default
     assert sc.move_penalty == inspect.signature(STRATEGIES["hybrid"]).parameters["move_penalty"].default
     for key in ("tail_fraction", "cycle_window", "reversal_deadband"):
-        assert getattr(sc, key) == Scenario.__dataclass_fields__[key].default
+        assert (
+            getattr(sc, key) == Scenario.__dataclass_fields__[key].default == file_default(f"metrics.{key}")
+        )
     assert set(TABLES) == {"valves", "controller", "simulation", "strategies", "metrics"}
 
 

@@ -75,9 +75,9 @@ class Scenario:
     retuned_move_weight: FloatArray | None
     backlash_estimate: FloatArray | None
     oscillation_threshold: FloatArray | float = 1e-3  # per output (the loader gives an array)
-    reversal_deadband: float = 1e-6
-    tail_fraction: float = 0.25
-    cycle_window: float = 0.75
+    reversal_deadband: float = schema.file_default("metrics.reversal_deadband")
+    tail_fraction: float = schema.file_default("metrics.tail_fraction")
+    cycle_window: float = schema.file_default("metrics.cycle_window")
     cycle_valves_given: tuple[str, ...] | None = None
     retune_grid: tuple[float, ...] = RETUNE_GRID
     move_penalty: str = "position"  # the hybrid's options ([controller] keys)

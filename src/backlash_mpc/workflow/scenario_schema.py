@@ -5,8 +5,8 @@ default. The loader (:func:`~.scenario.scenario_from_dict`) reads a table with
 the per-signal keys and their defaults from here too.
 
 Defaults are not repeated: a controller key without one of its own takes ``MPCSettings``'
-(:data:`SETTING`), a strategy option its builder's (:data:`BUILDER`), a metrics key the
-:class:`~.scenario.Scenario` field's (:data:`FIELD`).
+(:data:`SETTING`), a strategy option its builder's (:data:`BUILDER`); the
+:class:`~.scenario.Scenario` fields of the metrics keys take theirs from here.
 """
 
 from __future__ import annotations
@@ -35,7 +35,6 @@ REQUIRED = _Marker("REQUIRED")  # the key must be there
 OPTIONAL = _Marker("OPTIONAL")  # absent: not set (the code that uses it decides)
 SETTING = _Marker("SETTING")  # absent: MPCSettings' default of the same name
 BUILDER = _Marker("BUILDER")  # absent: the strategy builders' default of the same name
-FIELD = _Marker("FIELD")  # absent: the Scenario field's default of the same name
 
 
 @dataclass(frozen=True)
@@ -59,10 +58,6 @@ class Key:
             return inspect.signature(MPCSettings).parameters[self.name].default
         if self.default is BUILDER:
             return builder_default(self.name)
-        if self.default is FIELD:
-            from .scenario import Scenario
-
-            return Scenario.__dataclass_fields__[self.name].default
         return self.default
 
     def read(self, value: Any, path: str, sizes: Mapping[str, int], done: Mapping[str, Any]) -> Any:
@@ -159,9 +154,9 @@ STRATEGIES_TABLE = (
 
 METRICS = (
     Key("oscillation_threshold", "outputs", OPTIONAL, _NON_NEGATIVE),  # default: from the output range
-    Key("cycle_window", "number", FIELD, {**_POSITIVE, "maximum": 1.0}),
-    Key("reversal_deadband", "number", FIELD, _NON_NEGATIVE),
-    Key("tail_fraction", "number", FIELD, {**_POSITIVE, "maximum": 1.0}),
+    Key("cycle_window", "number", 0.75, {**_POSITIVE, "maximum": 1.0}),  # the last 3/4 of the run
+    Key("reversal_deadband", "number", 1e-6, _NON_NEGATIVE),
+    Key("tail_fraction", "number", 0.25, {**_POSITIVE, "maximum": 1.0}),
 )
 
 #: The options a ``[strategies.NAME]`` table may set, with their checks; an option a
@@ -255,7 +250,6 @@ def file_default(path: str) -> Any:
 __all__ = [
     "BUILDER",
     "CONTROLLER",
-    "FIELD",
     "IDENTIFY_SOURCES",
     "Key",
     "METRICS",
