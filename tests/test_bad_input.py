@@ -189,9 +189,11 @@ def test_the_api_raises_the_projects_errors_naming_the_field(make: object, cls: 
 
 
 def test_messages_show_plain_numbers() -> None:
+    model = TransferMatrix(gain=1.0, tau=5.0, delay=1.0).discretize(1.0)
+    ctrl = MPC(model, MPCSettings(prediction_horizon=5))
     with pytest.raises(ValidationError) as info:
-        Valve(backlash=np.float64(math.nan))
-    assert "np.float64" not in str(info.value) and str(info.value).endswith("got nan")
+        simulate(model, Valve(0.0, -1.0, 1.0), ctrl, np.float64(math.nan))
+    assert str(info.value) == "steps: expected a whole number, got nan"  # not np.float64(nan)
     with pytest.raises(ValidationTypeError, match=r"backlash\[0\]: expected a number, got None"):
         Valve(backlash=[None, 0.1], command_min=-1, command_max=1)
 
