@@ -61,12 +61,12 @@ API: list[tuple[str, Callable[[], Any], str]] = [
     ("MPC unknown keyword", lambda: bm.MPC(_model(), S, horizon=3), "horizon"),
     (
         "MIQPMPC settings dict",
-        lambda: bm.MIQPMPC(_model(), {"prediction_horizon": 5}, backlash=0.01),
+        lambda: bm.MIQPMPC(_model(), {"prediction_horizon": 5}, valve=_valve()),
         "settings",
     ),
     (
         "HybridMPC settings dict",
-        lambda: bm.HybridMPC(_model(), {"prediction_horizon": 5}, backlash=0.01),
+        lambda: bm.HybridMPC(_model(), {"prediction_horizon": 5}, valve=_valve()),
         "settings",
     ),
     ("simulate steps 10**15", lambda: bm.simulate(_model(), _valve(), bm.MPC(_model(), S), 10**15), "steps"),
@@ -77,8 +77,13 @@ API: list[tuple[str, Callable[[], Any], str]] = [
         "noise_std",
     ),
     ("simulate valve text", lambda: bm.simulate(_model(), "valve", bm.MPC(_model(), S), 5), "valve"),
-    ("build_strategy unknown", lambda: bm.build_strategy("pid", _model(), _valve(), S), "strategy"),
-    ("build_strategy option", lambda: bm.build_strategy("miqp", _model(), _valve(), S, horizon=2), "horizon"),
+    ("build_strategy unknown", lambda: bm.build_strategy("pid", bm.Plant(_model(), _valve()), S), "strategy"),
+    (
+        "build_strategy option",
+        lambda: bm.build_strategy("miqp", bm.Plant(_model(), _valve()), S, horizon=2),
+        "horizon",
+    ),
+    ("Plant valve text", lambda: bm.Plant(_model(), "valve"), "valve"),
     ("BacklashInverse negative", lambda: bm.BacklashInverse(-0.1, -1.0, 1.0), "backlash"),
 ]
 

@@ -85,11 +85,11 @@ def test_a_registered_strategy_is_accepted_in_a_file_with_its_options(
 ) -> None:
     seen: dict[str, Any] = {}
 
-    def build_scaled(model: Any, valve: Any, settings: MPCSettings, *, weight_scale: float = 1.0) -> Strategy:
+    def build_scaled(plant: Any, model: Any, settings: MPCSettings, *, weight_scale: float = 1.0) -> Strategy:
         seen["weight_scale"] = weight_scale
         s = settings.replace(move_weight=np.asarray(settings.move_weight) * weight_scale)
-        base = build_standard(model, valve, s)
-        return Strategy("scaled", base.controller, base.valve, base.info)
+        base = build_standard(plant, model, s)
+        return Strategy("scaled", base.controller, base.plant, base.info)
 
     monkeypatch.setitem(STRATEGIES, "scaled", build_scaled)
     sc = _scenario('["standard", "scaled"]', "\n[strategies.scaled]\nweight_scale = 3.0\n")
@@ -142,10 +142,10 @@ def test_a_registered_builders_own_check_names_the_files_path(monkeypatch: pytes
     from backlash_mpc._validation import as_scalar
 
     def build_checked(
-        model: Any, valve: Any, settings: MPCSettings, *, weight_scale: float = 1.0
+        plant: Any, model: Any, settings: MPCSettings, *, weight_scale: float = 1.0
     ) -> Strategy:
         as_scalar("weight_scale", weight_scale, minimum=0.0, strict_minimum=True)
-        return build_standard(model, valve, settings)
+        return build_standard(plant, model, settings)
 
     monkeypatch.setitem(STRATEGIES, "checked", build_checked)
     sc = _scenario('["checked"]', "\n[strategies.checked]\nweight_scale = -1.0\n")
