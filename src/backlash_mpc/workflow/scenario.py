@@ -183,7 +183,7 @@ def check_strategy_list(run: Any, path: str) -> list[str]:
     if not isinstance(run, list) or not run:
         raise ScenarioError(path, "a non-empty list of strategy names", run)
     for n, name in enumerate(run):
-        if name not in STRATEGIES:
+        if not isinstance(name, str) or name not in STRATEGIES:
             raise ScenarioError(f"{path}[{n}]", f"one of {', '.join(STRATEGIES)}", name)
     if len(set(run)) != len(run):
         raise ScenarioError(path, "each strategy once", run)
