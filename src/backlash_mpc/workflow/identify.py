@@ -230,7 +230,6 @@ def load_data(path: str | Path, scenario: Scenario, *, ignore_position: bool = F
     >>> load_data(path, scenario, ignore_position=True).position[0].tolist()
     [nan, nan]
     """
-
     df = read_csv(path, str(path), "CSV file", error=DataError)
     return data_from_frame(df, scenario, ignore_position=ignore_position, source=str(path))
 
