@@ -7,6 +7,8 @@ from __future__ import annotations
 import json
 import math
 import socket
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -136,15 +138,23 @@ def test_an_unclosed_ipv6_endpoint_is_the_endpoints_error(capsys: pytest.Capture
     assert "--endpoint: expected an opc.tcp://HOST:PORT URL" in err
 
 
-def test_a_port_in_use_is_the_endpoints_error(capsys: pytest.CaptureFixture[str]) -> None:
+def test_a_port_in_use_is_the_endpoints_error() -> None:
+    """In a process of its own: asyncua's logging of the failed bind must not reach stderr."""
     pytest.importorskip("asyncua")
     with socket.socket() as busy:
         busy.bind(("127.0.0.1", 0))
         busy.listen()
         port = busy.getsockname()[1]
         argv = ["serve-plant", "wood-berry-e1", "--endpoint", f"opc.tcp://127.0.0.1:{port}", "--lockstep"]
-        err = _cli_error(capsys, [*argv, "--allow-anonymous"])
-    assert "--endpoint: expected an address and port to listen on" in err and str(port) in err
+        cmd = [sys.executable, "-m", "backlash_mpc.cli", *argv, "--allow-anonymous"]
+        done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 2 and done.stderr.count("\n") == 1 and "Traceback" not in done.stderr, (
+        done.stderr
+    )
+    assert done.stderr.startswith(
+        "backlash-mpc: error: --endpoint: expected an address and port to listen on"
+    )
+    assert str(port) in done.stderr
 
 
 # --- the Python API ---------------------------------------------------------------------------

@@ -226,11 +226,16 @@ class PlantServer:
         """Listen on the endpoint and publish the current sample."""
         if self._built is None:
             self._built = await self._build()
+        log = logging.getLogger("asyncua.server.server")  # logs a failed bind with a traceback
+        level = log.level
+        log.setLevel(logging.CRITICAL)
         try:
             await self._built.start()
         except OSError as exc:  # the port is taken, the address is not this machine's, ...
             why = f"<{self.endpoint.url}: {exc.strerror or exc}>"
             raise ValidationError("--endpoint", "an address and port to listen on", why) from None
+        finally:
+            log.setLevel(level)
         self._server = self._built
         await self._publish()
 
