@@ -99,11 +99,7 @@ class MPC(CompiledStep):
             raise ValidationTypeError(
                 "model", "a LinearModel (use TransferMatrix.discretize)", type(model).__name__
             )
-        settings = MPCSettings() if settings is None else settings
-        if not isinstance(settings, MPCSettings):
-            raise ValidationTypeError(
-                "settings", "an MPCSettings (MPCSettings(prediction_horizon=...))", type(settings).__name__
-            )
+        settings = MPCSettings.checked(settings)
         if overrides:
             refuse_backlash_keyword(overrides)
             unknown = sorted(set(overrides) - set(MPCSettings.__dataclass_fields__))

@@ -29,7 +29,7 @@ from typing import Any, TypeVar
 
 import numpy as np
 
-from ..errors import ValidationError
+from ..errors import ValidationError, ValidationTypeError
 from .solvers import SolverOptions
 
 #: one value for all inputs (or outputs), or one each
@@ -230,6 +230,18 @@ class MPCSettings:
     solver: str = _S.solver
     solver_options: SolverOptions = field(default_factory=SolverOptions)
     memory_limit: float = _S.memory_limit
+
+    @classmethod
+    def checked(cls, settings: Any) -> MPCSettings:
+        """``settings`` if it is an :class:`MPCSettings`, the defaults for ``None``; anything
+        else (a dict, say) is a :class:`~backlash_mpc.errors.ValidationTypeError` on ``settings``."""
+        if settings is None:
+            return cls()
+        if not isinstance(settings, cls):
+            raise ValidationTypeError(
+                "settings", "an MPCSettings (MPCSettings(prediction_horizon=...))", type(settings).__name__
+            )
+        return settings
 
     def replace(self, **changes: Any) -> MPCSettings:
         """A copy with some fields changed."""
