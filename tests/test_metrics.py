@@ -177,84 +177,32 @@ def osc_result(*errors: np.ndarray) -> SimulationResult:
     return make_result(r + e, r=r, sample_time=TS)
 
 
+def still_moving(res: SimulationResult, threshold=1e-3, fraction=0.25) -> bool:
+    """The ``oscillating`` metric: some output's tail peak-to-peak is above its threshold."""
+    return metrics.compute(res, oscillation_threshold=threshold, tail_fraction=fraction).oscillating
+
+
 def test_oscillating_clean_vs_decaying():
-    assert metrics.oscillating(osc_result(sine_error())) is True
+    assert still_moving(osc_result(sine_error())) is True
     # amplitude at t = 150: 1e-2 * exp(-7.5), far below 1e-3 / 2
-    assert metrics.oscillating(osc_result(sine_error(decay=20.0))) is False
-    assert metrics.oscillating(osc_result(sine_error(decay=20.0), sine_error())) is True
+    assert still_moving(osc_result(sine_error(decay=20.0))) is False
+    assert still_moving(osc_result(sine_error(decay=20.0), sine_error())) is True
 
 
 def test_oscillating_threshold():
     # peak-to-peak 2 * 4e-4 = 8e-4 < 1e-3; 2 * 6e-4 = 1.2e-3 > 1e-3
-    assert metrics.oscillating(osc_result(sine_error(amp=4e-4))) is False
-    assert metrics.oscillating(osc_result(sine_error(amp=6e-4))) is True
-    assert metrics.oscillating(osc_result(sine_error(amp=6e-4)), threshold=1.3e-3) is False
+    assert still_moving(osc_result(sine_error(amp=4e-4))) is False
+    assert still_moving(osc_result(sine_error(amp=6e-4))) is True
+    assert still_moving(osc_result(sine_error(amp=6e-4)), threshold=1.3e-3) is False
 
 
 def test_oscillating_is_strictly_above_threshold():
     # tail of +-0.25: peak-to-peak exactly 0.5
     y = np.r_[np.zeros(6), 0.25, -0.25]
     res = make_result(y)
-    assert metrics.oscillating(res, threshold=0.5) is False
-    assert metrics.oscillating(res, threshold=0.4999) is True
-    assert metrics.oscillating(res, threshold=0.5, fraction=1.0) is False
-
-
-def test_hagglund_clean_vs_decaying():
-    flags = metrics.hagglund_oscillation(osc_result(sine_error(), sine_error(decay=20.0)))
-    assert flags.dtype == bool
-    np.testing.assert_array_equal(flags, [True, False])
-
-
-def test_hagglund_counts_loads_in_tail_exactly():
-    # Tail = samples 1500..1999 (t = 150.0 .. 199.9). Crossings at t = 2.5 j - 0.03 between two
-    # tail samples: j = 61 .. 79, i.e. 19 crossings and 18 complete half-cycles, each a load.
-    res = osc_result(sine_error())
-    assert metrics.hagglund_oscillation(res, n_lim=17).tolist() == [True]
-    assert metrics.hagglund_oscillation(res, n_lim=18).tolist() == [False]
-
-
-def test_hagglund_iae_limit_uses_amplitude_and_period():
-    res = osc_result(sine_error())
-    # IAE of a half-cycle = 2A / omega; IAE_lim = 2a / omega with the estimated period 5:
-    # loads iff a < A.
-    assert metrics.hagglund_oscillation(res, amplitude=0.9 * AMP).tolist() == [True]
-    assert metrics.hagglund_oscillation(res, amplitude=1.1 * AMP).tolist() == [False]
-    # An explicit period twice too long doubles IAE_lim: a = 0.6 A is then too large.
-    assert metrics.hagglund_oscillation(res, amplitude=0.6 * AMP, period=PERIOD).tolist() == [True]
-    assert metrics.hagglund_oscillation(res, amplitude=0.6 * AMP, period=2 * PERIOD).tolist() == [False]
-    # The default amplitude follows the threshold: a = threshold / 2.
-    assert metrics.hagglund_oscillation(res, threshold=1.8 * AMP).tolist() == [True]
-    assert metrics.hagglund_oscillation(res, threshold=2.2 * AMP).tolist() == [False]
-
-
-def test_hagglund_square_wave_by_hand():
-    # e = +-A in blocks of h = 10 samples, Ts = 1, N = 400; tail = samples 300..399.
-    # Sign changes at k = 10 j, interpolated at 10 j - 0.5; both neighbours in the tail for
-    # k = 310 .. 390: 9 crossings, 8 half-cycles, spacing 10 -> estimated period P = 20.
-    # Each half-cycle: IAE_i = h A Ts = 10 A; IAE_lim = a P / pi = 20 a / pi.
-    # Load iff a < pi A / 2 = 1.5708 A.
-    amp = 0.01
-    e = amp * np.where((np.arange(400) // 10) % 2 == 0, 1.0, -1.0)
-    res = make_result(3.0 + e, r=np.full(400, 3.0))
-    assert metrics.hagglund_oscillation(res, amplitude=1.55 * amp, n_lim=7).tolist() == [True]
-    assert metrics.hagglund_oscillation(res, amplitude=1.55 * amp, n_lim=8).tolist() == [False]
-    assert metrics.hagglund_oscillation(res, amplitude=1.59 * amp, n_lim=7).tolist() == [False]
-
-
-def test_hagglund_per_output_parameters_and_no_crossings():
-    res = osc_result(sine_error(), sine_error(), np.full(N_OSC, 1e-2))
-    flags = metrics.hagglund_oscillation(res, amplitude=[0.5 * AMP, 2 * AMP, 0.0])
-    # a constant error has no zero crossing, hence no half-cycle and no load
-    assert flags.tolist() == [True, False, False]
-
-
-def test_hagglund_ignores_transient_before_tail():
-    # one large oscillation burst in the first half, then silence
-    e = sine_error()
-    e[1000:] = 0.0
-    assert metrics.hagglund_oscillation(osc_result(e)).tolist() == [False]
-    assert metrics.hagglund_oscillation(osc_result(e), fraction=1.0).tolist() == [True]
+    assert still_moving(res, threshold=0.5) is False
+    assert still_moving(res, threshold=0.4999) is True
+    assert still_moving(res, threshold=0.5, fraction=1.0) is False
 
 
 # ----------------------------------------------------------------------------- valves
@@ -472,9 +420,7 @@ def test_bad_fraction(fraction):
     with pytest.raises(ValidationError, match="fraction"):
         metrics.tail_peak_to_peak_output(res, fraction=fraction)
     with pytest.raises(ValidationError, match="fraction"):
-        metrics.oscillating(res, fraction=fraction)
-    with pytest.raises(ValidationError, match="fraction"):
-        metrics.hagglund_oscillation(res, fraction=fraction)
+        metrics.compute(res, tail_fraction=fraction)
 
 
 @pytest.mark.parametrize("start", [-1, 100, 1.5])
@@ -488,19 +434,13 @@ def test_bad_start(start):
 def test_bad_scalars():
     res = decay_result()
     with pytest.raises(ValidationError, match="threshold"):
-        metrics.oscillating(res, threshold=-1e-3)
+        metrics.compute(res, oscillation_threshold=-1e-3)
     with pytest.raises(ValidationError, match="deadband"):
         metrics.valve_reversals(res, deadband=-1.0)
     with pytest.raises(ValidationError, match="tolerance"):
         metrics.settling_time(res, tolerance=-0.1)
     with pytest.raises(ValidationError, match="tolerance"):
         metrics.settling_time(res, tolerance=[0.1, 0.1])
-    with pytest.raises(ValidationError, match="period"):
-        metrics.hagglund_oscillation(res, period=0.0)
-    with pytest.raises(ValidationError, match="amplitude"):
-        metrics.hagglund_oscillation(res, amplitude=-1.0)
-    with pytest.raises(ValidationError, match="n_lim"):
-        metrics.hagglund_oscillation(res, n_lim=-1)
     with pytest.raises(ValidationError, match="reversal|deadband"):
         metrics.summary(res, reversal_deadband=-1.0)
 
@@ -533,17 +473,18 @@ def test_limit_cycle_needs_the_valve_to_reverse_with_the_output():
     y = np.column_stack([0.01 * square])
     cycling = make_result(y, c=np.column_stack([0.1 * square]))
     assert metrics.tail_valve_reversals(cycling).tolist() == [3]
-    assert metrics.limit_cycle(cycling) is True
-    assert metrics.limit_cycle_verdict(cycling) == "cycle"
+    assert metrics.detect_cycle(cycling).limit_cycle is True
+    assert metrics.detect_cycle(cycling).verdict == "cycle"
     held = make_result(y, c=np.zeros((n, 1)))  # the output swings, the valve never moves
-    assert metrics.limit_cycle_verdict(held) == "no cycle"
+    assert metrics.detect_cycle(held).verdict == "no cycle"
     # above the threshold the swing is not seen
-    assert metrics.limit_cycle(cycling, threshold=0.03) is False
+    assert metrics.detect_cycle(cycling, threshold=0.03).limit_cycle is False
     drifting = make_result(
         np.column_stack([np.linspace(0.0, 0.05, n)]), c=np.column_stack([np.linspace(0, 1, n)])
     )
-    assert metrics.oscillating(drifting) is True  # still moving: tail peak-to-peak 0.0126
-    assert metrics.limit_cycle(drifting) is False
+    m = metrics.compute(drifting)
+    assert m.oscillating is True  # still moving: tail peak-to-peak 0.0126
+    assert m.limit_cycle is False and m.limit_cycle_verdict == "no cycle"
 
 
 def test_iae_weighted_offset_and_stuck_valve():

@@ -59,7 +59,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
 from .._validation import FloatArray, as_scalar, as_vector, to_float_array
 from ..errors import ValidationError, ValidationTypeError
@@ -72,11 +72,15 @@ __all__ = [
     "VERDICTS",
     "CycleReport",
     "OutputCycle",
+    "count_reversals",
     "default_thresholds",
     "detect_cycle",
     "judged_valves",
+    "reversal_samples",
     "signal_cycle",
 ]
+
+IntArray = NDArray[np.int64]
 
 CYCLE = "cycle"
 NO_CYCLE = "no cycle"
@@ -162,7 +166,9 @@ def _autocorrelation(x: FloatArray) -> FloatArray:
 
 
 def _zero_crossings(x: FloatArray) -> FloatArray:
-    """Fractional positions at which ``x`` changes sign (linear interpolation)."""
+    """Fractional positions at which ``x`` changes sign (linear interpolation). Reaching
+    exactly zero counts as a crossing at that sample (also when the signal then turns back);
+    leaving zero does not count again."""
     a, b = x[:-1], x[1:]
     k = np.flatnonzero(((a < 0) & (b >= 0)) | ((a > 0) & (b <= 0)))
     return np.asarray(k + a[k] / (a[k] - b[k]), dtype=float)
@@ -178,13 +184,43 @@ def _smooth(x: FloatArray, width: int) -> FloatArray:
     return np.asarray(num / den, dtype=float)
 
 
-def _reversal_positions(c: FloatArray, deadband: float) -> FloatArray:
-    """Sample indices at which a command's direction changes (moves <= deadband ignored)."""
+# ----------------------------------------------------------------------------- reversals
+
+
+def reversal_samples(command: ArrayLike, deadband: float = 1e-6) -> IntArray:
+    """Where a command turns: the samples ``k`` whose move ``c(k+1) − c(k)`` goes the other
+    way than the command's previous move.
+
+    Moves with :math:`|\\Delta c| \\le \\mathrm{deadband}` are dropped: they neither count
+    nor reset the direction (a creep of many small moves is never a reversal). This is the
+    package's one reversal rule: :func:`count_reversals`, the metrics' ``valve_reversals``,
+    the detector's valve condition and the identification's reversal check all use it.
+
+    Parameters
+    ----------
+    command : array_like, shape (N,)
+        One command's samples.
+    deadband : float, default 1e-6
+        Largest move magnitude ignored, ``>= 0``, in command units.
+    """
+    c = to_float_array("command", command).reshape(-1)
+    db = as_scalar("deadband", deadband, minimum=0.0)
     dc = np.diff(c)
-    keep = np.flatnonzero(np.abs(dc) > deadband)
+    keep = np.flatnonzero(np.abs(dc) > db)
     s = np.sign(dc[keep])
     change = np.flatnonzero(s[1:] != s[:-1]) + 1
-    return keep[change].astype(float)
+    return keep[change].astype(np.int64)
+
+
+def count_reversals(commands: ArrayLike, deadband: float = 1e-6) -> IntArray:
+    """The number of :func:`reversal_samples` of each column of ``commands``, shape (N,) or
+    (N, n); returns shape (n,) (shape (1,) for one command)."""
+    c = to_float_array("commands", commands)
+    if c.ndim == 1:
+        c = c[:, None]
+    if c.ndim != 2:
+        raise ValidationError("commands", "an (N,) or (N, n) array", f"<shape {c.shape}>")
+    return np.array([reversal_samples(c[:, j], deadband).shape[0] for j in range(c.shape[1])], dtype=np.int64)
 
 
 def signal_cycle(
@@ -230,7 +266,7 @@ def signal_cycle(
             return None
         best = 0
         for j in range(cmd.shape[1]):
-            pos = _reversal_positions(cmd[:, j], db)
+            pos = reversal_samples(cmd[:, j], db)
             best = max(best, int(np.count_nonzero(pos >= first)))
         return best
 

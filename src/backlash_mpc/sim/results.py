@@ -8,8 +8,9 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .._validation import FloatArray
+from .._validation import FloatArray, as_vector, check_values, to_float_array
 from ..errors import ValidationError, ValidationTypeError
+from ..plant.models import import_control
 
 if TYPE_CHECKING:  # pragma: no cover
     import pandas as pd
@@ -147,6 +148,122 @@ class SimulationResult:
         cols["nodes"] = self.nodes
         return pd.DataFrame(cols)
 
+    # -- python-control interop ------------------------------------------------------------
+
+    def to_control(self, inputs: str = "v") -> Any:
+        """The run as python-control's ``TimeResponseData`` (needs the ``control`` extra).
+
+        Parameters
+        ----------
+        inputs : {"v", "c", "u"}, default "v"
+            The signals that become the response's inputs: the valve positions (what the
+            plant received), the commands, or the intended positions.
+
+        Returns
+        -------
+        control.TimeResponseData
+            The sample times, the true outputs ``y`` and the chosen inputs, labelled with the
+            signal names; ``sysname`` is the strategy.
+
+        Raises
+        ------
+        ValidationError
+            ``inputs`` is none of the three.
+        MissingExtraError
+            python-control is not installed.
+        """
+        ct = import_control("SimulationResult.to_control")
+        if inputs not in ("u", "c", "v"):
+            raise ValidationError("inputs", '"v" (positions), "c" (commands) or "u" (intended)', inputs)
+        return ct.TimeResponseData(
+            np.array(self.time, dtype=float),
+            columns(self, "y").T,
+            inputs=columns(self, inputs).T,
+            output_labels=list(self.output_names),
+            input_labels=list(self.input_names),
+            title=f"{self.strategy}: closed loop ({inputs} as inputs)",
+            sysname=self.strategy,
+        )
+
+    @classmethod
+    def from_control(
+        cls, response: Any, *, setpoint: Any = None, strategy: str | None = None
+    ) -> SimulationResult:
+        """A run from python-control's ``TimeResponseData``, so that the metrics and the
+        limit-cycle detector judge it (needs the ``control`` extra).
+
+        Parameters
+        ----------
+        response : control.TimeResponseData
+            One trace on uniformly spaced times. Its outputs become ``y`` (and
+            ``y_measured``), its inputs the intended positions, the commands and the valve
+            positions alike (``u = c = v``; a response without inputs gives none).
+        setpoint : float or array_like of shape (p,), optional
+            The setpoint of each output (default 0).
+        strategy : str, optional
+            The run's name (default: the response's ``sysname``).
+
+        Returns
+        -------
+        SimulationResult
+            Every step a success with status ``"external"``, no solve time, no command
+            limits and no backlash.
+
+        Raises
+        ------
+        ValidationTypeError
+            ``response`` is not a ``TimeResponseData``.
+        ValidationError
+            Several traces, times that are not uniformly spaced, or values that are not
+            finite.
+        MissingExtraError
+            python-control is not installed.
+        """
+        ct = import_control("SimulationResult.from_control")
+        if not isinstance(response, ct.TimeResponseData):
+            got = f"<{type(response).__name__}>"
+            raise ValidationTypeError("response", "a control.TimeResponseData", got)
+        t = to_float_array("response.time", response.t).reshape(-1)
+        y = to_float_array("response.outputs", response.y)
+        y = y.reshape(1, -1) if y.ndim == 1 else y
+        if y.ndim != 2 or y.shape[1] != t.shape[0]:
+            raise ValidationError("response.outputs", "one trace (outputs × times)", f"<shape {y.shape}>")
+        raw_u = None if response.u is None else to_float_array("response.inputs", response.u)
+        u = np.zeros((0, t.shape[0])) if raw_u is None else raw_u.reshape(-1, t.shape[0])
+        n, p, m = t.shape[0], y.shape[0], u.shape[0]
+        check_values("response.outputs", y)
+        check_values("response.inputs", u)
+        dt = np.diff(t)
+        if n < 2 or not np.all(dt > 0) or float(np.ptp(dt)) > 1e-9 * float(dt.max()):
+            spread = f"<spacing {dt.min():.6g} to {dt.max():.6g}>" if n > 1 else f"<{n} sample>"
+            raise ValidationError("response.time", "at least 2 uniformly spaced times", spread)
+        r = np.broadcast_to(as_vector("setpoint", 0.0 if setpoint is None else setpoint, p), (n, p))
+        names = response.sysname if strategy is None else strategy
+        return cls(
+            strategy=str(names or "python-control"),
+            sample_time=float(t[-1] - t[0]) / (n - 1),
+            time=t,
+            y=y.T.copy(),
+            y_measured=y.T.copy(),
+            r=r.copy(),
+            u=u.T.copy(),
+            c=u.T.copy(),
+            v=u.T.copy(),
+            w=np.zeros((n, 0)),
+            input_disturbance=np.zeros((n, m)),
+            status=np.full(n, "external"),
+            success=np.ones(n, dtype=bool),
+            objective=np.full(n, np.nan),
+            solve_time=np.full(n, np.nan),
+            nodes=np.zeros(n, dtype=np.int64),
+            command_min=np.full(m, -np.inf),
+            command_max=np.full(m, np.inf),
+            backlash=np.zeros(m),
+            input_names=tuple(str(s) for s in response.input_labels) if m else (),
+            output_names=tuple(str(s) for s in response.output_labels),
+            info={"source": "python-control", "title": response.title},
+        )
+
     def plot(self, outputs: list[str] | None = None, inputs: list[str] | None = None) -> tuple[Figure, Any]:
         """Outputs with setpoints, and per input the command and valve position.
 
@@ -209,6 +326,32 @@ def check_result(result: Any) -> SimulationResult:
     return result
 
 
+def columns(result: SimulationResult, name: str) -> FloatArray:
+    """One signal of a run as a float array with one row per sample.
+
+    Parameters
+    ----------
+    result : SimulationResult
+        The run.
+    name : str
+        The signal's attribute: ``"y"``, ``"r"``, ``"c"``, ``"v"``, …
+
+    Returns
+    -------
+    ndarray, shape (N, n)
+
+    Examples
+    --------
+    >>> import dataclasses
+    >>> from backlash_mpc.workflow.scenario import load_scenario
+    >>> from backlash_mpc.workflow.runner import simulate_scenario
+    >>> run = simulate_scenario(dataclasses.replace(load_scenario("wood-berry-cycle"), steps=30), "ideal")
+    >>> columns(run, "c").shape
+    (30, 2)
+    """
+    return np.asarray(getattr(result, name), dtype=float).reshape(result.steps, -1)
+
+
 def tracking_error(result: SimulationResult) -> FloatArray:
     """The tracking error ``e = y − r`` of a run.
 
@@ -231,9 +374,7 @@ def tracking_error(result: SimulationResult) -> FloatArray:
     >>> tracking_error(run).shape
     (30, 2)
     """
-    y = np.asarray(result.y, dtype=float).reshape(result.steps, -1)
-    r = np.asarray(result.r, dtype=float).reshape(result.steps, -1)
-    return y - r
+    return columns(result, "y") - columns(result, "r")
 
 
 def tail_length(n: int, fraction: float) -> int:

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .._validation import FloatArray
-from .metrics import _reversals
+from .cycles import count_reversals
 
 #: Valve models that can be fitted.
 VALVE_MODELS = ("backlash", "stiction")
@@ -190,8 +190,8 @@ def _coarse_ratios(valve_model: str) -> tuple[float, ...]:
 
 def command_reversals(command: FloatArray, tolerance: float) -> int:
     """Direction changes of the command, moves at or below ``tolerance`` ignored (counted
-    as :func:`~backlash_mpc.sim.metrics.valve_reversals` counts them)."""
-    return int(_reversals(np.asarray(command, dtype=float).reshape(-1, 1), tolerance)[0])
+    by the package's one rule, :func:`~backlash_mpc.sim.cycles.reversal_samples`)."""
+    return int(count_reversals(np.asarray(command, dtype=float).reshape(-1), tolerance)[0])
 
 
 def _project(Q: FloatArray, X: FloatArray) -> FloatArray:
