@@ -524,5 +524,5 @@ def test_from_control_mimo_transfer_function() -> None:
 def test_missing_control_gives_install_hint(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setitem(sys.modules, "control", None)
     model = LinearModel(**_LM)  # type: ignore[arg-type]
-    with pytest.raises(ImportError, match="pip install control"):
+    with pytest.raises(ImportError, match=r"pip install 'backlash-mpc\[control\]'"):
         model.to_control()

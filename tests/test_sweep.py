@@ -19,7 +19,8 @@ from backlash_mpc.errors import BacklashMPCError
 from backlash_mpc.workflow.runner import run_scenario
 from backlash_mpc.workflow.scenario import ScenarioError, scenario_from_dict
 from backlash_mpc.workflow.study import load_study, loads_study, study_names
-from backlash_mpc.workflow.sweep import TIMING_COLUMNS, SweepError, flatten_metrics, register, run_sweep
+from backlash_mpc.workflow.sweep import TIMING_COLUMNS, SweepError, flatten_metrics, run_sweep
+from backlash_mpc.workflow.sweep_command import register
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -17,7 +17,7 @@ from .errors import BacklashMPCError
 
 #: Modules that add their own subcommands through ``register(subparsers)``.
 PLUGINS: tuple[str, ...] = (
-    "backlash_mpc.workflow.studyset",  # the sweep subcommand, with study sets
+    "backlash_mpc.workflow.sweep_command",  # the sweep subcommand, studies and study sets
     "backlash_mpc.workflow.identify_command",
     "backlash_mpc.workflow.diagnose_command",
     "backlash_mpc.bench.command",
@@ -27,21 +27,9 @@ PLUGINS: tuple[str, ...] = (
 
 def _progress(total: int, description: str) -> Any:
     """A live bar on a terminal; one line per step on stderr otherwise (CI, logs)."""
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+    from .workflow.progress import progress
 
-    from .workflow.progress import LineProgress, is_terminal
-
-    if not is_terminal():
-        return LineProgress()
-    return Progress(
-        TextColumn("[bold]{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-        TextColumn("{task.fields[now]}"),
-        transient=False,
-        console=None,
-    )
+    return progress("now")
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:

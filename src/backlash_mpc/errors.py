@@ -110,6 +110,24 @@ class SolverError(BacklashMPCError, RuntimeError):
     """
 
 
+class MissingExtraError(BacklashMPCError, ImportError):
+    """A feature needs a package of one of the optional extras, and it is not installed.
+
+    The message is one line that names the package and the command that installs it, e.g.
+    ``backlash-mpc sweep needs distributed, which is not installed: pip install
+    'backlash-mpc[studies]'``.
+    """
+
+    def __init__(self, feature: str, package: str, extra: str) -> None:
+        self.feature = feature
+        self.package = package
+        self.extra = extra
+        super().__init__(
+            f"{feature} needs {package}, which is not installed: pip install 'backlash-mpc[{extra}]'",
+            name=package,
+        )
+
+
 def _describe(value: object) -> str:
     """Short, readable description of a user-supplied value for error messages."""
     if isinstance(value, str) and value.startswith("<") and value.endswith(">"):

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 import scipy.linalg
 
+from .._extras import import_extra
 from .._validation import FloatArray, as_int, as_matrix, as_names, as_scalar, as_vector
 from ..errors import ModelError, ValidationError, ValidationTypeError
 from .elements import MAX_DELAY_SAMPLES
@@ -32,7 +33,6 @@ __all__ = ["LinearModel", "MAX_DELAY_SAMPLES", "rest_state"]
 
 _NAME_RE = re.compile(r"^[A-Za-z0-9_-]+$")
 
-_CONTROL_MISSING = "python-control is needed for this: pip install control"
 _CONTINUOUS = "<a continuous-time system, dt = 0>"
 _DISCRETE = (
     "a discrete-time system (dt > 0); for a continuous transfer function with dead times use "
@@ -40,8 +40,14 @@ _DISCRETE = (
 )
 
 
-def import_control() -> Any:
-    """Import python-control lazily, with an install hint when it is missing.
+def import_control(feature: str = "the python-control interop") -> Any:
+    """Import python-control lazily, with the ``control`` extra's one-line error when it is
+    missing.
+
+    Parameters
+    ----------
+    feature : str, default "the python-control interop"
+        What needs it, for the error (e.g. ``"LinearModel.to_control"``).
 
     Returns
     -------
@@ -50,19 +56,16 @@ def import_control() -> Any:
 
     Raises
     ------
-    ImportError
-        python-control is not installed; the message names the install command.
+    MissingExtraError
+        python-control is not installed; the message names ``pip install
+        'backlash-mpc[control]'`` (an ``ImportError`` too).
 
     Examples
     --------
     >>> import_control().__name__
     'control'
     """
-    try:
-        import control
-    except ImportError:
-        raise ImportError(_CONTROL_MISSING) from None
-    return control
+    return import_extra("control", "control", feature)
 
 
 # ---------------------------------------------------------------------------------------
@@ -435,7 +438,7 @@ class LinearModel(Signals):
         ImportError
             When python-control is not installed.
         """
-        ct = import_control()
+        ct = import_control("LinearModel.to_control")
         b = self._B
         d = self._D
         inputs = list(self._input_names)
@@ -502,7 +505,7 @@ class LinearModel(Signals):
         >>> LinearModel.from_control(sys, input_names=["u"]).input_names
         ('u',)
         """
-        ct = import_control()
+        ct = import_control("LinearModel.from_control")
         if isinstance(sys, ct.TransferFunction):
             sys = _tf_to_ss(ct, sys)
         if not isinstance(sys, ct.StateSpace):

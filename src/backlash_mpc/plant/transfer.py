@@ -391,7 +391,7 @@ class TransferMatrix(Signals):
         >>> g.form, g.input_names, g.gain.tolist()
         ('num/den', ('a', 'b'), [[2.0, 1.0]])
         """
-        ct = import_control()
+        ct = import_control("TransferMatrix.from_control")
         if not isinstance(tf, ct.TransferFunction):
             hint = " (convert a StateSpace with control.tf first)" if isinstance(tf, ct.StateSpace) else ""
             raise ValidationTypeError(

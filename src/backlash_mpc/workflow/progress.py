@@ -2,9 +2,10 @@
 
 :func:`progress` returns an object with the part of ``rich.progress.Progress``'s interface
 the commands use (a context manager with ``add_task`` and ``update``). On a terminal it is
-rich's bar; otherwise each update that changes the task's ``now`` field, and at most one
-other update every ``interval`` seconds, prints one line such as
-``reproduce: 3/7 shell e1 standard`` to stderr.
+rich's bar, when rich is installed (it comes with the ``studies`` extra); otherwise each
+update that changes the task's ``now`` field, and at most one other update every
+``interval`` seconds, prints one line such as ``reproduce: 3/7 shell e1 standard`` to
+stderr.
 """
 
 from __future__ import annotations
@@ -74,6 +75,46 @@ class LineProgress:
         print(f"{t['description']}: {count}{' ' + extra if extra else ''}", file=self.stream, flush=True)
 
 
+class QuietProgress(LineProgress):
+    """The same interface, printing nothing (progress turned off)."""
+
+    def _print(self, t: dict[str, Any]) -> None:
+        return None
+
+
+def progress(field: str = "now", *, eta: bool = False, enabled: bool = True) -> Any:
+    """A progress report on stderr: rich's bar on a terminal (with the time remaining when
+    ``eta``, and the task's ``field`` at its end), plain lines elsewhere or without rich,
+    nothing when not ``enabled``."""
+    if not enabled:
+        return QuietProgress()
+    if not is_terminal():
+        return LineProgress()
+    try:
+        from rich.console import Console
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            ProgressColumn,
+            TextColumn,
+            TimeElapsedColumn,
+            TimeRemainingColumn,
+        )
+    except ImportError:  # rich is optional
+        return LineProgress()
+    columns: list[ProgressColumn] = [
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+    ]
+    if eta:
+        columns += [TextColumn("eta"), TimeRemainingColumn()]
+    columns.append(TextColumn(f"{{task.fields[{field}]}}"))
+    return Progress(*columns, console=Console(stderr=True))
+
+
 def is_terminal(stream: TextIO | None = None) -> bool:
     stream = stream if stream is not None else sys.stderr
     try:
@@ -82,4 +123,4 @@ def is_terminal(stream: TextIO | None = None) -> bool:
         return False
 
 
-__all__ = ["LineProgress", "is_terminal"]
+__all__ = ["LineProgress", "QuietProgress", "is_terminal", "progress"]

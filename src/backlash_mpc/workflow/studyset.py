@@ -26,16 +26,15 @@ As for a single study, the combined files are written once every run of every st
 
 from __future__ import annotations
 
-import argparse
 import copy
 import math
 import shutil
-import sys
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from .._extras import require
 from .output import make_output_directory
 from .runner import write_json, write_parquet, write_text
 from .scenario import ScenarioError, _keys, _str, _table, read_toml
@@ -380,6 +379,7 @@ def run_study_set(
     over the whole set; ``quick`` loads the set's small version when given a path."""
     from .sweep import SweepError, run_sweep
 
+    require("studies", "backlash-mpc sweep", "pyarrow")
     if not isinstance(sset, StudySet):
         sset = load_study_set(sset, quick=quick)
     out = Path(out)
@@ -420,72 +420,14 @@ def run_study_set(
     return result
 
 
-def cmd_study_set(args: argparse.Namespace) -> int:
-    """``backlash-mpc sweep SET`` for a study set (called by the sweep subcommand)."""
-    from .sweep import print_written
-
-    sset = load_study_set(args.study, quick=args.quick)
-    out = Path(args.out)
-    try:
-        res = run_study_set(
-            sset,
-            out,
-            workers=args.workers,
-            scheduler=args.scheduler,
-            resume=args.resume,
-            force=args.force,
-            metric=args.metric,
-            max_runs=args.max_runs,
-        )
-    except KeyboardInterrupt:
-        print(
-            f"backlash-mpc: interrupted; finished runs are saved in {out} (continue with --resume)",
-            file=sys.stderr,
-        )
-        return 130
-    if res.ran:
-        print(f"{res.ran} runs in {res.compute_s:.1f} s", file=sys.stderr)
-    if not res.complete:
-        print("some runs are still to do: continue with --resume", file=sys.stderr)
-        return 0
-    print_written(out, res.summary, res.figures)
-    return 0
-
-
-def cmd_sweep_or_set(args: argparse.Namespace) -> int:
-    """The ``sweep`` subcommand: a study set (``[studies]``) here, a single study in ``sweep``."""
-    from .sweep import SweepError, cmd_sweep
-
-    if is_study_set(args.study):
-        return cmd_study_set(args)
-    if args.quick:
-        raise SweepError("--quick: only a study set with a [quick] table has a quick version")
-    return cmd_sweep(args)
-
-
-def register(subparsers: Any) -> argparse.ArgumentParser:
-    """Add the ``sweep`` subcommand (``sweep.register``) with study sets and ``--quick``."""
-    from .sweep import register as register_sweep
-
-    p = register_sweep(subparsers)
-    p.add_argument(
-        "--quick", action="store_true", help="a study set's small version (its [quick] table), e.g. for tests"
-    )
-    p.set_defaults(func=cmd_sweep_or_set)
-    return p
-
-
 __all__ = [
     "STUDY_COLUMN",
     "StudySet",
     "StudySetResult",
-    "cmd_study_set",
-    "cmd_sweep_or_set",
     "combined_frame",
     "is_study_set",
     "load_study_set",
     "plot_by_study",
-    "register",
     "run_study_set",
     "study_set_from_dict",
     "summary_markdown",

@@ -17,26 +17,24 @@ are drawn by ``sweep_report.py``.
 
 from __future__ import annotations
 
-import argparse
-import contextlib
 import dataclasses
+import functools
 import importlib
-import itertools
 import json
-import logging
-import os
 import re
 import shutil
-import sys
 import time
-import warnings
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from .._extras import require
 from ..errors import BacklashMPCError
+from ..sim.metrics import flatten
+from .cluster import DASK_FEATURE, SweepError, dask_client, default_workers, run_on_dask
 from .output import is_output_directory, make_output_directory, mark
+from .progress import progress as progress_report
 from .runner import json_text, run_scenario, write_parquet, write_text
 from .scenario import scenario_from_dict
 from .study import Run, Study, load_study
@@ -51,29 +49,11 @@ TIMING_COLUMNS = ("solve_time_median_s", "solve_time_p95_s", "solve_time_max_s")
 DEFAULT_CHUNK_SIZE = 16
 
 
-class SweepError(BacklashMPCError):
-    """A sweep cannot start or a run of it failed."""
-
-
 # --- one task -------------------------------------------------------------------------------------
 
 
-def flatten_metrics(metrics: Mapping[str, Any]) -> dict[str, Any]:
-    """One strategy's metrics.json entry as a flat row: ``iae.NAME``, ``valve_reversals.NAME``, …
-    (lists, such as ``retune_search``, as JSON text) and the derived ``iae_total``, ``ise_total``."""
-    row: dict[str, Any] = {}
-    for key in ("iae", "ise"):
-        if isinstance(metrics.get(key), Mapping):
-            row[f"{key}_total"] = float(sum(metrics[key].values()))
-    for key, value in metrics.items():
-        if isinstance(value, Mapping):
-            for name, v in value.items():
-                row[f"{key}.{name}"] = v
-        elif isinstance(value, (list, tuple)):
-            row[key] = json.dumps(value)
-        else:
-            row[key] = value
-    return row
+#: One strategy's metrics.json entry as a flat row (the columns of results.parquet).
+flatten_metrics = flatten
 
 
 def run_task(spec: Mapping[str, Any]) -> list[dict[str, Any]]:
@@ -90,13 +70,6 @@ def run_task(spec: Mapping[str, Any]) -> list[dict[str, Any]]:
         row.update(flatten_metrics(me))
         rows.append(row)
     return rows
-
-
-def _warm_up() -> int:
-    """Imported on every worker before the clock starts (numpy, scipy, the solver)."""
-    importlib.import_module("backlash_mpc.workflow.sweep")
-    importlib.import_module("backlash_mpc.workflow.strategies")
-    return os.getpid()
 
 
 # --- frames -------------------------------------------------------------------------------------------
@@ -252,13 +225,6 @@ class SweepResult:
         return self.ran / self.compute_s if self.compute_s > 0 else float("nan")
 
 
-def _default_workers() -> int:
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # pragma: no cover - not Linux
-        return max(1, os.cpu_count() or 1)
-
-
 def _prepare(out: Path, resume: bool, force: bool) -> None:
     results = out / "results"
     if resume and not force:
@@ -281,170 +247,6 @@ def _prepare(out: Path, resume: bool, force: bool) -> None:
 def _describe_run(study: Study, run: Run) -> str:
     vals = ", ".join(f"{k} = {json.dumps(v)}" for k, v in zip(study.keys, run.values, strict=True))
     return f"run {run.point}/{run.repetition} (seed {run.seed}{', ' + vals if vals else ''})"
-
-
-def _progress_bar(enabled: bool) -> Any:
-    from rich.console import Console
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeElapsedColumn,
-        TimeRemainingColumn,
-    )
-
-    console = Console(stderr=True)
-    if enabled and not console.is_terminal:
-        from .progress import LineProgress
-
-        return LineProgress()
-    return Progress(
-        TextColumn("[bold]{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-        TextColumn("eta"),
-        TimeRemainingColumn(),
-        TextColumn("{task.fields[rate]}"),
-        console=console,
-        disable=not enabled or not console.is_terminal,
-    )
-
-
-@contextlib.contextmanager
-def _workers_ignore_ctrl_c() -> Iterator[None]:
-    """Start worker processes with SIGINT ignored (an ignored signal survives exec), so that a
-    Ctrl-C reaches only this process, which then saves its runs and shuts the cluster down."""
-    import signal
-    import threading
-
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, previous)
-
-
-# The local cluster runs many short, uniform tasks and shares the machine with this process:
-# keep the bookkeeping small. The workers' statistical profiler samples every thread each
-# 10 ms (about half of a worker's overhead for runs of ~0.1 s, and without a dashboard nobody
-# sees it); work stealing has nothing to balance; the event-loop tick monitor and the system
-# monitor only feed the dashboard.
-_LOCAL_CONFIG = {
-    "distributed.worker.profile.enabled": False,
-    "distributed.scheduler.work-stealing": False,
-    "distributed.admin.tick.interval": "1s",
-    "distributed.admin.system-monitor.interval": "2s",
-}
-
-
-@contextlib.contextmanager
-def _dask_client(workers: int, scheduler: str | None) -> Iterator[tuple[Any, int]]:
-    """A ``distributed.Client`` on the given scheduler, or on a local cluster of ``workers``
-    single-threaded processes bound to 127.0.0.1; yields it and its number of worker threads."""
-    from distributed import Client, LocalCluster
-
-    cluster = None
-    try:
-        if scheduler:
-            try:
-                client = Client(scheduler, timeout="20s")
-            except (OSError, TimeoutError) as exc:
-                raise SweepError(f"--scheduler: cannot connect to {scheduler} ({exc})") from None
-        else:
-            import dask
-
-            with dask.config.set(_LOCAL_CONFIG), _workers_ignore_ctrl_c(), warnings.catch_warnings():
-                # the scheduler's HTTP server falls back to a free port when 8787 is taken (by
-                # another cluster): nothing the user needs to act on
-                warnings.filterwarnings("ignore", message=r"Port \d+ is already in use", category=UserWarning)
-                cluster = LocalCluster(
-                    n_workers=workers,
-                    threads_per_worker=1,
-                    processes=True,
-                    host="127.0.0.1",
-                    dashboard_address=None,
-                    memory_limit=0,  # no memory polling: a run holds a few MB
-                    silence_logs=logging.ERROR,
-                )
-            client = Client(cluster)
-        try:
-            try:
-                client.wait_for_workers(1, timeout=60)
-            except TimeoutError:
-                raise SweepError(f"--scheduler: no worker joined {scheduler} within 60 s") from None
-            client.run(_warm_up)
-            threads = sum(client.nthreads().values())
-            yield client, threads
-        except KeyboardInterrupt:
-            _quiet_teardown()
-            raise
-        finally:
-            client.close()
-    finally:
-        if cluster is not None:
-            cluster.close()
-
-
-def _quiet_teardown() -> None:
-    """After a Ctrl-C, the in-flight tasks' connections are cut while the cluster shuts down;
-    Dask and tornado log each one as an error. Nothing is lost (the finished runs are saved),
-    so keep the terminal to the one line that says so."""
-    for name in ("distributed", "tornado", "tornado.application", "asyncio"):
-        logging.getLogger(name).setLevel(logging.CRITICAL)
-
-
-def _execute_dask(
-    client: Any,
-    pending: list[Run],
-    window: int,
-    on_done: Callable[[Run, list[dict[str, Any]]], None],
-    study: Study,
-) -> None:
-    from distributed import as_completed
-
-    by_id = {r.run_id: r for r in pending}
-    queue = iter(pending)
-
-    def submit(count: int) -> list[Any]:
-        # One client.map per batch: one graph update for the scheduler instead of one per run.
-        batch = list(itertools.islice(queue, count))
-        if not batch:
-            return []
-        return list(
-            client.map(
-                run_task,
-                [{"run_id": r.run_id, "data": r.data} for r in batch],
-                key=[f"backlash-run-{r.run_id}" for r in batch],
-            )
-        )
-
-    futures = submit(window)
-    live = set(futures)
-    # Results are fetched in the background, so this thread only waits on a condition (a
-    # Ctrl-C there is clean) and never blocks inside a Dask call.
-    ac = as_completed(futures, with_results=True, raise_errors=False)
-    try:
-        for fut, result in ac:
-            live.discard(fut)
-            run = by_id[fut.key.removeprefix("backlash-run-")]
-            if fut.status == "error":
-                _, exc, tb = result
-                if isinstance(exc, BacklashMPCError):
-                    raise SweepError(f"{_describe_run(study, run)}: {exc}") from None
-                raise exc.with_traceback(tb)
-            on_done(run, result)
-            if len(live) <= window // 2:  # top the window up, half of it at a time
-                for f in submit(window - len(live)):
-                    live.add(f)
-                    ac.add(f)
-    finally:
-        for f in live:
-            f.cancel()
 
 
 def run_sweep(
@@ -474,6 +276,7 @@ def run_sweep(
     many runs (the rest can be resumed).
     """
     t0 = time.perf_counter()
+    require("studies", "backlash-mpc sweep", "pyarrow")
     if not isinstance(study, Study):
         study = load_study(study)
     out = Path(out)
@@ -483,6 +286,8 @@ def run_sweep(
         raise SweepError(f"--workers: expected a whole number >= 1, got {workers!r}")
     if max_runs is not None and max_runs < 0:
         raise SweepError(f"--max-runs: expected a whole number >= 0, got {max_runs!r}")
+    if scheduler is not None or (len(study.runs) > 1 and (workers or default_workers()) > 1):
+        require("studies", DASK_FEATURE, "dask", "distributed")
     metric = metric or study.metric
     known = metric_names(study)
     if metric not in known:
@@ -517,7 +322,7 @@ def run_sweep(
         ran = 0
         n_workers = 1
         t_ready = t_last = time.perf_counter()
-        with _progress_bar(progress) as bar:
+        with progress_report("rate", eta=True, enabled=progress) as bar:
             task = bar.add_task(study.name, total=len(study.runs), completed=skipped, rate="")
 
             def on_done(run: Run, rows: list[dict[str, Any]]) -> None:
@@ -529,7 +334,7 @@ def run_sweep(
                 bar.update(task, advance=1, rate=f"{rate:.1f} runs/s")
 
             try:
-                n = min(workers or _default_workers(), len(pending_now))
+                n = min(workers or default_workers(), len(pending_now))
                 if pending_now and scheduler is None and n == 1:
                     t_ready = time.perf_counter()
                     for run in pending_now:
@@ -541,10 +346,11 @@ def run_sweep(
                 elif pending_now:
                     where = scheduler or f"{n} local workers"
                     bar.update(task, rate=f"starting {where}…")
-                    with _dask_client(n, scheduler) as (client, n_workers):
+                    with dask_client(n, scheduler) as (client, n_workers):
                         window = max(16, 8 * n_workers)
                         t_ready = time.perf_counter()
-                        _execute_dask(client, pending_now, window, on_done, study)
+                        describe = functools.partial(_describe_run, study)
+                        run_on_dask(client, run_task, pending_now, window, on_done, describe)
             finally:
                 writer.flush()
     except BaseException:
@@ -575,113 +381,6 @@ def run_sweep(
     return res
 
 
-# --- command line ---------------------------------------------------------------------------------
-
-
-def _positive(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}") from None
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}")
-    return n
-
-
-def cmd_sweep(args: argparse.Namespace) -> int:
-    study = load_study(args.study)
-    out = Path(args.out)
-    try:
-        res = run_sweep(
-            study,
-            out,
-            workers=args.workers,
-            scheduler=args.scheduler,
-            resume=args.resume,
-            force=args.force,
-            metric=args.metric,
-            max_runs=args.max_runs,
-            chunk_size=args.chunk_size,
-        )
-    except KeyboardInterrupt:
-        saved = len(finished_run_ids(out / "results") & {r.run_id for r in study.runs})
-        print(
-            f"backlash-mpc: interrupted; {saved} of {len(study.runs)} runs are saved in {out}/results "
-            "(continue with --resume)",
-            file=sys.stderr,
-        )
-        return 130
-    where = f"{res.workers} worker{'s' if res.workers != 1 else ''}"
-    if res.ran:
-        print(
-            f"{res.ran} runs in {res.compute_s:.1f} s on {where} ({res.runs_per_second:.2f} runs/s)",
-            file=sys.stderr,
-        )
-    if res.skipped:
-        print(f"{res.skipped} runs were already done (resumed)", file=sys.stderr)
-    if not res.complete:
-        left = res.total_runs - res.skipped - res.ran
-        print(f"{left} of {res.total_runs} runs still to do: continue with --resume", file=sys.stderr)
-        return 0
-    print_written(out, res.summary, res.figures)
-    return 0
-
-
-def print_written(out: Path, summary: str, figures: list[Path]) -> None:
-    """Print a finished sweep's summary (without its figure list) and what was written in ``out``."""
-    print(summary.split("\n## Figures")[0].rstrip())
-    print(f"\nwrote {out}/results.parquet, summary.md and {len(figures)} plots in {out}/plots")
-
-
-def register(subparsers: Any) -> argparse.ArgumentParser:
-    """Add the ``sweep`` subcommand to the ``backlash-mpc`` parser's subparsers."""
-    p = subparsers.add_parser(
-        "sweep",
-        help="run a study (a grid of scenario runs) on Dask",
-        description="Run every grid point × seed of a study file on a local Dask cluster (or an existing "
-        "one) and write DIR/results.parquet (one row per run and strategy), summary.md and plots. "
-        "Finished runs are saved in chunks under DIR/results/, so an interrupted sweep continues "
-        "with --resume.",
-    )
-    p.add_argument(
-        "study",
-        help="study (or study set) TOML file, or the name of a shipped one (e.g. robustness, cycle-map)",
-    )
-    p.add_argument("--out", required=True, help="output directory")
-    where = p.add_mutually_exclusive_group()
-    where.add_argument(
-        "--workers",
-        type=_positive,
-        default=None,
-        help="local worker processes (default: one per core; 1 = in this process, no cluster)",
-    )
-    where.add_argument(
-        "--scheduler", default=None, help="submit to an existing Dask scheduler, tcp://HOST:PORT"
-    )
-    mode = p.add_mutually_exclusive_group()
-    mode.add_argument(
-        "--resume", action="store_true", help="keep the finished runs in --out and run the rest"
-    )
-    mode.add_argument("--force", action="store_true", help="delete a non-empty --out and start over")
-    p.add_argument(
-        "--metric",
-        default=None,
-        help="the metric summarised and plotted (default: the study's, else iae_total = sum of IAE over the "
-        "outputs); any column of results.parquet, e.g. valve_reversals.reflux",
-    )
-    p.add_argument(
-        "--max-runs", type=int, default=None, help="stop after this many runs (continue with --resume)"
-    )
-    p.add_argument(
-        "--chunk-size",
-        type=_positive,
-        default=DEFAULT_CHUNK_SIZE,
-        help=f"finished runs per part file results/part-NNNNN.parquet (default {DEFAULT_CHUNK_SIZE})",
-    )
-    p.set_defaults(func=cmd_sweep)
-    return p
-
-
 __all__ = [
     "DERIVED_METRICS",
     "SweepError",
@@ -692,8 +391,6 @@ __all__ = [
     "flatten_metrics",
     "metric_names",
     "plot_metric",
-    "print_written",
-    "register",
     "run_sweep",
     "run_task",
     "summary_markdown",

@@ -37,6 +37,7 @@ from typing import Any
 
 import numpy as np
 
+from ..._extras import require
 from ...control.base import Measurement
 from ...errors import BacklashMPCError, ValidationError
 from ...sim.results import SimulationResult
@@ -127,6 +128,7 @@ class LoopClient:
     """Run one strategy of a scenario against a plant server. Use :meth:`run`."""
 
     def __init__(self, scenario: Scenario, strategy: Strategy, options: LiveOptions) -> None:
+        require("live", "the OPC UA loop client")
         self.scenario, self.strategy, self.options = scenario, strategy, options
         if scenario.plant.measured_disturbances:  # (no nodes carry them: the controller would hold)
             raise ValidationError(

@@ -9,6 +9,7 @@ import signal
 from pathlib import Path
 from typing import Any
 
+from ..._extras import require
 from ...sim import metrics as mt
 from ..output import check_output_directory, write_with_fallback
 from ..runner import ScenarioRun, scenario_strategy, write_run
@@ -91,6 +92,7 @@ def _load(path: str) -> Scenario:
 def cmd_serve_plant(args: argparse.Namespace) -> int:
     from .server import server_command
 
+    require("live", "backlash-mpc serve-plant")
     scenario = _load(args.scenario)
     security = security_from_args(args.allow_anonymous, args.certs, args.user, args.password_file)
     security.check_endpoint(parse_endpoint(args.endpoint))
@@ -169,6 +171,7 @@ def cmd_control(args: argparse.Namespace) -> int:
     from ..runner import metrics_table, write_text
     from .nodes import load_node_map
 
+    require("live", "backlash-mpc control")
     scenario = _load(args.scenario)
     security = security_from_args(args.allow_anonymous, args.certs, args.user, args.password_file)
     options = LiveOptions(

@@ -29,6 +29,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from ..._extras import require
 from ...errors import BacklashMPCError, ValidationError
 from ...sim.simulation import PlantSimulator
 from ..scenario import Scenario
@@ -74,6 +75,7 @@ class PlantServer:
         steps: int | None = None,
         tamper: Tamper | None = None,
     ) -> None:
+        require("live", "the OPC UA plant server")
         self.endpoint: Endpoint = parse_endpoint(endpoint)
         security.check_endpoint(self.endpoint)
         if lockstep == (speed is not None):

@@ -1,0 +1,186 @@
+"""Sweeps on Dask: a local cluster of single-threaded worker processes (or an existing
+scheduler), the runs submitted in a moving window, results handed back as they finish.
+
+Dask comes with the ``studies`` extra; without it this module still imports, and
+:func:`dask_client` raises a one-line :class:`~backlash_mpc.errors.MissingExtraError`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import importlib
+import itertools
+import logging
+import os
+import warnings
+from collections.abc import Callable, Iterator
+from typing import Any
+
+from .._extras import require
+from ..errors import BacklashMPCError
+from .study import Run
+
+__all__ = ["SweepError", "dask_client", "default_workers", "run_on_dask"]
+
+
+#: What needs Dask, as the error for a missing ``studies`` extra says it.
+DASK_FEATURE = "a sweep on more than one worker (or on --scheduler)"
+
+
+class SweepError(BacklashMPCError):
+    """A sweep cannot start or a run of it failed."""
+
+
+def _warm_up() -> int:
+    """Imported on every worker before the clock starts (numpy, scipy, the solver)."""
+    importlib.import_module("backlash_mpc.workflow.sweep")
+    importlib.import_module("backlash_mpc.workflow.strategies")
+    return os.getpid()
+
+
+def default_workers() -> int:
+    """The cores this process may use."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+@contextlib.contextmanager
+def _workers_ignore_ctrl_c() -> Iterator[None]:
+    """Start worker processes with SIGINT ignored (an ignored signal survives exec), so that a
+    Ctrl-C reaches only this process, which then saves its runs and shuts the cluster down."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+# The local cluster runs many short, uniform tasks and shares the machine with this process:
+# keep the bookkeeping small. The workers' statistical profiler samples every thread each
+# 10 ms (about half of a worker's overhead for runs of ~0.1 s, and without a dashboard nobody
+# sees it); work stealing has nothing to balance; the event-loop tick monitor and the system
+# monitor only feed the dashboard.
+_LOCAL_CONFIG = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.scheduler.work-stealing": False,
+    "distributed.admin.tick.interval": "1s",
+    "distributed.admin.system-monitor.interval": "2s",
+}
+
+
+@contextlib.contextmanager
+def dask_client(workers: int, scheduler: str | None) -> Iterator[tuple[Any, int]]:
+    """A ``distributed.Client`` on the given scheduler, or on a local cluster of ``workers``
+    single-threaded processes bound to 127.0.0.1; yields it and its number of worker threads."""
+    require("studies", DASK_FEATURE, "dask", "distributed")
+    from distributed import Client, LocalCluster
+
+    cluster = None
+    try:
+        if scheduler:
+            try:
+                client = Client(scheduler, timeout="20s")
+            except (OSError, TimeoutError) as exc:
+                raise SweepError(f"--scheduler: cannot connect to {scheduler} ({exc})") from None
+        else:
+            import dask
+
+            with dask.config.set(_LOCAL_CONFIG), _workers_ignore_ctrl_c(), warnings.catch_warnings():
+                # the scheduler's HTTP server falls back to a free port when 8787 is taken (by
+                # another cluster): nothing the user needs to act on
+                warnings.filterwarnings("ignore", message=r"Port \d+ is already in use", category=UserWarning)
+                cluster = LocalCluster(
+                    n_workers=workers,
+                    threads_per_worker=1,
+                    processes=True,
+                    host="127.0.0.1",
+                    dashboard_address=None,
+                    memory_limit=0,  # no memory polling: a run holds a few MB
+                    silence_logs=logging.ERROR,
+                )
+            client = Client(cluster)
+        try:
+            try:
+                client.wait_for_workers(1, timeout=60)
+            except TimeoutError:
+                raise SweepError(f"--scheduler: no worker joined {scheduler} within 60 s") from None
+            client.run(_warm_up)
+            threads = sum(client.nthreads().values())
+            yield client, threads
+        except KeyboardInterrupt:
+            _quiet_teardown()
+            raise
+        finally:
+            client.close()
+    finally:
+        if cluster is not None:
+            cluster.close()
+
+
+def _quiet_teardown() -> None:
+    """After a Ctrl-C, the in-flight tasks' connections are cut while the cluster shuts down;
+    Dask and tornado log each one as an error. Nothing is lost (the finished runs are saved),
+    so keep the terminal to the one line that says so."""
+    for name in ("distributed", "tornado", "tornado.application", "asyncio"):
+        logging.getLogger(name).setLevel(logging.CRITICAL)
+
+
+def run_on_dask(
+    client: Any,
+    task: Callable[[dict[str, Any]], list[dict[str, Any]]],
+    pending: list[Run],
+    window: int,
+    on_done: Callable[[Run, list[dict[str, Any]]], None],
+    describe: Callable[[Run], str],
+) -> None:
+    """Run ``task`` on each pending run's ``{"run_id", "data"}``, at most ``window`` at a time,
+    and hand each result to ``on_done`` as it arrives. A run that fails with a project error
+    stops the sweep with a :class:`SweepError` naming the run (``describe``)."""
+    from distributed import as_completed
+
+    by_id = {r.run_id: r for r in pending}
+    queue = iter(pending)
+
+    def submit(count: int) -> list[Any]:
+        # One client.map per batch: one graph update for the scheduler instead of one per run.
+        batch = list(itertools.islice(queue, count))
+        if not batch:
+            return []
+        return list(
+            client.map(
+                task,
+                [{"run_id": r.run_id, "data": r.data} for r in batch],
+                key=[f"backlash-run-{r.run_id}" for r in batch],
+            )
+        )
+
+    futures = submit(window)
+    live = set(futures)
+    # Results are fetched in the background, so this thread only waits on a condition (a
+    # Ctrl-C there is clean) and never blocks inside a Dask call.
+    ac = as_completed(futures, with_results=True, raise_errors=False)
+    try:
+        for fut, result in ac:
+            live.discard(fut)
+            run = by_id[fut.key.removeprefix("backlash-run-")]
+            if fut.status == "error":
+                _, exc, tb = result
+                if isinstance(exc, BacklashMPCError):
+                    raise SweepError(f"{describe(run)}: {exc}") from None
+                raise exc.with_traceback(tb)
+            on_done(run, result)
+            if len(live) <= window // 2:  # top the window up, half of it at a time
+                for f in submit(window - len(live)):
+                    live.add(f)
+                    ac.add(f)
+    finally:
+        for f in live:
+            f.cancel()
