@@ -22,13 +22,13 @@ import hashlib
 import itertools
 import json
 import math
-import re
 from collections.abc import Mapping
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from .fieldpath import FieldPath, format_path, get_field, overlap, parse_path, set_field
 from .scenario import (
     ScenarioError,
     _integer,
@@ -50,212 +50,6 @@ RESERVED_COLUMNS = ("seed", "strategy", "point", "repetition", "run_id")
 
 #: At most this many runs (grid points × repetitions) in one study.
 MAX_RUNS = 1_000_000
-
-# Per-signal fields of a scenario: indexing one that the base gives as a scalar expands it to
-# a full list first; indexing one the base leaves out fills it with its default (a number, or
-# the current value of another field).
-_PER_INPUT = {
-    "valves.backlash",
-    "valves.command_min",
-    "valves.command_max",
-    "valves.initial",
-    "valves.stiction_static",
-    "valves.stiction_dynamic",
-    "controller.move_weight",
-    "controller.irv_weight",
-    "controller.irv",
-    "controller.move_max",
-    "controller.input_min",
-    "controller.input_max",
-    "strategies.retuned_move_weight",
-    "strategies.backlash_estimate",
-}
-_PER_OUTPUT = {
-    "controller.output_weight",
-    "controller.setpoint",
-    "controller.output_min",
-    "controller.output_max",
-    "simulation.noise_std",
-}
-_DEFAULTS: dict[str, Any] = {
-    "valves.initial": 0.0,
-    "valves.stiction_static": 0.0,
-    "valves.stiction_dynamic": 0.0,
-    "controller.move_weight": 0.1,
-    "controller.irv_weight": 0.0,
-    "controller.irv": 0.0,
-    "controller.input_min": ("valves", "command_min"),
-    "controller.input_max": ("valves", "command_max"),
-    "controller.output_weight": 1.0,
-    "controller.setpoint": 0.0,
-    "controller.output_min": -math.inf,
-    "controller.output_max": math.inf,
-    "simulation.noise_std": 0.0,
-    "strategies.backlash_estimate": ("valves", "backlash"),
-    # the controller's model: a sweep of one of its elements starts from the plant's
-    "controller.model.gain": ("plant", "gain"),
-    "controller.model.tau": ("plant", "tau"),
-    "controller.model.delay": ("plant", "delay"),
-    "controller.model.num": ("plant", "num"),
-    "controller.model.den": ("plant", "den"),
-}
-
-Token = str | int
-FieldPath = tuple[Token, ...]
-
-_SEGMENT = r"[A-Za-z_][A-Za-z0-9_-]*(?:\[\d+\])*"
-_PATH_RE = re.compile(rf"^{_SEGMENT}(?:\.{_SEGMENT})*$")
-_TOKEN_RE = re.compile(r"([A-Za-z_][A-Za-z0-9_-]*)|\[(\d+)\]")
-
-
-def parse_path(text: str) -> FieldPath:
-    """``"simulation.disturbance[0].value"`` → ``("simulation", "disturbance", 0, "value")``.
-
-    Raises :class:`ValueError` on anything that is not a dotted path with ``[i]`` indices.
-    """
-    if not isinstance(text, str) or not _PATH_RE.match(text):
-        raise ValueError(text)
-    out: list[Token] = []
-    for key, index in _TOKEN_RE.findall(text):
-        out.append(key if key else int(index))
-    return tuple(out)
-
-
-def format_path(path: FieldPath) -> str:
-    """The inverse of :func:`parse_path`."""
-    text = ""
-    for tok in path:
-        if isinstance(tok, int):
-            text += f"[{tok}]"
-        else:
-            text += f".{tok}" if text else tok
-    return text
-
-
-def _count(n: int) -> str:
-    return f"{n} value" if n == 1 else f"{n} values"
-
-
-def _field_name(path: FieldPath) -> str:
-    """The path of the field a path's indices point into (``valves.backlash[0]`` → ``valves.backlash``)."""
-    keys = [t for t in path if isinstance(t, str)]
-    return ".".join(keys)
-
-
-def _signal_count(data: Mapping[str, Any], field: str) -> int | None:
-    plant = data.get("plant")
-    if not isinstance(plant, Mapping):
-        return None
-    names = (
-        plant.get("inputs") if field in _PER_INPUT else plant.get("outputs") if field in _PER_OUTPUT else None
-    )
-    return len(names) if isinstance(names, list) else None
-
-
-def _as_list(data: Mapping[str, Any], field: str, value: Any) -> list[Any] | None:
-    """A per-signal field's value as a list (a scalar repeated), or None if it is not one."""
-    if isinstance(value, list):
-        return value
-    n = _signal_count(data, field)
-    if n is None or isinstance(value, bool) or not isinstance(value, (int, float)):
-        return None
-    return [value] * n
-
-
-def _default(data: dict[str, Any], field: str, label: str) -> list[Any] | None:
-    if field not in _DEFAULTS:
-        return None
-    d = _DEFAULTS[field]
-    if isinstance(d, tuple):
-        ref = get_field(data, d, label)
-        return copy.deepcopy(_as_list(data, ".".join(d), ref))
-    n = _signal_count(data, field)
-    return None if n is None else [d] * n
-
-
-def get_field(data: dict[str, Any], path: FieldPath, label: str) -> Any:
-    """The value at ``path`` in a scenario dict (scalars of per-signal fields read as lists,
-    left-out per-signal fields as their default)."""
-    node: Any = data
-    for n, tok in enumerate(path):
-        where = format_path(path[:n]) or "the scenario"
-        if isinstance(tok, int):
-            field = _field_name(path[:n])
-            as_list = _as_list(data, field, node)
-            if as_list is None:
-                raise ScenarioError(label, f"a path into a list, but {where} is not a list", node)
-            if tok >= len(as_list):
-                raise ScenarioError(
-                    label, f"an index below {len(as_list)} ({where} has {_count(len(as_list))})", tok
-                )
-            node = as_list[tok]
-        else:
-            if not isinstance(node, Mapping):
-                raise ScenarioError(label, f"a path into a table, but {where} is not a table", node)
-            if tok not in node:
-                field = _field_name(path[: n + 1])
-                default = _default(data, field, label)
-                if default is None:
-                    raise ScenarioError(
-                        label, f"a field the base scenario has ({format_path(path[: n + 1])})", "<nothing>"
-                    )
-                node = default
-            else:
-                node = node[tok]
-    return node
-
-
-def set_field(data: dict[str, Any], path: FieldPath, value: Any, label: str) -> None:
-    """Set the value at ``path`` in a scenario dict, in place.
-
-    Missing tables are created; a per-signal field that is a scalar (or left out) is first
-    expanded to its full list (or its default) when an element of it is set. An index past
-    the end of a list is an error naming ``label``.
-    """
-    node: Any = data
-    for n, tok in enumerate(path):
-        last = n == len(path) - 1
-        where = format_path(path[:n]) or "the scenario"
-        if isinstance(tok, int):
-            if not isinstance(node, list):
-                raise ScenarioError(label, f"a path into a list, but {where} is not a list", node)
-            if tok >= len(node):
-                raise ScenarioError(
-                    label, f"an index below {len(node)} ({where} has {_count(len(node))})", tok
-                )
-            if last:
-                node[tok] = copy.deepcopy(value)
-                return
-            node = node[tok]
-            continue
-        if not isinstance(node, dict):
-            raise ScenarioError(label, f"a path into a table, but {where} is not a table", node)
-        if last:
-            node[tok] = copy.deepcopy(value)
-            return
-        nxt = path[n + 1]
-        field = _field_name(path[: n + 1])
-        if isinstance(nxt, int):
-            if tok not in node:
-                default = _default(data, field, label)
-                if default is None:
-                    raise ScenarioError(
-                        label, f"a list the base scenario has ({format_path(path[: n + 1])})", "<nothing>"
-                    )
-                node[tok] = default
-            elif not isinstance(node[tok], list):
-                expanded = _as_list(data, field, node[tok])
-                if expanded is not None:
-                    node[tok] = expanded
-        elif tok not in node:
-            node[tok] = {}
-        node = node[tok]
-
-
-def _overlap(a: FieldPath, b: FieldPath) -> bool:
-    n = min(len(a), len(b))
-    return a[:n] == b[:n]
-
 
 @dataclass(frozen=True)
 class GridKey:
@@ -405,6 +199,88 @@ def _resolve_base(value: Any, base_dir: Path | None) -> tuple[dict[str, Any], st
     return inline_profiles(data, path.parent), str(path), f"base ({value}): "
 
 
+def _grid_keys(grid_table: Mapping[str, Any]) -> list[GridKey]:
+    """The ``[grid]`` table's keys, checked: a field path or a ratio of two, each value once,
+    no two keys on the same field."""
+    grid: list[GridKey] = []
+    for key, values in grid_table.items():
+        label = f"grid.{_quoted(key)}"
+        parts = [p.strip() for p in key.split("/")]
+        try:
+            if len(parts) > 2:
+                raise ValueError(key)
+            target = parse_path(parts[0])
+            reference = parse_path(parts[1]) if len(parts) == 2 else None
+        except ValueError:
+            raise ScenarioError(
+                label,
+                "a dotted field path such as valves.backlash[0], or a ratio TARGET / REFERENCE",
+                key,
+            ) from None
+        if key in RESERVED_COLUMNS:
+            raise ScenarioError(label, f"a key other than {', '.join(RESERVED_COLUMNS)}", key)
+        if not isinstance(values, list) or not values:
+            raise ScenarioError(label, "a non-empty list of values", values)
+        for i, v in enumerate(values):
+            if reference is not None and (isinstance(v, bool) or not isinstance(v, (int, float))):
+                raise ScenarioError(f"{label}[{i}]", "a number (a ratio)", v)
+            for j in range(i):
+                if _same(values[j], v):
+                    raise ScenarioError(f"{label}[{i}]", f"each value once (same as [{j}])", v)
+        if reference is not None and overlap(target, reference):
+            raise ScenarioError(label, "a ratio of two different fields", key)
+        for other in grid:
+            if overlap(other.target, target):
+                raise ScenarioError(
+                    label, f"a field no other grid key sets (also set by {_quoted(other.name)})", key
+                )
+        grid.append(GridKey(key, target, reference, tuple(values)))
+    for k in grid:
+        for other in grid:
+            if (
+                k.reference is not None
+                and other.reference is not None
+                and overlap(k.reference, other.target)
+            ):
+                raise ScenarioError(
+                    f"grid.{_quoted(k.name)}", "a ratio of a field that is not itself set as a ratio", k.name
+                )
+    return grid
+
+
+def _runs(
+    base: dict[str, Any], grid: list[GridKey], order: list[GridKey], labels: dict[str, str], repetitions: int
+) -> list[Run]:
+    """Every grid point × repetition as a complete scenario dict, each point validated (an
+    error names the values of the point)."""
+    n_points = math.prod(len(k.values) for k in grid)
+    if n_points * repetitions > MAX_RUNS:
+        raise ScenarioError(
+            "grid", f"at most {MAX_RUNS:,} runs (grid points × repetitions)", n_points * repetitions
+        )
+
+    runs: list[Run] = []
+    for point, idx in enumerate(itertools.product(*(range(len(k.values)) for k in grid))):
+        chosen = {k.name: i for k, i in zip(grid, idx, strict=True)}
+        d = copy.deepcopy(base)
+        for k in order:
+            k.apply(d, k.values[chosen[k.name]], labels[k.name])
+        if len(grid) > 1:
+            context = "with " + ", ".join(
+                f"{_quoted(k.name)} = {json.dumps(k.values[chosen[k.name]])}" for k in grid
+            )
+            _validate(
+                d, [(f"{labels[k.name]}[{chosen[k.name]}]", k.target) for k in reversed(order)], context
+            )
+        seed0 = int(d.get("simulation", {}).get("seed", 0))
+        values = tuple(k.values[chosen[k.name]] for k in grid)
+        for rep in range(repetitions):
+            dr = copy.deepcopy(d)
+            dr["simulation"]["seed"] = seed0 + rep
+            runs.append(Run(point, rep, seed0 + rep, values, dr, run_id(dr)))
+    return runs
+
+
 def study_from_dict(data: Mapping[str, Any], source: str = "", base_dir: Path | None = None) -> Study:
     """Validate a parsed study (a dict as TOML gives it) and expand it into its runs.
 
@@ -451,51 +327,7 @@ def study_from_dict(data: Mapping[str, Any], source: str = "", base_dir: Path | 
         fixed.append((label, path))
     _validate(base, list(reversed(fixed)))
 
-    grid_table = _table(top.get("grid", {}), "grid")
-    grid: list[GridKey] = []
-    for key, values in grid_table.items():
-        label = f"grid.{_quoted(key)}"
-        parts = [p.strip() for p in key.split("/")]
-        try:
-            if len(parts) > 2:
-                raise ValueError(key)
-            target = parse_path(parts[0])
-            reference = parse_path(parts[1]) if len(parts) == 2 else None
-        except ValueError:
-            raise ScenarioError(
-                label,
-                "a dotted field path such as valves.backlash[0], or a ratio TARGET / REFERENCE",
-                key,
-            ) from None
-        if key in RESERVED_COLUMNS:
-            raise ScenarioError(label, f"a key other than {', '.join(RESERVED_COLUMNS)}", key)
-        if not isinstance(values, list) or not values:
-            raise ScenarioError(label, "a non-empty list of values", values)
-        for i, v in enumerate(values):
-            if reference is not None and (isinstance(v, bool) or not isinstance(v, (int, float))):
-                raise ScenarioError(f"{label}[{i}]", "a number (a ratio)", v)
-            for j in range(i):
-                if _same(values[j], v):
-                    raise ScenarioError(f"{label}[{i}]", f"each value once (same as [{j}])", v)
-        if reference is not None and _overlap(target, reference):
-            raise ScenarioError(label, "a ratio of two different fields", key)
-        for other in grid:
-            if _overlap(other.target, target):
-                raise ScenarioError(
-                    label, f"a field no other grid key sets (also set by {_quoted(other.name)})", key
-                )
-        grid.append(GridKey(key, target, reference, tuple(values)))
-    for k in grid:
-        for other in grid:
-            if (
-                k.reference is not None
-                and other.reference is not None
-                and _overlap(k.reference, other.target)
-            ):
-                raise ScenarioError(
-                    f"grid.{_quoted(k.name)}", "a ratio of a field that is not itself set as a ratio", k.name
-                )
-
+    grid = _grid_keys(_table(top.get("grid", {}), "grid"))
     # Plain keys first (in the order written), then the ratios, so that a ratio's reference
     # has its value for this point.
     order = [k for k in grid if not k.is_ratio] + [k for k in grid if k.is_ratio]
@@ -510,32 +342,7 @@ def study_from_dict(data: Mapping[str, Any], source: str = "", base_dir: Path | 
             k.apply(d, v, labels[k.name])
             _validate(d, [(f"{labels[k.name]}[{i}]", k.target)])
 
-    n_points = math.prod(len(k.values) for k in grid)
-    if n_points * repetitions > MAX_RUNS:
-        raise ScenarioError(
-            "grid", f"at most {MAX_RUNS:,} runs (grid points × repetitions)", n_points * repetitions
-        )
-
-    runs: list[Run] = []
-    for point, idx in enumerate(itertools.product(*(range(len(k.values)) for k in grid))):
-        chosen = {k.name: i for k, i in zip(grid, idx, strict=True)}
-        d = copy.deepcopy(base)
-        for k in order:
-            k.apply(d, k.values[chosen[k.name]], labels[k.name])
-        if len(grid) > 1:
-            context = "with " + ", ".join(
-                f"{_quoted(k.name)} = {json.dumps(k.values[chosen[k.name]])}" for k in grid
-            )
-            _validate(
-                d, [(f"{labels[k.name]}[{chosen[k.name]}]", k.target) for k in reversed(order)], context
-            )
-        seed0 = int(d.get("simulation", {}).get("seed", 0))
-        values = tuple(k.values[chosen[k.name]] for k in grid)
-        for rep in range(repetitions):
-            dr = copy.deepcopy(d)
-            dr["simulation"]["seed"] = seed0 + rep
-            runs.append(Run(point, rep, seed0 + rep, values, dr, run_id(dr)))
-
+    runs = _runs(base, grid, order, labels, repetitions)
     strategies = tuple(scenario_from_dict(runs[0].data).strategies)
     return Study(
         name=name,
