@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import copy
 import math
-import shutil
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,7 +35,7 @@ from typing import TYPE_CHECKING, Any
 
 from .._extras import require
 from .output import make_output_directory
-from .runner import write_json, write_parquet, write_text
+from .runner import write_json
 from .scenario import ScenarioError, _keys, _str, _table, read_toml
 from .study import Study, resolve_study_path, study_from_dict, study_names
 from .sweep_report import _numeric, _slug
@@ -377,7 +376,7 @@ def run_study_set(
     once every study is complete, write the combined ``results.parquet``, ``summary.md`` and
     heat maps. ``resume`` continues every study; ``max_runs`` bounds the runs of this call
     over the whole set; ``quick`` loads the set's small version when given a path."""
-    from .sweep import SweepError, run_sweep
+    from .sweep import SweepError, remove_results, run_sweep, write_results
 
     require("studies", "backlash-mpc sweep", "pyarrow")
     if not isinstance(sset, StudySet):
@@ -407,15 +406,15 @@ def run_study_set(
         if left is not None:
             left = max(0, left - res.ran)
     result = StudySetResult(out, parts, all(p.complete for p in parts.values()), metric)
-    for stale in ("results.parquet", "summary.md"):
-        (out / stale).unlink(missing_ok=True)
-    shutil.rmtree(out / "plots", ignore_errors=True)
+    remove_results(out)
     if result.complete:
         df = combined_frame({label: p.frame for label, p in parts.items()})
-        write_parquet(out / "results.parquet", df)
-        result.figures = plot_by_study(sset, df, metric, out / "plots")
-        result.summary = summary_markdown(sset, df, metric, result.figures)
-        write_text(out / "summary.md", result.summary)
+        result.figures, result.summary = write_results(
+            out,
+            df,
+            lambda plots: plot_by_study(sset, df, metric, plots),
+            lambda figures: summary_markdown(sset, df, metric, figures),
+        )
         result.frame = df
     return result
 

@@ -24,7 +24,7 @@ import json
 import re
 import shutil
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -314,9 +314,7 @@ def run_sweep(
         else:
             pending_now = pending
         if pending:  # what is there is about to be out of date
-            for stale in ("results.parquet", "summary.md"):
-                (out / stale).unlink(missing_ok=True)
-            shutil.rmtree(out / "plots", ignore_errors=True)
+            remove_results(out)
 
         writer = _PartWriter(results, chunk_size, flush_seconds)
         ran = 0
@@ -373,12 +371,36 @@ def run_sweep(
         metric=metric,
     )
     if res.complete:
-        write_parquet(out / "results.parquet", df)
-        res.figures = plot_metric(study, df, metric, out / "plots")
-        res.summary = summary_markdown(study, df, metric, res.figures)
-        write_text(out / "summary.md", res.summary)
+        res.figures, res.summary = write_results(
+            out,
+            df,
+            lambda plots: plot_metric(study, df, metric, plots),
+            lambda figures: summary_markdown(study, df, metric, figures),
+        )
         res.frame = df
     return res
+
+
+def remove_results(out: Path) -> None:
+    """Delete a sweep's ``results.parquet``, ``summary.md`` and ``plots/`` (out of date)."""
+    for stale in ("results.parquet", "summary.md"):
+        (out / stale).unlink(missing_ok=True)
+    shutil.rmtree(out / "plots", ignore_errors=True)
+
+
+def write_results(
+    out: Path,
+    frame: pd.DataFrame,
+    plot: Callable[[Path], list[Path]],
+    summarise: Callable[[list[Path]], str],
+) -> tuple[list[Path], str]:
+    """Write a complete sweep's ``results.parquet``, its figures (``plot`` into ``plots/``)
+    and ``summary.md`` (``summarise`` of the figures); returns the figures and the summary."""
+    write_parquet(out / "results.parquet", frame)
+    figures = plot(out / "plots")
+    summary = summarise(figures)
+    write_text(out / "summary.md", summary)
+    return figures, summary
 
 
 __all__ = [
