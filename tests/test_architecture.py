@@ -1,7 +1,8 @@
 """The package's shape: layers that import only downwards, no import circles, small files.
 
-Layers, lowest first (docs/design.md, "Architecture"): the shared helpers (``errors``, ``_validation``) →
-``plant`` and ``fast`` → ``control`` → ``sim`` → ``workflow`` → ``cli``; ``bench`` beside the
+Layers, lowest first (docs/design.md, "Architecture"): the shared helpers (``errors``,
+``_validation``, ``_extras``) → ``plant`` and ``fast`` → ``control`` → ``sim`` → ``workflow`` →
+``cli``; ``bench`` beside the
 core, imported by none of it (the CLI finds it by name). ``fast`` knows the solver's workspace
 and never the controllers. The package's ``__init__`` is the public façade and may import
 anything. Every import counts, also one inside a function.
@@ -16,7 +17,17 @@ from pathlib import Path
 import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "src" / "backlash_mpc"
-RANK = {"errors": 0, "_validation": 0, "plant": 1, "fast": 1, "control": 2, "sim": 3, "workflow": 4, "cli": 5}
+RANK = {
+    "errors": 0,
+    "_validation": 0,
+    "_extras": 0,
+    "plant": 1,
+    "fast": 1,
+    "control": 2,
+    "sim": 3,
+    "workflow": 4,
+    "cli": 5,
+}
 MAX_LINES = 800
 ALLOWED_CIRCLES = [{"sim.results", "sim.plotting"}]  # plotting is imported lazily by a result's plot()
 
