@@ -63,8 +63,8 @@ setpoint = [StepChange("temperature", at_sample=20, value=0.3)]
 runs = {}
 for name in ["standard", "inverse", "miqp", "hybrid"]:
     runs[name] = build_strategy(name, Plant(plant, valve), settings).run(STEPS, setpoint_changes=setpoint)
-    summary = metrics.summary(runs[name])
-    print(f"{name:9s} IAE {summary['iae_weighted']:7.3f}  limit cycle: {metrics.limit_cycle(runs[name])}")
+    m = metrics.compute(runs[name])
+    print(f"{name:9s} IAE {m.iae_weighted:7.3f}  limit cycle: {m.limit_cycle_verdict}")
 fig, axes = runs["miqp"].plot()
 
 # %%
