@@ -11,8 +11,8 @@ and the solver's statistics. ``to_dict()`` is what ``metrics.json`` holds for a 
     m.to_pandas()        # columns iae.y1, …, iae_total, limit_cycle_verdict, …
 
 The single metrics are plain functions, each of its own module and re-exported here:
-per output (:mod:`~backlash_mpc.sim.loop_metrics`: IAE, ISE, offset, tail amplitude,
-settling time), per input (:mod:`~backlash_mpc.sim.valve_metrics`: reversals, stuck moves,
+per output (``loop_metrics.py``: IAE, ISE, offset, tail amplitude, settling time),
+per input (``valve_metrics.py``: reversals, stuck moves,
 travel, command-limit violation), and the one oscillation verdict,
 :func:`~backlash_mpc.sim.cycles.detect_cycle`.
 """
@@ -165,7 +165,7 @@ class Metrics:
     settling_time : dict
         Per output, ``None`` when not settled (:func:`settling_time`, its default band).
     tail_peak_to_peak_valve, valve_reversals, valve_travel, tail_valve_reversals : dict
-        Per input (:mod:`~backlash_mpc.sim.valve_metrics`).
+        Per input (:func:`tail_peak_to_peak_valve`, :func:`valve_reversals`, …).
     valve_stuck_moves, valve_stuck_fraction : dict
         Per input: the command moved and the valve did not (:func:`valve_stuck`).
     oscillating : bool

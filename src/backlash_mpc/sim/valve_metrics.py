@@ -28,7 +28,7 @@ IntArray = NDArray[np.int64]
 
 
 def tail_peak_to_peak_valve(result: SimulationResult, fraction: float = 0.25) -> FloatArray:
-    """:func:`~backlash_mpc.sim.loop_metrics.tail_peak_to_peak` of the valve positions ``v``."""
+    """:func:`~backlash_mpc.sim.metrics.tail_peak_to_peak` of the valve positions ``v``."""
     return tail_peak_to_peak(columns(check_result(result), "v"), fraction)
 
 
