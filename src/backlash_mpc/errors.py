@@ -113,9 +113,25 @@ class SolverError(BacklashMPCError, RuntimeError):
 class MissingExtraError(BacklashMPCError, ImportError):
     """A feature needs a package of one of the optional extras, and it is not installed.
 
-    The message is one line that names the package and the command that installs it, e.g.
-    ``backlash-mpc sweep needs distributed, which is not installed: pip install
-    'backlash-mpc[studies]'``.
+    The message is one line that names the package and the command that installs it. It is
+    an :class:`ImportError` too (``name`` is the package).
+
+    Parameters
+    ----------
+    feature : str
+        What needs the package (``"backlash-mpc sweep"``, ``"LinearModel.to_control"``).
+    package : str
+        The package that is missing.
+    extra : str
+        The extra of ``pyproject.toml`` that installs it (``studies``, ``live``, ``control``).
+
+    Examples
+    --------
+    >>> error = MissingExtraError("backlash-mpc sweep", "pyarrow", "studies")
+    >>> print(error)
+    backlash-mpc sweep needs pyarrow, which is not installed: pip install 'backlash-mpc[studies]'
+    >>> isinstance(error, ImportError), error.name
+    (True, 'pyarrow')
     """
 
     def __init__(self, feature: str, package: str, extra: str) -> None:
