@@ -230,6 +230,34 @@ def test_control_files_are_at_most_600_lines() -> None:
     assert not long, long
 
 
+#: The metrics, study and sweep modules (issue 20, split along their seams) and the extras.
+API_MODULES = (
+    "_extras.py",
+    "sim/metrics.py",
+    "sim/loop_metrics.py",
+    "sim/valve_metrics.py",
+    "sim/cycles.py",
+    "sim/results.py",
+    "workflow/study.py",
+    "workflow/fieldpath.py",
+    "workflow/studyset.py",
+    "workflow/sweep.py",
+    "workflow/sweep_command.py",
+    "workflow/sweep_report.py",
+    "workflow/cluster.py",
+    "workflow/progress.py",
+)
+
+
+def test_metrics_study_and_sweep_files_are_at_most_600_lines() -> None:
+    long = {
+        rel: n
+        for rel in API_MODULES
+        if (n := len((PACKAGE / rel).read_text(encoding="utf-8").splitlines())) > CONTROL_MAX_LINES
+    }
+    assert not long, long
+
+
 def private_overrides() -> set[str]:
     """``module.Class._method`` for every method or property a class of the package defines
     that overrides a private one of a base class from another module."""
