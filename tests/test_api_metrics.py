@@ -92,6 +92,25 @@ def _defs(pattern: str) -> dict[str, list[str]]:
     return out
 
 
+def _uses_only(patterns: tuple[str, ...], rule: set[str], but: str = "") -> int:
+    """Check that every function of src/ whose name contains one of ``patterns`` (``but``
+    aside) calls one of the ``rule`` functions; returns how many there are."""
+    count = 0
+    for path in SRC.rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if not isinstance(node, ast.FunctionDef) or node.name == but:
+                continue
+            if not any(p in node.name for p in patterns):
+                continue
+            if isinstance(node.body[-1], ast.Return) and isinstance(node.body[-1].value, ast.Compare):
+                continue  # a property reading a verdict (CycleReport.limit_cycle)
+            used = {n.id for n in ast.walk(node) if isinstance(n, ast.Name)}
+            used |= {n.attr for n in ast.walk(node) if isinstance(n, ast.Attribute)}
+            assert used & rule, f"{path.relative_to(SRC)}: {node.name} does not use {sorted(rule)}"
+            count += 1
+    return count
+
+
 def test_one_oscillation_verdict() -> None:
     """The metrics offer one answer to "does it cycle?": the detector (and its fields in the
     Metrics object); no second detector or wrapper that can disagree with it."""
@@ -99,7 +118,9 @@ def test_one_oscillation_verdict() -> None:
         assert not callable(getattr(metrics, gone, None)), gone
     assert metrics.detect_cycle is cycles.detect_cycle
     assert _defs("zero_crossing") == {"sim/cycles.py": ["_zero_crossings"]}
-    assert _defs("hagglund") == {} and _defs("oscillat") == {}
+    assert _defs("hagglund") == {}
+    # any other oscillation check in src/ asks the one detector
+    assert _uses_only(("oscillat", "limit_cycle"), {"signal_cycle", "detect_cycle"}) >= 1
 
 
 def test_one_reversal_rule() -> None:
@@ -115,16 +136,7 @@ def test_one_reversal_rule() -> None:
     with pytest.raises(ValidationError, match="^deadband:"):
         cycles.reversal_samples(c, deadband=-1.0)
     # every reversal counter in src/ is the one rule or calls it
-    counters = 0
-    for path in SRC.rglob("*.py"):
-        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
-            counter = isinstance(node, ast.FunctionDef) and "reversal" in node.name
-            if counter and node.name != "reversal_samples":
-                used = {n.id for n in ast.walk(node) if isinstance(n, ast.Name)}
-                used |= {n.attr for n in ast.walk(node) if isinstance(n, ast.Attribute)}
-                assert used & {"reversal_samples", "count_reversals"}, f"{path.name}: {node.name}"
-                counters += 1
-    assert counters >= 4
+    assert _uses_only(("reversal",), {"reversal_samples", "count_reversals"}, but="reversal_samples") >= 4
 
 
 # --- python-control ------------------------------------------------------------------------------
