@@ -110,6 +110,40 @@ class SolverError(BacklashMPCError, RuntimeError):
     """
 
 
+class MissingExtraError(BacklashMPCError, ImportError):
+    """A feature needs a package of one of the optional extras, and it is not installed.
+
+    The message is one line that names the package and the command that installs it. It is
+    an :class:`ImportError` too (``name`` is the package).
+
+    Parameters
+    ----------
+    feature : str
+        What needs the package (``"backlash-mpc sweep"``, ``"LinearModel.to_control"``).
+    package : str
+        The package that is missing.
+    extra : str
+        The extra of ``pyproject.toml`` that installs it (``studies``, ``live``, ``control``).
+
+    Examples
+    --------
+    >>> error = MissingExtraError("backlash-mpc sweep", "pyarrow", "studies")
+    >>> print(error)
+    backlash-mpc sweep needs pyarrow, which is not installed: pip install 'backlash-mpc[studies]'
+    >>> isinstance(error, ImportError), error.name
+    (True, 'pyarrow')
+    """
+
+    def __init__(self, feature: str, package: str, extra: str) -> None:
+        self.feature = feature
+        self.package = package
+        self.extra = extra
+        super().__init__(
+            f"{feature} needs {package}, which is not installed: pip install 'backlash-mpc[{extra}]'",
+            name=package,
+        )
+
+
 def _describe(value: object) -> str:
     """Short, readable description of a user-supplied value for error messages."""
     if isinstance(value, str) and value.startswith("<") and value.endswith(">"):

@@ -26,18 +26,16 @@ As for a single study, the combined files are written once every run of every st
 
 from __future__ import annotations
 
-import argparse
 import copy
 import math
-import shutil
-import sys
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from .._extras import require
 from .output import make_output_directory
-from .runner import write_json, write_parquet, write_text
+from .runner import write_json
 from .scenario import ScenarioError, _keys, _str, _table, _text, read_toml
 from .study import Study, resolve_study_path, study_from_dict, study_names
 from .sweep_report import _numeric, _slug
@@ -188,8 +186,7 @@ def _shipped(ref: str, label: str) -> Path:
 
 
 def load_study_set(path: str | Path, quick: bool = False, run_limit: int | None = None) -> StudySet:
-    """Read and validate a study set file (a path, or the name of a shipped one); each study
-    of more than ``run_limit`` runs is refused (default: :data:`~.study.MAX_RUNS`)."""
+    """Read and validate a study set file (a path, or the name of a shipped one)."""
     p = resolve_study_path(path)
     data = read_toml(p, "study set file")
     return study_set_from_dict(data, source=str(p), base_dir=p.parent, quick=quick, run_limit=run_limit)
@@ -384,8 +381,10 @@ def run_study_set(
     once every study is complete, write the combined ``results.parquet``, ``summary.md`` and
     heat maps. ``resume`` continues every study; ``max_runs`` bounds the runs of this call
     over the whole set; ``quick`` loads the set's small version when given a path."""
-    from .sweep import SweepError, check_scheduler, run_sweep
+    from .cluster import check_scheduler
+    from .sweep import SweepError, remove_results, run_sweep, write_results
 
+    require("studies", "backlash-mpc sweep", "pyarrow")
     if not isinstance(sset, StudySet):
         sset = load_study_set(sset, quick=quick)
     out = Path(out)
@@ -415,85 +414,27 @@ def run_study_set(
         if left is not None:
             left = max(0, left - res.ran)
     result = StudySetResult(out, parts, all(p.complete for p in parts.values()), metric)
-    for stale in ("results.parquet", "summary.md"):
-        (out / stale).unlink(missing_ok=True)
-    shutil.rmtree(out / "plots", ignore_errors=True)
+    remove_results(out)
     if result.complete:
         df = combined_frame({label: p.frame for label, p in parts.items()})
-        write_parquet(out / "results.parquet", df)
-        result.figures = plot_by_study(sset, df, metric, out / "plots")
-        result.summary = summary_markdown(sset, df, metric, result.figures)
-        write_text(out / "summary.md", result.summary)
+        result.figures, result.summary = write_results(
+            out,
+            df,
+            lambda plots: plot_by_study(sset, df, metric, plots),
+            lambda figures: summary_markdown(sset, df, metric, figures),
+        )
         result.frame = df
     return result
-
-
-def cmd_study_set(args: argparse.Namespace) -> int:
-    """``backlash-mpc sweep SET`` for a study set (called by the sweep subcommand)."""
-    from .sweep import print_written
-
-    sset = load_study_set(args.study, quick=args.quick, run_limit=args.run_limit)
-    out = Path(args.out)
-    try:
-        res = run_study_set(
-            sset,
-            out,
-            workers=args.workers,
-            scheduler=args.scheduler,
-            resume=args.resume,
-            force=args.force,
-            metric=args.metric,
-            max_runs=args.max_runs,
-        )
-    except KeyboardInterrupt:
-        print(
-            f"backlash-mpc: interrupted; finished runs are saved in {out} (continue with --resume)",
-            file=sys.stderr,
-        )
-        return 130
-    if res.ran:
-        print(f"{res.ran} runs in {res.compute_s:.1f} s", file=sys.stderr)
-    if not res.complete:
-        print("some runs are still to do: continue with --resume", file=sys.stderr)
-        return 0
-    print_written(out, res.summary, res.figures)
-    return 0
-
-
-def cmd_sweep_or_set(args: argparse.Namespace) -> int:
-    """The ``sweep`` subcommand: a study set (``[studies]``) here, a single study in ``sweep``."""
-    from .sweep import SweepError, cmd_sweep
-
-    if is_study_set(args.study):
-        return cmd_study_set(args)
-    if args.quick:
-        raise SweepError("--quick: only a study set with a [quick] table has a quick version")
-    return cmd_sweep(args)
-
-
-def register(subparsers: Any) -> argparse.ArgumentParser:
-    """Add the ``sweep`` subcommand (``sweep.register``) with study sets and ``--quick``."""
-    from .sweep import register as register_sweep
-
-    p = register_sweep(subparsers)
-    p.add_argument(
-        "--quick", action="store_true", help="a study set's small version (its [quick] table), e.g. for tests"
-    )
-    p.set_defaults(func=cmd_sweep_or_set)
-    return p
 
 
 __all__ = [
     "STUDY_COLUMN",
     "StudySet",
     "StudySetResult",
-    "cmd_study_set",
-    "cmd_sweep_or_set",
     "combined_frame",
     "is_study_set",
     "load_study_set",
     "plot_by_study",
-    "register",
     "run_study_set",
     "study_set_from_dict",
     "summary_markdown",

@@ -29,6 +29,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from ..._extras import require
 from ..._validation import MAX_STEPS
 from ...errors import BacklashMPCError, ValidationError
 from ...sim.simulation import PlantSimulator
@@ -75,6 +76,7 @@ class PlantServer:
         steps: int | None = None,
         tamper: Tamper | None = None,
     ) -> None:
+        require("live", "the OPC UA plant server")
         self.endpoint: Endpoint = parse_endpoint(endpoint)
         security.check_endpoint(self.endpoint)
         if lockstep == (speed is not None):
