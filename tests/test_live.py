@@ -80,6 +80,9 @@ run = ["ideal", "standard", "inverse", "miqp"]
 """
 )
 
+#: every test here is bounded in time (a live loop that hangs fails instead)
+pytestmark = pytest.mark.timeout(120)
+
 ANON = Security(anonymous=True)
 TIMING = {"solve_time_median_s", "solve_time_p95_s", "solve_time_max_s"}
 
@@ -408,7 +411,7 @@ def test_a_restarted_plant_ends_the_run_with_what_was_recorded() -> None:
             return await run
 
     live = asyncio.run(with_server(PlantServer(sc, endpoint, ANON, lockstep=True), body))
-    assert "went back" in live.stats["plant_restarted"]
+    assert "another run" in live.stats["plant_restarted"]
     assert 15 <= live.stats["samples"] < 40
     offline = simulate_scenario(sc, "standard")
     n = live.stats["samples"] - 1  # (the last one's command may not have reached the first plant)
@@ -791,7 +794,9 @@ def test_without_a_sample_counter_the_client_runs_on_its_own_clock() -> None:
         live = await client(sc, endpoint, node_map=node_map, steps=30).run()
         return live, time.monotonic() - started
 
-    live, seconds = asyncio.run(with_server(PlantServer(sc, endpoint, ANON, speed=speed), body))
+    # (a server of another make: no heartbeat node in the mapping, so no watchdog)
+    server = PlantServer(sc, endpoint, ANON, speed=speed, watchdog=0)
+    live, seconds = asyncio.run(with_server(server, body))
     res = live.result
     assert live.stats["samples"] == 30 and seconds > 29 / speed  # clocked, not as fast as it goes
     assert np.mean(np.asarray(res.status) == "optimal") > 0.8

@@ -11,10 +11,12 @@ name                        access      meaning
 ``v.NAME``                  read        valve position ``v(k−1)`` (positioner readback)
 ``r.NAME``                  read        setpoint
 ``sample``                  read        sample counter ``k`` (Int64)
-``status``                  read        ``waiting``, ``running``, ``finished`` (String)
+``status``                  read        ``waiting``, ``running``, ``finished``, ``shed`` (String)
 ``step``                    read/write  lockstep: write ``k`` once the commands of sample k are written
+``heartbeat``               read/write  the controller writes a new number each sample (Int64)
+``lease``, ``watchdog``     read        who holds the control lease; the watchdog's state (String)
 ``truth.y.NAME``            read        the simulator's true output (without noise), for the record
-``info.*``, ``valve.NAME.*``  read      mode, speed, sample time, run length; each valve's
+``info.*``, ``valve.NAME.*``  read      mode, speed, sample time, run length, run id; each valve's
                                         backlash, stiction bands and command limits
 ==========================  ==========  ==================================================
 
@@ -35,7 +37,7 @@ from __future__ import annotations
 
 import tomllib
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -44,8 +46,10 @@ from ..scenario import Scenario
 
 NAMESPACE = "urn:backlash-mpc:plant"
 #: the server-wide nodes besides the per-channel ones
-SERVER_NODES = ("sample", "status", "step")
-INFO_NODES = ("info.scenario", "info.mode", "info.speed", "info.sample_time", "info.steps")
+SERVER_NODES = ("sample", "status", "step", "heartbeat")
+INFO_NODES = ("info.scenario", "info.mode", "info.speed", "info.sample_time", "info.steps", "info.run_id")
+#: read-only nodes of the plant server's access control
+CONTROL_NODES = ("lease", "watchdog")
 VALVE_FIELDS = ("backlash", "stiction_static", "stiction_dynamic", "command_min", "command_max")
 
 
@@ -65,7 +69,7 @@ def channel_names(scenario: Scenario) -> dict[str, list[str]]:
 def all_names(scenario: Scenario) -> list[str]:
     """Every node name the plant server publishes for this scenario."""
     kinds = channel_names(scenario)
-    return [n for names in kinds.values() for n in names] + list(SERVER_NODES) + list(INFO_NODES)
+    return [n for names in kinds.values() for n in names] + [*SERVER_NODES, *INFO_NODES, *CONTROL_NODES]
 
 
 @dataclass(frozen=True)
@@ -80,6 +84,10 @@ class NodeMap:
     ids: dict[str, str | None]
     simulator: bool = True
     period: float | None = None
+    #: raw value = value × scale, by role (the integer command nodes need one)
+    scale: dict[str, float] = field(default_factory=dict)
+    #: seconds between reads while waiting for a sample (None: the client's default)
+    poll: float | None = None
 
     def get(self, name: str) -> str | None:
         return self.ids.get(name)
@@ -93,7 +101,7 @@ def default_node_map(scenario: Scenario) -> NodeMap:
     return NodeMap({name: f"nsu={NAMESPACE};s={name}" for name in all_names(scenario)}, simulator=True)
 
 
-_MAP_KEYS = {"nodes", "period"}
+_MAP_KEYS = {"nodes", "period", "scale", "poll"}
 
 
 def load_node_map(path: str | Path, scenario: Scenario) -> NodeMap:
@@ -119,7 +127,7 @@ def node_map_from_dict(data: Mapping[str, Any], scenario: Scenario, source: str 
     if not isinstance(nodes, Mapping):
         raise ValidationError(f"{source}: nodes", "a table [nodes] of role = node id", nodes)
     kinds = channel_names(scenario)
-    optional = set(kinds["v"]) | set(kinds["r"]) | set(SERVER_NODES)
+    optional = set(kinds["v"]) | set(kinds["r"]) | set(SERVER_NODES) | {"info.run_id"}
     required = set(kinds["y"]) | set(kinds["c"])
     ids: dict[str, str | None] = {}
     for key, value in nodes.items():
@@ -138,16 +146,31 @@ def node_map_from_dict(data: Mapping[str, Any], scenario: Scenario, source: str 
             raise ValidationError(
                 f"{source}: nodes.{key}", "a node id (every output and command is needed)", None
             )
-    period = data.get("period")
-    if period is not None:
-        if isinstance(period, bool) or not isinstance(period, (int, float)) or not period > 0:
-            raise ValidationError(f"{source}: period", "seconds per sample, > 0", period)
-        period = float(period)
+    period = _positive(data.get("period"), f"{source}: period", "seconds per sample, > 0")
+    poll = _positive(data.get("poll"), f"{source}: poll", "seconds between reads, > 0")
     if "sample" not in ids and period is None:
         raise ValidationError(
             f"{source}: period", "seconds per sample (the server has no 'sample' counter node)", None
         )
-    return NodeMap(ids, simulator=False, period=period)
+    scales = data.get("scale", {})
+    if not isinstance(scales, Mapping):
+        raise ValidationError(f"{source}: scale", "a table [scale] of role = factor", scales)
+    scale: dict[str, float] = {}
+    for key, value in scales.items():
+        if key not in ids or key in SERVER_NODES:
+            raise ValidationError(f"{source}: scale.{key}", "a value role of [nodes] (y, c, v or r)", key)
+        factor = _positive(value, f"{source}: scale.{key}", "a factor > 0 (raw = value × scale)")
+        if factor is not None:
+            scale[key] = factor
+    return NodeMap(ids, simulator=False, period=period, scale=scale, poll=poll)
+
+
+def _positive(value: Any, field: str, expected: str) -> float | None:
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 < value < float("inf"):
+        raise ValidationError(field, expected, value)
+    return float(value)
 
 
 def _check_node_id(text: str, field: str) -> None:
@@ -182,6 +205,7 @@ async def resolve(client: Any, node_map: NodeMap) -> dict[str, Any]:
 
 
 __all__ = [
+    "CONTROL_NODES",
     "INFO_NODES",
     "NAMESPACE",
     "SERVER_NODES",

@@ -26,17 +26,22 @@ from __future__ import annotations
 import hashlib
 import hmac
 import ipaddress
+import logging
 import os
 import shutil
 import socket
-from dataclasses import dataclass
+import sys
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 from urllib.parse import urlparse
 
 from ...errors import ValidationError
 
+_log = logging.getLogger("backlash_mpc.live.security")
+
 PASSWORD_ENV = "BACKLASH_MPC_OPCUA_PASSWORD"
+VIEWER_PASSWORD_ENV = "BACKLASH_MPC_OPCUA_VIEWER_PASSWORD"
 DEFAULT_USER = "operator"
 SERVER_URI = "urn:backlash-mpc:plant-server"
 CLIENT_URI = "urn:backlash-mpc:controller"
@@ -60,6 +65,13 @@ def parse_endpoint(url: str, field: str = "--endpoint") -> Endpoint:
     if not isinstance(url, str):
         raise ValidationError(field, "an opc.tcp://HOST:PORT URL", url)
     parts = urlparse(url)
+    if "@" in parts.netloc:  # user[:password]@: refused, and the URL is not repeated
+        raise ValidationError(
+            field,
+            f"an opc.tcp://HOST:PORT URL without a user or password in it (give the user with --user "
+            f"and the password in ${PASSWORD_ENV} or --password-file)",
+            "<a URL with credentials in it; not shown>",
+        )
     try:
         port = parts.port
     except ValueError:
@@ -85,13 +97,16 @@ class Security:
 
     ``anonymous``: no security policy and no user (loopback only). Otherwise
     ``Basic256Sha256`` sign and encrypt with the key and certificate in ``certs`` and the
-    user ``user`` with ``password``.
+    user ``user`` with ``password`` (on the server: the operator, who may write).
+    ``viewers``: (on the server) users and passwords of the viewer role, who may only read.
+    Passwords never appear in the repr.
     """
 
     anonymous: bool
     certs: Path | None = None
     user: str = DEFAULT_USER
-    password: str = ""
+    password: str = field(default="", repr=False)
+    viewers: tuple[tuple[str, str], ...] = field(default=(), repr=False)
 
     def check_endpoint(self, endpoint: Endpoint, field: str = "--endpoint") -> None:
         if self.anonymous and not endpoint.loopback:
@@ -104,25 +119,51 @@ class Security:
 
     def password_matches(self, given: str | None) -> bool:
         """Constant-time comparison with the configured password."""
-        return hmac.compare_digest((given or "").encode(), self.password.encode())
+        return _same(given, self.password)
+
+    def role_of(self, user: str | None, password: str | None, checked: bool = False) -> str | None:
+        """``"operator"`` or ``"viewer"`` for a user whose password matches (``checked``:
+        the session was already authenticated, only the name counts), else None."""
+        if user is None:
+            return None
+        if user == self.user and (checked or self.password_matches(password)):
+            return "operator"
+        for name, secret in self.viewers:
+            if user == name and (checked or _same(password, secret)):
+                return "viewer"
+        return None
 
 
-def read_password(password_file: str | None) -> str:
-    """The password from ``password_file`` (first line) or the environment."""
+def _same(given: str | None, secret: str) -> bool:
+    return bool(secret) and hmac.compare_digest((given or "").encode(), secret.encode())
+
+
+def read_password(password_file: str | None, env: str = PASSWORD_ENV, option: str = "--password-file") -> str:
+    """The password from ``password_file`` (first line) or the environment variable
+    ``env``. A file that others may read gets a warning (on stderr and in the log)."""
     if password_file:
+        path = Path(password_file)
         try:
-            text = Path(password_file).read_text(encoding="utf-8")
+            text = path.read_text(encoding="utf-8")
+            mode = path.stat().st_mode
         except (OSError, UnicodeDecodeError) as exc:
-            raise ValidationError("--password-file", "a readable UTF-8 file", f"<{exc}>") from None
+            raise ValidationError(option, "a readable UTF-8 file", f"<{exc}>") from None
+        if os.name == "posix" and mode & 0o077:
+            warning = (
+                f"warning: the password file {path} can be read by other users (mode {mode & 0o777:o}); "
+                f"make it private: chmod 600 {path}"
+            )
+            _log.warning(warning)
+            print(warning, file=sys.stderr)
         password = text.splitlines()[0] if text else ""
         if not password:
-            raise ValidationError("--password-file", "a file whose first line is the password", "<empty>")
+            raise ValidationError(option, "a file whose first line is the password", "<empty>")
         return password
-    password = os.environ.get(PASSWORD_ENV, "")
+    password = os.environ.get(env, "")
     if not password:
         raise ValidationError(
             "password",
-            f"a password in the environment variable {PASSWORD_ENV} or in --password-file "
+            f"a password in the environment variable {env} or in {option} "
             "(or --allow-anonymous on a loopback endpoint)",
             "<none>",
         )
@@ -130,10 +171,15 @@ def read_password(password_file: str | None) -> str:
 
 
 def security_from_args(
-    allow_anonymous: bool, certs: str | None, user: str | None, password_file: str | None
+    allow_anonymous: bool,
+    certs: str | None,
+    user: str | None,
+    password_file: str | None,
+    viewer: str | None = None,
+    viewer_password_file: str | None = None,
 ) -> Security:
     """The :class:`Security` of a command's options (``--allow-anonymous``, ``--certs``,
-    ``--user``, ``--password-file``)."""
+    ``--user``, ``--password-file``; the server's ``--viewer``, ``--viewer-password-file``)."""
     if allow_anonymous:
         return Security(anonymous=True)
     if not certs:
@@ -145,7 +191,16 @@ def security_from_args(
     name = user or DEFAULT_USER
     if not name.strip():
         raise ValidationError("--user", "a non-empty user name", name)
-    return Security(anonymous=False, certs=Path(certs), user=name, password=read_password(password_file))
+    viewers: tuple[tuple[str, str], ...] = ()
+    if viewer is not None:
+        if not viewer.strip() or viewer == name:
+            expected = f"a non-empty user name other than the operator's ({name})"
+            raise ValidationError("--viewer", expected, viewer)
+        secret = read_password(viewer_password_file, VIEWER_PASSWORD_ENV, "--viewer-password-file")
+        viewers = ((viewer, secret),)
+    return Security(
+        anonymous=False, certs=Path(certs), user=name, password=read_password(password_file), viewers=viewers
+    )
 
 
 @dataclass(frozen=True)
@@ -243,6 +298,7 @@ __all__ = [
     "DEFAULT_USER",
     "PASSWORD_ENV",
     "SERVER_URI",
+    "VIEWER_PASSWORD_ENV",
     "CertificateFiles",
     "Endpoint",
     "Security",

@@ -10,9 +10,16 @@ Two ways to advance:
 - **real time** (``speed`` samples per second on the wall clock): the plant advances on
   its own with whatever commands were written last (a missing write holds the command).
 
-A command write that is not a finite ``Double`` within the valve's command limits is
-refused (``BadOutOfRange``) and the previous command stays. The run lasts the scenario's
-``steps`` samples (or ``steps``); then ``status`` reads ``finished`` and the plant stops.
+Who may write, and how a write request is checked, is :mod:`.gate`'s: a whole request is
+checked before any of it is applied, with a status code per item (``BadTypeMismatch`` for a
+command that is not a ``Double``, ``BadOutOfRange`` for one that is not finite or outside
+the valve's command limits, ``BadLocked`` while another session holds the control lease,
+``BadUserAccessDenied`` for a viewer, ``BadNotWritable`` for a node that is read only).
+
+In real time a watchdog sheds the plant to its safe state (the held command, or a safe
+command per valve) when the lease holder has not written a new ``heartbeat`` for
+``watchdog`` periods; ``status`` then reads ``shed`` for the rest of the run. The run lasts
+the scenario's ``steps`` samples (or ``steps``); then ``status`` reads ``finished``.
 """
 
 from __future__ import annotations
@@ -24,6 +31,7 @@ import os
 import shutil
 import tempfile
 import time
+import uuid
 from collections.abc import Callable
 from datetime import UTC, datetime
 from pathlib import Path
@@ -33,6 +41,7 @@ from ..._extras import require
 from ...errors import BacklashMPCError, ValidationError
 from ...sim.simulation import PlantSimulator
 from ..scenario import Scenario
+from .gate import Gate, Limits, users_manager
 from .nodes import INFO_NODES, NAMESPACE, VALVE_FIELDS, channel_names
 from .security import SERVER_URI, Endpoint, Security, ensure_certificate, parse_endpoint, trust_validator
 
@@ -62,6 +71,13 @@ class PlantServer:
         Length of the run (default: the scenario's).
     tamper : callable, optional
         Test hook (:data:`Tamper`).
+    watchdog : int
+        Real time: periods without a new heartbeat from the lease holder before the plant
+        is shed to its safe state (0: no watchdog).
+    safe_command : dict, optional
+        Valve command per input name when shed (default: hold the last command).
+    limits : Limits, optional
+        Resource limits and login throttling (:class:`~.gate.Limits`).
     """
 
     def __init__(
@@ -74,6 +90,9 @@ class PlantServer:
         speed: float | None = None,
         steps: int | None = None,
         tamper: Tamper | None = None,
+        watchdog: int = 5,
+        safe_command: dict[str, float] | None = None,
+        limits: Limits | None = None,
     ) -> None:
         require("live", "the OPC UA plant server")
         self.endpoint: Endpoint = parse_endpoint(endpoint)
@@ -106,44 +125,64 @@ class PlantServer:
         )
         self.valve = self.sim.valve
         self.tamper = tamper
+        if isinstance(watchdog, bool) or not isinstance(watchdog, int) or watchdog < 0:
+            raise ValidationError("--watchdog", "a whole number of periods >= 0 (0: off)", watchdog)
+        self.watchdog = watchdog
+        self.safe_command = self._safe(safe_command)
+        #: the run's identity: a client that sees another after reconnecting knows the plant restarted
+        self.run_id = uuid.uuid4().hex
+        self.gate = Gate(security, limits or Limits())
+        self.gate.on_accept = self._accepted
+        self.gate.refuse_all = lambda: "shed" if self.shed_at is not None else None
+        self.gate.lease.on_change = self._lease_changed
+        self._beat: tuple[Any, float] | None = None  # (last heartbeat value, when)
+        self.shed_at: int | None = None
+        self._tasks: set[asyncio.Task[Any]] = set()
         self._command = self.sim.command0.copy()
         self._server: Any = None  # listening
         self._built: Any = None
         self._nid: dict[str, Any] = {}
         self._wake = asyncio.Event()
         self._pending = False
-        #: counts: real-time ticks that started late, commands refused
+        #: real-time ticks that started late
         self.late_ticks = 0
-        self.refused_writes = 0
+
+    @property
+    def refused_writes(self) -> int:
+        """Write requests refused (in whole: none of their items was applied)."""
+        return self.gate.refused_writes
+
+    def _safe(self, safe: dict[str, float] | None) -> Any:
+        if safe is None:
+            return None
+        names, out = self.scenario.input_names, self.sim.command0.copy()
+        for name, value in safe.items():
+            if name not in names:
+                raise ValidationError(f"--safe-command {name}", f"one of the inputs {', '.join(names)}", name)
+            j = names.index(name)
+            lo, hi = float(self.valve.command_min[j]), float(self.valve.command_max[j])
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not lo <= value <= hi:
+                raise ValidationError(f"--safe-command {name}", f"a command in [{lo:g}, {hi:g}]", value)
+            out[j] = float(value)
+        return out
 
     # --- address space ----------------------------------------------------------------
 
     async def _build(self) -> Any:
         from asyncua import Server, ua
-        from asyncua.crypto.permission_rules import User, UserRole
-        from asyncua.server.user_managers import PermissiveUserManager, UserManager
 
         security = self.security
-
-        class Users(UserManager):
-            def get_user(
-                self, iserver: Any, username: Any = None, password: Any = None, certificate: Any = None
-            ) -> Any:
-                if username == security.user and security.password_matches(password):
-                    return User(role=UserRole.User, name=username)
-                return None
-
-        users: Any = PermissiveUserManager() if security.anonymous else Users()
-        server = Server(user_manager=users)
+        files = None if security.anonymous else ensure_certificate(security.certs, "server", SERVER_URI)  # type: ignore[arg-type]
+        server = Server(user_manager=users_manager(security, None if files is None else files.trusted))
         await _init_with_cache(server)
+        self.gate.install(server)
         server.set_endpoint(self.endpoint.url)
         server.set_server_name(f"backlash-mpc plant: {self.scenario.name}")
         if security.anonymous:
             server.set_security_policy([ua.SecurityPolicyType.NoSecurity])
             server.set_identity_tokens([ua.AnonymousIdentityToken])
         else:
-            assert security.certs is not None  # security_from_args makes sure
-            files = ensure_certificate(security.certs, "server", SERVER_URI)
+            assert files is not None  # security_from_args makes sure there is a directory
             await server.set_application_uri(SERVER_URI)
             await server.load_certificate(str(files.cert))
             await server.load_private_key(str(files.key))
@@ -169,6 +208,7 @@ class PlantServer:
         for j, name in enumerate(kinds["c"]):
             await variable(name, float(self._command[j]), D, writable=True)
             server.set_attribute_value_setter(nid[name], self._command_setter(j), ua.AttributeIds.Value)
+            self.gate.writable[nid[name]] = (name, self._command_check(j))
         for name in kinds["y"] + kinds["v"] + kinds["r"] + kinds["truth"]:
             await variable(name, 0.0, D)
         valve = self.valve
@@ -179,12 +219,19 @@ class PlantServer:
         await variable("status", "starting", S)
         await variable("step", -1, I64, writable=self.lockstep)
         server.set_attribute_value_setter(nid["step"], self._step_setter, ua.AttributeIds.Value)
+        if self.lockstep:
+            self.gate.writable[nid["step"]] = ("step", self._step_check)
+        await variable("heartbeat", 0, I64, writable=True)
+        self.gate.writable[nid["heartbeat"]] = ("heartbeat", _typed(I64))
+        await variable("lease", "", S)
+        await variable("watchdog", self._watchdog_text(), S)
         info = {
             "info.scenario": (self.scenario.name, S),
             "info.mode": ("lockstep" if self.lockstep else "realtime", S),
             "info.speed": (0.0 if self.speed is None else self.speed, D),
             "info.sample_time": (float(self.scenario.sample_time), D),
             "info.steps": (int(sim.steps), I64),
+            "info.run_id": (self.run_id, S),
         }
         assert set(info) == set(INFO_NODES)
         for name, (value, vtype) in info.items():
@@ -192,32 +239,87 @@ class PlantServer:
         self._nid = nid
         return server
 
-    def _command_setter(self, j: int) -> Callable[..., None]:
-        from asyncua import ua
-
+    def _command_check(self, j: int) -> Callable[[str, Any], str | None]:
         lo, hi = float(self.valve.command_min[j]), float(self.valve.command_max[j])
+        typed = _typed(_variant_type("Double"))
 
-        def setter(node: Any, attr: Any, dv: Any) -> None:
-            x = None if dv.Value is None else dv.Value.Value
-            if not isinstance(x, float) or not math.isfinite(x) or not lo <= x <= hi:
-                self.refused_writes += 1
-                raise ua.UaStatusCodeError(ua.StatusCodes.BadOutOfRange)
-            self._command[j] = x
+        def check(name: str, variant: Any) -> str | None:
+            wrong = typed(name, variant)
+            if wrong is not None:
+                return wrong
+            return None if math.isfinite(variant.Value) and lo <= variant.Value <= hi else "BadOutOfRange"
+
+        return check
+
+    def _step_check(self, name: str, variant: Any) -> str | None:
+        wrong = _typed(_variant_type("Int64"))(name, variant)
+        if wrong is not None:
+            return wrong
+        if self.sim.finished or self._pending:
+            return "BadInvalidState"
+        return None if variant.Value == self.sim.k else "BadOutOfRange"  # commands for the sample shown
+
+    def _command_setter(self, j: int) -> Callable[..., None]:
+        def setter(node: Any, attr: Any, dv: Any) -> None:  # (the gate checked the value)
+            self._command[j] = float(dv.Value.Value)
             node.attributes[attr].value = dv
 
         return setter
 
     def _step_setter(self, node: Any, attr: Any, dv: Any) -> None:
-        from asyncua import ua
-
-        k = None if dv.Value is None else dv.Value.Value
-        if not self.lockstep or self.sim.finished or self._pending:
-            raise ua.UaStatusCodeError(ua.StatusCodes.BadInvalidState)
-        if k != self.sim.k:  # the commands must be for the sample being shown
-            raise ua.UaStatusCodeError(ua.StatusCodes.BadOutOfRange)
         node.attributes[attr].value = dv
         self._pending = True
         self._wake.set()
+
+    def _accepted(self, session: Any, values: dict[str, Any]) -> None:
+        beat = values.get("heartbeat")
+        now = time.monotonic()
+        if self._beat is None or (beat is not None and beat != self._beat[0]):
+            self._beat = (beat, now)
+
+    def _lease_changed(self, who: str) -> None:
+        self._beat = None if not who else (None, time.monotonic())  # armed when taken
+        self._set_text("lease", who)
+        self._set_text("watchdog", self._watchdog_text())
+
+    def _watchdog_text(self) -> str:
+        if self.shed_at is not None:
+            return f"shed at sample {self.shed_at}"
+        if self.lockstep or not self.watchdog:
+            return "off" if not self.lockstep else "off (lockstep: the plant waits for the controller)"
+        state = "armed" if self.gate.lease.holder is not None else "waiting for a lease"
+        return f"{state}: {self.watchdog} periods"
+
+    def _set_text(self, name: str, text: str) -> None:
+        from asyncua import ua
+
+        if self._server is not None and name in self._nid:  # (asyncua's write is a coroutine)
+            dv = ua.DataValue(ua.Variant(text, ua.VariantType.String))
+            write = self._server.write_attribute_value(self._nid[name], dv)
+            task = asyncio.get_running_loop().create_task(write)
+            self._tasks.add(task)
+            task.add_done_callback(self._tasks.discard)
+
+    def _check_watchdog(self, period: float) -> None:
+        """Real time: shed to the safe state when the lease holder's heartbeat stopped."""
+        if not self.watchdog or self.shed_at is not None or self._beat is None:
+            return
+        silent = time.monotonic() - self._beat[1]
+        if silent <= self.watchdog * period:
+            return
+        self.shed_at = self.sim.k
+        if self.safe_command is not None:
+            self._command = self.safe_command.copy()
+        who = self.gate.lease.who
+        _log.warning(
+            "watchdog: no heartbeat from %s for %.2f s (%d periods); shed to safe state at sample %d (%s)",
+            who,
+            silent,
+            self.watchdog,
+            self.shed_at,
+            "hold" if self.safe_command is None else f"commands {self.safe_command.tolist()}",
+        )
+        self.gate.lease.release()
 
     # --- running ----------------------------------------------------------------------
 
@@ -255,6 +357,8 @@ class PlantServer:
     def status(self) -> str:
         if self.sim.finished:
             return "finished"
+        if self.shed_at is not None:
+            return "shed"
         return "waiting" if self.lockstep else "running"
 
     async def _publish(self) -> None:
@@ -302,6 +406,7 @@ class PlantServer:
         due = time.monotonic() + period
         while not self.sim.finished:
             await asyncio.sleep(max(0.0, due - time.monotonic()))
+            self._check_watchdog(period)
             self._advance()
             await self._publish()
             due += period
@@ -309,6 +414,23 @@ class PlantServer:
             if now > due:  # this machine could not keep up: count it, keep the schedule
                 self.late_ticks += 1
                 due = now + period
+
+
+def _variant_type(name: str) -> Any:
+    from asyncua import ua
+
+    return getattr(ua.VariantType, name)
+
+
+def _typed(vtype: Any) -> Callable[[str, Any], str | None]:
+    """A check that a written value is a ``vtype`` scalar (``BadTypeMismatch`` otherwise)."""
+
+    def check(name: str, variant: Any) -> str | None:
+        if variant is None or variant.VariantType != vtype or variant.is_array or variant.Value is None:
+            return "BadTypeMismatch"
+        return None
+
+    return check
 
 
 def _cache_dir() -> Path:
