@@ -392,16 +392,18 @@ class LoopClient:
         """Reset the controller at the plant's state (real time: after a warm-up step);
         a connection lost before anything was recorded is made again (a plant restarted
         meanwhile is simply the one the run starts on)."""
+        lost: CommsLost | PlantRestarted | None = None
         while True:
             try:
+                if isinstance(lost, PlantRestarted):
+                    left = await self._check_server()
+                elif lost is not None and not await self._reconnect(
+                    None, 0, f"before the first sample: {lost}"
+                ):
+                    raise LiveError(f"{self.endpoint.url}: lost before the first sample ({lost})")
                 return await self._start_once(left)
             except (CommsLost, PlantRestarted) as exc:
-                if isinstance(exc, PlantRestarted):
-                    left = await self._check_server()
-                elif not await self._reconnect(None, 0, f"before the first sample: {exc}"):
-                    raise LiveError(f"{self.endpoint.url}: lost before the first sample ({exc})") from None
-            except LiveError:
-                raise
+                lost = exc
 
     async def _start_once(self, left: int) -> tuple[Recorder, np.ndarray]:
         opts, ctrl, sc = self.options, self.strategy.controller, self.scenario

@@ -6,6 +6,7 @@ import argparse
 import asyncio
 import dataclasses
 import signal
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -15,7 +16,7 @@ from ..output import check_output_directory, write_with_fallback
 from ..runner import ScenarioRun, scenario_strategy, write_run
 from ..scenario import Scenario
 from .client import LiveError, LiveOptions, LiveRun, LoopClient, observed, validate_timeouts
-from .security import PASSWORD_ENV, parse_endpoint, security_from_args
+from .security import PASSWORD_ENV, VIEWER_PASSWORD_ENV, parse_endpoint, security_from_args
 
 
 def _security_arguments(p: argparse.ArgumentParser) -> None:
@@ -49,7 +50,24 @@ def register(sub: Any) -> None:
     mode.add_argument("--lockstep", action="store_true", help="advance one sample per client step signal")
     mode.add_argument("--speed", type=float, help="advance on the wall clock, X samples per second")
     p.add_argument("--steps", type=int, help="length of the run (default: the scenario's)")
+    p.add_argument(
+        "--watchdog",
+        type=int,
+        default=5,
+        help="real time: periods without a new heartbeat from the controller before the plant is shed "
+        "to its safe state (default 5; 0: off)",
+    )
+    p.add_argument(
+        "--safe-command",
+        help="the commands when shed, NAME=VALUE,... (default: hold the last command)",
+    )
     _security_arguments(p)
+    g = p.add_argument_group("viewer", "A second user who may read every node and write none.")
+    g.add_argument("--viewer", help="the viewer's user name")
+    g.add_argument(
+        "--viewer-password-file",
+        help=f"file whose first line is the viewer's password (or ${VIEWER_PASSWORD_ENV})",
+    )
     p.set_defaults(func=cmd_serve_plant)
 
     p = sub.add_parser(
@@ -74,6 +92,12 @@ def register(sub: Any) -> None:
         "--comms-timeout", type=float, default=30.0, help="seconds to retry after a lost connection"
     )
     p.add_argument(
+        "--outage-limit",
+        type=float,
+        default=120.0,
+        help="seconds without the server over the whole run before giving up (default 120)",
+    )
+    p.add_argument(
         "--deadline",
         type=float,
         default=0.5,
@@ -93,9 +117,17 @@ def cmd_serve_plant(args: argparse.Namespace) -> int:
     from .server import server_command
 
     require("live", "backlash-mpc serve-plant")
+    endpoint = parse_endpoint(args.endpoint)  # (first: a URL with a password is refused unseen)
     scenario = _load(args.scenario)
-    security = security_from_args(args.allow_anonymous, args.certs, args.user, args.password_file)
-    security.check_endpoint(parse_endpoint(args.endpoint))
+    security = security_from_args(
+        args.allow_anonymous,
+        args.certs,
+        args.user,
+        args.password_file,
+        args.viewer,
+        args.viewer_password_file,
+    )
+    security.check_endpoint(endpoint)
     return server_command(scenario, args, security)
 
 
@@ -157,7 +189,8 @@ def live_report(live: LiveRun) -> str:
         f"- samples {st['samples']} of {st['samples_requested']} requested, from sample {st['first_sample']}"
         + (" (interrupted)" if st["interrupted"] else "")
         + (" (gave up after a lost connection)" if st["gave_up"] else "")
-        + (f" (stopped: {st['plant_restarted']}, a fresh plant)" if st["plant_restarted"] else ""),
+        + (f" (stopped: {st['plant_restarted']}, a fresh plant)" if st["plant_restarted"] else "")
+        + (f" (stopped: {st['stopped']})" if st.get("stopped") else ""),
         f"- comms_lost {st['comms_lost']}, deadline_missed {st['deadline_missed']}, "
         f"bad_measurement {st['bad_measurement']}, unsafe commands corrected {st['unsafe_commands']}",
         f"- reconnects {st['reconnects']}"
@@ -172,6 +205,7 @@ def cmd_control(args: argparse.Namespace) -> int:
     from .nodes import load_node_map
 
     require("live", "backlash-mpc control")
+    parse_endpoint(args.endpoint)  # (first: a URL with a password is refused unseen)
     scenario = _load(args.scenario)
     security = security_from_args(args.allow_anonymous, args.certs, args.user, args.password_file)
     options = LiveOptions(
@@ -183,6 +217,7 @@ def cmd_control(args: argparse.Namespace) -> int:
         connect_timeout=args.connect_timeout,
         comms_timeout=args.comms_timeout,
         deadline=args.deadline,
+        outage_limit=args.outage_limit,
     )
     validate_timeouts(options)
     security.check_endpoint(parse_endpoint(args.endpoint))
@@ -195,17 +230,19 @@ def cmd_control(args: argparse.Namespace) -> int:
         loop = asyncio.get_running_loop()
         stop = asyncio.Event()
 
-        def on_sigint() -> None:  # first Ctrl-C: finish the sample, keep the record
+        def on_sigint() -> None:  # first Ctrl-C: finish the sample; second: stop at once
+            if stop.is_set() and running is not None:
+                running.cancel()  # (the client keeps what it recorded)
             stop.set()
-            loop.remove_signal_handler(signal.SIGINT)
-            signal.signal(signal.SIGINT, signal.default_int_handler)
 
+        running = None
         try:
             loop.add_signal_handler(signal.SIGINT, on_sigint)
         except (NotImplementedError, RuntimeError):  # not the main thread, or no signals here
             pass
         try:
-            return await client.run(stop)
+            running = asyncio.ensure_future(client.run(stop))
+            return await running
         finally:
             try:
                 loop.remove_signal_handler(signal.SIGINT)
@@ -225,6 +262,12 @@ def cmd_control(args: argparse.Namespace) -> int:
     print(metrics_table(run))
     print(live_report(live))
     print(f"wrote {', '.join(f'{args.out}/{p.name}' for p in written)}")
+    reason = live.stats.get("stopped") or live.stats.get("plant_restarted")
+    if live.stats.get("gave_up") and not reason:
+        reason = "gave up after a lost connection"
+    if reason:
+        print(f"control: the run stopped early ({reason}); what was recorded is written", file=sys.stderr)
+        return 1
     return 0
 
 

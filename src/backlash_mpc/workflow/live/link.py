@@ -9,6 +9,7 @@ request that failed on the way (the loop reconnects).
 from __future__ import annotations
 
 import asyncio
+import logging
 import math
 from collections.abc import Mapping
 from typing import Any
@@ -83,6 +84,18 @@ NUMERIC_TYPES = {
     8: "Int64",
     9: "UInt64",
 }
+
+
+class _NoUserTokens(logging.Filter):
+    """asyncua's client logs every request it sends at DEBUG, the user's password in
+    ActivateSession among them: those records are dropped."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return record.levelno > logging.DEBUG or "IdentityToken" not in record.getMessage()
+
+
+for _name in ("asyncua.client.ua_client.UASocketProtocol", "asyncua.client.ua_client.UaClient"):
+    logging.getLogger(_name).addFilter(_NoUserTokens())
 
 
 def status_name(exc: BaseException) -> str:

@@ -473,6 +473,22 @@ async def _init_with_cache(server: Any) -> None:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
+def parse_safe_command(text: str | None) -> dict[str, float] | None:
+    """``--safe-command NAME=VALUE,...``"""
+    if text is None:
+        return None
+    out: dict[str, float] = {}
+    for part in text.split(","):
+        name, sep, value = part.partition("=")
+        try:
+            out[name.strip()] = float(value)
+        except ValueError:
+            sep = ""
+        if not sep:
+            raise ValidationError("--safe-command", "NAME=VALUE pairs separated by commas", text)
+    return out
+
+
 def server_command(scenario: Scenario, args: Any, security: Security) -> int:
     """``backlash-mpc serve-plant``: serve until Ctrl-C (the run's end leaves it serving
     the final sample)."""
@@ -483,6 +499,8 @@ def server_command(scenario: Scenario, args: Any, security: Security) -> int:
         lockstep=args.lockstep,
         speed=args.speed,
         steps=args.steps,
+        watchdog=args.watchdog,
+        safe_command=parse_safe_command(args.safe_command),
     )
 
     async def main() -> None:
