@@ -263,13 +263,10 @@ class Link:
 
 
 def _closed_at_open(client: Any, exc: BaseException) -> bool:
-    """A server that drops the connection while the secure channel is being opened (what
-    servers do with a certificate they do not trust: asyncua sees no answer)."""
-    uaclient = getattr(client, "uaclient", None)
-    protocol = getattr(uaclient, "protocol", None)
-    return isinstance(exc, (AssertionError, ConnectionError, asyncio.TimeoutError, TimeoutError)) and (
-        protocol is None or getattr(protocol, "state", None) != "open"
-    )
+    """A server that answered GetEndpoints and then drops the secure channel being opened
+    with an error asyncua cannot read (AssertionError), or resets it: what a server does
+    with a client certificate it does not trust (node-opcua, for one)."""
+    return isinstance(exc, (AssertionError, ConnectionResetError))
 
 
 def scaled(value: Any, scale: Mapping[str, float], name: str) -> float:
