@@ -426,7 +426,7 @@ def test_a_restart_during_the_real_time_warm_up_starts_on_the_new_plant() -> Non
 
     sc, endpoint = scenario(40, noise=0.0), url()
     strategy = live_strategy(sc, "standard")
-    slow = Strategy("standard", Slow(strategy.controller, at=0, delay=0.6), strategy.valve, strategy.info)
+    slow = Strategy("standard", Slow(strategy.controller, at=0, delay=0.6), strategy.plant, strategy.info)
 
     async def body(server: PlantServer) -> tuple[LiveRun, str]:
         c = LoopClient(sc, slow, LiveOptions(endpoint, ANON, connect_timeout=5, backoff_first=0.02))
@@ -453,7 +453,7 @@ def test_the_watchdog_sheds_to_the_safe_state_when_the_controller_stops() -> Non
 
     sc, endpoint = scenario(200, noise=0.0), url()
     strategy = live_strategy(sc, "standard")
-    hung = Strategy("standard", Slow(strategy.controller, at=15, delay=0.5), strategy.valve, strategy.info)
+    hung = Strategy("standard", Slow(strategy.controller, at=15, delay=0.5), strategy.plant, strategy.info)
     safe = {"reflux": 0.0, "steam": -0.1}
 
     async def body(server: PlantServer) -> LiveRun:

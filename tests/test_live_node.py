@@ -141,6 +141,9 @@ class NodePlant:
     def __init__(self, tmp_path: Path, trusted: Path | None) -> None:
         self.port = url().rsplit(":", 1)[1]
         self.pki, self.cert = tmp_path / "plant-pki", tmp_path / "plant-cert.der"
+        own = node_opcua() / "plant-own"  # (its key made once: RSA key generation takes seconds)
+        if own.is_dir():
+            shutil.copytree(own, self.pki / "own")
         if trusted is not None:
             (self.pki / "trusted" / "certs").mkdir(parents=True)
             shutil.copyfile(trusted, self.pki / "trusted" / "certs" / "controller.der")
@@ -155,6 +158,14 @@ class NodePlant:
                 break
         else:
             raise AssertionError("".join(lines))
+        if not own.is_dir():
+            tmp = Path(tempfile.mkdtemp(prefix=".plant-own-", dir=own.parent))
+            shutil.copytree(self.pki / "own", tmp / "own")
+            try:
+                os.replace(tmp / "own", own)
+            except OSError:
+                pass  # another worker made it first
+            shutil.rmtree(tmp, ignore_errors=True)
 
     def close(self) -> str:
         self.proc.terminate()
