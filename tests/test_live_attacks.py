@@ -453,7 +453,7 @@ def test_the_watchdog_sheds_to_the_safe_state_when_the_controller_stops() -> Non
 
     sc, endpoint = scenario(200, noise=0.0), url()
     strategy = live_strategy(sc, "standard")
-    hung = Strategy("standard", Slow(strategy.controller, at=15, delay=0.5), strategy.plant, strategy.info)
+    hung = Strategy("standard", Slow(strategy.controller, at=15, delay=1.6), strategy.plant, strategy.info)
     safe = {"reflux": 0.0, "steam": -0.1}
 
     async def body(server: PlantServer) -> LiveRun:
@@ -477,8 +477,12 @@ def test_control_writes_a_marked_output_when_the_plant_is_shed(tmp_path: Path) -
     endpoint, out = url(), tmp_path / "out"
     plant = PlantServer(scenario(2000, noise=0.0), endpoint, ANON, speed=40.0)
 
+    since: list[int] = []
+
     def shed_at_20(k: int, values: dict[str, float]) -> dict[str, float]:
-        if k >= 20 and plant.shed_at is None:
+        if plant.gate.lease.holder is not None and not since:
+            since.append(k)  # the controller's first accepted write
+        if since and k >= since[0] + 20 and plant.shed_at is None:
             plant.shed_at = k  # (as the watchdog does)
         return values
 

@@ -47,6 +47,9 @@ from .security import SERVER_URI, Endpoint, Security, ensure_certificate, parse_
 
 _log = logging.getLogger(__name__)
 
+#: the watchdog waits at least this long (seconds), however fast the plant runs
+WATCHDOG_MIN_S = 1.0
+
 #: ``tamper(k, values) -> values``: a test hook that may change the values about to be
 #: published for sample ``k`` (name → float); a name it leaves out is not refreshed.
 Tamper = Callable[[int, dict[str, float]], dict[str, float]]
@@ -305,7 +308,7 @@ class PlantServer:
         if not self.watchdog or self.shed_at is not None or self._beat is None:
             return
         silent = time.monotonic() - self._beat[1]
-        if silent <= self.watchdog * period:
+        if silent <= max(self.watchdog * period, WATCHDOG_MIN_S):
             return
         self.shed_at = self.sim.k
         if self.safe_command is not None:
