@@ -112,6 +112,14 @@ def test_data_checks_name_the_column(base) -> None:  # type: ignore[no-untyped-d
         data_from_frame(df.assign(strategy=["a", "b", "a"]), base)
 
 
+def test_a_flat_profile_is_said_to_carry_no_information() -> None:
+    k = np.arange(300, dtype=float)
+    # reversals a thousandth of the readback's noise: every band from 0 to the top fits alike
+    est, _ = fit_from_position("a", 1e-3 * np.sin(k / 7), np.random.default_rng(0).standard_normal(300))
+    assert not est.identifiable and est.values["backlash"] is None
+    assert est.reason == "the data carry no information about this valve's band"
+
+
 def test_commands_outside_the_command_limits_are_an_error_naming_them(base) -> None:  # type: ignore[no-untyped-def]
     from backlash_mpc.workflow.identify import identify
 

@@ -276,7 +276,7 @@ def plot_loop(d: LoopDiagnosis) -> Any:
         for sign in (-1, 1):
             ax.plot(xs, xs + sign * fs, color="k", lw=0.8, ls=":")
         ax.plot(xs, xs, color="0.6", lw=0.6)
-        ax.set_title("fitted position against OP (band ±f_s dotted)", fontsize=10)
+        ax.set_title("fitted position vs OP (band ±f_s dotted)", fontsize=10)
     else:
         ax.text(
             0.5, 0.5, d.valve.reason, ha="center", va="center", wrap=True, fontsize=9, transform=ax.transAxes
