@@ -37,6 +37,7 @@ COMPLETE = [
     "backlash_mpc.sim.results",
     "backlash_mpc.workflow.experiments",
     "backlash_mpc.workflow.identify",
+    "backlash_mpc.workflow.runner",
     "backlash_mpc.workflow.strategies",
 ]
 

@@ -35,14 +35,40 @@ if TYPE_CHECKING:
 
 @dataclass
 class ScenarioRun:
-    """The results of every strategy of one scenario, with their metrics."""
+    """The results of every strategy of one scenario, with their metrics.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        What was run.
+    results : dict of str to SimulationResult
+        Each strategy's run, by name.
+    metrics : dict of str to dict
+        Each strategy's metrics (the content of ``metrics.json`` per strategy).
+
+    Examples
+    --------
+    >>> import dataclasses
+    >>> from backlash_mpc.workflow.scenario import load_scenario
+    >>> scenario = dataclasses.replace(load_scenario("wood-berry-cycle"), steps=60)
+    >>> run = run_scenario(scenario, strategies=["standard", "inverse"])
+    >>> sorted(run.results), run.metrics["inverse"]["limit_cycle_verdict"]  # 60 samples only
+    (['inverse', 'standard'], 'too short to tell')
+    """
 
     scenario: Scenario
     results: dict[str, SimulationResult] = field(default_factory=dict)
     metrics: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     def metrics_document(self) -> dict[str, Any]:
-        """The content of ``metrics.json``."""
+        """The content of ``metrics.json``.
+
+        Returns
+        -------
+        dict
+            The scenario's name, description, signal names, sample time and length, and
+            under ``strategies`` each strategy's metrics.
+        """
         sc = self.scenario
         return {
             "scenario": sc.name,
@@ -59,7 +85,31 @@ def scenario_strategy(scenario: Scenario, name: str, model: Any = None, **option
     """Strategy ``name`` built from the scenario's controller model (``[controller.model]``,
     else the plant's), valves and tuning. The scenario's shared strategy options go to the
     strategies that declare them, its ``[strategies.NAME]`` table's to that strategy (in
-    place of the shared ones); ``options`` are passed as given (and replace both)."""
+    place of the shared ones); ``options`` are passed as given (and replace both).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario.
+    name : str
+        A registered strategy.
+    model : LinearModel, optional
+        The controller's model; default the scenario's.
+    **options
+        Strategy options (see the builders in :mod:`backlash_mpc.workflow.strategies`).
+
+    Returns
+    -------
+    Strategy
+
+    Examples
+    --------
+    >>> import dataclasses
+    >>> from backlash_mpc.workflow.scenario import load_scenario
+    >>> scenario = dataclasses.replace(load_scenario("wood-berry-cycle"), steps=60)
+    >>> scenario_strategy(scenario, "miqp").info["backlash_estimate"]
+    [0.025, 0.0]
+    """
     declared = strategy_options(name)
     shared = {
         "backlash_estimate": scenario.backlash_estimate,
@@ -86,7 +136,29 @@ def scenario_strategy(scenario: Scenario, name: str, model: Any = None, **option
 
 
 def simulate_scenario(scenario: Scenario, name: str, **options: Any) -> SimulationResult:
-    """Run strategy ``name`` on the scenario (its plant, run length, events and noise)."""
+    """Run strategy ``name`` on the scenario (its plant, run length, events and noise).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario.
+    name : str
+        A registered strategy.
+    **options
+        Strategy options, as for :func:`scenario_strategy`.
+
+    Returns
+    -------
+    SimulationResult
+
+    Examples
+    --------
+    >>> import dataclasses
+    >>> from backlash_mpc.workflow.scenario import load_scenario
+    >>> scenario = dataclasses.replace(load_scenario("wood-berry-cycle"), steps=60)
+    >>> simulate_scenario(scenario, "inverse").steps
+    60
+    """
     strategy = scenario_strategy(scenario, name, **options)  # (the controller's own model)
     return strategy.run(
         scenario.steps,
@@ -139,8 +211,27 @@ def retune_search(scenario: Scenario) -> tuple[np.ndarray, list[dict[str, Any]]]
     ``"no cycle"``; the grid is tried in increasing order and the search stops there); if
     none does, the multiplier with the lowest ``iae_weighted`` (the first of equals).
 
-    Returns the weights and a record of every multiplier tried (its verdict, the largest
-    tail peak-to-peak, ``iae_weighted``, ``iae_total``, and ``chosen`` on the one kept).
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario; its ``strategies.retune_grid`` holds the multipliers.
+
+    Returns
+    -------
+    weights : ndarray, shape (m,)
+        The move weights of the ``retuned`` strategy.
+    record : list of dict
+        Every multiplier tried: its verdict, the largest tail peak-to-peak,
+        ``iae_weighted``, ``iae_total``, and ``chosen`` on the one kept.
+
+    Examples
+    --------
+    >>> import dataclasses
+    >>> from backlash_mpc.workflow.scenario import load_scenario
+    >>> scenario = dataclasses.replace(load_scenario("wood-berry-cycle"), steps=60)
+    >>> weights, record = retune_search(scenario)
+    >>> weights.tolist(), [r["multiplier"] for r in record if r["chosen"]]
+    ([15.0, 0.5], [30.0])
     """
     m = len(scenario.input_names)
     base = np.broadcast_to(np.asarray(scenario.settings.move_weight, dtype=float), (m,)).copy()
@@ -180,6 +271,28 @@ def run_scenario(
     With ``strategies.identify`` set, the standard loop is recorded first, each valve's
     backlash is identified from that record (:func:`identify_from_run`) and the other
     strategies get it as ``d̂``; their metrics carry the identification under ``identified``.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario.
+    strategies : list of str, optional
+        A subset of the scenario's strategies; default all.
+    progress : callable, optional
+        Called with each strategy's name as its run starts.
+
+    Returns
+    -------
+    ScenarioRun
+
+    Examples
+    --------
+    >>> import dataclasses
+    >>> from backlash_mpc.workflow.scenario import load_scenario
+    >>> scenario = dataclasses.replace(load_scenario("wood-berry-cycle"), steps=60)
+    >>> run = run_scenario(scenario, strategies=["standard", "inverse"])
+    >>> run.metrics["standard"]["limit_cycle_verdict"] in ("cycle", "no cycle", "too short to tell")
+    True
     """
     run = ScenarioRun(scenario)
     names = strategies or list(scenario.strategies)
@@ -220,8 +333,35 @@ def identify_from_run(
 ) -> tuple[Any, dict[str, Any]]:
     """``d̂`` per valve identified from a recorded run: from the positions (``source =
     "position"``) or from the measured outputs only (``"outputs"``). A valve that the record
-    cannot identify gets ``d̂ = 0`` (no compensation). Returns ``d̂`` and a record per valve
-    (``backlash``, ``lo``, ``hi``, ``identifiable``)."""
+    cannot identify gets ``d̂ = 0`` (no compensation).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario whose model the identification from the outputs uses.
+    result : SimulationResult
+        The record (the standard loop's run).
+    source : {"position", "outputs"}
+        What to identify from.
+
+    Returns
+    -------
+    d_hat : ndarray, shape (m,)
+        The estimate per valve.
+    record : dict
+        Per valve ``NAME.backlash``, ``NAME.lo``, ``NAME.hi`` (the interval) and
+        ``NAME.identifiable``.
+
+    Examples
+    --------
+    >>> import dataclasses
+    >>> from backlash_mpc.workflow.scenario import load_scenario
+    >>> scenario = dataclasses.replace(load_scenario("wood-berry-cycle"), steps=200)
+    >>> record = simulate_scenario(scenario, "standard")
+    >>> d_hat, found = identify_from_run(scenario, record, "position")
+    >>> d_hat.round(3).tolist(), found["reflux.identifiable"]
+    ([0.025, 0.0], True)
+    """
     from .identify import PlantData, identify
 
     position = result.v.copy() if source == "position" else np.full(result.v.shape, np.nan)
@@ -245,7 +385,28 @@ def identify_from_run(
 
 def trajectories_frame(run: ScenarioRun) -> Any:
     """All strategies' trajectories in one table: ``strategy, k, time, y.*, ym.*, r.*, u.*, c.*,
-    v.*`` (``ym`` the measured outputs, what the controller saw)."""
+    v.*`` (``ym`` the measured outputs, what the controller saw).
+
+    Parameters
+    ----------
+    run : ScenarioRun
+        What :func:`run_scenario` returned.
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per strategy and sample (``trajectories.csv``).
+
+    Examples
+    --------
+    >>> import dataclasses
+    >>> from backlash_mpc.workflow.scenario import load_scenario
+    >>> scenario = dataclasses.replace(load_scenario("wood-berry-cycle"), steps=60)
+    >>> run = run_scenario(scenario, strategies=["standard", "inverse"])
+    >>> frame = trajectories_frame(run)
+    >>> frame.shape[0], frame.columns[:4].tolist()
+    (120, ['strategy', 'k', 'time', 'y.xD'])
+    """
     import pandas as pd
 
     frames = []
@@ -263,7 +424,28 @@ def trajectories_frame(run: ScenarioRun) -> Any:
 
 
 def metrics_table(run: ScenarioRun) -> str:
-    """A Markdown table of the headline metrics per strategy."""
+    """A Markdown table of the headline metrics per strategy.
+
+    Parameters
+    ----------
+    run : ScenarioRun
+        What :func:`run_scenario` returned.
+
+    Returns
+    -------
+    str
+        One row per strategy: IAE, tail peak-to-peak and reversals per signal, the
+        limit-cycle verdict, the held steps and the largest solve time.
+
+    Examples
+    --------
+    >>> import dataclasses
+    >>> from backlash_mpc.workflow.scenario import load_scenario
+    >>> scenario = dataclasses.replace(load_scenario("wood-berry-cycle"), steps=60)
+    >>> run = run_scenario(scenario, strategies=["standard", "inverse"])
+    >>> metrics_table(run).splitlines()[0].split(" | ")[:3]
+    ['| strategy', 'IAE (weighted outputs)', 'IAE xD']
+    """
     sc = run.scenario
     outs, ins = sc.output_names, sc.input_names
     head = (
@@ -291,7 +473,25 @@ def metrics_table(run: ScenarioRun) -> str:
 
 
 def plotted_outputs(scenario: Scenario) -> list[str]:
-    """The outputs a figure shows by default: those with a tracking weight (all if none has)."""
+    """The outputs a figure shows by default: those with a tracking weight (all if none has).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario.
+
+    Returns
+    -------
+    list of str
+
+    Examples
+    --------
+    >>> import dataclasses
+    >>> from backlash_mpc.workflow.scenario import load_scenario
+    >>> scenario = dataclasses.replace(load_scenario("wood-berry-cycle"), steps=60)
+    >>> plotted_outputs(scenario)
+    ['xD', 'xB']
+    """
     w = np.broadcast_to(
         np.asarray(scenario.settings.output_weight, dtype=float), (len(scenario.output_names),)
     )
@@ -300,7 +500,27 @@ def plotted_outputs(scenario: Scenario) -> list[str]:
 
 
 def figure_kwargs(scenario: Scenario) -> dict[str, Any]:
-    """Labels for the figures: the scenario's time unit and signal units."""
+    """Labels for the figures: the scenario's time unit and signal units.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario.
+
+    Returns
+    -------
+    dict
+        ``time_unit``, ``output_units`` and ``input_units``, as the plotting functions take
+        them.
+
+    Examples
+    --------
+    >>> import dataclasses
+    >>> from backlash_mpc.workflow.scenario import load_scenario
+    >>> scenario = dataclasses.replace(load_scenario("wood-berry-cycle"), steps=60)
+    >>> figure_kwargs(scenario)["time_unit"]
+    'min'
+    """
     return {
         "time_unit": scenario.time_unit,
         "output_units": scenario.output_units or None,
@@ -311,7 +531,35 @@ def figure_kwargs(scenario: Scenario) -> dict[str, Any]:
 def write_figures(run: ScenarioRun, directory: Path, figure_name: str, title: str) -> list[str]:
     """The trajectories figure (weighted outputs, every input) and, where the scenario has a
     backlash (or stiction) valve, the paper-style figure ``STEM-paper.png`` (one column per
-    strategy: the first such valve and the weighted outputs). Returns the file names written."""
+    strategy: the first such valve and the weighted outputs).
+
+    Parameters
+    ----------
+    run : ScenarioRun
+        What :func:`run_scenario` returned.
+    directory : pathlib.Path
+        Where to write.
+    figure_name : str
+        The trajectories figure's file name (``STEM.png``).
+    title : str
+        The figures' title.
+
+    Returns
+    -------
+    list of str
+        The file names written.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> from pathlib import Path
+    >>> import dataclasses
+    >>> from backlash_mpc.workflow.scenario import load_scenario
+    >>> scenario = dataclasses.replace(load_scenario("wood-berry-cycle"), steps=60)
+    >>> run = run_scenario(scenario, strategies=["standard", "inverse"])
+    >>> write_figures(run, Path(tempfile.mkdtemp()), "run.png", "wood-berry-cycle")
+    ['run.png', 'run-paper.png']
+    """
     import matplotlib.pyplot as plt
 
     from ..sim.plotting import plot_paper, plot_results
@@ -338,7 +586,35 @@ def write_run(
     run: ScenarioRun, directory: Path, *, figure_name: str = "trajectories.png", title: str | None = None
 ) -> list[Path]:
     """Write ``metrics.json``, ``trajectories.csv``, the figures and ``report.md`` into
-    ``directory`` (which should be a fresh directory from :func:`atomic_directory`)."""
+    ``directory`` (which should be a fresh directory from :func:`atomic_directory`).
+
+    Parameters
+    ----------
+    run : ScenarioRun
+        What :func:`run_scenario` returned.
+    directory : pathlib.Path
+        Where to write.
+    figure_name : str
+        The trajectories figure's file name.
+    title : str, optional
+        The figures' title; default the scenario's name and description.
+
+    Returns
+    -------
+    list of pathlib.Path
+        The files written.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> from pathlib import Path
+    >>> import dataclasses
+    >>> from backlash_mpc.workflow.scenario import load_scenario
+    >>> scenario = dataclasses.replace(load_scenario("wood-berry-cycle"), steps=60)
+    >>> run = run_scenario(scenario, strategies=["standard", "inverse"])
+    >>> [p.name for p in write_run(run, Path(tempfile.mkdtemp()))]
+    ['metrics.json', 'trajectories.csv', 'trajectories.png', 'trajectories-paper.png', 'report.md']
+    """
     directory.mkdir(parents=True, exist_ok=True)
     write_json(directory / "metrics.json", run.metrics_document())
     df = trajectories_frame(run)
