@@ -37,7 +37,6 @@ COMPLETE = [
     "backlash_mpc.sim.results",
     "backlash_mpc.workflow.experiments",
     "backlash_mpc.workflow.identify",
-    "backlash_mpc.workflow.runner",
     "backlash_mpc.workflow.strategies",
 ]
 
