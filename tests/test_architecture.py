@@ -292,38 +292,24 @@ def private_overrides() -> set[str]:
 # The template-method hooks the MIQP and hybrid MPCs still override (issue 20 item 1 replaces
 # them with a described problem); this list may only shrink: a new override of another
 # module's private method fails here.
+_SHARED_HOOKS = (
+    "_build_problem",
+    "_extra_variables",
+    "_extra_rows",
+    "_n_extra_params",
+    "_extra_theta",
+    "_extra_bounds_affine",
+    "_regularisation",
+    "_command_from_solution",
+    "_kernel_backlash",
+)
 KNOWN_PRIVATE_OVERRIDES = {
-    "control.miqp.MIQPMPC." + h
-    for h in (
-        "_build_problem",
-        "_extra_variables",
-        "_extra_rows",
-        "_n_extra_params",
-        "_extra_theta",
-        "_extra_bounds_affine",
-        "_extra_bounds",
-        "_regularisation",
-        "_command_from_solution",
-        "_kernel_backlash",
+    f"control.{module}.{cls}.{hook}"
+    for module, cls, own in (
+        ("miqp", "MIQPMPC", ("_extra_bounds",)),
+        ("hybrid", "HybridMPC", ("_take_position", "_advance", "_solve_step", "_step_compiled")),
     )
-} | {
-    "control.hybrid.HybridMPC." + h
-    for h in (
-        "_build_problem",
-        "_extra_variables",
-        "_extra_rows",
-        "_n_extra_params",
-        "_extra_theta",
-        "_extra_bounds_affine",
-        "_take_position",
-        "_advance",
-        "_solve_step",
-        "_regularisation",
-        "_command_from_solution",
-        "_kernel_backlash",
-        "_step_compiled",
-        "_last",
-    )
+    for hook in (*_SHARED_HOOKS, *own)
 }
 
 
