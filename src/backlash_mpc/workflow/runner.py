@@ -130,7 +130,8 @@ def scenario_strategy(scenario: Scenario, name: str, model: Any = None, **option
             **options,
         )
     except (ValidationError, ValidationTypeError) as exc:  # an option of [strategies.NAME]
-        if exc.field.split("[")[0] in own and exc.field.split("[")[0] not in options:
+        option = exc.field.split("[")[0]
+        if option in own and option not in options:
             raise ScenarioError(f"strategies.{name}.{exc.field}", exc.expected, exc.got) from None
         raise
 
