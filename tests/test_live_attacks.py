@@ -190,7 +190,11 @@ def test_password_guessing_is_throttled_then_locked_out(
 
     sc, endpoint = scenario(10), url()
     sec = secure(tmp_path)
-    limits = Limits(backoff_after=3, backoff_first=0.2, lockout_after=6, lockout=60.0)
+    # A back-off far shorter than one Sign&Encrypt attempt, so that every guess up to the
+    # lock-out is checked however fast the machine is (with a longer one, fast guesses fall
+    # inside the back-off, are refused unchecked, and the lock-out may never be reached);
+    # the back-off itself is checked on a fake clock in test_the_throttle_backs_off_then_locks_out.
+    limits = Limits(backoff_after=3, backoff_first=0.001, lockout_after=6, lockout=60.0)
     guesses = [f"guess-{i:03d}" for i in range(20)]
 
     async def body(server: PlantServer) -> tuple[list[str], str, float]:
@@ -214,6 +218,31 @@ def test_password_guessing_is_throttled_then_locked_out(
     failures = [r.getMessage() for r in caplog.records if "failed login" in r.getMessage()]
     assert failures and all("'operator'" in m and "127.0.0.1" in m for m in failures)
     assert not any(g in r.getMessage() for r in caplog.records for g in guesses + [PASSWORD])
+
+
+def test_the_throttle_backs_off_then_locks_out() -> None:
+    """On a fake clock: free tries, then a doubling wait, then a lock-out; a success forgets."""
+    from backlash_mpc.workflow.live.gate import Limits, Throttle
+
+    now = [0.0]
+    t = Throttle(Limits(backoff_after=2, backoff_first=1.0, lockout_after=4, lockout=60.0), lambda: now[0])
+    t.failed("h")
+    assert t.refusal("h") is None  # one failure: no wait yet
+    t.failed("h")
+    assert "must wait for 1.0 s" in (t.refusal("h") or "")
+    now[0] = 1.01
+    assert t.refusal("h") is None
+    t.failed("h")
+    assert "must wait for 2.0 s" in (t.refusal("h") or "")  # doubled
+    now[0] = 3.1
+    t.failed("h")
+    assert "locked out for 60.0 s" in (t.refusal("h") or "")
+    assert t.refusal("other") is None  # per peer
+    now[0] = 63.2
+    assert t.refusal("h") is None
+    t.succeeded("h")
+    t.failed("h")
+    assert t.refusal("h") is None  # the count started again
 
 
 def test_a_control_link_has_tight_resource_limits() -> None:
