@@ -197,6 +197,9 @@ def test_the_dead_zone_cases_use_both_modes() -> None:
     assert seen == {True, False}
 
 
-def test_the_stiction_slot_says_it_is_not_implemented() -> None:
-    with pytest.raises(NotImplementedError, match="stiction"):
-        StictionOperator(stiction=[0.1], slip=[0.05])
+def test_the_stiction_operator_is_a_valve_model_on_the_numpy_path() -> None:
+    """The slot is filled (its proofs are in test_hybrid_stiction): a valve model with its own
+    block of θ and no compiled kernel yet."""
+    op = StictionOperator([0.1], [0.05])
+    assert isinstance(op, ValveModel) and op.name == "stiction"
+    assert op.kernel_part(None) is None

@@ -1,7 +1,8 @@
 """The exact hybrid MPC: the valve's play operator inside the prediction (``docs/design.md``):
 the standard MPC (:class:`~.mpc.MPC`) with the play operator as its valve model
 (:class:`~.valve_models.play.PlayOperator`, where the formulation, the valve state, the
-convex case and the compiled step are described).
+convex case and the compiled step are described), or, for sticky valves, the stiction rule
+(:class:`~.valve_models.stiction.StictionOperator`), chosen automatically from the valves.
 """
 
 from __future__ import annotations
@@ -16,12 +17,19 @@ from . import hybrid_plan
 from .base import MPCSettings
 from .hybrid_plan import HOLD_TOLERANCE
 from .mpc import MPC
-from .tuning import backlash_estimate_from, refuse_backlash_keyword
+from .tuning import backlash_estimate_from, refuse_backlash_keyword, stiction_estimates_from
 from .valve_models.play import MOVE_PENALTIES, PlayOperator
+from .valve_models.stiction import StictionOperator
 
 
 class HybridMPC(MPC):
-    """MPC that plans the backlash valves' commands with the play operator in the model.
+    """MPC that plans the backlash valves' commands with the play operator in the model, or
+    the sticky valves' with the stiction rule.
+
+    The stiction rule (:class:`~.valve_models.stiction.StictionOperator`) is the model when
+    stiction estimates are given, or when neither they nor ``backlash_estimate`` are and
+    ``valve`` has a sticky valve (its backlash valves then enter with ``f_s = f_d = d``);
+    otherwise the play operator with ``d̂``.
 
     Parameters
     ----------
@@ -31,11 +39,15 @@ class HybridMPC(MPC):
         Common tuning (keyword arguments override fields). Input limits are position limits
         (default: the command limits); the command limits must be finite on backlash valves.
     valve : Valve, optional
-        The valves it drives: ``d̂`` (their backlash, or a stiction valve's
-        backlash-equivalent) and their command limits, unless given here or in the settings.
+        The valves it drives: their bands (``d̂``, or a sticky valve's ``f_s, f_d``) and
+        command limits, unless given here or in the settings.
     backlash_estimate : array_like, shape (m,), optional
         ``d̂ ≥ 0`` per valve (default: from ``valve``), below half its command range; 0: an
-        ordinary input.
+        ordinary input. Given for a sticky valve, the play operator with this ``d̂`` plans
+        (a backlash-equivalent).
+    stiction_static_estimate, stiction_dynamic_estimate : array_like, shape (m,), optional
+        ``f̂_s ≥ f̂_d ≥ 0`` per valve (default: the valves' true bands; ``f̂_s = 0``: an ordinary
+        input); either given selects the stiction rule.
     move_penalty : {"position", "command"}
         What the move weight ``R`` penalises on backlash valves: ``Δv`` or ``Δc``.
     command_rate_max : array_like, shape (m,), optional
@@ -43,7 +55,7 @@ class HybridMPC(MPC):
     measured_position : bool
         Take ``v(k−1)`` from ``step(..., position=...)`` rather than tracking it.
     detect_convex : bool
-        Solve the convex case as a QP (default True).
+        Solve the convex case as a QP (default True; the stiction rule has none).
     regularisation : float
         Relative size of ``ε`` (scaled by the largest diagonal entry of the move Hessian).
     **overrides
@@ -82,6 +94,8 @@ class HybridMPC(MPC):
         *,
         valve: Valve | None = None,
         backlash_estimate: Any = None,
+        stiction_static_estimate: Any = None,
+        stiction_dynamic_estimate: Any = None,
         move_penalty: str = "position",
         command_rate_max: Any = None,
         measured_position: bool = False,
@@ -94,10 +108,20 @@ class HybridMPC(MPC):
                 "model", "a LinearModel (use TransferMatrix.discretize)", type(model).__name__
             )
         refuse_backlash_keyword(overrides)
-        d_hat = backlash_estimate_from(backlash_estimate, valve, model.n_inputs)
-        play = PlayOperator(
-            d_hat, move_penalty, command_rate_max, measured_position, detect_convex, regularisation
-        )
+        m = model.n_inputs
+        bands = (stiction_static_estimate, stiction_dynamic_estimate)
+        sticky = valve is not None and bool(valve.has_stiction.any())
+        play: PlayOperator
+        if any(b is not None for b in bands) or (backlash_estimate is None and sticky):
+            f_s, f_d = stiction_estimates_from(*bands, valve, m)
+            play = StictionOperator(
+                f_s, f_d, move_penalty, command_rate_max, measured_position, regularisation
+            )
+        else:
+            d_hat = backlash_estimate_from(backlash_estimate, valve, m)
+            play = PlayOperator(
+                d_hat, move_penalty, command_rate_max, measured_position, detect_convex, regularisation
+            )
         self.play = play
         super().__init__(model, settings, valve=valve, valve_model=play, **overrides)
 
@@ -108,8 +132,20 @@ class HybridMPC(MPC):
 
     @property
     def backlash_estimate(self) -> FloatArray:
-        """``d̂`` per valve."""
+        """``d̂`` per valve (with the stiction rule: the backlash-equivalent ``(f̂_s + f̂_d)/2``)."""
         return self.play.backlash_estimate
+
+    @property
+    def stiction(self) -> bool:
+        """Whether the stiction rule is the valve model (else the play operator)."""
+        return isinstance(self.play, StictionOperator)
+
+    @property
+    def stiction_estimates(self) -> tuple[FloatArray, FloatArray] | None:
+        """``(f̂_s, f̂_d)`` per valve with the stiction rule; None with the play operator."""
+        if isinstance(self.play, StictionOperator):
+            return self.play.stiction_static.copy(), self.play.stiction_dynamic.copy()
+        return None
 
     @property
     def command_rate_max(self) -> FloatArray:

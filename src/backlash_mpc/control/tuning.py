@@ -269,6 +269,54 @@ def backlash_estimate_from(backlash_estimate: object, valve: Valve | None, m: in
     return valve.equivalent_backlash
 
 
+def stiction_estimates_from(
+    static: object, dynamic: object, valve: Valve | None, m: int | None
+) -> tuple[FloatArray, FloatArray]:
+    """``f̂_s, f̂_d`` per input: the estimates where given, else the valves' true bands (a
+    backlash valve's ``f_s = f_d = d``: the stiction rule with equal bands is the play operator).
+
+    Parameters
+    ----------
+    static, dynamic : float or array_like, shape (m,), optional
+        ``f̂_s`` and ``f̂_d``, in input units.
+    valve : Valve or None
+        The valves, for what is not given.
+    m : int or None
+        The number of inputs (``None``: as many as given).
+
+    Returns
+    -------
+    f_s, f_d : ndarray, shape (m,)
+
+    Raises
+    ------
+    ValidationError
+        A band not given without ``valve``, negative or of the wrong length (the error names
+        ``stiction_static_estimate`` or ``stiction_dynamic_estimate``).
+
+    Examples
+    --------
+    >>> from backlash_mpc import Valve
+    >>> valve = Valve([0.02, 0.0], -1, 1, stiction_static=[0.0, 0.05], stiction_dynamic=[0.0, 0.01])
+    >>> [b.tolist() for b in stiction_estimates_from(None, None, valve, 2)]
+    [[0.02, 0.05], [0.02, 0.01]]
+    >>> [b.tolist() for b in stiction_estimates_from([0.0, 0.04], None, valve, 2)]
+    [[0.0, 0.04], [0.02, 0.01]]
+    """
+    out = []
+    for field, given, true in (
+        ("stiction_static_estimate", static, "stiction_static"),
+        ("stiction_dynamic_estimate", dynamic, "stiction_dynamic"),
+    ):
+        if given is not None:
+            out.append(as_vector(field, given, m, minimum=0.0))
+        elif valve is None:
+            raise ValidationError(field, "a band per input, or valve= to take it from the valves", None)
+        else:
+            out.append(np.where(valve.has_stiction, getattr(valve, true), valve.backlash))
+    return out[0], out[1]
+
+
 def refuse_backlash_keyword(overrides: dict[str, object]) -> None:
     """``backlash=`` given to a controller: the word means a valve's true half-width.
 
@@ -346,5 +394,6 @@ __all__ = [
     "refuse_backlash_keyword",
     "require_command_limits",
     "resolve_tuning",
+    "stiction_estimates_from",
     "with_valve_limits",
 ]

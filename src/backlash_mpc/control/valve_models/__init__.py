@@ -5,7 +5,7 @@ command and the position are read from a solution, and its part of the compiled 
 - :mod:`.base`: the interface (:class:`~.base.ValveModel`) and the ideal valve (none).
 - :mod:`.deadband`: the paper's dead-band moves, each encoding (the MIQP MPC's).
 - :mod:`.play`: the play operator in the prediction (the hybrid MPC's).
-- :mod:`.stiction`: the slot for the stiction operator (not implemented yet).
+- :mod:`.stiction`: the stiction rule in the prediction (the hybrid MPC's for sticky valves).
 
 The package imports none of them here (the controllers import the one they use).
 """

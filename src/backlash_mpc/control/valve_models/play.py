@@ -98,6 +98,52 @@ MOVE_PENALTIES = ("position", "command")
 _C, _DOWN, _UP = 0, 1, 2  # positions within a (move, valve) block of extras
 
 
+def take_measured_position(mpc: Any, position: Any) -> FloatArray | None:
+    """A measured ``v(k−1)`` as the controller's position (clipped into the position limits),
+    the internal model's last state update corrected by ``B (v_measured − v_planned)``.
+
+    Parameters
+    ----------
+    mpc : MPC
+        The controller (its ``_u``, ``_x`` and θ are written).
+    position : array_like, shape (m,)
+        The measured positions.
+
+    Returns
+    -------
+    ndarray or None
+        The position taken (read-only), or None when a reading is not finite (nothing is
+        changed then).
+
+    Raises
+    ------
+    ValidationError
+        A position of the wrong shape.
+
+    Examples
+    --------
+    >>> from backlash_mpc import HybridMPC, TransferMatrix, Valve
+    >>> model = TransferMatrix([[2.0]], [[10.0]], [[1.0]]).discretize(1.0)
+    >>> hybrid = HybridMPC(model, valve=Valve(0.05, -1.0, 1.0), prediction_horizon=10,
+    ...                    control_horizon=2)
+    >>> hybrid.reset()
+    >>> take_measured_position(hybrid, [0.3]).tolist(), take_measured_position(hybrid, [float("nan")])
+    ([0.3], None)
+    """
+    m = mpc._m
+    pos = np.asarray(position, dtype=float)
+    if pos.shape != (m,):
+        pos = as_vector("position", position, m, finite=False, allow_nan=True)
+    if not np.all(np.isfinite(pos)):
+        return None
+    pos = np.clip(pos, mpc.input_min, mpc.input_max)
+    mpc._x += mpc._B @ (pos - mpc._u)  # x̂(k) was advanced with the planned v(k−1)
+    pos.flags.writeable = False
+    mpc._u = pos
+    mpc._theta[mpc._sl_u] = pos
+    return pos
+
+
 class PlayOperator(ValveModel):
     """The play operator of the backlash valves (``d̂_j > 0``) in the prediction (see the
     module's docstring): per move and valve the command and two binaries (variable block
@@ -556,14 +602,9 @@ class PlayOperator(ValveModel):
         position : array_like, shape (m,)
             The measured positions (NaN: not measured this step, ignored).
         """
-        m = mpc._m
-        pos = np.asarray(position, dtype=float)
-        if pos.shape != (m,):
-            pos = as_vector("position", position, m, finite=False, allow_nan=True)
-        if not np.all(np.isfinite(pos)):
+        pos = take_measured_position(mpc, position)
+        if pos is None:
             return
-        pos = np.clip(pos, mpc.input_min, mpc.input_max)
-        mpc._x += mpc._B @ (pos - mpc._u)  # x̂(k) was advanced with the planned v(k−1)
         tol = HOLD_TOLERANCE
         for b, j in enumerate(self.blj):
             moved = pos[j] - self.v_seen[j]
@@ -576,9 +617,6 @@ class PlayOperator(ValveModel):
             ):
                 self.engaged[b] = 0.0  # the command reversed and the valve did not follow
         self.v_seen = pos.copy()
-        pos.flags.writeable = False
-        mpc._u = pos
-        mpc._theta[mpc._sl_u] = pos
 
     def advanced(self, mpc: Any) -> None:
         """Keep the command before the step's (for the engagement of a measured position).
@@ -805,4 +843,4 @@ class PlayOperator(ValveModel):
         return (mpc._kernel_u_prev, out[nz + 2 * m : -1], out[:nz], False)
 
 
-__all__ = ["MOVE_PENALTIES", "PlayOperator"]
+__all__ = ["MOVE_PENALTIES", "PlayOperator", "take_measured_position"]

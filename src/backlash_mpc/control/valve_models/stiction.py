@@ -1,59 +1,467 @@
-"""The slot for the stiction operator in the prediction (the stiction hybrid MPC, planned; not
-implemented yet).
+"""The valve's stiction rule inside the prediction as a valve model (:class:`StictionOperator`,
+the stiction hybrid MPC's; ``docs/design.md``, "The exact hybrid MPC").
 
-A stiction valve sticks until the force on it (the command's distance from the position)
-exceeds the static band ``S``, then jumps by the slip ``J`` and moves with the command. As a
-valve model it would contribute, like :class:`~.play.PlayOperator`:
+The valve (He et al., 2007, with the bands ``f_s ≥ f_d ≥ 0``) sticks while the command is
+within ``f_s`` of the last position and otherwise slips to ``f_d`` behind the command::
 
-- variables per move and valve: the command, a stuck/moving mode and the jump's binaries;
-- rows: the position held while stuck, the break-away when ``|c − v|`` reaches ``S``, the
-  slip, then the play operator while moving;
-- parameters in θ: the last command, the position, whether the valve is stuck and the force
-  accumulated since it stuck;
-- its per-step update (the stuck state from the position), how the command and position are
-  read from the solution, and a kernel part (or None: the numpy path).
+    v_i = v_{i−1}                          if |c_i − v_{i−1}| ≤ f_s     (stuck)
+          c_i − sign(c_i − v_{i−1}) f_d      otherwise                   (slip)
 
-Until then constructing it says so; use :class:`~.play.PlayOperator` (the hybrid MPC) with a
-stiction valve's backlash-equivalent, as ``HybridMPC(model, settings, valve=valve)`` does.
+As in :class:`~.play.PlayOperator` the MPC's intended position ``u`` is the valve position
+``v``: the moves are ``Δv``, and per sticky valve ``j`` (``f̂_s > 0``) and move ``i < M`` there
+are three extra variables, the command ``c_i`` and two binaries ``δ↑`` (slip up) and ``δ↓``
+(slip down), neither meaning stuck. With ``V_i = v(k−1) + Σ_{l≤i} Δv_l``, the gaps before
+and after the move ``g⁻_i = c_i − V_{i−1}`` and ``g⁺_i = c_i − V_i``, the margin ``μ`` and
+``B`` a bound on ``|g⁻|`` (twice the command range plus ``2 f_s``)::
+
+    −f_s + (2 f_s + μ) δ↑ − B δ↓  ≤  g⁻_i  ≤  f_s + B δ↑ − (2 f_s + μ) δ↓
+    −f_s + (f_s + f_d) δ↑ + (f_s − f_d) δ↓  ≤  g⁺_i  ≤  f_s − (f_s − f_d) δ↑ − (f_s + f_d) δ↓
+    Δv_i ≤ D δ↑          Δv_i ≥ −D δ↓          δ↑ + δ↓ ≤ 1        (D: the largest move)
+
+so that stuck: ``Δv_i = 0`` and ``|g⁻_i| ≤ f_s``; slip up: ``g⁻_i ≥ f_s + μ`` and
+``v_i = c_i − f_d``; slip down: ``g⁻_i ≤ −f_s − μ`` and ``v_i = c_i + f_d``. Command limits
+bound every ``c_i``, a command rate limit every ``c_i − c_{i−1}`` (``c_{−1} = c(k−1)``, taken
+within ``f̂_s`` of ``v(k−1)``). Where the command has no reason to move while the valve is stuck
+(the ``Δv`` penalty and no command rate limit), a stuck move keeps it:
+``|c_i − c_{i−1}| ≤ B (δ↑ + δ↓)`` (a hold is a hold, as the play operator's; it restricts no
+position plan, since a slip needs nothing of the command before it). A
+valve with ``f̂_s = f̂_d = d`` is a backlash valve of half-width ``d`` (the rule is then the
+play operator), so a bank that mixes backlash and stiction is given with both bands equal on
+its backlash valves; valves with ``f̂_s = 0`` are ordinary inputs.
+
+**The break-away boundary.** The rule is discontinuous at ``|c − v| = f_s``: the valve sticks
+*at* the band and slips only beyond it. A mixed-integer problem can only write closed sets,
+so the slip rows ask for ``|g⁻| ≥ f_s + μ`` with the margin ``μ = min(10⁻⁵ (c_max − c_min),
+f_s − f_d)``: every planned slip clears the band by ``μ``, well above DAQP's primal tolerance
+(10⁻⁶), and commands in the open sliver ``(f_s, f_s + μ)`` are not planned. With ``f_s = f_d``
+the margin is 0: at the boundary both modes give the same position. A stuck step sends the
+last command (or, with a command rate limit or the ``"command"`` penalty, where the valve may
+pre-load its command within the band, the planned one clipped into ``v ± (f_s − μ)``); the
+position the controller takes as its state is always the rule applied to the command sent.
+
+**Move penalty, regularisation** as the play operator's: ``R`` on ``Δv`` (``"position"``,
+the default) or on the sticky valves' command moves (``"command"``); each binary gets
+``ε (x² − x)`` and each move ``ε (Δc_i − Δv_i)²`` (the gap's change: in a stuck stretch the
+gap is free within the band, so this term moves no position optimum within a mode pattern;
+it keeps the command where it was while the valve sticks). The reported objective subtracts
+both.
+
+**Valve state.** The model is memoryless beyond ``v(k−1)`` and ``c(k−1)``: the position is
+tracked by the rule with ``f̂_s, f̂_d`` on the commands sent (default) or, with
+``measured_position=True``, read from a positioner (``step(..., position=...)``), the internal
+model's last state update then corrected by ``B (v_measured − v_planned)``; a non-finite
+reading is ignored. :attr:`StictionOperator.stuck` says whether each valve stuck at the last
+step. There is no convex case (every move may stick) and no compiled kernel yet: the step runs
+on the numpy path with DAQP's branch and bound.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-from .base import ValveModel
+import numpy as np
+
+from ..._validation import FloatArray, as_vector
+from ...errors import ValidationError
+from ..hybrid_plan import HOLD_TOLERANCE
+from ..problem import RowBuilder
+from .base import KernelPart
+from .play import _C, _DOWN, _UP, PlayOperator, take_measured_position
+
+MARGIN = 1e-5  # the slip's margin beyond f_s, relative to the command range
 
 
-class StictionOperator(ValveModel):
-    """The stiction operator as a valve model (the slot: not implemented yet).
+def stiction_rule(v_prev: float, c: float, f_s: float, f_d: float) -> float:
+    """The He et al. stiction rule for one valve and sample (``plant.valves``).
 
     Parameters
     ----------
-    stiction : array_like, shape (m,)
-        ``S``: the static band per valve.
-    slip : array_like, shape (m,)
-        ``J``: the jump when the valve breaks away.
+    v_prev : float
+        The last position ``v(k−1)``.
+    c : float
+        The command.
+    f_s, f_d : float
+        The static and dynamic bands.
 
-    Raises
-    ------
-    NotImplementedError
-        Always, for now (the slot is not filled yet).
+    Returns
+    -------
+    float
+        The new position.
 
     Examples
     --------
-    >>> StictionOperator([0.05], [0.02])
-    Traceback (most recent call last):
-    ...
-    NotImplementedError: the stiction operator in the prediction ... is not implemented yet; ...
+    >>> stiction_rule(0.0, 0.05, 0.05, 0.02), stiction_rule(0.0, 0.06, 0.05, 0.02)
+    (0.0, 0.04)
+    """
+    gap = c - v_prev
+    if abs(gap) <= f_s:
+        return v_prev
+    return c - f_d if gap > 0 else c + f_d
+
+
+class StictionOperator(PlayOperator):
+    """The stiction rule of the sticky valves (``f̂_s > 0``) in the prediction (see the
+    module's docstring): per move and valve the command and two binaries (variable block
+    ``"stiction"``, laid out as the play operator's), the mode rows (row block
+    ``"stiction"``) and θ's ``last_command``.
+
+    Parameters
+    ----------
+    stiction_static : array_like, shape (m,)
+        ``f̂_s ≥ 0`` per valve (0: an ordinary input), below half its command range.
+    stiction_dynamic : array_like, shape (m,)
+        ``f̂_d`` per valve, ``0 ≤ f̂_d ≤ f̂_s`` (``f̂_d = f̂_s = d``: a backlash valve).
+    move_penalty : {"position", "command"}, default "position"
+        What the move weight ``R`` penalises on a sticky valve.
+    command_rate_max : array_like, shape (m,), optional
+        The largest command move per sample (default: none).
+    measured_position : bool, default False
+        Whether the valves' measured positions come in each step.
+    regularisation : float, default 1e-7
+        The binaries' regularisation, relative to the move Hessian's scale (positive).
+
+    Raises
+    ------
+    ValidationError
+        If a band is negative or of the wrong length, ``f̂_d > f̂_s``, or an option is out of
+        its range (as :class:`~.play.PlayOperator`'s).
+
+    Examples
+    --------
+    The hybrid MPC on a sticky valve (``f_s = 0.05``, ``f_d = 0.02``) plans with this model:
+
+    >>> from backlash_mpc import HybridMPC, TransferMatrix, Valve
+    >>> model = TransferMatrix([[2.0]], [[10.0]], [[1.0]]).discretize(1.0)
+    >>> valve = Valve(stiction_static=0.05, stiction_dynamic=0.02, command_min=-1.0, command_max=1.0)
+    >>> hybrid = HybridMPC(model, valve=valve, prediction_horizon=10, control_horizon=2)
+    >>> type(hybrid.valve_model).__name__, hybrid.valve_model.parameter_blocks(hybrid)
+    ('StictionOperator', [('last_command', 1)])
+    >>> hybrid.reset()
+    >>> step = hybrid.step([0.0], [0.5])
+    >>> round(float(step.command[0] - step.intended[0]), 6)  # slipped up: f_d behind the command
+    0.02
+    >>> bool(step.command[0] > 0.05), hybrid.valve_model.stuck.tolist()  # it broke away
+    (True, [False])
     """
 
     name = "stiction"
 
-    def __init__(self, stiction: Any, slip: Any) -> None:
-        raise NotImplementedError(
-            "the stiction operator in the prediction (a stiction hybrid MPC) is not implemented "
-            "yet; use HybridMPC, which plans with a stiction valve's backlash-equivalent"
+    def __init__(
+        self,
+        stiction_static: Any,
+        stiction_dynamic: Any,
+        move_penalty: str = "position",
+        command_rate_max: Any = None,
+        measured_position: bool = False,
+        regularisation: float = 1e-7,
+    ) -> None:
+        f_s = as_vector("stiction_static_estimate", stiction_static, None, minimum=0.0)
+        f_d = as_vector("stiction_dynamic_estimate", stiction_dynamic, len(f_s), minimum=0.0)
+        for j in range(len(f_s)):
+            if not f_d[j] <= f_s[j]:
+                raise ValidationError(
+                    f"stiction_dynamic_estimate[{j}]",
+                    f"a value <= stiction_static_estimate[{j}] = {f_s[j]:g}",
+                    float(f_d[j]),
+                )
+        self.stiction_static, self.stiction_dynamic = f_s, f_d
+        # the play operator's layout and checks on the valves with f̂_s > 0 (its d̂: the
+        # backlash-equivalent, which is only their marker and the half-range check)
+        super().__init__(
+            np.where(f_s > 0, (f_s + f_d) / 2, 0.0),
+            move_penalty,
+            command_rate_max,
+            measured_position,
+            detect_convex=False,
+            regularisation=regularisation,
         )
 
+    def configure(self, mpc: Any) -> None:
+        """The play operator's checks and constants, then the bands' own: ``f̂_s`` below half
+        the command range, the margin ``μ``, big-M ``B``, and a move limit that allows a slip.
 
-__all__ = ["StictionOperator"]
+        Parameters
+        ----------
+        mpc : HybridMPC
+            The controller.
+
+        Raises
+        ------
+        ValidationError
+            If the bands do not match the inputs, ``f̂_s`` is not below half the command range,
+            a sticky valve lacks finite command limits or largest move, or the move limit is
+            below the smallest slip ``f̂_s − f̂_d + μ``.
+        """
+        m = mpc._m
+        if len(self.stiction_static) != m:
+            raise ValidationError(
+                "stiction_static_estimate", f"length {m}", f"<length {len(self.stiction_static)}>"
+            )
+        cmin, cmax = mpc.command_min, mpc.command_max
+        for j in (int(x) for x in self.bl):
+            half = (cmax[j] - cmin[j]) / 2
+            if np.isfinite(half) and not self.stiction_static[j] < half:
+                raise ValidationError(
+                    f"stiction_static_estimate[{j}]",
+                    f"a value < half the command range ({half:g})",
+                    float(self.stiction_static[j]),
+                )
+        super().configure(mpc)
+        fs, fd, crange = self.stiction_static, self.stiction_dynamic, cmax - cmin
+        self.margin = np.where(fs > 0, np.minimum(MARGIN * crange, fs - fd), 0.0)
+        self.bigm = np.where(fs > 0, 2 * crange + 2 * fs, 0.0)  # ≥ |g⁻| + f_s
+        for j in (int(x) for x in self.bl):
+            smallest = fs[j] - fd[j] + self.margin[j]
+            if not mpc.move_max[j] >= smallest:
+                raise ValidationError(
+                    f"move_max[{j}]",
+                    f"a move limit >= the smallest slip f_s - f_d ({smallest:g}) on a sticky valve",
+                    float(mpc.move_max[j]),
+                )
+        self.preload = self.move_penalty == "command" or bool(np.any(np.isfinite(self.command_rate_max)))
+
+    def parameter_blocks(self, mpc: Any) -> list[tuple[str, int]]:
+        """θ's block per sticky valve: the last command.
+
+        Parameters
+        ----------
+        mpc : HybridMPC
+            The controller.
+
+        Returns
+        -------
+        list of (str, int)
+            ``last_command``, of the number of sticky valves.
+        """
+        return [("last_command", len(self.bl))]
+
+    def rows(self, mpc: Any, qp: Any) -> None:
+        """Add the row block ``"stiction"``: the modes (stuck, slip up, slip down) and the
+        command rate limit.
+
+        Parameters
+        ----------
+        mpc : HybridMPC
+            The controller.
+        qp : QPDescription
+            The controller's description.
+        """
+        m, M = mpc._m, mpc.M
+        inf = np.inf
+        self.affine_rows: list[tuple[int, str, int]] = []
+        rb = RowBuilder(qp.n_variables)
+
+        def add(coefs: dict[int, float], low: float, high: float, affine: str = "", b: int = -1) -> None:
+            row = rb.add(coefs, low, high)
+            if affine:
+                self.affine_rows.append((row, affine, b))
+
+        for i in range(M):
+            for b, j in enumerate(self.blj):
+                c, dn, up = self.var(i, b, _C), self.var(i, b, _DOWN), self.var(i, b, _UP)
+                fs, fd = float(self.stiction_static[j]), float(self.stiction_dynamic[j])
+                mu, Bm, D = float(self.margin[j]), float(self.bigm[j]), float(self.dmax[j])
+                before = {l_ * m + j: -1.0 for l_ in range(i)}  # −(V_{i−1} − v(k−1))
+                after = {**before, i * m + j: -1.0}  # −(V_i − v(k−1))
+                # g⁻ (the break-away): ≥ −f_s, ≥ f_s + μ slipping up; ≤ f_s, ≤ −f_s − μ down
+                add({c: 1.0, **before, up: -(2 * fs + mu), dn: Bm}, -inf, inf, "lo", b)
+                add({c: 1.0, **before, up: -Bm, dn: 2 * fs + mu}, -inf, inf, "hi", b)
+                # g⁺ (where it lands): within ±f_s, = f_d slipping up, = −f_d slipping down
+                add({c: 1.0, **after, up: -(fs + fd), dn: -(fs - fd)}, -inf, inf, "lo", b)
+                add({c: 1.0, **after, up: fs - fd, dn: fs + fd}, -inf, inf, "hi", b)
+                add({i * m + j: 1.0, up: -D}, -inf, 0.0)  # Δv ≤ D δ↑
+                add({i * m + j: 1.0, dn: D}, 0.0, inf)  # Δv ≥ −D δ↓
+                add({up: 1.0, dn: 1.0}, -inf, 1.0)
+                if not self.preload:  # a stuck valve's command stays: |Δc| ≤ C (δ↑ + δ↓)
+                    prev = {self.var(i - 1, b, _C): -1.0} if i else {}
+                    Cm = float(self.bigm[j])
+                    add(
+                        {c: 1.0, **prev, up: -Cm, dn: -Cm}, -inf, 0.0 if i else inf, "" if i else "hold_hi", b
+                    )
+                    add({c: 1.0, **prev, up: Cm, dn: Cm}, 0.0 if i else -inf, inf, "" if i else "hold_lo", b)
+                rate = float(self.command_rate_max[j])
+                if np.isfinite(rate):  # |c_i − c_{i−1}| ≤ rate (c_{−1} = c(k−1) in θ)
+                    prev = {self.var(i - 1, b, _C): -1.0} if i else {}
+                    add({c: 1.0, **prev}, -rate, rate, "" if i else "rate", b)
+        rb.into(qp, self.name)
+
+    def bound_maps(
+        self, mpc: Any, qp: Any, Klo: FloatArray, clo: FloatArray, Khi: FloatArray, chi: FloatArray
+    ) -> None:
+        """The mode rows' bounds as maps of θ (the position ``v(k−1)``, the last command).
+
+        Parameters
+        ----------
+        mpc : HybridMPC
+            The controller.
+        qp : QPDescription
+            The controller's description.
+        Klo, Khi : ndarray, shape (n_bounds, n_parameters)
+            The bounds' maps of θ (written in place).
+        clo, chi : ndarray, shape (n_bounds,)
+            The bounds' constants (written in place).
+        """
+        base = qp.bound_start(self.name)
+        u0, c0 = qp.param("u").start, qp.param("last_command").start
+        for row, kind, b in self.affine_rows:
+            k, j = base + row, self.blj[b]
+            fs = float(self.stiction_static[j])
+            if kind == "lo":  # ≥ −f_s + v(k−1)
+                clo[k], Klo[k, u0 + j] = -fs, 1.0
+            elif kind == "hi":  # ≤ f_s + v(k−1)
+                chi[k], Khi[k, u0 + j] = fs, 1.0
+            elif kind == "hold_hi":  # c₀ − C (δ↑ + δ↓) ≤ c(k−1)
+                chi[k], Khi[k, c0 + b] = 0.0, 1.0
+            elif kind == "hold_lo":  # c₀ + C (δ↑ + δ↓) ≥ c(k−1)
+                clo[k], Klo[k, c0 + b] = 0.0, 1.0
+            else:  # the first command move: c(k−1) ± rate
+                rate = float(self.command_rate_max[j])
+                clo[k], Klo[k, c0 + b] = -rate, 1.0
+                chi[k], Khi[k, c0 + b] = rate, 1.0
+
+    # --- state -----------------------------------------------------------------------------
+
+    def reset(self, mpc: Any) -> FloatArray:
+        """Start again: no last plan; every valve counted as stuck.
+
+        Parameters
+        ----------
+        mpc : HybridMPC
+            The controller.
+
+        Returns
+        -------
+        ndarray
+            Empty (no compiled kernel).
+        """
+        self.xtheta = np.zeros(len(self.bl))
+        self.stuck = np.ones(len(self.bl), dtype=bool)
+        self.last_numpy: tuple[Any, ...] | None = None
+        mpc._kernel_out = None
+        return np.zeros(0)
+
+    def gaps(self, mpc: Any) -> None:
+        """θ's block for the step: the last command of each sticky valve.
+
+        Parameters
+        ----------
+        mpc : HybridMPC
+            The controller.
+        """
+        v = mpc._u[self.bl]
+        f_s = self.stiction_static[self.bl]
+        # c(k−1), within the band around v(k−1) (so that staying stuck is always a plan; it
+        # is unless a measured position disagrees with the bands)
+        np.clip(mpc._c[self.bl], v - f_s, v + f_s, out=self.xtheta)
+
+    def convex_now(self, mpc: Any) -> bool:
+        """Never: every move of a sticky valve may stick (no convex case).
+
+        Parameters
+        ----------
+        mpc : HybridMPC
+            The controller.
+
+        Returns
+        -------
+        bool
+            False.
+        """
+        return False
+
+    def take_position(self, mpc: Any, position: Any) -> None:
+        """A measured ``v(k−1)``: it replaces the tracked one, and the model's last state
+        update is corrected (a non-finite reading is ignored).
+
+        Parameters
+        ----------
+        mpc : HybridMPC
+            The controller.
+        position : array_like, shape (m,)
+            The measured positions.
+        """
+        take_measured_position(mpc, position)
+
+    def advanced(self, mpc: Any) -> None:
+        """Nothing to keep (the model needs only ``v(k−1)`` and ``c(k−1)``).
+
+        Parameters
+        ----------
+        mpc : HybridMPC
+            The controller.
+        """
+
+    def apply(self, mpc: Any, command: FloatArray, u_new: FloatArray, du: FloatArray, z: FloatArray) -> None:
+        """The command and the position from the plan's first move: on a slip ``v + Δv ± f̂_d``
+        (within the command limits), on a stuck move the last command (or the planned one
+        within the band, where the command may pre-load); the position is the rule applied to
+        the command sent.
+
+        Parameters
+        ----------
+        mpc : HybridMPC
+            The controller.
+        command : ndarray, shape (m,)
+            The command to send (in place).
+        u_new : ndarray, shape (m,)
+            The new position (in place).
+        du : ndarray, shape (m,)
+            The first move (in place).
+        z : ndarray
+            The solution.
+        """
+        self.last_numpy = (mpc._u, self.xtheta.copy(), z, False)
+        mpc._kernel_out = None
+        tol = HOLD_TOLERANCE
+        ul = mpc._u.tolist()
+        for b, j in enumerate(self.blj):
+            dv = float(du[j])
+            up = z[self.up0[b]] > 0.5 and dv > tol
+            down = z[self.dn0[b]] > 0.5 and dv < -tol
+            v_prev = ul[j]
+            fs, fd = float(self.stiction_static[j]), float(self.stiction_dynamic[j])
+            if up or down:
+                c = v_prev + dv + fd if up else v_prev + dv - fd
+            elif self.preload:  # the planned command, kept within the band
+                room = fs - float(self.margin[j])
+                c = min(max(float(z[self.c_list[b][0]]), v_prev - room), v_prev + room)
+            else:  # stuck: the command stays
+                c = float(mpc._c[j])
+            c = min(max(c, self.cmin_l[b]), self.cmax_l[b])
+            command[j] = c
+            v = stiction_rule(v_prev, c, fs, fd)
+            u_new[j] = v
+            du[j] = v - v_prev
+            self.stuck[b] = v == v_prev
+
+    def kernel_part(self, mpc: Any) -> KernelPart | None:
+        """No compiled kernel yet: the numpy path.
+
+        Parameters
+        ----------
+        mpc : HybridMPC
+            The controller.
+
+        Returns
+        -------
+        None
+        """
+        return None
+
+    def last(self, mpc: Any) -> tuple[Any, ...] | None:
+        """The last applied plan: ``(v(k−1), θ's block, point, False)``.
+
+        Parameters
+        ----------
+        mpc : HybridMPC
+            The controller.
+
+        Returns
+        -------
+        tuple or None
+            That, or None before the first step.
+        """
+        return self.last_numpy
+
+
+__all__ = ["MARGIN", "StictionOperator", "stiction_rule"]

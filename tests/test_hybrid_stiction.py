@@ -1,0 +1,332 @@
+"""Correctness proofs of the stiction hybrid MPC (``docs/design.md``, "The exact hybrid MPC";
+``backlash_mpc.control.valve_models.stiction``), mirroring ``test_hybrid``'s for the play operator.
+
+* On random instances (both move penalties, command rate limits, position limits apart from
+  the command limits, soft output limits, pure stick-slip ``f_d = 0`` to ``f_d = f_s``, banks
+  mixing sticky, backlash and free valves) the step's objective equals the best of an
+  exhaustive enumeration of the ``3^(sticky valves × M)`` modes, each a convex QP solved by
+  quadprog (``stiction_reference``, which shares nothing with DAQP or the controller's rows);
+  the planned positions are the plant's stiction rule applied to the planned commands.
+* SCIP, on a formulation written from the rule (one-hot modes, big-M), agrees.
+* ``f_s = f_d = d`` plans the same positions and commands with the same objective as the
+  backlash hybrid with ``d̂ = d`` (position penalty, no command rate limit).
+* In closed loop against the simulated valve the tracked position is the valve's, exactly;
+  the command is always finite and within its limits, and a failed solve holds and says so.
+
+Tolerances as ``test_hybrid``'s: a pattern whose feasibility flips within DAQP's primal
+tolerance is bracketed between the optimum with every limit loosened by 1e-6 and the exact one.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pytest
+
+from backlash_mpc import HybridMPC, MPCSettings, Valve
+from backlash_mpc.control.base import Measurement
+from backlash_mpc.control.valve_models.stiction import StictionOperator, stiction_rule
+from backlash_mpc.errors import ValidationError
+from hybrid_reference import hybrid_data
+from stiction_reference import enumerate_stiction, scip_stiction, stiction_data
+from test_hybrid import Case, random_case, rel_diff, signal
+
+N_INSTANCES = 250
+REL = 1e-6
+RELAX = 1e-6
+
+
+def bands(rng: np.random.Generator, case: Case) -> tuple[np.ndarray, np.ndarray]:
+    """Stiction bands on the case's valves with ``d > 0``: f_s from its d, f_d/f_s one of 0,
+    ½, a random ratio or 1 (a backlash valve)."""
+    f_s = case.d.copy()
+    ratio = rng.choice([0.0, 0.5, float(rng.uniform()), 1.0], len(f_s))
+    return f_s, f_s * ratio
+
+
+def stiction_case(rng: np.random.Generator, max_bin: int = 4) -> tuple[Case, np.ndarray, np.ndarray]:
+    case = random_case(rng, max_bin)
+    f_s, f_d = bands(rng, case)
+    # the move limit must allow the smallest slip f_s − f_d (plus the margin)
+    mm = case.settings.move_max
+    if mm is not None:
+        mm = np.maximum(np.asarray(mm, dtype=float), 1.01 * (f_s - f_d) + 1e-4)
+        case.settings = case.settings.replace(move_max=mm)
+    return case, f_s, f_d
+
+
+def controller(case: Case, f_s: np.ndarray, f_d: np.ndarray, **kw: Any) -> HybridMPC:
+    return HybridMPC(
+        case.model,
+        case.settings,
+        stiction_static_estimate=f_s,
+        stiction_dynamic_estimate=f_d,
+        **{**case.options, **kw},
+    )
+
+
+def _instances(seed: int, n: int) -> list[dict[str, Any]]:
+    rng = np.random.default_rng(seed)
+    out = []
+    while len(out) < n:
+        case, f_s, f_d = stiction_case(rng)
+        h = controller(case, f_s, f_d)
+        h.reset(case.u0)
+        p = case.model.n_outputs
+        for _ in range(case.n_warm):
+            h.step(*signal(rng, p))
+        y, r = signal(rng, p)
+        data = stiction_data(h, hybrid_data(h, y, r))
+        ref = enumerate_stiction(data)
+        v_prev = h.last_intended
+        res = h.step(y, r)
+        rec: dict[str, Any] = {"res": res, "ref": ref, "f_s": f_s, "f_d": f_d, "options": case.options}
+        if res.success and ref.pattern is not None:
+            rec["diff"] = rel_diff(res.objective, ref.objective)
+            if rec["diff"] > REL:
+                rec["ref_relaxed"] = enumerate_stiction(data, relax=RELAX)
+            pos, cmd = h.last_plan()
+            errors = []
+            for j in np.flatnonzero(f_s > 0):
+                for i in range(h.M):
+                    before = pos[i - 1, j] if i else v_prev[j]
+                    # (a command on the band's edge, within DAQP's tolerance, may be either)
+                    errors.append(
+                        min(
+                            abs(pos[i, j] - stiction_rule(before, cmd[i, j], f_s[j] + t, f_d[j]))
+                            for t in (-1e-6, 1e-6)
+                        )
+                    )
+            rec["rule_error"] = max(errors, default=0.0)
+            rec["limit_error"] = float(
+                max(
+                    np.max(cmd - h.command_max),
+                    np.max(h.command_min - cmd),
+                    np.max(pos - h.input_max),
+                    np.max(h.input_min - pos),
+                )
+            )
+        out.append(rec)
+    return out
+
+
+@pytest.fixture(scope="module")
+def run() -> list[dict[str, Any]]:
+    return _instances(20261220, N_INSTANCES)
+
+
+def test_objective_equals_enumeration(run: list[dict[str, Any]]) -> None:
+    n_bracket = n_early = 0
+    for k, rec in enumerate(run):
+        res, ref = rec["res"], rec["ref"]
+        assert ref.pattern is not None, f"instance {k}: no feasible pattern (staying stuck always is)"
+        assert res.success, (k, res.status, res.message)
+        if rec["diff"] <= REL:
+            continue
+        if res.status == "feasible":  # DAQP stopped early and says so: a point, not the optimum
+            assert res.objective >= rec["ref_relaxed"].objective - REL * max(abs(ref.objective), 1e-2)
+            n_early += 1
+            continue
+        lo = rec["ref_relaxed"].objective
+        assert (
+            lo - REL * max(abs(lo), 1e-2)
+            <= res.objective
+            <= ref.objective + REL * max(abs(ref.objective), 1e-2)
+        ), (k, res.objective, ref.objective, lo, rec["options"])
+        n_bracket += 1
+    assert n_bracket <= N_INSTANCES // 50, n_bracket
+    assert n_early <= N_INSTANCES // 50, n_early  # (4 of 250 today, all with the "command" penalty)
+
+
+def test_planned_positions_are_the_stiction_rule_of_the_planned_commands(run: list[dict[str, Any]]) -> None:
+    errors = [rec["rule_error"] for rec in run if "rule_error" in rec]
+    assert len(errors) == N_INSTANCES
+    assert max(errors) <= 1e-6  # DAQP's primal tolerance (a slip clears the band by the margin)
+    assert max(rec["limit_error"] for rec in run) <= 1e-6
+
+
+def test_the_instances_cover_the_interesting_cases(run: list[dict[str, Any]]) -> None:
+    """Pure stick-slip, partial slip and backlash valves, both penalties and rate limits
+    occur, and the optimum has every mode often (the integers matter)."""
+    ratios = {
+        float(np.round(r, 3)) for rec in run for r in rec["f_d"][rec["f_s"] > 0] / rec["f_s"][rec["f_s"] > 0]
+    }
+    assert {0.0, 0.5, 1.0} <= ratios
+    assert {rec["options"]["move_penalty"] for rec in run} == {"position", "command"}
+    assert sum("command_rate_max" in rec["options"] for rec in run) > 30
+    modes = [m for rec in run for pat in rec["ref"].pattern.values() for m in pat]
+    assert modes.count(0) > 50 and modes.count(1) > 50 and modes.count(-1) > 50
+    assert sum(rec["res"].nodes > 1 for rec in run) > 50
+
+
+def test_scip_agrees_with_the_stiction_hybrid_and_the_enumeration() -> None:
+    pytest.importorskip("pyscipopt")
+    rng = np.random.default_rng(7)
+    for _ in range(10):
+        case, f_s, f_d = stiction_case(rng, max_bin=3)
+        h = controller(case, f_s, f_d)
+        h.reset(case.u0)
+        for _ in range(case.n_warm):
+            h.step(*signal(rng, case.model.n_outputs))
+        y, r = signal(rng, case.model.n_outputs)
+        data = stiction_data(h, hybrid_data(h, y, r))
+        status, obj = scip_stiction(data)
+        res = h.step(y, r)
+        ref = enumerate_stiction(data)
+        assert status == "optimal"
+        assert rel_diff(obj, ref.objective) <= 1e-5, (obj, ref.objective)
+        assert rel_diff(res.objective, obj) <= 1e-5, (res.objective, obj, case.options)
+
+
+def test_equal_bands_are_the_backlash_hybrid() -> None:
+    """``f_s = f_d = d``: the same plan (positions, and commands where the valve moves),
+    objective and sent command as the play operator with ``d̂ = d``, step after step
+    (position penalty, no rate limit; the play operator's mixed-integer problem, not its
+    convex case)."""
+    rng = np.random.default_rng(11)
+    n_moves = 0
+    for _ in range(25):
+        case = random_case(rng)
+        opts = {"move_penalty": "position"}
+        # (both mixed-integer: the convex case's QP is exact where branch and bound stops
+        # within its tolerance, so the loops would part by 1e-5 and then go their own ways)
+        play = HybridMPC(case.model, case.settings, backlash_estimate=case.d, detect_convex=False, **opts)
+        sticky = HybridMPC(
+            case.model,
+            case.settings,
+            stiction_static_estimate=case.d,
+            stiction_dynamic_estimate=case.d,
+            **opts,
+        )
+        assert sticky.stiction and not play.stiction
+        play.reset(case.u0)
+        sticky.reset(case.u0)
+        for _ in range(6):
+            y, r = signal(rng, case.model.n_outputs)
+            v0 = play.last_intended
+            a, b = play.step(y, r), sticky.step(y, r)
+            assert a.success and b.success
+            assert rel_diff(b.objective, a.objective) <= 1e-6, (a.objective, b.objective)
+            pa, ca = play.last_plan()
+            pb, cb = sticky.last_plan()
+            np.testing.assert_allclose(pb, pa, atol=1e-6)
+            # a moving valve's command is V ± d in both; at a zero move the command may sit
+            # anywhere in the band (ties both models leave open), and the step sends c(k−1)
+            moving = np.abs(np.diff(np.vstack([v0, pa]), axis=0)) > 1e-6
+            np.testing.assert_allclose(cb[moving], ca[moving], atol=1e-6)
+            np.testing.assert_allclose(b.command, a.command, atol=1e-6)
+            np.testing.assert_allclose(b.intended, a.intended, atol=1e-6)
+            n_moves += bool(np.any(a.intended != v0))
+    assert n_moves > 30
+
+
+def _loop(
+    valve: Valve, h: HybridMPC, steps: int, rng: np.random.Generator, measured: bool = False
+) -> list[Any]:
+    """Closed loop against ``valve``: per step the result, the valve's position after it, the
+    position the controller planned from, the valve's reading it was given and whether each
+    sticky valve stuck."""
+    model = h.model
+    x = np.zeros(model.n_states)
+    pos = valve.reset()
+    h.reset()
+    out = []
+    for k in range(steps):
+        if k % 15 == 0:  # setpoint steps of random size
+            r = np.full(model.n_outputs, rng.uniform(-0.4, 0.4))
+        y = model.C @ x
+        res = h.step(Measurement(y, positions=pos) if measured else y, r)
+        assert np.all(np.isfinite(res.command))
+        assert np.all(res.command >= h.command_min) and np.all(res.command <= h.command_max)
+        last = h.valve_model.last(h)
+        planned_from = None if last is None else np.asarray(last[0]).copy()
+        seen = pos.copy()
+        pos = valve.step(res.command)
+        out.append((res, pos.copy(), planned_from, seen, h.valve_model.stuck.copy()))
+        x = model.A @ x + model.B @ pos
+    return out
+
+
+def _two_by_two() -> Any:
+    from backlash_mpc import TransferMatrix
+
+    return TransferMatrix(
+        [[2.0, -1.0], [1.0, 3.0]], [[8.0, 5.0], [6.0, 12.0]], [[1.0, 2.0], [2.0, 1.0]]
+    ).discretize(1.0)
+
+
+@pytest.mark.parametrize("ratio", [0.0, 0.5, 1.0])
+def test_tracked_position_is_the_valves_in_closed_loop(ratio: float) -> None:
+    """A sticky valve beside a free one: the position the controller tracks is the valve's,
+    exactly, through stuck and slipping steps."""
+    rng = np.random.default_rng(int(ratio * 10))
+    f_s = np.array([0.04, 0.0])
+    valve = Valve(stiction_static=f_s, stiction_dynamic=ratio * f_s, command_min=-1.0, command_max=1.0)
+    h = HybridMPC(_two_by_two(), MPCSettings(prediction_horizon=15, control_horizon=2), valve=valve)
+    assert h.stiction
+    n_stuck = n_slip = 0
+    for res, pos, _, _, stuck_now in _loop(valve, h, 80, rng):
+        np.testing.assert_allclose(res.intended, pos, atol=1e-12)
+        assert res.success
+        stuck = bool(stuck_now[0])
+        n_stuck += stuck
+        n_slip += not stuck
+    assert n_stuck >= 3 and n_slip > 5
+
+
+def test_measured_position_corrects_wrong_bands() -> None:
+    """With a positioner the controller plans from the valve's position, whatever its bands."""
+    rng = np.random.default_rng(4)
+    valve = Valve(stiction_static=[0.05, 0.0], stiction_dynamic=[0.0, 0.0], command_min=-1.0, command_max=1.0)
+    h = HybridMPC(
+        _two_by_two(),
+        MPCSettings(prediction_horizon=15, control_horizon=2, command_min=-1.0, command_max=1.0),
+        stiction_static_estimate=[0.03, 0.0],
+        stiction_dynamic_estimate=[0.01, 0.0],
+        measured_position=True,
+    )
+    assert h.uses_position
+    n = 0
+    for res, _, planned_from, seen, _ in _loop(valve, h, 40, rng, measured=True)[1:]:
+        if res.success:
+            np.testing.assert_array_equal(planned_from, np.clip(seen, h.input_min, h.input_max))
+            n += 1
+    assert n > 30
+
+
+def test_a_failed_solve_holds_the_command_and_says_so() -> None:
+    from test_reliability import FlakySolve
+
+    rng = np.random.default_rng(2)
+    case, f_s, f_d = stiction_case(rng)
+    h = controller(case, f_s, f_d)
+    h.reset(case.u0)
+    h.step(*signal(rng, case.model.n_outputs))
+    FlakySolve(h.solver, {0: "raise", 1: "infeasible", 2: "nan_optimal"})
+    for want in ("failed", "infeasible", "failed"):
+        c0, v0 = h.last_command, h.last_intended
+        res = h.step(*signal(rng, case.model.n_outputs))
+        assert not res.success and res.status == want and "held" in res.message
+        assert np.array_equal(res.command, c0) and np.array_equal(res.intended, v0)
+    assert h.step(*signal(rng, case.model.n_outputs)).success
+
+
+def test_bad_bands_name_the_field() -> None:
+    from backlash_mpc import TransferMatrix
+
+    model = TransferMatrix([[2.0]], [[10.0]], [[1.0]]).discretize(1.0)
+    kw: dict[str, Any] = {"command_min": -1.0, "command_max": 1.0}
+    with pytest.raises(ValidationError, match=r"stiction_dynamic_estimate\[0\]"):
+        HybridMPC(model, stiction_static_estimate=0.02, stiction_dynamic_estimate=0.05, **kw)
+    with pytest.raises(ValidationError, match=r"stiction_static_estimate\[0\]"):
+        HybridMPC(model, stiction_static_estimate=1.5, stiction_dynamic_estimate=0.0, **kw)
+    with pytest.raises(ValidationError, match="stiction_static_estimate"):
+        HybridMPC(model, stiction_static_estimate=[0.1, 0.1], stiction_dynamic_estimate=0.0, **kw)
+    with pytest.raises(ValidationError, match="stiction_dynamic_estimate"):
+        HybridMPC(model, stiction_static_estimate=0.1, **kw)  # no valve to take f_d from
+    with pytest.raises(ValidationError, match=r"move_max\[0\]"):
+        HybridMPC(model, stiction_static_estimate=0.1, stiction_dynamic_estimate=0.0, move_max=0.05, **kw)
+    with pytest.raises(ValidationError, match="stiction_static_estimate"):
+        StictionOperator([-0.1], [0.0])
+    assert HybridMPC(model, MPCSettings(), valve=Valve(0.05, -1.0, 1.0)).stiction is False
