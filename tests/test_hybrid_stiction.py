@@ -325,8 +325,71 @@ def test_bad_bands_name_the_field() -> None:
         HybridMPC(model, stiction_static_estimate=[0.1, 0.1], stiction_dynamic_estimate=0.0, **kw)
     with pytest.raises(ValidationError, match="stiction_dynamic_estimate"):
         HybridMPC(model, stiction_static_estimate=0.1, **kw)  # no valve to take f_d from
-    with pytest.raises(ValidationError, match=r"move_max\[0\]"):
-        HybridMPC(model, stiction_static_estimate=0.1, stiction_dynamic_estimate=0.0, move_max=0.05, **kw)
+    # a move limit below the smallest slip is raised to it (the valve cannot move less)
+    kw["move_max"] = 0.05
+    raised = HybridMPC(model, stiction_static_estimate=0.1, stiction_dynamic_estimate=0.04, **kw)
+    assert raised.move_max[0] == pytest.approx(0.06 + 2e-5)
     with pytest.raises(ValidationError, match="stiction_static_estimate"):
         StictionOperator([-0.1], [0.0])
     assert HybridMPC(model, MPCSettings(), valve=Valve(0.05, -1.0, 1.0)).stiction is False
+
+
+# --------------------------------------------------------------------------------------
+# Scenario files
+# --------------------------------------------------------------------------------------
+
+
+def _stiction_scenario(**strategies: Any) -> Any:
+    import copy
+
+    from backlash_mpc.workflow.scenario import load_scenario, scenario_from_dict
+
+    data = copy.deepcopy(load_scenario("wood-berry-stiction").data)
+    data["strategies"] = {"run": ["hybrid"], "identify": "none", **strategies}
+    return scenario_from_dict(data)
+
+
+def test_scenario_keys_select_and_check_the_stiction_bands() -> None:
+    from backlash_mpc.workflow.runner import scenario_strategy
+    from backlash_mpc.workflow.scenario import ScenarioError
+
+    default = scenario_strategy(_stiction_scenario(), "hybrid")  # the true bands
+    assert default.controller.stiction
+    assert default.info["stiction_estimate"] == {"static": [0.025, 0.0], "dynamic": [0.0125, 0.0]}
+    given = scenario_strategy(_stiction_scenario(stiction_static_estimate=[0.02, 0.0]), "hybrid")
+    assert given.info["stiction_estimate"] == {"static": [0.02, 0.0], "dynamic": [0.0125, 0.0]}
+    own = _stiction_scenario(hybrid={"backlash_estimate": [0.02, 0.0]})  # d̂ alone: the play operator
+    assert not scenario_strategy(own, "hybrid").controller.stiction
+    cases = [
+        ({"stiction_dynamic_estimate": [0.05, 0.0]}, r"strategies\.stiction_dynamic_estimate\[0\]"),
+        ({"stiction_static_estimate": [0.7, 0.0]}, r"strategies\.stiction_static_estimate\[0\]"),
+        ({"stiction_static_estimate": [-0.1, 0.0]}, r"strategies\.stiction_static_estimate"),
+        (
+            {"hybrid": {"stiction_dynamic_estimate": [0.03, 0.0]}},
+            r"strategies\.hybrid\.stiction_dynamic_estimate\[0\]",
+        ),
+        ({"stiction_static_estimate": [0.02, 0.0], "identify": "outputs"}, r"strategies\.identify"),
+        ({"valve_state": "estimated"}, "valve_state"),
+    ]
+    for keys, field in cases:
+        with pytest.raises((ScenarioError, ValidationError), match=field):
+            scenario_strategy(_stiction_scenario(**keys), "hybrid")
+
+
+def test_identify_fits_the_stiction_rule_for_the_hybrid() -> None:
+    """``identify = "outputs"`` on a sticky plant: the hybrid gets the bands of a stiction fit
+    of the standard loop's record (near the true 0.025 / 0.0125), the others the backlash fit's
+    d̂."""
+    import dataclasses
+
+    from backlash_mpc.workflow.runner import _hybrid_bands_identified, identify_from_run, simulate_scenario
+
+    scenario = dataclasses.replace(_stiction_scenario(), identify="outputs", steps=250)
+    recorded = simulate_scenario(scenario, "standard")
+    d_hat, _ = identify_from_run(scenario, recorded, "outputs")
+    with_bands, record = _hybrid_bands_identified(scenario, recorded)
+    f_s = with_bands.strategy_options["hybrid"]["stiction_static_estimate"]
+    f_d = with_bands.strategy_options["hybrid"]["stiction_dynamic_estimate"]
+    assert record["reflux.stiction_static"] == f_s[0]
+    assert abs(f_s[0] - 0.025) < 0.005 and abs(f_d[0] - 0.0125) < 0.005, (f_s, f_d)
+    assert 0.0125 <= d_hat[0] + 1e-3 and d_hat[0] <= 0.025 + 1e-3  # (a backlash-equivalent)

@@ -116,6 +116,8 @@ def scenario_strategy(scenario: Scenario, name: str, model: Any = None, **option
     declared = strategy_options(name)
     shared = {
         "backlash_estimate": scenario.backlash_estimate,
+        "stiction_static_estimate": scenario.stiction_static_estimate,
+        "stiction_dynamic_estimate": scenario.stiction_dynamic_estimate,
         "encoding": scenario.encoding,
         "move_penalty": scenario.move_penalty,
         "command_rate_max": scenario.command_rate_max,
@@ -349,12 +351,15 @@ def run_scenario(
     run = ScenarioRun(scenario)
     names = strategies or list(scenario.strategies)
     record: dict[str, Any] | None = None
+    hybrid_record: dict[str, Any] = {}
     if scenario.identify != "none":
         if progress:
             progress("standard")
         recorded = simulate_scenario(scenario, "standard")
         d_hat, record = identify_from_run(scenario, recorded, scenario.identify)
         scenario = dataclasses.replace(scenario, backlash_estimate=d_hat)
+        if "hybrid" in names and scenario.valve().has_stiction.any():  # its stiction rule's bands
+            scenario, hybrid_record = _hybrid_bands_identified(scenario, recorded)
     for name in names:
         if name == "standard" and record is not None:  # the recorded loop
             run.results[name] = recorded
@@ -375,7 +380,7 @@ def run_scenario(
         if search is not None:
             summary["retune_search"] = search
         if record is not None and "backlash_estimate" in strategy_options(name):
-            summary["identified"] = record
+            summary["identified"] = {**record, **(hybrid_record if name == "hybrid" else {})}
         run.metrics[name] = summary
     return run
 
@@ -414,11 +419,7 @@ def identify_from_run(
     >>> d_hat.round(3).tolist(), found["reflux.identifiable"]
     ([0.025, 0.0], True)
     """
-    from .identify import PlantData, identify
-
-    position = result.v.copy() if source == "position" else np.full(result.v.shape, np.nan)
-    data = PlantData(result.time, result.c, result.y_measured, position, (), "standard loop")
-    found = identify(scenario, data)
+    found = _identified(scenario, result, source, "backlash")
     d_hat = np.zeros(len(found.estimates))
     record: dict[str, Any] = {}
     for j, est in enumerate(found.estimates):
@@ -430,3 +431,34 @@ def identify_from_run(
         record[f"{est.name}.hi"] = None if interval is None else float(interval[1])
         record[f"{est.name}.identifiable"] = bool(est.identifiable)
     return d_hat, record
+
+
+def _identified(scenario: Scenario, result: SimulationResult, source: str, valve_model: str) -> Any:
+    """The identification (:func:`~.identify.identify`) of a recorded run's valves."""
+    from .identify import PlantData, identify
+
+    position = result.v.copy() if source == "position" else np.full(result.v.shape, np.nan)
+    data = PlantData(result.time, result.c, result.y_measured, position, (), "standard loop")
+    return identify(scenario, data, valve_model=valve_model)
+
+
+def _hybrid_bands_identified(scenario: Scenario, result: SimulationResult) -> tuple[Scenario, dict[str, Any]]:
+    """The stiction bands ``f̂_s, f̂_d`` fitted to the recorded run (``identify = "outputs"`` or
+    ``"position"``, with the stiction model) as the ``hybrid``'s own options, so that its
+    stiction rule plans with them (the other strategies keep the backlash fit's ``d̂``); a valve
+    the record cannot identify gets 0 (an ordinary input). Returns the scenario and the
+    record (``NAME.stiction_static``, ``NAME.stiction_dynamic`` per valve)."""
+    found = _identified(scenario, result, scenario.identify, "stiction")
+    m = len(found.estimates)
+    f_s, f_d = np.zeros(m), np.zeros(m)
+    record: dict[str, Any] = {}
+    for j, est in enumerate(found.estimates):
+        if est.identifiable and est.values.get("stiction_static") is not None:
+            f_s[j] = float(est.values["stiction_static"])
+            f_d[j] = min(float(est.values.get("stiction_dynamic") or 0.0), f_s[j])
+        record[f"{est.name}.stiction_static"] = float(f_s[j])
+        record[f"{est.name}.stiction_dynamic"] = float(f_d[j])
+    own = {**scenario.strategy_options.get("hybrid", {}), "stiction_static_estimate": f_s}
+    own["stiction_dynamic_estimate"] = f_d
+    options = {**scenario.strategy_options, "hybrid": own}
+    return dataclasses.replace(scenario, strategy_options=options), record

@@ -93,6 +93,10 @@ class Scenario:
         ``strategies.retuned_move_weight``; ``None``: the ``retuned`` search chooses it.
     backlash_estimate : ndarray, shape (m,), optional
         ``strategies.backlash_estimate``: ``d̂``; ``None``: the true backlash.
+    stiction_static_estimate, stiction_dynamic_estimate : ndarray, shape (m,), optional
+        ``strategies.stiction_static_estimate`` and ``stiction_dynamic_estimate``: the bands
+        ``f̂_s``, ``f̂_d`` the stiction-aware strategies use (the hybrid's stiction rule, the
+        two-move method); ``None``: the true ones.
     oscillation_threshold : float or ndarray, shape (p,)
         ``metrics.oscillation_threshold``, in output units.
     reversal_deadband, tail_fraction, cycle_window : float
@@ -195,6 +199,8 @@ class Scenario:
     controller_plant: TransferMatrix | None = None  # [controller.model]; None: the plant
     stiction_static: FloatArray | None = None
     stiction_dynamic: FloatArray | None = None
+    stiction_static_estimate: FloatArray | None = None
+    stiction_dynamic_estimate: FloatArray | None = None
     identify: str = "none"
     #: ``[[valves.changes]]``: the true valves' bands changing during the run (wear, faults)
     valve_changes: tuple[ValveChange, ...] = ()
@@ -311,6 +317,28 @@ def _valve_checked(
             else exc.field
         )
         raise ScenarioError(f"{prefix}{field}", exc.expected, exc.got) from None
+
+
+_BAND_ESTIMATES = ("stiction_static_estimate", "stiction_dynamic_estimate")
+
+
+def _bands_checked(opt: Mapping[str, Any], valve: Valve, prefix: str) -> None:
+    """Stiction estimates by the valve's rules (``f̂_d ≤ f̂_s``, ``f̂_s`` below half the
+    command range), the one not given taken as the true band (a backlash valve's ``d``);
+    the errors name the file's keys (``strategies.stiction_dynamic_estimate[0]``)."""
+    true = (
+        np.where(valve.has_stiction, valve.stiction_static, valve.backlash),
+        np.where(valve.has_stiction, valve.stiction_dynamic, valve.backlash),
+    )
+    f_s, f_d = (t if opt.get(k) is None else opt[k] for k, t in zip(_BAND_ESTIMATES, true, strict=True))
+    try:
+        Valve(0.0, valve.command_min, valve.command_max, stiction_static=f_s, stiction_dynamic=f_d)
+    except (ValidationError, ValidationTypeError) as exc:
+        field = exc.field.replace("stiction_static", "stiction_static_estimate").replace(
+            "stiction_dynamic", "stiction_dynamic_estimate"
+        )
+        expected = exc.expected.replace("stiction_static[", "stiction_static_estimate[")
+        raise ScenarioError(f"{prefix}{field}", expected, exc.got) from None
 
 
 def _valve_changes(
@@ -547,13 +575,17 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "", base_dir: Path
             )
         retuned = options["retuned"].pop("retuned_move_weight")
     estimate, identify = st.get("backlash_estimate"), st["identify"]
-    for n, opt in [("", {"backlash_estimate": estimate}), *((f"{k}.", v) for k, v in options.items())]:
+    bands = {k: st.get(k) for k in _BAND_ESTIMATES}
+    shared_options = {"backlash_estimate": estimate, **bands}
+    for n, opt in [("", shared_options), *((f"{k}.", v) for k, v in options.items())]:
         if opt.get("backlash_estimate") is not None:
             _valve_checked(opt["backlash_estimate"], cmin, cmax, f"strategies.{n}", "backlash_estimate")
-            if identify != "none":
-                why = f"'none' when strategies.{n}backlash_estimate is given "
-                why += "(d-hat comes from one or the other)"
-                raise ScenarioError("strategies.identify", why, identify)
+        if any(opt.get(k) is not None for k in _BAND_ESTIMATES):
+            _bands_checked(opt, valve, f"strategies.{n}")
+        given = [k for k in ("backlash_estimate", *_BAND_ESTIMATES) if opt.get(k) is not None]
+        if given and identify != "none":
+            why = f"'none' when strategies.{n}{given[0]} is given (the bands come from one or the other)"
+            raise ScenarioError("strategies.identify", why, identify)
     grid = _retune_grid(st_table)
 
     if "miqp" in run and identify == "none":
@@ -591,6 +623,8 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "", base_dir: Path
         strategies=tuple(run),
         retuned_move_weight=retuned,
         backlash_estimate=estimate,
+        stiction_static_estimate=bands["stiction_static_estimate"],
+        stiction_dynamic_estimate=bands["stiction_dynamic_estimate"],
         oscillation_threshold=me["oscillation_threshold"],
         reversal_deadband=me["reversal_deadband"],
         tail_fraction=me["tail_fraction"],

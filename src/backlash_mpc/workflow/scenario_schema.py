@@ -245,6 +245,8 @@ IDENTIFY_SOURCES = ("none", "position", "outputs")
 STRATEGIES_TABLE = (
     Key("retuned_move_weight", "inputs", OPTIONAL, _NON_NEGATIVE),
     Key("backlash_estimate", "inputs", OPTIONAL, _NON_NEGATIVE),
+    Key("stiction_static_estimate", "inputs", OPTIONAL, _NON_NEGATIVE),
+    Key("stiction_dynamic_estimate", "inputs", OPTIONAL, _NON_NEGATIVE),
     Key("identify", "choice", "none", choices=IDENTIFY_SOURCES),
 )
 

@@ -402,13 +402,16 @@ def build_hybrid(
     settings: MPCSettings,
     *,
     backlash_estimate: Any = None,
+    stiction_static_estimate: Any = None,
+    stiction_dynamic_estimate: Any = None,
     move_penalty: str = "position",
     command_rate_max: Any = None,
     measured_position: bool = False,
     valve_state: str = "tracked",
 ) -> Strategy:
     """The exact hybrid MPC: the play operator with ``d̂`` in the prediction, planning the
-    commands (``docs/design.md``, "The exact hybrid MPC").
+    commands (``docs/design.md``, "The exact hybrid MPC"); on a plant with a sticky valve the
+    stiction rule with ``f̂_s, f̂_d`` instead (unless only ``backlash_estimate`` is given).
 
     Parameters
     ----------
@@ -421,7 +424,10 @@ def build_hybrid(
     backlash_estimate : float or array_like, shape (m,), optional
         ``d̂`` per input, in input units; default the valves' true backlash (a stiction
         valve's backlash-equivalent ``(f_s + f_d)/2``). Inputs with ``d̂ = 0`` are treated
-        as free of backlash.
+        as free of backlash. Given alone on a sticky plant, the play operator plans with it.
+    stiction_static_estimate, stiction_dynamic_estimate : float or array_like, shape (m,), optional
+        ``f̂_s ≥ f̂_d`` per input (default the valves' true bands, a backlash valve's
+        ``f_s = f_d = d``); either given selects the stiction rule.
     move_penalty : {"position", "command"}, default "position"
         What the move weight ``R`` charges on the backlash valves: the valve's travel ``Δv``
         or the command's travel ``Δc`` (a reversal then costs its ``2d̂``).
@@ -443,7 +449,8 @@ def build_hybrid(
     Raises
     ------
     ValidationError
-        An unknown ``valve_state``, or ``"estimated"`` given with ``measured_position=True``.
+        An unknown ``valve_state``, ``"estimated"`` given with ``measured_position=True`` or
+        with the stiction rule (the estimator knows backlash only).
 
     Examples
     --------
@@ -452,6 +459,12 @@ def build_hybrid(
     >>> strategy = build_hybrid(plant, plant.model, MPCSettings(), move_penalty="command")
     >>> strategy.name, strategy.run(20).steps
     ('hybrid', 20)
+
+    A sticky valve (``f_s = 0.02``, ``f_d = 0.01``): the stiction rule plans, with the true bands.
+
+    >>> sticky = Plant(plant.model, Valve(0.0, -1, 1, stiction_static=0.02, stiction_dynamic=0.01))
+    >>> build_hybrid(sticky, sticky.model, MPCSettings()).info["stiction_estimate"]
+    {'static': [0.02], 'dynamic': [0.01]}
     """
     state = _valve_state(valve_state, measured_position)
     ctrl = HybridMPC(
@@ -459,11 +472,17 @@ def build_hybrid(
         settings,
         valve=plant.valve,
         backlash_estimate=backlash_estimate,
+        stiction_static_estimate=stiction_static_estimate,
+        stiction_dynamic_estimate=stiction_dynamic_estimate,
         move_penalty=move_penalty,
         command_rate_max=command_rate_max,
         measured_position=state != "tracked",
     )
     rate = None if command_rate_max is None else ctrl.command_rate_max.tolist()
+    bands = ctrl.stiction_estimates
+    extra = {}
+    if bands is not None:
+        extra["stiction_estimate"] = {"static": bands[0].tolist(), "dynamic": bands[1].tolist()}
     strategy = _compensating(
         "hybrid",
         ctrl,
@@ -473,8 +492,13 @@ def build_hybrid(
         command_rate_max=rate,
         measured_position=state == "measured",
         valve_state=state,
+        **extra,
     )
     if state == "estimated":
+        if bands is not None:
+            raise ValidationError(
+                "valve_state", "'tracked' or 'measured' with the stiction rule (a sticky valve)", state
+            )
         estimator = ValveStateEstimator(model, ctrl.backlash_estimate, ctrl.command_min, ctrl.command_max)
         strategy = dataclasses.replace(strategy, controller=EstimatedValveState(ctrl, estimator))
     return strategy

@@ -29,6 +29,10 @@ valve with ``f̂_s = f̂_d = d`` is a backlash valve of half-width ``d`` (the ru
 play operator), so a bank that mixes backlash and stiction is given with both bands equal on
 its backlash valves; valves with ``f̂_s = 0`` are ordinary inputs.
 
+**Move limit.** ``move_max`` bounds ``Δv`` as for the play operator, except that a sticky
+valve cannot move less than its smallest slip ``f̂_s − f̂_d + μ``: a limit below that is raised
+to it (so that the valve can move at all; with ``f_d = 0`` every slip is then that size).
+
 **The break-away boundary.** The rule is discontinuous at ``|c − v| = f_s``: the valve sticks
 *at* the band and slips only beyond it. A mixed-integer problem can only write closed sets,
 so the slip rows ask for ``|g⁻| ≥ f_s + μ`` with the margin ``μ = min(10⁻⁵ (c_max − c_min),
@@ -90,8 +94,8 @@ def stiction_rule(v_prev: float, c: float, f_s: float, f_d: float) -> float:
 
     Examples
     --------
-    >>> stiction_rule(0.0, 0.05, 0.05, 0.02), stiction_rule(0.0, 0.06, 0.05, 0.02)
-    (0.0, 0.04)
+    >>> stiction_rule(0.0, 0.05, 0.05, 0.02), stiction_rule(0.0, 0.25, 0.125, 0.0625)
+    (0.0, 0.1875)
     """
     gap = c - v_prev
     if abs(gap) <= f_s:
@@ -177,8 +181,9 @@ class StictionOperator(PlayOperator):
         )
 
     def configure(self, mpc: Any) -> None:
-        """The play operator's checks and constants, then the bands' own: ``f̂_s`` below half
-        the command range, the margin ``μ``, big-M ``B``, and a move limit that allows a slip.
+        """The bands' checks (``f̂_s`` below half the command range), the margin ``μ``, a move
+        limit that allows a slip (one below the smallest slip ``f̂_s − f̂_d + μ`` is raised to it:
+        the valve cannot move less), the play operator's checks and constants, big-M ``B``.
 
         Parameters
         ----------
@@ -189,8 +194,7 @@ class StictionOperator(PlayOperator):
         ------
         ValidationError
             If the bands do not match the inputs, ``f̂_s`` is not below half the command range,
-            a sticky valve lacks finite command limits or largest move, or the move limit is
-            below the smallest slip ``f̂_s − f̂_d + μ``.
+            or a sticky valve lacks finite command limits or a finite largest move.
         """
         m = mpc._m
         if len(self.stiction_static) != m:
@@ -206,18 +210,13 @@ class StictionOperator(PlayOperator):
                     f"a value < half the command range ({half:g})",
                     float(self.stiction_static[j]),
                 )
-        super().configure(mpc)
         fs, fd, crange = self.stiction_static, self.stiction_dynamic, cmax - cmin
-        self.margin = np.where(fs > 0, np.minimum(MARGIN * crange, fs - fd), 0.0)
+        with np.errstate(invalid="ignore"):  # (infinite limits: refused by the checks below)
+            self.margin = np.where(fs > 0, np.minimum(MARGIN * crange, fs - fd), 0.0)
+        # the valve cannot move less than its smallest slip: a move limit below it is raised to it
+        mpc.move_max = np.where(fs > 0, np.maximum(mpc.move_max, fs - fd + self.margin), mpc.move_max)
+        super().configure(mpc)
         self.bigm = np.where(fs > 0, 2 * crange + 2 * fs, 0.0)  # ≥ |g⁻| + f_s
-        for j in (int(x) for x in self.bl):
-            smallest = fs[j] - fd[j] + self.margin[j]
-            if not mpc.move_max[j] >= smallest:
-                raise ValidationError(
-                    f"move_max[{j}]",
-                    f"a move limit >= the smallest slip f_s - f_d ({smallest:g}) on a sticky valve",
-                    float(mpc.move_max[j]),
-                )
         self.preload = self.move_penalty == "command" or bool(np.any(np.isfinite(self.command_rate_max)))
 
     def parameter_blocks(self, mpc: Any) -> list[tuple[str, int]]:
