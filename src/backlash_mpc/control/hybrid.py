@@ -10,7 +10,7 @@ from __future__ import annotations
 from typing import Any
 
 from .._validation import FloatArray
-from ..errors import ValidationTypeError
+from ..errors import ValidationError, ValidationTypeError
 from ..plant.models import LinearModel
 from ..plant.valves import Valve
 from . import hybrid_plan
@@ -58,6 +58,14 @@ class HybridMPC(MPC):
         Solve the convex case as a QP (default True; the stiction rule has none).
     regularisation : float
         Relative size of ``ε`` (scaled by the largest diagonal entry of the move Hessian).
+    noise_hold : float, default 0
+        ``κ ≥ 0``: a backlash valve is not moved for what ``κ`` standard deviations of the
+        measurement noise would ask (an ℓ1 cost on its planned moves that follows the noise,
+        :mod:`.valve_models.noise_hold`); 0 switches it off (then the numpy path runs the
+        step: the compiled kernels have no hold).
+    noise_hold_std : array_like, shape (p,), optional
+        The measurement noise's standard deviation per output for the hold; default
+        estimated from the measurements.
     **overrides
         Single :class:`~backlash_mpc.MPCSettings` fields, replacing the settings'.
 
@@ -101,6 +109,8 @@ class HybridMPC(MPC):
         measured_position: bool = False,
         detect_convex: bool = True,
         regularisation: float = 1e-7,
+        noise_hold: Any = 0.0,
+        noise_hold_std: Any = None,
         **overrides: Any,
     ) -> None:
         if not isinstance(model, LinearModel):
@@ -113,6 +123,10 @@ class HybridMPC(MPC):
         sticky = valve is not None and bool(valve.has_stiction.any())
         play: PlayOperator
         if any(b is not None for b in bands) or (backlash_estimate is None and sticky):
+            if noise_hold not in (None, 0, 0.0):
+                raise ValidationError(
+                    "noise_hold", "0 with the stiction rule (the hold is the play operator's)", noise_hold
+                )
             f_s, f_d = stiction_estimates_from(*bands, valve, m)
             play = StictionOperator(
                 f_s, f_d, move_penalty, command_rate_max, measured_position, regularisation
@@ -120,7 +134,14 @@ class HybridMPC(MPC):
         else:
             d_hat = backlash_estimate_from(backlash_estimate, valve, m)
             play = PlayOperator(
-                d_hat, move_penalty, command_rate_max, measured_position, detect_convex, regularisation
+                d_hat,
+                move_penalty,
+                command_rate_max,
+                measured_position,
+                detect_convex,
+                regularisation,
+                noise_hold,
+                noise_hold_std,
             )
         self.play = play
         super().__init__(model, settings, valve=valve, valve_model=play, **overrides)
@@ -156,6 +177,11 @@ class HybridMPC(MPC):
     def measured_position(self) -> bool:
         """``v(k−1)`` is read from the step's measurement rather than tracked."""
         return self.play.measured_position
+
+    @property
+    def noise_hold(self) -> float:
+        """``κ`` of the noise hold (0: off)."""
+        return self.play.hold.kappa
 
     @property
     def detect_convex(self) -> bool:

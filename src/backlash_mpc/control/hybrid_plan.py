@@ -49,6 +49,7 @@ def convex_qp(self: Any, play: Any) -> MPC | None:
         not play.detect_convex
         or play.move_penalty != "position"
         or np.any(np.isfinite(play.command_rate_max))
+        or play.holding
     ):
         return None
     if not len(play.bl):

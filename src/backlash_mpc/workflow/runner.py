@@ -123,6 +123,8 @@ def scenario_strategy(scenario: Scenario, name: str, model: Any = None, **option
         "command_rate_max": scenario.command_rate_max,
         "measured_position": scenario.measured_position,
         "valve_state": scenario.valve_state,
+        "noise_hold": scenario.noise_hold,
+        "noise_hold_std": scenario.noise_hold_std,
     }
     own = scenario.strategy_options.get(name, {})
     passed = {k: v for k, v in {**shared, **own}.items() if k in declared and k not in options}

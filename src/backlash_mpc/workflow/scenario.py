@@ -115,6 +115,11 @@ class Scenario:
     valve_state : {"tracked", "measured", "estimated"}
         ``controller.valve_state``: where the hybrid takes ``v(k−1)`` from (default
         ``"tracked"``).
+    noise_hold : float, optional
+        ``controller.noise_hold`` (the hybrid's ``κ``; default 3 with ``valve_state =
+        "estimated"``, else 0).
+    noise_hold_std : ndarray, shape (p,), optional
+        ``controller.noise_hold_std`` (default: estimated from the measurements).
     input_units, output_units : tuple of str
         ``plant.input_units`` and ``plant.output_units``, for labels.
     source : str
@@ -190,6 +195,8 @@ class Scenario:
     command_rate_max: FloatArray | None = None
     measured_position: bool = False
     valve_state: str = "tracked"  # the hybrid's v(k-1): "tracked", "measured" or "estimated"
+    noise_hold: float | None = None  # the hybrid's noise hold κ (None: by valve_state)
+    noise_hold_std: FloatArray | None = None
     input_units: tuple[str, ...] = ()  # per input, "" for none (labels only); () when not given
     output_units: tuple[str, ...] = ()
     source: str = ""
@@ -635,6 +642,8 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "", base_dir: Path
         command_rate_max=ctrl.get("command_rate_max"),
         measured_position=ctrl["measured_position"],
         valve_state=ctrl["valve_state"],
+        noise_hold=ctrl.get("noise_hold"),
+        noise_hold_std=ctrl.get("noise_hold_std"),
         input_units=input_units,
         output_units=output_units,
         source=source,

@@ -229,6 +229,8 @@ CONTROLLER = (
     Key("command_rate_max", "inputs", OPTIONAL, {**_POSITIVE, "finite": False}, to="option"),
     Key("measured_position", "bool", BUILDER, to="option"),
     Key("valve_state", "choice", BUILDER, choices=VALVE_STATES, to="option"),
+    Key("noise_hold", "number", OPTIONAL, _NON_NEGATIVE, to="option"),
+    Key("noise_hold_std", "outputs", OPTIONAL, _NON_NEGATIVE, to="option"),
 )
 
 SIMULATION = (

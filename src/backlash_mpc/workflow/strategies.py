@@ -408,6 +408,8 @@ def build_hybrid(
     command_rate_max: Any = None,
     measured_position: bool = False,
     valve_state: str = "tracked",
+    noise_hold: Any = None,
+    noise_hold_std: Any = None,
 ) -> Strategy:
     """The exact hybrid MPC: the play operator with ``d̂`` in the prediction, planning the
     commands (``docs/design.md``, "The exact hybrid MPC"); on a plant with a sticky valve the
@@ -441,6 +443,13 @@ def build_hybrid(
         positioners ("measured"), or an estimate of each valve's band and position from the
         commands and measured outputs, with ``d̂`` as its start
         (:class:`~backlash_mpc.control.valve_state.ValveStateEstimator`, "estimated").
+    noise_hold : float, optional
+        ``κ ≥ 0``: a backlash valve is not moved for what ``κ`` standard deviations of the
+        measurement noise would ask (:mod:`~backlash_mpc.control.valve_models.noise_hold`);
+        default 3 with ``valve_state="estimated"``, else 0 (off).
+    noise_hold_std : float or array_like, shape (p,), optional
+        The noise's standard deviation per output for the hold; default estimated from the
+        measurements.
 
     Returns
     -------
@@ -467,6 +476,12 @@ def build_hybrid(
     {'static': [0.02], 'dynamic': [0.01]}
     """
     state = _valve_state(valve_state, measured_position)
+    sticky = stiction_static_estimate is not None or stiction_dynamic_estimate is not None
+    sticky |= backlash_estimate is None and bool(plant.valve.has_stiction.any())
+    if state == "estimated" and sticky:  # (the estimator and the noise hold know backlash only)
+        raise ValidationError(
+            "valve_state", "'tracked' or 'measured' with the stiction rule (a sticky valve)", state
+        )
     ctrl = HybridMPC(
         model,
         settings,
@@ -477,6 +492,8 @@ def build_hybrid(
         move_penalty=move_penalty,
         command_rate_max=command_rate_max,
         measured_position=state != "tracked",
+        noise_hold=(3.0 if state == "estimated" else 0.0) if noise_hold is None else noise_hold,
+        noise_hold_std=noise_hold_std,
     )
     rate = None if command_rate_max is None else ctrl.command_rate_max.tolist()
     bands = ctrl.stiction_estimates
@@ -492,13 +509,10 @@ def build_hybrid(
         command_rate_max=rate,
         measured_position=state == "measured",
         valve_state=state,
+        noise_hold=ctrl.noise_hold,
         **extra,
     )
     if state == "estimated":
-        if bands is not None:
-            raise ValidationError(
-                "valve_state", "'tracked' or 'measured' with the stiction rule (a sticky valve)", state
-            )
         estimator = ValveStateEstimator(model, ctrl.backlash_estimate, ctrl.command_min, ctrl.command_max)
         strategy = dataclasses.replace(strategy, controller=EstimatedValveState(ctrl, estimator))
     return strategy

@@ -93,6 +93,7 @@ from ..problem import RowBuilder
 from ..solvers import BINARY, INEQUALITY, SolveOutcome
 from ..tuning import require_command_limits
 from .base import KernelPart, ValveModel
+from .noise_hold import NoiseHold
 
 MOVE_PENALTIES = ("position", "command")
 _C, _DOWN, _UP = 0, 1, 2  # positions within a (move, valve) block of extras
@@ -207,6 +208,8 @@ class PlayOperator(ValveModel):
         measured_position: bool = False,
         detect_convex: bool = True,
         regularisation: float = 1e-7,
+        noise_hold: Any = 0.0,
+        noise_hold_std: Any = None,
     ) -> None:
         if move_penalty not in MOVE_PENALTIES:
             raise ValidationError("move_penalty", "'position' or 'command'", move_penalty)
@@ -224,6 +227,7 @@ class PlayOperator(ValveModel):
         self.fast_convex: Any = None  # its compiled step, paired with the hybrid's
         self.box: tuple[FloatArray, FloatArray] = (np.zeros(0), np.zeros(0))  # (set with convex)
         self.box_l: list[tuple[int, float, float]] = []
+        self.hold_setting = (noise_hold, noise_hold_std)
 
     def configure(self, mpc: Any) -> None:
         """The command rate, the largest moves and the big-M constants (and their checks);
@@ -286,6 +290,8 @@ class PlayOperator(ValveModel):
             else np.zeros(m)
         )
         self.R_position = user_R - self.R_command  # what the MPC puts on Δv
+        self.hold = NoiseHold(*self.hold_setting, mpc._p)
+        self.holding = self.has_step_bounds = self.hold.on and len(bl) > 0
 
     def move_weight(self, mpc: Any) -> FloatArray:
         """The weight on the position's moves (``R`` but where the ``"command"`` penalty moves it
@@ -515,6 +521,8 @@ class PlayOperator(ValveModel):
             The controller.
         """
         self.convex = hybrid_plan.convex_qp(mpc, self)
+        if self.holding:
+            self.hold.calibrate(mpc, self.blj)
 
     # --- state -----------------------------------------------------------------------------
 
@@ -533,6 +541,7 @@ class PlayOperator(ValveModel):
         """
         nb = len(self.bl)
         self.xtheta = np.zeros(4 * nb)
+        self.hold.reset()
         self.engaged = np.zeros(nb)  # measured mode: +1 up, −1 down, 0 not engaged
         self.seen_up = self.backlash_estimate[self.bl].copy()  # measured mode: each side's gap when
         self.seen_down = self.backlash_estimate[self.bl].copy()  # last engaged there (d̂ before)
@@ -590,7 +599,22 @@ class PlayOperator(ValveModel):
             The last command, the gaps and the contact per backlash valve.
         """
         self.gaps(mpc)
+        if self.holding:
+            self.hold.decide(mpc._theta, mpc._theta[mpc._sl_y] - mpc._C @ mpc._x)
         return self.xtheta
+
+    def step_bounds(self, mpc: Any, lower: FloatArray, upper: FloatArray) -> None:
+        """The noise hold: the first move of each held backlash valve is zero.
+
+        Parameters
+        ----------
+        mpc : HybridMPC
+            The controller.
+        lower, upper : ndarray
+            The step's bounds (in place).
+        """
+        for j, move in self.hold.fixed_moves(self.blj):
+            lower[j] = upper[j] = min(max(move, lower[j]), upper[j])
 
     def take_position(self, mpc: Any, position: Any) -> None:
         """A measured ``v(k−1)``: correct the model's last state update and the engagement.
@@ -746,6 +770,7 @@ class PlayOperator(ValveModel):
                 v = min(max(v_prev, c - gp), c + gm)  # the play operator on what is sent
                 u_new[j] = v
                 du[j] = v - v_prev
+                self.hold.moved(b)
             else:  # a hold is a hold
                 du[j] = 0.0
                 u_new[j] = v_prev
@@ -765,6 +790,8 @@ class PlayOperator(ValveModel):
         KernelPart
             The ``"hybrid"`` kernel's part.
         """
+        if self.holding:  # (the kernels have no noise hold: the numpy path runs)
+            return None
         ints = [0 if self.measured_position else 1, len(self.bin_list)]
         ints += self.blj + self.up0 + self.dn0
         for cs in self.c_list:

@@ -1,0 +1,269 @@
+"""The noise hold of the hybrid MPC: a backlash valve is not moved for what measurement noise
+alone asks (``noise_hold``; ``docs/design.md``, "Measurement noise and the hybrid").
+
+With the DMC bias estimator every noise sample is read as a new output disturbance, and the
+plan answers it with a small move. An ideal valve wiggles; a backlash valve planned exactly by
+the hybrid wiggles too, each reversal costing its command a crossing of the dead band
+(``2 d̂``) and the valve a reversal of its stem.
+
+The hold is a sequential test on the first move the plan asks of each backlash valve. Its
+*demand* ``a_j(k)`` is the first move of the unconstrained plan (a linear map of θ, the ideal
+loop's move, which the hybrid reproduces in positions). White output noise alone gives it a
+standard deviation ``s_j = sqrt(Σ_i K_ji² σ_i²)`` (``K`` its gain on the output bias, ``σ_i``
+the noise per output). Since the valve last moved, the demands' sum ``S_j`` over ``n_j``
+samples is tested: the valve may move when ``|S_j| > κ s_j √n_j`` (the mean demand is ``κ``
+of its own standard deviations from zero), and is held (its first move bounded to zero, the
+plan re-made around it) otherwise. A real need passes in a few samples (a large one at once),
+a small persistent offset after ``n ≈ (κ s / a)²`` samples, noise rarely. Once the test passes,
+the move is the hybrid's own plan's.
+
+``κ`` is the ``noise_hold`` setting (default 3 for ``valve_state = "estimated"``, else 0: off).
+``σ`` is given (``noise_hold_std``) or estimated from the output bias (:class:`NoiseLevel`), so
+a plant without noise has ``s = 0``, every test passes and the hybrid keeps its exact plan.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ..._validation import FloatArray, as_scalar, as_vector
+
+_WINDOW = 64  # samples of the noise estimate
+#: ``−median(Δ²n(k) Δ²n(k−1)) / σ²`` for white normal noise ``n`` (the product of two normal
+#: variables of variance ``6 σ²`` and correlation ``−2/3``; checked by simulation in the tests)
+_MEDIAN_PRODUCT = 1.477
+_MIN_SAMPLES = 4  # until then the estimate is 0 (no hold)
+
+
+class NoiseLevel:
+    """The measurement noise's standard deviation per output, estimated from the output bias
+    ``b(k) = y(k) − C x̂(k)`` over the last 64 samples.
+
+    White noise ``n`` makes successive second differences anti-correlated (correlation
+    ``−2/3``): the median of the products ``Δ²n(k) Δ²n(k−1)`` is ``−1.477 σ²``. What the bias
+    does besides (the unmeasured disturbances, a model's error) is smooth: its second
+    differences are small and alike, their products ``≥ 0``, and a ramp gives none at all;
+    the kink where a delayed response sets in is one or two products, which the median
+    ignores. The estimate is ``σ̂² = max(0, −median(Δ²b(k) Δ²b(k−1)) / 1.477)`` over the
+    window: 0 for a smooth bias, the noise's for white noise. 0 until 4 samples have come.
+
+    Parameters
+    ----------
+    p : int
+        The number of outputs.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> level = NoiseLevel(1)
+    >>> rng = np.random.default_rng(0)
+    >>> for k in range(200):
+    ...     sigma = level.update(np.array([0.01 * k + 0.002 * rng.standard_normal()]))
+    >>> round(float(sigma[0]), 3)  # the ramp is not noise: about 0.002
+    0.002
+    """
+
+    def __init__(self, p: int) -> None:
+        self.p = p
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the samples seen."""
+        self._last = np.full((2, self.p), np.nan)
+        self._d = np.zeros((_WINDOW, self.p))
+        self._n = 0
+        self.sigma = np.zeros(self.p)
+
+    def update(self, bias: FloatArray) -> FloatArray:
+        """Take this sample's bias; return the estimate ``σ̂`` (shape (p,)).
+
+        Parameters
+        ----------
+        bias : ndarray, shape (p,)
+            ``y(k) − C x̂(k)``.
+
+        Returns
+        -------
+        ndarray, shape (p,)
+            The noise's standard deviation per output (0 until 4 samples have come).
+        """
+        if not np.all(np.isfinite(bias)):
+            return self.sigma
+        if np.all(np.isfinite(self._last)):
+            d = self._d
+            d[:-1] = d[1:]
+            d[-1] = bias - 2.0 * self._last[1] + self._last[0]
+            self._n += 1
+            if self._n >= _MIN_SAMPLES:
+                seen = d[-min(self._n, _WINDOW) :]
+                products = np.median(seen[1:] * seen[:-1], axis=0)
+                self.sigma = np.sqrt(np.maximum(-products / _MEDIAN_PRODUCT, 0.0))
+        self._last[0] = self._last[1]
+        self._last[1] = bias
+        return self.sigma
+
+
+class NoiseHold:
+    """The hold decision per backlash valve, each step (see the module's docstring).
+
+    Parameters
+    ----------
+    kappa : float
+        ``κ ≥ 0``: the test's threshold in standard deviations (0: off).
+    noise_std : array_like, shape (p,), optional
+        The noise's standard deviation per output; default estimated (:class:`NoiseLevel`).
+    p : int
+        The number of outputs.
+
+    Raises
+    ------
+    ValidationError
+        ``kappa`` negative or not finite, ``noise_std`` of the wrong shape or negative.
+
+    Examples
+    --------
+    A valve whose demand is 0.5 × the bias, with noise 0.002 (s = 0.001): a demand of
+    0.002 is held (2 s at one sample), a persistent one of 0.002 passes at the third sample
+    (3 × 0.002 > 3 · 0.001 · √3), and after a move the count starts again.
+
+    >>> import numpy as np
+    >>> hold = NoiseHold(3.0, [0.002], 1)
+    >>> hold.gains(np.array([[0.5, 0.0]]), np.array([[0.5]]))  # a = 0.5 θ[0], K = 0.5
+    >>> for k in range(3):
+    ...     hold.decide(np.array([0.004, 1.0]), np.zeros(1))
+    ...     print(k, hold.held_now([0]))
+    0 [0]
+    1 [0]
+    2 []
+    >>> hold.moved(0)
+    >>> hold.decide(np.array([0.004, 1.0]), np.zeros(1)); hold.held_now([0])
+    [0]
+    """
+
+    def __init__(self, kappa: Any, noise_std: Any, p: int) -> None:
+        self.kappa = as_scalar("noise_hold", kappa, minimum=0.0)
+        self.fixed = None if noise_std is None else as_vector("noise_hold_std", noise_std, p, minimum=0.0)
+        self.level = NoiseLevel(p)
+        self.gains(np.zeros((0, 1)), np.zeros((0, p)))
+
+    @property
+    def on(self) -> bool:
+        """Whether the hold is switched on (``κ > 0``)."""
+        return self.kappa > 0
+
+    def gains(self, demand: FloatArray, bias_gain: FloatArray) -> None:
+        """Set the demands' map of θ and their gains on the output bias (and reset).
+
+        Parameters
+        ----------
+        demand : ndarray, shape (valves, n_parameters)
+            ``a = demand @ θ`` per backlash valve (θ with the measurement in the bias's slot).
+        bias_gain : ndarray, shape (valves, p)
+            ``K``: the demands' gains on the output bias.
+        """
+        self.demand = demand
+        self.gain_sq = bias_gain * bias_gain
+        self.reset()
+
+    def calibrate(self, mpc: Any, valves: list[int]) -> None:
+        """The demands of a controller's backlash valves: the first moves of its unconstrained
+        plan, ``−(H_zz⁻¹ F_z θ)_j`` with the bias ``y − C x̂`` folded in.
+
+        Parameters
+        ----------
+        mpc : MPC
+            The controller (its moves' Hessian block and linear term's map).
+        valves : list of int
+            The backlash valves (their first moves are these indices).
+        """
+        nz, lay = mpc._nz, mpc._lay
+        G = -np.linalg.solve(mpc._H[:nz, :nz], mpc._F[:nz])[valves]
+        K = G[:, lay["b"]].copy()
+        G[:, lay["x"]] -= K @ mpc._C  # θ carries y where the cost has b = y − C x̂
+        self.gains(G, K)
+
+    def reset(self) -> None:
+        """Forget the noise estimate and the sums."""
+        self.level.reset()
+        nb = self.demand.shape[0]
+        self.total = np.zeros(nb)
+        self.count = np.zeros(nb)
+        self.hold = np.zeros(nb, dtype=bool)
+        self.was_held = np.zeros(nb, dtype=bool)  # held by the test since the last move
+        self.alone = np.zeros(nb, dtype=bool)
+
+    def decide(self, theta: FloatArray, bias: FloatArray) -> None:
+        """This step's test per backlash valve (read by :meth:`held_now`).
+
+        Parameters
+        ----------
+        theta : ndarray, shape (n_parameters,)
+            The step's θ.
+        bias : ndarray, shape (p,)
+            ``y(k) − C x̂(k)`` (taken by the noise estimate unless the noise is given).
+        """
+        sigma = self.fixed if self.fixed is not None else self.level.update(bias)
+        s = np.sqrt(self.gain_sq @ (sigma * sigma))
+        self.was_held |= self.hold
+        a = self.demand @ theta
+        self.total += a
+        self.count += 1.0
+        self.hold = np.abs(self.total) <= self.kappa * s * np.sqrt(self.count)
+        self.hold &= s > 0
+        # the need has changed since the hold began: this sample's demand is off their mean
+        self.alone = np.abs(a - self.total / self.count) > self.kappa * s
+
+    def held_now(self, valves: list[int]) -> list[int]:
+        """The valves (of ``valves``, one per backlash valve) held this step.
+
+        Parameters
+        ----------
+        valves : list of int
+            The backlash valves' indices.
+
+        Returns
+        -------
+        list of int
+            Those held.
+        """
+        return [j for b, j in enumerate(valves) if self.hold[b]]
+
+    def fixed_moves(self, valves: list[int]) -> list[tuple[int, float]]:
+        """The first moves fixed this step: 0 for a held valve; the mean demand since the last
+        move for one that passes the test after being held (its noise ``s/√n``, not the
+        latest sample's ``s``).
+
+        Parameters
+        ----------
+        valves : list of int
+            The backlash valves' indices.
+
+        Returns
+        -------
+        list of (int, float)
+            ``(valve, first move)`` for each valve whose move is fixed.
+        """
+        out = []
+        for b, j in enumerate(valves):
+            if self.hold[b]:
+                out.append((j, 0.0))
+            elif self.was_held[b] and not self.alone[b]:
+                out.append((j, float(self.total[b] / self.count[b])))
+        return out
+
+    def moved(self, b: int) -> None:
+        """Backlash valve ``b`` moved this step: its sums start again.
+
+        Parameters
+        ----------
+        b : int
+            The backlash valve (its index among them).
+        """
+        self.total[b] = 0.0
+        self.count[b] = 0.0
+        self.was_held[b] = False
+
+
+__all__ = ["NoiseHold", "NoiseLevel"]

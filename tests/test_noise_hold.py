@@ -1,0 +1,127 @@
+"""The hybrid's noise hold (``noise_hold``): the noise level estimated from the output bias, the
+sequential test, and the closed loop under measurement noise on a plant of this file's own
+(issue 23: no more valve reversals than the MIQP, at no higher IAE)."""
+
+from __future__ import annotations
+
+import tomllib
+
+import numpy as np
+import pytest
+
+from backlash_mpc import HybridMPC, MPCSettings, Plant, StepChange, TransferMatrix, Valve, build_strategy
+from backlash_mpc.control.valve_models.noise_hold import NoiseHold, NoiseLevel
+from backlash_mpc.errors import ValidationError
+from backlash_mpc.sim import metrics
+from backlash_mpc.workflow.scenario import ScenarioError, scenario_from_dict
+from plants import TINY_TOML
+
+# a 2 x 2 plant written for these tests (no shipped case): the first valve has a band
+PLANT = TransferMatrix(
+    [[2.0, -0.9], [0.7, 1.4]], [[9.0, 14.0], [11.0, 7.0]], [[1.0, 2.0], [2.0, 1.0]]
+).discretize(1.0)
+D_TRUE = 0.02
+
+
+@pytest.mark.parametrize("sigma", [0.001, 0.01])
+def test_the_noise_level_is_the_noise_s_and_not_the_signal_s(sigma: float) -> None:
+    rng = np.random.default_rng(3)
+    k = np.arange(400)
+    smooth = np.stack([0.5 * (1 - np.exp(-np.maximum(k - 50, 0) / 12.0)), 0.002 * k], axis=1)
+    level = NoiseLevel(2)
+    for y in smooth + sigma * rng.standard_normal((400, 2)):
+        est = level.update(y)
+    np.testing.assert_allclose(est, sigma, rtol=0.25)
+    quiet = NoiseLevel(2)
+    for y in smooth:
+        est = quiet.update(y)
+    assert np.all(est < 1e-9)  # a smooth signal is no noise
+
+
+def test_the_noise_level_skips_a_lost_sample_and_waits_for_data() -> None:
+    level = NoiseLevel(1)
+    assert level.update(np.array([0.1])).tolist() == [0.0]
+    assert level.update(np.array([np.nan])).tolist() == [0.0]
+
+
+def test_a_held_demand_passes_once_it_persists_and_a_large_one_at_once() -> None:
+    hold = NoiseHold(3.0, [0.01], 1)
+    hold.gains(np.array([[1.0, 0.0]]), np.array([[1.0]]))  # s = 0.01
+    held = []
+    for _ in range(12):
+        hold.decide(np.array([0.01, 1.0]), np.zeros(1))  # a need of one s each sample
+        held.append(bool(hold.held_now([0])))
+    # |S| = 0.01 n > 0.03 √n from n = 10 on: nine samples held, then the mean moves
+    assert held == [True] * 9 + [False] * 3
+    assert hold.fixed_moves([0]) == [(0, pytest.approx(0.01))]
+    hold.moved(0)
+    hold.decide(np.array([0.05, 1.0]), np.zeros(1))  # five s at once: the plan's own move
+    assert hold.held_now([0]) == [] and hold.fixed_moves([0]) == []
+
+
+def test_without_noise_the_hold_never_holds() -> None:
+    hold = NoiseHold(3.0, [0.0], 1)
+    hold.gains(np.array([[1.0, 0.0]]), np.array([[1.0]]))
+    hold.decide(np.array([1e-9, 1.0]), np.zeros(1))
+    assert hold.held_now([0]) == []
+
+
+def closed_loop(name: str, noise: float, **options) -> tuple[float, int, bool]:
+    plant = Plant(PLANT, Valve([D_TRUE, 0.0], -1, 1))
+    settings = MPCSettings(prediction_horizon=20, control_horizon=2, move_weight=0.3, irv_weight=0.0)
+    strategy = build_strategy(name, plant, settings, **options)
+    res = strategy.run(
+        300,
+        setpoint_changes=[StepChange(at_sample=10, channel="y1", value=0.3)],
+        disturbances=[StepChange(at_sample=150, channel="u2", value=0.05)],
+        noise_std=noise,
+        seed=4,
+    )
+    m = metrics.compute(res, cycle_valves=["u1"]).to_dict()
+    return float(m["iae_weighted"]), int(m["valve_reversals"]["u1"]), bool(m["limit_cycle"])
+
+
+@pytest.mark.parametrize("ratio", [0.5, 1.0, 1.5])
+def test_under_noise_the_estimating_hybrid_reverses_less_than_the_miqp_at_no_higher_iae(ratio: float) -> None:
+    d_hat = [ratio * D_TRUE, 0.0]
+    miqp_iae, miqp_rev, _ = closed_loop("miqp", 0.002, backlash_estimate=d_hat)
+    iae, rev, _ = closed_loop("hybrid", 0.002, backlash_estimate=d_hat, valve_state="estimated")
+    free_iae, free_rev, _ = closed_loop(
+        "hybrid", 0.002, backlash_estimate=d_hat, valve_state="estimated", noise_hold=0.0
+    )
+    assert rev <= miqp_rev and iae <= miqp_iae, (rev, miqp_rev, iae, miqp_iae)
+    assert rev < free_rev / 3, (rev, free_rev)  # the hold is what does it
+    assert iae <= 1.3 * free_iae
+
+
+def test_without_noise_the_held_hybrid_is_the_exact_one() -> None:
+    """A measured position and the model right: the bias is smooth, the noise estimate 0, and
+    the hold (numpy path) gives the plan of the hybrid without it (compiled or not)."""
+    options = {"backlash_estimate": [D_TRUE, 0.0], "valve_state": "measured"}
+    held = closed_loop("hybrid", 0.0, noise_hold=3.0, **options)
+    free = closed_loop("hybrid", 0.0, **options)
+    assert held[0] == pytest.approx(free[0], rel=1e-9) and held[1] == free[1]
+
+
+def test_the_settings_are_checked_and_say_what_is_wrong() -> None:
+    with pytest.raises(ValidationError, match="noise_hold"):
+        HybridMPC(PLANT, valve=Valve([D_TRUE, 0.0], -1, 1), noise_hold=-1.0)
+    with pytest.raises(ValidationError, match="noise_hold_std"):
+        HybridMPC(PLANT, valve=Valve([D_TRUE, 0.0], -1, 1), noise_hold=3.0, noise_hold_std=[0.1])
+    hybrid = HybridMPC(PLANT, valve=Valve([D_TRUE, 0.0], -1, 1), noise_hold=2.0)
+    assert hybrid.noise_hold == 2.0
+    text = TINY_TOML.replace("[controller]\n", "[controller]\nnoise_hold = -1\n")
+    with pytest.raises(ScenarioError, match=r"controller\.noise_hold"):
+        scenario_from_dict(tomllib.loads(text.replace('run = ["standard"]', 'run = ["hybrid"]')))
+    text = TINY_TOML.replace(
+        "[controller]\n", "[controller]\nnoise_hold = 2.5\nnoise_hold_std = [0.001, 0.002]\n"
+    )
+    scenario = scenario_from_dict(tomllib.loads(text))
+    assert scenario.noise_hold == 2.5 and list(scenario.noise_hold_std) == [0.001, 0.002]
+
+
+def test_the_hold_defaults_by_valve_state() -> None:
+    plant = Plant(PLANT, Valve([D_TRUE, 0.0], -1, 1))
+    assert build_strategy("hybrid", plant, valve_state="estimated").info["noise_hold"] == 3.0
+    assert build_strategy("hybrid", plant, valve_state="measured").info["noise_hold"] == 0.0
+    assert build_strategy("hybrid", plant, noise_hold=1.5).info["noise_hold"] == 1.5
