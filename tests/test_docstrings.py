@@ -56,6 +56,7 @@ COMPLETE = [
     "backlash_mpc.bench.valve_state",
     "backlash_mpc.control.valve_models.base",
     "backlash_mpc.control.valve_models.deadband",
+    "backlash_mpc.control.valve_models.noise_hold",
     "backlash_mpc.control.valve_models.play",
     "backlash_mpc.control.valve_models.stiction",
     "backlash_mpc.control.valve_state",

@@ -171,6 +171,10 @@ class PlayOperator(ValveModel):
         ``[c_min + d̂, c_max − d̂]``) as a QP.
     regularisation : float, default 1e-7
         The binaries' regularisation, relative to the move Hessian's scale (positive).
+    noise_hold : float, default 0
+        ``κ`` of the noise hold (:mod:`.noise_hold`; 0: off).
+    noise_hold_std : array_like, shape (p,), optional
+        The noise per output for the hold (default: estimated from the measurements).
 
     Raises
     ------
@@ -770,7 +774,8 @@ class PlayOperator(ValveModel):
                 v = min(max(v_prev, c - gp), c + gm)  # the play operator on what is sent
                 u_new[j] = v
                 du[j] = v - v_prev
-                self.hold.moved(b)
+                if self.holding:
+                    self.hold.moved(b)
             else:  # a hold is a hold
                 du[j] = 0.0
                 u_new[j] = v_prev
