@@ -422,7 +422,7 @@ def per_signal_keys(kind: str) -> set[str]:
     Examples
     --------
     >>> sorted(per_signal_keys("outputs"))[:3]
-    ['controller.output_max', 'controller.output_min', 'controller.output_weight']
+    ['controller.noise_hold_std', 'controller.output_max', 'controller.output_min']
     >>> "valves.backlash" in per_signal_keys("inputs")
     True
     """
