@@ -108,6 +108,9 @@ def test_the_settings_are_checked_and_say_what_is_wrong() -> None:
         HybridMPC(PLANT, valve=Valve([D_TRUE, 0.0], -1, 1), noise_hold=-1.0)
     with pytest.raises(ValidationError, match="noise_hold_std"):
         HybridMPC(PLANT, valve=Valve([D_TRUE, 0.0], -1, 1), noise_hold=3.0, noise_hold_std=[0.1])
+    sticky = Valve([0.0, 0.0], -1, 1, stiction_static=[0.03, 0.0], stiction_dynamic=[0.01, 0.0])
+    with pytest.raises(ValidationError, match="noise_hold"):
+        HybridMPC(PLANT, valve=sticky, noise_hold=3.0)
     hybrid = HybridMPC(PLANT, valve=Valve([D_TRUE, 0.0], -1, 1), noise_hold=2.0)
     assert hybrid.noise_hold == 2.0
     text = TINY_TOML.replace("[controller]\n", "[controller]\nnoise_hold = -1\n")

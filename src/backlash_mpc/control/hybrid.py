@@ -60,9 +60,9 @@ class HybridMPC(MPC):
         Relative size of ``ε`` (scaled by the largest diagonal entry of the move Hessian).
     noise_hold : float, default 0
         ``κ ≥ 0``: a backlash valve is not moved for what ``κ`` standard deviations of the
-        measurement noise would ask (an ℓ1 cost on its planned moves that follows the noise,
-        :mod:`.valve_models.noise_hold`); 0 switches it off (then the numpy path runs the
-        step: the compiled kernels have no hold).
+        measurement noise would ask (a sequential test on the plan's demands,
+        :mod:`.valve_models.noise_hold`); 0 switches it off. With it on, the numpy path runs
+        the step (the compiled kernels have no hold). Must be 0 with the stiction rule.
     noise_hold_std : array_like, shape (p,), optional
         The measurement noise's standard deviation per output for the hold; default
         estimated from the measurements.
