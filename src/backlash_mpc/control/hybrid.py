@@ -61,7 +61,7 @@ class HybridMPC(MPC):
     noise_hold : float, default 0
         ``κ ≥ 0``: a backlash valve is not moved for what ``κ`` standard deviations of the
         measurement noise would ask (a sequential test on the plan's demands,
-        :mod:`.valve_models.noise_hold`); 0 switches it off. With it on, the numpy path runs
+        :class:`~.valve_models.noise_hold.NoiseHold`); 0 switches it off. With it on, the numpy path runs
         the step (the compiled kernels have no hold). Must be 0 with the stiction rule.
     noise_hold_std : array_like, shape (p,), optional
         The measurement noise's standard deviation per output for the hold; default

@@ -445,7 +445,7 @@ def build_hybrid(
         (:class:`~backlash_mpc.control.valve_state.ValveStateEstimator`, "estimated").
     noise_hold : float, optional
         ``κ ≥ 0``: a backlash valve is not moved for what ``κ`` standard deviations of the
-        measurement noise would ask (:mod:`~backlash_mpc.control.valve_models.noise_hold`);
+        measurement noise would ask (:class:`~backlash_mpc.control.valve_models.noise_hold.NoiseHold`);
         default 3 with ``valve_state="estimated"``, else 0 (off).
     noise_hold_std : float or array_like, shape (p,), optional
         The noise's standard deviation per output for the hold; default estimated from the

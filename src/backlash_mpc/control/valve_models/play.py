@@ -172,7 +172,7 @@ class PlayOperator(ValveModel):
     regularisation : float, default 1e-7
         The binaries' regularisation, relative to the move Hessian's scale (positive).
     noise_hold : float, default 0
-        ``κ`` of the noise hold (:mod:`.noise_hold`; 0: off).
+        ``κ`` of the noise hold (:class:`~.noise_hold.NoiseHold`; 0: off).
     noise_hold_std : array_like, shape (p,), optional
         The noise per output for the hold (default: estimated from the measurements).
 
