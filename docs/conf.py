@@ -47,6 +47,7 @@ exclude_patterns = [
     "cycle-map/**",
     "study/**",
     "stiction-study/**",
+    "stiction-true-study/**",
     "wear-study/**",
     "valve-state-study/**",
     "bench/**",

@@ -222,6 +222,7 @@ PAGES = {
     "cycle-map.md": lambda: study_set_summary("cycle-map", "cycle-map"),
     "robustness.md": lambda: study_summary("robustness", "study"),
     "stiction.md": lambda: study_summary("stiction", "stiction-study"),
+    "stiction-true.md": lambda: study_set_summary("stiction-true", "stiction-true-study"),
     "wear.md": lambda: study_summary("wear", "wear-study"),
     "valve-state.md": lambda: study_set_summary("valve-state", "valve-state-study"),
     "bench.md": lambda: bench_summary("bench/bench.json"),
