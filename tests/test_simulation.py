@@ -295,6 +295,38 @@ def test_simulate_resets_the_valve() -> None:
     np.testing.assert_array_equal(res.v, 0.0)
 
 
+def test_simulate_prepares_the_controller_after_its_reset_and_before_the_first_step() -> None:
+    """The compiled step's set-up (``prepare``) runs outside the loop: the first sample of a
+    closed loop took ~0.4 ms (the set-up, in the step) against ~12 µs for the rest. A set-up
+    made before the run is kept (``ensure_prepared``)."""
+
+    class Spy(MPC):
+        events: list[str]
+
+        def reset(self, u0: Any = None, command0: Any = None) -> None:
+            super().reset(u0, command0)
+            self.events = [*getattr(self, "events", []), "reset"]
+
+        def prepare(self) -> None:
+            super().prepare()
+            self.events.append("prepare")
+
+        def step(self, measurement: Any, setpoint: Any = None) -> StepResult:
+            self.events.append("step" if self._fast is not None else "step before the set-up")
+            return super().step(measurement, setpoint)
+
+    ctrl = Spy(WB, WB_SETTINGS)
+    ctrl.events = []
+    res = simulate(WB, Valve([0.0, 0.0], -1, 1), ctrl, 3)
+    assert ctrl.events == ["reset", "prepare", "step", "step", "step"]
+    assert res.success.all()
+    ctrl.events = []
+    simulate(WB, Valve([0.0, 0.0], -1, 1), ctrl, 2)  # set up already: not again
+    assert ctrl.events == ["reset", "step", "step"]
+    # a controller without ``prepare`` (the protocol does not require one) runs as before
+    assert simulate(WB, Valve([0.0, 0.0], -1, 1), Scripted(np.zeros((1, 2)), 2), 3).success.all()
+
+
 # --------------------------------------------------------------------------------------
 # Simulation input validation
 # --------------------------------------------------------------------------------------

@@ -310,6 +310,11 @@ class Recorder:
         """
         self.mpc.reset(u0, command0)
 
+    def ensure_prepared(self) -> None:
+        """Set up the controller's compiled step unless it is (the simulator calls it after
+        the reset, so that the first timed step does not include it)."""
+        self.mpc.ensure_prepared()
+
     def step(self, y: Any, r: Any = None) -> Any:
         """One step of the controller, timed (its problem first, with ``record``).
 

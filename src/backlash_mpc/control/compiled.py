@@ -65,6 +65,13 @@ class CompiledStep:
         self._fast_seen: list[Any] = [None, None]  # the command and direction the kernel holds
         self._vm.prepared(self, self._fast)
 
+    def ensure_prepared(self) -> None:
+        """:meth:`prepare` if the next step would (nothing set up yet, or a new solver
+        adapter); a set-up already made is kept. The simulator calls it after the reset, so
+        that the first sample of a loop does not pay for the set-up."""
+        if self._fast_for is not self._solver:
+            self.prepare()
+
     def _compiled_step(self) -> Any:
         """The compiled step and its fixed arguments, where it applies: numba installed, DAQP
         through its C API with an adapter nobody has wrapped, a compiled estimator and a valve

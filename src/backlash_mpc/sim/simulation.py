@@ -413,7 +413,9 @@ def simulate(
         The plant's valves; reset to their initial position first.
     controller
         Anything with ``reset(u0, command0)`` and ``step(measurement, r) -> StepResult``
-        (the :class:`~backlash_mpc.control.base.Controller` protocol).
+        (the :class:`~backlash_mpc.control.base.Controller` protocol). One that also has
+        ``ensure_prepared()`` (the MPCs: their compiled step's set-up) gets it called after the
+        reset, so that the first sample does not pay for the set-up.
     steps : int
         Number of samples ``N``.
     disturbances : sequence of StepChange
@@ -485,6 +487,9 @@ def simulate(
             f"<{controller.n_inputs} inputs, {controller.n_outputs} outputs>",
         )
     controller.reset(sim.position.copy(), sim.command0.copy())
+    prepare = getattr(controller, "ensure_prepared", None)
+    if callable(prepare):  # set-up outside the loop: the first sample is then as fast as the rest
+        prepare()
     # the bands at the start (a valve with changes ends the run with its last ones)
     bands = (valve.backlash.copy(), valve.stiction_static.copy(), valve.stiction_dynamic.copy())
 
