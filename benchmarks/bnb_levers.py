@@ -18,6 +18,13 @@ as recorded, and again with one lever at a time:
     positive semidefinite, so every integral point costs at least that); the nodes counted
     are then the relaxation and the incumbents' QPs.
 
+``search``, ``search+bound``, ``best-first+bound``
+    Our own branch and bound in Python around DAQP's QP relaxations (binaries as plain
+    bounds, fixed by equal bounds per node): depth first with DAQP's own rule (the first
+    fractional binary in index order, its nearer end first), without and with that bound at
+    every node (a node is pruned when its bound is within 1e-9, relative, of the incumbent's
+    cost), and best first with the bound. A node is one relaxation solved.
+
 For each it reports the median and mean nodes and the largest objective difference against
 the recorded problem's own optimum (relative to ``max(|J|, 1e-6)``, as the bench compares).
 Writes ``bnb_levers.json`` into ``--out``.
@@ -26,6 +33,7 @@ Writes ``bnb_levers.json`` into ``--out``.
 from __future__ import annotations
 
 import argparse
+import heapq
 import json
 import os
 from pathlib import Path
@@ -95,7 +103,62 @@ def levers(S: Instances, k: int, prev: Any) -> dict[str, tuple[int, float]]:
         out["hold proof"] = (1 + nq, fi)
     else:
         out["hold proof"] = (1 + nq + n0, f0)
+    for name, strengthen, best_first in (
+        ("search", False, False),
+        ("search+bound", True, False),
+        ("best-first+bound", True, True),
+    ):
+        fval, nodes = search(S, k, strengthen, best_first)
+        out[name] = (nodes, fval)
     return out
+
+
+def search(S: Instances, k: int, strengthen: bool, best_first: bool) -> tuple[float, int]:
+    """Our branch and bound on instance ``k``: the optimum's cost and the nodes."""
+    b = S.binaries
+    eps = S.H[b[0], b[0]] / 2
+    sense = np.array([0 if int(x) == BINARY else DAQP_SENSE[int(x)] for x in S.kind], dtype=np.intc)
+    model = daqp.Model()
+    model.settings = {"presolve": 0}
+    lo0, up0 = S.lower[k].copy(), S.upper[k].copy()
+    model.setup(*(np.ascontiguousarray(a, dtype=float) for a in (S.H, S.f[k], S.A, up0, lo0)), sense)
+    best, nodes, count = np.inf, 0, 0
+    open_: list[tuple[float, int, dict[int, float]]] = [(-np.inf, 0, {})]
+    while open_:
+        bound, _, fixed = heapq.heappop(open_) if best_first else open_.pop()
+        cut = best - 1e-9 * max(1e-3, abs(best))
+        if bound >= cut:
+            continue
+        lo, up = lo0.copy(), up0.copy()
+        for i, value in fixed.items():
+            lo[i] = up[i] = value
+        model.update(bupper=up, blower=lo)
+        x, fval, flag, _ = model.solve()
+        nodes += 1
+        if flag <= 0:
+            continue
+        free = [int(i) for i in b if int(i) not in fixed]
+        gap = [min(x[i], 1 - x[i]) for i in free]
+        if strengthen:
+            fval_b = fval + eps * sum(max(g, 0.0) ** 2 for g in gap)
+        else:
+            fval_b = fval
+        if fval_b >= cut:
+            continue
+        frac = [i for i, g in zip(free, gap, strict=True) if g > 1e-6]
+        if not frac:
+            best = min(best, fval)
+            continue
+        i = frac[0]
+        near = 1.0 if x[i] > 0.5 else 0.0
+        children = [{**fixed, i: 1.0 - near}, {**fixed, i: near}]  # (the nearer end popped first)
+        for child in children:
+            count += 1
+            if best_first:
+                heapq.heappush(open_, (fval_b, count, child))
+            else:
+                open_.append((fval_b, count, child))
+    return best, nodes
 
 
 def cell(S: Instances) -> dict[str, Any]:
@@ -138,13 +201,25 @@ def main() -> None:
             if valves is None:
                 continue
             for kind in ("miqp", "hybrid"):
-                S = collect(base, M, valves, steps, None, 1) if kind == "miqp" else collect_hybrid(base, M, valves, steps)[0]
-                doc = {"case": case, "kind": kind, "M": M, "valves": v, "binaries": len(S.binaries), "levers": cell(S)}
+                S = (
+                    collect(base, M, valves, steps, None, 1)
+                    if kind == "miqp"
+                    else collect_hybrid(base, M, valves, steps)[0]
+                )
+                doc = {
+                    "case": case,
+                    "kind": kind,
+                    "M": M,
+                    "valves": v,
+                    "binaries": len(S.binaries),
+                    "levers": cell(S),
+                }
                 out["cells"].append(doc)
                 line = f"{case} {kind} M={M}x{v}:"
                 for name, r in doc["levers"].items():
                     d = r["objective_max_rel_diff"]
-                    line += f" | {name} {r['nodes_median']:.0f}/{r['nodes_mean']:.0f} d={d if d is None else f'{d:.0e}'}"
+                    diff = "-" if d is None else f"{d:.0e}"
+                    line += f" | {name} {r['nodes_median']:.0f}/{r['nodes_mean']:.0f} d={diff}"
                 print(line, flush=True)
     Path(args.out).mkdir(parents=True, exist_ok=True)
     (Path(args.out) / "bnb_levers.json").write_text(json.dumps(out, indent=1) + "\n", encoding="utf-8")
