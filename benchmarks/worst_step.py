@@ -9,7 +9,9 @@ processes): the compiled step's set-up left to the first step (as before issue 2
 after the reset (``ensure_prepared``, what the simulator does), each with Python's garbage
 collector as it is and with the objects made before the loop frozen (``gc.freeze()``, which
 spares the collector rescanning them). Prints median, first and worst step of each, and
-the load average.
+the load average. Then the bench's own timing (``--bench-steps`` steps, each step's fastest of
+three runs, as ``backlash-mpc bench`` times the paper-size row), set-up in the first step or
+after the reset.
 """
 
 from __future__ import annotations
@@ -53,6 +55,7 @@ def main() -> None:
     ap.add_argument("--case", default="shell-strong-irv")
     ap.add_argument("--cell", default="1x0")
     ap.add_argument("--steps", type=int, default=10000)
+    ap.add_argument("--bench-steps", type=int, default=300)
     args = ap.parse_args()
     base = load_scenario(args.case)
     M, v = (int(t) for t in args.cell.split("x"))
@@ -78,6 +81,15 @@ def main() -> None:
                     f" p99.9 {np.percentile(t, 99.9):.1f}, over 5x the median {int(np.sum(t > 5 * med))}",
                     flush=True,
                 )
+    for cls in (Lazy, Timed, Lazy, Timed):  # the bench's timing: each step's fastest of three runs
+        best = np.min([run_loop(sc, args.bench_steps, cls).times for _ in range(3)], axis=0) * 1e6
+        med = float(np.median(best))
+        print(
+            f"bench timing, {'lazy' if cls is Lazy else 'prepared':8s}: median {med:.1f} us,"
+            f" worst {best.max():.1f} ({best.max() / med:.1f}x, step {int(best.argmax())}),"
+            f" worst after the first {best[1:].max():.1f} ({best[1:].max() / med:.1f}x)",
+            flush=True,
+        )
     print(f"load {os.getloadavg()}")
 
 
