@@ -320,15 +320,35 @@ def _setup(
     return _Setup(Q, t - Q @ (Q.T @ t))
 
 
-def _sse(st: _Setup, R: FloatArray, rows: np.ndarray, d: int) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """SSE, gain and ``s·s`` of every candidate response (columns of ``R``) at dead time ``d``."""
-    S = R[rows - d]
-    S = S - st.Q @ (st.Q.T @ S)
-    zs = st.z @ S
-    ss = np.einsum("ij,ij->j", S, S)
+def _sse(
+    st: _Setup, R: FloatArray, rows: np.ndarray, delays: list[int] | int
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """SSE, gain and ``s·s`` of every candidate response (columns of ``R``) at every dead
+    time in ``delays`` (rows of the results; an int: that one dead time, one row less).
+
+    The response at dead time ``d`` is ``s = P R[rows − d]``, ``P`` the projection off the
+    nuisance columns ``Q``; since ``z ⊥ Q``, ``z·s = z·R[rows − d]`` and
+    ``s·s = |R[rows − d]|² − |Qᵀ R[rows − d]|²``: three matrix products over all dead times.
+    """
+    one = isinstance(delays, int)
+    ds = [delays] if one else list(delays)
+    n_full, k = R.shape[0], st.Q.shape[1]
+    zm = np.zeros((len(ds), n_full))
+    mm = np.zeros((len(ds), n_full))
+    qm = np.zeros((len(ds), k, n_full))
+    for j, d in enumerate(ds):
+        zm[j, rows - d] = st.z
+        mm[j, rows - d] = 1.0
+        qm[j][:, rows - d] = st.Q.T
+    zs = zm @ R
+    ss = mm @ (R * R)
+    if k:
+        qs = (qm.reshape(len(ds) * k, n_full) @ R).reshape(len(ds), k, -1)
+        ss = np.maximum(ss - np.einsum("jkb,jkb->jb", qs, qs), 0.0)
     ok = ss > 1e-12 * max(float(ss.max()), 1e-300)
     gain = np.where(ok, zs / np.where(ok, ss, 1.0), 0.0)
-    return np.maximum(float(st.z @ st.z) - gain * zs, 0.0), gain, ss
+    sse = np.maximum(float(st.z @ st.z) - gain * zs, 0.0)
+    return (sse[0], gain[0], ss[0]) if one else (sse, gain, ss)
 
 
 def _shapes(kind: str) -> list[tuple[float, float]]:
@@ -473,8 +493,9 @@ class _Problem:
         for i in which:
             tau, r = shapes[i]
             R = _response(kind, tau, r, self.noise, V, self.segs)
-            for d in delays:
-                table[i, d], gains[i, d], sss[i, d] = _sse(self.setup(kind, tau, r), R, self.rows, d)
+            table[i, delays], gains[i, delays], sss[i, delays] = _sse(
+                self.setup(kind, tau, r), R, self.rows, delays
+            )
         return table, V, gains, sss
 
     def residual(self, kind: str, tau: float, r: float, d: int, v: FloatArray) -> tuple[float, FloatArray]:
@@ -601,7 +622,7 @@ def _fit(
             for tau, r in _shapes(kind):
                 st = pb.setup(kind, tau, r)
                 R = _response(kind, tau, r, pb.noise, c[:, None], segs)
-                sse0 = min(float(_sse(st, R, pb.rows, d)[0][0]) for d in range(dmax + 1))
+                sse0 = float(_sse(st, R, pb.rows, list(range(dmax + 1)))[0].min())
                 best = min(best, (sse0, lam))
     pb.use(Noise(best[1]))
     s = _search(pb, kinds, span)
