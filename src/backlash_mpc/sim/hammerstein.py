@@ -585,6 +585,49 @@ def _choose_noise(pb: _Problem, s: _Search, linear: bool) -> Noise:
     return best[1]
 
 
+@dataclass
+class _Model:
+    """One candidate model's final profile: every fine shape and dead time, on the valve
+    candidates near its optimum."""
+
+    kind: str
+    noise: Noise
+    shapes: list[tuple[float, float]]
+    bank: _Bank
+    table: FloatArray
+    V: FloatArray
+    gains: FloatArray
+    sss: FloatArray
+
+    @property
+    def n_par(self) -> int:
+        """Parameters: the process's, ``f_s``, ``f_d``, the valve's initial offset, the whitening."""
+        return N_COEF[self.kind] + 3 + int(self.noise.ar.size - 1)
+
+    def criterion(self, n: int) -> float:
+        """The Bayesian information criterion at the optimum."""
+        return n * np.log(max(float(self.table.min()), 1e-300) / n) + self.n_par * np.log(n)
+
+
+def _final_profile(pb: _Problem, noise: Noise, s: _Search, span: float) -> _Model:
+    """The final profile of one search: its candidates near the optimum (within twice the
+    likelihood bound's width, at most 800, at least 40, the best without a band and those at
+    the grid's top) at every fine shape and every dead time."""
+    pb.use(noise)
+    profile = s.table.min(axis=(0, 1))
+    sse = float(profile.min())
+    margin = _threshold(sse, pb.n, N_COEF[s.kind] + 3 + int(noise.ar.size - 1), sse) - sse
+    rank = np.argsort(np.argsort(profile))
+    keep = ((profile <= sse + 2 * margin) & (rank < 800)) | (rank < 40)
+    zero = np.flatnonzero(s.bank.fs == 0)
+    keep[zero[np.argmin(profile[zero])]] = True
+    keep |= s.bank.fs >= 0.75 * span
+    bank = s.bank.subset(keep)
+    every = list(range(len(s.shapes)))
+    table, V, gains, sss = pb.evaluate(bank, s.kind, s.shapes, every, list(range(pb.dmax + 1)))
+    return _Model(s.kind, noise, s.shapes, bank, table, V, gains, sss)
+
+
 def _fit(
     command: FloatArray,
     output: FloatArray,
@@ -628,43 +671,41 @@ def _fit(
     s = _search(pb, kinds, span)
     # then the noise model from this search's residuals, at its optimum and at its best fit
     # without a band (a disturbance that a spurious band explains at the one is in the
-    # other's residual), the search again with each, and the one that predicts best
-    found: list[tuple[float, Noise, _Search]] = []
+    # other's residual), and the search again with each
+    found: list[tuple[Noise, _Search]] = []
     for at_linear in (False, True):
         noise = _choose_noise(pb, s, at_linear)
         pb.use(noise)
-        again = _search(pb, kinds, span)
-        found.append((float(again.table.min()), noise, again))
-    _, noise, s = min(found, key=lambda f: f[0])
-    pb.use(noise)
-    kind, shapes, bank, sub, V = s.kind, s.shapes, s.bank, s.table, s.V
+        found.append((noise, _search(pb, kinds, span)))
+    # and every other process, with the better of the two noise models: the interval is the
+    # union over the models that fit about as well as the best (below)
+    first = min(found, key=lambda f: float(f[1].table.min()))[0]
+    pb.use(first)
+    tried = {f[1].kind for f in found}
+    found += [(first, _search(pb, (k,), span)) for k in kinds if k not in tried]
+    models = [_final_profile(pb, noise, s, span) for noise, s in found]
+    m = min(models, key=lambda f: f.criterion(pb.n))
+    pb.use(m.noise)
+    kind, shapes, sub, V, gains, sss = m.kind, m.shapes, m.table, m.V, m.gains, m.sss
     i_best, d_best, k_best = np.unravel_index(int(np.argmin(sub)), sub.shape)
     tau, r = shapes[int(i_best)]
     v_best = V[:, int(k_best)].copy()
     sse, resid = pb.residual(kind, tau, r, int(d_best), v_best)
-    tau_c = correlation_time(resid)
-    n_ar = int(pb.noise.ar.size - 1)
-    n_par = N_COEF[kind] + 3 + n_ar  # and f_s, f_d, the valve's initial offset, the whitening
+    n_eff = n / correlation_time(resid)
     st = pb.setup(kind, tau, r)
-    thr = _threshold(sse, n / tau_c, n_par, float(st.z @ st.z))
-    # the final profile: every fine shape and every dead time, on the candidates near the optimum
-    profile = sub.min(axis=(0, 1))
-    rank = np.argsort(np.argsort(profile))
-    keep = ((profile <= sse + 2 * (thr - sse)) & (rank < 800)) | (rank < 40)
-    zero = np.flatnonzero(bank.fs == 0)
-    keep[zero[np.argmin(profile[zero])]] = True
-    keep |= bank.fs >= 0.75 * span
-    bank = bank.subset(keep)
-    sub, V, gains, sss = pb.evaluate(bank, kind, shapes, list(range(len(shapes))), list(range(dmax + 1)))
-    i_best, d_best, k_best = np.unravel_index(int(np.argmin(sub)), sub.shape)
-    tau, r = shapes[int(i_best)]
-    v_best = V[:, int(k_best)].copy()
-    st = pb.setup(kind, tau, r)
+    thr = _threshold(sse, n_eff, m.n_par, float(st.z @ st.z))
     R = _response(kind, tau, r, pb.noise, v_best[:, None], segs)
-    sse_b, gain_b, _ = _sse(st, R, pb.rows, int(d_best))
-    sse = float(sse_b[0])
-    valve = _summarise(name, METHOD, "stiction", bank, sub.min(axis=(0, 1)), thr, V, rev)
-    linear = float(sub[:, :, bank.fs == 0].min())
+    _, gain_b, _ = _sse(st, R, pb.rows, int(d_best))
+    # the valve's profile over the models too: each model's profile, its sum of squares
+    # scaled by its extra parameters' BIC penalty, against the best model's bound
+    bank, V, profile = m.bank, m.V, m.table.min(axis=(0, 1))
+    for o in models:
+        if o is not m:
+            scaled = o.table.min(axis=(0, 1)) * np.exp((o.n_par - m.n_par) * np.log(n_eff) / n_eff)
+            if scaled.min() <= thr:
+                bank, V, profile = bank.concat(o.bank), np.hstack([V, o.V]), np.concatenate([profile, scaled])
+    valve = _summarise(name, METHOD, "stiction", bank, profile, thr, V, rev)
+    linear = float(sub[:, :, m.bank.fs == 0].min())
     process = _process(
         kind, shapes, sub, thr, int(i_best), int(d_best), float(gain_b[0]), dt, pb.noise, sse, st
     )
