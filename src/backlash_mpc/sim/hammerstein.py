@@ -77,6 +77,15 @@ FINE_LAGS = 13
 FINE_SECOND_LAG = (0.1, 0.2, 0.35, 0.5, 0.75, 1.0)
 #: Largest order of the autoregressive whitening of the residuals (the noise model).
 MAX_AR = 6
+#: Cells of the valve's grid refined in each of the search's finer rounds (the best distinct
+#: candidates'): the surface is rough, and the truth's cell need not be among the very best.
+REFINE_CELLS = 10
+#: The valve's initial offset from the command, as a share of ``f_s``, in the coarse grid and
+#: in the finer ones: a valve that sticks at the record's start moves first when the command
+#: has travelled ``f_s`` from where it stuck, possibly hundreds of samples in, so the offset
+#: sets the first slip's time and a coarse grid of it biases the band.
+COARSE_GAPS = (-1.0, -0.5, 0.0, 0.5, 1.0)
+FINE_GAPS = tuple(float(g) for g in np.linspace(-1.0, 1.0, 7))
 #: Largest dead time tried, in samples.
 MAX_DEAD_TIME = 20
 METHOD = (
@@ -518,7 +527,7 @@ def _search(pb: _Problem, kinds: tuple[str, ...], span: float) -> _Search:
     every = list(range(pb.dmax + 1))
     coarse_d = sorted({d for d in (0, 1, 2, 3, 4, 6, 8, 11, 15, 20) if d <= pb.dmax})
     top_fs = 0.75 * span
-    bank = _bank("stiction", _grid(top_fs, 30), _coarse_ratios("stiction")[::2], (-1.0, 0.0, 1.0))
+    bank = _bank("stiction", _grid(top_fs, 30), _coarse_ratios("stiction")[::2], COARSE_GAPS)
     tables = {}
     n = pb.n
     for k in kinds:
@@ -533,7 +542,7 @@ def _search(pb: _Problem, kinds: tuple[str, ...], span: float) -> _Search:
         profile = sub.min(axis=(0, 1))
         # near the optimum, no band, and the grid's top (an interval reaching it is open above)
         keep = (profile <= np.quantile(profile, 0.1)) | (bank.fs == 0) | (bank.fs >= top_fs)
-        bank = bank.subset(keep).concat(_refine("stiction", bank, profile, top_fs))
+        bank = bank.subset(keep).concat(_refine("stiction", bank, profile, top_fs, REFINE_CELLS, FINE_GAPS))
         by_shape = sub.min(axis=(1, 2))
         near = [int(i) for i in np.argsort(by_shape)[:4]]
         d0 = int(np.argmin(sub.min(axis=(0, 2))))

@@ -420,9 +420,17 @@ def _top(c: FloatArray, vmin: float, vmax: float) -> float:
     return top
 
 
-def _refine(valve_model: str, bank: _Bank, score: FloatArray, top: float, count: int = 6) -> _Bank:
+def _refine(
+    valve_model: str,
+    bank: _Bank,
+    score: FloatArray,
+    top: float,
+    count: int = 6,
+    gaps: Sequence[float] = (-1.0, 0.0, 1.0),
+) -> _Bank:
     """Finer local grids in the cells of the ``count`` best distinct candidates (the
-    stiction fit's surface is rough: its best coarse point need not lie near the optimum)."""
+    stiction fit's surface is rough: its best coarse point need not lie near the optimum),
+    each at the initial gaps ``gaps``."""
     order = np.argsort(score, kind="stable")
     seen: set[tuple[float, float]] = set()
     parts = []
@@ -440,7 +448,7 @@ def _refine(valve_model: str, bank: _Bank, score: FloatArray, top: float, count:
         else:
             r, dr = bank.ratio[i], bank.dratio[i]
             ratios = tuple(np.linspace(max(r - dr, 0.0), min(r + dr, 1.0), 9))
-        parts.append(_bank(valve_model, f_values, ratios, (-1.0, 0.0, 1.0)))
+        parts.append(_bank(valve_model, f_values, ratios, tuple(gaps)))
         if len(parts) == count:
             break
     out = parts[0]
