@@ -93,6 +93,7 @@ COMPLETE = [
     "backlash_mpc.workflow.files",
     "backlash_mpc.workflow.identify",
     "backlash_mpc.workflow.identify_command",
+    "backlash_mpc.workflow.identify_refine",
     "backlash_mpc.workflow.identify_accuracy",
     "backlash_mpc.workflow.io",
     "backlash_mpc.workflow.live.client",

@@ -232,6 +232,7 @@ class GurobiBackend(Backend):
     >>> GurobiBackend.name
     'gurobi'
     """
+
     name = "gurobi"
     timing = (
         "solve-only: Model.optimize() on a model built once, updated per step (linear term, "
@@ -358,6 +359,7 @@ class CplexBackend(Backend):
     >>> CplexBackend.name
     'cplex'
     """
+
     name = "cplex"
     timing = (
         "solve-only: Cplex.solve() on a model built once, updated per step (linear term, bounds, "
@@ -495,6 +497,7 @@ class ScipBackend(Backend):
     >>> out.status, bool(abs(S.objective_of(3, S.clip(3, out.z)) - S.objective[3]) < 1e-6)
     ('optimal', True)
     """
+
     name = "scip"
     timing = (
         "solve-only: Model.optimize() on a model built for the instance (SCIP is not made for "
@@ -615,6 +618,7 @@ class CvxpyBackend(Backend):
     >>> CvxpyBackend.name
     'cvxpy'
     """
+
     name = "cvxpy"
     timing = (
         "Problem.solve() with cp.Parameter data (compiled once), the whole call: parameter "
@@ -737,6 +741,7 @@ class EnumerationBackend(Backend):
     >>> out.nodes, bool(np.isclose(S.objective_of(3, out.z), S.objective[3]))
     (4.0, True)
     """
+
     name = "enumeration"
     timing = (
         "every binary pattern of the instance (binaries fixed through their bounds), each QP "

@@ -19,23 +19,26 @@ for a load on the output or ``A(q)(1−q⁻¹)F(q)/(1−λq⁻¹)`` for a load a
 (:class:`Noise`). Without it, a load the controller cancels (the OP moves, the PV does not)
 is explained by a band. The noise model comes from the search's own residuals: a first
 search with ``λ`` from the fit without a band, then the noise model at its optimum and at its
-best fit without a band, a search with each, and the one that predicts best. The level, and
+best fit without a band, and a search with each (both are candidate models below). The level, and
 the start transient (and for the integrating process a drift), are fitted too.
 
 The fit is separable least squares, as in the quantification literature (Choudhury, Jain &
 Shah; Jelali): an outer search over the valve's parameters (``f_s``, ``f_d/f_s`` and the
-valve's unknown initial offset from the command), and for every candidate valve, lag and dead
-time the gain, level and transient by linear least squares. The search is global, since the
-stiction surface is rough: a grid over the whole admissible range, then finer grids in the
-cells of the six best candidates, twice, then a finer grid of lags near the best. The
-process is chosen by the Bayesian information criterion at the joint optimum of the first
-grid.
+valve's unknown initial offset from the command, which sets the first slip's time), and for
+every candidate valve, lag and dead time the gain, level and transient by linear least
+squares. The search is global, since the stiction surface is rough: a grid over the whole
+admissible range, then finer grids in the cells of the ten best candidates, twice, then a
+finer grid of lags near the best. The process is chosen by the Bayesian information
+criterion at the joint optimum of the first grid; each other process is searched too, with
+the better noise model.
 
 Intervals are profile likelihoods: a parameter's profile at a value is the best fit over all
-the others (the valve's parameters, the lag, the dead time, the gain), so that the valve's
-intervals carry the process's uncertainty and the process's intervals the valve's. The
-F-test bound on the sum of squares is the one of :mod:`backlash_mpc.sim.valve_profile`, with
-the residuals' correlation discounted.
+the others (the valve's parameters, the lag, the dead time, the gain) and over the candidate
+models (the two noise models, every process kind): a model whose profile, scaled by its
+extra parameters' BIC penalty, reaches the best model's bound widens the valve's interval,
+so that the valve's intervals carry the process's and the model choice's uncertainty and the
+process's intervals the valve's. The F-test bound on the sum of squares is the one of
+:mod:`backlash_mpc.sim.valve_profile`, with the residuals' correlation discounted.
 """
 
 from __future__ import annotations
@@ -340,7 +343,7 @@ def _sse(
     ``s·s = |R[rows − d]|² − |Qᵀ R[rows − d]|²``: three matrix products over all dead times.
     """
     one = isinstance(delays, int)
-    ds = [delays] if one else list(delays)
+    ds = [delays] if isinstance(delays, int) else list(delays)
     n_full, k = R.shape[0], st.Q.shape[1]
     zm = np.zeros((len(ds), n_full))
     mm = np.zeros((len(ds), n_full))

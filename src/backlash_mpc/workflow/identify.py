@@ -250,6 +250,9 @@ class Identification:
         One per valve: values and intervals per parameter, or the reason there are none.
     diagnostics : dict
         Per valve fitted from the outputs, the fit's details.
+    refinement : ModelRefinement, optional
+        With ``identify --refine-model``: the refined model
+        (:mod:`~backlash_mpc.workflow.identify_refine`); default ``None``.
 
     Examples
     --------
@@ -269,6 +272,7 @@ class Identification:
     valve_model: str
     estimates: list[ValveEstimate]
     diagnostics: dict[str, FitDiagnostics] = field(default_factory=dict)
+    refinement: Any = None  # a ModelRefinement with --refine-model
 
     def document(self) -> dict[str, Any]:
         """The content of ``identified.json``.
@@ -309,7 +313,9 @@ class Identification:
             }
             for k, d in self.diagnostics.items()
         }
+        refined = {} if self.refinement is None else {"model_refinement": self.refinement.document()}
         return {
+            **refined,
             "scenario": self.scenario.name,
             "data": self.data.source,
             "samples": self.data.samples,

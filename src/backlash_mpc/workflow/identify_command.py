@@ -60,7 +60,18 @@ def cmd_identify(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     data = load_data(args.data, scenario, ignore_position=args.ignore_position)
     check_output_directory(Path(args.out), args.force)
-    result = identify(scenario, data, valve_model=args.valve_model)
+    if args.refine_model:
+        from .identify_refine import refine_model
+
+        result, refinement = refine_model(scenario, data, valve_model=args.valve_model)
+        print(
+            f"model refined: {refinement.evaluations} models fitted, {refinement.accepted} within the bound"
+        )
+        for key, value in refinement.parameters.items():
+            lo, hi = refinement.intervals.get(key, (np.nan, np.nan))
+            print(f"  {key:22s} {value:.4g}  [{lo:.4g}, {hi:.4g}]")
+    else:
+        result = identify(scenario, data, valve_model=args.valve_model)
     with atomic_directory(Path(args.out), force=args.force) as tmp:
         write_identification(result, tmp)
     for est in result.estimates:
@@ -121,6 +132,12 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
         choices=list(VALVE_MODELS),
         default="backlash",
         help="valve model to fit (default: backlash)",
+    )
+    p.add_argument(
+        "--refine-model",
+        action="store_true",
+        help="treat the scenario's model as a starting point: refine its gains, time constants and "
+        "dead times jointly with the valves (intervals over the models the data do not reject)",
     )
     p.add_argument("--force", action="store_true", help="replace a non-empty output directory")
     p.set_defaults(func=cmd_identify)

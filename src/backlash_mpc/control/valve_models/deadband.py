@@ -502,7 +502,6 @@ class DeadbandMoves(ValveModel):
                 r = add({**T, delta: -big}, -np.inf, np.inf)
                 self.compact_rows.append((r, j, "lo", lo - big))
 
-
     def bound_maps(
         self, mpc: Any, qp: Any, Klo: FloatArray, clo: FloatArray, Khi: FloatArray, chi: FloatArray
     ) -> None:
