@@ -243,7 +243,7 @@ def _loop(
         planned_from = None if last is None else np.asarray(last[0]).copy()
         seen = pos.copy()
         pos = valve.step(res.command)
-        out.append((res, pos.copy(), planned_from, seen, h.valve_model.stuck.copy()))
+        out.append((res, pos.copy(), planned_from, seen, h.valve_model.stuck(h).copy()))
         x = model.A @ x + model.B @ pos
     return out
 
@@ -301,6 +301,7 @@ def test_a_failed_solve_holds_the_command_and_says_so() -> None:
     rng = np.random.default_rng(2)
     case, f_s, f_d = stiction_case(rng)
     h = controller(case, f_s, f_d)
+    h.compiled = False  # (the numpy path's solver adapter; the kernel's failures: test_compiled_stiction)
     h.reset(case.u0)
     h.step(*signal(rng, case.model.n_outputs))
     FlakySolve(h.solver, {0: "raise", 1: "infeasible", 2: "nan_optimal"})

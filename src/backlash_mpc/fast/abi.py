@@ -25,3 +25,7 @@ N_INTS = 32
 # (M per valve, valve-major) and the binaries' indices. Its floats: ε of the gap, then d̂,
 # c_min and c_max per backlash valve (nb each).
 HYB_TRACK, HYB_NBIN, HYB_VALVES = 0, 1, 2
+# The stiction kernel's (STI_*): as the hybrid's, with whether a stuck move sends the planned
+# command (pre-loading it within the band) before the valves; its floats: ε of the gap, then
+# f̂_s, c_min, c_max, f̂_d and the margin μ per sticky valve (nb each).
+STI_TRACK, STI_NBIN, STI_PRELOAD, STI_VALVES = 0, 1, 2, 3

@@ -2,7 +2,8 @@
 
 The kernels share their parts (loading θ, the product, DAQP, the point, the clip and the state
 update): :func:`kernel` for the standard and the MIQP MPC, :func:`hybrid_kernel` for the
-hybrid MPC's mixed-integer problem and :func:`hybrid_convex_kernel` for its convex case. All
+hybrid MPC's mixed-integer problem, :func:`hybrid_convex_kernel` for its convex case and
+:func:`stiction_kernel` for the stiction hybrid MPC's problem. All
 live in this one file, so that numba's disk cache, keyed on the file, never keeps a kernel
 compiled against an older version of a part.
 """
@@ -55,6 +56,10 @@ from .abi import (
     N_INTS,
     NOT_FINITE_INPUT,
     NOT_FINITE_POINT,
+    STI_NBIN,
+    STI_PRELOAD,
+    STI_TRACK,
+    STI_VALVES,
     UPDATE_FAILED,
 )
 
@@ -440,6 +445,97 @@ def _hybrid_convex_kernel(
     return flag, objective, solve_time, iterations, nodes
 
 
+def _stiction_kernel(
+    y: np.ndarray,
+    r: np.ndarray,
+    out: np.ndarray,
+    theta: np.ndarray,
+    v: np.ndarray,
+    mats: np.ndarray,
+    F: np.ndarray,
+    ints: np.ndarray,
+    res_i: np.ndarray,
+) -> tuple[int, float, float, int, int]:
+    """One step of the stiction hybrid MPC (``control/valve_models/stiction.py``), the
+    arguments and the answer as :func:`kernel`'s, with ``out`` = ``[z; c; u; θ's block (nb); 0]``.
+    θ's block is the last command within ``f̂_s`` of ``v(k−1)`` (tracked here, or filled by the
+    caller with a measured position); the first move's command is ``v + Δv ± f̂_d`` on a planned
+    slip, on a stuck move the last command (or the planned one within ``v ± (f̂_s − μ)`` where
+    the command pre-loads), clipped to the command limits, and the position the stiction rule
+    applied to it. The objective leaves out ``ε (x² − x)`` and ``ε (Δc − Δv)²``."""
+    m, n, nb = ints[I_M], ints[I_N], ints[I_NB]
+    scratch, flts, xsol, tmp, K, AB = _views(theta, mats, F, ints)
+    hb = N_INTS
+    jv = hb + STI_VALVES
+    upv, dnv, cv = jv + nb, jv + 2 * nb, jv + 3 * nb
+    M = ints[I_MOVES] // m
+    bins = cv + M * nb
+    fb = 1 + 5 * m  # ε of the gap, then f̂_s, c_min, c_max, f̂_d, μ (nb each)
+    e0, u0 = ints[I_S0], ints[I_X0] + n
+    if not _load(theta, y, r, ints):
+        return NOT_FINITE_INPUT, np.nan, 0.0, 0, 0
+    if ints[hb + STI_TRACK]:
+        for b in range(nb):
+            j, fs = ints[jv + b], flts[fb + 1 + b]
+            vj = theta[u0 + j]
+            theta[e0 + b] = min(max(scratch[j], vj - fs), vj + fs)
+    ok, flag, solve_time, iterations, nodes, fval = _solve(theta, v, K, tmp, flts, ints, res_i, xsol, out)
+    if not ok:
+        return flag, np.nan, solve_time, iterations, nodes
+    nz = xsol.shape[0]
+    cz, uz = nz, nz + m
+    for b in range(nb):
+        out[uz + m + b] = theta[e0 + b]
+    out[uz + m + nb] = 0.0
+    for j in range(m):
+        out[uz + j] = theta[u0 + j] + out[j]
+        out[cz + j] = out[uz + j]
+    for b in range(nb):
+        j = ints[jv + b]
+        dv = out[j]
+        up = out[ints[upv + b]] > 0.5 and dv > HOLD_TOLERANCE
+        down = out[ints[dnv + b]] > 0.5 and dv < -HOLD_TOLERANCE
+        v_prev = theta[u0 + j]
+        fs, fd = flts[fb + 1 + b], flts[fb + 1 + 3 * nb + b]
+        if up:
+            c = v_prev + dv + fd
+        elif down:
+            c = v_prev + dv - fd
+        elif ints[hb + STI_PRELOAD]:
+            room = fs - flts[fb + 1 + 4 * nb + b]
+            c = min(max(out[ints[cv + b * M]], v_prev - room), v_prev + room)
+        else:
+            c = scratch[j]
+        c = min(max(c, flts[fb + 1 + nb + b]), flts[fb + 1 + 2 * nb + b])
+        out[cz + j] = c
+        gap = c - v_prev
+        if abs(gap) <= fs:
+            vv = v_prev
+        elif gap > 0:
+            vv = c - fd
+        else:
+            vv = c + fd
+        out[uz + j] = vv
+        out[j] = vv - v_prev
+    reg = 0.0
+    for k in range(ints[hb + STI_NBIN]):
+        zk = out[ints[bins + k]]
+        reg += zk * zk - zk
+    gsum = 0.0  # Σ (Δc − Δv)²
+    for b in range(nb):
+        j = ints[jv + b]
+        prev = theta[e0 + b]
+        for i in range(M):
+            c = out[ints[cv + b * M + i]]
+            res = c - prev - out[i * m + j]
+            gsum += res * res
+            prev = c
+    objective = fval + _constant(v, ints) - (flts[0] * reg + flts[fb] * gsum)
+    _finish(out, theta, scratch, flts, AB, ints)
+    return flag, objective, solve_time, iterations, nodes
+
+
 kernel = _jit(_kernel)
 hybrid_kernel = _jit(_hybrid_kernel)
 hybrid_convex_kernel = _jit(_hybrid_convex_kernel)
+stiction_kernel = _jit(_stiction_kernel)

@@ -66,7 +66,7 @@ def step_kernel(kind: str = "mpc") -> Any:
 
     Parameters
     ----------
-    kind : {"mpc", "hybrid", "hybrid_convex"}, default "mpc"
+    kind : {"mpc", "hybrid", "hybrid_convex", "stiction"}, default "mpc"
         Which kernel.
 
     Returns
@@ -93,6 +93,9 @@ def step_kernel(kind: str = "mpc") -> Any:
         from . import kernel
 
         _kernels.update(
-            mpc=kernel.kernel, hybrid=kernel.hybrid_kernel, hybrid_convex=kernel.hybrid_convex_kernel
+            mpc=kernel.kernel,
+            hybrid=kernel.hybrid_kernel,
+            hybrid_convex=kernel.hybrid_convex_kernel,
+            stiction=kernel.stiction_kernel,
         )
     return _kernels[kind]

@@ -54,9 +54,14 @@ both.
 tracked by the rule with ``f̂_s, f̂_d`` on the commands sent (default) or, with
 ``measured_position=True``, read from a positioner (``step(..., position=...)``), the internal
 model's last state update then corrected by ``B (v_measured − v_planned)``; a non-finite
-reading is ignored. :attr:`StictionOperator.stuck` says whether each valve stuck at the last
-step. There is no convex case (every move may stick) and no compiled kernel yet: the step runs
-on the numpy path with DAQP's branch and bound.
+reading is ignored. :meth:`StictionOperator.stuck` says whether each valve stuck at the last
+step. There is no convex case (every move may stick).
+
+**Compiled step.** The step runs in its own numba kernel (:func:`~...fast.kernel.stiction_kernel`:
+θ's block from the tracked state, the product, DAQP's branch and bound, the first move's command
+and position by the rule, the objective without the regularisation, the state update), with the
+numpy path as its reference; with a measured position θ's block is worked out here and handed
+to it.
 """
 
 from __future__ import annotations
@@ -144,7 +149,7 @@ class StictionOperator(PlayOperator):
     >>> step = hybrid.step([0.0], [0.5])
     >>> round(float(step.command[0] - step.intended[0]), 6)  # slipped up: f_d behind the command
     0.02
-    >>> bool(step.command[0] > 0.05), hybrid.valve_model.stuck.tolist()  # it broke away
+    >>> bool(step.command[0] > 0.05), hybrid.valve_model.stuck(hybrid).tolist()  # it broke away
     (True, [False])
     """
 
@@ -331,10 +336,9 @@ class StictionOperator(PlayOperator):
         Returns
         -------
         ndarray
-            Empty (no compiled kernel).
+            Empty (the kernel tracks the valve from the command and the position).
         """
         self.xtheta = np.zeros(len(self.bl))
-        self.stuck = np.ones(len(self.bl), dtype=bool)
         self.last_numpy: tuple[Any, ...] | None = None
         mpc._kernel_out = None
         return np.zeros(0)
@@ -431,10 +435,10 @@ class StictionOperator(PlayOperator):
             v = stiction_rule(v_prev, c, fs, fd)
             u_new[j] = v
             du[j] = v - v_prev
-            self.stuck[b] = v == v_prev
 
     def kernel_part(self, mpc: Any) -> KernelPart | None:
-        """No compiled kernel yet: the numpy path.
+        """The stiction kernel's block (:mod:`~...fast.abi`, ``STI_*``) and floats; its ``out``
+        ends with θ's block and a 0 (no convex case).
 
         Parameters
         ----------
@@ -443,12 +447,23 @@ class StictionOperator(PlayOperator):
 
         Returns
         -------
-        None
+        KernelPart
+            The ``"stiction"`` kernel's part.
         """
-        return None
+        ints = [0 if self.measured_position else 1, len(self.bin_list), 1 if self.preload else 0]
+        ints += self.blj + self.up0 + self.dn0
+        for cs in self.c_list:
+            ints += cs
+        ints += self.bin_list
+        bl = self.bl
+        f_s, f_d, mu = self.stiction_static[bl], self.stiction_dynamic[bl], self.margin[bl]
+        bands = (f_s, self.cmin_l, self.cmax_l, f_d, mu)
+        floats = (self.eps_gap, *(float(x) for band in bands for x in band))
+        nb = len(bl)
+        return KernelPart("stiction", tuple(ints), floats, self.eps, self.name, nb, out_tail=nb + 1)
 
-    def last(self, mpc: Any) -> tuple[Any, ...] | None:
-        """The last applied plan: ``(v(k−1), θ's block, point, False)``.
+    def stuck(self, mpc: Any) -> FloatArray:
+        """Whether each sticky valve stuck at the last step (all True before the first).
 
         Parameters
         ----------
@@ -457,10 +472,12 @@ class StictionOperator(PlayOperator):
 
         Returns
         -------
-        tuple or None
-            That, or None before the first step.
+        ndarray of bool, shape (number of sticky valves,)
         """
-        return self.last_numpy
+        last = self.last(mpc)
+        if last is None:
+            return np.ones(len(self.bl), dtype=bool)
+        return np.asarray(last[0])[self.bl] == mpc._u[self.bl]
 
 
 __all__ = ["MARGIN", "StictionOperator", "stiction_rule"]
