@@ -197,9 +197,14 @@ def test_the_dead_zone_cases_use_both_modes() -> None:
     assert seen == {True, False}
 
 
-def test_the_stiction_operator_is_a_valve_model_on_the_numpy_path() -> None:
-    """The slot is filled (its proofs are in test_hybrid_stiction): a valve model with its own
-    block of θ and no compiled kernel yet."""
+def test_the_stiction_operator_is_a_valve_model() -> None:
+    """The slot is filled (its proofs are in test_hybrid_stiction, its kernel's in
+    test_compiled_stiction): a valve model with a kernel of its own."""
+    from backlash_mpc.control.hybrid import HybridMPC
+
     op = StictionOperator([0.1], [0.05])
     assert isinstance(op, ValveModel) and op.name == "stiction"
-    assert op.kernel_part(None) is None
+    model = TransferMatrix([[2.0]], [[10.0]], [[1.0]]).discretize(1.0)
+    bands = {"stiction_static_estimate": 0.1, "stiction_dynamic_estimate": 0.05}
+    h = HybridMPC(model, command_min=-1, command_max=1, **bands)
+    assert h.valve_model.kernel_part(h).kind == "stiction"
