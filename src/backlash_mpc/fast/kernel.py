@@ -355,6 +355,39 @@ def _hybrid_command(
             out[cz + j] = scratch[j]
 
 
+@_jit
+def _binaries_and_gaps(
+    out: np.ndarray,
+    theta: np.ndarray,
+    ints: np.ndarray,
+    nbin: int,
+    bins: int,
+    jv: int,
+    cv: int,
+    M: int,
+    m: int,
+    nb: int,
+    e0: int,
+) -> tuple[float, float]:
+    """The regularisation the hybrid kernels leave out of the objective: ``Σ (x² − x)`` over
+    the binaries (their indices from ``ints[bins]``) and ``Σ (Δc − Δv)²`` over each valve's
+    commands (``ints[cv]``, M per valve, ``c_{−1}`` at ``θ[e0 + b]``)."""
+    reg = 0.0
+    for k in range(nbin):
+        zk = out[ints[bins + k]]
+        reg += zk * zk - zk
+    gap = 0.0
+    for b in range(nb):
+        j = ints[jv + b]
+        prev = theta[e0 + b]
+        for i in range(M):
+            c = out[ints[cv + b * M + i]]
+            res = c - prev - out[i * m + j]
+            gap += res * res
+            prev = c
+    return reg, gap
+
+
 def _hybrid_kernel(
     y: np.ndarray,
     r: np.ndarray,
@@ -386,19 +419,7 @@ def _hybrid_kernel(
     if not ok:
         return flag, np.nan, solve_time, iterations, nodes
     _hybrid_command(out, theta, scratch, flts, ints, False)
-    reg = 0.0
-    for k in range(ints[hb + HYB_NBIN]):
-        zk = out[ints[bins + k]]
-        reg += zk * zk - zk
-    gap = 0.0  # Σ (Δc − Δv)²
-    for b in range(nb):
-        j = ints[jv + b]
-        prev = theta[e0 + b]
-        for i in range(M):
-            c = out[ints[cv + b * M + i]]
-            res = c - prev - out[i * m + j]
-            gap += res * res
-            prev = c
+    reg, gap = _binaries_and_gaps(out, theta, ints, ints[hb + HYB_NBIN], bins, jv, cv, M, m, nb, e0)
     objective = fval + _constant(v, ints) - (flts[0] * reg + flts[fb] * gap)
     _finish(out, theta, scratch, flts, AB, ints)
     return flag, objective, solve_time, iterations, nodes
@@ -517,19 +538,7 @@ def _stiction_kernel(
             vv = c + fd
         out[uz + j] = vv
         out[j] = vv - v_prev
-    reg = 0.0
-    for k in range(ints[hb + STI_NBIN]):
-        zk = out[ints[bins + k]]
-        reg += zk * zk - zk
-    gsum = 0.0  # Σ (Δc − Δv)²
-    for b in range(nb):
-        j = ints[jv + b]
-        prev = theta[e0 + b]
-        for i in range(M):
-            c = out[ints[cv + b * M + i]]
-            res = c - prev - out[i * m + j]
-            gsum += res * res
-            prev = c
+    reg, gsum = _binaries_and_gaps(out, theta, ints, ints[hb + STI_NBIN], bins, jv, cv, M, m, nb, e0)
     objective = fval + _constant(v, ints) - (flts[0] * reg + flts[fb] * gsum)
     _finish(out, theta, scratch, flts, AB, ints)
     return flag, objective, solve_time, iterations, nodes
