@@ -38,7 +38,7 @@ from .instances import (
 )
 from .measure import REL_TOL, ours_summary, path_label, run_backend, speedups, subset
 from .report import slowest_vs_gurobi, subset_cell, target_row
-from .sections import QUICK, Plan
+from .sections import QUICK, SCIP_SOLVE_LIMIT_S, Plan
 from .valve_state import ESTIMATOR_BUDGET_S, estimator_cost
 
 #: The hybrid's targets (issue 12): the same goals as the MIQP's.
@@ -247,7 +247,7 @@ def hybrid_scaling(
         between = partial(_retime, base, S, reported)
         g = run_backend(partial(GurobiBackend, S), S, every, 0, 4 * B, plan.timing_repeats, between)
         sub = subset(S.steps, plan.external_instances(nbin))
-        s = run_backend(partial(ScipBackend, S, time_limit=B), S, sub, 0, B)
+        s = run_backend(partial(ScipBackend, S, time_limit=max(B, SCIP_SOLVE_LIMIT_S)), S, sub, 0, B)
         ours = ours_summary(S)
         speedups([g, s], ours["ours_step_median_s"])
         rows.append(

@@ -16,6 +16,10 @@ from .backends import Backend, CplexBackend, CvxpyBackend, EnumerationBackend, G
 from .instances import Instances, backlash_inputs, collect, paper_valve
 from .measure import ours_summary, run_backend, run_interleaved, speedups, subset
 
+#: SCIP's limit per solve, at least: a runaway guard, not the cell's budget (the budget stops
+#: new instances; a limit as short as the quick plan's 3 s fails solves on a loaded machine)
+SCIP_SOLVE_LIMIT_S = 60.0
+
 
 @dataclass(frozen=True)
 class Plan:
@@ -213,7 +217,7 @@ def scaling(base: Scenario, plan: Plan, say: Callable[[str], None]) -> list[dict
         ours = ours_summary(S)
         om = ours["ours_step_median_s"]
         c = run_backend(partial(CplexBackend, S), S, sub, 0, B)
-        s = run_backend(partial(ScipBackend, S, time_limit=B), S, sub, 0, B)
+        s = run_backend(partial(ScipBackend, S, time_limit=max(B, SCIP_SOLVE_LIMIT_S)), S, sub, 0, B)
         e = run_backend(partial(EnumerationBackend, S, plan.enum_max_patterns), S, sub, 0, B)
         Hu, fu = S.unregularised()
         u = run_backend(partial(GurobiBackend, S, Hu, fu), S, sub, 0, B)
