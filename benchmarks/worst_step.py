@@ -40,7 +40,7 @@ class Timed(Recorder):
         res = self.mpc.step(y, r)
         self.times.append(time.perf_counter() - t0)
         self.cpu.append(time.thread_time() - c0)
-        self.results.append(res)
+        self.keep(res)
         return res
 
 

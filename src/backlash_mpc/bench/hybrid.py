@@ -124,15 +124,15 @@ def collect_hybrid(
         upper=np.array([p.upper for p in probs]),
         const=np.array([c for _, c in rec.problems]),
         ours_s=np.array(rec.times),
-        daqp_s=np.array([r.solve_time for r in rec.results]),
+        daqp_s=np.array(rec.solve_times),
         objective=np.full(len(probs), np.nan),
-        nodes=np.array([r.nodes for r in rec.results]),
-        status=[r.status for r in rec.results],
+        nodes=np.array(rec.nodes),
+        status=list(rec.statuses),
     )
     for k, z in enumerate(rec.points):
         if z is not None:
             S.objective[k] = S.objective_of(k, z)
-    return S, [r.objective for r in rec.results], path_label(rec.mpc)
+    return S, list(rec.objectives), path_label(rec.mpc)
 
 
 def _retime(base: Scenario, S: Instances, reported: list[float]) -> None:

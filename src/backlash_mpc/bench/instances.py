@@ -271,8 +271,13 @@ def cell_scenario(base: Scenario, M: int, valves: tuple[str, ...]) -> Scenario:
 
 
 class Recorder:
-    """Sits between the simulator and the controller: times each step and keeps its result;
-    with ``record``, takes the MIQP before each step.
+    """Sits between the simulator and the controller: times each step and keeps what the
+    bench reads of its result (:meth:`keep`); with ``record``, takes the MIQP before each step.
+
+    The result's fields are kept as plain numbers, not the result itself: a kept result is a
+    tracked object left behind by every step, and every 700 of them CPython's garbage
+    collector runs inside a timed step (120–330 µs at paper size; its older generations
+    every 7,000 steps, 3 ms and more). The closed loop itself leaves none.
 
     Parameters
     ----------
@@ -286,8 +291,8 @@ class Recorder:
     >>> from backlash_mpc.workflow.scenario import load_scenario
     >>> base = load_scenario(CASE)
     >>> rec = run_loop(cell_scenario(base, 1, ("u2",)), 10, Recorder)
-    >>> len(rec.times), len(rec.results), rec.problems
-    (10, 10, [])
+    >>> len(rec.times), len(rec.solve_times), rec.statuses[-1], rec.problems
+    (10, 10, 'optimal', [])
     """
 
     def __init__(self, mpc: Any, record: bool = False) -> None:
@@ -296,7 +301,10 @@ class Recorder:
         self.n_inputs, self.n_outputs = mpc.n_inputs, mpc.n_outputs
         self.problems: list[tuple[Any, float]] = []
         self.times: list[float] = []
-        self.results: list[Any] = []
+        self.solve_times: list[float] = []  # the results' fields (see the class docstring)
+        self.objectives: list[float] = []
+        self.nodes: list[int] = []
+        self.statuses: list[str] = []
 
     def reset(self, u0: Any = None, command0: Any = None) -> None:
         """Reset the controller.
@@ -335,8 +343,21 @@ class Recorder:
         t0 = time.perf_counter()
         res = self.mpc.step(y, r)
         self.times.append(time.perf_counter() - t0)
-        self.results.append(res)
+        self.keep(res)
         return res
+
+    def keep(self, res: Any) -> None:
+        """Keep a step's solve time, objective, nodes and status.
+
+        Parameters
+        ----------
+        res : StepResult
+            The controller's result.
+        """
+        self.solve_times.append(res.solve_time)
+        self.objectives.append(res.objective)
+        self.nodes.append(res.nodes)
+        self.statuses.append(res.status)
 
 
 RecorderT = TypeVar("RecorderT", bound=Recorder)
@@ -375,7 +396,7 @@ def run_loop(
     >>> from backlash_mpc.workflow.scenario import load_scenario
     >>> base = load_scenario(CASE)
     >>> rec = run_loop(cell_scenario(base, 1, ("u2",)), 10, Recorder)
-    >>> len(rec.times), rec.results[-1].status
+    >>> len(rec.times), rec.statuses[-1]
     (10, 'optimal')
     """
     model = sc.model()
@@ -565,10 +586,10 @@ def collect(
         upper=np.array([p.upper for p in probs]),
         const=np.array([c for _, c in rec.problems]),
         ours_s=np.array(rec.times),
-        daqp_s=np.array([r.solve_time for r in rec.results]),
-        objective=np.array([r.objective for r in rec.results]),
-        nodes=np.array([r.nodes for r in rec.results]),
-        status=[r.status for r in rec.results],
+        daqp_s=np.array(rec.solve_times),
+        objective=np.array(rec.objectives),
+        nodes=np.array(rec.nodes),
+        status=list(rec.statuses),
     )
     for _ in range(repeats - 1):
         retime(base, S)
@@ -623,10 +644,10 @@ def keep_fastest(S: Instances, again: Recorder, reference: Any) -> None:
     >>> S.retimings_skipped
     1
     """
-    obj = np.array([r.objective for r in again.results])
+    obj = np.array(again.objectives)
     if np.allclose(obj, reference, rtol=1e-12, atol=0.0, equal_nan=True):
         np.minimum(S.ours_s, np.array(again.times), out=S.ours_s)
-        np.minimum(S.daqp_s, np.array([r.solve_time for r in again.results]), out=S.daqp_s)
+        np.minimum(S.daqp_s, np.array(again.solve_times), out=S.daqp_s)
     else:  # not the same run: its times are not the instances' (reported with the cell)
         S.retimings_skipped += 1
 

@@ -481,7 +481,7 @@ class SplitRecorder(Recorder):
             self.profiler.disable()
         self.times.append(t)
         self.binding.append(self.timed.wall - before)
-        self.results.append(res)
+        self.keep(res)
         return res
 
 
@@ -522,7 +522,7 @@ def profile_step(base: Scenario, steps: int) -> dict[str, Any]:
     sc = cell_scenario(base, 1, paper_valve(base))
     as_run = run_loop(sc, steps, Recorder)
     t = np.array(as_run.times)
-    solve = np.array([r.solve_time for r in as_run.results])
+    solve = np.array(as_run.solve_times)
     split: dict[str, Any] = {
         "step_median_s": float(np.median(t)),
         "daqp_solve_median_s": float(np.median(solve)),
@@ -532,7 +532,7 @@ def profile_step(base: Scenario, steps: int) -> dict[str, Any]:
     rec = run_loop(sc, steps, partial(SplitRecorder, profiler=None), compiled=False)
     t = np.array(rec.times)
     binding = np.array(rec.binding)
-    solve = np.array([r.solve_time for r in rec.results])
+    solve = np.array(rec.solve_times)
     split["numpy_path"] = {
         "step_median_s": float(np.median(t)),
         "daqp_solve_median_s": float(np.median(solve)),
