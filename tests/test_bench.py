@@ -24,7 +24,7 @@ import pytest
 from backlash_mpc import MIQPMPC, MPC, TransferMatrix
 from backlash_mpc.bench.backends import GurobiBackend
 from backlash_mpc.bench.command import register, run_bench
-from backlash_mpc.bench.instances import collect
+from backlash_mpc.bench.instances import CASE, Recorder, cell_scenario, collect, paper_valve, run_loop
 from backlash_mpc.bench.measure import REL_TOL, rel_diff, run_backend
 from backlash_mpc.errors import ValidationError
 from backlash_mpc.workflow.runner import OutputExistsError
@@ -389,3 +389,46 @@ def test_bench_case_refuses_a_case_without_backlash(
     assert "--case: expected a scenario with a backlash valve" in err and not (tmp_path / "b").exists()
     assert main(["bench", "--case", str(tmp_path / "nope.toml"), "--out", str(tmp_path / "c")]) == 2
     assert "nope.toml" in capsys.readouterr().err
+
+
+class _Watched(Recorder):
+    """Counts the garbage collector's runs that start inside a timed step."""
+
+    def __init__(self, mpc, record=False):
+        super().__init__(mpc, record)
+        self.inside, self.collections = False, 0
+
+    def step(self, y, r=None):
+        self.inside = True
+        try:
+            return super().step(y, r)
+        finally:
+            self.inside = False
+
+
+def test_the_timed_closed_loop_leaves_nothing_for_the_garbage_collector() -> None:
+    """The bench's recorder keeps plain numbers: 1,500 steps (two of CPython's generation-0
+    thresholds of 700 tracked objects, had each step left its result behind) run without a
+    collection inside a timed step."""
+    import gc
+
+    base = load_scenario(CASE)
+    sc = cell_scenario(base, 1, paper_valve(base))
+    run_loop(sc, 20, Recorder)  # numba's cache loaded first (its loading allocates)
+    watched: list[_Watched] = []
+
+    def make(mpc):
+        watched.append(_Watched(mpc))
+        return watched[-1]
+
+    def seen(phase, info):
+        if phase == "start" and watched and watched[-1].inside:
+            watched[-1].collections += 1
+
+    gc.callbacks.append(seen)
+    try:
+        rec = run_loop(sc, 1500, make)
+    finally:
+        gc.callbacks.remove(seen)
+    assert len(rec.times) == 1500 and len(rec.statuses) == 1500
+    assert rec.collections == 0
