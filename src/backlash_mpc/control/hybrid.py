@@ -17,7 +17,12 @@ from . import hybrid_plan
 from .base import MPCSettings
 from .hybrid_plan import HOLD_TOLERANCE
 from .mpc import MPC
-from .tuning import backlash_estimate_from, refuse_backlash_keyword, stiction_estimates_from
+from .tuning import (
+    backlash_estimate_from,
+    refuse_backlash_keyword,
+    stiction_estimates_from,
+    uses_stiction_rule,
+)
 from .valve_models.play import MOVE_PENALTIES, PlayOperator
 from .valve_models.stiction import StictionOperator
 
@@ -120,9 +125,8 @@ class HybridMPC(MPC):
         refuse_backlash_keyword(overrides)
         m = model.n_inputs
         bands = (stiction_static_estimate, stiction_dynamic_estimate)
-        sticky = valve is not None and bool(valve.has_stiction.any())
         play: PlayOperator
-        if any(b is not None for b in bands) or (backlash_estimate is None and sticky):
+        if uses_stiction_rule(backlash_estimate, *bands, valve):
             if noise_hold not in (None, 0, 0.0):
                 raise ValidationError(
                     "noise_hold", "0 with the stiction rule (the hold is the play operator's)", noise_hold

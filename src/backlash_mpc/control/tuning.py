@@ -269,6 +269,34 @@ def backlash_estimate_from(backlash_estimate: object, valve: Valve | None, m: in
     return valve.equivalent_backlash
 
 
+def uses_stiction_rule(backlash_estimate: object, static: object, dynamic: object, valve: Valve | None) -> bool:
+    """Whether the hybrid MPC plans with the stiction rule: stiction estimates are given, or
+    the valves have stiction and no ``backlash_estimate`` is given (else the play operator).
+
+    Parameters
+    ----------
+    backlash_estimate, static, dynamic : object
+        ``backlash_estimate``, ``stiction_static_estimate`` and ``stiction_dynamic_estimate``
+        as given (``None``: not given).
+    valve : Valve or None
+        The valves.
+
+    Returns
+    -------
+    bool
+
+    Examples
+    --------
+    >>> from backlash_mpc import Valve
+    >>> sticky = Valve(0.0, -1, 1, stiction_static=0.02, stiction_dynamic=0.01)
+    >>> uses_stiction_rule(None, None, None, sticky), uses_stiction_rule([0.015], None, None, sticky)
+    (True, False)
+    """
+    if static is not None or dynamic is not None:
+        return True
+    return backlash_estimate is None and valve is not None and bool(valve.has_stiction.any())
+
+
 def stiction_estimates_from(
     static: object, dynamic: object, valve: Valve | None, m: int | None
 ) -> tuple[FloatArray, FloatArray]:
@@ -395,5 +423,6 @@ __all__ = [
     "require_command_limits",
     "resolve_tuning",
     "stiction_estimates_from",
+    "uses_stiction_rule",
     "with_valve_limits",
 ]

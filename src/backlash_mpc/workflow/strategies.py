@@ -40,7 +40,7 @@ from ..control.compensators import BacklashInverse, CompensatedController
 from ..control.hybrid import HybridMPC
 from ..control.miqp import MIQPMPC
 from ..control.mpc import MPC
-from ..control.tuning import backlash_estimate_from
+from ..control.tuning import backlash_estimate_from, uses_stiction_rule
 from ..control.valve_state import VALVE_STATES, EstimatedValveState, ValveStateEstimator
 from ..errors import ValidationError, ValidationTypeError
 from ..plant.models import LinearModel
@@ -476,8 +476,9 @@ def build_hybrid(
     {'static': [0.02], 'dynamic': [0.01]}
     """
     state = _valve_state(valve_state, measured_position)
-    sticky = stiction_static_estimate is not None or stiction_dynamic_estimate is not None
-    sticky |= backlash_estimate is None and bool(plant.valve.has_stiction.any())
+    sticky = uses_stiction_rule(
+        backlash_estimate, stiction_static_estimate, stiction_dynamic_estimate, plant.valve
+    )
     if state == "estimated" and sticky:  # (the estimator and the noise hold know backlash only)
         raise ValidationError(
             "valve_state", "'tracked' or 'measured' with the stiction rule (a sticky valve)", state
