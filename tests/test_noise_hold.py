@@ -50,20 +50,20 @@ def test_a_held_demand_passes_once_it_persists_and_a_large_one_at_once() -> None
     held = []
     for _ in range(12):
         hold.decide(np.array([0.01, 1.0]), np.zeros(1))  # a need of one s each sample
-        held.append(bool(hold.held_now([0])))
+        held.append(hold.fixed_moves([0]) == [(0, 0.0)])
     # |S| = 0.01 n > 0.03 √n from n = 10 on: nine samples held, then the mean moves
     assert held == [True] * 9 + [False] * 3
     assert hold.fixed_moves([0]) == [(0, pytest.approx(0.01))]
     hold.moved(0)
     hold.decide(np.array([0.05, 1.0]), np.zeros(1))  # five s at once: the plan's own move
-    assert hold.held_now([0]) == [] and hold.fixed_moves([0]) == []
+    assert hold.fixed_moves([0]) == []
 
 
 def test_without_noise_the_hold_never_holds() -> None:
     hold = NoiseHold(3.0, [0.0], 1)
     hold.gains(np.array([[1.0, 0.0]]), np.array([[1.0]]))
     hold.decide(np.array([1e-9, 1.0]), np.zeros(1))
-    assert hold.held_now([0]) == []
+    assert hold.fixed_moves([0]) == []
 
 
 def closed_loop(name: str, noise: float, **options) -> tuple[float, int, bool]:

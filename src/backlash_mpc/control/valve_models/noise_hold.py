@@ -1,5 +1,5 @@
 """The noise hold of the hybrid MPC: a backlash valve is not moved for what measurement noise
-alone asks (``noise_hold``; ``docs/design.md``, "Measurement noise and the hybrid").
+alone asks (``noise_hold``; ``docs/design.md``, "Measurement noise and the hold").
 
 With the DMC bias estimator every noise sample is read as a new output disturbance, and the
 plan answers it with a small move. An ideal valve wiggles; a backlash valve planned exactly by
@@ -14,8 +14,10 @@ the noise per output). Since the valve last moved, the demands' sum ``S_j`` over
 samples is tested: the valve may move when ``|S_j| > κ s_j √n_j`` (the mean demand is ``κ``
 of its own standard deviations from zero), and is held (its first move bounded to zero, the
 plan re-made around it) otherwise. A real need passes in a few samples (a large one at once),
-a small persistent offset after ``n ≈ (κ s / a)²`` samples, noise rarely. Once the test passes,
-the move is the hybrid's own plan's.
+a small persistent offset after ``n ≈ (κ s / a)²`` samples, noise rarely. When it passes
+after a hold, the first move is fixed at the demands' mean (its noise ``s/√n``), unless the
+latest demand is more than ``κ s`` from that mean (the need has changed): then, as when it
+passes at once, the move is the hybrid's own plan's.
 
 ``κ`` is the ``noise_hold`` setting (default 3 for ``valve_state = "estimated"``, else 0: off).
 ``σ`` is given (``noise_hold_std``) or estimated from the output bias (:class:`NoiseLevel`), so
@@ -125,21 +127,22 @@ class NoiseHold:
     Examples
     --------
     A valve whose demand is 0.5 × the bias, with noise 0.002 (s = 0.001): a demand of
-    0.002 is held (2 s at one sample), a persistent one of 0.002 passes at the third sample
-    (3 × 0.002 > 3 · 0.001 · √3), and after a move the count starts again.
+    0.002 is held (2 s at one sample; its first move fixed at 0), a persistent one of 0.002
+    passes at the third sample (3 × 0.002 > 3 · 0.001 · √3) with the demands' mean as its
+    move, and after a move the count starts again.
 
     >>> import numpy as np
     >>> hold = NoiseHold(3.0, [0.002], 1)
     >>> hold.gains(np.array([[0.5, 0.0]]), np.array([[0.5]]))  # a = 0.5 θ[0], K = 0.5
     >>> for k in range(3):
     ...     hold.decide(np.array([0.004, 1.0]), np.zeros(1))
-    ...     print(k, hold.held_now([0]))
-    0 [0]
-    1 [0]
-    2 []
+    ...     print(k, [(j, round(move, 6)) for j, move in hold.fixed_moves([0])])
+    0 [(0, 0.0)]
+    1 [(0, 0.0)]
+    2 [(0, 0.002)]
     >>> hold.moved(0)
-    >>> hold.decide(np.array([0.004, 1.0]), np.zeros(1)); hold.held_now([0])
-    [0]
+    >>> hold.decide(np.array([0.004, 1.0]), np.zeros(1)); hold.fixed_moves([0])
+    [(0, 0.0)]
     """
 
     def __init__(self, kappa: Any, noise_std: Any, p: int) -> None:
@@ -192,10 +195,10 @@ class NoiseHold:
         self.count = np.zeros(nb)
         self.hold = np.zeros(nb, dtype=bool)
         self.was_held = np.zeros(nb, dtype=bool)  # held by the test since the last move
-        self.alone = np.zeros(nb, dtype=bool)
+        self.changed = np.zeros(nb, dtype=bool)
 
     def decide(self, theta: FloatArray, bias: FloatArray) -> None:
-        """This step's test per backlash valve (read by :meth:`held_now`).
+        """This step's test per backlash valve (read by :meth:`fixed_moves`).
 
         Parameters
         ----------
@@ -213,22 +216,7 @@ class NoiseHold:
         self.hold = np.abs(self.total) <= self.kappa * s * np.sqrt(self.count)
         self.hold &= s > 0
         # the need has changed since the hold began: this sample's demand is off their mean
-        self.alone = np.abs(a - self.total / self.count) > self.kappa * s
-
-    def held_now(self, valves: list[int]) -> list[int]:
-        """The valves (of ``valves``, one per backlash valve) held this step.
-
-        Parameters
-        ----------
-        valves : list of int
-            The backlash valves' indices.
-
-        Returns
-        -------
-        list of int
-            Those held.
-        """
-        return [j for b, j in enumerate(valves) if self.hold[b]]
+        self.changed = np.abs(a - self.total / self.count) > self.kappa * s
 
     def fixed_moves(self, valves: list[int]) -> list[tuple[int, float]]:
         """The first moves fixed this step: 0 for a held valve; the mean demand since the last
@@ -249,7 +237,7 @@ class NoiseHold:
         for b, j in enumerate(valves):
             if self.hold[b]:
                 out.append((j, 0.0))
-            elif self.was_held[b] and not self.alone[b]:
+            elif self.was_held[b] and not self.changed[b]:
                 out.append((j, float(self.total[b] / self.count[b])))
         return out
 
