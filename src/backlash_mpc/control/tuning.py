@@ -269,7 +269,9 @@ def backlash_estimate_from(backlash_estimate: object, valve: Valve | None, m: in
     return valve.equivalent_backlash
 
 
-def uses_stiction_rule(backlash_estimate: object, static: object, dynamic: object, valve: Valve | None) -> bool:
+def uses_stiction_rule(
+    backlash_estimate: object, static: object, dynamic: object, valve: Valve | None
+) -> bool:
     """Whether the hybrid MPC plans with the stiction rule: stiction estimates are given, or
     the valves have stiction and no ``backlash_estimate`` is given (else the play operator).
 
