@@ -11,7 +11,9 @@ collector as it is and with the objects made before the loop frozen (``gc.freeze
 spares the collector rescanning them). Prints median, first and worst step of each, and
 the load average. Then the bench's own timing (``--bench-steps`` steps, each step's fastest of
 three runs, as ``backlash-mpc bench`` times the paper-size row), set-up in the first step or
-after the reset.
+after the reset. Last, the garbage collector's runs during the loop, each timed
+(``gc.callbacks``), with the bench's recorder and with one that keeps every step's
+``StepResult`` (as the bench's did before: a tracked object left per step).
 """
 
 from __future__ import annotations
@@ -42,6 +44,42 @@ class Timed(Recorder):
         self.cpu.append(time.thread_time() - c0)
         self.keep(res)
         return res
+
+
+class Kept(Timed):
+    """As :class:`Timed`, also keeping every step's result object."""
+
+    def __init__(self, mpc: Any, record: bool = False) -> None:
+        super().__init__(mpc, record)
+        self.kept: list[Any] = []
+
+    def step(self, y: Any, r: Any = None) -> Any:
+        res = super().step(y, r)
+        self.kept.append(res)
+        return res
+
+
+def collections(sc: Any, steps: int, cls: Any) -> str:
+    """The collector's runs during a loop of ``steps``: count and longest per generation."""
+    runs: list[tuple[int, float]] = []
+    started: list[float] = []
+
+    def timed(phase: str, info: dict[str, Any]) -> None:
+        if phase == "start":
+            started.append(time.perf_counter())
+        elif started:
+            runs.append((info["generation"], time.perf_counter() - started.pop()))
+
+    gc.callbacks.append(timed)
+    try:
+        run_loop(sc, steps, cls)
+    finally:
+        gc.callbacks.remove(timed)
+    per = []
+    for g in (0, 1, 2):
+        t = [d * 1e6 for gen, d in runs if gen == g]
+        per.append(f"gen {g}: {len(t)}" + (f" (longest {max(t):.0f} us)" if t else ""))
+    return ", ".join(per)
 
 
 class Lazy(Timed):
@@ -90,6 +128,9 @@ def main() -> None:
             f" worst after the first {best[1:].max():.1f} ({best[1:].max() / med:.1f}x)",
             flush=True,
         )
+    for cls in (Timed, Kept):
+        label = "results kept" if cls is Kept else "bench recorder"
+        print(f"collections, {label:14s}: {collections(sc, args.steps, cls)}")
     print(f"load {os.getloadavg()}")
 
 
