@@ -184,6 +184,7 @@ class StictionOperator(PlayOperator):
             detect_convex=False,
             regularisation=regularisation,
         )
+        self.fs_bl = f_s[self.bl]  # f̂_s of the sticky valves, for the per-step hooks
 
     def configure(self, mpc: Any) -> None:
         """The bands' checks (``f̂_s`` below half the command range), the margin ``μ``, a move
@@ -352,7 +353,7 @@ class StictionOperator(PlayOperator):
             The controller.
         """
         v = mpc._u[self.bl]
-        f_s = self.stiction_static[self.bl]
+        f_s = self.fs_bl
         # c(k−1), within the band around v(k−1) (so that staying stuck is always a plan; it
         # is unless a measured position disagrees with the bands)
         np.clip(mpc._c[self.bl], v - f_s, v + f_s, out=self.xtheta)
