@@ -6,9 +6,15 @@ plan answers it with a small move. An ideal valve wiggles; a backlash valve plan
 the hybrid wiggles too, each reversal costing its command a crossing of the dead band
 (``2 d̂``) and the valve a reversal of its stem.
 
-The hold is a sequential test on the first move the plan asks of each backlash valve. Its
-*demand* ``a_j(k)`` is the first move of the unconstrained plan (a linear map of θ, the ideal
-loop's move, which the hybrid reproduces in positions). White output noise alone gives it a
+The hold is a sequential test on what the plan asks of each backlash valve. Its *demand*
+``a_j(k)`` is the valve's net move over the unconstrained plan's control horizon, the sum of
+its ``M`` planned moves (a linear map of θ; the ideal loop's plan, which the hybrid reproduces
+in positions): where the plan means the valve to settle, not its first move. With a short
+control horizon the first move is often a kick that the second takes partly back (on the
+Wood–Berry column, ``M = 2``: the reflux's first move answers an output error with −0.73 of
+it, the second with +0.52); an ideal valve makes that kick for free, a backlash valve pays a
+reversal, and a valve moved by the first move alone and then held overshoots (its next demand
+reverses). Moved by the net demand, it does not. White output noise alone gives the demand a
 standard deviation ``s_j = sqrt(Σ_i K_ji² σ_i²)`` (``K`` its gain on the output bias, ``σ_i``
 the noise per output). Since the valve last moved, the demands' sum ``S_j`` over ``n_j``
 samples is tested: the valve may move when ``|S_j| > κ s_j √n_j`` (the mean demand is ``κ``
@@ -17,7 +23,9 @@ plan re-made around it) otherwise. A real need passes in a few samples (a large 
 a small persistent offset after ``n ≈ (κ s / a)²`` samples, noise rarely. When it passes
 after a hold, the first move is fixed at the demands' mean (its noise ``s/√n``), unless the
 latest demand is more than ``κ s`` from that mean (the need has changed): then, as when it
-passes at once, the move is the hybrid's own plan's.
+passes at once, the move is the hybrid's own plan's. Until the noise level is estimated (its
+first samples, see :class:`NoiseLevel`) the test cannot tell noise from need, and the valves
+are held; their demands' sums start then.
 
 ``κ`` is the ``noise_hold`` setting (default 3 for ``valve_state = "estimated"``, else 0: off).
 ``σ`` is given (``noise_hold_std``) or estimated from the output bias (:class:`NoiseLevel`), so
@@ -77,6 +85,11 @@ class NoiseLevel:
         self._d = np.zeros((_WINDOW, self.p))
         self._n = 0
         self.sigma = np.zeros(self.p)
+
+    @property
+    def ready(self) -> bool:
+        """Whether enough samples have come for an estimate (before that it is 0)."""
+        return self._n >= _MIN_SAMPLES
 
     def update(self, bias: FloatArray) -> FloatArray:
         """Take this sample's bias; return the estimate ``σ̂`` (shape (p,)).
@@ -171,18 +184,20 @@ class NoiseHold:
         self.reset()
 
     def calibrate(self, mpc: Any, valves: list[int]) -> None:
-        """The demands of a controller's backlash valves: the first moves of its unconstrained
-        plan, ``−(H_zz⁻¹ F_z θ)_j`` with the bias ``y − C x̂`` folded in.
+        """The demands of a controller's backlash valves: their net moves over its unconstrained
+        plan, ``−Σ_i (H_zz⁻¹ F_z θ)_{i m + j}`` over the control horizon's moves ``i``, with the
+        bias ``y − C x̂`` folded in.
 
         Parameters
         ----------
         mpc : MPC
             The controller (its moves' Hessian block and linear term's map).
         valves : list of int
-            The backlash valves (their first moves are these indices).
+            The backlash valves (their moves are these indices, each ``m`` on).
         """
-        nz, lay = mpc._nz, mpc._lay
-        G = -np.linalg.solve(mpc._H[:nz, :nz], mpc._F[:nz])[valves]
+        nz, lay, m = mpc._nz, mpc._lay, mpc._m
+        plan = -np.linalg.solve(mpc._H[:nz, :nz], mpc._F[:nz])  # the unconstrained plan's moves
+        G = plan.reshape(nz // m, m, -1).sum(axis=0)[valves]  # each valve's net move over them
         K = G[:, lay["b"]].copy()
         G[:, lay["x"]] -= K @ mpc._C  # θ carries y where the cost has b = y − C x̂
         self.gains(G, K)
@@ -214,7 +229,10 @@ class NoiseHold:
         self.total += a
         self.count += 1.0
         self.hold = np.abs(self.total) <= self.kappa * s * np.sqrt(self.count)
-        self.hold &= s > 0
+        if self.fixed is None and not self.level.ready:  # noise or need: cannot tell yet
+            self.hold[:] = True
+        else:
+            self.hold &= s > 0
         # the need has changed since the hold began: this sample's demand is off their mean
         self.changed = np.abs(a - self.total / self.count) > self.kappa * s
 
