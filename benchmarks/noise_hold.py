@@ -6,7 +6,9 @@ target, beyond the one seed of the ``valve-state`` study).
                                     [--seeds 0 1 2] [--kappas 3 4] [--noise 0.002]
 
 Each line is one case, ``d̂/d`` and seed: the MIQP's and the ideal loop's IAE and reversals,
-then the estimating hybrid's for each ``κ`` (``noise_hold``; 3 is its default).
+then the estimating hybrid's for each ``κ`` (``noise_hold``; 3 is its default), marked ``*``
+where it misses the target (more reversals than the MIQP, or a higher IAE). The last lines
+count, per ``κ``, the seed-cells that meet it.
 """
 
 from __future__ import annotations
@@ -24,6 +26,12 @@ def cell(metrics: dict, valve: str) -> str:
     return f"{metrics['iae_weighted']:.3f} / {metrics['valve_reversals'][valve]}"
 
 
+def meets(hybrid: dict, miqp: dict, valve: str) -> bool:
+    """Issue 23's noise target: no more reversals than the MIQP, at no higher IAE."""
+    fewer = hybrid["valve_reversals"][valve] <= miqp["valve_reversals"][valve]
+    return bool(fewer and hybrid["iae_weighted"] <= miqp["iae_weighted"])
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--case", default="wood-berry-cycle")
@@ -38,6 +46,7 @@ def main() -> None:
     valve = base.input_names[j]
     noisy = dataclasses.replace(base, noise_std=np.full(len(base.output_names), args.noise))
     print(f"{args.case}, band valve {valve}, noise {args.noise}: IAE / reversals of {valve}")
+    met = {kappa: 0 for kappa in args.kappas}
     for ratio in args.ratios:
         for seed in args.seeds:
             sc = dataclasses.replace(noisy, seed=seed, backlash_estimate=ratio * d)
@@ -46,8 +55,14 @@ def main() -> None:
             line += f"  miqp {cell(ref['miqp'], valve)}"
             for kappa in args.kappas:
                 est = dataclasses.replace(sc, valve_state="estimated", noise_hold=kappa)
-                line += f"  hybrid κ={kappa:g} {cell(run_scenario(est, ['hybrid']).metrics['hybrid'], valve)}"
+                hybrid = run_scenario(est, ["hybrid"]).metrics["hybrid"]
+                ok = meets(hybrid, ref["miqp"], valve)
+                met[kappa] += ok
+                line += f"  hybrid κ={kappa:g} {cell(hybrid, valve)}{'' if ok else ' *'}"
             print(line, flush=True)
+    cells = len(args.ratios) * len(args.seeds)
+    for kappa, n in met.items():
+        print(f"κ={kappa:g}: {n} of {cells} seed-cells meet the target (reversals and IAE ≤ the MIQP's)")
 
 
 if __name__ == "__main__":

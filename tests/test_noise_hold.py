@@ -128,3 +128,51 @@ def test_the_hold_defaults_by_valve_state() -> None:
     assert build_strategy("hybrid", plant, valve_state="estimated").info["noise_hold"] == 3.0
     assert build_strategy("hybrid", plant, valve_state="measured").info["noise_hold"] == 0.0
     assert build_strategy("hybrid", plant, noise_hold=1.5).info["noise_hold"] == 1.5
+
+
+def test_the_demand_is_the_plans_net_move_so_a_valve_moved_by_it_is_not_asked_straight_back() -> None:
+    """With a control horizon of two the plan kicks: its first move is larger than its net move
+    and the second takes part of it back. The hold's demand is the net move; a valve moved by
+    it and then held is asked back little, where one moved by the first move alone would be
+    asked back at once (a reversal for a backlash valve)."""
+    model = TransferMatrix([[2.0]], [[9.0]], [[1.0]]).discretize(1.0)
+    settings = MPCSettings(prediction_horizon=20, control_horizon=2, move_weight=0.3, irv_weight=0.0)
+    hybrid = HybridMPC(model, settings, valve=Valve([0.02], -1, 1), measured_position=True, noise_hold=3.0)
+    lay, nz = hybrid._lay, hybrid._nz
+    plan = -np.linalg.solve(hybrid._H[:nz, :nz], hybrid._F[:nz])  # the unconstrained moves
+    demand = hybrid.play.hold.demand[0]
+    theta = np.zeros(lay["one"].stop)
+    theta[lay["one"]], theta[lay["b"]] = 1.0, 0.01  # at rest, an output error of 0.01
+    first, net = float(plan[0] @ theta), float(plan.sum(axis=0) @ theta)
+    assert first / net > 1.5  # the kick
+    assert float(demand @ theta) == pytest.approx(net, rel=1e-12)
+
+    def asked_back(move: float) -> float:
+        """The largest share of ``move`` the demand asks back over five samples held after it."""
+        x, u, back = np.zeros(hybrid._n), np.array([move]), 0.0
+        for _ in range(5):
+            x = hybrid._A @ x + hybrid._B @ u
+            th = theta.copy()
+            th[lay["x"]], th[lay["u"]], th[lay["b"]] = x, u, 0.01 + hybrid._C @ x
+            back = max(back, -float(demand @ th) / move)
+        return back
+
+    assert asked_back(net) < 0.2 < 0.35 < asked_back(first)
+
+
+def test_under_noise_the_band_valve_waits_for_the_noise_level_at_the_start() -> None:
+    """Until the noise level has its first estimate (six samples) the hold cannot tell noise
+    from need: the band valve stays where it is, even for a setpoint change at sample 2; with
+    the noise given it answers that change at once."""
+    plant = Plant(PLANT, Valve([D_TRUE, 0.0], -1, 1))
+    settings = MPCSettings(prediction_horizon=20, control_horizon=2, move_weight=0.3, irv_weight=0.0)
+
+    def first_move(**options) -> int:
+        strategy = build_strategy("hybrid", plant, settings, valve_state="estimated", **options)
+        change = [StepChange(at_sample=2, channel="y1", value=0.3)]
+        res = strategy.run(40, setpoint_changes=change, noise_std=0.002, seed=1)
+        moved = np.flatnonzero(np.abs(np.diff(res.c[:, 0])) > 1e-9)
+        return int(moved[0]) + 1 if moved.size else 40
+
+    assert first_move() == 5  # the sixth sample (0-based 5): the first with a noise level
+    assert first_move(noise_hold_std=[0.002, 0.002]) == 2
