@@ -29,7 +29,8 @@ are held; their demands' sums start then.
 
 ``κ`` is the ``noise_hold`` setting (default 3 for ``valve_state = "estimated"``, else 0: off).
 ``σ`` is given (``noise_hold_std``) or estimated from the output bias (:class:`NoiseLevel`), so
-a plant without noise has ``s = 0``, every test passes and the hybrid keeps its exact plan.
+a plant without noise has ``s = 0``, every test passes and the hybrid keeps its exact plan
+(after the first six samples, while the estimate is made).
 """
 
 from __future__ import annotations
