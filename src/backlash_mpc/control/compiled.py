@@ -90,7 +90,7 @@ class CompiledStep:
         part = self._vm.kernel_part(self)
         if part is None or self._step_bounds or not self.estimator.compiled:
             return None  # a valve model without a kernel part, or bounds the kernel does not set
-        return layout.pack(self._kernel_spec(part), ws, s.has_binary, owner=s)
+        return layout.pack(self._kernel_spec(part), ws, s.has_binary, owner=s, search=s.search_space)
 
     def _kernel_spec(self, part: Any) -> Any:
         """This controller described for the compiled step (:class:`~..fast.layout.KernelSpec`):

@@ -30,6 +30,9 @@ INEQUALITY = 0
 EQUALITY = 1
 BINARY = 2
 
+#: The mixed-integer searches :class:`SolverOptions` knows (DAQP's own first: the default)
+BRANCH_AND_BOUND = ("daqp", "best-first")
+
 
 class SolveStatus(enum.Enum):
     """What a solve ended with.
@@ -170,11 +173,19 @@ class SolverOptions:
         Iteration limit of each solve; default the solver's.
     extra : dict, optional
         Solver-specific settings, passed through unchanged.
+    branch_and_bound : {"daqp", "best-first"}, default "daqp"
+        The mixed-integer search: DAQP's own depth-first branch and bound, or ours
+        (:func:`backlash_mpc.fast.kernel.search`: a dive, then best first on a bound that
+        takes the binaries' regularisation back, each node a relaxation solved by DAQP, warm
+        from its parent's working set). Ours needs numba and DAQP's C path; without them the
+        adapter keeps DAQP's (its ``branch_and_bound`` attribute says which runs). Ours has no
+        time limit of its own (``time_limit`` bounds each relaxation) and no suboptimality.
 
     Raises
     ------
     ValidationError
-        A time limit that is not positive, or a negative suboptimality.
+        A time limit that is not positive, a negative suboptimality, or an unknown
+        ``branch_and_bound``.
 
     Examples
     --------
@@ -187,6 +198,7 @@ class SolverOptions:
     abs_subopt: float = 0.0
     iter_limit: int | None = None
     extra: dict[str, Any] = field(default_factory=dict)
+    branch_and_bound: str = "daqp"
 
     def __post_init__(self) -> None:
         from .._validation import as_int, as_scalar
@@ -199,6 +211,8 @@ class SolverOptions:
             self.iter_limit = as_int("iter_limit", self.iter_limit, minimum=1)
         if not isinstance(self.extra, dict):
             raise ValidationError("extra", "a dict of backend settings", self.extra)
+        if self.branch_and_bound not in BRANCH_AND_BOUND:
+            raise ValidationError("branch_and_bound", f"one of {list(BRANCH_AND_BOUND)}", self.branch_and_bound)
 
 
 class QPSolver(Protocol):
@@ -331,6 +345,10 @@ class DaqpSolver:
         self._n = 0
         self._has_binary = False
         self.binding = "none"
+        self._search: Any = None  # our branch and bound's data (None: DAQP's own)
+        self._s_data: list[Any] = []  # the search's f, lower and upper (numpy path)
+        self.branch_and_bound = "daqp"  # the search in use (see SolverOptions)
+        self.branch_and_bound_note = ""  # why not the one asked for
 
     def _settings(self) -> dict[str, Any]:
         import daqp
@@ -395,7 +413,10 @@ class DaqpSolver:
                     f"DAQP setup failed with exit flag {ws.setup_flag} (is H positive definite?)"
                 )
             self._ws, self.binding = ws, "c"
+            self._setup_search(problem, sense, settings)
             return
+        if self.options.branch_and_bound != "daqp" and self._has_binary:
+            self.branch_and_bound_note = f"DAQP's C path is off ({_why}): DAQP's own branch and bound"
         import daqp
 
         self._model = daqp.Model()
@@ -414,6 +435,39 @@ class DaqpSolver:
         if flag < 0:
             raise SolverError(f"DAQP setup failed with exit flag {flag} (is H positive definite?)")
         self.binding = "model"
+
+    def _setup_search(self, problem: QPProblem, sense: np.ndarray, settings: dict[str, Any]) -> None:
+        """Our branch and bound's relaxation and arrays, where asked for and possible."""
+        self._search = None
+        self.branch_and_bound = "daqp"
+        if self.options.branch_and_bound == "daqp" or not self._has_binary:
+            return
+        from ..fast import loader
+
+        ok, why = loader.available()
+        if not ok:
+            self.branch_and_bound_note = f"the compiled search is unavailable ({why}): DAQP's own"
+            return
+        if np.any(np.flatnonzero(problem.kind == BINARY) >= problem.n):
+            self.branch_and_bound_note = "a binary on a general row: DAQP's own branch and bound"
+            return
+        from ..fast import daqp_c as _daqp_c
+        from ..fast.search import SearchSpace
+
+        try:
+            self._search = SearchSpace(
+                _daqp_c.library(), problem.H, problem.f, problem.A, problem.upper, problem.lower, sense, settings
+            )
+        except Exception as exc:  # noqa: BLE001 - wrap whatever the backend raises
+            raise SolverError(f"DAQP setup of the relaxation failed: {exc}") from exc
+        self._s_data = [self._search.ws.f, self._search.bl.copy(), self._search.bu.copy()]
+        self.branch_and_bound = self.options.branch_and_bound
+
+    @property
+    def search_space(self) -> Any:
+        """Our branch and bound's data (:class:`~backlash_mpc.fast.search.SearchSpace`) when
+        it runs, else ``None`` (DAQP's own)."""
+        return self._search
 
     @property
     def has_binary(self) -> bool:
@@ -449,6 +503,9 @@ class DaqpSolver:
         if ws is None:
             self._model.update(f=f, bupper=upper, blower=lower)
             return
+        if self._search is not None:
+            self._update_search(f, lower, upper)
+            return
         src = ws.sources()
         if f is not src[0] or lower is not src[1] or upper is not src[2]:
             self._point(f, lower, upper)
@@ -458,6 +515,23 @@ class DaqpSolver:
         # and the solve then decides (it reports the problem infeasible)
         if flag < 0 and flag != -6:
             raise SolverError(f"DAQP refused the update (exit flag {flag})")
+
+    def _update_search(self, f: FloatArray | None, lower: FloatArray | None, upper: FloatArray | None) -> None:
+        """The data our search reads at the next solve (contiguous float64 of the right
+        sizes; an argument left out keeps its value)."""
+        sizes = (self._n, len(self._s_data[1]), len(self._s_data[1]))
+        for i, (given, size) in enumerate(zip((f, lower, upper), sizes, strict=True)):
+            if given is None:
+                continue
+            a = np.asarray(given)
+            if a.shape != (size,):
+                raise SolverError(f"DAQP update: a vector of length {size} expected, got shape {a.shape}")
+            if a.dtype != np.float64 or not a.flags.c_contiguous:
+                a = np.ascontiguousarray(a, dtype=np.float64)
+            self._s_data[i] = a
+        lo, up = self._s_data[1], self._s_data[2]
+        if np.any(lo > up + 1e-6):  # (DAQP's own update refuses crossed bounds the same way)
+            raise SolverError("DAQP refused the update (exit flag -1)")
 
     def _point(self, f: FloatArray | None, lower: FloatArray | None, upper: FloatArray | None) -> None:
         """New arrays: read them in place if they are contiguous float64 of the right sizes,
@@ -487,6 +561,11 @@ class DaqpSolver:
             solve time in seconds, as DAQP reports them.
         """
         ws = self._ws
+        if self._search is not None:
+            x = np.zeros(self._n)
+            f, lo, up = self._s_data
+            flag, fval, nodes, iterations, solve_time = self._search.run(f, lo, up, x)
+            return x, fval, flag, nodes, iterations, solve_time
         if ws is not None:
             flag, fval, nodes, iterations, solve_time = ws.solve()
             return ws.x.copy(), fval, flag, nodes, iterations, solve_time

@@ -14,7 +14,8 @@ I_UPDATE, I_SOLVE, I_WORK, I_QP, I_RES, I_MASK = range(12, 18)
 I_FVAL, I_TIME, I_FLAG, I_ITER, I_NODES, I_CONST0, I_NCONST, I_BINARY, I_MOVES = range(18, 27)
 I_NVR, I_F_FLTS, I_F_X, I_F_TMP = range(27, 31)  # rows of K that change; offsets into F
 I_ROWS = 31  # where the rows of K that change start in the integers
-N_INTS = 32
+I_SEARCH = 32  # 1: our best-first search (:func:`.kernel.search`) instead of DAQP's own
+N_INTS = 33
 # after the integers: the controller's backlash block, then the rows of K that change. The
 # float parameters: eps0, then move_max (m), cu_min (2m), cu_max (2m), the backlash floats.
 #
@@ -29,3 +30,18 @@ HYB_TRACK, HYB_NBIN, HYB_VALVES = 0, 1, 2
 # command (pre-loading it within the band) before the valves; its floats: ε of the gap, then
 # f̂_s, c_min, c_max, f̂_d and the margin μ per sticky valve (nb each).
 STI_TRACK, STI_NBIN, STI_PRELOAD, STI_VALVES = 0, 1, 2, 3
+
+# Our branch and bound's integers (``sI``; :mod:`.search` packs them): the relaxation's DAQP
+# workspace (update and solve functions, workspace, problem, result), its result's exit flag,
+# objective, iterations and solve time (indices into the result as int32 / float64), the
+# numbers of binaries, bounds and variables, the node capacity, the order of ties, then the
+# binaries' indices (nb), then the heap, the nodes' sequence numbers and the free list (cap
+# each). Its floats (``sF``): the integrality tolerance, the pruning's relative tolerance,
+# ε per binary (nb), then the node's lower and upper bounds (what DAQP reads), the
+# relaxation's point (what DAQP writes) and the nodes' keys (cap).
+S_UPDATE, S_SOLVE, S_WORK, S_QP, S_RES, S_FLAG, S_FVAL, S_ITER, S_TIME = range(9)
+S_NB, S_NALL, S_NV, S_CAP, S_TIES = range(9, 14)
+S_CLEANUP, S_ADD, S_NACTIVE, S_SING = range(14, 18)  # DAQP's working-set calls and fields
+S_FVB = 18  # the objective bound's index in DAQP's settings (as float64s)
+S_BINS = 20
+SF_INT_TOL, SF_REL_TOL, SF_EPS = range(3)  # (ε: nb of them, then the bounds)

@@ -113,6 +113,10 @@ class KernelSpec:
     out_tail: int = 0  # what the kernel's out holds after [z; c; u] (the hybrid's: 4 nb + 1)
 
 
+#: The kernel's own arguments before the search's tuple (θ, v, mats, F, ints, res_i)
+BASE_ARGS = 6
+
+
 @dataclass
 class CompiledStep:
     """The kernel and its arguments. ``workspace`` (and ``owner``, the solver adapter) are
@@ -128,9 +132,9 @@ class CompiledStep:
         The DAQP workspace the kernel calls.
     kernel : numba dispatcher
         The compiled step (:func:`~backlash_mpc.fast.loader.step_kernel`).
-    args : tuple of ndarray
-        Its arguments: θ, v, the matrices, the float scratch, the integers and the result's
-        integers.
+    args : tuple
+        Its arguments: θ, v, the matrices, the float scratch, the integers, the result's
+        integers and the search's arrays (a tuple).
     scratch : ndarray
         The float scratch ``F``: the last command, the engaged direction, the next state, the
         floats, DAQP's point and a temporary.
@@ -145,7 +149,7 @@ class CompiledStep:
     >>> spec = mpc._kernel_spec(mpc._vm.kernel_part(mpc))  # (how the controller makes it)
     >>> step = pack(spec, mpc._solver.c_workspace, False, owner=mpc._solver)
     >>> step.out_size, len(step.args)  # z (2 moves), c and u (1 each)
-    (4, 6)
+    (4, 7)
     """
 
     owner: Any
@@ -156,7 +160,37 @@ class CompiledStep:
     out_size: int  # the length of the fresh ``out`` each step passes: [z; c; u; the kind's tail]
 
 
-def pack(spec: KernelSpec, ws: daqp_c.CWorkspace, has_binary: bool, owner: Any = None) -> CompiledStep:
+def no_search() -> tuple[np.ndarray, ...]:
+    """The search's arguments where it does not run (of its types, one element each).
+
+    Returns
+    -------
+    tuple of ndarray
+        As :attr:`~.search.SearchSpace.args`.
+
+    Examples
+    --------
+    >>> [a.dtype.name for a in no_search()][:3]
+    ['float64', 'int64', 'int8']
+    """
+    i4 = np.zeros(1, dtype=np.int32)
+    return (
+        np.zeros(1),
+        np.zeros(1, dtype=np.int64),
+        np.zeros((1, 1), dtype=np.int8),
+        i4,
+        i4.copy(),
+        i4.copy(),
+        i4.copy(),
+        np.zeros((1, 1), dtype=np.int32),
+        np.zeros(1),
+        np.zeros(1),
+    )
+
+
+def pack(
+    spec: KernelSpec, ws: daqp_c.CWorkspace, has_binary: bool, owner: Any = None, search: Any = None
+) -> CompiledStep:
     """Point DAQP at the spec's buffers and lay out the kernel's arguments.
 
     Parameters
@@ -169,6 +203,9 @@ def pack(spec: KernelSpec, ws: daqp_c.CWorkspace, has_binary: bool, owner: Any =
         Whether the QP has binaries (the nodes are reported only then).
     owner : object, optional
         What holds the workspace (kept alive with the step).
+    search : SearchSpace, optional
+        Our branch and bound's data (:class:`~.search.SearchSpace`): the kernel then runs it
+        instead of DAQP's own (its relaxation pointed at the spec's linear term).
 
     Returns
     -------
@@ -218,6 +255,7 @@ def pack(spec: KernelSpec, ws: daqp_c.CWorkspace, has_binary: bool, owner: Any =
         C.I_NCONST: len(spec.v) - nv - 2 * nall,
         C.I_BINARY: int(has_binary),  # (the adapter reports nodes only for an MIQP)
         C.I_MOVES: spec.n_moves,
+        C.I_SEARCH: int(search is not None),
     }
     K = spec.K
     changing = np.flatnonzero(np.any(np.delete(K, spec.one, axis=1) != 0, axis=1))
@@ -244,7 +282,10 @@ def pack(spec: KernelSpec, ws: daqp_c.CWorkspace, has_binary: bool, owner: Any =
     res_i = np.frombuffer(
         memoryview((ctypes.c_char * ctypes.sizeof(R)).from_buffer(ws.result)), dtype=np.int32
     )
-    args = (spec.theta, spec.v, mats, F, ints, res_i)
+    if search is not None:
+        search.point_f(spec.f)
+    sx = no_search() if search is None else search.args
+    args = (spec.theta, spec.v, mats, F, ints, res_i, sx)
     return CompiledStep(owner, ws, kernel, args, F, nv + 2 * m + spec.out_tail)
 
 
@@ -273,16 +314,16 @@ def pair(outer: CompiledStep, inner: CompiledStep, kind: str) -> CompiledStep:
     >>> step = pack(spec, mpc._solver.c_workspace, False, owner=mpc._solver)
     >>> both = pair(step, step, "hybrid_convex")  # (only to show the shape)
     >>> len(both.args), both.out_size
-    (12, 4)
+    (13, 4)
     """
     return CompiledStep(
         (outer.owner, inner),  # (inner holds its workspace)
         outer.workspace,
         step_kernel(kind),
-        outer.args + inner.args,
+        outer.args + inner.args[:BASE_ARGS],
         outer.scratch,
         outer.out_size,
     )
 
 
-__all__ = ["CompiledStep", "KernelSpec", "pack", "pair"]
+__all__ = ["BASE_ARGS", "CompiledStep", "KernelSpec", "no_search", "pack", "pair"]

@@ -19,6 +19,7 @@ from typing import Any
 from ..control.hybrid import MOVE_PENALTIES
 from ..control.miqp import ENCODINGS
 from ..control.mpc import MPCSettings
+from ..control.solvers import BRANCH_AND_BOUND
 from ..control.valve_state import VALVE_STATES
 from . import compensator_strategies as _compensator_strategies  # noqa: F401  (registers them)
 from .scenario_checks import ScenarioError, _integer, _keys, _number, _vector
@@ -223,6 +224,7 @@ CONTROLLER = (
     Key("kalman_measurement_noise", "number", OPTIONAL, _POSITIVE, to="settings"),
     Key("time_limit", "number", OPTIONAL, _POSITIVE, to="solver"),
     Key("rel_subopt", "number", OPTIONAL, _NON_NEGATIVE, to="solver"),
+    Key("branch_and_bound", "choice", OPTIONAL, choices=BRANCH_AND_BOUND, to="solver"),
     # strategy options every strategy that declares them gets
     Key("encoding", "choice", BUILDER, choices=(*ENCODINGS, "auto"), to="option"),
     Key("move_penalty", "choice", BUILDER, choices=MOVE_PENALTIES, to="option"),

@@ -1,0 +1,232 @@
+"""The data of our own branch and bound (:func:`.kernel.search`): a second DAQP workspace on
+the same QP with the binaries relaxed to their bounds, the node's bounds it reads, its point,
+and the node arrays, packed into the flat arrays the search takes.
+
+The search is the option ``SolverOptions(branch_and_bound="best-first")``; DAQP's own branch
+and bound (``"daqp"``) is the default and the reference the tests compare it with.
+"""
+
+from __future__ import annotations
+
+import ctypes
+from typing import Any
+
+import numpy as np
+
+from . import abi as C
+from . import daqp_c
+
+#: nodes the arrays hold at first (the search doubles them when it needs more)
+CAPACITY = 256
+#: the relaxation's DAQP sense per kind of bound (a binary is a plain bound in the relaxation)
+_RELAXED = {0: 0, 5: 5, 16: 0}
+
+
+def binary_regularisation(H: np.ndarray, bins: np.ndarray) -> np.ndarray:
+    """Per binary, an ``ε_b`` for the search's bound: ``H_bb / 2`` where the binary's row of
+    ``H`` is zero off the diagonal (its only cost is the regularisation ``ε (x² − x)``: ``H``
+    less ``2ε_b`` there is then positive semidefinite because ``H`` is), else 0 (the plain
+    relaxation's bound).
+
+    Parameters
+    ----------
+    H : ndarray, shape (n, n)
+        The Hessian (positive definite).
+    bins : ndarray of int
+        The binaries' indices.
+
+    Returns
+    -------
+    ndarray, shape (len(bins),)
+        ``ε_b``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> H = np.array([[2.0, 1.0, 0.0], [1.0, 2.0, 0.0], [0.0, 0.0, 0.2]])
+    >>> binary_regularisation(H, np.array([1, 2])).tolist()
+    [0.0, 0.1]
+    """
+    H = np.asarray(H, dtype=float)
+    out = np.zeros(len(bins))
+    for k, b in enumerate(bins):
+        row = H[b].copy()
+        row[b] = 0.0
+        if not np.any(row) and not np.any(H[:, b][np.arange(len(H)) != b]):
+            out[k] = 0.5 * H[b, b]
+    return out
+
+
+def _address(lib: Any, name: str) -> int:
+    return int(ctypes.cast(getattr(lib, name), ctypes.c_void_p).value or 0)
+
+
+class SearchSpace:
+    """The relaxation's DAQP workspace and the search's arrays for one QP.
+
+    Parameters
+    ----------
+    lib : ctypes.CDLL
+        DAQP's library (:func:`~.daqp_c.library`).
+    H, f, A, upper, lower : ndarray
+        The QP (as :class:`~.daqp_c.CWorkspace` takes it).
+    sense : ndarray of int
+        DAQP's senses (16 marks the binaries; they must be simple bounds).
+    settings : dict
+        DAQP's settings (the node relaxations' own).
+    eps : float, optional
+        ``ε``: the Hessian less ``2ε`` on the binaries' diagonal is positive semidefinite (0:
+        the plain relaxation's bound); default :func:`binary_regularisation`'s.
+    int_tol : float, default 1e-6
+        How far from its bound a binary counts as fractional.
+    rel_tol : float, default 1e-9
+        The pruning's tolerance, relative to the incumbent's cost (at least 1e-3 of it).
+    ties : int, default 0
+        Among nodes of equal bounds: 0 the newest first, 1 the oldest first; 2: depth first
+        throughout (no best first).
+
+    Raises
+    ------
+    ValueError
+        A binary on a general row, or DAQP refused the relaxation.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> H = np.diag([2.0, 2e-3])  # min (z − 0.4)² + ε (b² − b) s.t. z ≤ b, b binary
+    >>> f = np.array([-0.8, -1e-3])
+    >>> A = np.array([[1.0, -1.0]])
+    >>> lower, upper = np.array([0.0, 0.0, -np.inf]), np.array([1.0, 1.0, 0.0])
+    >>> sense = np.array([0, 16, 0], dtype=np.intc)
+    >>> space = SearchSpace(daqp_c.library(), H, f, A, upper, lower, sense, {})
+    >>> x = np.zeros(2)
+    >>> flag, fval, nodes, iterations, seconds = space.run(f, lower, upper, x)
+    >>> flag, x.round(6).tolist()
+    (1, [0.4, 1.0])
+    """
+
+    def __init__(
+        self,
+        lib: Any,
+        H: np.ndarray,
+        f: np.ndarray,
+        A: np.ndarray,
+        upper: np.ndarray,
+        lower: np.ndarray,
+        sense: np.ndarray,
+        settings: dict[str, Any],
+        eps: float | None = None,
+        int_tol: float = 1e-6,
+        rel_tol: float = 1e-9,
+        ties: int = 0,
+    ) -> None:
+        n = len(f)
+        nall = len(upper)
+        bins = np.flatnonzero(np.asarray(sense) == 16)
+        if np.any(bins >= n):
+            raise ValueError("our branch and bound takes binaries on simple bounds only")
+        relaxed = np.array([_RELAXED.get(int(s), int(s)) for s in sense], dtype=np.intc)
+        self.ws = daqp_c.CWorkspace(lib, H, f, A, upper, lower, relaxed, settings)
+        if self.ws.setup_flag < 0:
+            raise ValueError(f"DAQP refused the relaxation (exit flag {self.ws.setup_flag})")
+        nb, cap = len(bins), CAPACITY
+        b0 = C.SF_EPS + nb
+        self.sF = np.zeros(b0 + 2 * nall + n + cap)
+        self.sF[[C.SF_INT_TOL, C.SF_REL_TOL]] = int_tol, rel_tol
+        self.sF[C.SF_EPS : b0] = binary_regularisation(H, bins) if eps is None else eps
+        self.bl = self.sF[b0 : b0 + nall]
+        self.bu = self.sF[b0 + nall : b0 + 2 * nall]
+        self.bl[:], self.bu[:] = lower, upper
+        self.ws.point(self.ws.f, self.bl, self.bu)
+        self.ws.bind_point(self.sF[b0 + 2 * nall : b0 + 2 * nall + n])
+        R = daqp_c.Result
+        ints = {
+            C.S_UPDATE: self.ws.update_address,
+            C.S_SOLVE: self.ws.solve_address,
+            C.S_WORK: self.ws.work_address,
+            C.S_QP: self.ws.qp_address,
+            C.S_RES: self.ws.result_address,
+            C.S_FLAG: R.exitflag.offset // 4,
+            C.S_FVAL: R.fval.offset // 8,
+            C.S_ITER: R.iter.offset // 4,
+            C.S_TIME: R.solve_time.offset // 8,
+            C.S_NB: nb,
+            C.S_NALL: nall,
+            C.S_NV: n,
+            C.S_CAP: cap,
+            C.S_TIES: int(ties),
+            C.S_CLEANUP: _address(lib, "daqp_node_cleanup_workspace"),
+            C.S_ADD: _address(lib, "daqp_add_constraint"),
+            C.S_NACTIVE: daqp_c.Workspace.n_active.offset // 4,
+            C.S_SING: daqp_c.Workspace.sing_ind.offset // 4,
+            C.S_FVB: daqp_c.Settings.fval_bound.offset // 8,
+        }
+        self.sI = np.zeros(C.S_BINS + nb + 3 * cap, dtype=np.int64)
+        for k, v in ints.items():
+            self.sI[k] = v
+        self.sI[C.S_BINS : C.S_BINS + nb] = bins
+        self.pool = np.zeros((cap, nb), dtype=np.int8)
+        work = daqp_c.Workspace.from_buffer(self.ws._buf)
+        sense_addr = ctypes.cast(ctypes.c_void_p.from_buffer(work, daqp_c.Workspace.sense.offset), ctypes.c_void_p)
+        if not sense_addr.value:
+            raise ValueError("DAQP's workspace has no senses")
+        self.sense = np.ctypeslib.as_array((ctypes.c_int * nall).from_address(sense_addr.value))
+        self.rres = np.frombuffer(memoryview((ctypes.c_char * ctypes.sizeof(R)).from_buffer(self.ws.result)), dtype=np.int32)
+        self.wsi = np.frombuffer(self.ws._buf, dtype=np.int32)  # the workspace's own fields
+        ws_addr = ctypes.c_void_p.from_buffer(work, daqp_c.Workspace.WS.offset).value
+        if not ws_addr:
+            raise ValueError("DAQP's workspace has no working set")
+        self.WS = np.ctypeslib.as_array((ctypes.c_int * (n + 1)).from_address(ws_addr))
+        v_addr = ctypes.c_void_p.from_buffer(work, daqp_c.Workspace.v.offset).value
+        if not v_addr:
+            raise ValueError("DAQP's workspace has no linear term")
+        self.vv = np.ctypeslib.as_array((ctypes.c_double * n).from_address(v_addr))
+        self.sset = np.frombuffer(self.ws.settings, dtype=np.float64, count=ctypes.sizeof(daqp_c.Settings) // 8)
+        self.saved = np.zeros((cap + 1, n + 4), dtype=np.int32)  # (the last row: the root's)
+
+    @property
+    def args(self) -> tuple[np.ndarray, ...]:
+        """The search's arrays after the root bounds and the point (:func:`.kernel.search`)."""
+        return (self.sF, self.sI, self.pool, self.sense, self.rres, self.wsi, self.WS, self.saved, self.vv, self.sset)
+
+    def point_f(self, f: np.ndarray) -> None:
+        """Let the relaxation read its linear term from ``f`` (contiguous float64, kept alive
+        by the caller).
+
+        Parameters
+        ----------
+        f : ndarray, shape (n,)
+            The linear term.
+        """
+        self.ws.point(f, self.bl, self.bu)
+
+    def run(self, f: np.ndarray, lower: np.ndarray, upper: np.ndarray, x: np.ndarray) -> tuple[int, float, int, int, float]:
+        """The search on the QP with this linear term and these bounds; the optimum into ``x``.
+
+        Parameters
+        ----------
+        f : ndarray, shape (n,)
+            The linear term (contiguous float64).
+        lower, upper : ndarray, shape (n + k,)
+            The bounds.
+        x : ndarray, shape (n,)
+            Where the optimum goes.
+
+        Returns
+        -------
+        tuple
+            ``(exit flag, objective, nodes, iterations, DAQP's time in seconds)`` (DAQP's
+            exit flags: 1 optimal, −1 infeasible, others a failed relaxation).
+        """
+        from .kernel import search
+
+        if self.ws.sources()[0] is not f:
+            self.point_f(f)
+        return search(lower, upper, x, *self.args)  # type: ignore[no-any-return]
+
+    def close(self) -> None:
+        """Free the relaxation's DAQP workspace."""
+        self.ws.close()
+
+
+__all__ = ["CAPACITY", "SearchSpace", "binary_regularisation"]
