@@ -175,7 +175,7 @@ class SolverOptions:
         Solver-specific settings, passed through unchanged.
     branch_and_bound : {"daqp", "best-first"}, default "daqp"
         The mixed-integer search: DAQP's own depth-first branch and bound, or ours
-        (:func:`backlash_mpc.fast.kernel.search`: a dive, then best first on a bound that
+        (``backlash_mpc.fast.bnb.search``: a dive, then best first on a bound that
         takes the binaries' regularisation back, each node a relaxation solved by DAQP, warm
         from its parent's working set). Ours needs numba and DAQP's C path; without them the
         adapter keeps DAQP's (its ``branch_and_bound`` attribute says which runs). Ours has no
@@ -212,7 +212,9 @@ class SolverOptions:
         if not isinstance(self.extra, dict):
             raise ValidationError("extra", "a dict of backend settings", self.extra)
         if self.branch_and_bound not in BRANCH_AND_BOUND:
-            raise ValidationError("branch_and_bound", f"one of {list(BRANCH_AND_BOUND)}", self.branch_and_bound)
+            raise ValidationError(
+                "branch_and_bound", f"one of {list(BRANCH_AND_BOUND)}", self.branch_and_bound
+            )
 
 
 class QPSolver(Protocol):
@@ -456,7 +458,14 @@ class DaqpSolver:
 
         try:
             self._search = SearchSpace(
-                _daqp_c.library(), problem.H, problem.f, problem.A, problem.upper, problem.lower, sense, settings
+                _daqp_c.library(),
+                problem.H,
+                problem.f,
+                problem.A,
+                problem.upper,
+                problem.lower,
+                sense,
+                settings,
             )
         except Exception as exc:  # noqa: BLE001 - wrap whatever the backend raises
             raise SolverError(f"DAQP setup of the relaxation failed: {exc}") from exc
@@ -465,7 +474,7 @@ class DaqpSolver:
 
     @property
     def search_space(self) -> Any:
-        """Our branch and bound's data (:class:`~backlash_mpc.fast.search.SearchSpace`) when
+        """Our branch and bound's data (``backlash_mpc.fast.search.SearchSpace``) when
         it runs, else ``None`` (DAQP's own)."""
         return self._search
 
@@ -516,7 +525,9 @@ class DaqpSolver:
         if flag < 0 and flag != -6:
             raise SolverError(f"DAQP refused the update (exit flag {flag})")
 
-    def _update_search(self, f: FloatArray | None, lower: FloatArray | None, upper: FloatArray | None) -> None:
+    def _update_search(
+        self, f: FloatArray | None, lower: FloatArray | None, upper: FloatArray | None
+    ) -> None:
         """The data our search reads at the next solve (contiguous float64 of the right
         sizes; an argument left out keeps its value)."""
         sizes = (self._n, len(self._s_data[1]), len(self._s_data[1]))

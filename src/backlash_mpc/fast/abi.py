@@ -14,7 +14,7 @@ I_UPDATE, I_SOLVE, I_WORK, I_QP, I_RES, I_MASK = range(12, 18)
 I_FVAL, I_TIME, I_FLAG, I_ITER, I_NODES, I_CONST0, I_NCONST, I_BINARY, I_MOVES = range(18, 27)
 I_NVR, I_F_FLTS, I_F_X, I_F_TMP = range(27, 31)  # rows of K that change; offsets into F
 I_ROWS = 31  # where the rows of K that change start in the integers
-I_SEARCH = 32  # 1: our best-first search (:func:`.kernel.search`) instead of DAQP's own
+I_SEARCH = 32  # 1: our best-first search (:func:`.bnb.search`) instead of DAQP's own
 N_INTS = 33
 # after the integers: the controller's backlash block, then the rows of K that change. The
 # float parameters: eps0, then move_max (m), cu_min (2m), cu_max (2m), the backlash floats.

@@ -155,7 +155,7 @@ class CompiledStep:
     owner: Any
     workspace: daqp_c.CWorkspace
     kernel: Any
-    args: tuple[np.ndarray, ...]  # (θ, v, mats, F, ints, result's integers)
+    args: tuple[Any, ...]  # (θ, v, mats, F, ints, result's integers, the search's arrays)
     scratch: np.ndarray  # F: [last command | engaged direction | next state | floats | x | tmp]
     out_size: int  # the length of the fresh ``out`` each step passes: [z; c; u; the kind's tail]
 

@@ -1,4 +1,4 @@
-"""The data of our own branch and bound (:func:`.kernel.search`): a second DAQP workspace on
+"""The data of our own branch and bound (:func:`.bnb.search`): a second DAQP workspace on
 the same QP with the binaries relaxed to their bounds, the node's bounds it reads, its point,
 and the node arrays, packed into the flat arrays the search takes.
 
@@ -167,12 +167,16 @@ class SearchSpace:
         self.sI[C.S_BINS : C.S_BINS + nb] = bins
         self.pool = np.zeros((cap, nb), dtype=np.int8)
         work = daqp_c.Workspace.from_buffer(self.ws._buf)
-        sense_addr = ctypes.cast(ctypes.c_void_p.from_buffer(work, daqp_c.Workspace.sense.offset), ctypes.c_void_p)
+        sense_addr = ctypes.cast(
+            ctypes.c_void_p.from_buffer(work, daqp_c.Workspace.sense.offset), ctypes.c_void_p
+        )
         if not sense_addr.value:
             raise ValueError("DAQP's workspace has no senses")
         self.sense = np.ctypeslib.as_array((ctypes.c_int * nall).from_address(sense_addr.value))
-        self.rres = np.frombuffer(memoryview((ctypes.c_char * ctypes.sizeof(R)).from_buffer(self.ws.result)), dtype=np.int32)
-        self.wsi = np.frombuffer(self.ws._buf, dtype=np.int32)  # the workspace's own fields
+        self.rres = np.frombuffer(
+            memoryview((ctypes.c_char * ctypes.sizeof(R)).from_buffer(self.ws.result)), dtype=np.int32
+        )
+        self.wsi = np.frombuffer(memoryview(self.ws._buf), dtype=np.int32)  # the workspace's own fields
         ws_addr = ctypes.c_void_p.from_buffer(work, daqp_c.Workspace.WS.offset).value
         if not ws_addr:
             raise ValueError("DAQP's workspace has no working set")
@@ -181,13 +185,26 @@ class SearchSpace:
         if not v_addr:
             raise ValueError("DAQP's workspace has no linear term")
         self.vv = np.ctypeslib.as_array((ctypes.c_double * n).from_address(v_addr))
-        self.sset = np.frombuffer(self.ws.settings, dtype=np.float64, count=ctypes.sizeof(daqp_c.Settings) // 8)
+        self.sset = np.frombuffer(
+            memoryview(self.ws.settings), dtype=np.float64, count=ctypes.sizeof(daqp_c.Settings) // 8
+        )
         self.saved = np.zeros((cap + 1, n + 4), dtype=np.int32)  # (the last row: the root's)
 
     @property
     def args(self) -> tuple[np.ndarray, ...]:
-        """The search's arrays after the root bounds and the point (:func:`.kernel.search`)."""
-        return (self.sF, self.sI, self.pool, self.sense, self.rres, self.wsi, self.WS, self.saved, self.vv, self.sset)
+        """The search's arrays after the root bounds and the point (:func:`.bnb.search`)."""
+        return (
+            self.sF,
+            self.sI,
+            self.pool,
+            self.sense,
+            self.rres,
+            self.wsi,
+            self.WS,
+            self.saved,
+            self.vv,
+            self.sset,
+        )
 
     def point_f(self, f: np.ndarray) -> None:
         """Let the relaxation read its linear term from ``f`` (contiguous float64, kept alive
@@ -200,7 +217,9 @@ class SearchSpace:
         """
         self.ws.point(f, self.bl, self.bu)
 
-    def run(self, f: np.ndarray, lower: np.ndarray, upper: np.ndarray, x: np.ndarray) -> tuple[int, float, int, int, float]:
+    def run(
+        self, f: np.ndarray, lower: np.ndarray, upper: np.ndarray, x: np.ndarray
+    ) -> tuple[int, float, int, int, float]:
         """The search on the QP with this linear term and these bounds; the optimum into ``x``.
 
         Parameters
@@ -218,11 +237,11 @@ class SearchSpace:
             ``(exit flag, objective, nodes, iterations, DAQP's time in seconds)`` (DAQP's
             exit flags: 1 optimal, −1 infeasible, others a failed relaxation).
         """
-        from .kernel import search
+        from .bnb import search
 
         if self.ws.sources()[0] is not f:
             self.point_f(f)
-        return search(lower, upper, x, *self.args)  # type: ignore[no-any-return]
+        return search(lower, upper, x, *self.args)  # type: ignore[no-any-return,unused-ignore]
 
     def close(self) -> None:
         """Free the relaxation's DAQP workspace."""

@@ -1,0 +1,377 @@
+"""Our own branch and bound, compiled (:func:`search`): best first on the bound that takes the
+binaries' regularisation back, each node a continuous relaxation solved by DAQP through its
+C API, warm from its parent's working set. Its data is packed by :mod:`.search`; the kernels of
+:mod:`.kernel` call it where ``SolverOptions(branch_and_bound="best-first")`` asks for it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .abi import (
+    S_ADD,
+    S_BINS,
+    S_CAP,
+    S_CLEANUP,
+    S_FLAG,
+    S_FVAL,
+    S_FVB,
+    S_ITER,
+    S_NACTIVE,
+    S_NALL,
+    S_NB,
+    S_NV,
+    S_QP,
+    S_RES,
+    S_SING,
+    S_SOLVE,
+    S_TIES,
+    S_TIME,
+    S_UPDATE,
+    S_WORK,
+    SF_EPS,
+    SF_INT_TOL,
+    SF_REL_TOL,
+    UPDATE_FAILED,
+)
+from .capi import _jit, c_add, c_cleanup, c_solve, c_update
+
+_UPDATE_VD = 12  # the linear term and the bounds
+_UPDATE_SENSE = 16  # the senses copied back from the problem: a cold start
+
+
+@_jit
+def _relaxation(sI: np.ndarray, rres: np.ndarray, mask: int) -> tuple[int, float, int, float]:
+    """One relaxation by DAQP (its update with ``mask``, then its solve): the exit flag (or
+    ``UPDATE_FAILED``), the objective, the iterations and DAQP's solve time."""
+    if mask:
+        uf: int = c_update(sI[S_UPDATE], np.int32(mask), sI[S_WORK], sI[S_QP])  # type: ignore[call-arg]
+        if uf < 0 and uf != -6:
+            return UPDATE_FAILED, np.nan, 0, 0.0
+    c_solve(sI[S_SOLVE], sI[S_RES], sI[S_WORK])  # type: ignore[call-arg]
+    rf = rres.view(np.float64)
+    return rres[sI[S_FLAG]], rf[sI[S_FVAL]], rres[sI[S_ITER]], rf[sI[S_TIME]]
+
+
+@_jit
+def _before(a: int, b: int, keys: np.ndarray, seqs: np.ndarray, lifo: bool) -> bool:
+    """Node ``a`` is explored before ``b``: the lower key, then the newer (or older) one."""
+    if keys[a] != keys[b]:
+        return keys[a] < keys[b]
+    return seqs[a] > seqs[b] if lifo else seqs[a] < seqs[b]
+
+
+@_jit
+def _heap_push(heap: np.ndarray, size: int, node: int, keys: np.ndarray, seqs: np.ndarray, lifo: bool) -> int:
+    i = size
+    heap[i] = node
+    while i > 0:
+        p = (i - 1) // 2
+        if not _before(heap[i], heap[p], keys, seqs, lifo):
+            break
+        heap[i], heap[p] = heap[p], heap[i]
+        i = p
+    return size + 1
+
+
+@_jit
+def _heap_pop(heap: np.ndarray, size: int, keys: np.ndarray, seqs: np.ndarray, lifo: bool) -> int:
+    top = heap[0]
+    size -= 1
+    heap[0] = heap[size]
+    i = 0
+    while True:
+        a, b, s = 2 * i + 1, 2 * i + 2, i
+        if a < size and _before(heap[a], heap[s], keys, seqs, lifo):
+            s = a
+        if b < size and _before(heap[b], heap[s], keys, seqs, lifo):
+            s = b
+        if s == i:
+            break
+        heap[i], heap[s] = heap[s], heap[i]
+        i = s
+    return top
+
+
+@_jit
+def _restore(
+    sI: np.ndarray,
+    sense: np.ndarray,
+    wsi: np.ndarray,
+    WS: np.ndarray,
+    bins: np.ndarray,
+    fixed: np.ndarray,
+    ws: np.ndarray,
+) -> bool:
+    """DAQP's working set made ``ws`` (a saved one: its length, then each constraint, ``−i − 1``
+    for one active at its lower bound), then the node's fixed binaries (``fixed[k] ≥ 0``: at
+    ``lo`` or ``up``) that it lacks, as equalities DAQP may not drop: the common start of the
+    two is kept (and its factorisation), the rest emptied and added again; False when the
+    working set became singular."""
+    na, count = wsi[sI[S_NACTIVE]], ws[0]
+    p = 0
+    while p < na and p < count:
+        a = WS[p]
+        if ws[1 + p] != (-a - 1 if sense[a] & 2 else a):
+            break
+        p += 1
+    c_cleanup(sI[S_CLEANUP], np.int32(p), sI[S_WORK])  # type: ignore[call-arg]
+    nb = bins.shape[0]
+    for k in range(nb):
+        i = bins[k]
+        if fixed[k] >= 0:
+            sense[i] |= 4
+        else:
+            sense[i] &= ~4
+    for j in range(p, count):
+        a = ws[1 + j]
+        low = a < 0
+        if low:
+            a = -a - 1
+        if not _add(sI, sense, wsi, a, low):
+            return False
+    for k in range(nb):
+        if fixed[k] >= 0 and not sense[bins[k]] & 1:
+            if not _add(sI, sense, wsi, bins[k], fixed[k] == 0):
+                return False
+    return True
+
+
+@_jit
+def _add(sI: np.ndarray, sense: np.ndarray, wsi: np.ndarray, a: int, low: bool) -> bool:
+    """Constraint ``a`` into DAQP's working set at its lower (or upper) bound; False when
+    that made the working set singular (the caller then starts the node cold)."""
+    if low:
+        sense[a] |= 2
+        c_add(sI[S_ADD], sI[S_WORK], np.int32(a), -1.0)  # type: ignore[call-arg]
+    else:
+        sense[a] &= ~2
+        c_add(sI[S_ADD], sI[S_WORK], np.int32(a), 1.0)  # type: ignore[call-arg]
+    return bool(wsi[sI[S_SING]] == -1)
+
+
+@_jit
+def _save(ws: np.ndarray, sense: np.ndarray, wsi: np.ndarray, WS: np.ndarray, sI: np.ndarray) -> None:
+    """DAQP's working set into ``ws`` (as :func:`_restore` reads it)."""
+    na = wsi[sI[S_NACTIVE]]
+    ws[0] = na
+    for j in range(na):
+        a = WS[j]
+        ws[1 + j] = -a - 1 if sense[a] & 2 else a
+
+
+@_jit
+def _cold(sI: np.ndarray, sense: np.ndarray, wsi: np.ndarray, bins: np.ndarray, fixed: np.ndarray) -> bool:
+    """DAQP's working set from scratch: its equalities (DAQP's update of the senses), then the
+    node's fixed binaries; False when even that is singular."""
+    uf: int = c_update(sI[S_UPDATE], np.int32(_UPDATE_SENSE), sI[S_WORK], sI[S_QP])  # type: ignore[call-arg]
+    if uf < 0 and uf != -6:
+        return False
+    for k in range(bins.shape[0]):
+        if fixed[k] >= 0:
+            sense[bins[k]] |= 4
+            if not _add(sI, sense, wsi, bins[k], fixed[k] == 0):
+                return False
+    return True
+
+
+@_jit
+def search(
+    lo: np.ndarray,
+    up: np.ndarray,
+    xbest: np.ndarray,
+    sF: np.ndarray,
+    sI: np.ndarray,
+    pool: np.ndarray,
+    sense: np.ndarray,
+    rres: np.ndarray,
+    wsi: np.ndarray,
+    WS: np.ndarray,
+    saved: np.ndarray,
+    vv: np.ndarray,
+    sset: np.ndarray,
+) -> tuple[int, float, int, int, float]:
+    """Our branch and bound over the binaries (``sI``'s indices into the simple bounds, each
+    to sit at its ``lo`` or its ``up``) of the QP whose continuous relaxation DAQP solves in
+    the workspace of ``sI`` (made by :class:`~.search.SearchSpace`).
+
+    A depth-first dive (the first fractional binary in index order, its nearer end first)
+    until the first integral point, then best first: the open node of the lowest bound (ties:
+    the newest). A node's bound is its relaxation's objective plus ``Σ ε_b dist(z_b, {lo_b,
+    up_b})²`` over its free binaries (valid when the Hessian less ``2ε_b`` on the binaries'
+    diagonal is positive semidefinite: every integral point of the node costs at least that),
+    and its children inherit it; a node whose bound is not below the incumbent's cost (less
+    the relative tolerance) is pruned.
+
+    As in DAQP's own branch and bound, a fixed binary is its bound active in DAQP's working
+    set, marked so that DAQP may not drop it (the bounds themselves do not change, so DAQP's
+    data is updated once per search). A child solved right after its parent starts from the
+    parent's working set plus its fixing; any other node from its parent's working set, saved
+    when the parent branched and rebuilt through DAQP's own calls (the start the two share is
+    kept, with its factorisation); the root from the last search's root. Once there is an
+    incumbent, DAQP stops a relaxation as soon as its objective passes the incumbent's
+    (DAQP's ``fval_bound``, in its own terms ``J + ½ vᵀv`` with ``v`` of its workspace).
+
+    Returns DAQP's kind of exit flag (1: the optimum is in ``xbest``; −1: infeasible; DAQP's
+    failure or ``UPDATE_FAILED`` when a relaxation failed, even from a cold start), the
+    optimum's objective, the nodes (relaxations solved), the iterations and DAQP's time.
+    """
+    nb, nall, nv, cap = sI[S_NB], sI[S_NALL], sI[S_NV], sI[S_CAP]
+    lifo = sI[S_TIES] != 1
+    dfs = sI[S_TIES] == 2
+    itol, rtol = sF[SF_INT_TOL], sF[SF_REL_TOL]
+    eps = sF[SF_EPS : SF_EPS + nb]
+    b0 = SF_EPS + nb
+    bl, bu = sF[b0 : b0 + nall], sF[b0 + nall : b0 + 2 * nall]
+    xr = sF[b0 + 2 * nall : b0 + 2 * nall + nv]
+    keys = sF[b0 + 2 * nall + nv : b0 + 2 * nall + nv + cap]
+    bins = sI[S_BINS : S_BINS + nb]
+    h0 = S_BINS + nb
+    heap, seqs, freel = sI[h0 : h0 + cap], sI[h0 + cap : h0 + 2 * cap], sI[h0 + 2 * cap : h0 + 3 * cap]
+    rootws = saved[saved.shape[0] - 1]  # the last search's root working set (length 0: none)
+    saved = saved[: saved.shape[0] - 1]
+    for i in range(nall):
+        bl[i] = lo[i]
+        bu[i] = up[i]
+    n_free = cap
+    for k in range(cap):
+        freel[k] = cap - 1 - k
+    n_free -= 1
+    root = freel[n_free]
+    for k in range(nb):
+        i = bins[k]
+        pool[root, k] = 0 if lo[i] >= up[i] else -1  # (a binary the step fixes is fixed)
+        sense[i] &= ~4  # (DAQP marks one with equal bounds: it is ours to mark)
+    keys[root] = -np.inf
+    seqs[root] = 0
+    heap[0] = root
+    n_open, seq = 1, 1
+    uf: int = c_update(sI[S_UPDATE], np.int32(_UPDATE_VD), sI[S_WORK], sI[S_QP])  # type: ignore[call-arg]
+    if uf < 0 and uf != -6:
+        return UPDATE_FAILED, np.nan, 0, 0, 0.0
+    half_vv = 0.5 * np.dot(vv, vv)
+    fvb0 = sset[sI[S_FVB]]
+    last = -1  # the sequence number of the node whose working set DAQP holds
+    best, have, found = np.inf, False, False
+    nodes, iters, t = 0, 0, 0.0
+    flag_out = -1
+    while n_open > 0:
+        if have:
+            node = _heap_pop(heap, n_open, keys, seqs, lifo)
+        else:
+            node = heap[n_open - 1]
+        n_open -= 1
+        cut = best - rtol * max(abs(best), 1e-3) if found else np.inf
+        if keys[node] >= cut:
+            freel[n_free] = node
+            n_free += 1
+            continue
+        fixed = pool[node]
+        if seqs[node] != 0 and saved[node, 0] == last:  # DAQP holds the parent's working set
+            k = saved[node, 1]
+            sense[bins[k]] |= 4
+            ok = _add(sI, sense, wsi, bins[k], fixed[k] == 0)
+        elif seqs[node] != 0 or rootws[0] > 0:
+            ok = _restore(sI, sense, wsi, WS, bins, fixed, saved[node, 2:] if seqs[node] else rootws)
+        else:  # (the first search: DAQP's set-up's working set, the step's fixed binaries)
+            ok = True
+            for k in range(nb):
+                if fixed[k] >= 0 and ok:
+                    sense[bins[k]] |= 4
+                    ok = _add(sI, sense, wsi, bins[k], True)
+        if not ok and not _cold(sI, sense, wsi, bins, fixed):
+            sset[sI[S_FVB]] = fvb0
+            return UPDATE_FAILED, np.nan, nodes, iters, t
+        sset[sI[S_FVB]] = cut + half_vv if found else fvb0
+        flag, fval, it, dt = _relaxation(sI, rres, 0)
+        last = -1
+        nodes += 1
+        iters += it
+        t += dt
+        if flag != 1 and flag != 2 and flag != -1:  # failed: once more from a cold start
+            if not _cold(sI, sense, wsi, bins, fixed):
+                sset[sI[S_FVB]] = fvb0
+                return UPDATE_FAILED, np.nan, nodes, iters, t
+            flag, fval, it, dt = _relaxation(sI, rres, 0)
+            iters += it
+            t += dt
+            if flag != 1 and flag != 2 and flag != -1:
+                sset[sI[S_FVB]] = fvb0
+                return flag, np.nan, nodes, iters, t
+        if seqs[node] == 0:
+            _save(rootws, sense, wsi, WS, sI)
+        if flag == -1:  # infeasible
+            freel[n_free] = node
+            n_free += 1
+            continue
+        gap, br, near = 0.0, -1, 0
+        for k in range(nb):
+            if fixed[k] >= 0:
+                continue
+            i = bins[k]
+            dl, du = xr[i] - lo[i], up[i] - xr[i]
+            d = min(dl, du)
+            if d > 0.0:
+                gap += eps[k] * d * d
+            if br < 0 and d > itol:
+                br = k
+                near = 1 if du < dl else 0
+        bound = fval + gap
+        if bound >= cut:
+            freel[n_free] = node
+            n_free += 1
+            continue
+        if br < 0:  # integral: the new incumbent
+            best = fval
+            for i in range(nv):
+                xbest[i] = xr[i]
+            flag_out = flag
+            found = True
+            if not have and not dfs:  # the dive is over: best first from here
+                have = True
+                stack = heap[:n_open].copy()
+                size = 0
+                for j in range(n_open):
+                    size = _heap_push(heap, size, stack[j], keys, seqs, lifo)
+            freel[n_free] = node
+            n_free += 1
+            continue
+        if n_free < 2:  # more room: the node arrays twice as large
+            new = 2 * cap
+            pool2 = np.empty((new, nb), dtype=pool.dtype)
+            pool2[:cap] = pool[:cap]
+            keys2, seqs2, heap2 = np.empty(new), np.empty(new, np.int64), np.empty(new, np.int64)
+            keys2[:cap], seqs2[:cap], heap2[:n_open] = keys[:cap], seqs[:cap], heap[:n_open]
+            freel2 = np.empty(new, np.int64)
+            freel2[:n_free] = freel[:n_free]
+            for k in range(new - cap):
+                freel2[n_free + k] = new - 1 - k
+            n_free += new - cap
+            saved2 = np.empty((new, saved.shape[1]), dtype=saved.dtype)
+            saved2[:cap] = saved[:cap]
+            pool, keys, seqs, heap, freel, saved, cap = pool2, keys2, seqs2, heap2, freel2, saved2, new
+            fixed = pool[node]
+        last = seqs[node]
+        for child in range(2):  # the far end, then the near one (explored first)
+            n_free -= 1
+            c = freel[n_free]
+            for k in range(nb):
+                pool[c, k] = fixed[k]
+            pool[c, br] = (1 - near) if child == 0 else near
+            keys[c] = bound
+            seqs[c] = seq
+            seq += 1
+            saved[c, 0] = last
+            saved[c, 1] = br
+            _save(saved[c, 2:], sense, wsi, WS, sI)
+            if have:
+                n_open = _heap_push(heap, n_open, c, keys, seqs, lifo)
+            else:
+                heap[n_open] = c
+                n_open += 1
+        freel[n_free] = node
+        n_free += 1
+    sset[sI[S_FVB]] = fvb0
+    if not found:
+        return -1, np.nan, nodes, iters, t
+    return flag_out, best, nodes, iters, t
