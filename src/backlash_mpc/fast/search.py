@@ -139,6 +139,7 @@ class SearchSpace:
         self.bl[:], self.bu[:] = lower, upper
         self.ws.point(self.ws.f, self.bl, self.bu)
         self.ws.bind_point(self.sF[b0 + 2 * nall : b0 + 2 * nall + n])
+        self.ws.result.lam = None  # (no multipliers: DAQP then does not write m of them per node)
         R = daqp_c.Result
         ints = {
             C.S_UPDATE: self.ws.update_address,
