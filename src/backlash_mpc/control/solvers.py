@@ -290,6 +290,11 @@ DAQP_STATUS = {
 }
 
 
+def _data(problem: QPProblem) -> tuple[FloatArray, ...]:
+    """``H, f, A, upper, lower``: the order DAQP's C API takes them in."""
+    return problem.H, problem.f, problem.A, problem.upper, problem.lower
+
+
 class DaqpSolver:
     """DAQP (dual active-set QP, with branch and bound for binary constraints).
 
@@ -398,16 +403,7 @@ class DaqpSolver:
         on, _why = _daqp_c.available()
         if on and self._want == "auto":
             try:
-                ws = _daqp_c.CWorkspace(
-                    _daqp_c.library(),
-                    problem.H,
-                    problem.f,
-                    problem.A,
-                    problem.upper,
-                    problem.lower,
-                    sense,
-                    settings,
-                )
+                ws = _daqp_c.CWorkspace(_daqp_c.library(), *_data(problem), sense, settings)
             except Exception as exc:  # noqa: BLE001 - wrap whatever the backend raises
                 raise SolverError(f"DAQP setup failed: {exc}") from exc
             if ws.setup_flag < 0:
@@ -457,16 +453,7 @@ class DaqpSolver:
         from ..fast.search import SearchSpace
 
         try:
-            self._search = SearchSpace(
-                _daqp_c.library(),
-                problem.H,
-                problem.f,
-                problem.A,
-                problem.upper,
-                problem.lower,
-                sense,
-                settings,
-            )
+            self._search = SearchSpace(_daqp_c.library(), *_data(problem), sense, settings)
         except Exception as exc:  # noqa: BLE001 - wrap whatever the backend raises
             raise SolverError(f"DAQP setup of the relaxation failed: {exc}") from exc
         self._s_data = [self._search.ws.f, self._search.bl.copy(), self._search.bu.copy()]
