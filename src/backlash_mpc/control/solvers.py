@@ -290,7 +290,7 @@ DAQP_STATUS = {
 }
 
 
-def _data(problem: QPProblem) -> tuple[FloatArray, ...]:
+def _data(problem: QPProblem) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
     """``H, f, A, upper, lower``: the order DAQP's C API takes them in."""
     return problem.H, problem.f, problem.A, problem.upper, problem.lower
 
