@@ -36,6 +36,7 @@ class StictionData:
     f_s: np.ndarray
     f_d: np.ndarray
     margin: np.ndarray
+    held: np.ndarray  # (M, m): the moves held at zero (beyond the control horizon asked for)
 
     @property
     def sticky(self) -> list[int]:
@@ -54,7 +55,11 @@ class Reference:
 def stiction_data(h: Any, base: HybridData) -> StictionData:
     """The bands and margin of a stiction hybrid controller ``h`` beside its step's data."""
     f_s, f_d = h.stiction_estimates
-    return StictionData(base, f_s, f_d, np.asarray(h.valve_model.margin, dtype=float).copy())
+    margin = np.asarray(h.valve_model.margin, dtype=float).copy()
+    # the documented move limit of a sticky valve: at least twice its smallest slip (so that
+    # an out-and-back pair reaches every position)
+    base.move_max = np.where(f_s > 0, np.maximum(base.move_max, 2 * (f_s - f_d) + margin), base.move_max)
+    return StictionData(base, f_s, f_d, margin, np.asarray(h.blocked_moves, dtype=bool).copy())
 
 
 def _pattern_qp(data: StictionData, pattern: dict[int, tuple[int, ...]], relax: float) -> tuple[Any, ...]:
@@ -91,6 +96,8 @@ def _pattern_qp(data: StictionData, pattern: dict[int, tuple[int, ...]], relax: 
             k = i * m + j
             before = cum.copy()  # V_{i−1} − v(k−1)
             cum = cum + e(k)
+            if data.held[i, j] and not (is_sticky and pattern[j][i] == 0):  # (stuck: Δv = 0 below)
+                eq.append((e(k), 0.0))
             if np.isfinite(mm):
                 ge.append((-e(k), -mm - relax))
                 ge.append((e(k), -mm - relax))
@@ -198,6 +205,8 @@ def scip_stiction(data: StictionData) -> tuple[str, float]:
             if np.isfinite(mm):
                 mdl.addCons(z[i][j] <= mm)
                 mdl.addCons(z[i][j] >= -mm)
+            if data.held[i, j]:
+                mdl.addCons(z[i][j] == 0.0)
     extra = []
     for j in data.sticky:
         fs, fd, mu = float(data.f_s[j]), float(data.f_d[j]), float(data.margin[j])

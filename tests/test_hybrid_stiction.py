@@ -326,10 +326,14 @@ def test_bad_bands_name_the_field() -> None:
         HybridMPC(model, stiction_static_estimate=[0.1, 0.1], stiction_dynamic_estimate=0.0, **kw)
     with pytest.raises(ValidationError, match="stiction_dynamic_estimate"):
         HybridMPC(model, stiction_static_estimate=0.1, **kw)  # no valve to take f_d from
-    # a move limit below the smallest slip is raised to it (the valve cannot move less)
+    # a move limit below twice the smallest slip is raised to it (the valve cannot move less
+    # than one slip, and an out-and-back pair reaches every position within twice that)
     kw["move_max"] = 0.05
     raised = HybridMPC(model, stiction_static_estimate=0.1, stiction_dynamic_estimate=0.04, **kw)
-    assert raised.move_max[0] == pytest.approx(0.06 + 2e-5)
+    assert raised.move_max[0] == pytest.approx(2 * 0.06 + 2e-5)
+    kw["move_max"] = 0.5  # a larger limit stays
+    kept = HybridMPC(model, stiction_static_estimate=0.1, stiction_dynamic_estimate=0.04, **kw)
+    assert kept.move_max[0] == 0.5
     with pytest.raises(ValidationError, match="stiction_static_estimate"):
         StictionOperator([-0.1], [0.0])
     assert HybridMPC(model, MPCSettings(), valve=Valve(0.05, -1.0, 1.0)).stiction is False
@@ -394,3 +398,43 @@ def test_identify_fits_the_stiction_rule_for_the_hybrid() -> None:
     assert record["reflux.stiction_static"] == f_s[0]
     assert abs(f_s[0] - 0.025) < 0.005 and abs(f_d[0] - 0.0125) < 0.005, (f_s, f_d)
     assert 0.0125 <= d_hat[0] + 1e-3 and d_hat[0] <= 0.025 + 1e-3  # (a backlash-equivalent)
+
+
+def test_a_stick_slip_valve_plans_two_moves_and_counts_until_the_plant_settles() -> None:
+    """Asked for one move, a stick-slip valve gets two (out and back) while the other inputs'
+    second moves are held; the prediction horizon lasts until the outputs settle after a
+    step of that valve; equal bands (backlash) keep the asked horizons."""
+    from backlash_mpc.control.tuning import settling_samples
+
+    model = _two_by_two()
+    settings = MPCSettings(prediction_horizon=10, control_horizon=1, irv_weight=[0.3, 0.2])
+    valve = Valve(stiction_static=[0.05, 0.0], stiction_dynamic=[0.0, 0.0], command_min=-1.0, command_max=1.0)
+    h = HybridMPC(model, settings, valve=valve)
+    settle = settling_samples(model, [0])
+    assert settle is not None and settle > 10
+    assert (h.M, h.P) == (2, settle)
+    assert h.blocked_moves.tolist() == [[False, False], [False, True]]
+    # the held input's IRV weight is the case's once, on the held position
+    assert h.S_moves.tolist() == [[0.0, 0.0], [0.3, 0.2]]
+    bands = {"stiction_static": [0.05, 0.0], "stiction_dynamic": [0.05, 0.0]}
+    backlash = Valve(**bands, command_min=-1.0, command_max=1.0)
+    same = HybridMPC(model, settings, valve=backlash)
+    assert (same.M, same.P) == (1, 10) and not same.blocked_moves.any()
+
+
+def test_a_stick_slip_valve_reaches_a_position_nearer_than_its_band() -> None:
+    """A setpoint that needs the valve 0.02 from where it rests, under f_s = 0.05 and f_d = 0:
+    one slip cannot land there (every slip is longer than 0.05), two can; the loop, asked for
+    one move, ends at the setpoint with the valve at rest. (Planned with the case's single
+    move and horizon, it stays off: the assertion fails on that.)"""
+    from backlash_mpc import Plant, StepChange, TransferMatrix, build_strategy
+
+    model = TransferMatrix([[2.0]], [[10.0]], [[1.0]]).discretize(1.0)
+    valve = Valve(stiction_static=0.05, stiction_dynamic=0.0, command_min=-1.0, command_max=1.0)
+    settings = MPCSettings(prediction_horizon=10, control_horizon=1, move_weight=0.5, move_max=0.05)
+    run = build_strategy("hybrid", Plant(model, valve), settings).run(
+        150, setpoint_changes=[StepChange("y1", at_sample=5, value=0.04)]
+    )
+    assert abs(run.y[-1, 0] - 0.04) < 1e-3
+    assert abs(run.v[-1, 0] - 0.02) < 5e-4
+    assert np.all(run.v[-40:, 0] == run.v[-1, 0])  # at rest

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
+
 from .._validation import FloatArray
 from ..errors import ValidationError, ValidationTypeError
 from ..plant.models import LinearModel
@@ -21,6 +23,7 @@ from .tuning import (
     backlash_estimate_from,
     refuse_backlash_keyword,
     stiction_estimates_from,
+    stiction_horizons,
     uses_stiction_rule,
 )
 from .valve_models.play import MOVE_PENALTIES, PlayOperator
@@ -132,8 +135,20 @@ class HybridMPC(MPC):
                     "noise_hold", "0 with the stiction rule (the hold is the play operator's)", noise_hold
                 )
             f_s, f_d = stiction_estimates_from(*bands, valve, m)
+            given = MPCSettings.checked(settings)
+            asked = overrides.get("control_horizon", given.control_horizon)
+            horizon = overrides.get("prediction_horizon", given.prediction_horizon)
+            # a stick-slip valve plans two moves (the other inputs keep the asked horizon) and
+            # its held position is counted until the plant settles
+            overrides = {**overrides, **stiction_horizons(model, f_s, f_d, asked, horizon)}
             play = StictionOperator(
-                f_s, f_d, move_penalty, command_rate_max, measured_position, regularisation
+                f_s,
+                f_d,
+                move_penalty,
+                command_rate_max,
+                measured_position,
+                regularisation,
+                asked if isinstance(asked, int) else None,
             )
         else:
             d_hat = backlash_estimate_from(backlash_estimate, valve, m)
@@ -171,6 +186,14 @@ class HybridMPC(MPC):
         if isinstance(self.play, StictionOperator):
             return self.play.stiction_static.copy(), self.play.stiction_dynamic.copy()
         return None
+
+    @property
+    def blocked_moves(self) -> FloatArray:
+        """Which planned moves are held at zero, shape (M, m): with the stiction rule the
+        moves beyond the control horizon asked for, of the inputs that are not stick-slip
+        valves (none with the play operator)."""
+        blocked = getattr(self.play, "blocked", None)
+        return np.zeros((self.M, self._m), dtype=bool) if blocked is None else blocked.copy()
 
     @property
     def command_rate_max(self) -> FloatArray:

@@ -231,7 +231,8 @@ class MPC(CompiledStep):
         Mi = np.zeros((nz, nth))
         Mi[:, lay["u"]] = np.tile(np.eye(m), (M, 1))
         Mi[:, lay["one"]] = -np.tile(self.irv, M)[:, None]
-        blocks.append((self._T, Mi, np.tile(self.S, M)))
+        self.S_moves = vm.irv_weight(self)  # (M, m): the valve model may spread S over the moves
+        blocks.append((self._T, Mi, self.S_moves.ravel()))
         # terminal
         if np.any(self.Qf != 0):
             last = np.kron(np.ones((1, M)), np.eye(m))

@@ -109,7 +109,7 @@ def cost(mpc: Any, moves: Any, measurement: Any, setpoint: Any = None, slack: An
     ys, us = predict(mpc, mv, measurement)
     J = float(np.sum(mpc.Q * (ys - r) ** 2))
     J += float(np.sum(mpc.R * mv**2))
-    J += float(np.sum(mpc.S * (us[: mpc.M] - mpc.irv) ** 2))
+    J += float(np.sum(mpc.S_moves * (us[: mpc.M] - mpc.irv) ** 2))
     if np.any(mpc.Qf != 0):
         x = mpc._x.copy()
         for j in range(mpc.P):

@@ -5,11 +5,12 @@ other way round, unbounded where ``None``)."""
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from .._validation import FloatArray, as_int, as_matrix, as_scalar, as_vector, check_ordered
-from ..errors import ValidationError, ValidationTypeError
+from ..errors import ModelError, ValidationError, ValidationTypeError
 from ..plant.valves import Valve
 from .base import MPCSettings
 
@@ -299,6 +300,106 @@ def uses_stiction_rule(
     return backlash_estimate is None and valve is not None and bool(valve.has_stiction.any())
 
 
+SETTLED = 0.02  # the settling band: within 2 % of the final value (the textbook settling time)
+STICTION_MOVES = 2  # the fewest moves a stick-slip valve plans (out and back)
+
+
+def settling_samples(model: Any, inputs: Any, band: float = SETTLED, limit: int = 5000) -> int | None:
+    """The samples until every output's step response to each of ``inputs`` stays within
+    ``band`` of its final value (its settling time, dead time included).
+
+    Parameters
+    ----------
+    model : LinearModel
+        The discrete-time model.
+    inputs : sequence of int
+        The inputs stepped.
+    band : float, default 0.02
+        The settling band, relative to each response's final value.
+    limit : int, default 5000
+        The longest response looked at.
+
+    Returns
+    -------
+    int or None
+        The settling time in samples (0 without inputs or gains); None where the model has
+        no steady state (an integrator) or does not settle within ``limit``.
+
+    Examples
+    --------
+    >>> from backlash_mpc import TransferMatrix
+    >>> model = TransferMatrix([[2.0]], [[10.0]], [[3.0]]).discretize(1.0)  # τ = 10, dead time 3
+    >>> settling_samples(model, [0])  # 3 + about 3.9 τ
+    43
+    """
+    A, B, C = np.asarray(model.A), np.asarray(model.B), np.asarray(model.C)
+    cols = [int(j) for j in inputs]
+    if not cols:
+        return 0
+    try:
+        final = model.steady_state_gain()[:, cols]
+    except ModelError:
+        return None
+    x = np.zeros((A.shape[0], len(cols)))
+    Bc = B[:, cols]
+    tol = band * np.abs(final)
+    last = -1
+    for k in range(limit):
+        y = C @ x  # the response at sample k (the step at sample 0)
+        if np.any(np.abs(y - final) > tol):
+            last = k
+        elif k - last > A.shape[0]:  # settled for longer than the model has states: for good
+            return last + 1
+        x = A @ x + Bc
+    return None
+
+
+def stiction_horizons(
+    model: Any, f_s: FloatArray, f_d: FloatArray, control: Any, prediction: Any
+) -> dict[str, int]:
+    """The horizons the stiction hybrid plans over, where they differ from the case's: with a
+    stick-slip valve (``f̂_s > f̂_d``) at least :data:`STICTION_MOVES` moves (a position nearer
+    than the smallest slip takes two: out and back), and a prediction horizon that lasts until
+    the outputs settle after a step of a stick-slip valve (its position is held after its last
+    move, and where it rests is counted until the plant has settled there).
+
+    Parameters
+    ----------
+    model : LinearModel
+        The controller's model.
+    f_s, f_d : ndarray, shape (m,)
+        The bands.
+    control, prediction : int
+        The control and prediction horizons asked for.
+
+    Returns
+    -------
+    dict
+        ``control_horizon`` and ``prediction_horizon`` where raised (empty: as asked).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from backlash_mpc import TransferMatrix
+    >>> model = TransferMatrix([[2.0]], [[10.0]], [[3.0]]).discretize(1.0)
+    >>> stiction_horizons(model, np.array([0.05]), np.array([0.02]), 1, 20)
+    {'prediction_horizon': 43, 'control_horizon': 2}
+    >>> stiction_horizons(model, np.array([0.05]), np.array([0.05]), 1, 20)  # backlash: as asked
+    {}
+    """
+    sticky = np.flatnonzero(f_s > f_d)
+    if not sticky.size or not isinstance(control, int) or not isinstance(prediction, int):
+        return {}
+    out: dict[str, int] = {}
+    settle = settling_samples(model, sticky)
+    P = prediction if settle is None else max(prediction, settle)
+    if P > prediction:
+        out["prediction_horizon"] = P
+    if control < STICTION_MOVES <= P:
+        out["control_horizon"] = STICTION_MOVES
+    return out
+
+
 def stiction_estimates_from(
     static: object, dynamic: object, valve: Valve | None, m: int | None
 ) -> tuple[FloatArray, FloatArray]:
@@ -419,11 +520,15 @@ def require_command_limits(d_hat: FloatArray, command_min: FloatArray, command_m
 
 
 __all__ = [
+    "SETTLED",
+    "STICTION_MOVES",
     "Tuning",
     "backlash_estimate_from",
     "refuse_backlash_keyword",
     "require_command_limits",
     "resolve_tuning",
+    "settling_samples",
+    "stiction_horizons",
     "stiction_estimates_from",
     "uses_stiction_rule",
     "with_valve_limits",

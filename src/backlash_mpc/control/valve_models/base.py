@@ -139,6 +139,22 @@ class ValveModel:
         """
         return np.asarray(mpc.R)
 
+    def irv_weight(self, mpc: Any) -> FloatArray:
+        """The IRV weight per planned move and input in the MPC's cost (default: the
+        settings' ``S`` on every move).
+
+        Parameters
+        ----------
+        mpc : MPC
+            The controller.
+
+        Returns
+        -------
+        ndarray, shape (M, m)
+            The weight on ``‖u(k+i) − u_irv‖²`` per move ``i`` and input.
+        """
+        return np.tile(mpc.S, (mpc.M, 1))
+
     def parameter_blocks(self, mpc: Any) -> list[tuple[str, int]]:
         """Its named blocks of θ, in order (after the setpoint).
 

@@ -30,8 +30,19 @@ play operator), so a bank that mixes backlash and stiction is given with both ba
 its backlash valves; valves with ``f̂_s = 0`` are ordinary inputs.
 
 **Move limit.** ``move_max`` bounds ``Δv`` as for the play operator, except that a sticky
-valve cannot move less than its smallest slip ``f̂_s − f̂_d + μ``: a limit below that is raised
-to it (so that the valve can move at all; with ``f_d = 0`` every slip is then that size).
+valve cannot move less than its smallest slip ``s = f̂_s − f̂_d + μ``, and a position nearer
+than ``s`` is reached only by two slips, out and back, the first up to ``2s`` long: a limit
+below ``2s`` is raised to it (below ``s`` the valve could not move at all; below ``2s``, with
+``f_d = 0``, its positions would be a lattice of the limit's size).
+
+**Horizons** (:func:`~..tuning.stiction_horizons`, applied by the hybrid MPC). With a
+stick-slip valve (``f̂_s > f̂_d``) the controller plans at least two moves, the out-and-back
+pair: when the case asks for one, the stick-slip valves get a second and the other inputs'
+second moves are held at zero (their cost is then the case's; the IRV weight of the held
+position is carried by the last planned move). And since a sticky valve holds its last
+position, the prediction horizon is raised to the time the outputs take to settle (within
+2 %) after a step of a stick-slip valve: past the case's horizon the cost counts where the
+plant settles with the planned positions held.
 
 **The break-away boundary.** The rule is discontinuous at ``|c − v| = f_s``: the valve sticks
 *at* the band and slips only beyond it. A mixed-integer problem can only write closed sets,
@@ -128,6 +139,9 @@ class StictionOperator(PlayOperator):
         Whether the valves' measured positions come in each step.
     regularisation : float, default 1e-7
         The binaries' regularisation, relative to the move Hessian's scale (positive).
+    case_moves : int, optional
+        The control horizon the case asked for, where the controller plans more (the moves
+        beyond it are the stick-slip valves' only); default the controller's own.
 
     Raises
     ------
@@ -163,6 +177,7 @@ class StictionOperator(PlayOperator):
         command_rate_max: Any = None,
         measured_position: bool = False,
         regularisation: float = 1e-7,
+        case_moves: int | None = None,
     ) -> None:
         f_s = as_vector("stiction_static_estimate", stiction_static, None, minimum=0.0)
         f_d = as_vector("stiction_dynamic_estimate", stiction_dynamic, len(f_s), minimum=0.0)
@@ -185,6 +200,7 @@ class StictionOperator(PlayOperator):
             regularisation=regularisation,
         )
         self.fs_bl = f_s[self.bl]  # f̂_s of the sticky valves, for the per-step hooks
+        self.case_moves = case_moves  # the control horizon asked for (None: the MPC's own)
 
     def configure(self, mpc: Any) -> None:
         """The bands' checks (``f̂_s`` below half the command range), the margin ``μ``, a move
@@ -220,10 +236,53 @@ class StictionOperator(PlayOperator):
         with np.errstate(invalid="ignore"):  # (infinite limits: refused by the checks below)
             self.margin = np.where(fs > 0, np.minimum(MARGIN * crange, fs - fd), 0.0)
         # the valve cannot move less than its smallest slip: a move limit below it is raised to it
-        mpc.move_max = np.where(fs > 0, np.maximum(mpc.move_max, fs - fd + self.margin), mpc.move_max)
+        mpc.move_max = np.where(fs > 0, np.maximum(mpc.move_max, 2 * (fs - fd) + self.margin), mpc.move_max)
         super().configure(mpc)
         self.bigm = np.where(fs > 0, 2 * crange + 2 * fs, 0.0)  # ≥ |g⁻| + f_s
+        # the moves beyond the control horizon asked for are the stick-slip valves' only
+        # (two-move planning): the other inputs' are held at zero
+        self.asked = asked = mpc.M if self.case_moves is None else min(int(self.case_moves), mpc.M)
+        self.blocked = np.zeros((mpc.M, m), dtype=bool)
+        self.blocked[asked:, :] = True
+        self.blocked[asked:, fs > fd] = False
         self.preload = self.move_penalty == "command" or bool(np.any(np.isfinite(self.command_rate_max)))
+
+    def irv_weight(self, mpc: Any) -> FloatArray:
+        """``S`` on the moves asked for, the last of them moved to the last planned move: the
+        position that is held carries the case's weight (an input whose later moves are
+        blocked has the same cost as with the control horizon asked for).
+
+        Parameters
+        ----------
+        mpc : HybridMPC
+            The controller.
+
+        Returns
+        -------
+        ndarray, shape (M, m)
+            The weight per move and input.
+        """
+        w = np.tile(mpc.S, (mpc.M, 1))
+        w[self.asked - 1 : mpc.M - 1] = 0.0
+        return w
+
+    def variables(self, mpc: Any, qp: Any) -> None:
+        """The play operator's variable block (per move and sticky valve the command and two
+        binaries), and the blocked moves (beyond the control horizon asked for, of the inputs
+        that are not stick-slip valves) held at zero.
+
+        Parameters
+        ----------
+        mpc : HybridMPC
+            The controller.
+        qp : QPDescription
+            The controller's description.
+        """
+        moves = qp.variables["moves"]
+        held = self.blocked.ravel()
+        moves.lower[held] = 0.0
+        moves.upper[held] = 0.0
+        super().variables(mpc, qp)
 
     def parameter_blocks(self, mpc: Any) -> list[tuple[str, int]]:
         """θ's block per sticky valve: the last command.
