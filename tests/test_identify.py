@@ -247,3 +247,37 @@ def test_an_integrating_plant_is_identified_from_its_outputs(tmp_path: Path) -> 
     assert lo <= 0.04 <= hi and abs(float(est.values["backlash"] or 0.0) - 0.04) < 0.004
     pred = _predictor(scenario.model(), run.y_measured, 0.1)
     assert np.all(np.isfinite(pred.e_y))
+
+
+def _stick_slip_loop(f_s: float, seed: int) -> tuple[object, np.ndarray, np.ndarray]:
+    """A record of this test's own: an integrating controller on a first-order plant through a
+    pure stick-slip valve (f_d = 0), load steps every 80 samples, measurement noise."""
+    from backlash_mpc import TransferMatrix
+
+    model = TransferMatrix([[1.5]], [[8.0]], [[2.0]]).discretize(1.0)
+    rng = np.random.default_rng(seed)
+    x, v, c, load = np.zeros(model.A.shape[0]), 0.0, 0.0, 0.0
+    cs, ys = [], []
+    for k in range(400):
+        if k % 80 == 10:
+            load = rng.uniform(-0.05, 0.05)
+        y = float((model.C @ x)[0]) + load + 0.001 * rng.standard_normal()
+        c -= 0.08 * y
+        if abs(c - v) > f_s:  # the valve slips onto the command
+            v = c
+        x = model.A @ x + model.B[:, 0] * v
+        cs.append(c)
+        ys.append(y)
+    return model, np.array(cs)[:, None], np.array(ys)[:, None]
+
+
+@pytest.mark.parametrize("f_s", [0.03, 0.045])
+def test_pure_stick_slip_is_fitted_from_the_outputs(f_s: float) -> None:
+    """With f_d = 0 the fit's profile over f_s is a staircase whose right step is a few per
+    cent wide: the candidates where the record's slips change find it. (The fixed grid alone
+    fitted these records as 0.0225/0.0083 and 0.0385/0.0125.)"""
+    model, c, y = _stick_slip_loop(f_s, 2)
+    (est,), _ = fit_from_outputs(model, c, y, ["u1"], valve_model="stiction")
+    assert est.identifiable
+    assert abs(est.values["stiction_static"] - f_s) < 0.05 * f_s
+    assert est.values["stiction_dynamic"] < 0.1 * f_s

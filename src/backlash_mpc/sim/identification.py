@@ -48,6 +48,7 @@ from .valve_profile import (
     _grid,
     _project,
     _refine,
+    _slip_bank,
     _summarise,
     _threshold,
     _top,
@@ -507,6 +508,11 @@ def _fit_from_outputs(
     pred = best_pred if best_pred is not None else _predictor(model, y, best_ratio)
     gaps = INITIAL_GAPS if valve_model == "backlash" else (-1.0, 0.0, 1.0)
     banks = {j: _bank(valve_model, _grid(tops[j], 40), _coarse_ratios(valve_model), gaps) for j in active}
+    if valve_model == "stiction":  # and pure stick-slip in every step of its staircase profile
+        for j in active:
+            top = tops[j]
+            steps = _slip_bank(c[:, j], (0.0,), gaps, top * 1e-3, top, vmin[j], vmax[j])
+            banks[j] = banks[j].concat(steps)
     n_extra = len(active) * (1 + (valve_model == "stiction"))
 
     def stage() -> tuple[float, list[FloatArray], float, float, int]:
@@ -529,7 +535,7 @@ def _fit_from_outputs(
     n_par = rank + n_extra
     for i, j in enumerate(active):
         estimates[j] = _summarise(
-            names[j], method, valve_model, banks[j], profiles[i], thr, positions[j], revs[j]
+            names[j], method, valve_model, banks[j], profiles[i], thr, positions[j], revs[j], tops[j]
         )
     diag = FitDiagnostics(sse, N * p, n_par, thr, tau, best_ratio, tuple(float(w) for w in weights))
     return estimates, diag

@@ -275,6 +275,58 @@ def _bank(
     return _Bank(np.array(fs), np.array(ratio), np.array(gap), np.array(dfs), np.array(dratio))
 
 
+def _slip_bank(
+    c: FloatArray,
+    ratios: Sequence[float],
+    gaps: Sequence[float],
+    lo: float,
+    hi: float,
+    vmin: float,
+    vmax: float,
+    cap: int = 300,
+) -> _Bank:
+    """Stiction candidates where the record's slips change: per ratio and initial gap, one
+    ``f_s`` in each interval of ``[lo, hi]`` over which the valve slips at the same samples,
+    walked down from ``hi``.
+
+    With ``f_d = 0`` the rule's position is the command at the last slip, so between two such
+    breakpoints the position record, and the fit's residual, do not change at all: the
+    profile over ``f_s`` is a staircase whose steps can be narrower than any fixed grid's
+    (a few per cent of ``f_s``), and a candidate in the right step is what the fit needs.
+    Below ``f_s`` the next breakpoint is the largest gap ``|c_k − v_{k−1}|`` at which the valve
+    stuck (just below it, it slips there); with ``f_d > 0`` or an initial gap the positions
+    move with ``f_s`` too, and the walk is an approximation the local refinement finishes.
+    At most ``cap`` intervals per ratio and gap: the walk stops there (the steps get narrower
+    with ``f_s``, and below that the geometric grid covers the range).
+    """
+    cl = np.asarray(c, dtype=float).tolist()  # (plain floats: a few candidates, many samples)
+    fs_out, r_out, g_out, d_out = [], [], [], []
+    for r in ratios:
+        for g in gaps:
+            f = hi
+            for _ in range(cap):
+                v = min(max(cl[0] + g * f, vmin), vmax)
+                below = 0.0  # the largest gap at which the valve stuck
+                for ck in cl:
+                    gap = abs(ck - v)
+                    if gap > f:
+                        v = min(max(ck - r * f if ck > v else ck + r * f, vmin), vmax)
+                    elif gap > below:
+                        below = gap
+                bottom = max(min(below, f * (1 - 1e-3)), lo)
+                fs_out.append((f + bottom) / 2)
+                d_out.append((f - bottom) / 2)
+                r_out.append(r)
+                g_out.append(g)
+                if bottom <= lo:
+                    break
+                f = bottom * (1 - 1e-9)
+    n = len(fs_out)
+    dr = _steps(np.asarray(ratios, dtype=float)) if len(ratios) > 1 else np.zeros(1)
+    dratio = np.array([dr[list(ratios).index(r)] for r in r_out]) if n else np.zeros(0)
+    return _Bank(np.array(fs_out), np.array(r_out), np.array(g_out), np.array(d_out), dratio)
+
+
 def _coarse_ratios(valve_model: str) -> tuple[float, ...]:
     return (1.0,) if valve_model == "backlash" else tuple(np.linspace(0.0, 1.0, 11))
 
@@ -369,7 +421,12 @@ def _summarise(
     threshold: float,
     positions: FloatArray,
     reversals: int,
+    top: float | None = None,
 ) -> ValveEstimate:
+    """The estimate from a profile over ``bank``: the best candidate, the intervals over the
+    accepted ones (``profile ≤ threshold``), or not identifiable where an accepted candidate
+    lies at the grid's ``top`` (default the bank's largest ``f_s``; a bank thinned to the
+    candidates near the optimum must pass the grid's own)."""
     best = int(np.argmin(profile))
     accepted = profile <= threshold
     names = ["backlash"] if valve_model == "backlash" else ["backlash", "stiction_static", "stiction_dynamic"]
@@ -381,7 +438,8 @@ def _summarise(
         lows[q] = float(cell_lo[accepted].min())
         values[q] = float(bank.quantity(q)[best])
         intervals[q] = (lows[q], float(cell_hi[accepted].max()))
-    if np.any(accepted & (bank.fs >= float(bank.fs.max()))):  # the interval reaches the grid's top
+    top = float(bank.fs.max()) if top is None else top
+    if np.any(accepted & (bank.fs >= top)):  # the interval reaches the grid's top
         lower = {q: lows[q] for q in names if q != "stiction_dynamic"}
         return ValveEstimate(
             name,
