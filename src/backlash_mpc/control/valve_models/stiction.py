@@ -35,7 +35,7 @@ than ``s`` is reached only by two slips, out and back, the first up to ``2s`` lo
 below ``2s`` is raised to it (below ``s`` the valve could not move at all; below ``2s``, with
 ``f_d = 0``, its positions would be a lattice of the limit's size).
 
-**Horizons** (:func:`~..tuning.stiction_horizons`, applied by the hybrid MPC). With a
+**Horizons** (``tuning.stiction_horizons``, applied by the hybrid MPC). With a
 stick-slip valve (``f̂_s > f̂_d``) the controller plans at least two moves, the out-and-back
 pair: when the case asks for one, the stick-slip valves get a second and the other inputs'
 second moves are held at zero (their cost is then the case's; the IRV weight of the held
