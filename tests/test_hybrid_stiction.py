@@ -27,7 +27,7 @@ import pytest
 from backlash_mpc import HybridMPC, MPCSettings, Valve
 from backlash_mpc.control.base import Measurement
 from backlash_mpc.control.valve_models.stiction import StictionOperator, stiction_rule
-from backlash_mpc.errors import ValidationError
+from backlash_mpc.errors import ValidationError, ValidationTypeError
 from hybrid_reference import hybrid_data
 from stiction_reference import enumerate_stiction, scip_stiction, stiction_data
 from test_hybrid import Case, random_case, rel_diff, signal
@@ -420,6 +420,11 @@ def test_a_stick_slip_valve_plans_two_moves_and_counts_until_the_plant_settles()
     backlash = Valve(**bands, command_min=-1.0, command_max=1.0)
     same = HybridMPC(model, settings, valve=backlash)
     assert (same.M, same.P) == (1, 10) and not same.blocked_moves.any()
+    # without the planning: the case's horizons, a move limit of one slip
+    off = HybridMPC(model, settings.replace(move_max=0.01), valve=valve, stick_slip_planning=False)
+    assert (off.M, off.P) == (1, 10) and off.move_max[0] == pytest.approx(0.05 + 2e-5)
+    with pytest.raises(ValidationTypeError, match="stick_slip_planning"):
+        HybridMPC(model, settings, valve=valve, stick_slip_planning="yes")
 
 
 def test_a_stick_slip_valve_reaches_a_position_nearer_than_its_band() -> None:

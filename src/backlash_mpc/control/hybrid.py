@@ -74,6 +74,11 @@ class HybridMPC(MPC):
     noise_hold_std : array_like, shape (p,), optional
         The measurement noise's standard deviation per output for the hold; default
         estimated from the measurements.
+    stick_slip_planning : bool, default True
+        With the stiction rule and a stick-slip valve (``f̂_s > f̂_d``): plan at least two
+        moves, until the outputs settle, with a move limit of at least twice the valve's
+        slip (``tuning.stiction_horizons``, :class:`~.valve_models.stiction.StictionOperator`);
+        False: the case's horizons and a move limit of one slip.
     **overrides
         Single :class:`~backlash_mpc.MPCSettings` fields, replacing the settings'.
 
@@ -119,6 +124,7 @@ class HybridMPC(MPC):
         regularisation: float = 1e-7,
         noise_hold: Any = 0.0,
         noise_hold_std: Any = None,
+        stick_slip_planning: Any = True,
         **overrides: Any,
     ) -> None:
         if not isinstance(model, LinearModel):
@@ -138,9 +144,14 @@ class HybridMPC(MPC):
             given = MPCSettings.checked(settings)
             asked = overrides.get("control_horizon", given.control_horizon)
             horizon = overrides.get("prediction_horizon", given.prediction_horizon)
-            # a stick-slip valve plans two moves (the other inputs keep the asked horizon) and
-            # its held position is counted until the plant settles
-            overrides = {**overrides, **stiction_horizons(model, f_s, f_d, asked, horizon)}
+            if not isinstance(stick_slip_planning, bool):
+                raise ValidationTypeError(
+                    "stick_slip_planning", "true or false", type(stick_slip_planning).__name__
+                )
+            if stick_slip_planning:
+                # a stick-slip valve plans two moves (the other inputs keep the asked horizon)
+                # and its held position is counted until the plant settles
+                overrides = {**overrides, **stiction_horizons(model, f_s, f_d, asked, horizon)}
             play = StictionOperator(
                 f_s,
                 f_d,
@@ -149,6 +160,7 @@ class HybridMPC(MPC):
                 measured_position,
                 regularisation,
                 asked if isinstance(asked, int) else None,
+                slips_in_move_limit=2 if stick_slip_planning else 1,
             )
         else:
             d_hat = backlash_estimate_from(backlash_estimate, valve, m)

@@ -410,6 +410,7 @@ def build_hybrid(
     valve_state: str = "tracked",
     noise_hold: Any = None,
     noise_hold_std: Any = None,
+    stick_slip_planning: Any = True,
 ) -> Strategy:
     """The exact hybrid MPC: the play operator with ``d̂`` in the prediction, planning the
     commands (``docs/design.md``, "The exact hybrid MPC"); on a plant with a sticky valve the
@@ -450,6 +451,10 @@ def build_hybrid(
     noise_hold_std : float or array_like, shape (p,), optional
         The noise's standard deviation per output for the hold; default estimated from the
         measurements.
+    stick_slip_planning : bool, default True
+        With the stiction rule, plan a stick-slip valve with its own horizons and move limit
+        (two moves, until the plant settles, twice its slip; ``HybridMPC``); False: the
+        case's horizons and a move limit of one slip.
 
     Returns
     -------
@@ -495,6 +500,7 @@ def build_hybrid(
         measured_position=state != "tracked",
         noise_hold=(3.0 if state == "estimated" else 0.0) if noise_hold is None else noise_hold,
         noise_hold_std=noise_hold_std,
+        stick_slip_planning=stick_slip_planning,
     )
     rate = None if command_rate_max is None else ctrl.command_rate_max.tolist()
     bands = ctrl.stiction_estimates

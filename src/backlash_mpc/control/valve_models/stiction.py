@@ -142,6 +142,9 @@ class StictionOperator(PlayOperator):
     case_moves : int, optional
         The control horizon the case asked for, where the controller plans more (the moves
         beyond it are the stick-slip valves' only); default the controller's own.
+    slips_in_move_limit : {2, 1}, default 2
+        The move limit is raised to at least this many smallest slips (2: an out-and-back
+        pair reaches every position; 1: the valve can move at all).
 
     Raises
     ------
@@ -178,6 +181,7 @@ class StictionOperator(PlayOperator):
         measured_position: bool = False,
         regularisation: float = 1e-7,
         case_moves: int | None = None,
+        slips_in_move_limit: int = 2,
     ) -> None:
         f_s = as_vector("stiction_static_estimate", stiction_static, None, minimum=0.0)
         f_d = as_vector("stiction_dynamic_estimate", stiction_dynamic, len(f_s), minimum=0.0)
@@ -201,6 +205,9 @@ class StictionOperator(PlayOperator):
         )
         self.fs_bl = f_s[self.bl]  # f̂_s of the sticky valves, for the per-step hooks
         self.case_moves = case_moves  # the control horizon asked for (None: the MPC's own)
+        if slips_in_move_limit not in (1, 2):
+            raise ValidationError("slips_in_move_limit", "1 or 2", slips_in_move_limit)
+        self.slips_in_move_limit = slips_in_move_limit
 
     def configure(self, mpc: Any) -> None:
         """The bands' checks (``f̂_s`` below half the command range), the margin ``μ``, a move
@@ -236,7 +243,8 @@ class StictionOperator(PlayOperator):
         with np.errstate(invalid="ignore"):  # (infinite limits: refused by the checks below)
             self.margin = np.where(fs > 0, np.minimum(MARGIN * crange, fs - fd), 0.0)
         # the valve cannot move less than its smallest slip: a move limit below it is raised to it
-        mpc.move_max = np.where(fs > 0, np.maximum(mpc.move_max, 2 * (fs - fd) + self.margin), mpc.move_max)
+        least = self.slips_in_move_limit * (fs - fd) + self.margin
+        mpc.move_max = np.where(fs > 0, np.maximum(mpc.move_max, least), mpc.move_max)
         super().configure(mpc)
         self.bigm = np.where(fs > 0, 2 * crange + 2 * fs, 0.0)  # ≥ |g⁻| + f_s
         # the moves beyond the control horizon asked for are the stick-slip valves' only
