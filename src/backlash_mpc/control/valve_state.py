@@ -10,10 +10,8 @@ hybrid MPC with ``measured_position=True``), as a positioner would.
 The method is a *multiple-model estimator* (a bank of hypotheses, each tested on the
 outputs):
 
-- for each valve with a band (``d̂ > 0``), a grid of candidate half-widths ``d_h`` (0 and 120
-  values from ``0.1 d̂`` to ``6 d̂``, geometric, 3.5 % apart, below half the command range:
-  a band between two of them is off by up to 1.7 %, and after each reversal the estimated
-  position by as much of the band, which under noise the hold is slow to correct); each
+- for each valve with a band (``d̂ > 0``), a grid of candidate half-widths ``d_h`` (0 and 60
+  values from ``0.1 d̂`` to ``6 d̂``, geometric, below half the command range); each
   hypothesis runs the play operator with its own ``d_h`` on the commands sent, the other
   valves at their current best estimate;
 - each hypothesis drives its own copy of a steady-state Kalman predictor of the controller's
@@ -48,7 +46,7 @@ __all__ = ["EstimatedValveState", "ValveStateEstimator", "VALVE_STATES"]
 #: positioner ("measured"), or this module's estimate from the outputs ("estimated").
 VALVE_STATES = ("tracked", "measured", "estimated")
 
-_GRID_POINTS = 120  # 3.5 % apart: a band is estimated within 1.7 %
+_GRID_POINTS = 60
 _GRID_SPAN = (0.1, 6.0)  # the candidate bands, as multiples of the initial d̂
 _SWITCH_MARGIN = 0.1  # switch only when the current hypothesis' error is 10 % above the best
 _DISTURBANCE_Q = 1.0  # random-walk variance of the model's disturbance channels (per noise variance)
@@ -169,7 +167,7 @@ class ValveStateEstimator:
     Examples
     --------
     A valve with a band of 0.1 that the estimator is told is 0.05; after a few reversals the
-    estimate is the true band (within the grid's 3.5 % spacing):
+    estimate is the true band (within the grid's 7 % spacing):
 
     >>> import numpy as np
     >>> from backlash_mpc import TransferMatrix, Valve
