@@ -295,6 +295,17 @@ def _data(problem: QPProblem) -> tuple[FloatArray, FloatArray, FloatArray, Float
     return problem.H, problem.f, problem.A, problem.upper, problem.lower
 
 
+def _update_vector(given: FloatArray, size: int) -> FloatArray:
+    """An update's vector as the solver reads it in place: contiguous float64 of length ``size``
+    (a copy only where it is not already)."""
+    a = np.asarray(given)
+    if a.shape != (size,):
+        raise SolverError(f"DAQP update: a vector of length {size} expected, got shape {a.shape}")
+    if a.dtype != np.float64 or not a.flags.c_contiguous:
+        a = np.ascontiguousarray(a, dtype=np.float64)
+    return a
+
+
 class DaqpSolver:
     """DAQP (dual active-set QP, with branch and bound for binary constraints).
 
@@ -521,12 +532,7 @@ class DaqpSolver:
         for i, (given, size) in enumerate(zip((f, lower, upper), sizes, strict=True)):
             if given is None:
                 continue
-            a = np.asarray(given)
-            if a.shape != (size,):
-                raise SolverError(f"DAQP update: a vector of length {size} expected, got shape {a.shape}")
-            if a.dtype != np.float64 or not a.flags.c_contiguous:
-                a = np.ascontiguousarray(a, dtype=np.float64)
-            self._s_data[i] = a
+            self._s_data[i] = _update_vector(given, size)
         lo, up = self._s_data[1], self._s_data[2]
         if np.any(lo > up + 1e-6):  # (DAQP's own update refuses crossed bounds the same way)
             raise SolverError("DAQP refused the update (exit flag -1)")
@@ -541,12 +547,7 @@ class DaqpSolver:
             if given is None:
                 new.append(prev)
                 continue
-            a = np.asarray(given)
-            if a.shape != (size,):
-                raise SolverError(f"DAQP update: a vector of length {size} expected, got shape {a.shape}")
-            if a.dtype != np.float64 or not a.flags.c_contiguous:
-                a = np.ascontiguousarray(a, dtype=np.float64)
-            new.append(a)
+            new.append(_update_vector(given, size))
         ws.point(*new)
 
     def raw_solve(self) -> tuple[FloatArray, float, int, int, int, float]:
