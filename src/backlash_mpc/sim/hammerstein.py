@@ -91,6 +91,16 @@ COARSE_GAPS = (-1.0, -0.5, 0.0, 0.5, 1.0)
 FINE_GAPS = tuple(float(g) for g in np.linspace(-1.0, 1.0, 7))
 #: Largest dead time tried, in samples.
 MAX_DEAD_TIME = 20
+#: The profile's edges are followed outward (:func:`_edges`): rings of ``f_s`` this share
+#: of the edge apart, ``EDGE_RINGS`` beyond each end of the candidates within the bound and
+#: ``EDGE_INNER`` between them, each on a fine grid of ``f_d/f_s`` and of the initial offset:
+#: the search's candidates cluster at its optimum, so the interval's ends would otherwise be
+#: where the candidates stop, not where the profile crosses the bound.
+EDGE_STEP = 0.02
+EDGE_RINGS = 6
+EDGE_INNER = 5
+EDGE_RATIOS = tuple(float(x) for x in np.linspace(0.0, 1.0, 21))
+EDGE_GAPS = tuple(float(g) for g in np.linspace(-1.0, 1.0, 9))
 METHOD = (
     "Hammerstein (stiction valve + linear process with dead time), separable least squares, "
     "global grid search, profile-likelihood intervals"
@@ -716,6 +726,13 @@ def _fit(
             scaled = o.table.min(axis=(0, 1)) * np.exp((o.n_par - m.n_par) * np.log(n_eff) / n_eff)
             if scaled.min() <= thr:
                 bank, V, profile = bank.concat(o.bank), np.hstack([V, o.V]), np.concatenate([profile, scaled])
+    # each model within the bound: its profile followed out to where it crosses the bound
+    for o in models:
+        scale = float(np.exp((o.n_par - m.n_par) * np.log(n_eff) / n_eff))
+        more = _edges(pb, o, scale, thr, 0.75 * span)
+        if more is not None:
+            bank, V, profile = bank.concat(more[0]), np.hstack([V, more[1]]), np.concatenate([profile, more[2]])
+    pb.use(m.noise)
     valve = _summarise(name, METHOD, "stiction", bank, profile, thr, V, rev)
     linear = float(sub[:, :, m.bank.fs == 0].min())
     process = _process(
@@ -731,6 +748,32 @@ def _fit(
         process.intervals[key] = (lo, hi)
     sim = _simulate(kind, tau, r, float(gain_b[0]), int(d_best), y, v_best, segs)
     return HammersteinFit(valve, process, sse, linear, n, v_best, sim)
+
+
+def _edges(
+    pb: _Problem, o: _Model, scale: float, thr: float, top: float
+) -> tuple[_Bank, FloatArray, FloatArray] | None:
+    """The profile of model ``o`` (its sums of squares times ``scale``) near and beyond the
+    ends of its band's candidates within the bound ``thr`` (see :data:`EDGE_STEP`): the
+    candidates, their positions and their profile (``None`` when none of ``o``'s is within
+    the bound)."""
+    prof = o.table.min(axis=(0, 1)) * scale
+    ok = (prof <= thr) & (o.bank.fs > 0)
+    if not np.any(ok):
+        return None
+    lo, hi = float(o.bank.fs[ok].min()), float(o.bank.fs[ok].max())
+    steps = EDGE_STEP * np.arange(1, EDGE_RINGS + 1)
+    f_values = np.concatenate(
+        [lo * (1 - steps), hi * (1 + steps), np.linspace(lo, hi, EDGE_INNER + 2)[1:-1]]
+    )
+    f_values = np.unique(f_values[(f_values > 0) & (f_values < top)])
+    bank = _bank("stiction", f_values, EDGE_RATIOS, EDGE_GAPS)
+    bank.dfs[:] = EDGE_STEP * bank.fs  # the rings' own spacing, not the neighbours' in this bank
+    shapes = [i for i in range(len(o.shapes)) if o.table[i].min() * scale <= thr]
+    delays = [d for d in range(pb.dmax + 1) if o.table[:, d].min() * scale <= thr]
+    pb.use(o.noise)
+    table, V, _, _ = pb.evaluate(bank, o.kind, o.shapes, shapes, delays)
+    return bank, V, table.min(axis=(0, 1)) * scale
 
 
 def _process(
