@@ -731,7 +731,8 @@ def _fit(
         scale = float(np.exp((o.n_par - m.n_par) * np.log(n_eff) / n_eff))
         more = _edges(pb, o, scale, thr, 0.75 * span)
         if more is not None:
-            bank, V, profile = bank.concat(more[0]), np.hstack([V, more[1]]), np.concatenate([profile, more[2]])
+            bank, V = bank.concat(more[0]), np.hstack([V, more[1]])
+            profile = np.concatenate([profile, more[2]])
     pb.use(m.noise)
     valve = _summarise(name, METHOD, "stiction", bank, profile, thr, V, rev)
     linear = float(sub[:, :, m.bank.fs == 0].min())
@@ -763,9 +764,7 @@ def _edges(
         return None
     lo, hi = float(o.bank.fs[ok].min()), float(o.bank.fs[ok].max())
     steps = EDGE_STEP * np.arange(1, EDGE_RINGS + 1)
-    f_values = np.concatenate(
-        [lo * (1 - steps), hi * (1 + steps), np.linspace(lo, hi, EDGE_INNER + 2)[1:-1]]
-    )
+    f_values = np.concatenate([lo * (1 - steps), hi * (1 + steps), np.linspace(lo, hi, EDGE_INNER + 2)[1:-1]])
     f_values = np.unique(f_values[(f_values > 0) & (f_values < top)])
     bank = _bank("stiction", f_values, EDGE_RATIOS, EDGE_GAPS)
     bank.dfs[:] = EDGE_STEP * bank.fs  # the rings' own spacing, not the neighbours' in this bank
