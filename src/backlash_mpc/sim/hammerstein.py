@@ -497,6 +497,34 @@ class _Problem:
         self.noise = noise
         self._setups = {}
 
+    def ar_rows(self) -> np.ndarray:
+        """Samples ``t`` whose residuals ``r[t−MAX_AR..t]`` are all on the rows."""
+        rowset = np.zeros(self.c.shape[0], bool)
+        rowset[self.rows] = True
+        ok = rowset.copy()
+        for i in range(1, MAX_AR + 1):
+            ok[i:] &= rowset[:-i]
+            ok[:i] = False
+        return ok
+
+    def linear(self, kind: str, shapes: list[tuple[float, float]]) -> tuple[float, int, int]:
+        """The best fit of the command itself (no band) through one process, over its shapes
+        and every dead time, with the present noise model: SSE, shape index, dead time."""
+        every = list(range(self.dmax + 1))
+        table = np.array(
+            [
+                _sse(
+                    self.setup(kind, tau, r),
+                    _response(kind, tau, r, self.noise, self.c[:, None], self.segs),
+                    self.rows,
+                    every,
+                )[0][:, 0]
+                for tau, r in shapes
+            ]
+        )
+        i, d = np.unravel_index(int(np.argmin(table)), table.shape)
+        return float(table[i, d]), int(i), int(d)
+
     def setup(self, kind: str, tau: float, r: float) -> _Setup:
         key = (kind, tau, r)
         if key not in self._setups:
@@ -586,12 +614,7 @@ def _choose_noise(pb: _Problem, s: _Search, linear: bool) -> Noise:
     v = s.V[:, int(k_best)]
     tau, r = s.shapes[int(i_best)]
     d = int(d_best)
-    rowset = np.zeros(pb.c.shape[0], bool)
-    rowset[pb.rows] = True
-    ok = rowset.copy()
-    for i in range(1, MAX_AR + 1):
-        ok[i:] &= rowset[:-i]
-        ok[:i] = False
+    ok = pb.ar_rows()
     best: tuple[float, Noise] = (np.inf, pb.noise)
     for at_input in (False, True):
         for lam in LOAD_MEMORY:
@@ -733,6 +756,15 @@ def _fit(
         if more is not None:
             bank, V = bank.concat(more[0]), np.hstack([V, more[1]])
             profile = np.concatenate([profile, more[2]])
+    # and the profile at no band over the linear models of every kind and place of the load:
+    # where one of them fits within the bound, the data do not exclude f_s = 0
+    zero = _bank("stiction", np.zeros(1), (1.0,), (0.0,))
+    zero.dfs[:] = 0.0
+    for sse_lin, n_par in _linear_models(pb, kinds):
+        scaled_lin = sse_lin * float(np.exp((n_par - m.n_par) * np.log(n_eff) / n_eff))
+        if scaled_lin <= thr:
+            bank, V = bank.concat(zero), np.hstack([V, c[:, None]])
+            profile = np.concatenate([profile, [scaled_lin]])
     pb.use(m.noise)
     valve = _summarise(name, METHOD, "stiction", bank, profile, thr, V, rev)
     linear = float(sub[:, :, m.bank.fs == 0].min())
@@ -749,6 +781,32 @@ def _fit(
         process.intervals[key] = (lo, hi)
     sim = _simulate(kind, tau, r, float(gain_b[0]), int(d_best), y, v_best, segs)
     return HammersteinFit(valve, process, sse, linear, n, v_best, sim)
+
+
+def _linear_models(pb: _Problem, kinds: tuple[str, ...]) -> list[tuple[float, int]]:
+    """The linear models (no band) of every process kind and place of the load, each with
+    its memory λ and whitening estimated at its own best fit (see :func:`_choose_noise`):
+    their sums of squares and parameter counts (the valve's three counted, as in every
+    candidate model's)."""
+    ok = pb.ar_rows()
+    out = []
+    for kind in kinds:
+        shapes = _shapes(kind)
+        for at_input in (False, True):
+            best: tuple[float, int] = (np.inf, 0)
+            for lam in LOAD_MEMORY:
+                pb.use(Noise(lam, np.ones(1), at_input))
+                _, i, d = pb.linear(kind, shapes)
+                _, res = pb.residual(kind, *shapes[i], d, pb.c)
+                full = np.zeros(pb.c.shape[0])
+                full[pb.rows] = res
+                noise = Noise(lam, _ar_fit(full, ok, pb.n), at_input)
+                pb.use(noise)
+                sse = pb.linear(kind, shapes)[0]
+                if sse < best[0]:
+                    best = (sse, N_COEF[kind] + 3 + int(noise.ar.size - 1))
+            out.append(best)
+    return out
 
 
 def _edges(
