@@ -15,7 +15,7 @@
 
 ``--quick``: 8 real records and one simulated record per case (a smoke run). ``--seed N``:
 other simulated records; ``--per N``: N sticky records per process (N/2 per stiction-free
-case); ``--simulated-only``: skip the real records.
+case); ``--simulated-only``: skip the real records; ``--real-only``: skip the simulated ones.
 """
 
 from __future__ import annotations
@@ -234,6 +234,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=SEED, help="seed of the simulated records")
     ap.add_argument("--per", type=int, default=None, help="sticky records per process (default 4)")
     ap.add_argument("--simulated-only", action="store_true", help="skip the real records")
+    ap.add_argument("--real-only", action="store_true", help="skip the simulated records")
     args = ap.parse_args(argv)
     shown = argv if argv is not None else sys.argv[1:]
     lines = [
@@ -250,7 +251,8 @@ def main(argv: list[str] | None = None) -> int:
         msg = f"real records skipped: {args.data} (with labels.csv) is not there"
         print(msg, file=sys.stderr)
         lines += [msg, ""]
-    lines += sim_section(args.quick, args.seed, args.per)
+    if not args.real_only:
+        lines += sim_section(args.quick, args.seed, args.per)
     text = "\n".join(lines)
     print(text)
     if args.out is not None:
