@@ -78,3 +78,51 @@ def test_joint_fit_refuses_a_record_that_never_reverses() -> None:
     out = fit_hammerstein(op, op + 1.0)
     assert not isinstance(out, HammersteinFit)
     assert "no reversal" in out.reason
+
+
+def _short_sticky_record(seed: int) -> object:
+    return simulate_loop(
+        np.random.default_rng(seed), "first order", f_static=2.0, f_dynamic=1.0, samples=300, warmup=200
+    )
+
+
+def test_joint_fit_follows_the_profile_past_the_search_candidates(monkeypatch: pytest.MonkeyPatch) -> None:
+    # The search's candidates cluster at its optimum; an interval that stopped where they stop
+    # held neither band here (f_d: 0.88-1.04, f_s: 1.96-2.10 around the true 2.0, 1.0 when the
+    # rings are left out); the rings beyond the ends find where the profile crosses the bound.
+    from backlash_mpc.sim import hammerstein as hm
+
+    rec = _short_sticky_record(2)
+    fit = hm.fit_hammerstein(rec.op, rec.pv, kinds=("first order",))
+    monkeypatch.setattr(hm, "_edges", lambda *args: None)
+    clustered = hm.fit_hammerstein(rec.op, rec.pv, kinds=("first order",))
+    assert isinstance(fit, HammersteinFit) and isinstance(clustered, HammersteinFit)
+    for q, true in (("stiction_static", 2.0), ("stiction_dynamic", 1.0)):
+        lo, hi = fit.valve.intervals[q] or (np.nan, np.nan)
+        lo0, hi0 = clustered.valve.intervals[q] or (np.nan, np.nan)
+        assert lo <= lo0 and hi >= hi0  # the rings only add candidates within the bound
+        assert lo < lo0 - 0.02 or hi > hi0 + 0.02
+        assert lo <= true <= hi
+    lo, hi = fit.valve.intervals["stiction_static"] or (0.0, 0.0)
+    assert 1.5 < lo and hi < 2.6  # followed to the bound, not opened up
+
+
+def test_a_linear_model_within_the_bound_opens_the_band_interval_to_zero(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from backlash_mpc.sim import hammerstein as hm
+    from backlash_mpc.workflow.diagnose import hammerstein_verdict, op_span
+
+    rec = _short_sticky_record(1)
+    fit = hm.fit_hammerstein(rec.op, rec.pv, kinds=("first order",))
+    assert isinstance(fit, HammersteinFit)
+    lo, _ = fit.valve.intervals["stiction_static"] or (0.0, 0.0)
+    assert lo > 0.5  # a real band: no linear model of any kind or load fits within the bound
+    assert hammerstein_verdict(fit, op_span(rec.op)).extra["band_share_low"] > 0.05
+    # a linear model (no band) that fits as well as any: the data no longer exclude f_s = 0
+    monkeypatch.setattr(hm, "_linear_models", lambda pb, kinds: [(0.0, 0)])
+    opened = hm.fit_hammerstein(rec.op, rec.pv, kinds=("first order",))
+    assert isinstance(opened, HammersteinFit)
+    assert (opened.valve.intervals["stiction_static"] or (1.0, 1.0))[0] == 0.0
+    verdict = hammerstein_verdict(opened, op_span(rec.op))
+    assert verdict.extra["band_share_low"] == 0.0 and verdict.verdict != det.STICTION
