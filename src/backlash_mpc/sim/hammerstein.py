@@ -37,8 +37,14 @@ the others (the valve's parameters, the lag, the dead time, the gain) and over t
 models (the two noise models, every process kind): a model whose profile, scaled by its
 extra parameters' BIC penalty, reaches the best model's bound widens the valve's interval,
 so that the valve's intervals carry the process's and the model choice's uncertainty and the
-process's intervals the valve's. The F-test bound on the sum of squares is the one of
-:mod:`backlash_mpc.sim.valve_profile`, with the residuals' correlation discounted.
+process's intervals the valve's. The search's candidates cluster at its optimum, so each
+model's profile is then followed outward, ring by ring of ``f_s``, to where it crosses the
+bound (:data:`EDGE_STEP`); and the profile at no band is also taken over the linear models of
+every process kind and place of the load, each with its own noise model, so that ``f_s``'s
+interval excludes 0 only where no linear model fits within the bound (the test of the
+stiction model against the linear one, at the intervals' level). The F-test bound on the sum
+of squares is the one of :mod:`backlash_mpc.sim.valve_profile`, with the residuals'
+correlation discounted.
 """
 
 from __future__ import annotations
