@@ -572,6 +572,33 @@ def test_the_server_refuses_a_nan_or_out_of_range_command() -> None:
     ]
 
 
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_serve_plant_stops_on_ctrl_c_or_sigterm_even_as_a_background_job(tmp_path: Path, sig: int) -> None:
+    """A shell's background job starts with SIGINT ignored, and a service manager stops a
+    server with SIGTERM: either way the signal stops serve-plant, which says where."""
+    sc_file = tmp_path / "live.toml"
+    sc_file.write_text(TEXT.replace("STEPS", "40").replace("NOISE", "0.0"), encoding="utf-8")
+    server = subprocess.Popen(
+        [sys.executable, "-m", "backlash_mpc.cli", "serve-plant", str(sc_file), "--endpoint", url()]
+        + ["--lockstep", "--allow-anonymous"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env=_env(),
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN),  # as `cmd &` starts it
+    )
+    try:
+        _wait_for_line(server, "serving live on")
+        server.send_signal(sig)
+        text = server.communicate(timeout=20)[0]
+    finally:
+        if server.poll() is None:
+            server.kill()
+            server.communicate()
+    assert server.returncode == 0, text
+    assert "stopped at sample 0" in text
+
+
 def _env() -> dict[str, str]:
     return {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}
 

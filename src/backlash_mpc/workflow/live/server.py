@@ -29,6 +29,7 @@ import logging
 import math
 import os
 import shutil
+import signal
 import tempfile
 import time
 import uuid
@@ -609,6 +610,15 @@ def server_command(scenario: Scenario, args: Any, security: Security) -> int:
     )
 
     async def main() -> None:
+        # Ctrl-C and a service manager's SIGTERM stop it, also where it was started with SIGINT
+        # ignored (a shell's background job: Python then raises no KeyboardInterrupt)
+        task, loop = asyncio.current_task(), asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                if task is not None:
+                    loop.add_signal_handler(sig, task.cancel)
+            except (NotImplementedError, RuntimeError):  # not the main thread, or no signals here
+                pass
         async with server:
             mode = "lockstep" if server.lockstep else f"{server.speed:g} samples/s"
             how = (
@@ -625,7 +635,7 @@ def server_command(scenario: Scenario, args: Any, security: Security) -> int:
 
     try:
         asyncio.run(main())
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, asyncio.CancelledError):
         print(f"stopped at sample {server.sim.k}", flush=True)
     return 0
 
