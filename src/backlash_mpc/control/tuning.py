@@ -332,7 +332,6 @@ def settling_samples(model: Any, inputs: Any, band: float = SETTLED, limit: int 
     >>> settling_samples(model, [0])  # 3 + about 3.9 τ
     43
     """
-    A, B, C = np.asarray(model.A), np.asarray(model.B), np.asarray(model.C)
     cols = [int(j) for j in inputs]
     if not cols:
         return 0
@@ -340,18 +339,11 @@ def settling_samples(model: Any, inputs: Any, band: float = SETTLED, limit: int 
         final = model.steady_state_gain()[:, cols]
     except ModelError:
         return None
-    x = np.zeros((A.shape[0], len(cols)))
-    Bc = B[:, cols]
-    tol = band * np.abs(final)
-    last = -1
-    for k in range(limit):
-        y = C @ x  # the response at sample k (the step at sample 0)
-        if np.any(np.abs(y - final) > tol):
-            last = k
-        elif k - last > A.shape[0]:  # settled for longer than the model has states: for good
-            return last + 1
-        x = A @ x + Bc
-    return None
+    response = model.step_response(limit)[:, :, cols]  # (limit, p, len(cols)), the step at 0
+    outside = np.any(np.abs(response - final) > band * np.abs(final), axis=(1, 2))
+    if outside[-1]:
+        return None
+    return int(np.flatnonzero(outside)[-1]) + 1 if outside.any() else 0
 
 
 def stiction_horizons(
