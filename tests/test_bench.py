@@ -150,6 +150,31 @@ def test_bench_has_the_hybrid_rows(bench: tuple[Path, dict[str, Any]]) -> None:
             assert t["met"] == (t["measured"] >= t["goal"] if higher else t["measured"] <= t["goal"])
 
 
+def test_bench_has_the_stiction_hybrid_rows(bench: tuple[Path, dict[str, Any]]) -> None:
+    """The stiction hybrid (the case's valve sticky, f_s = 2d, pure stick-slip and f_d = f_s/2):
+    its own closed loop's problems against Gurobi, CPLEX, SCIP and the enumeration, each ok
+    (objectives within 1e-6 of ours) or skipped with a reason; its targets in bench.md."""
+    out, doc = bench
+    st = doc["stiction"]
+    assert [(r["f_s"], r["f_d"]) for r in st["rows"]] == [(0.05, 0.0), (0.05, 0.025)]
+    for r in st["rows"]:
+        assert r["valve"] == "u2" and r["case_M"] == 1 and r["M"] == 2  # the stick-slip planning
+        assert r["binaries"] == 2 * r["M"] and r["P"] > 20
+        assert r["statuses"] == {"optimal": 40}
+        assert set(r["solvers"]) == {"gurobi", "cplex", "scip", "enumeration"}
+        for name, entry in r["solvers"].items():
+            check_entry(f"stiction f_d={r['f_d']}/{name}", entry)
+        assert r["solvers"]["enumeration"]["status"] == "ok"  # (needs nothing but DAQP)
+    md = (out / "bench.md").read_text(encoding="utf-8")
+    assert "## Stiction hybrid MPC" in md
+    assert [t["target"] for t in st["targets"]] == ["stiction_gurobi_speedup", "stiction_objective_agreement"]
+    for t in st["targets"]:
+        assert t["description"] in md
+        if t["met"] is not None:
+            higher = t["target"] == "stiction_gurobi_speedup"
+            assert t["met"] == (t["measured"] >= t["goal"] if higher else t["measured"] <= t["goal"])
+
+
 def test_bench_refuses_a_busy_output_directory(tmp_path: Path) -> None:
     (tmp_path / "old.txt").write_text("x", encoding="utf-8")
     with pytest.raises(OutputExistsError):

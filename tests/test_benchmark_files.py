@@ -84,3 +84,10 @@ def test_the_benchmark_pages_render_the_shipped_files() -> None:
     speeds = [row[0] for row in _table_rows(rendered)]
     assert speeds == [f"{r['speed']:g}" for r in live["speeds"]]
     assert f"load average {live['load_average'][0]:.1f}" in rendered
+
+    stiction = read_json(ROOT / "docs" / "bench" / "stiction" / "stiction.json")
+    rendered = pages.PAGES["bench-stiction.md"]()
+    gurobi = [row for row in _table_rows(rendered) if "gurobi" in row]
+    assert [row[-3] for row in gurobi] == [
+        f"{r['solvers']['gurobi']['speedup']:,.3g}×" for r in stiction["rows"]
+    ]

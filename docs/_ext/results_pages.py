@@ -184,10 +184,12 @@ def bench_summary(path: str) -> str:
     """A shipped benchmark run, rendered by the renderer of ``backlash-mpc bench``."""
     from backlash_mpc.bench.hybrid import hybrid_markdown
     from backlash_mpc.bench.report import markdown
+    from backlash_mpc.bench.stiction import stiction_markdown
 
     doc = json.loads((DOCS / path).read_text(encoding="utf-8"))
     hybrid = hybrid_markdown(doc["hybrid"]) if "hybrid" in doc else ""
-    return _drop_title(markdown(doc) + hybrid)
+    stiction = stiction_markdown(doc["stiction"]) if "stiction" in doc else ""
+    return _drop_title(markdown(doc) + hybrid + stiction)
 
 
 def hybrid_bench_summary(path: str) -> str:
@@ -195,6 +197,13 @@ def hybrid_bench_summary(path: str) -> str:
 
     doc = json.loads((DOCS / path).read_text(encoding="utf-8"))
     return _drop_title(hybrid_markdown(doc))
+
+
+def stiction_bench_summary(path: str) -> str:
+    from backlash_mpc.bench.stiction import stiction_markdown
+
+    doc = json.loads((DOCS / path).read_text(encoding="utf-8"))
+    return _drop_title(stiction_markdown(doc))
 
 
 def _benchmark_script(name: str) -> Any:
@@ -227,6 +236,7 @@ PAGES = {
     "valve-state.md": lambda: study_set_summary("valve-state", "valve-state-study"),
     "bench.md": lambda: bench_summary("bench/bench.json"),
     "bench-hybrid.md": lambda: hybrid_bench_summary("bench/hybrid/hybrid.json"),
+    "bench-stiction.md": lambda: stiction_bench_summary("bench/stiction/stiction.json"),
     "hybrid-compare.md": lambda: script_summary("hybrid_compare", "bench/hybrid-compare.json"),
     "live-rate.md": lambda: script_summary("live_rate", "bench/live-rate.json"),
 }

@@ -33,6 +33,10 @@ scaling
 closed_loop
     Steps per second of the whole simulation loop (plant, valves, controller) for the
     standard and the MIQP MPC on ``shell-strong-irv``.
+hybrid, stiction
+    The hybrid MPC's rows (:mod:`.hybrid`: the play operator with the ``Δc`` penalty;
+    :mod:`.stiction`: the stiction rule, the case's valve made sticky) against Gurobi and the
+    others on the problems its own closed loop solves.
 
 ``bench.md`` renders the same numbers and checks the targets; nothing in it is written by
 hand.
@@ -60,6 +64,7 @@ from .instances import CASE
 from .measure import profile_step
 from .report import clean, machine, markdown, targets, versions
 from .sections import FULL, QUICK, closed_loop, paper_size, scaling
+from .stiction import stiction_markdown, stiction_section
 
 
 def bench_case(case: str | Path | None) -> Scenario:
@@ -170,6 +175,7 @@ def run_bench(
     doc["scaling"] = scaling(base, plan, say)
     doc["closed_loop"] = closed_loop(base, plan, say)
     doc["hybrid"] = hybrid_section(base, plan, quick, say)  # the hybrid MPC's rows (.hybrid)
+    doc["stiction"] = stiction_section(base, plan, say)  # the stiction hybrid's rows (.stiction)
     say("profile")
     doc["profile"] = profile_step(base, plan.paper_steps)
     doc["budget_s"] = plan.budget_s
@@ -178,7 +184,8 @@ def run_bench(
     doc = clean(doc)
     with atomic_directory(out, force=force) as tmp:
         write_json(tmp / "bench.json", doc)
-        write_text(tmp / "bench.md", markdown(doc) + hybrid_markdown(doc["hybrid"]))
+        md = markdown(doc) + hybrid_markdown(doc["hybrid"]) + stiction_markdown(doc["stiction"])
+        write_text(tmp / "bench.md", md)
     return doc
 
 
@@ -187,7 +194,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         print(f"bench: {msg}", file=sys.stderr, flush=True)
 
     doc = run_bench(Path(args.out), quick=args.quick, force=args.force, progress=say, case=args.case)
-    for t in doc["targets"] + doc["hybrid"]["targets"]:
+    for t in doc["targets"] + doc["hybrid"]["targets"] + doc["stiction"]["targets"]:
         verdict = "–" if t["met"] is None else ("met" if t["met"] else "NOT met")
         print(f"{verdict:8s} {t['description']}: {t['measured']!r} ({t['detail']})")
     print(f"wrote {args.out}/bench.json, bench.md")
@@ -213,10 +220,11 @@ def register(subparsers: Any) -> None:
     """
     p = subparsers.add_parser(
         "bench",
-        help="benchmark the MIQP step against Gurobi, CPLEX, SCIP, cvxpy and enumeration",
+        help="benchmark the MIQP and hybrid steps against Gurobi, CPLEX, SCIP, cvxpy and enumeration",
         description="Benchmark the MIQP MPC step on real closed-loop instances of the Shell case: paper "
         "size against Gurobi, CPLEX, SCIP, cvxpy and enumeration, scaling with horizon and valves, "
-        "closed-loop throughput. Writes bench.json and bench.md into --out (completely or not at all).",
+        "closed-loop throughput; the hybrid MPC's rows, with the play operator and with the stiction "
+        "rule. Writes bench.json and bench.md into --out (completely or not at all).",
     )
     p.add_argument("--out", required=True, help="output directory (must be empty unless --force)")
     p.add_argument(

@@ -62,12 +62,95 @@ class _PointRecorder(Recorder):
         return res
 
 
-def _loop(sc: Scenario, steps: int, record: bool) -> _PointRecorder:
+#: The hybrid's mixed-integer case on a backlash valve: the ``Δc`` move penalty.
+COMMAND_PENALTY: dict[str, Any] = {"move_penalty": "command"}
+
+
+def _loop(sc: Scenario, steps: int, record: bool, options: dict[str, Any]) -> _PointRecorder:
     model, valve = sc.model(), sc.valve()
-    strategy = build_strategy("hybrid", Plant(model, valve), sc.settings, move_penalty="command")
+    strategy = build_strategy("hybrid", Plant(model, valve), sc.settings, **options)
     rec = _PointRecorder(strategy.controller, record)
     simulate_recorded(sc, model, valve, rec, steps)
     return rec
+
+
+def collect_loop(
+    sc: Scenario, valves: tuple[str, ...], steps: int, options: dict[str, Any]
+) -> tuple[Instances, list[float], Any]:
+    """The hybrid strategy's closed-loop problems on ``sc`` (strategy options ``options``),
+    as :func:`collect_hybrid` gives them; ``Instances.M`` is the control horizon the
+    controller planned with (the stiction hybrid may raise the case's).
+
+    Parameters
+    ----------
+    sc : Scenario
+        The cell's scenario.
+    valves : tuple of str
+        The valves the cell is about (recorded with the instances).
+    steps : int
+        The closed loop's samples.
+    options : dict
+        The hybrid strategy's options (:data:`COMMAND_PENALTY` for the backlash rows).
+
+    Returns
+    -------
+    instances, reported
+        As :func:`collect_hybrid`.
+    controller : HybridMPC
+        The controller that ran (its horizons, its path: :func:`~.measure.path_label`).
+
+    Examples
+    --------
+    >>> from backlash_mpc.bench.command import bench_case
+    >>> S, _, _ = collect_loop(bench_case(None), ("u2",), 8, COMMAND_PENALTY)
+    >>> S.M, S.steps, len(S.binaries)
+    (1, 8, 2)
+    """
+    rec = _loop(sc, steps, True, options)
+    probs = [p for p, _ in rec.problems]
+    p0 = probs[0]
+    n = p0.H.shape[0]
+    S = Instances(
+        M=int(rec.mpc.M),
+        valves=valves,
+        binary_horizon=None,
+        encoding="hybrid",
+        H=p0.H,
+        A=p0.A,
+        kind=p0.kind,
+        extra_start=n,  # nothing removed: the objectives are those of the problem as solved
+        f=np.array([p.f for p in probs]),
+        lower=np.array([p.lower for p in probs]),
+        upper=np.array([p.upper for p in probs]),
+        const=np.array([c for _, c in rec.problems]),
+        ours_s=np.array(rec.times),
+        daqp_s=np.array(rec.solve_times),
+        objective=np.full(len(probs), np.nan),
+        nodes=np.array(rec.nodes),
+        status=list(rec.statuses),
+    )
+    for k, z in enumerate(rec.points):
+        if z is not None:
+            S.objective[k] = S.objective_of(k, z)
+    return S, list(rec.objectives), rec.mpc
+
+
+def retime_loop(sc: Scenario, S: Instances, reported: list[float], options: dict[str, Any]) -> None:
+    """Run the closed loop of :func:`collect_loop` again and keep each step's fastest time
+    (if it repeats the recorded run: the same reported objectives).
+
+    Parameters
+    ----------
+    sc : Scenario
+        The cell's scenario.
+    S : Instances
+        The instances (their times updated in place).
+    reported : list of float
+        The objectives the recorded run's steps reported.
+    options : dict
+        The hybrid strategy's options, as recorded.
+    """
+    keep_fastest(S, _loop(sc, S.steps, False, options), reported)
 
 
 def collect_hybrid(
@@ -105,38 +188,12 @@ def collect_hybrid(
     >>> S.steps, len(S.binaries), S.encoding, len(reported)
     (10, 2, 'hybrid', 10)
     """
-    sc = cell_scenario(base, M, valves)
-    rec = _loop(sc, steps, True)
-    probs = [p for p, _ in rec.problems]
-    p0 = probs[0]
-    n = p0.H.shape[0]
-    S = Instances(
-        M=M,
-        valves=valves,
-        binary_horizon=None,
-        encoding="hybrid",
-        H=p0.H,
-        A=p0.A,
-        kind=p0.kind,
-        extra_start=n,  # nothing removed: the objectives are those of the problem as solved
-        f=np.array([p.f for p in probs]),
-        lower=np.array([p.lower for p in probs]),
-        upper=np.array([p.upper for p in probs]),
-        const=np.array([c for _, c in rec.problems]),
-        ours_s=np.array(rec.times),
-        daqp_s=np.array(rec.solve_times),
-        objective=np.full(len(probs), np.nan),
-        nodes=np.array(rec.nodes),
-        status=list(rec.statuses),
-    )
-    for k, z in enumerate(rec.points):
-        if z is not None:
-            S.objective[k] = S.objective_of(k, z)
-    return S, list(rec.objectives), path_label(rec.mpc)
+    S, reported, mpc = collect_loop(cell_scenario(base, M, valves), valves, steps, COMMAND_PENALTY)
+    return S, reported, path_label(mpc)
 
 
 def _retime(base: Scenario, S: Instances, reported: list[float]) -> None:
-    keep_fastest(S, _loop(cell_scenario(base, S.M, S.valves), S.steps, False), reported)
+    retime_loop(cell_scenario(base, S.M, S.valves), S, reported, COMMAND_PENALTY)
 
 
 def hybrid_paper_size(base: Scenario, plan: Plan, say: Callable[[str], None]) -> dict[str, Any]:
@@ -489,4 +546,13 @@ def hybrid_markdown(doc: dict[str, Any]) -> str:
     return "\n".join(L) + "\n"
 
 
-__all__ = ["HYBRID_TARGETS", "collect_hybrid", "hybrid_markdown", "hybrid_section", "hybrid_targets"]
+__all__ = [
+    "COMMAND_PENALTY",
+    "HYBRID_TARGETS",
+    "collect_hybrid",
+    "collect_loop",
+    "retime_loop",
+    "hybrid_markdown",
+    "hybrid_section",
+    "hybrid_targets",
+]
