@@ -149,6 +149,15 @@ def retime_loop(sc: Scenario, S: Instances, reported: list[float], options: dict
         The objectives the recorded run's steps reported.
     options : dict
         The hybrid strategy's options, as recorded.
+
+    Examples
+    --------
+    >>> from backlash_mpc.bench.command import bench_case
+    >>> sc = bench_case(None)
+    >>> S, reported, _ = collect_loop(sc, ("u2",), 8, COMMAND_PENALTY)
+    >>> retime_loop(sc, S, reported, COMMAND_PENALTY)
+    >>> S.retimings_skipped  # (the second run repeated the first)
+    0
     """
     keep_fastest(S, _loop(sc, S.steps, False, options), reported)
 
