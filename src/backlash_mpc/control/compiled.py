@@ -136,20 +136,29 @@ class CompiledStep:
         fast = self._vm.select_kernel(self, fast)  # (the valve model's choice this step)
         if fast is None:
             return None  # (the numpy path)
-        kernel, args, scratch = fast.kernel, fast.args, fast.scratch
-        seen = self._fast_seen
-        m = self._m
-        # the kernel keeps the last command and the engaged direction in scratch; the
-        # direction is a view of it, the command a copy: take them over when something else
-        # (a hold, a reset) has replaced them since
+        self._hand_over(fast)
+        out = np.empty(fast.out_size)  # fresh: the command and u are handed out as its views
+        flag, objective, solve_time, iterations, nodes = fast.kernel(y, r, out, *fast.args)
+        return self._kernel_result(out, flag, objective, solve_time, iterations, nodes)
+
+    def _hand_over(self, fast: Any) -> None:
+        """The kernel keeps the last command and the engaged direction in its scratch; the
+        direction is a view of it, the command a copy: take them over when something else (a
+        hold, a reset) has replaced them since the kernel's last step."""
+        scratch, seen, m = fast.scratch, self._fast_seen, self._m
         if self._c is not seen[0]:
             scratch[:m] = self._c
         if self._sud is not seen[1]:
             nd = len(self._sud)
             scratch[m : m + nd] = self._sud
             self._sud = seen[1] = scratch[m : m + nd]
-        out = np.empty(fast.out_size)  # fresh: the command and u are handed out as its views
-        flag, objective, solve_time, iterations, nodes = kernel(y, r, out, *args)
+
+    def _kernel_result(
+        self, out: FloatArray, flag: int, objective: float, solve_time: float, iterations: int, nodes: int
+    ) -> StepResult | None:
+        """The step's result from the kernel's answer (``out`` and what it returned), with the
+        holds of the numpy path; ``None`` (nothing changed) for a measurement or setpoint
+        that is not finite."""
         if flag == 1:  # optimal: the usual case, decided first
             value, message = _OPTIMAL, ""
         else:
@@ -166,17 +175,35 @@ class CompiledStep:
                 why = f"solver: {message}; held the last command"
                 return self._hold(status._value_, why, solve_time, nodes, iterations)
             value = status._value_
-        nz = self._nv
+        nz, m = self._nv, self._m
         out.setflags(write=False)  # (faster than the flags attribute)
         command, u_new = out[nz : nz + m], out[nz + m : nz + 2 * m]
         moves = out[: self._nz].reshape(self.M, m)
         self._kernel_out = out
         self._kernel_u_prev = self._u
         self._u, self._c = u_new, command
-        seen[0] = command
+        self._fast_seen[0] = command
         self._k += 1
         t, iters = solve_time, iterations
         return StepResult(command, u_new, moves, value, True, objective, t, message, nodes, iters)
+
+    def loop_ran(self, outs: FloatArray, k0: int, k: int) -> None:
+        """Take over the state after samples ``k0 … k − 1`` ran in a compiled closed loop
+        (each an optimal step whose ``out`` is the row of ``outs``), as :meth:`step` would
+        have left it after them."""
+        if k <= k0:
+            return
+        nz, m = self._nv, self._m
+        last = outs[k - 1].copy()
+        last.setflags(write=False)
+        if k - k0 > 1:
+            self._u = outs[k - 2, nz + m : nz + 2 * m].copy()
+            self._u.setflags(write=False)
+        self._kernel_u_prev = self._u
+        self._kernel_out = last
+        self._u, self._c = last[nz + m : nz + 2 * m], last[nz : nz + m]
+        self._fast_seen[0] = self._c
+        self._k += k - k0
 
     #: The kernel's ``[z; c; u; …]`` of the last step it applied (None: the numpy path's was
     #: the last applied step) and u before that step

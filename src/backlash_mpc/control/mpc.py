@@ -503,6 +503,27 @@ class MPC(CompiledStep):
         t, nodes, iters = out.solve_time, out.nodes, out.iterations
         return StepResult(command, u_new, moves, status._value_, True, objective, t, message, nodes, iters)
 
+    def loop_step(self) -> Any:
+        """The compiled step when every step of this controller is the kernel's alone (a
+        standard or MIQP MPC as built, its set-up made, no measured disturbances or
+        positions, an estimator without a correction): what a closed loop compiled end to
+        end may call in its place (:func:`~..fast.kernel.closed_loop`); else None."""
+        from ..fast.loader import step_kernel
+
+        fast = self._fast
+        if fast is None or self._fast_for is not self._solver or fast.kernel is not step_kernel("mpc"):
+            return None
+        kind = type(self)  # (a subclass's own step or kernel call: not the kernel's alone)
+        if getattr(kind, "step", None) is not MPC.step:
+            return None
+        if kind._step_compiled is not CompiledStep._step_compiled:
+            return None
+        if type(self._vm).select_kernel is not ValveModel.select_kernel or self.uses_position:
+            return None
+        if self._measured_states.size or self.estimator.corrects:
+            return None
+        return fast
+
     def _fill_theta(self, y: FloatArray, r: FloatArray) -> None:
         """Put measurement ``y`` and setpoint ``r`` into θ (which holds x̂ and u already)."""
         theta = self._theta

@@ -539,7 +539,77 @@ def _stiction_kernel(
     return flag, objective, solve_time, iterations, nodes
 
 
+def _closed_loop(
+    k0: int,
+    outs: np.ndarray,
+    theta: np.ndarray,
+    v: np.ndarray,
+    mats: np.ndarray,
+    F: np.ndarray,
+    ints: np.ndarray,
+    res_i: np.ndarray,
+    sx: Any,
+    plant: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    schedules: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    valve: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    sticky: bool,
+    x: np.ndarray,
+    record: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    stats: np.ndarray,
+    nodes: np.ndarray,
+) -> tuple[int, int, float, float, int, int]:
+    """Samples ``k0, k0 + 1, …`` of the closed loop of :func:`kernel`'s controller on a plant
+    and its valves, as ``sim.simulation.simulate`` runs them (the reference), until the end
+    or a step whose flag is not 1 (optimal). Sample ``k``: ``y = C x + C_d w[k]``, the
+    measurement ``y + noise[k]``, the step into ``outs[k]``, the valves (clip to the command
+    limits, the play operator, or the stiction rule where ``sticky``, clip to the stroke), then
+    ``x ← A x + B (v + d_in[k]) + B_d w[k]``.
+
+    ``plant`` = (A, B, C, B_d, C_d); ``schedules`` = (w, d_in, r, noise), one row per sample;
+    ``valve`` = (command and position, in place; c_min, c_max, v_min, v_max; the backlash, or
+    ``f_s`` and ``f_d`` as rows 0 and 1 where sticky), the first two rows of one array
+    ``valve[0]``; ``record`` = (y, y measured, u, c, v) and ``stats`` = (objective, solve time)
+    per sample. Returns the sample it stopped at (the run's length at the end), then the
+    stopping step's flag, objective, solve time, iterations and nodes (nothing recorded of it
+    but y; the caller finishes that sample)."""
+    A, B, C, Bd, Cd = plant
+    w, din, r, noise = schedules
+    cv, cmin, cmax, vmin, vmax, band, band_d = valve
+    Y, YM, U, Cc, V = record
+    N, m = r.shape[0], B.shape[1]
+    nz = ints[I_F_TMP] - ints[I_F_X]
+    has_w = Bd.shape[1] > 0
+    for k in range(k0, N):
+        y = np.dot(C, x)
+        if has_w:
+            y = y + np.dot(Cd, w[k])
+        ym = y + noise[k]
+        Y[k], YM[k] = y, ym
+        out = outs[k]
+        answer = kernel(ym, r[k], out, theta, v, mats, F, ints, res_i, sx)
+        flag, objective, solve_time, iterations, nd = answer
+        if flag != 1:
+            return k, flag, objective, solve_time, iterations, nd
+        pos = cv[1]
+        for j in range(m):
+            c = min(max(out[nz + j], cmin[j]), cmax[j])
+            if sticky:
+                gap = c - pos[j]
+                vj = c - np.sign(gap) * band_d[j] if abs(gap) > band[j] else pos[j]
+            else:
+                vj = max(c - band[j], min(c + band[j], pos[j]))
+            cv[0, j], pos[j] = c, min(max(vj, vmin[j]), vmax[j])
+        xn = np.dot(A, x) + np.dot(B, pos + din[k])
+        if has_w:
+            xn = xn + np.dot(Bd, w[k])
+        x[:] = xn
+        V[k], U[k], Cc[k] = pos, out[nz + m : nz + 2 * m], out[nz : nz + m]
+        stats[k, 0], stats[k, 1], nodes[k] = objective, solve_time, nd
+    return N, 1, 0.0, 0.0, 0, 0
+
+
 kernel = _jit(_kernel)
+closed_loop = _jit(_closed_loop)
 hybrid_kernel = _jit(_hybrid_kernel)
 hybrid_convex_kernel = _jit(_hybrid_convex_kernel)
 stiction_kernel = _jit(_stiction_kernel)

@@ -391,6 +391,26 @@ class Valve:
         self.position = v
         return v.copy()
 
+    def per_sample_rule(self) -> tuple[bool, FloatArray, FloatArray] | None:
+        """What :meth:`step` applies each sample, for a loop that runs it elsewhere (the closed
+        loop compiled end to end): whether the stiction rule (else the play operator), the
+        gap beyond which each valve moves and the gap it keeps once moved (both ``d`` for a
+        backlash valve). ``None`` for valves whose bands change during a run.
+
+        Returns
+        -------
+        tuple of (bool, ndarray, ndarray) or None
+            The rule and the two bands, shape (m,) each.
+
+        Examples
+        --------
+        >>> Valve([0.01, 0.0], -1, 1).per_sample_rule()
+        (False, array([0.01, 0.  ]), array([0.01, 0.  ]))
+        """
+        if self._changes:
+            return None
+        return self._any_sticky, self._band_static, self._band_dynamic
+
     def _apply_due_changes(self) -> None:
         changes = self._changes
         while self._next < len(changes) and changes[self._next][0] <= self._k:

@@ -31,6 +31,7 @@ import numpy as np
 
 from .._validation import FloatArray, as_int, as_scalar, as_vector, check_steps
 from ..control.base import Controller, Measurement
+from ..control.solvers import SolveStatus
 from ..errors import ModelError, ValidationError, ValidationTypeError
 from ..plant.models import LinearModel
 from ..plant.valves import Valve
@@ -386,6 +387,46 @@ class PlantSimulator:
         return v
 
 
+def _compiled_samples(
+    sim: PlantSimulator,
+    controller: Any,
+    fast: Any,
+    rule: tuple[bool, FloatArray, FloatArray],
+    k0: int,
+    record: tuple[FloatArray, ...],
+    stats: FloatArray,
+    nodes: np.ndarray,
+) -> tuple[int, Any]:
+    """Samples ``k0, k0 + 1, …`` of ``sim`` in the compiled closed loop
+    (:func:`~..fast.kernel.closed_loop`), until the end or a step that is not optimal.
+    Returns the sample where it stopped and that step's result, made from the kernel's answer
+    as :meth:`~backlash_mpc.MPC.step` makes it (None at the end, or where the step must be
+    taken by the numpy path): :func:`simulate` finishes that sample. ``record`` = (y, y
+    measured, u, c, v), ``stats`` = (objective, solve time) per sample."""
+    from ..fast.kernel import closed_loop
+
+    controller._hand_over(fast)  # (a hold or a reset may have replaced the kernel's state)
+    valve = sim.valve
+    sticky, band, band_d = rule
+    cv = np.stack([valve.command, valve.position])
+    N, x = sim.steps, sim.x.copy()
+    outs = np.empty((N, fast.out_size))
+    plant = (sim._A, sim._B, sim._C, sim._Bd, sim._Cd)
+    schedules = (sim.w, sim.input_disturbance, sim.r, sim.noise)
+    valves = (cv, valve.command_min, valve.command_max, valve.position_min, valve.position_max, band, band_d)
+    loop: Any = closed_loop
+    k, *answer = loop(k0, outs, *fast.args, plant, schedules, valves, sticky, x, record, stats, nodes)
+    controller.loop_ran(outs, k0, k)
+    if k > k0:  # the plant and the valves as sample by sample leaves them after sample k - 1
+        valve.command, valve.position = cv[0].copy(), cv[1].copy()
+        valve._k += k - k0
+        sim.x, sim.k, sim.position = x, k, valve.position.copy()
+        sim._observe()
+    if k >= N:
+        return k, None
+    return k, controller._kernel_result(outs[k].copy(), *answer)
+
+
 def simulate(
     plant: LinearModel,
     valve: Valve,
@@ -402,6 +443,7 @@ def simulate(
     seed: int = 0,
     strategy: str = "",
     info: dict[str, Any] | None = None,
+    compiled_loop: bool = True,
 ) -> SimulationResult:
     """Run ``steps`` samples of the closed loop from rest at the valves' initial position.
 
@@ -437,6 +479,13 @@ def simulate(
         The name recorded in the result's ``strategy``.
     info : dict, optional
         Recorded in the result's ``info``.
+    compiled_loop : bool, default True
+        Where the controller's every step is its compiled kernel alone (a standard or MIQP
+        MPC with its compiled step, see ``MPC.loop_step``) and the valves' bands do not
+        change, run the samples in one compiled loop, plant and valves included (the same
+        trajectories as sample by sample, which a test checks); a step that is not optimal
+        is finished here as :meth:`~backlash_mpc.MPC.step` would, and the loop goes on after
+        it. False: sample by sample, always.
 
     Returns
     -------
@@ -503,10 +552,22 @@ def simulate(
     objective = np.empty(N)
     solve_time = np.empty(N)
     nodes = np.empty(N, dtype=np.int64)
-    for k in range(N):
+    fast = controller.loop_step() if compiled_loop and hasattr(controller, "loop_step") else None
+    rule = valve.per_sample_rule()
+    stats = np.empty((N, 2))
+    k = 0
+    while k < N:
+        first = None
+        if fast is not None and rule is not None:  # the samples up to a step that is not optimal
+            k0 = k
+            k, first = _compiled_samples(sim, controller, fast, rule, k, (Y, YM, U, Cc, V), stats, nodes)
+            objective[k0:k], solve_time[k0:k] = stats[k0:k, 0], stats[k0:k, 1]
+            status[k0:k], success[k0:k] = SolveStatus.OPTIMAL.value, True
+            if k >= N:
+                break
         Y[k] = sim.y
         YM[k] = sim.y_measured
-        res = controller.step(sim.measurement(), sim.setpoint)
+        res = first if first is not None else controller.step(sim.measurement(), sim.setpoint)
         V[k] = sim.step(res.command)
         U[k] = res.intended
         Cc[k] = res.command
@@ -515,6 +576,7 @@ def simulate(
         objective[k] = res.objective
         solve_time[k] = res.solve_time
         nodes[k] = res.nodes
+        k += 1
     return SimulationResult(
         strategy=strategy,
         sample_time=plant.sample_time,
