@@ -23,6 +23,7 @@ refused with a :class:`~backlash_mpc.errors.ModelError` (start those valves at 0
 
 from __future__ import annotations
 
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -552,6 +553,8 @@ def simulate(
     objective = np.empty(N)
     solve_time = np.empty(N)
     nodes = np.empty(N, dtype=np.int64)
+    if os.environ.get("BACKLASH_MPC_COMPILED_LOOP", "1").lower() in ("0", "no", "off", "false"):
+        compiled_loop = False
     fast = controller.loop_step() if compiled_loop and hasattr(controller, "loop_step") else None
     rule = valve.per_sample_rule()
     stats = np.empty((N, 2))
