@@ -579,14 +579,18 @@ def _closed_loop(
     N, m = r.shape[0], B.shape[1]
     nz = ints[I_F_TMP] - ints[I_F_X]
     has_w = Bd.shape[1] > 0
-    for k in range(k0, N):
-        y = np.dot(C, x)
+    n, p = A.shape[0], C.shape[0]
+    yb, wb, xb, tb, ub = np.empty(p), np.empty(p), np.empty(n), np.empty(n), np.empty(m)
+    for k in range(k0, N):  # (the products into buffers: the same sums as numpy's, no allocation)
+        np.dot(C, x, yb)
         if has_w:
-            y = y + np.dot(Cd, w[k])
-        ym = y + noise[k]
-        Y[k], YM[k] = y, ym
+            np.dot(Cd, w[k], wb)
+            for i in range(p):
+                yb[i] += wb[i]
+        for i in range(p):
+            Y[k, i], YM[k, i] = yb[i], yb[i] + noise[k, i]
         out = outs[k]
-        answer = kernel(ym, r[k], out, theta, v, mats, F, ints, res_i, sx)
+        answer = kernel(YM[k], r[k], out, theta, v, mats, F, ints, res_i, sx)
         flag, objective, solve_time, iterations, nd = answer
         if flag != 1:
             return k, flag, objective, solve_time, iterations, nd
@@ -599,11 +603,17 @@ def _closed_loop(
             else:
                 vj = max(c - band[j], min(c + band[j], pos[j]))
             cv[0, j], pos[j] = c, min(max(vj, vmin[j]), vmax[j])
-        xn = np.dot(A, x) + np.dot(B, pos + din[k])
+            ub[j] = pos[j] + din[k, j]
+            V[k, j], U[k, j], Cc[k, j] = pos[j], out[nz + m + j], out[nz + j]
+        np.dot(A, x, xb)
+        np.dot(B, ub, tb)
+        for i in range(n):
+            xb[i] += tb[i]
         if has_w:
-            xn = xn + np.dot(Bd, w[k])
-        x[:] = xn
-        V[k], U[k], Cc[k] = pos, out[nz + m : nz + 2 * m], out[nz : nz + m]
+            np.dot(Bd, w[k], tb)
+            for i in range(n):
+                xb[i] += tb[i]
+        x[:] = xb
         stats[k, 0], stats[k, 1], nodes[k] = objective, solve_time, nd
     return N, 1, 0.0, 0.0, 0, 0
 
