@@ -189,8 +189,16 @@ class CompiledStep:
 
     def loop_ran(self, outs: FloatArray, k0: int, k: int) -> None:
         """Take over the state after samples ``k0 … k − 1`` ran in a compiled closed loop
-        (each an optimal step whose ``out`` is the row of ``outs``), as :meth:`step` would
-        have left it after them."""
+        (each an optimal step whose ``out`` is the row of ``outs``), as ``step`` would have
+        left it after them.
+
+        Parameters
+        ----------
+        outs : ndarray, shape (N, out_size)
+            Each sample's ``out`` of the kernel.
+        k0, k : int
+            The first sample of the stretch and the one it stopped at (not included).
+        """
         if k <= k0:
             return
         nz, m = self._nv, self._m

@@ -507,7 +507,23 @@ class MPC(CompiledStep):
         """The compiled step when every step of this controller is the kernel's alone (a
         standard or MIQP MPC as built, its set-up made, no measured disturbances or
         positions, an estimator without a correction): what a closed loop compiled end to
-        end may call in its place (:func:`~..fast.kernel.closed_loop`); else None."""
+        end may call in its place (``fast.kernel.closed_loop``); else None.
+
+        Returns
+        -------
+        CompiledStep or None
+            The kernel and its arguments (``fast.layout.CompiledStep``), or None.
+
+        Examples
+        --------
+        >>> from backlash_mpc import TransferMatrix
+        >>> mpc = MPC(TransferMatrix([[2.0]], [[10.0]], [[1.0]]).discretize(1.0))
+        >>> mpc.loop_step() is None  # (no set-up made yet)
+        True
+        >>> mpc.ensure_prepared()
+        >>> mpc.loop_step() is mpc._fast
+        True
+        """
         from ..fast.loader import step_kernel
 
         fast = self._fast

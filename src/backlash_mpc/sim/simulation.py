@@ -399,7 +399,7 @@ def _compiled_samples(
     nodes: np.ndarray,
 ) -> tuple[int, Any]:
     """Samples ``k0, k0 + 1, …`` of ``sim`` in the compiled closed loop
-    (:func:`~..fast.kernel.closed_loop`), until the end or a step that is not optimal.
+    (``fast.kernel.closed_loop``), until the end or a step that is not optimal.
     Returns the sample where it stopped and that step's result, made from the kernel's answer
     as :meth:`~backlash_mpc.MPC.step` makes it (None at the end, or where the step must be
     taken by the numpy path): :func:`simulate` finishes that sample. ``record`` = (y, y
