@@ -161,3 +161,26 @@ def test_cli_runs_the_quick_map(tmp_path: Path, capsys: pytest.CaptureFixture[st
     assert main(["sweep", "cycle-map", "--quick", "--out", str(out), "--workers", "1"]) == 0
     printed = capsys.readouterr().out
     assert "# Study set: cycle-map (quick version)" in printed and "| shell |" in printed
+
+
+def test_a_set_s_studies_share_one_local_cluster(quick_map, tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
+    """With workers > 1 the set starts one local cluster for all its studies (each study's
+    sweep would start and warm up its own), and gives the results of the serial run."""
+    distributed = pytest.importorskip("distributed")
+    started = []
+    real = distributed.LocalCluster
+
+    def counting(*args, **kwargs):
+        started.append(kwargs.get("n_workers"))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(distributed, "LocalCluster", counting)
+    res = run_study_set("cycle-map", tmp_path / "out", workers=2, progress=False, quick=True)
+    assert started == [2]
+    assert res.complete and res.ran == 4
+    _, serial = quick_map
+    keys = [STUDY_COLUMN, "run_id", "strategy"]
+    a = res.frame.sort_values(keys).reset_index(drop=True)
+    b = serial.frame.sort_values(keys).reset_index(drop=True)
+    assert a["limit_cycle"].tolist() == b["limit_cycle"].tolist()
+    assert a["iae_total"].tolist() == b["iae_total"].tolist()

@@ -26,6 +26,7 @@ As for a single study, the combined files are written once every run of every st
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import math
 from collections.abc import Mapping
@@ -715,7 +716,7 @@ def run_study_set(
     >>> sorted(p.name for p in (folder / "out").iterdir() if not p.name.startswith("."))
     ['cycle', 'e1', 'plots', 'results.parquet', 'study-set.json', 'summary.md']
     """
-    from .cluster import check_scheduler
+    from .cluster import check_scheduler, dask_client, default_workers
     from .sweep import SweepError, remove_results, run_sweep, write_results
 
     require("studies", "backlash-mpc sweep", "pyarrow")
@@ -733,20 +734,26 @@ def run_study_set(
     write_json(out / "study-set.json", sset.describe())
     parts: dict[str, Any] = {}
     left = max_runs
-    for label, st in sset.studies:
-        res = run_sweep(
-            st,
-            out / label,
-            workers=workers,
-            scheduler=scheduler,
-            resume=True,
-            progress=progress,
-            metric=metric,
-            max_runs=left,
-        )
-        parts[label] = res
-        if left is not None:
-            left = max(0, left - res.ran)
+    with contextlib.ExitStack() as stack:
+        many = sum(len(st.runs) > 1 for _, st in sset.studies) > 1
+        if scheduler is None and many and (workers or default_workers()) > 1:
+            # one local cluster for all the studies (each would start and warm up its own)
+            client, _ = stack.enter_context(dask_client(workers or default_workers(), None))
+            scheduler, workers = client.scheduler.address, None
+        for label, st in sset.studies:
+            res = run_sweep(
+                st,
+                out / label,
+                workers=workers,
+                scheduler=scheduler,
+                resume=True,
+                progress=progress,
+                metric=metric,
+                max_runs=left,
+            )
+            parts[label] = res
+            if left is not None:
+                left = max(0, left - res.ran)
     result = StudySetResult(out, parts, all(p.complete for p in parts.values()), metric)
     remove_results(out)
     if result.complete:
