@@ -11,7 +11,10 @@ this machine (timer interrupts, the hypervisor, other processes) adds to any com
 that length; a tail of the step beyond the floor's is ours. Each step's involuntary context
 switches and page faults (``getrusage`` of the thread) and the garbage collector's runs
 (``gc.callbacks``) are counted, and the steps over 5x the median are put down to each. Prints
-the median, p99, p99.9, worst and worst / median of both (``--out``: also as JSON).
+the median, p99, p99.9, worst and worst / median of both (``--out``: also as JSON). Then
+DAQP's own solve time per step (its clock) in the closed loop compiled end to end, with no
+Python between the steps, against sample by sample: whether the tail follows the Python
+around the solve.
 
 A cell ``MxV`` is control horizon ``M`` with ``V`` backlash valves (``V = 0``: the bench's
 paper-size valve). Then, unless ``--tail-only``, four runs of the MIQP closed loop, each
@@ -42,7 +45,10 @@ import numba
 import numpy as np
 
 from backlash_mpc.bench.instances import Recorder, backlash_inputs, cell_scenario, paper_valve, run_loop
+from backlash_mpc.plant.plant import Plant
+from backlash_mpc.sim.simulation import simulate
 from backlash_mpc.workflow.scenario import load_scenario
+from backlash_mpc.workflow.strategies import build_strategy
 
 
 class Timed(Recorder):
@@ -236,6 +242,7 @@ def tail(sc: Any, steps: int) -> dict[str, Any]:
     out["slow_steps_spacing"] = on_the_tick(np.array(rec.starts), t > 3 * np.median(t))
     out["steps_with_context_switch"] = int(sw.sum())
     out["floors_with_context_switch"] = int(np.sum(np.array(rec.floor_switches) > 0))
+    out["daqp_solve"] = daqp_tails(sc, steps)
     out["hiccups"] = hiccups()
     out["load_after"] = os.getloadavg()
     return out
@@ -269,6 +276,35 @@ def hiccups(seconds: float = 1.0) -> dict[str, Any]:
     }
 
 
+def daqp_tails(sc: Any, steps: int) -> dict[str, Any]:
+    """DAQP's own solve time per step (its clock, inside the step) in the closed loop compiled
+    end to end (no Python between the steps) and sample by sample (``MPC.step`` and the
+    simulator's Python between them), alternately twice; and each loop's wall time per sample."""
+    out: dict[str, Any] = {}
+    for rep in range(2):
+        for compiled in (True, False):
+            strategy = build_strategy(
+                "miqp", Plant(sc.model(), sc.valve()), sc.settings, encoding=sc.encoding
+            )
+            t0 = time.perf_counter()
+            res = simulate(
+                strategy.plant.model,
+                strategy.plant.valve,
+                strategy.controller,
+                steps,
+                disturbances=sc.disturbances,
+                setpoint=sc.settings.setpoint,
+                setpoint_changes=sc.setpoint_changes,
+                noise_std=sc.noise_std,
+                seed=sc.seed,
+                compiled_loop=compiled,
+            )
+            per = (time.perf_counter() - t0) / steps * 1e6
+            key = f"{'compiled_loop' if compiled else 'sample_by_sample'}_{rep}"
+            out[key] = {"loop_us_per_sample": per, "daqp": _stats(list(res.solve_time[1:]))}
+    return out
+
+
 def print_tail(out: dict[str, Any]) -> None:
     """The tail's table."""
     print(f"tail over {out['steps']} steps, each followed by the floor ({out['floor_reps']} products):")
@@ -295,6 +331,14 @@ def print_tail(out: dict[str, Any]) -> None:
         f"the {g['slow']} steps over 3x the median: {g['on_the_tick']:.0%} of the gaps between them within"
         f" 0.25 ms of a multiple of 4 ms (the 250 Hz timer tick; {g['at_random']:.1%} if at random)"
     )
+    for key, d in out["daqp_solve"].items():
+        q = d["daqp"]
+        print(
+            f"DAQP's solve time, {key.replace('_', ' ')}: median {q['median_us']:.2f} us, p99"
+            f" {q['p99_us']:.2f} ({q['p99_over_median']:.1f}x), p99.9 {q['p99_9_us']:.1f},"
+            f" worst {q['worst_us']:.1f}"
+            f" ({q['worst_over_median']:.1f}x); the loop {d['loop_us_per_sample']:.1f} us per sample"
+        )
     h = out["hiccups"]
     e = h["excess_us_p50_p90_max"]
     print(
