@@ -6,8 +6,9 @@ on the shipped plants with bands, valves and tunings the studies do not use (and
     python benchmarks/stiction_horizons.py [--shipped]
 
 Each line is one run: the ideal loop's ``iae_weighted``, then the hybrid's with the case's
-horizons (``stick_slip_planning = false``) and with its own, each as a ratio to the ideal loop
-and with the limit-cycle verdict.
+horizons (``stick_slip_planning = false``), with its own, and with its own and the settled
+tail (``settled_tail = true``: the held offset counted for five settling times past the
+horizon), each as a ratio to the ideal loop and with the limit-cycle verdict.
 """
 
 from __future__ import annotations
@@ -48,7 +49,9 @@ SHIPPED: list[tuple[str, str, float, float, int, dict[str, Any]]] = [
 ]
 
 
-def scenario(case: str, f_s: float, ratio: float, j: int, tuning: dict[str, Any], planning: bool) -> Any:
+def scenario(
+    case: str, f_s: float, ratio: float, j: int, tuning: dict[str, Any], planning: bool, tail: bool = False
+) -> Any:
     """The case with valve ``j`` sticky (``f_s``, ``f_d = ratio·f_s``), the others ideal, the
     true bands, no noise; ``tuning`` for every strategy."""
     data = copy.deepcopy(read_toml(resolve_case_path(case), "scenario"))
@@ -59,7 +62,7 @@ def scenario(case: str, f_s: float, ratio: float, j: int, tuning: dict[str, Any]
     data["simulation"]["noise_std"] = 0.0
     data["controller"].update(tuning)
     data["strategies"]["identify"] = "none"
-    data["strategies"]["hybrid"] = {"stick_slip_planning": planning}
+    data["strategies"]["hybrid"] = {"stick_slip_planning": planning, "settled_tail": tail}
     return scenario_from_dict(data)
 
 
@@ -68,21 +71,28 @@ def main() -> None:
     ap.add_argument("--shipped", action="store_true", help="the stiction-true study's runs instead")
     args = ap.parse_args()
     cells = SHIPPED if args.shipped else UNSEEN
-    print("| run | f_d/f_s | ideal | hybrid, case's horizons | hybrid, stick-slip planning |")
-    print("|---|---|---|---|---|")
-    n_cycles = [0, 0]
+    print(
+        "| run | f_d/f_s | ideal | hybrid, case's horizons | hybrid, stick-slip planning | and settled tail |"
+    )
+    print("|---|---|---|---|---|---|")
+    n_cycles = [0, 0, 0]
     for label, case, f_s, ratio, j, tuning in cells:
         ideal = run_scenario(scenario(case, f_s, ratio, j, tuning, True), ["ideal"]).metrics["ideal"]
         cols = []
-        for k, planning in enumerate((False, True)):
-            me = run_scenario(scenario(case, f_s, ratio, j, tuning, planning), ["hybrid"]).metrics["hybrid"]
+        for k, (planning, tail) in enumerate(((False, False), (True, False), (True, True))):
+            me = run_scenario(scenario(case, f_s, ratio, j, tuning, planning, tail), ["hybrid"]).metrics[
+                "hybrid"
+            ]
             cyc = me["limit_cycle_verdict"] == "cycle"
             n_cycles[k] += cyc
             ratio_ideal = me["iae_weighted"] / ideal["iae_weighted"]
             cols.append(f"{me['iae_weighted']:.3f} ({ratio_ideal:.2f}×{', cycle' if cyc else ''})")
-        print(f"| {label} | {ratio:g} | {ideal['iae_weighted']:.3f} | {cols[0]} | {cols[1]} |", flush=True)
+        print(f"| {label} | {ratio:g} | {ideal['iae_weighted']:.3f} | {' | '.join(cols)} |", flush=True)
     n = len(cells)
-    print(f"\ncycling: {n_cycles[0]} of {n} with the case's horizons, {n_cycles[1]} with the planning")
+    print(
+        f"\ncycling: {n_cycles[0]} of {n} with the case's horizons, {n_cycles[1]} with the planning, "
+        f"{n_cycles[2]} with the planning and the settled tail"
+    )
 
 
 if __name__ == "__main__":

@@ -66,12 +66,12 @@ def controller(case: Case, f_s: np.ndarray, f_d: np.ndarray, **kw: Any) -> Hybri
     )
 
 
-def _instances(seed: int, n: int) -> list[dict[str, Any]]:
+def _instances(seed: int, n: int, **kw: Any) -> list[dict[str, Any]]:
     rng = np.random.default_rng(seed)
     out = []
     while len(out) < n:
         case, f_s, f_d = stiction_case(rng)
-        h = controller(case, f_s, f_d)
+        h = controller(case, f_s, f_d, **kw)
         h.reset(case.u0)
         p = case.model.n_outputs
         for _ in range(case.n_warm):
@@ -443,3 +443,63 @@ def test_a_stick_slip_valve_reaches_a_position_nearer_than_its_band() -> None:
     assert abs(run.y[-1, 0] - 0.04) < 1e-3
     assert abs(run.v[-1, 0] - 0.02) < 5e-4
     assert np.all(run.v[-40:, 0] == run.v[-1, 0])  # at rest
+
+
+def test_the_settled_tail_weighs_the_offset_a_held_stick_slip_valve_leaves() -> None:
+    """``settled_tail = true``: the last predicted sample's output error is counted five
+    settling times more (the offset a held valve keeps), nothing else changes; a backlash
+    valve, or the planning switched off, has no tail. A setpoint that needs the valve 0.003
+    from where it rests, under f_s = 0.05 and f_d = 0: without the tail the pulse that would
+    get it there (two slips of 0.05) costs more than the offset over the horizon, and the
+    loop keeps the offset for ever; with it the valve goes there and the output ends within
+    5 % of its setpoint. (Both assertions on the loop fail without the tail.)"""
+    from backlash_mpc import Plant, StepChange, TransferMatrix, build_strategy
+    from backlash_mpc.control.tuning import SETTLED_TAIL, settling_samples
+
+    model = _two_by_two()
+    settings = MPCSettings(prediction_horizon=10, control_horizon=1, output_weight=[1.0, 2.0])
+    valve = Valve(stiction_static=[0.05, 0.0], stiction_dynamic=[0.0, 0.0], command_min=-1.0, command_max=1.0)
+    tail = SETTLED_TAIL * settling_samples(model, [0])
+    h = HybridMPC(model, settings, valve=valve, settled_tail=True)
+    assert h.Q_samples[:-1].tolist() == [[1.0, 2.0]] * (h.P - 1)
+    assert h.Q_samples[-1].tolist() == [1.0 + tail, 2.0 * (1.0 + tail)]
+    for plain in (
+        HybridMPC(model, settings, valve=valve),
+        HybridMPC(model, settings, valve=valve, settled_tail=True, stick_slip_planning=False),
+        HybridMPC(
+            model,
+            settings,
+            valve=Valve(
+                stiction_static=[0.05, 0.0], stiction_dynamic=[0.05, 0.0], command_min=-1.0, command_max=1.0
+            ),
+            settled_tail=True,
+        ),
+    ):
+        assert np.all(plain.Q_samples == [1.0, 2.0])
+    with pytest.raises(ValidationTypeError, match="settled_tail"):
+        HybridMPC(model, settings, valve=valve, settled_tail=1)
+    siso = TransferMatrix([[2.0]], [[10.0]], [[1.0]]).discretize(1.0)
+    sticky = Valve(stiction_static=0.05, stiction_dynamic=0.0, command_min=-1.0, command_max=1.0)
+    loop = MPCSettings(prediction_horizon=10, control_horizon=1, move_weight=0.5, move_max=0.05)
+    ends = {}
+    for on in (False, True):
+        run = build_strategy("hybrid", Plant(siso, sticky), loop, settled_tail=on).run(
+            150, setpoint_changes=[StepChange("y1", at_sample=5, value=0.006)]
+        )
+        ends[on] = (run.y[-1, 0], run.v[-1, 0])
+    assert ends[False] == (0.0, 0.0)  # never moved: the offset stays
+    assert abs(ends[True][0] - 0.006) < 0.05 * 0.006 and ends[True][1] > 0.0
+
+
+def test_the_enumeration_agrees_with_the_settled_tail() -> None:
+    """The proofs' enumeration (its quadratic read off ``MPC.cost``, which carries the tail)
+    on random instances of a controller with the settled tail."""
+    n = 0
+    for rec in _instances(20261221, 24, settled_tail=True):
+        res, ref = rec["res"], rec["ref"]
+        assert ref.pattern is not None and res.success, (res.status, res.message)
+        if res.status == "optimal":
+            assert rec["diff"] <= REL or rec["ref_relaxed"].objective - REL <= res.objective, rec["diff"]
+            assert rec["rule_error"] < 1e-6 and rec["limit_error"] < 1e-6
+            n += 1
+    assert n >= 20

@@ -26,6 +26,7 @@ from .tuning import (
     stiction_horizons,
     uses_stiction_rule,
 )
+from .tuning import settled_tail as tail_samples
 from .valve_models.play import MOVE_PENALTIES, PlayOperator
 from .valve_models.stiction import StictionOperator
 
@@ -79,6 +80,11 @@ class HybridMPC(MPC):
         moves, until the outputs settle, with a move limit of at least twice the valve's
         slip (``tuning.stiction_horizons``, :class:`~.valve_models.stiction.StictionOperator`);
         False: the case's horizons and a move limit of one slip.
+    settled_tail : bool, default False
+        With the stick-slip planning: count the last predicted sample's output error for
+        ``tuning.settled_tail`` samples more (five settling times): the offset a held
+        stick-slip valve leaves is then weighed against the pulse that would correct it.
+        Better without measurement noise, worse with it (``docs/design.md``).
     **overrides
         Single :class:`~backlash_mpc.MPCSettings` fields, replacing the settings'.
 
@@ -125,6 +131,7 @@ class HybridMPC(MPC):
         noise_hold: Any = 0.0,
         noise_hold_std: Any = None,
         stick_slip_planning: Any = True,
+        settled_tail: Any = False,
         **overrides: Any,
     ) -> None:
         if not isinstance(model, LinearModel):
@@ -144,10 +151,9 @@ class HybridMPC(MPC):
             given = MPCSettings.checked(settings)
             asked = overrides.get("control_horizon", given.control_horizon)
             horizon = overrides.get("prediction_horizon", given.prediction_horizon)
-            if not isinstance(stick_slip_planning, bool):
-                raise ValidationTypeError(
-                    "stick_slip_planning", "true or false", type(stick_slip_planning).__name__
-                )
+            for key, flag in (("stick_slip_planning", stick_slip_planning), ("settled_tail", settled_tail)):
+                if not isinstance(flag, bool):
+                    raise ValidationTypeError(key, "true or false", type(flag).__name__)
             if stick_slip_planning:
                 # a stick-slip valve plans two moves (the other inputs keep the asked horizon)
                 # and its held position is counted until the plant settles
@@ -161,6 +167,7 @@ class HybridMPC(MPC):
                 regularisation,
                 asked if isinstance(asked, int) else None,
                 slips_in_move_limit=2 if stick_slip_planning else 1,
+                settled_tail=tail_samples(model, f_s, f_d) if stick_slip_planning and settled_tail else 0,
             )
         else:
             d_hat = backlash_estimate_from(backlash_estimate, valve, m)

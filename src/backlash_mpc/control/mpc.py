@@ -224,7 +224,8 @@ class MPC(CompiledStep):
         Mt[:, lay["u"]] = self._CGu
         Mt[:, lay["b"]] = np.tile(np.eye(p), (P, 1))
         Mt[:, lay["r"]] = -np.tile(np.eye(p), (P, 1))
-        blocks.append((self._G, Mt, np.tile(self.Q, P)))
+        self.Q_samples = vm.output_weight(self)  # (P, p): the valve model may weight the tail
+        blocks.append((self._G, Mt, self.Q_samples.ravel()))
         # move suppression
         blocks.append((np.eye(nz), np.zeros((nz, nth)), np.tile(vm.move_weight(self), M)))
         # IRVs

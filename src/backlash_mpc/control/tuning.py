@@ -302,6 +302,8 @@ def uses_stiction_rule(
 
 SETTLED = 0.02  # the settling band: within 2 % of the final value (the textbook settling time)
 STICTION_MOVES = 2  # the fewest moves a stick-slip valve plans (out and back)
+#: How many settling times past the horizon a stick-slip valve's held offset is counted for.
+SETTLED_TAIL = 5
 
 
 def settling_samples(model: Any, inputs: Any, band: float = SETTLED, limit: int = 5000) -> int | None:
@@ -390,6 +392,43 @@ def stiction_horizons(
     if control < STICTION_MOVES <= P:
         out["control_horizon"] = STICTION_MOVES
     return out
+
+
+def settled_tail(model: Any, f_s: FloatArray, f_d: FloatArray) -> int:
+    """Samples past the prediction horizon that the stiction hybrid counts its last predicted
+    output error for, with a stick-slip valve (``f̂_s > f̂_d``): :data:`SETTLED_TAIL` settling
+    times (:func:`settling_samples`). The horizon lasts until the plant settles, so its last
+    sample is the offset the held positions leave; a stick-slip valve holds it until it is
+    moved again, which costs at least one slip (out and back, two) and their transient. A
+    horizon that ends at settling counts the offset for a sample or so and keeps it for
+    ever; the tail counts it for as long as the plant takes to settle five times over (a
+    longer count changes little: the plans then correct every offset worth a pulse). 0 without
+    a stick-slip valve or where the plant does not settle (an integrator).
+
+    Parameters
+    ----------
+    model : LinearModel
+        The controller's model.
+    f_s, f_d : ndarray, shape (m,)
+        The bands.
+
+    Returns
+    -------
+    int
+        The tail's samples.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from backlash_mpc import TransferMatrix
+    >>> model = TransferMatrix([[2.0]], [[10.0]], [[3.0]]).discretize(1.0)
+    >>> fs = np.array([0.05])
+    >>> settled_tail(model, fs, np.array([0.02])), settled_tail(model, fs, fs)  # stick-slip, backlash
+    (215, 0)
+    """
+    sticky = np.flatnonzero(f_s > f_d)
+    settle = settling_samples(model, sticky) if sticky.size else None
+    return 0 if settle is None else SETTLED_TAIL * settle
 
 
 def stiction_estimates_from(
@@ -513,12 +552,14 @@ def require_command_limits(d_hat: FloatArray, command_min: FloatArray, command_m
 
 __all__ = [
     "SETTLED",
+    "SETTLED_TAIL",
     "STICTION_MOVES",
     "Tuning",
     "backlash_estimate_from",
     "refuse_backlash_keyword",
     "require_command_limits",
     "resolve_tuning",
+    "settled_tail",
     "settling_samples",
     "stiction_horizons",
     "stiction_estimates_from",

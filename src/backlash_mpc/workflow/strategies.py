@@ -411,6 +411,7 @@ def build_hybrid(
     noise_hold: Any = None,
     noise_hold_std: Any = None,
     stick_slip_planning: Any = True,
+    settled_tail: Any = False,
 ) -> Strategy:
     """The exact hybrid MPC: the play operator with ``d̂`` in the prediction, planning the
     commands (``docs/design.md``, "The exact hybrid MPC"); on a plant with a sticky valve the
@@ -455,6 +456,9 @@ def build_hybrid(
         With the stiction rule, plan a stick-slip valve with its own horizons and move limit
         (two moves, until the plant settles, twice its slip; ``HybridMPC``); False: the
         case's horizons and a move limit of one slip.
+    settled_tail : bool, default False
+        With the stick-slip planning, count the offset a held stick-slip valve leaves for five
+        settling times past the horizon (``HybridMPC``; better without measurement noise).
 
     Returns
     -------
@@ -501,6 +505,7 @@ def build_hybrid(
         noise_hold=(3.0 if state == "estimated" else 0.0) if noise_hold is None else noise_hold,
         noise_hold_std=noise_hold_std,
         stick_slip_planning=stick_slip_planning,
+        settled_tail=settled_tail,
     )
     rate = None if command_rate_max is None else ctrl.command_rate_max.tolist()
     bands = ctrl.stiction_estimates

@@ -139,6 +139,22 @@ class ValveModel:
         """
         return np.asarray(mpc.R)
 
+    def output_weight(self, mpc: Any) -> FloatArray:
+        """The output weight per predicted sample in the MPC's cost (default: the settings'
+        ``Q`` on every sample).
+
+        Parameters
+        ----------
+        mpc : MPC
+            The controller.
+
+        Returns
+        -------
+        ndarray, shape (P, p)
+            The weight on ``(y(k+i) − r)²`` per sample ``i`` and output.
+        """
+        return np.tile(mpc.Q, (mpc.P, 1))
+
     def irv_weight(self, mpc: Any) -> FloatArray:
         """The IRV weight per planned move and input in the MPC's cost (default: the
         settings' ``S`` on every move).

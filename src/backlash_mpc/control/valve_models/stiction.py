@@ -42,7 +42,9 @@ second moves are held at zero (their cost is then the case's; the IRV weight of 
 position is carried by the last planned move). And since a sticky valve holds its last
 position, the prediction horizon is raised to the time the outputs take to settle (within
 2 %) after a step of a stick-slip valve: past the case's horizon the cost counts where the
-plant settles with the planned positions held.
+plant settles with the planned positions held. With the settled tail (``settled_tail``, off by
+default) the last sample's error, the offset the held positions leave, is counted five
+settling times more (:meth:`StictionOperator.output_weight`).
 
 **The break-away boundary.** The rule is discontinuous at ``|c − v| = f_s``: the valve sticks
 *at* the band and slips only beyond it. A mixed-integer problem can only write closed sets,
@@ -145,6 +147,9 @@ class StictionOperator(PlayOperator):
     slips_in_move_limit : {2, 1}, default 2
         The move limit is raised to at least this many smallest slips (2: an out-and-back
         pair reaches every position; 1: the valve can move at all).
+    settled_tail : int, default 0
+        Samples past the prediction horizon that the last predicted sample's output error
+        is counted for (:meth:`output_weight`; ``tuning.settled_tail``).
 
     Raises
     ------
@@ -182,6 +187,7 @@ class StictionOperator(PlayOperator):
         regularisation: float = 1e-7,
         case_moves: int | None = None,
         slips_in_move_limit: int = 2,
+        settled_tail: int = 0,
     ) -> None:
         f_s = as_vector("stiction_static_estimate", stiction_static, None, minimum=0.0)
         f_d = as_vector("stiction_dynamic_estimate", stiction_dynamic, len(f_s), minimum=0.0)
@@ -208,6 +214,9 @@ class StictionOperator(PlayOperator):
         if slips_in_move_limit not in (1, 2):
             raise ValidationError("slips_in_move_limit", "1 or 2", slips_in_move_limit)
         self.slips_in_move_limit = slips_in_move_limit
+        if not isinstance(settled_tail, (int, np.integer)) or settled_tail < 0:
+            raise ValidationError("settled_tail", "a whole number of samples >= 0", settled_tail)
+        self.settled_tail = int(settled_tail)
 
     def configure(self, mpc: Any) -> None:
         """The bands' checks (``f̂_s`` below half the command range), the margin ``μ``, a move
@@ -254,6 +263,25 @@ class StictionOperator(PlayOperator):
         self.blocked[asked:, :] = True
         self.blocked[asked:, fs > fd] = False
         self.preload = self.move_penalty == "command" or bool(np.any(np.isfinite(self.command_rate_max)))
+
+    def output_weight(self, mpc: Any) -> FloatArray:
+        """``Q`` on every predicted sample, the last one's counted ``1 + settled_tail`` times:
+        past a horizon that lasts until the plant settles, the last sample is where the held
+        positions leave the outputs, and a held valve keeps them there.
+
+        Parameters
+        ----------
+        mpc : HybridMPC
+            The controller.
+
+        Returns
+        -------
+        ndarray, shape (P, p)
+            The weight per sample and output.
+        """
+        w = np.tile(mpc.Q, (mpc.P, 1))
+        w[-1] *= 1.0 + self.settled_tail
+        return w
 
     def irv_weight(self, mpc: Any) -> FloatArray:
         """``S`` on the moves asked for, the last of them moved to the last planned move: the
