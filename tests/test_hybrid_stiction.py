@@ -452,7 +452,7 @@ def test_the_settled_tail_weighs_the_offset_a_held_stick_slip_valve_leaves() -> 
     from where it rests, under f_s = 0.05 and f_d = 0: without the tail the pulse that would
     get it there (two slips of 0.05) costs more than the offset over the horizon, and the
     loop keeps the offset for ever; with it the valve goes there and the output ends within
-    5 % of its setpoint. (Both assertions on the loop fail without the tail.)"""
+    5 % of its setpoint. (The last assertion fails without the tail.)"""
     from backlash_mpc import Plant, StepChange, TransferMatrix, build_strategy
     from backlash_mpc.control.tuning import SETTLED_TAIL, settling_samples
 
