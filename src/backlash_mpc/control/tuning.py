@@ -402,8 +402,8 @@ def settled_tail(model: Any, f_s: FloatArray, f_d: FloatArray) -> int:
     moved again, which costs at least one slip (out and back, two) and their transient. A
     horizon that ends at settling counts the offset for a sample or so and keeps it for
     ever; the tail counts it for as long as the plant takes to settle five times over (a
-    longer count changes little: the plans then correct every offset worth a pulse). 0 without
-    a stick-slip valve or where the plant does not settle (an integrator).
+    much longer count made the plans pulse more on Wood–Berry). 0 without a stick-slip valve
+    or where the plant does not settle (an integrator).
 
     Parameters
     ----------
