@@ -15,7 +15,10 @@
 
 ``--quick``: 8 real records and one simulated record per case (a smoke run). ``--seed N``:
 other simulated records; ``--per N``: N sticky records per process (N/2 per stiction-free
-case); ``--simulated-only``: skip the real records; ``--real-only``: skip the simulated ones.
+case); ``--simulated-only``: skip the real records; ``--real-only``: skip the simulated ones;
+``--records 18,24``: only those simulated records (by index; all are simulated, so they are the
+full run's); ``--files A,B``: only the real records whose name contains ``A`` or ``B`` (a subset
+while iterating; the tables then describe that subset only).
 """
 
 from __future__ import annotations
@@ -80,10 +83,12 @@ def loop_type(valve: str) -> str:
     return "other"
 
 
-def real_section(folder: Path, quick: bool) -> list[str]:
+def real_section(folder: Path, quick: bool, files: list[str] | None = None) -> list[str]:
     import pandas as pd
 
     labels = pd.read_csv(folder / "labels.csv")
+    if files is not None:
+        labels = labels[[any(f in name for f in files) for name in labels.file]]
     if quick:
         labels = pd.concat([labels[labels.label == c].head(4) for c in CLASSES])
     rows, times = [], []
@@ -158,7 +163,9 @@ def real_section(folder: Path, quick: bool) -> list[str]:
     return out + [""]
 
 
-def sim_section(quick: bool, seed: int = SEED, per: int | None = None) -> list[str]:
+def sim_section(
+    quick: bool, seed: int = SEED, per: int | None = None, records: set[int] | None = None
+) -> list[str]:
     rng = np.random.default_rng(seed)
     per = per if per is not None else 1 if quick else 4
     cases: list[dict[str, object]] = []
@@ -173,8 +180,10 @@ def sim_section(quick: bool, seed: int = SEED, per: int | None = None) -> list[s
     free: dict[str, list[dict[str, str]]] = {}
     sticky: list[dict[str, str]] = []
     shares, times = [], []
-    for kw in cases:
+    for index, kw in enumerate(cases):
         rec = simulate_loop(rng, **kw)  # type: ignore[arg-type]
+        if records is not None and index not in records:
+            continue  # simulated all the same, so that the chosen records are the full run's
         n = rec.op.shape[0]
         data = LoopData("sim", rec.op, rec.pv, rec.sp, np.arange(n, dtype=float), 1.0, [(0, n)], n, 0)
         t0 = time.process_time()
@@ -196,8 +205,10 @@ def sim_section(quick: bool, seed: int = SEED, per: int | None = None) -> list[s
         else:
             free.setdefault(rec.cause, []).append(v)
             shares.append(d.detectors["hammerstein"].extra.get("band_share_low", 0.0))
-        print(f"  sim {rec.process:12s} {rec.cause:24s} -> {d.verdict}", file=sys.stderr)
-    out = [f"## Simulated PI loops ({len(cases)} records of 750 samples, seed {seed})", ""]
+        print(f"  sim #{index:<3d} {rec.process:12s} {rec.cause:24s} -> {d.verdict}", file=sys.stderr)
+    run = len(cases) if records is None else len(times)
+    subset = "" if records is None else f", records {sorted(records)} only"
+    out = [f"## Simulated PI loops ({run} records of 750 samples, seed {seed}{subset})", ""]
     for q in errs:
         e = errs[q]
         text = f"median {100 * np.median(e):.1f} %, largest {100 * np.max(e):.1f} %" if e else "no estimate"
@@ -235,6 +246,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--per", type=int, default=None, help="sticky records per process (default 4)")
     ap.add_argument("--simulated-only", action="store_true", help="skip the real records")
     ap.add_argument("--real-only", action="store_true", help="skip the simulated records")
+    ap.add_argument("--records", default=None, help="only these simulated records, by index (e.g. 18,24,25)")
+    ap.add_argument("--files", default=None, help="only the real records whose name holds one of these (A,B)")
     args = ap.parse_args(argv)
     shown = argv if argv is not None else sys.argv[1:]
     lines = [
@@ -246,13 +259,15 @@ def main(argv: list[str] | None = None) -> int:
     if args.simulated_only:
         pass
     elif (args.data / "labels.csv").is_file():
-        lines += real_section(args.data, args.quick)
+        files = None if args.files is None else [f for f in args.files.split(",") if f]
+        lines += real_section(args.data, args.quick, files)
     else:
         msg = f"real records skipped: {args.data} (with labels.csv) is not there"
         print(msg, file=sys.stderr)
         lines += [msg, ""]
     if not args.real_only:
-        lines += sim_section(args.quick, args.seed, args.per)
+        chosen = None if args.records is None else {int(x) for x in args.records.split(",") if x.strip()}
+        lines += sim_section(args.quick, args.seed, args.per, chosen)
     text = "\n".join(lines)
     print(text)
     if args.out is not None:

@@ -126,3 +126,34 @@ def test_a_linear_model_within_the_bound_opens_the_band_interval_to_zero(
     assert (opened.valve.intervals["stiction_static"] or (1.0, 1.0))[0] == 0.0
     verdict = hammerstein_verdict(opened, op_span(rec.op))
     assert verdict.extra["band_share_low"] == 0.0 and verdict.verdict != det.STICTION
+
+
+def test_two_memories_predict_measurement_noise_on_an_integrated_load() -> None:
+    # Load steps at an integrating process's input and white measurement noise on its output:
+    # the PV's noise is a ramp with kinks plus white noise, and the noise model at the input
+    # differences it twice. One memory λ leaves one difference acting on the measurement noise;
+    # a second memory cancels it, and the prediction error falls towards the noise floor.
+    from scipy import signal
+
+    from backlash_mpc.sim.hammerstein_filters import Noise, inverse_noise, noise_filter, process_filter
+
+    rng = np.random.default_rng(3)
+    n = 1500
+    load = np.zeros(n)
+    for k in rng.integers(0, n, 4):
+        load[k:] += rng.normal(0, 2.0)
+    y = 0.05 * signal.lfilter(*process_filter("integrating", 8.0, 0.0), load) + 0.2 * rng.normal(size=n)
+
+    def sse(noise: Noise) -> float:
+        e = noise_filter(y, [(0, n)], inverse_noise("integrating", 8.0, 0.0, noise))[50:]
+        return float(e @ e)
+
+    floor = 0.2**2 * (n - 50)
+    one = min(sse(Noise(lam, at_input=True)) for lam in (0.0, 0.5, 0.8, 0.9, 0.95, 0.98, 1.0))
+    two = min(
+        sse(Noise(lam, at_input=True, lam2=lam2))
+        for lam in (0.8, 0.9, 0.95, 0.98, 1.0)
+        for lam2 in (0.5, 0.8, 0.9, 0.95)
+        if lam2 <= lam
+    )
+    assert one > 4 * floor and two < 0.5 * one

@@ -49,7 +49,9 @@ correlation discounted.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from functools import partial
 
 import numpy as np
 from scipy import signal
@@ -62,6 +64,7 @@ from .hammerstein_filters import (
 )
 from .hammerstein_filters import Setup as _Setup
 from .hammerstein_filters import ar_fit as _ar_fit
+from .hammerstein_filters import inverse_noise as _inverse_noise
 from .hammerstein_filters import process_filter as _process_filter
 from .hammerstein_filters import response as _response
 from .hammerstein_filters import segment_rows as _segment_rows
@@ -87,6 +90,15 @@ from .valve_profile import (
 KINDS = ("first order", "second order", "integrating")
 #: Memories λ of the load disturbance tried (1: white noise on the data as they are).
 LOAD_MEMORY = (0.0, 0.5, 0.8, 0.9, 0.95, 0.98, 1.0)
+#: Second memories λ₂ ≤ λ tried with each (besides none) in the noise models chosen from
+#: residuals: measurement noise on a wandering load (a load at an integrating process's input
+#: is a local trend in the PV) needs two moving-average roots near 1.
+SECOND_MEMORY = (0.5, 0.8, 0.9, 0.95)
+#: Periods tried for a sinusoidal load (:func:`_load_period`), log-spaced.
+PERIODS = 80
+MEMORIES = tuple((lam, 0.0) for lam in LOAD_MEMORY) + tuple(
+    (lam, lam2) for lam in LOAD_MEMORY for lam2 in SECOND_MEMORY if lam2 <= lam
+)
 #: Time constants tried, in samples.
 LAGS = tuple(float(x) for x in np.geomspace(0.5, 300.0, 14))
 #: Second lag of the second-order process, as a share of the first.
@@ -424,11 +436,12 @@ def _search(pb: _Problem, kinds: tuple[str, ...], span: float) -> _Search:
     return _Search(kind, shapes, bank, sub, V, gains, sss, bic_sse)
 
 
-def _choose_noise(pb: _Problem, s: _Search, linear: bool) -> Noise:
+def _choose_noise(pb: _Problem, s: _Search, linear: bool, period: float) -> Noise:
     """The noise model at the search's optimum (``linear``: at its best valve without a
-    band): for each place of the load and memory λ the best shape and dead time for that
-    valve position, an autoregressive whitening of that residual, and the one whose
-    whitened refit predicts best."""
+    band): for each place of the load and memories λ, λ₂ the best shape and dead time for
+    that valve position, an autoregressive whitening of that residual, and the one whose
+    whitened refit predicts best; then the same with a periodic load of ``period`` samples
+    (if > 0), kept where the criterion says its three parameters are worth it."""
     table = np.where((s.bank.fs == 0)[None, None, :], s.table, np.inf) if linear else s.table
     i_best, d_best, k_best = np.unravel_index(int(np.argmin(table)), table.shape)
     v = s.V[:, int(k_best)]
@@ -437,17 +450,57 @@ def _choose_noise(pb: _Problem, s: _Search, linear: bool) -> Noise:
     ok = pb.ar_rows()
     best: tuple[float, Noise] = (np.inf, pb.noise)
     for at_input in (False, True):
-        for lam in LOAD_MEMORY:
-            pb.use(Noise(lam, np.ones(1), at_input))
+        for lam, lam2 in MEMORIES:
+            pb.use(Noise(lam, np.ones(1), at_input, lam2))
             _, res = pb.residual(s.kind, tau, r, d, v)
             full = np.zeros(pb.c.shape[0])
             full[pb.rows] = res
-            noise = Noise(lam, _ar_fit(full, ok, pb.n), at_input)
+            noise = Noise(lam, _ar_fit(full, ok, pb.n), at_input, lam2)
             pb.use(noise)
             sse, _ = pb.residual(s.kind, tau, r, d, v)
             if sse < best[0]:
                 best = (sse, noise)
-    return best[1]
+    return _periodic(pb, best[1], period, lambda: pb.residual(s.kind, tau, r, d, v)[0])
+
+
+def _periodic(pb: _Problem, noise: Noise, period: float, sse: Callable[[], float]) -> Noise:
+    """``noise``, or ``noise`` with a periodic load of ``period`` samples where that lowers the
+    Bayesian information criterion (``sse``: the fit's sum of squares with the noise model in
+    use)."""
+    if period <= 0:
+        return noise
+    pb.use(noise)
+    plain = sse()
+    with_load = replace(noise, period=period)
+    pb.use(with_load)
+    periodic = sse()
+    gain = pb.n * np.log(max(plain, 1e-300) / max(periodic, 1e-300))
+    return with_load if gain > (with_load.parameters - noise.parameters) * np.log(pb.n) else noise
+
+
+def _load_period(pb: _Problem, s: _Search) -> float:
+    """The period (samples) of a sinusoid that best explains the residual of the search's best
+    fit without a band, by least squares over a grid of periods from 6 samples to a third of
+    the longest segment (a periodogram through the noise filter); 0 where none lowers the
+    criterion by its three parameters."""
+    table = np.where((s.bank.fs == 0)[None, None, :], s.table, np.inf)
+    i_best, d_best, k_best = np.unravel_index(int(np.argmin(table)), table.shape)
+    tau, r = s.shapes[int(i_best)]
+    sse, res = pb.residual(s.kind, tau, r, int(d_best), s.V[:, int(k_best)])
+    longest = max(b - a for a, b in pb.segs)
+    filt = _inverse_noise(s.kind, tau, r, pb.noise)
+    best = (0.0, 0.0)
+    for period in np.geomspace(6.0, max(longest / 3, 7.0), PERIODS):
+        X = np.zeros((pb.c.shape[0], 2 * len(pb.segs)))
+        for j, (a, b) in enumerate(pb.segs):
+            t = np.arange(b - a, dtype=float)
+            X[a:b, 2 * j] = signal.lfilter(*filt, np.sin(2 * np.pi * t / period))
+            X[a:b, 2 * j + 1] = signal.lfilter(*filt, np.cos(2 * np.pi * t / period))
+        coef, *_ = np.linalg.lstsq(X[pb.rows], res, rcond=None)
+        drop = float(res @ res) - float(np.sum((res - X[pb.rows] @ coef) ** 2))
+        best = max(best, (drop, float(period)))
+    gain = pb.n * np.log(max(sse, 1e-300) / max(sse - best[0], 1e-300))
+    return best[1] if gain > 3 * np.log(pb.n) else 0.0
 
 
 @dataclass
@@ -467,7 +520,7 @@ class _Model:
     @property
     def n_par(self) -> int:
         """Parameters: the process's, ``f_s``, ``f_d``, the valve's initial offset, the whitening."""
-        return N_COEF[self.kind] + 3 + int(self.noise.ar.size - 1)
+        return N_COEF[self.kind] + 3 + self.noise.parameters
 
     def criterion(self, n: int) -> float:
         """The Bayesian information criterion at the optimum."""
@@ -481,7 +534,7 @@ def _final_profile(pb: _Problem, noise: Noise, s: _Search, span: float) -> _Mode
     pb.use(noise)
     profile = s.table.min(axis=(0, 1))
     sse = float(profile.min())
-    margin = _threshold(sse, pb.n, N_COEF[s.kind] + 3 + int(noise.ar.size - 1), sse) - sse
+    margin = _threshold(sse, pb.n, N_COEF[s.kind] + 3 + noise.parameters, sse) - sse
     rank = np.argsort(np.argsort(profile))
     keep = ((profile <= sse + 2 * margin) & (rank < 800)) | (rank < 40)
     zero = np.flatnonzero(s.bank.fs == 0)
@@ -537,9 +590,10 @@ def _fit(
     # then the noise model from this search's residuals, at its optimum and at its best fit
     # without a band (a disturbance that a spurious band explains at the one is in the
     # other's residual), and the search again with each
+    period = _load_period(pb, s)
     found: list[tuple[Noise, _Search]] = []
     for at_linear in (False, True):
-        noise = _choose_noise(pb, s, at_linear)
+        noise = _choose_noise(pb, s, at_linear, period)
         pb.use(noise)
         found.append((noise, _search(pb, kinds, span)))
     # and every other process, with the better of the two noise models: the interval is the
@@ -580,7 +634,7 @@ def _fit(
     # where one of them fits within the bound, the data do not exclude f_s = 0
     zero = _bank("stiction", np.zeros(1), (1.0,), (0.0,))
     zero.dfs[:] = 0.0
-    for sse_lin, n_par in _linear_models(pb, kinds):
+    for sse_lin, n_par in _linear_models(pb, kinds, period):
         scaled_lin = sse_lin * float(np.exp((n_par - m.n_par) * np.log(n_eff) / n_eff))
         if scaled_lin <= thr:
             bank, V = bank.concat(zero), np.hstack([V, c[:, None]])
@@ -603,30 +657,36 @@ def _fit(
     return HammersteinFit(valve, process, sse, linear, n, v_best, sim)
 
 
-def _linear_models(pb: _Problem, kinds: tuple[str, ...]) -> list[tuple[float, int]]:
+def _linear_models(pb: _Problem, kinds: tuple[str, ...], period: float) -> list[tuple[float, int]]:
     """The linear models (no band) of every process kind and place of the load, each with
-    its memory λ and whitening estimated at its own best fit (see :func:`_choose_noise`):
-    their sums of squares and parameter counts (the valve's three counted, as in every
-    candidate model's)."""
+    its memories and whitening estimated at its own best fit, and the periodic load where it
+    is worth its parameters (see :func:`_choose_noise`): their sums of squares and parameter
+    counts (the valve's three counted, as in every candidate model's)."""
     ok = pb.ar_rows()
     out = []
     for kind in kinds:
         shapes = _shapes(kind)
         for at_input in (False, True):
-            best: tuple[float, int] = (np.inf, 0)
-            for lam in LOAD_MEMORY:
-                pb.use(Noise(lam, np.ones(1), at_input))
+            best: tuple[float, Noise] = (np.inf, Noise())
+            for lam, lam2 in MEMORIES:
+                pb.use(Noise(lam, np.ones(1), at_input, lam2))
                 _, i, d = pb.linear(kind, shapes)
                 _, res = pb.residual(kind, *shapes[i], d, pb.c)
                 full = np.zeros(pb.c.shape[0])
                 full[pb.rows] = res
-                noise = Noise(lam, _ar_fit(full, ok, pb.n), at_input)
+                noise = Noise(lam, _ar_fit(full, ok, pb.n), at_input, lam2)
                 pb.use(noise)
                 sse = pb.linear(kind, shapes)[0]
                 if sse < best[0]:
-                    best = (sse, N_COEF[kind] + 3 + int(noise.ar.size - 1))
-            out.append(best)
+                    best = (sse, noise)
+            noise = _periodic(pb, best[1], period, partial(_linear_sse, pb, kind, shapes))
+            pb.use(noise)
+            out.append((pb.linear(kind, shapes)[0], N_COEF[kind] + 3 + noise.parameters))
     return out
+
+
+def _linear_sse(pb: _Problem, kind: str, shapes: list[tuple[float, float]]) -> float:
+    return pb.linear(kind, shapes)[0]
 
 
 def _edges(
@@ -682,7 +742,10 @@ def _process(
         params["gain"] = gain
     fit = 1.0 - sse / max(float(st.z @ st.z), 1e-300)
     where = "at the process input" if noise.at_input else "on the output"
-    text = f"load {where}, memory {noise.lam:g}, whitening of order {noise.ar.size - 1}"
+    memory = f"{noise.lam:g}" + (f" and {noise.lam2:g}" if noise.lam2 > 0 else "")
+    text = f"load {where}, memory {memory}, whitening of order {noise.ar.size - 1}"
+    if noise.period > 0:
+        text += f", a periodic load of {noise.period * dt:.3g} time units"
     return ProcessFit(kind, d_best, params, intervals, float(fit), noise.lam, text)
 
 

@@ -53,24 +53,50 @@ class Noise:
         The coefficients of ``A(q)``, leading 1 first (default ``[1]``: no whitening).
     at_input : bool, optional
         The load enters at the process's input rather than on its output (default False).
+    lam2 : float, optional
+        A second memory ``λ₂``, in [0, 1): ``(1−λq⁻¹)`` becomes ``(1−λq⁻¹)(1−λ₂q⁻¹)``
+        (default 0: none). Where the noise is measurement noise on top of a load that wanders
+        (a load at an integrating process's input: the PV's noise is then a local trend), the
+        one memory cannot cancel both differences and the prediction error is the
+        measurement noise differenced.
+    period : float, optional
+        The period of a sinusoidal load, in samples (default 0: none): a sine and a cosine
+        per segment, through the noise filter like the level, so that an oscillating
+        disturbance is not explained by a band (it passes every process as a sinusoid of the
+        same period).
 
     Examples
     --------
     >>> import numpy as np
     >>> Noise(0.8, np.array([1.0, -0.3]))
-    Noise(lam=0.8, ar=array([ 1. , -0.3]), at_input=False)
+    Noise(lam=0.8, ar=array([ 1. , -0.3]), at_input=False, lam2=0.0, period=0.0)
+    >>> Noise(0.9, lam2=0.5).memory
+    array([ 1.  , -1.4 ,  0.45])
     """
 
     lam: float = 1.0
     ar: FloatArray = field(default_factory=lambda: np.ones(1))
     at_input: bool = False
+    lam2: float = 0.0
+    period: float = 0.0
+
+    @property
+    def parameters(self) -> int:
+        """The noise model's fitted parameters, as counted in the criteria: the whitening's
+        order, and a periodic load's amplitude, phase and period."""
+        return int(self.ar.size - 1) + (3 if self.period > 0 else 0)
+
+    @property
+    def memory(self) -> FloatArray:
+        """The moving-average polynomial ``C(q) = (1−λq⁻¹)(1−λ₂q⁻¹)``."""
+        return np.convolve([1.0, -self.lam], [1.0, -self.lam2])
 
 
 def noise_times_process(kind: str, tau: float, ratio: float, noise: Noise) -> tuple[FloatArray, FloatArray]:
     """Noise filter times process, ``H⁻¹ G`` (for the integrating process with the load on
     the output the difference cancels its integrator)."""
     num, den = process_filter(kind, tau, ratio)
-    lam = [1.0, -noise.lam]
+    lam = noise.memory
     if noise.at_input:
         return np.convolve(np.convolve(num, [1.0, -1.0]), noise.ar), np.array(lam)
     if kind == "integrating":
@@ -84,7 +110,7 @@ def inverse_noise(kind: str, tau: float, ratio: float, noise: Noise) -> tuple[Fl
     num = np.convolve([1.0, -1.0], noise.ar)
     if noise.at_input:
         num = np.convolve(num, process_filter(kind, tau, ratio)[1])
-    return num, np.array([1.0, -noise.lam])
+    return num, noise.memory
 
 
 def noise_filter(
@@ -113,20 +139,26 @@ def nuisance(
 ) -> FloatArray:
     """Per segment: its level, its start transient (and for the integrating process its
     drift), through the noise filter (with the load at the input the filter removes them),
-    and the noise filter's own unknown start (``λᵗ``)."""
+    a periodic load's sine and cosine (which no filter removes), and the noise filter's own
+    unknown start (``λᵗ``, and ``λ₂ᵗ``)."""
     filt = inverse_noise(kind, tau, ratio, noise)
     a = float(np.exp(-1.0 / tau))
     cols = [np.zeros(n)]
     for s0, s1 in segments:
         t = np.arange(s1 - s0, dtype=float)
         raw = [] if noise.at_input else [np.ones_like(t), a**t] + ([t] if kind == "integrating" else [])
+        if noise.period > 0:
+            raw += [np.sin(2 * np.pi * t / noise.period), np.cos(2 * np.pi * t / noise.period)]
         for r in raw:
             col = np.zeros(n)
             col[s0:s1] = signal.lfilter(*filt, r)
             cols.append(col)
-        if noise.lam > 0:
+        starts = [noise.lam**t] if noise.lam > 0 else []
+        if noise.lam2 > 0:
+            starts.append(noise.lam2**t if noise.lam2 != noise.lam else t * noise.lam**t)
+        for start in starts:
             col = np.zeros(n)
-            col[s0:s1] = noise.lam**t
+            col[s0:s1] = start
             cols.append(col)
     return np.column_stack(cols)
 
