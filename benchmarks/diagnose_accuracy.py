@@ -44,8 +44,11 @@ SHARES = (0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5)
 SEED = 20261220
 
 
-def verdicts(d: dg.LoopDiagnosis, share: float | None = None) -> dict[str, str]:
-    """Every detector's verdict and the combined one; ``share`` re-decides the joint fit's."""
+def verdicts(
+    d: dg.LoopDiagnosis, share: float | None = None, evidence: dg.Evidence | None = None
+) -> dict[str, str]:
+    """Every detector's verdict and the combined one; ``share`` re-decides the joint fit's,
+    ``evidence`` replaces the combination's confusion tables."""
     out = {k: x.verdict for k, x in d.detectors.items()}
     if share is not None:
         saved = dg.BAND_SHARE
@@ -55,8 +58,18 @@ def verdicts(d: dg.LoopDiagnosis, share: float | None = None) -> dict[str, str]:
             out["hammerstein"] = dg.hammerstein_verdict(fit, dg.op_span(d.data.op, d.data.segments)).verdict
         finally:
             dg.BAND_SHARE = saved
-    out["combined"] = dg.combine({k: out[k] for k in ("hammerstein", *dg.OTHERS)})[0]
+    out["combined"] = dg.combine({k: out[k] for k in ("hammerstein", *dg.OTHERS)}, evidence)[0]
     return out
+
+
+def evidence(truth: list[str], said: list[dict[str, str]]) -> dg.Evidence:
+    """The detectors' confusion tables on these records (the combination's evidence)."""
+
+    def row(n: str, c: str) -> tuple[int, int, int]:
+        k = [sum(1 for t, v in zip(truth, said, strict=True) if t == c and v[n] == w) for w in det.VERDICTS]
+        return k[0], k[1], k[2]
+
+    return {n: {c: row(n, c) for c in CLASSES} for n in ("hammerstein", *dg.OTHERS)}
 
 
 def balanced(truth: list[str], pred: list[str]) -> float:
@@ -122,27 +135,45 @@ def real_section(folder: Path, quick: bool, files: list[str] | None = None) -> l
         idx = [i for i, r in enumerate(rows) if loop_type(r[1]) == kind]
         cells = [f"{balanced([truth[i] for i in idx], [preds[n][i] for i in idx]):.2f}" for n in NAMES]
         out.append(f"| {kind} | {len(idx)} | " + " | ".join(cells) + " |")
-    # leave one valve out: BAND_SHARE chosen on the other valves only
+    # leave one valve out: BAND_SHARE, then the combination's confusion tables, from the other
+    # valves' records only
     lovo: list[str] = [""] * len(rows)
     chosen = {}
     for valve in sorted({r[1] for r in rows}):
         train = [i for i, r in enumerate(rows) if r[1] != valve]
-        score = {
-            s: balanced([truth[i] for i in train], [verdicts(rows[i][3], s)["combined"] for i in train])
-            for s in SHARES
-        }
+        score, tables = {}, {}
+        for s in SHARES:
+            said = [verdicts(rows[i][3], s) for i in train]
+            tables[s] = evidence([truth[i] for i in train], said)
+            combined = [verdicts(rows[i][3], s, tables[s])["combined"] for i in train]
+            score[s] = balanced([truth[i] for i in train], combined)
         best = max(SHARES, key=lambda s: (score[s], -abs(s - dg.BAND_SHARE)))
         chosen[valve] = best
         for i, r in enumerate(rows):
             if r[1] == valve:
-                lovo[i] = verdicts(r[3], best)["combined"]
+                lovo[i] = verdicts(r[3], best, tables[best])["combined"]
     ct = sum(q == det.CANNOT_TELL for q in lovo) / len(lovo)
+    lovo_joint = [""] * len(rows)
+    for valve in sorted({r[1] for r in rows}):
+        train = [i for i, r in enumerate(rows) if r[1] != valve]
+        score = {
+            s: balanced([truth[i] for i in train], [verdicts(rows[i][3], s)["hammerstein"] for i in train])
+            for s in SHARES
+        }
+        best = max(SHARES, key=lambda s: (score[s], -abs(s - dg.BAND_SHARE)))
+        for i, r in enumerate(rows):
+            if r[1] == valve:
+                lovo_joint[i] = verdicts(r[3], best)["hammerstein"]
     out += [
         "",
-        f"Leave one valve out (BAND_SHARE from {list(SHARES)}, chosen on the other valves): "
-        "balanced accuracy "
-        f"**{balanced(truth, lovo):.2f}**, cannot tell {100 * ct:.0f} %; chosen per held-out valve: "
+        f"Leave one valve out (BAND_SHARE from {list(SHARES)}, then the combination's confusion "
+        "tables, both from the other valves' records): combined verdict's balanced accuracy "
+        f"**{balanced(truth, lovo):.2f}**, cannot tell {100 * ct:.0f} %; the joint fit's alone "
+        f"{balanced(truth, lovo_joint):.2f}. BAND_SHARE chosen per held-out valve: "
         + ", ".join(f"{v} {s:g}" for v, s in chosen.items()),
+        "",
+        "The combined verdict above weighs the detectors by `diagnose.EVIDENCE`; the confusion "
+        "tables this run gives are the ones printed per detector above.",
         "",
         f"Run time per record (CPU, one process): mean {np.mean(times):.1f} s, "
         f"largest {np.max(times):.1f} s.",
@@ -180,8 +211,8 @@ def sim_section(
     free: dict[str, list[dict[str, str]]] = {}
     sticky: list[dict[str, str]] = []
     shares, times = [], []
-    for index, kw in enumerate(cases):
-        rec = simulate_loop(rng, **kw)  # type: ignore[arg-type]
+    for index, case in enumerate(cases):
+        rec = simulate_loop(rng, **case)  # type: ignore[arg-type]
         if records is not None and index not in records:
             continue  # simulated all the same, so that the chosen records are the full run's
         n = rec.op.shape[0]
@@ -225,11 +256,11 @@ def sim_section(
     for cause, vs in [*free.items(), ("all", allfree)]:
         cells = [f"{sum(v[n] == det.STICTION for v in vs)}" for n in NAMES]
         out.append(f"| {cause} | {len(vs)} | " + " | ".join(cells) + " |")
-    q = np.quantile(shares, [0.5, 0.9, 1.0]) if shares else [np.nan] * 3
+    qs = np.quantile(shares, [0.5, 0.9, 1.0]) if shares else [np.nan] * 3
     out += [
         "",
-        f"Joint fit on stiction-free records, lower end of f_s's interval / OP span: median {q[0]:.2f}, "
-        f"90 % {q[1]:.2f}, largest {q[2]:.2f} (BAND_SHARE = {dg.BAND_SHARE}).",
+        f"Joint fit on stiction-free records, lower end of f_s's interval / OP span: median {qs[0]:.2f}, "
+        f"90 % {qs[1]:.2f}, largest {qs[2]:.2f} (BAND_SHARE = {dg.BAND_SHARE}).",
         "",
         f"Run time per record (CPU): mean {np.mean(times):.1f} s, largest {np.max(times):.1f} s.",
         "",

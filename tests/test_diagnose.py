@@ -108,16 +108,28 @@ def test_columns_default_names() -> None:
     assert Columns() == Columns("op", "pv", "sp", "mode", "time")
 
 
-def test_combined_verdict_rules() -> None:
-    from backlash_mpc.workflow.diagnose import combine
+def test_combined_verdict_weighs_each_detector_by_its_confusion_table() -> None:
+    from backlash_mpc.workflow.diagnose import Evidence, combine, log_odds
 
     S, N, C = "stiction", "no stiction", "cannot tell"
 
-    def v(h: str, x: str, c: str, s: str) -> str:
-        return combine({"hammerstein": h, "cross_correlation": x, "curve_fit": c, "shape": s})[0]
+    def v(h: str, x: str, c: str, s: str, evidence: Evidence | None = None) -> str:
+        said = {"hammerstein": h, "cross_correlation": x, "curve_fit": c, "shape": s}
+        return combine(said, evidence)[0]
 
-    assert v(S, C, C, N) == S  # one dissent does not overrule the joint fit
-    assert v(N, S, S, C) == C  # two against and none agreeing: cannot tell
-    assert v(N, S, S, N) == N
-    assert v(C, S, C, C) == C  # a lone detector does not decide
-    assert v(C, S, S, C) == S and v(C, N, N, S) == C and v(C, N, N, N) == N
+    # the shipped tables: the joint fit is right far more often than the shape index
+    assert v(S, C, C, N) == S and v(N, C, C, S) == N
+    assert v(C, C, C, N) == N  # the joint fit cannot tell: the others decide
+    assert v(C, C, C, C) == C  # nobody decides
+    # the same verdicts weigh by the tables they are given: a detector that is always right
+    # outweighs one that is right two times in three, whichever it is
+    sure, fair = {S: (9, 0, 0), N: (0, 9, 0)}, {S: (6, 3, 0), N: (3, 6, 0)}
+    flat = {S: (0, 0, 9), N: (0, 0, 9)}
+    ev = {"hammerstein": fair, "cross_correlation": flat, "curve_fit": flat, "shape": sure}
+    assert v(S, C, C, N, ev) == N and v(N, C, C, S, ev) == S
+    ev = {"hammerstein": sure, "cross_correlation": flat, "curve_fit": flat, "shape": fair}
+    assert v(S, C, C, N, ev) == S
+    # a verdict as likely in both classes adds nothing; opposite equal evidence balances out
+    assert log_odds({"cross_correlation": C}, ev) == 0.0
+    ev = {"hammerstein": fair, "cross_correlation": flat, "curve_fit": flat, "shape": fair}
+    assert v(S, C, C, N, ev) == C

@@ -4,7 +4,8 @@
 Per loop: the oscillation test first (the project's cycle detector), then the joint
 valve-and-process fit (:mod:`backlash_mpc.sim.hammerstein`) and the established detectors
 (:mod:`backlash_mpc.sim.stiction_detectors`), each with its own verdict, and one combined
-verdict from them by a fixed vote.
+verdict from them, each detector's verdict weighed by how often it is right on labelled
+records (:func:`combine`).
 """
 
 from __future__ import annotations
@@ -32,10 +33,22 @@ BAND_SHARE = 0.25
 
 #: The detectors beside the joint fit, in the order reported.
 OTHERS = ("cross_correlation", "curve_fit", "shape")
-#: The combined verdict: the joint fit's where it decided, unless at least CONTRADICTION
-#: other detectors contradict it and none agrees (then "cannot tell"); where it did not,
-#: the others' where one verdict has at least CONTRADICTION more votes than the other.
-CONTRADICTION = 2
+#: Per detector, per label, the counts of its three verdicts (order of ``det.VERDICTS``).
+Evidence = dict[str, dict[str, tuple[int, int, int]]]
+#: The two labels, in the order of :data:`EVIDENCE`'s tables.
+CLASSES = (det.STICTION, det.NO_STICTION)
+#: The evidence the combined verdict weighs (:func:`combine`): for each detector, how many
+#: records labelled ``"stiction"`` and ``"no stiction"`` it called "stiction", "no stiction"
+#: and "cannot tell". These are the confusion tables of ``benchmarks/diagnose_accuracy.py
+#: --real-only`` on the 53 labelled plant records (``docs/diagnose-accuracy.md``; the run at
+#: commit 168d6ae); the benchmark's leave-one-valve-out score estimates them again without
+#: the held-out valve's records.
+EVIDENCE: Evidence = {
+    "hammerstein": {det.STICTION: (25, 2, 0), det.NO_STICTION: (1, 24, 1)},
+    "cross_correlation": {det.STICTION: (0, 0, 27), det.NO_STICTION: (0, 8, 18)},
+    "curve_fit": {det.STICTION: (0, 0, 27), det.NO_STICTION: (1, 0, 25)},
+    "shape": {det.STICTION: (26, 1, 0), det.NO_STICTION: (10, 15, 1)},
+}
 
 
 @dataclass(frozen=True)
@@ -170,13 +183,55 @@ def hammerstein_verdict(fit: HammersteinFit | ValveEstimate, span: float) -> det
     )
 
 
-def combine(verdicts: dict[str, str]) -> tuple[str, str]:
-    """The combined verdict from every detector's (see :data:`CONTRADICTION`).
+def log_odds(verdicts: dict[str, str], evidence: Evidence | None = None) -> float:
+    """The natural log of the odds of stiction that the detectors' verdicts give together.
+
+    Each detector's verdict ``v`` adds ``log P(v | stiction) − log P(v | no stiction)``, the
+    probabilities from its confusion table (``evidence``, default :data:`EVIDENCE`) with one
+    record added to every cell (Laplace's rule, so that a verdict never seen in one class is
+    not proof); the detectors are taken as independent given the valve's state, and the two
+    states as equally likely (the Bayesian combination of classifiers through their confusion
+    matrices). A detector missing from ``evidence`` adds nothing.
 
     Parameters
     ----------
     verdicts : dict of str to str
         Each detector's verdict, by name (``hammerstein`` the joint fit's).
+    evidence : dict, optional
+        Per detector, per label, the counts of its three verdicts (order of
+        :data:`~backlash_mpc.sim.stiction_detectors.VERDICTS`).
+
+    Returns
+    -------
+    float
+
+    Examples
+    --------
+    >>> round(log_odds({"hammerstein": "stiction"}), 2), round(log_odds({"shape": "stiction"}), 2)
+    (2.53, 0.86)
+    """
+    table = EVIDENCE if evidence is None else evidence
+    total = 0.0
+    for name, verdict in verdicts.items():
+        if name not in table:
+            continue
+        k = det.VERDICTS.index(verdict)
+        p = [(table[name][c][k] + 1) / (sum(table[name][c]) + len(det.VERDICTS)) for c in CLASSES]
+        total += float(np.log(p[0] / p[1]))
+    return total
+
+
+def combine(verdicts: dict[str, str], evidence: Evidence | None = None) -> tuple[str, str]:
+    """The combined verdict from every detector's: the sign of their :func:`log_odds`.
+
+    "cannot tell" where no detector decided or the evidence is balanced.
+
+    Parameters
+    ----------
+    verdicts : dict of str to str
+        Each detector's verdict, by name (``hammerstein`` the joint fit's).
+    evidence : dict, optional
+        The confusion tables weighed (default :data:`EVIDENCE`).
 
     Returns
     -------
@@ -187,26 +242,19 @@ def combine(verdicts: dict[str, str]) -> tuple[str, str]:
     --------
     >>> combine({"hammerstein": "stiction", "curve_fit": "cannot tell", "shape": "no stiction"})[0]
     'stiction'
-    >>> combine({"hammerstein": "stiction", "cross_correlation": "no stiction", "curve_fit": "no stiction"})
-    ('cannot tell', 'the joint fit says stiction, 2 other detectors contradict it (...)')
+    >>> combine({"hammerstein": "cannot tell", "cross_correlation": "cannot tell", "shape": "no stiction"})[0]
+    'no stiction'
+    >>> combine({"hammerstein": "cannot tell", "shape": "cannot tell"})[0]
+    'cannot tell'
     """
     said = ", ".join(f"{k}: {v}" for k, v in verdicts.items())
-    others = [verdicts[k] for k in OTHERS if k in verdicts]
-    n_s, n_n = others.count(det.STICTION), others.count(det.NO_STICTION)
-    own = verdicts.get("hammerstein", det.CANNOT_TELL)
-    if own != det.CANNOT_TELL:
-        agree, against = (n_s, n_n) if own == det.STICTION else (n_n, n_s)
-        if against >= CONTRADICTION and agree == 0:
-            return (
-                det.CANNOT_TELL,
-                f"the joint fit says {own}, {against} other detectors contradict it ({said})",
-            )
-        return own, f"the joint fit's verdict ({said})"
-    if n_s - n_n >= CONTRADICTION:
-        return det.STICTION, f"the joint fit cannot tell, {n_s} other detectors say stiction ({said})"
-    if n_n - n_s >= CONTRADICTION:
-        return det.NO_STICTION, f"the joint fit cannot tell, {n_n} other detectors say no stiction ({said})"
-    return det.CANNOT_TELL, f"the joint fit cannot tell and the others do not agree ({said})"
+    if all(v == det.CANNOT_TELL for v in verdicts.values()):
+        return det.CANNOT_TELL, f"no detector could tell ({said})"
+    odds = log_odds(verdicts, evidence)
+    if odds == 0.0:
+        return det.CANNOT_TELL, f"the detectors' evidence is balanced ({said})"
+    verdict = det.STICTION if odds > 0 else det.NO_STICTION
+    return verdict, f"odds of stiction {np.exp(odds):.3g} from the detectors' verdicts ({said})"
 
 
 def diagnose_loop(data: LoopData) -> LoopDiagnosis:
