@@ -157,3 +157,27 @@ def test_two_memories_predict_measurement_noise_on_an_integrated_load() -> None:
         if lam2 <= lam
     )
     assert one > 4 * floor and two < 0.5 * one
+
+
+@pytest.mark.parametrize("at_input", [False, True])
+@pytest.mark.parametrize("kind", ["first order", "second order", "integrating"])
+def test_a_periodic_load_is_projected_out_of_the_pv(kind: str, at_input: bool) -> None:
+    # A sinusoidal load passes every process as a sinusoid of the same period: the noise model
+    # with that period takes it out of the PV (as it takes out the level), whatever its phase,
+    # leaving what the same filter leaves of the noise alone.
+    from backlash_mpc.sim.hammerstein_filters import Noise, segment_rows, setup
+
+    rng = np.random.default_rng(5)
+    n, period = 600, 47.0
+    t = np.arange(n, dtype=float)
+    noise = 50 + 0.05 * rng.normal(size=n)
+    y = noise + 3 * np.sin(2 * np.pi * t / period + 0.7)
+    segs = [(0, 350), (360, n)]
+    rows = segment_rows(segs, 30)
+
+    def rest(x: np.ndarray, period: float) -> float:
+        z = setup(kind, 10.0, 0.5, Noise(0.9, at_input=at_input, period=period), x, rows, segs).z
+        return float(z @ z)
+
+    assert rest(y, period) <= 1.05 * rest(noise, period)
+    assert rest(y, 0.0) > 1.05 * rest(y, period)

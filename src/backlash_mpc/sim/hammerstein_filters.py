@@ -164,9 +164,12 @@ def nuisance(
 
 
 def orth(X: FloatArray) -> FloatArray:
-    q, r = np.linalg.qr(X)
-    keep = np.abs(np.diag(r)) > 1e-10 * max(float(np.abs(r).max()), 1e-300)
-    return np.asarray(q[:, keep])
+    """An orthonormal basis of the span of ``X``'s columns (by the singular value
+    decomposition: a QR factorisation without pivoting that drops a dependent column also
+    drops the parts of the later columns along it)."""
+    u, sv, _ = np.linalg.svd(X, full_matrices=False)
+    keep = sv > 1e-10 * max(float(sv.max(initial=0.0)), 1e-300)
+    return np.asarray(u[:, keep])
 
 
 @dataclass
