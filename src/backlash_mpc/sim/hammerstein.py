@@ -13,13 +13,16 @@ times a gain ``K``:
 - ``integrating``  ``K(1−a)q⁻¹/((1−q⁻¹)(1−aq⁻¹))``, an integrator with a lag.
 
 The process's output is compared with the data through a model of unmeasured loads: the
-one-step prediction error ``ε = H⁻¹(y − G v)`` is minimised, ``H⁻¹ = A(q)(1−q⁻¹)/(1−λq⁻¹)``
-for a load on the output or ``A(q)(1−q⁻¹)F(q)/(1−λq⁻¹)`` for a load at the process's input
-(``F`` the process's denominator), ``A(q)`` an autoregressive whitening of the residuals
-(:class:`Noise`). Without it, a load the controller cancels (the OP moves, the PV does not)
-is explained by a band. The noise model comes from the search's own residuals: a first
-search with ``λ`` from the fit without a band, then the noise model at its optimum and at its
-best fit without a band, and a search with each (both are candidate models below). The level, and
+one-step prediction error ``ε = H⁻¹(y − G v)`` is minimised, ``H⁻¹ = A(q)(1−q⁻¹)/C(q)``
+for a load on the output or ``A(q)(1−q⁻¹)F(q)/C(q)`` for a load at the process's input
+(``F`` the process's denominator), ``C(q) = (1−λq⁻¹)(1−λ₂q⁻¹)`` the load's memories,
+``A(q)`` an autoregressive whitening of the residuals, and optionally a sinusoidal load of a
+period found in the residuals (:class:`Noise`, :data:`MEMORIES`, :func:`_load_period`).
+Without it, a load the controller cancels (the OP moves, the PV does not), load steps into
+an integrator under measurement noise, or an oscillating disturbance are explained by a band.
+The noise model comes from the search's own residuals: a first search with ``λ`` from the
+fit without a band, then the noise model at its optimum and at its best fit without a band,
+and a search with each (both are candidate models below). The level, and
 the start transient (and for the integrating process a drift), are fitted too.
 
 The fit is separable least squares, as in the quantification literature (Choudhury, Jain &
