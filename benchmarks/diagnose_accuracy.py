@@ -236,7 +236,13 @@ def sim_section(
         else:
             free.setdefault(rec.cause, []).append(v)
             shares.append(d.detectors["hammerstein"].extra.get("band_share_low", 0.0))
-        print(f"  sim #{index:<3d} {rec.process:12s} {rec.cause:24s} -> {d.verdict}", file=sys.stderr)
+        iv = d.valve.intervals.get("stiction_static")
+        held = (
+            ""
+            if rec.stiction_static == 0 or iv is None
+            else f" f_s {rec.stiction_static:.3g} in [{iv[0]:.3g}, {iv[1]:.3g}]"
+        )
+        print(f"  sim #{index:<3d} {rec.process:12s} {rec.cause:24s} -> {d.verdict}{held}", file=sys.stderr)
     run = len(cases) if records is None else len(times)
     subset = "" if records is None else f", records {sorted(records)} only"
     out = [f"## Simulated PI loops ({run} records of 750 samples, seed {seed}{subset})", ""]

@@ -120,7 +120,7 @@ def test_a_linear_model_within_the_bound_opens_the_band_interval_to_zero(
     assert lo > 0.5  # a real band: no linear model of any kind or load fits within the bound
     assert hammerstein_verdict(fit, op_span(rec.op)).extra["band_share_low"] > 0.05
     # a linear model (no band) that fits as well as any: the data no longer exclude f_s = 0
-    monkeypatch.setattr(hm, "_linear_models", lambda pb, kinds: [(0.0, 0)])
+    monkeypatch.setattr(hm, "_linear_models", lambda pb, kinds, period: [(0.0, 0)])
     opened = hm.fit_hammerstein(rec.op, rec.pv, kinds=("first order",))
     assert isinstance(opened, HammersteinFit)
     assert (opened.valve.intervals["stiction_static"] or (1.0, 1.0))[0] == 0.0
