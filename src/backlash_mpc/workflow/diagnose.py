@@ -81,7 +81,7 @@ class LoopDiagnosis:
     >>> data = LoopData("fc102.csv", op, pv, None, 60.0 * np.arange(60), 60.0, [(0, 60)], 60, 0)
     >>> flat = diagnose_loop(data)
     >>> flat.verdict, flat.fit is None, flat.valve.reason
-    ('cannot tell', True, 'the controller output never moved')
+    ('no stiction', True, 'the controller output never moved')
     """
 
     data: LoopData
@@ -338,7 +338,7 @@ def loop_json(d: LoopDiagnosis) -> dict[str, Any]:
     >>> flat = diagnose_loop(data)
     >>> entry = loop_json(flat)
     >>> entry["verdict"], entry["valve"]["stiction_static"], entry["model"]
-    ('cannot tell', None, None)
+    ('no stiction', None, None)
     """
     v = d.valve
     valve: dict[str, Any] = {"units": "OP", "identifiable": v.identifiable, "reason": v.reason}
@@ -425,7 +425,7 @@ def summary_markdown(diagnoses: list[LoopDiagnosis], figures: list[str]) -> str:
     >>> data = LoopData("fc102.csv", op, pv, None, 60.0 * np.arange(60), 60.0, [(0, 60)], 60, 0)
     >>> flat = diagnose_loop(data)
     >>> summary_markdown([flat], [figure_name(flat, 0)]).splitlines()[6]
-    '| fc102.csv | 60 | **cannot tell** | – | – | – | – | not oscillating | ? / ? / ? / N |'
+    '| fc102.csv | 60 | **no stiction** | – | – | – | – | not oscillating | ? / ? / ? / N |'
     """
 
     def f(x: float | None) -> str:
