@@ -38,7 +38,7 @@ def cmd_diagnose(args: argparse.Namespace) -> int:
     >>> frame = pd.DataFrame({"time": np.arange(40.0), "op": 50.0, "pv": 50 + 0.1 * np.sin(np.arange(40))})
     >>> frame.to_csv(folder / "fc102.csv", index=False)
     >>> main(["diagnose", str(folder / "fc102.csv"), "--out", str(folder / "out")])
-    fc102.csv ... cannot tell ...
+    fc102.csv ...cannot tell ...
     wrote .../out/diagnosis.json, summary.md and 1 figure(s)
     0
     """
