@@ -72,6 +72,7 @@ from .hammerstein_filters import process_filter as _process_filter
 from .hammerstein_filters import response as _response
 from .hammerstein_filters import segment_rows as _segment_rows
 from .hammerstein_filters import setup as _setup
+from .hammerstein_filters import sinusoid as _sinusoid
 from .hammerstein_filters import sse as _sse
 from .valve_profile import (
     MIN_SAMPLES,
@@ -497,8 +498,8 @@ def _load_period(pb: _Problem, s: _Search) -> float:
         X = np.zeros((pb.c.shape[0], 2 * len(pb.segs)))
         for j, (a, b) in enumerate(pb.segs):
             t = np.arange(b - a, dtype=float)
-            X[a:b, 2 * j] = signal.lfilter(*filt, np.sin(2 * np.pi * t / period))
-            X[a:b, 2 * j + 1] = signal.lfilter(*filt, np.cos(2 * np.pi * t / period))
+            for col, raw in enumerate(_sinusoid(t, float(period)), start=2 * j):
+                X[a:b, col] = signal.lfilter(*filt, raw)
         coef, *_ = np.linalg.lstsq(X[pb.rows], res, rcond=None)
         drop = float(res @ res) - float(np.sum((res - X[pb.rows] @ coef) ** 2))
         best = max(best, (drop, float(period)))

@@ -134,6 +134,12 @@ def response(
     return out
 
 
+def sinusoid(t: FloatArray, period: float) -> list[FloatArray]:
+    """A periodic load's two columns on one segment's samples ``t``: the sine and the cosine
+    of ``period`` samples (its amplitude and phase are their coefficients)."""
+    return [np.sin(2 * np.pi * t / period), np.cos(2 * np.pi * t / period)]
+
+
 def nuisance(
     kind: str, tau: float, ratio: float, noise: Noise, n: int, segments: list[tuple[int, int]]
 ) -> FloatArray:
@@ -148,7 +154,7 @@ def nuisance(
         t = np.arange(s1 - s0, dtype=float)
         raw = [] if noise.at_input else [np.ones_like(t), a**t] + ([t] if kind == "integrating" else [])
         if noise.period > 0:
-            raw += [np.sin(2 * np.pi * t / noise.period), np.cos(2 * np.pi * t / noise.period)]
+            raw += sinusoid(t, noise.period)
         for r in raw:
             col = np.zeros(n)
             col[s0:s1] = signal.lfilter(*filt, r)
