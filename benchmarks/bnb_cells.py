@@ -12,6 +12,8 @@ controllers' default ``ε`` (for the study of its size in ``docs/bench/bnb.md``)
 ``--searches`` lists the branch and bounds to measure (``SolverOptions.branch_and_bound``),
 each on its own closed loop of the cell, in the same run; Gurobi runs on the last one's
 instances, and each other search's objectives are compared with the last one's step by step.
+A search may carry settings of ours after ``@`` (``best-first@rounding=0``: the keyword-only
+arguments of ``SearchSpace``, joined by ``+``), to compare variants of it in one run.
 Writes ``bnb_cells.json`` into ``--out`` and prints a row per cell and search with the load
 average.
 """
@@ -19,10 +21,12 @@ average.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import os
 from functools import partial
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -34,7 +38,25 @@ import numpy as np
 from backlash_mpc.bench.measure import ours_summary, rel_diff, run_backend, run_interleaved
 from backlash_mpc.control.hybrid import HybridMPC
 from backlash_mpc.control.miqp import MIQPMPC
+from backlash_mpc.fast.search import SearchSpace
 from backlash_mpc.workflow.scenario import load_scenario
+
+
+@contextlib.contextmanager
+def search_knobs(knobs: str) -> Iterator[None]:
+    """Our search's keyword-only settings (``SearchSpace``'s, e.g. ``rounding=0``, several
+    joined by ``+``) in force for the searches set up inside."""
+    defaults = SearchSpace.__init__.__kwdefaults__
+    before = dict(defaults)
+    for knob in filter(None, knobs.split("+")):
+        key, _, value = knob.partition("=")
+        if key not in defaults:
+            raise SystemExit(f"--searches: {key!r} is not one of {sorted(defaults)}")
+        defaults[key] = int(value)
+    try:
+        yield
+    finally:
+        defaults.update(before)
 
 
 def row(case: str, kind: str, M: int, v: int, steps: int, searches: list[str]) -> list[dict[str, Any]] | None:
@@ -47,13 +69,15 @@ def row(case: str, kind: str, M: int, v: int, steps: int, searches: list[str]) -
     out: list[dict[str, Any]] = []
     runs = []
     for search in searches:
-        options = dataclasses.replace(base.settings.solver_options, branch_and_bound=search)
+        name, _, knobs = search.partition("@")
+        options = dataclasses.replace(base.settings.solver_options, branch_and_bound=name)
         sc = dataclasses.replace(base, settings=base.settings.replace(solver_options=options))
-        if kind == "miqp":
-            S = collect(sc, M, valves, steps, None, 1)
-            reported: list[float] = []
-        else:
-            S, reported, _ = collect_hybrid(sc, M, valves, steps)
+        with search_knobs(knobs):
+            if kind == "miqp":
+                S = collect(sc, M, valves, steps, None, 1)
+                reported: list[float] = []
+            else:
+                S, reported, _ = collect_hybrid(sc, M, valves, steps)
         runs.append((search, sc, S, reported, os.getloadavg()))
     search, sc, S, reported, _ = runs[-1]
     if kind == "miqp":

@@ -34,14 +34,19 @@ STI_TRACK, STI_NBIN, STI_PRELOAD, STI_VALVES = 0, 1, 2, 3
 # Our branch and bound's integers (``sI``; :mod:`.search` packs them): the relaxation's DAQP
 # workspace (update and solve functions, workspace, problem, result), its result's exit flag,
 # objective, iterations and solve time (indices into the result as int32 / float64), the
-# numbers of binaries, bounds and variables, the node capacity, the order of ties, then the
-# binaries' indices (nb), then the heap, the nodes' sequence numbers and the free list (cap
-# each). Its floats (``sF``): the integrality tolerance, the pruning's relative tolerance,
-# ε per binary (nb), then the node's lower and upper bounds (what DAQP reads), the
-# relaxation's point (what DAQP writes) and the nodes' keys (cap).
+# numbers of binaries, bounds and variables, the node capacity, the order of ties, DAQP's
+# working-set calls and fields, the settings (the root's rounding, the branching rule), then
+# the binaries' indices (nb), then the heap, the nodes' sequence numbers and the free list
+# (cap each). Its floats (``sF``): the integrality tolerance, the pruning's relative
+# tolerance, ε per binary (nb), then the node's lower and upper bounds (what DAQP reads), the
+# relaxation's point (what DAQP writes), the nodes' keys (cap), the pseudo-costs (per binary:
+# the sum and count of the down branches' gains per unit moved, then the up branches': 4 nb,
+# kept from search to search) and per node how far its branching moved its binary (cap).
 S_UPDATE, S_SOLVE, S_WORK, S_QP, S_RES, S_FLAG, S_FVAL, S_ITER, S_TIME = range(9)
 S_NB, S_NALL, S_NV, S_CAP, S_TIES = range(9, 14)
 S_CLEANUP, S_ADD, S_NACTIVE, S_SING = range(14, 18)  # DAQP's working-set calls and fields
 S_FVB = 18  # the objective bound's index in DAQP's settings (as float64s)
-S_BINS = 20
+S_ROOT = 19  # the root's rounding (1: its incumbent, then best first; 0: none)
+S_BRANCH = 20  # the branching rule (0: the first fractional; 1: pseudo-costs once best first)
+S_BINS = 21
 SF_INT_TOL, SF_REL_TOL, SF_EPS = range(3)  # (ε: nb of them, then the bounds)

@@ -11,6 +11,7 @@ import numpy as np
 from .abi import (
     S_ADD,
     S_BINS,
+    S_BRANCH,
     S_CAP,
     S_CLEANUP,
     S_FLAG,
@@ -23,6 +24,7 @@ from .abi import (
     S_NV,
     S_QP,
     S_RES,
+    S_ROOT,
     S_SING,
     S_SOLVE,
     S_TIES,
@@ -176,6 +178,84 @@ def _cold(sI: np.ndarray, sense: np.ndarray, wsi: np.ndarray, bins: np.ndarray, 
 
 
 @_jit
+def _branch(
+    fixed: np.ndarray,
+    bins: np.ndarray,
+    xr: np.ndarray,
+    lo: np.ndarray,
+    up: np.ndarray,
+    itol: float,
+    pc: np.ndarray,
+    first: int,
+) -> int:
+    """The binary to branch on by the pseudo-costs ``pc``: among the free fractional ones, the
+    largest product of the two children's expected gains (each direction's mean gain per unit
+    moved, times how far the child moves the binary; a binary without its own takes the mean of
+    those known), ties to the first; ``first`` (the first fractional one) while a direction has
+    none known."""
+    nb = bins.shape[0]
+    sd, nd, su, nu = 0.0, 0, 0.0, 0
+    for k in range(nb):
+        if pc[4 * k + 1] > 0:
+            sd += pc[4 * k] / pc[4 * k + 1]
+            nd += 1
+        if pc[4 * k + 3] > 0:
+            su += pc[4 * k + 2] / pc[4 * k + 3]
+            nu += 1
+    if nd == 0 or nu == 0:
+        return first
+    mean_d, mean_u = sd / nd, su / nu
+    best, score = first, -1.0
+    for k in range(nb):
+        if fixed[k] >= 0:
+            continue
+        i = bins[k]
+        dl, du = xr[i] - lo[i], up[i] - xr[i]
+        if min(dl, du) <= itol:
+            continue
+        gd = pc[4 * k] / pc[4 * k + 1] if pc[4 * k + 1] > 0 else mean_d
+        gu = pc[4 * k + 2] / pc[4 * k + 3] if pc[4 * k + 3] > 0 else mean_u
+        s = max(gd * dl, 1e-12) * max(gu * du, 1e-12)
+        if s > score:
+            best, score = k, s
+    return best
+
+
+@_jit
+def _rounded(
+    sI: np.ndarray,
+    rres: np.ndarray,
+    sense: np.ndarray,
+    wsi: np.ndarray,
+    bins: np.ndarray,
+    fixed: np.ndarray,
+    xr: np.ndarray,
+    lo: np.ndarray,
+    up: np.ndarray,
+    fvb0: float,
+    sset: np.ndarray,
+) -> tuple[int, float, int, float]:
+    """The root's relaxation rounded: every binary it leaves free fixed at its nearer end
+    (at its lower one unless clearly nearer the upper: a binary the regularisation holds at ½
+    is a hold), added to DAQP's working set (the root's, held) and solved; ``fixed`` (the
+    root's, already copied into its children) is overwritten. Returns :func:`_relaxation`'s
+    four (1 or 2: an integral point in DAQP's point)."""
+    ok = True
+    for k in range(bins.shape[0]):
+        if fixed[k] >= 0:
+            continue
+        i = bins[k]
+        fixed[k] = 1 if xr[i] - lo[i] > up[i] - xr[i] + 1e-6 else 0
+        sense[i] |= 4
+        if ok:
+            ok = _add(sI, sense, wsi, i, fixed[k] == 0)
+    if not ok and not _cold(sI, sense, wsi, bins, fixed):
+        return UPDATE_FAILED, np.nan, 0, 0.0
+    sset[sI[S_FVB]] = fvb0
+    return _relaxation(sI, rres, 0)
+
+
+@_jit
 def search(
     lo: np.ndarray,
     up: np.ndarray,
@@ -195,9 +275,14 @@ def search(
     to sit at its ``lo`` or its ``up``) of the QP whose continuous relaxation DAQP solves in
     the workspace of ``sI`` (made by :class:`~.search.SearchSpace`).
 
-    A depth-first dive (the first fractional binary in index order, its nearer end first)
-    until the first integral point, then best first: the open node of the lowest bound (ties:
-    the newest). A node's bound is its relaxation's objective plus ``Σ ε_b dist(z_b, {lo_b,
+    The root's relaxation, then (``sI``'s rounding) that relaxation rounded as a first
+    incumbent (every free binary at its nearer end, at its lower one unless clearly nearer
+    the upper: where the loop rests that is the hold, which the bound below then proves
+    optimal at once). Without an incumbent, a depth-first dive (the first fractional binary in
+    index order, its nearer end first) until the first integral point; then best first: the
+    open node of the lowest bound (ties: the newest), branching (``sI``'s rule) on the first
+    fractional binary or by pseudo-costs: the gains in bound per unit moved that every child
+    solved shows, kept in ``sF`` from one search to the next. A node's bound is its relaxation's objective plus ``Σ ε_b dist(z_b, {lo_b,
     up_b})²`` over its free binaries (valid when the Hessian less ``2ε_b`` on the binaries'
     diagonal is positive semidefinite: every integral point of the node costs at least that),
     and its children inherit it; a node whose bound is not below the incumbent's cost (less
@@ -218,6 +303,7 @@ def search(
     """
     nb, nall, nv, cap = sI[S_NB], sI[S_NALL], sI[S_NV], sI[S_CAP]
     lifo = sI[S_TIES] != 1
+    rounding = sI[S_ROOT]
     dfs = sI[S_TIES] == 2
     itol, rtol = sF[SF_INT_TOL], sF[SF_REL_TOL]
     eps = sF[SF_EPS : SF_EPS + nb]
@@ -225,6 +311,10 @@ def search(
     bl, bu = sF[b0 : b0 + nall], sF[b0 + nall : b0 + 2 * nall]
     xr = sF[b0 + 2 * nall : b0 + 2 * nall + nv]
     keys = sF[b0 + 2 * nall + nv : b0 + 2 * nall + nv + cap]
+    p0 = b0 + 2 * nall + nv + cap
+    pc = sF[p0 : p0 + 4 * nb]  # (down sum, down count, up sum, up count) per binary
+    moved = sF[p0 + 4 * nb : p0 + 4 * nb + cap]
+    pseudo = sI[S_BRANCH] == 1
     bins = sI[S_BINS : S_BINS + nb]
     h0 = S_BINS + nb
     heap, seqs, freel = sI[h0 : h0 + cap], sI[h0 + cap : h0 + 2 * cap], sI[h0 + 2 * cap : h0 + 3 * cap]
@@ -317,6 +407,14 @@ def search(
                 br = k
                 near = 1 if du < dl else 0
         bound = fval + gap
+        if pseudo and seqs[node] != 0 and moved[node] > itol:  # what the branch gained
+            k = saved[node, 1]
+            j = 4 * k + 2 * fixed[k]
+            pc[j] += max(bound - keys[node], 0.0) / moved[node]
+            pc[j + 1] += 1.0
+        if pseudo and have and br >= 0:
+            br = _branch(fixed, bins, xr, lo, up, itol, pc, br)
+            near = 1 if up[bins[br]] - xr[bins[br]] < xr[bins[br]] - lo[bins[br]] else 0
         if bound >= cut:
             freel[n_free] = node
             n_free += 1
@@ -342,6 +440,9 @@ def search(
             pool2[:cap] = pool[:cap]
             keys2, seqs2, heap2 = np.empty(new), np.empty(new, np.int64), np.empty(new, np.int64)
             keys2[:cap], seqs2[:cap], heap2[:n_open] = keys[:cap], seqs[:cap], heap[:n_open]
+            moved2 = np.empty(new)
+            moved2[:cap] = moved[:cap]
+            moved = moved2
             freel2 = np.empty(new, np.int64)
             freel2[:n_free] = freel[:n_free]
             for k in range(new - cap):
@@ -359,6 +460,7 @@ def search(
                 pool[c, k] = fixed[k]
             pool[c, br] = (1 - near) if child == 0 else near
             keys[c] = bound
+            moved[c] = xr[bins[br]] - lo[bins[br]] if pool[c, br] == 0 else up[bins[br]] - xr[bins[br]]
             seqs[c] = seq
             seq += 1
             saved[c, 0] = last
@@ -369,6 +471,24 @@ def search(
             else:
                 heap[n_open] = c
                 n_open += 1
+        if seqs[node] == 0 and rounding and not found:
+            flag, fval, it, dt = _rounded(sI, rres, sense, wsi, bins, fixed, xr, lo, up, fvb0, sset)
+            last = -1
+            nodes += 1
+            iters += it
+            t += dt
+            if flag == 1 or flag == 2:
+                best = fval
+                for i in range(nv):
+                    xbest[i] = xr[i]
+                flag_out = flag
+                found = True
+                if not dfs:
+                    have = True
+                    stack = heap[:n_open].copy()
+                    size = 0
+                    for j in range(n_open):
+                        size = _heap_push(heap, size, stack[j], keys, seqs, lifo)
         freel[n_free] = node
         n_free += 1
     sset[sI[S_FVB]] = fvb0

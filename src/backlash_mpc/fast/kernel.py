@@ -65,7 +65,7 @@ from .capi import _jit, c_solve, c_update
 
 #: sha256 of :mod:`.capi` and :mod:`.bnb` (in that order): numba's disk cache keys these kernels
 #: on this file alone, so a change there must change this line (a test checks it)
-PARTS_DIGEST = "e21ae1a519905a752c161016fe7ace8f533a1cf1859927c9b80f9a6ba15c5db1"
+PARTS_DIGEST = "512612046efd82ced628573bfc08bcff3d02bc2f66eec5fb1a1c21d7a914f851"
 
 HOLD_TOLERANCE = 1e-9  # (the hybrid's: a first move at most this large is a hold)
 

@@ -84,6 +84,15 @@ class SearchSpace:
     ties : int, default 0
         Among nodes of equal bounds: 0 the newest first, 1 the oldest first; 2: depth first
         throughout (no best first).
+    rounding : int, default 1
+        The root's relaxation rounded (each free binary at its nearer end, the lower one
+        unless clearly nearer the upper) and solved as one more node, for a first incumbent
+        (best first then starts at the root's children); 0 not done.
+    branching : int, default 1
+        The binary a node branches on: 0 the first fractional one (DAQP's rule); 1 the same
+        in the dive, then by pseudo-costs (the largest product of the two children's expected
+        gains in bound, learnt from every child solved and kept from one search to the next,
+        so that a controller's closed loop keeps learning them).
 
     Raises
     ------
@@ -119,6 +128,9 @@ class SearchSpace:
         int_tol: float = 1e-6,
         rel_tol: float = 1e-9,
         ties: int = 0,
+        *,
+        rounding: int = 1,
+        branching: int = 1,
     ) -> None:
         n = len(f)
         nall = len(upper)
@@ -131,7 +143,7 @@ class SearchSpace:
             raise ValueError(f"DAQP refused the relaxation (exit flag {self.ws.setup_flag})")
         nb, cap = len(bins), CAPACITY
         b0 = C.SF_EPS + nb
-        self.sF = np.zeros(b0 + 2 * nall + n + cap)
+        self.sF = np.zeros(b0 + 2 * nall + n + cap + 4 * nb + cap)
         self.sF[[C.SF_INT_TOL, C.SF_REL_TOL]] = int_tol, rel_tol
         self.sF[C.SF_EPS : b0] = binary_regularisation(H, bins) if eps is None else eps
         self.bl = self.sF[b0 : b0 + nall]
@@ -156,6 +168,8 @@ class SearchSpace:
             C.S_NV: n,
             C.S_CAP: cap,
             C.S_TIES: int(ties),
+            C.S_ROOT: int(rounding),
+            C.S_BRANCH: int(branching),
             C.S_CLEANUP: _address(lib, "daqp_node_cleanup_workspace"),
             C.S_ADD: _address(lib, "daqp_add_constraint"),
             C.S_NACTIVE: daqp_c.Workspace.n_active.offset // 4,
