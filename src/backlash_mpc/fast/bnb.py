@@ -282,11 +282,12 @@ def search(
     index order, its nearer end first) until the first integral point; then best first: the
     open node of the lowest bound (ties: the newest), branching (``sI``'s rule) on the first
     fractional binary or by pseudo-costs: the gains in bound per unit moved that every child
-    solved shows, kept in ``sF`` from one search to the next. A node's bound is its relaxation's objective plus ``Σ ε_b dist(z_b, {lo_b,
-    up_b})²`` over its free binaries (valid when the Hessian less ``2ε_b`` on the binaries'
-    diagonal is positive semidefinite: every integral point of the node costs at least that),
-    and its children inherit it; a node whose bound is not below the incumbent's cost (less
-    the relative tolerance) is pruned.
+    solved shows, kept in ``sF`` from one search to the next. A node's bound is its
+    relaxation's objective plus ``Σ ε_b dist(z_b, {lo_b, up_b})²`` over its free binaries
+    (valid when the Hessian less ``2ε_b`` on the binaries' diagonal is positive semidefinite:
+    every integral point of the node costs at least that), and its children inherit it; a
+    node whose bound is not below the incumbent's cost (less the relative tolerance) is
+    pruned.
 
     As in DAQP's own branch and bound, a fixed binary is its bound active in DAQP's working
     set, marked so that DAQP may not drop it (the bounds themselves do not change, so DAQP's
