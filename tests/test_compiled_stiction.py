@@ -89,6 +89,44 @@ def test_closed_loop_on_the_sticky_column_is_the_numpy_paths(ratio: float) -> No
     assert list(a.status) == list(b.status)
 
 
+@pytest.mark.parametrize("measured", [False, True])
+def test_the_settled_tail_under_noise_is_the_numpy_paths(measured: bool) -> None:
+    """The settled tail's held offset is put into θ before the kernel runs (tracked or with a
+    measured position): under measurement noise the compiled loop is the numpy path's."""
+    sc = load_scenario("wood-berry-stiction")
+    model = sc.model()
+    runs = []
+    counter = None
+    for compiled in (True, False):
+        valve = Valve(
+            0.0, sc.command_min, sc.command_max, stiction_static=[0.03, 0.0], stiction_dynamic=[0.0, 0.0]
+        )
+        plant = Plant(model, valve)
+        ctrl = build_strategy(
+            "hybrid", plant, sc.settings, settled_tail=True, measured_position=measured
+        ).controller
+        assert ctrl.valve_model.settled_tail > 0
+        ctrl.compiled = compiled
+        if compiled:
+            counter = Counting(ctrl)
+        res = simulate(
+            model,
+            valve,
+            ctrl,
+            250,
+            disturbances=sc.disturbances,
+            setpoint=sc.settings.setpoint,
+            noise_std=0.002,
+            seed=3,
+        )
+        runs.append(res)
+    a, b = runs
+    assert counter is not None and counter.calls == 250
+    assert np.sum(np.abs(np.diff(a.v[:, 0])) > 1e-9) >= 4  # (the valve moves)
+    np.testing.assert_allclose(a.c, b.c, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(a.y, b.y, rtol=0, atol=1e-10)
+
+
 def test_the_compiled_step_runs_and_the_settings_are_shared() -> None:
     sc = load_scenario("wood-berry-stiction")
     h = HybridMPC(sc.model(), MPCSettings(prediction_horizon=10, control_horizon=2), valve=sc.valve())

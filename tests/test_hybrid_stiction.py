@@ -396,8 +396,52 @@ def test_identify_fits_the_stiction_rule_for_the_hybrid() -> None:
     f_s = with_bands.strategy_options["hybrid"]["stiction_static_estimate"]
     f_d = with_bands.strategy_options["hybrid"]["stiction_dynamic_estimate"]
     assert record["reflux.stiction_static"] == f_s[0]
+    # planned slips clear the static band's whole interval
+    fit = _identified_estimates(scenario, recorded)
+    hi = fit.intervals["stiction_static"][1]
+    margin = with_bands.strategy_options["hybrid"]["slip_margin"]
+    assert margin[0] == pytest.approx(max(hi - f_s[0], 0.0)) and margin[0] > 0.0
     assert abs(f_s[0] - 0.025) < 0.005 and abs(f_d[0] - 0.0125) < 0.005, (f_s, f_d)
     assert 0.0125 <= d_hat[0] + 1e-3 and d_hat[0] <= 0.025 + 1e-3  # (a backlash-equivalent)
+
+
+def _identified_estimates(scenario: Any, recorded: Any) -> Any:
+    from backlash_mpc.workflow.runner import _identified
+
+    return _identified(scenario, recorded, scenario.identify, "stiction").estimates[0]
+
+
+def test_planned_slips_clear_a_static_band_the_estimate_puts_too_low() -> None:
+    """``f̂_s = 0.0498`` for a valve whose ``f_s`` is 0.05 (f_d = 0), and a setpoint step that
+    needs the valve 0.005 from where it rests: the out-and-back pair's second slip is planned
+    as short as the model allows, ``f̂_s + μ``, which the real valve does not take, and the
+    tracked position parts from the valve's. With ``slip_margin = 3e-4`` (the band's
+    uncertainty) every planned slip clears 0.0501, the tracked position is the valve's at
+    every sample and the IAE is a third of the other's. (Without the margin the first
+    assertion fails: that loop is the second one.)"""
+    from backlash_mpc import Plant, StepChange, TransferMatrix, build_strategy
+
+    siso = TransferMatrix([[2.0]], [[10.0]], [[1.0]]).discretize(1.0)
+    sticky = Valve(stiction_static=0.05, stiction_dynamic=0.0, command_min=-1.0, command_max=1.0)
+    loop = MPCSettings(prediction_horizon=10, control_horizon=1, move_weight=0.5, move_max=0.2)
+    bands = {"stiction_static_estimate": 0.0498, "stiction_dynamic_estimate": 0.0}
+    steps = [StepChange("y1", at_sample=5, value=0.06), StepChange("y1", at_sample=100, value=0.07)]
+    parted, iae = [], []
+    for margin in ([3e-4], None):
+        run = build_strategy("hybrid", Plant(siso, sticky), loop, **bands, slip_margin=margin).run(
+            200, setpoint_changes=steps
+        )
+        parted.append(int(np.sum(np.abs(run.u[:, 0] - run.v[:, 0]) > 1e-9)))
+        iae.append(float(np.abs(run.y[:, 0] - run.r[:, 0]).sum()))
+    assert parted[0] == 0
+    assert parted[1] > 10 and iae[0] < iae[1] / 3
+    h = HybridMPC(siso, loop, valve=sticky, **bands, slip_margin=[3e-4])
+    assert h.valve_model.margin[0] == pytest.approx(3e-4)
+    assert HybridMPC(siso, loop, valve=sticky, **bands).valve_model.margin[0] == pytest.approx(2e-5)
+    with pytest.raises(ValidationError, match="slip_margin"):
+        HybridMPC(siso, loop, valve=sticky, **bands, slip_margin=[-1e-3])
+    with pytest.raises(ValidationError, match="slip_margin"):
+        HybridMPC(siso, loop, valve=Valve(0.02, -1.0, 1.0), slip_margin=[1e-3])
 
 
 def test_a_stick_slip_valve_plans_two_moves_and_counts_until_the_plant_settles() -> None:
@@ -461,8 +505,14 @@ def test_the_settled_tail_weighs_the_offset_a_held_stick_slip_valve_leaves() -> 
     valve = Valve(stiction_static=[0.05, 0.0], stiction_dynamic=[0.0, 0.0], command_min=-1.0, command_max=1.0)
     tail = SETTLED_TAIL * settling_samples(model, [0])
     h = HybridMPC(model, settings, valve=valve, settled_tail=True)
-    assert h.Q_samples[:-1].tolist() == [[1.0, 2.0]] * (h.P - 1)
-    assert h.Q_samples[-1].tolist() == [1.0 + tail, 2.0 * (1.0 + tail)]
+    assert np.all(h.Q_samples == [1.0, 2.0]) and h.valve_model.settled_tail == tail
+    # the tail's term of a plan that holds everything: the last predicted error, Q·tail
+    h.reset()
+    y, r = np.array([0.01, -0.02]), np.array([0.0, 0.0])
+    zero = np.zeros((h.M, 2))
+    ys, _ = h.predict(zero, y)
+    plain_cost = float(np.sum(h.Q_samples * (ys - r) ** 2))
+    assert h.cost(zero, y, r) == pytest.approx(plain_cost + tail * (0.01**2 + 2.0 * 0.02**2), rel=1e-12)
     for plain in (
         HybridMPC(model, settings, valve=valve),
         HybridMPC(model, settings, valve=valve, settled_tail=True, stick_slip_planning=False),
@@ -475,7 +525,7 @@ def test_the_settled_tail_weighs_the_offset_a_held_stick_slip_valve_leaves() -> 
             settled_tail=True,
         ),
     ):
-        assert np.all(plain.Q_samples == [1.0, 2.0])
+        assert np.all(plain.Q_samples == [1.0, 2.0]) and plain.valve_model.settled_tail == 0
     with pytest.raises(ValidationTypeError, match="settled_tail"):
         HybridMPC(model, settings, valve=valve, settled_tail=1)
     siso = TransferMatrix([[2.0]], [[10.0]], [[1.0]]).discretize(1.0)
@@ -501,5 +551,22 @@ def test_the_enumeration_agrees_with_the_settled_tail() -> None:
         if res.status == "optimal":
             assert rec["diff"] <= REL or rec["ref_relaxed"].objective - REL <= res.objective, rec["diff"]
             assert rec["rule_error"] < 1e-6 and rec["limit_error"] < 1e-6
+            n += 1
+    assert n >= 20
+
+
+def test_the_enumeration_agrees_with_a_slip_margin() -> None:
+    """The proofs' enumeration (its slip rows from the controller's margin) on random
+    instances whose planned slips must clear ``f̂_s`` by ``slip_margin = 0.002``; the planned
+    positions are the rule's with that wider band."""
+    n = 0
+    for rec in _instances(20261222, 24, slip_margin=0.002):
+        res, ref = rec["res"], rec["ref"]
+        assert ref.pattern is not None and res.success, (res.status, res.message)
+        if res.status == "optimal":
+            tol = REL * max(abs(ref.objective), 1e-2)
+            assert res.objective <= ref.objective + tol, (res.objective, ref.objective)
+            assert rec["diff"] <= REL or rec["ref_relaxed"].objective - tol <= res.objective, rec["diff"]
+            assert rec["limit_error"] < 1e-6
             n += 1
     assert n >= 20

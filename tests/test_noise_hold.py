@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from backlash_mpc import HybridMPC, MPCSettings, Plant, StepChange, TransferMatrix, Valve, build_strategy
-from backlash_mpc.control.valve_models.noise_hold import NoiseHold, NoiseLevel
+from backlash_mpc.control.valve_models.noise_hold import HeldOffset, NoiseHold, NoiseLevel
 from backlash_mpc.errors import ValidationError
 from backlash_mpc.sim import metrics
 from backlash_mpc.workflow.scenario import ScenarioError, scenario_from_dict
@@ -64,6 +64,43 @@ def test_without_noise_the_hold_never_holds() -> None:
     hold.gains(np.array([[1.0, 0.0]]), np.array([[1.0]]))
     hold.decide(np.array([1e-9, 1.0]), np.zeros(1))
     assert hold.fixed_moves([0]) == []
+
+
+def test_the_held_offset_is_the_bias_itself_without_noise() -> None:
+    """A smooth bias (a delayed first-order step and a ramp): no noise is seen, the offset is
+    the bias, sample for sample (the settled tail is then the bias's, as without the filter)."""
+    k = np.arange(300)
+    smooth = np.stack([0.5 * (1 - np.exp(-np.maximum(k - 50, 0) / 12.0)), 0.002 * k], axis=1)
+    held = HeldOffset(2, window=40)
+    out = np.array([held.at(i, b) for i, b in enumerate(smooth)])
+    assert np.array_equal(out, smooth)
+
+
+def test_the_held_offset_averages_the_noise_and_follows_a_step() -> None:
+    """Noise of 0.002 about an offset of 0.1, then a step of 0.02 (ten σ) at sample 200: the
+    offset's spread before the step is a fraction of the noise's (the bias's own is the
+    noise's), and two samples after the step it is within 2σ of the new offset."""
+    rng = np.random.default_rng(11)
+    sigma = 0.002
+    level = np.where(np.arange(300) < 200, 0.1, 0.12)
+    bias = level + sigma * rng.standard_normal(300)
+    held = HeldOffset(1, window=40)
+    out = np.array([held.at(i, np.array([b]))[0] for i, b in enumerate(bias)])
+    assert np.std(bias[100:200] - 0.1) > 0.8 * sigma
+    assert np.sqrt(np.mean((out[100:200] - 0.1) ** 2)) < 0.3 * sigma
+    assert abs(out[201] - 0.12) < 2 * sigma
+    assert np.sqrt(np.mean((out[260:] - 0.12) ** 2)) < 0.3 * sigma
+
+
+def test_the_held_offset_is_worked_out_again_at_the_same_step() -> None:
+    """A plan's cost asks for step k's offset before the step does (with another measurement,
+    perhaps): each call at k starts from the state after step k − 1."""
+    rng = np.random.default_rng(2)
+    bias = 0.05 + 0.001 * rng.standard_normal((60, 1))
+    once, twice = HeldOffset(1, window=20), HeldOffset(1, window=20)
+    for i, b in enumerate(bias):
+        twice.at(i, b + 0.3)  # (a stray call first)
+        assert twice.at(i, b) == once.at(i, b)
 
 
 def closed_loop(name: str, noise: float, **options) -> tuple[float, int, bool]:

@@ -133,7 +133,7 @@ class CompiledStep:
     def _step_compiled(self, fast: Any, y: FloatArray, r: FloatArray) -> StepResult | None:
         """One step through the compiled kernel; ``None`` (nothing changed) when the
         measurement or setpoint is not finite, which the numpy path then reports."""
-        fast = self._vm.select_kernel(self, fast)  # (the valve model's choice this step)
+        fast = self._vm.select_kernel(self, fast, y)  # (the valve model's choice this step)
         if fast is None:
             return None  # (the numpy path)
         self._hand_over(fast)

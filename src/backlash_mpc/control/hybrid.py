@@ -85,6 +85,12 @@ class HybridMPC(MPC):
         ``tuning.settled_tail`` samples more (five settling times): the offset a held
         stick-slip valve leaves is then weighed against the pulse that would correct it.
         Better without measurement noise, worse with it (``docs/design.md``).
+    slip_margin : array_like, shape (m,), optional
+        With the stiction rule: how far past ``f̂_s`` a planned slip's command goes, per
+        valve (the static band's uncertainty: a valve whose ``f_s`` is up to
+        ``f̂_s + slip_margin`` then slips where the plan says;
+        :class:`~.valve_models.stiction.StictionOperator`). Default the built-in margin
+        (``10⁻⁵`` of the command range). Refused with the play operator.
     **overrides
         Single :class:`~backlash_mpc.MPCSettings` fields, replacing the settings'.
 
@@ -132,6 +138,7 @@ class HybridMPC(MPC):
         noise_hold_std: Any = None,
         stick_slip_planning: Any = True,
         settled_tail: Any = False,
+        slip_margin: Any = None,
         **overrides: Any,
     ) -> None:
         if not isinstance(model, LinearModel):
@@ -168,8 +175,13 @@ class HybridMPC(MPC):
                 asked if isinstance(asked, int) else None,
                 slips_in_move_limit=2 if stick_slip_planning else 1,
                 settled_tail=tail_samples(model, f_s, f_d) if stick_slip_planning and settled_tail else 0,
+                slip_margin=slip_margin,
             )
         else:
+            if slip_margin is not None:
+                raise ValidationError(
+                    "slip_margin", "none with the play operator (a stiction rule's)", slip_margin
+                )
             d_hat = backlash_estimate_from(backlash_estimate, valve, m)
             play = PlayOperator(
                 d_hat,

@@ -226,6 +226,7 @@ class MPC(CompiledStep):
         Mt[:, lay["r"]] = -np.tile(np.eye(p), (P, 1))
         self.Q_samples = vm.output_weight(self)  # (P, p): the valve model may weight the tail
         blocks.append((self._G, Mt, self.Q_samples.ravel()))
+        blocks.extend(vm.cost_blocks(self, lay, nth))  # (the valve model's: the settled tail)
         # move suppression
         blocks.append((np.eye(nz), np.zeros((nz, nth)), np.tile(vm.move_weight(self), M)))
         # IRVs

@@ -108,6 +108,7 @@ def cost(mpc: Any, moves: Any, measurement: Any, setpoint: Any = None, slack: An
     r = mpc.default_setpoint if setpoint is None else as_vector("setpoint", setpoint, mpc._p)
     ys, us = predict(mpc, mv, measurement)
     J = float(np.sum(mpc.Q_samples * (ys - r) ** 2))
+    J += mpc._vm.plan_cost(mpc, ys, r, as_vector("measurement", measurement, mpc._p))
     J += float(np.sum(mpc.R * mv**2))
     J += float(np.sum(mpc.S_moves * (us[: mpc.M] - mpc.irv) ** 2))
     if np.any(mpc.Qf != 0):

@@ -444,6 +444,21 @@ def _identified(scenario: Scenario, result: SimulationResult, source: str, valve
     return identify(scenario, data, valve_model=valve_model)
 
 
+def _slip_margin(f_s: float, static: Any, dynamic: Any) -> float:
+    """How far past ``f̂_s`` the hybrid's planned slips go, from the fit's 95 % intervals of the
+    bands: to the static band's upper end, so that a valve whose ``f_s`` the fit put too low
+    still breaks away where the plan says (else it sticks, and the tracked position parts
+    from the valve's by a whole slip). Where the intervals overlap the record cannot tell the
+    valve from a backlash one, which moves as soon as the command passes its band, and a
+    missed break-away costs at most the bands' difference: 0 there (the built-in margin), and
+    0 without an interval."""
+    if static is None or not np.isfinite(static[1]):
+        return 0.0
+    if dynamic is not None and dynamic[1] >= static[0]:
+        return 0.0
+    return max(float(static[1]) - f_s, 0.0)
+
+
 def _hybrid_bands_identified(scenario: Scenario, result: SimulationResult) -> tuple[Scenario, dict[str, Any]]:
     """The stiction bands ``f̂_s, f̂_d`` fitted to the recorded run (``identify = "outputs"`` or
     ``"position"``, with the stiction model) as the ``hybrid``'s own options, so that its
@@ -452,15 +467,19 @@ def _hybrid_bands_identified(scenario: Scenario, result: SimulationResult) -> tu
     record (``NAME.stiction_static``, ``NAME.stiction_dynamic`` per valve)."""
     found = _identified(scenario, result, scenario.identify, "stiction")
     m = len(found.estimates)
-    f_s, f_d = np.zeros(m), np.zeros(m)
+    f_s, f_d, slack = np.zeros(m), np.zeros(m), np.zeros(m)
     record: dict[str, Any] = {}
     for j, est in enumerate(found.estimates):
         if est.identifiable and est.values.get("stiction_static") is not None:
             f_s[j] = float(est.values["stiction_static"])
             f_d[j] = min(float(est.values.get("stiction_dynamic") or 0.0), f_s[j])
+            slack[j] = _slip_margin(
+                f_s[j], est.intervals.get("stiction_static"), est.intervals.get("stiction_dynamic")
+            )
         record[f"{est.name}.stiction_static"] = float(f_s[j])
         record[f"{est.name}.stiction_dynamic"] = float(f_d[j])
     own = {**scenario.strategy_options.get("hybrid", {}), "stiction_static_estimate": f_s}
     own["stiction_dynamic_estimate"] = f_d
+    own.setdefault("slip_margin", slack)
     options = {**scenario.strategy_options, "hybrid": own}
     return dataclasses.replace(scenario, strategy_options=options), record

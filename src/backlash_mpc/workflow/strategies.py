@@ -412,6 +412,7 @@ def build_hybrid(
     noise_hold_std: Any = None,
     stick_slip_planning: Any = True,
     settled_tail: Any = False,
+    slip_margin: Any = None,
 ) -> Strategy:
     """The exact hybrid MPC: the play operator with ``d̂`` in the prediction, planning the
     commands (``docs/design.md``, "The exact hybrid MPC"); on a plant with a sticky valve the
@@ -459,6 +460,10 @@ def build_hybrid(
     settled_tail : bool, default False
         With the stick-slip planning, count the offset a held stick-slip valve leaves for five
         settling times past the horizon (``HybridMPC``; better without measurement noise).
+    slip_margin : float or array_like, shape (m,), optional
+        With the stiction rule, how far past ``f̂_s`` a planned slip's command goes (the
+        static band's uncertainty; ``HybridMPC``). With ``strategies.identify`` the fit's
+        interval gives it: its upper end less ``f̂_s``.
 
     Returns
     -------
@@ -506,6 +511,7 @@ def build_hybrid(
         noise_hold_std=noise_hold_std,
         stick_slip_planning=stick_slip_planning,
         settled_tail=settled_tail,
+        slip_margin=slip_margin,
     )
     rate = None if command_rate_max is None else ctrl.command_rate_max.tolist()
     bands = ctrl.stiction_estimates

@@ -155,6 +155,47 @@ class ValveModel:
         """
         return np.tile(mpc.Q, (mpc.P, 1))
 
+    def cost_blocks(self, mpc: Any, lay: Any, nth: int) -> list[tuple[FloatArray, FloatArray, FloatArray]]:
+        """Residual blocks it adds to the MPC's cost, ``Σ w (L z + Mθ θ)²`` (default: none);
+        :meth:`plan_cost` gives the same terms of a plan by plain simulation.
+
+        Parameters
+        ----------
+        mpc : MPC
+            The controller (its prediction is built).
+        lay : dict
+            θ's blocks (name → slice).
+        nth : int
+            The size of θ.
+
+        Returns
+        -------
+        list of (L, Mθ, w)
+            ``L`` (k, moves), ``Mθ`` (k, nth), the weights ``w`` (k,).
+        """
+        return []
+
+    def plan_cost(self, mpc: Any, y_pred: FloatArray, setpoint: FloatArray, measurement: FloatArray) -> float:
+        """The terms of :meth:`cost_blocks` for a plan whose predicted outputs are ``y_pred``
+        (with the DMC bias of ``measurement``), for ``MPC.cost`` (default 0).
+
+        Parameters
+        ----------
+        mpc : MPC
+            The controller.
+        y_pred : ndarray, shape (P, p)
+            The plan's predicted outputs.
+        setpoint : ndarray, shape (p,)
+            The setpoints.
+        measurement : ndarray, shape (p,)
+            The measured outputs.
+
+        Returns
+        -------
+        float
+        """
+        return 0.0
+
     def irv_weight(self, mpc: Any) -> FloatArray:
         """The IRV weight per planned move and input in the MPC's cost (default: the
         settings' ``S`` on every move).
@@ -378,7 +419,7 @@ class ValveModel:
             The compiled step (None: not compiled).
         """
 
-    def select_kernel(self, mpc: Any, fast: Any) -> Any:
+    def select_kernel(self, mpc: Any, fast: Any, y: FloatArray) -> Any:
         """The compiled step to run this step.
 
         Parameters
@@ -387,6 +428,8 @@ class ValveModel:
             The controller.
         fast : object or None
             The controller's compiled step.
+        y : ndarray, shape (p,)
+            The step's measurement (as θ will carry it).
 
         Returns
         -------

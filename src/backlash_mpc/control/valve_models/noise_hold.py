@@ -273,4 +273,115 @@ class NoiseHold:
         self.was_held[b] = False
 
 
-__all__ = ["NoiseHold", "NoiseLevel"]
+class HeldOffset:
+    """The output offset a held valve keeps, as far as the measurement noise lets it be known
+    (the stiction hybrid's settled tail weighs it; ``docs/design.md``, "The settled tail").
+
+    With the DMC bias ``b(k) = y(k) − C x̂(k)`` every noise sample reads as a new offset, and
+    a tail that counts the offset for many samples pays for pulses that chase it. Per output
+    this is the running mean of the bias since it last changed, over at most ``window``
+    samples (its noise ``σ/√n``). The bias has changed when two successive samples lie more
+    than ``κ σ̂`` from the mean on the same side (``σ̂``: :class:`NoiseLevel`, from the bias's
+    own second differences): then the mean starts again at the bias. A step disturbance or a
+    slip's error passes in two samples, a slow drift once it is ``κ σ̂`` away, noise rarely
+    (two successive 3σ samples on one side). Where no noise is seen (``σ̂ = 0``: a plant
+    without noise, or the first samples) it is the bias itself.
+
+    :meth:`at` gives step ``k``'s value and may be called more than once per step (a plan's
+    cost, the step): each call at the same ``k`` starts from the state after step ``k − 1``.
+
+    Parameters
+    ----------
+    p : int
+        The number of outputs.
+    window : int
+        The longest mean, in samples (at least 1).
+    kappa : float, default 3
+        The change's threshold, in noise standard deviations.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> rng = np.random.default_rng(0)
+    >>> held = HeldOffset(1, window=50)
+    >>> noise = 0.002 * rng.standard_normal(200)
+    >>> b = [float(held.at(k, np.array([0.1 + noise[k]]))[0]) for k in range(100)]
+    >>> round(b[-1], 3), round(float(np.std(b[60:])), 4) < 0.0005  # the mean, not the noise
+    (0.1, True)
+    >>> b = [float(held.at(k, np.array([0.2 + noise[k]]))[0]) for k in range(100, 110)]
+    >>> round(b[-1], 2)  # a step of 0.1: followed
+    0.2
+    >>> quiet = HeldOffset(1, window=50)
+    >>> [float(quiet.at(k, np.array([0.01 * k]))[0]) for k in range(3)]  # no noise: the bias
+    [0.0, 0.01, 0.02]
+    """
+
+    def __init__(self, p: int, window: int, kappa: float = 3.0) -> None:
+        self.p, self.window, self.kappa = p, max(int(window), 1), float(kappa)
+        self.level = NoiseLevel(p)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the samples seen."""
+        self.level.reset()
+        self.mean = np.zeros(self.p)
+        self.count = np.zeros(self.p)
+        self.side = np.zeros(self.p)
+        self._k: int | None = None
+        self._before: tuple[Any, ...] = self._state()
+
+    def _state(self) -> tuple[Any, ...]:
+        lv = self.level
+        return (
+            lv._last.copy(),
+            lv._d.copy(),
+            lv._n,
+            lv.sigma.copy(),
+            self.mean.copy(),
+            self.count.copy(),
+            self.side.copy(),
+        )
+
+    def _restore(self, state: tuple[Any, ...]) -> None:
+        lv = self.level
+        last, d, n, sigma, mean, count, side = state
+        lv._last[:], lv._d[:], lv._n, lv.sigma = last, d, n, sigma.copy()
+        self.mean[:], self.count[:], self.side[:] = mean, count, side
+
+    def at(self, k: int, bias: FloatArray) -> FloatArray:
+        """Step ``k``'s offset, given its bias.
+
+        Parameters
+        ----------
+        k : int
+            The step (the controller's sample count).
+        bias : ndarray, shape (p,)
+            ``y(k) − C x̂(k)`` (not finite: the estimate is kept).
+
+        Returns
+        -------
+        ndarray, shape (p,)
+            The offset per output (a copy).
+        """
+        if k == self._k:
+            self._restore(self._before)
+        else:
+            self._k, self._before = k, self._state()
+        if not np.all(np.isfinite(bias)):
+            return self.mean.copy()
+        sigma = self.level.update(bias)
+        for i in range(self.p):
+            b, n = float(bias[i]), self.count[i]
+            e = b - self.mean[i]
+            thr = self.kappa * float(sigma[i])
+            s = 0.0 if abs(e) <= thr else (1.0 if e > 0 else -1.0)
+            if n == 0 or thr == 0.0 or (s != 0.0 and s == self.side[i]):
+                self.mean[i], self.count[i], self.side[i] = b, 1.0, 0.0
+            else:
+                n = min(n + 1.0, self.window)
+                self.mean[i] += e / n
+                self.count[i], self.side[i] = n, s
+        return self.mean.copy()
+
+
+__all__ = ["HeldOffset", "NoiseHold", "NoiseLevel"]

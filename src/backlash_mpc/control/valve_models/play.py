@@ -825,7 +825,7 @@ class PlayOperator(ValveModel):
             if q is not None:
                 self.fast_convex = pair(fast, q, "hybrid_convex")
 
-    def select_kernel(self, mpc: Any, fast: Any) -> Any:
+    def select_kernel(self, mpc: Any, fast: Any, y: FloatArray) -> Any:
         """The convex case's kernel or the mixed-integer one; with a measured position the
         gaps are worked out here and put into θ (the kernel tracks them only from ``d̂``).
 
@@ -835,6 +835,8 @@ class PlayOperator(ValveModel):
             The controller.
         fast : object or None
             The hybrid's compiled step.
+        y : ndarray, shape (p,)
+            The step's measurement.
 
         Returns
         -------
@@ -845,7 +847,8 @@ class PlayOperator(ValveModel):
         if self.measured_position:  # the gaps from the readback: here, into θ
             self.c_before = mpc._c
             self.gaps(mpc)
-            mpc._theta[mpc._sl_extra] = self.xtheta
+            e0 = mpc._sl_extra.start  # (its own block first: a stiction tail's follows)
+            mpc._theta[e0 : e0 + len(self.xtheta)] = self.xtheta
             convex = self.convex is not None and self.convex_now(mpc)
         elif self.convex is not None:  # tracked: the gaps are d̂, the box decides
             ul = mpc._u.tolist()

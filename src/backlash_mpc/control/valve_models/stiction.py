@@ -87,7 +87,9 @@ from ..._validation import FloatArray, as_vector
 from ...errors import ValidationError
 from ..hybrid_plan import HOLD_TOLERANCE
 from ..problem import RowBuilder
+from ..tuning import SETTLED_TAIL
 from .base import KernelPart
+from .noise_hold import HeldOffset
 from .play import _C, _DOWN, _UP, PlayOperator, take_measured_position
 
 MARGIN = 1e-5  # the slip's margin beyond f_s, relative to the command range
@@ -149,7 +151,12 @@ class StictionOperator(PlayOperator):
         pair reaches every position; 1: the valve can move at all).
     settled_tail : int, default 0
         Samples past the prediction horizon that the last predicted sample's output error
-        is counted for (:meth:`output_weight`; ``tuning.settled_tail``).
+        is counted for (:meth:`cost_blocks`; ``tuning.settled_tail``).
+    slip_margin : array_like, shape (m,), optional
+        How far past ``f̂_s`` a planned slip's command goes, per valve (``≥ 0``): the static
+        band's uncertainty, so that a valve whose ``f_s`` is up to ``f̂_s + slip_margin``
+        slips where the plan says; at least the built-in margin ``μ``, at most ``f̂_s``
+        (default: ``μ``). Used on stick-slip valves (``f̂_s > f̂_d``) only.
 
     Raises
     ------
@@ -188,6 +195,7 @@ class StictionOperator(PlayOperator):
         case_moves: int | None = None,
         slips_in_move_limit: int = 2,
         settled_tail: int = 0,
+        slip_margin: Any = None,
     ) -> None:
         f_s = as_vector("stiction_static_estimate", stiction_static, None, minimum=0.0)
         f_d = as_vector("stiction_dynamic_estimate", stiction_dynamic, len(f_s), minimum=0.0)
@@ -217,6 +225,10 @@ class StictionOperator(PlayOperator):
         if not isinstance(settled_tail, (int, np.integer)) or settled_tail < 0:
             raise ValidationError("settled_tail", "a whole number of samples >= 0", settled_tail)
         self.settled_tail = int(settled_tail)
+        self.offset: HeldOffset | None = None  # the tail's held offset (made at the first step)
+        self.slip_margin = (
+            None if slip_margin is None else as_vector("slip_margin", slip_margin, len(f_s), minimum=0.0)
+        )
 
     def configure(self, mpc: Any) -> None:
         """The bands' checks (``f̂_s`` below half the command range), the margin ``μ``, a move
@@ -251,6 +263,9 @@ class StictionOperator(PlayOperator):
         fs, fd, crange = self.stiction_static, self.stiction_dynamic, cmax - cmin
         with np.errstate(invalid="ignore"):  # (infinite limits: refused by the checks below)
             self.margin = np.where(fs > 0, np.minimum(MARGIN * crange, fs - fd), 0.0)
+        if self.slip_margin is not None:  # the band's uncertainty, on the stick-slip valves
+            wider = np.minimum(np.maximum(self.margin, self.slip_margin), fs)
+            self.margin = np.where(fs > fd, wider, self.margin)
         # the valve cannot move less than its smallest slip: a move limit below it is raised to it
         least = self.slips_in_move_limit * (fs - fd) + self.margin
         mpc.move_max = np.where(fs > 0, np.maximum(mpc.move_max, least), mpc.move_max)
@@ -264,24 +279,79 @@ class StictionOperator(PlayOperator):
         self.blocked[asked:, fs > fd] = False
         self.preload = self.move_penalty == "command" or bool(np.any(np.isfinite(self.command_rate_max)))
 
-    def output_weight(self, mpc: Any) -> FloatArray:
-        """``Q`` on every predicted sample, the last one's counted ``1 + settled_tail`` times:
-        past a horizon that lasts until the plant settles, the last sample is where the held
-        positions leave the outputs, and a held valve keeps them there.
+    def cost_blocks(self, mpc: Any, lay: Any, nth: int) -> list[tuple[FloatArray, FloatArray, FloatArray]]:
+        """The settled tail: the last predicted sample's output error counted ``settled_tail``
+        samples more, with the held offset (θ's ``held_offset``, :class:`~.noise_hold.HeldOffset`)
+        in the place of the bias: past a horizon that lasts until the plant settles, the last
+        sample is where the held positions leave the outputs, and a held valve keeps them
+        there. None without the tail.
 
         Parameters
         ----------
         mpc : HybridMPC
             The controller.
+        lay : dict
+            θ's blocks.
+        nth : int
+            The size of θ.
 
         Returns
         -------
-        ndarray, shape (P, p)
-            The weight per sample and output.
+        list of (L, Mθ, w)
+            The tail's block, or none.
         """
-        w = np.tile(mpc.Q, (mpc.P, 1))
-        w[-1] *= 1.0 + self.settled_tail
-        return w
+        if not self.settled_tail:
+            return []
+        p = mpc._p
+        Mt = np.zeros((p, nth))
+        Mt[:, lay["x"]] = mpc._CPhi[-p:]
+        Mt[:, lay["u"]] = mpc._CGu[-p:]
+        Mt[:, lay["held_offset"]] = np.eye(p)
+        Mt[:, lay["r"]] = -np.eye(p)
+        return [(mpc._G[-p:], Mt, self.settled_tail * np.asarray(mpc.Q, dtype=float))]
+
+    def plan_cost(self, mpc: Any, y_pred: FloatArray, setpoint: FloatArray, measurement: FloatArray) -> float:
+        """The settled tail of a plan (:meth:`cost_blocks`): its last predicted outputs with the
+        held offset this step would take in the place of the measurement's bias.
+
+        Parameters
+        ----------
+        mpc : HybridMPC
+            The controller.
+        y_pred : ndarray, shape (P, p)
+            The plan's predicted outputs (with the measurement's bias).
+        setpoint : ndarray, shape (p,)
+            The setpoints.
+        measurement : ndarray, shape (p,)
+            The measured outputs.
+
+        Returns
+        -------
+        float
+        """
+        if not self.settled_tail:
+            return 0.0
+        bias = measurement - mpc._C @ mpc._x
+        e = y_pred[-1] - bias + self.held_offset(mpc, bias) - setpoint
+        return float(np.sum(self.settled_tail * np.asarray(mpc.Q, dtype=float) * e * e))
+
+    def held_offset(self, mpc: Any, bias: FloatArray) -> FloatArray:
+        """This step's held offset (:class:`~.noise_hold.HeldOffset`) for the output bias ``bias``.
+
+        Parameters
+        ----------
+        mpc : HybridMPC
+            The controller.
+        bias : ndarray, shape (p,)
+            ``y(k) − C x̂(k)``.
+
+        Returns
+        -------
+        ndarray, shape (p,)
+        """
+        if self.offset is None:
+            self.offset = HeldOffset(mpc._p, max(self.settled_tail // SETTLED_TAIL, 1))
+        return self.offset.at(mpc._k, bias)
 
     def irv_weight(self, mpc: Any) -> FloatArray:
         """``S`` on the moves asked for, the last of them moved to the last planned move: the
@@ -333,7 +403,52 @@ class StictionOperator(PlayOperator):
         list of (str, int)
             ``last_command``, of the number of sticky valves.
         """
-        return [("last_command", len(self.bl))]
+        blocks = [("last_command", len(self.bl))]
+        if self.settled_tail:
+            blocks.append(("held_offset", mpc._p))
+        return blocks
+
+    def parameters(self, mpc: Any) -> FloatArray:
+        """This step's part of θ: the last commands (:meth:`gaps`), and with the settled tail the
+        held offset.
+
+        Parameters
+        ----------
+        mpc : HybridMPC
+            The controller.
+
+        Returns
+        -------
+        ndarray
+        """
+        self.gaps(mpc)
+        if not self.settled_tail:
+            return self.xtheta
+        bias = mpc._theta[mpc._sl_y] - mpc._C @ mpc._x
+        return np.concatenate([self.xtheta, self.held_offset(mpc, bias)])
+
+    def select_kernel(self, mpc: Any, fast: Any, y: FloatArray) -> Any:
+        """The play operator's choice (the kernel tracks the last command, or θ's block is
+        worked out here from a measured position); with the settled tail the held offset is
+        put into θ here.
+
+        Parameters
+        ----------
+        mpc : HybridMPC
+            The controller.
+        fast : object or None
+            The compiled step.
+        y : ndarray, shape (p,)
+            The step's measurement.
+
+        Returns
+        -------
+        object or None
+        """
+        fast = super().select_kernel(mpc, fast, y)
+        if fast is not None and self.settled_tail:
+            mpc._theta[mpc._lay["held_offset"]] = self.held_offset(mpc, y - mpc._C @ mpc._x)
+        return fast
 
     def rows(self, mpc: Any, qp: Any) -> None:
         """Add the row block ``"stiction"``: the modes (stuck, slip up, slip down) and the
@@ -435,6 +550,8 @@ class StictionOperator(PlayOperator):
             Empty (the kernel tracks the valve from the command and the position).
         """
         self.xtheta = np.zeros(len(self.bl))
+        if self.offset is not None:
+            self.offset.reset()
         self.last_numpy: tuple[Any, ...] | None = None
         mpc._kernel_out = None
         return np.zeros(0)
