@@ -83,8 +83,10 @@ class HybridMPC(MPC):
     settled_tail : bool, default False
         With the stick-slip planning: count the last predicted sample's output error for
         ``tuning.settled_tail`` samples more (five settling times): the offset a held
-        stick-slip valve leaves is then weighed against the pulse that would correct it.
-        Better without measurement noise, worse with it (``docs/design.md``).
+        stick-slip valve leaves is then weighed against the pulse that would correct it, the
+        offset taken from a noise-aware mean of the output bias
+        (:class:`~.valve_models.noise_hold.HeldOffset`). Better without measurement noise; not
+        on the noisy, identified ``stiction`` study (``docs/design.md``).
     slip_margin : array_like, shape (m,), optional
         With the stiction rule: how far past ``f̂_s`` a planned slip's command goes, per
         valve (the static band's uncertainty: a valve whose ``f_s`` is up to

@@ -459,7 +459,8 @@ def build_hybrid(
         case's horizons and a move limit of one slip.
     settled_tail : bool, default False
         With the stick-slip planning, count the offset a held stick-slip valve leaves for five
-        settling times past the horizon (``HybridMPC``; better without measurement noise).
+        settling times past the horizon (``HybridMPC``; better without measurement noise, not on
+        the noisy ``stiction`` study).
     slip_margin : float or array_like, shape (m,), optional
         With the stiction rule, how far past ``f̂_s`` a planned slip's command goes (the
         static band's uncertainty; ``HybridMPC``). With ``strategies.identify`` the fit's

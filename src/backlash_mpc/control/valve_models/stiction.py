@@ -44,14 +44,18 @@ position, the prediction horizon is raised to the time the outputs take to settl
 2 %) after a step of a stick-slip valve: past the case's horizon the cost counts where the
 plant settles with the planned positions held. With the settled tail (``settled_tail``, off by
 default) the last sample's error, the offset the held positions leave, is counted five
-settling times more (:meth:`StictionOperator.output_weight`).
+settling times more, in a residual block of its own whose output bias is the noise-aware held
+offset (:meth:`StictionOperator.cost_blocks`, :class:`~.noise_hold.HeldOffset`; θ's block
+``held_offset``, put there before the kernel runs).
 
 **The break-away boundary.** The rule is discontinuous at ``|c − v| = f_s``: the valve sticks
 *at* the band and slips only beyond it. A mixed-integer problem can only write closed sets,
 so the slip rows ask for ``|g⁻| ≥ f_s + μ`` with the margin ``μ = min(10⁻⁵ (c_max − c_min),
 f_s − f_d)``: every planned slip clears the band by ``μ``, well above DAQP's primal tolerance
 (10⁻⁶), and commands in the open sliver ``(f_s, f_s + μ)`` are not planned. With ``f_s = f_d``
-the margin is 0: at the boundary both modes give the same position. A stuck step sends the
+the margin is 0: at the boundary both modes give the same position. With estimated bands
+``slip_margin`` widens it on the stick-slip valves (at most ``f̂_s``): a valve whose ``f_s`` is up
+to ``f̂_s + slip_margin`` then breaks away where the plan says. A stuck step sends the
 last command (or, with a command rate limit or the ``"command"`` penalty, where the valve may
 pre-load its command within the band, the planned one clipped into ``v ± (f_s − μ)``); the
 position the controller takes as its state is always the rule applied to the command sent.
