@@ -178,9 +178,10 @@ class SolverOptions:
         (``backlash_mpc.fast.bnb.search``: the root's relaxation rounded as a first
         incumbent, else a dive, then best first on a bound that takes the binaries'
         regularisation back, branching by pseudo-costs the controller keeps learning, each
-        node a relaxation solved by DAQP, warm from its parent's working set). Ours needs numba and DAQP's C path; without them the
-        adapter keeps DAQP's (its ``branch_and_bound`` attribute says which runs). Ours has no
-        time limit of its own (``time_limit`` bounds each relaxation) and no suboptimality.
+        node a relaxation solved by DAQP, warm from its parent's working set). Ours needs
+        numba and DAQP's C path; without them the adapter keeps DAQP's (its
+        ``branch_and_bound`` attribute says which runs). Ours has no time limit of its own
+        (``time_limit`` bounds each relaxation) and no suboptimality.
 
     Raises
     ------
