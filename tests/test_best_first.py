@@ -223,3 +223,32 @@ def test_the_kernels_file_names_the_digest_of_the_parts_it_compiles_in() -> None
     here = Path(kernel.__file__).parent
     digest = hashlib.sha256((here / "capi.py").read_bytes() + (here / "bnb.py").read_bytes()).hexdigest()
     assert kernel.PARTS_DIGEST == digest, "update PARTS_DIGEST in fast/kernel.py to " + digest
+
+
+@pytest.mark.xfail(strict=True, reason="known defect of best first (docs/bench/bnb.md, 'The default')")
+def test_the_first_step_of_test_hybrids_instance_320_is_daqps_optimum() -> None:
+    """A wrong optimum found by running ``test_hybrid``'s instances through best first: the
+    first step of its instance 320 (seed 20261215: one valve, ``move_penalty = "command"``,
+    a command rate limit) comes out 3.3e-4 above the optimum (the hold against a move of
+    equal cost to another), compiled and numpy paths alike, with every setting of the search;
+    DAQP's own search and the enumeration agree on the optimum. Strict: passing means fixed."""
+    from test_hybrid import random_case, signal
+
+    rng = np.random.default_rng(20261215)
+    for _ in range(321):
+        case = random_case(rng)
+        sig = [signal(rng, case.model.n_outputs) for _i in range(case.n_warm + 1)]
+    assert case.n_warm == 0
+    objective = {}
+    for name in ("best-first", "daqp"):
+        h = HybridMPC(
+            case.model,
+            case.settings,
+            backlash_estimate=case.d,
+            detect_convex=False,
+            solver_options=SolverOptions(branch_and_bound=name),
+            **case.options,
+        )
+        h.reset(case.u0)
+        objective[name] = h.step(*sig[-1]).objective
+    assert rel_diff(objective["best-first"], objective["daqp"]) <= REL, objective
