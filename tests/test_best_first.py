@@ -231,7 +231,9 @@ def test_the_first_step_of_test_hybrids_instance_320_is_daqps_optimum() -> None:
     first step of its instance 320 (seed 20261215: one valve, ``move_penalty = "command"``,
     a command rate limit) comes out 3.3e-4 above the optimum (the hold against a move of
     equal cost to another), compiled and numpy paths alike, with every setting of the search;
-    DAQP's own search and the enumeration agree on the optimum. Strict: passing means fixed."""
+    DAQP's own search and the enumeration agree on the optimum. The cause: a node's solve moves
+    a binary fixed at its lower bound in DAQP's working set to its upper one
+    (``docs/bench/bnb.md``, "The default"). Strict: passing means fixed."""
     from test_hybrid import random_case, signal
 
     rng = np.random.default_rng(20261215)
