@@ -181,3 +181,33 @@ def test_a_periodic_load_is_projected_out_of_the_pv(kind: str, at_input: bool) -
 
     assert rest(y, period) <= 1.05 * rest(noise, period)
     assert rest(y, 0.0) > 1.05 * rest(y, period)
+
+
+def test_the_static_band_has_the_threshold_parameters_bound_the_others_chi_square() -> None:
+    # f_s is a threshold (the position jumps as f_s crosses a gap of the record), whose
+    # likelihood ratio is not chi-square: its interval takes the candidates within the wider
+    # bound, f_d's and the backlash-equivalent's only those within the chi-square one.
+    from backlash_mpc.sim.valve_profile import (
+        _band_threshold,
+        _bank,
+        _summarise,
+        _threshold,
+        threshold_critical,
+    )
+
+    assert threshold_critical(0.95) > 7.3 and threshold_critical(0.99) > threshold_critical(0.95)
+    thr, wide = _threshold(1.0, 500, 5, 1.0), _band_threshold(1.0, 500, 5, 1.0)
+    assert wide > thr
+    bank = _bank("stiction", np.array([2.0, 2.5]), (0.5,), (0.0,))
+    bank.dfs[:] = 0.01
+    profile = np.array([1.0, (thr + wide) / 2])  # the second candidate: within the wide bound only
+    positions = np.zeros((10, 2))
+    est = _summarise("v", "m", "stiction", bank, profile, thr, positions, 4, top=10.0, band_threshold=wide)
+    assert est.identifiable
+    fs_lo, fs_hi = est.intervals["stiction_static"] or (0.0, 0.0)
+    fd_lo, fd_hi = est.intervals["stiction_dynamic"] or (0.0, 0.0)
+    assert fs_lo < 2.0 and fs_hi > 2.5  # both candidates
+    assert fd_lo < 1.0 < fd_hi < 1.25  # the first only
+    plain = _summarise("v", "m", "stiction", bank, profile, thr, positions, 4, top=10.0)
+    assert (plain.intervals["stiction_static"] or (0.0, 9.0))[1] < 2.5
+

@@ -47,7 +47,10 @@ every process kind and place of the load, each with its own noise model, so that
 interval excludes 0 only where no linear model fits within the bound (the test of the
 stiction model against the linear one, at the intervals' level). The F-test bound on the sum
 of squares is the one of :mod:`backlash_mpc.sim.valve_profile`, with the residuals'
-correlation discounted.
+correlation discounted; ``f_s``'s own interval, and the models and rings admitted to it, take
+the wider bound of a threshold parameter (:func:`~backlash_mpc.sim.valve_profile.threshold_critical`:
+the position jumps as ``f_s`` crosses one of the record's gaps, so its likelihood ratio is not
+χ²), ``f_d``'s and the backlash-equivalent's keep the F-test bound.
 """
 
 from __future__ import annotations
@@ -77,6 +80,7 @@ from .hammerstein_filters import sse as _sse
 from .valve_profile import (
     MIN_SAMPLES,
     ValveEstimate,
+    _band_threshold,
     _Bank,
     _bank,
     _coarse_ratios,
@@ -123,12 +127,14 @@ FINE_GAPS = tuple(float(g) for g in np.linspace(-1.0, 1.0, 7))
 #: Largest dead time tried, in samples.
 MAX_DEAD_TIME = 20
 #: The profile's edges are followed outward (:func:`_edges`): rings of ``f_s`` this share
-#: of the edge apart, ``EDGE_RINGS`` beyond each end of the candidates within the bound and
-#: ``EDGE_INNER`` between them, each on a fine grid of ``f_d/f_s`` and of the initial offset:
-#: the search's candidates cluster at its optimum, so the interval's ends would otherwise be
-#: where the candidates stop, not where the profile crosses the bound.
+#: of the edge apart beyond each end of the candidates within the bound, ``EDGE_BATCH`` at a
+#: time for as long as a batch has a candidate within the bound (at most ``EDGE_RINGS``
+#: rings a side), and ``EDGE_INNER`` between the ends, each on a fine grid of ``f_d/f_s`` and
+#: of the initial offset: the search's candidates cluster at its optimum, so the interval's
+#: ends would otherwise be where the candidates stop, not where the profile crosses the bound.
 EDGE_STEP = 0.02
-EDGE_RINGS = 6
+EDGE_BATCH = 3
+EDGE_RINGS = 24
 EDGE_INNER = 5
 EDGE_RATIOS = tuple(float(x) for x in np.linspace(0.0, 1.0, 21))
 EDGE_GAPS = tuple(float(g) for g in np.linspace(-1.0, 1.0, 9))
@@ -617,6 +623,8 @@ def _fit(
     n_eff = n / correlation_time(resid)
     st = pb.setup(kind, tau, r)
     thr = _threshold(sse, n_eff, m.n_par, float(st.z @ st.z))
+    # f_s is a threshold parameter: its interval has its own, wider bound (threshold_critical)
+    thr_fs = _band_threshold(sse, n_eff, m.n_par, float(st.z @ st.z))
     R = _response(kind, tau, r, pb.noise, v_best[:, None], segs)
     _, gain_b, _ = _sse(st, R, pb.rows, int(d_best))
     # the valve's profile over the models too: each model's profile, its sum of squares
@@ -625,12 +633,12 @@ def _fit(
     for o in models:
         if o is not m:
             scaled = o.table.min(axis=(0, 1)) * np.exp((o.n_par - m.n_par) * np.log(n_eff) / n_eff)
-            if scaled.min() <= thr:
+            if scaled.min() <= thr_fs:
                 bank, V, profile = bank.concat(o.bank), np.hstack([V, o.V]), np.concatenate([profile, scaled])
     # each model within the bound: its profile followed out to where it crosses the bound
     for o in models:
         scale = float(np.exp((o.n_par - m.n_par) * np.log(n_eff) / n_eff))
-        more = _edges(pb, o, scale, thr, 0.75 * span)
+        more = _edges(pb, o, scale, thr_fs, 0.75 * span)
         if more is not None:
             bank, V = bank.concat(more[0]), np.hstack([V, more[1]])
             profile = np.concatenate([profile, more[2]])
@@ -640,11 +648,11 @@ def _fit(
     zero.dfs[:] = 0.0
     for sse_lin, n_par in _linear_models(pb, kinds, period):
         scaled_lin = sse_lin * float(np.exp((n_par - m.n_par) * np.log(n_eff) / n_eff))
-        if scaled_lin <= thr:
+        if scaled_lin <= thr_fs:
             bank, V = bank.concat(zero), np.hstack([V, c[:, None]])
             profile = np.concatenate([profile, [scaled_lin]])
     pb.use(m.noise)
-    valve = _summarise(name, METHOD, "stiction", bank, profile, thr, V, rev)
+    valve = _summarise(name, METHOD, "stiction", bank, profile, thr, V, rev, band_threshold=thr_fs)
     linear = float(sub[:, :, m.bank.fs == 0].min())
     process = _process(
         kind, shapes, sub, thr, int(i_best), int(d_best), float(gain_b[0]), dt, pb.noise, sse, st
@@ -705,16 +713,34 @@ def _edges(
     if not np.any(ok):
         return None
     lo, hi = float(o.bank.fs[ok].min()), float(o.bank.fs[ok].max())
-    steps = EDGE_STEP * np.arange(1, EDGE_RINGS + 1)
-    f_values = np.concatenate([lo * (1 - steps), hi * (1 + steps), np.linspace(lo, hi, EDGE_INNER + 2)[1:-1]])
-    f_values = np.unique(f_values[(f_values > 0) & (f_values < top)])
-    bank = _bank("stiction", f_values, EDGE_RATIOS, EDGE_GAPS)
-    bank.dfs[:] = EDGE_STEP * bank.fs  # the rings' own spacing, not the neighbours' in this bank
     shapes = [i for i in range(len(o.shapes)) if o.table[i].min() * scale <= thr]
     delays = [d for d in range(pb.dmax + 1) if o.table[:, d].min() * scale <= thr]
     pb.use(o.noise)
-    table, V, _, _ = pb.evaluate(bank, o.kind, o.shapes, shapes, delays)
-    return bank, V, table.min(axis=(0, 1)) * scale
+    found: list[tuple[_Bank, FloatArray, FloatArray]] = []
+
+    def rings(f_values: FloatArray) -> bool:
+        """Evaluate these rings; whether one of their candidates is within the bound."""
+        f_values = np.unique(f_values[(f_values > 0) & (f_values < top)])
+        if f_values.size == 0:
+            return False
+        bank = _bank("stiction", f_values, EDGE_RATIOS, EDGE_GAPS)
+        bank.dfs[:] = EDGE_STEP * bank.fs  # the rings' own spacing, not the neighbours' in this bank
+        table, V, _, _ = pb.evaluate(bank, o.kind, o.shapes, shapes, delays)
+        found.append((bank, V, table.min(axis=(0, 1)) * scale))
+        return bool(np.any(found[-1][2] <= thr))
+
+    rings(np.linspace(lo, hi, EDGE_INNER + 2)[1:-1])
+    for end, sign in ((lo, -1.0), (hi, 1.0)):
+        for first in range(1, EDGE_RINGS + 1, EDGE_BATCH):
+            k = np.arange(first, min(first + EDGE_BATCH, EDGE_RINGS + 1))
+            if not rings(end * (1 + sign * EDGE_STEP * k)):
+                break
+    if not found:
+        return None
+    bank = found[0][0]
+    for more in found[1:]:
+        bank = bank.concat(more[0])
+    return bank, np.hstack([f[1] for f in found]), np.concatenate([f[2] for f in found])
 
 
 def _process(

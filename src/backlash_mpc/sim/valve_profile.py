@@ -412,6 +412,42 @@ def _threshold(sse_min: float, n_res: float, n_par: int, scale: float) -> float:
     return sse_min * (1 + f / dof) + 1e-20 * max(scale, 1.0)
 
 
+def threshold_critical(level: float = LEVEL) -> float:
+    """The critical value of the likelihood-ratio statistic of a threshold parameter.
+
+    The stiction rule's static band ``f_s`` is a threshold: the valve moves where the
+    command's distance from it exceeds ``f_s``, so the position, and the fit's residual,
+    jump as ``f_s`` crosses one of the record's gaps. Such a parameter's likelihood ratio is
+    not asymptotically χ² with one degree of freedom; for a threshold regression it tends
+    to a law with ``P(ξ ≤ x) = (1 − e^(−x/2))²`` (Hansen, "Sample splitting and threshold
+    estimation", Econometrica 68, 2000), whose quantile at ``level`` is returned
+    (7.35 at 95 %, against χ²'s 3.84). The other parameters' intervals keep the χ² bound.
+
+    Parameters
+    ----------
+    level : float, default :data:`LEVEL`
+        The confidence level, in (0, 1).
+
+    Returns
+    -------
+    float
+
+    Examples
+    --------
+    >>> round(threshold_critical(0.95), 2), round(threshold_critical(0.90), 2)
+    (7.35, 5.94)
+    """
+    return float(-2.0 * np.log(1.0 - np.sqrt(level)))
+
+
+def _band_threshold(sse_min: float, n_res: float, n_par: int, scale: float) -> float:
+    """The bound on the SSE for ``f_s``'s interval: as :func:`_threshold`, with the
+    threshold parameter's critical value (:func:`threshold_critical`) in place of the F
+    quantile."""
+    dof = max(n_res - n_par, 1.0)
+    return sse_min * (1 + threshold_critical() / dof) + 1e-20 * max(scale, 1.0)
+
+
 def _summarise(
     name: str,
     method: str,
@@ -422,24 +458,27 @@ def _summarise(
     positions: FloatArray,
     reversals: int,
     top: float | None = None,
+    band_threshold: float | None = None,
 ) -> ValveEstimate:
     """The estimate from a profile over ``bank``: the best candidate, the intervals over the
-    accepted ones (``profile ≤ threshold``), or not identifiable where an accepted candidate
+    accepted ones (``profile ≤ threshold``; for ``f_s`` ``profile ≤ band_threshold`` where
+    given, see :func:`threshold_critical`), or not identifiable where an accepted candidate
     lies at the grid's ``top`` (default the bank's largest ``f_s``; a bank thinned to the
     candidates near the optimum must pass the grid's own)."""
     best = int(np.argmin(profile))
-    accepted = profile <= threshold
+    band = profile <= (threshold if band_threshold is None else max(band_threshold, threshold))
     names = ["backlash"] if valve_model == "backlash" else ["backlash", "stiction_static", "stiction_dynamic"]
     values: dict[str, float | None] = {}
     intervals: dict[str, tuple[float, float] | None] = {}
     lows: dict[str, float] = {}
     for q in names:
+        accepted = band if q == "stiction_static" else profile <= threshold
         cell_lo, cell_hi = bank.cell(q)
         lows[q] = float(cell_lo[accepted].min())
         values[q] = float(bank.quantity(q)[best])
         intervals[q] = (lows[q], float(cell_hi[accepted].max()))
     top = float(bank.fs.max()) if top is None else top
-    if np.any(accepted & (bank.fs >= top)):  # the interval reaches the grid's top
+    if np.any(band & (bank.fs >= top)):  # the interval reaches the grid's top
         lower = {q: lows[q] for q in names if q != "stiction_dynamic"}
         return ValveEstimate(
             name,
