@@ -387,7 +387,12 @@ def test_identify_fits_the_stiction_rule_for_the_hybrid() -> None:
     d̂."""
     import dataclasses
 
-    from backlash_mpc.workflow.runner import _hybrid_bands_identified, identify_from_run, simulate_scenario
+    from backlash_mpc.workflow.runner import (
+        _hybrid_bands_identified,
+        _identified,
+        identify_from_run,
+        simulate_scenario,
+    )
 
     scenario = dataclasses.replace(_stiction_scenario(), identify="outputs", steps=250)
     recorded = simulate_scenario(scenario, "standard")
@@ -401,6 +406,11 @@ def test_identify_fits_the_stiction_rule_for_the_hybrid() -> None:
     hi = fit.intervals["stiction_static"][1]
     margin = with_bands.strategy_options["hybrid"]["slip_margin"]
     assert margin[0] == pytest.approx(max(hi - f_s[0], 0.0)) and margin[0] > 0.0
+    # the steam valve has no stiction: its fit's interval of f_s reaches 0, so it is an
+    # ordinary input for the hybrid (it would be a stick-slip valve of f̂_s > 0 otherwise)
+    steam = _identified(scenario, recorded, "outputs", "stiction").estimates[1]
+    assert steam.intervals["stiction_static"][0] <= 0.0 < steam.values["stiction_static"]
+    assert f_s[1] == 0.0 and f_d[1] == 0.0 and record["steam.stiction_static"] == 0.0
     assert abs(f_s[0] - 0.025) < 0.005 and abs(f_d[0] - 0.0125) < 0.005, (f_s, f_d)
     assert 0.0125 <= d_hat[0] + 1e-3 and d_hat[0] <= 0.025 + 1e-3  # (a backlash-equivalent)
 

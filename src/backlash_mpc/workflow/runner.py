@@ -463,14 +463,19 @@ def _hybrid_bands_identified(scenario: Scenario, result: SimulationResult) -> tu
     """The stiction bands ``f̂_s, f̂_d`` fitted to the recorded run (``identify = "outputs"`` or
     ``"position"``, with the stiction model) as the ``hybrid``'s own options, so that its
     stiction rule plans with them (the other strategies keep the backlash fit's ``d̂``); a valve
-    the record cannot identify gets 0 (an ordinary input). Returns the scenario and the
+    the record cannot identify, or whose ``f_s`` interval reaches 0 (the record does not show
+    that it sticks), gets 0 (an ordinary input), and planned slips clear the interval
+    (:func:`_slip_margin`). Returns the scenario and the
     record (``NAME.stiction_static``, ``NAME.stiction_dynamic`` per valve)."""
     found = _identified(scenario, result, scenario.identify, "stiction")
     m = len(found.estimates)
     f_s, f_d, slack = np.zeros(m), np.zeros(m), np.zeros(m)
     record: dict[str, Any] = {}
     for j, est in enumerate(found.estimates):
-        if est.identifiable and est.values.get("stiction_static") is not None:
+        static = est.intervals.get("stiction_static")
+        if static is not None and static[0] <= 0.0:
+            pass  # the record does not show that it sticks (the interval reaches 0): an ordinary input
+        elif est.identifiable and est.values.get("stiction_static") is not None:
             f_s[j] = float(est.values["stiction_static"])
             f_d[j] = min(float(est.values.get("stiction_dynamic") or 0.0), f_s[j])
             slack[j] = _slip_margin(
