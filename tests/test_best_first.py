@@ -225,15 +225,16 @@ def test_the_kernels_file_names_the_digest_of_the_parts_it_compiles_in() -> None
     assert kernel.PARTS_DIGEST == digest, "update PARTS_DIGEST in fast/kernel.py to " + digest
 
 
-@pytest.mark.xfail(strict=True, reason="known defect of best first (docs/bench/bnb.md, 'The default')")
 def test_the_first_step_of_test_hybrids_instance_320_is_daqps_optimum() -> None:
     """A wrong optimum found by running ``test_hybrid``'s instances through best first: the
     first step of its instance 320 (seed 20261215: one valve, ``move_penalty = "command"``,
-    a command rate limit) comes out 3.3e-4 above the optimum (the hold against a move of
+    a command rate limit) came out 3.3e-4 above the optimum (the hold against a move of
     equal cost to another), compiled and numpy paths alike, with every setting of the search;
-    DAQP's own search and the enumeration agree on the optimum. The cause: a node's solve moves
-    a binary fixed at its lower bound in DAQP's working set to its upper one
-    (``docs/bench/bnb.md``, "The default"). Strict: passing means fixed."""
+    DAQP's own search and the enumeration agree on the optimum. The cause: a node's solve moved
+    a binary fixed at its lower bound in DAQP's working set to its upper one; the search now
+    checks every node's fixed binaries and solves a node again with their bounds narrowed
+    where one moved (``docs/bench/bnb.md``, "The default"). Before that fix this test failed
+    (10.700560 against 10.697025)."""
     from test_hybrid import random_case, signal
 
     rng = np.random.default_rng(20261215)

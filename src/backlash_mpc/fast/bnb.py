@@ -222,6 +222,75 @@ def _branch(
 
 
 @_jit
+def _flipped(
+    sense: np.ndarray,
+    bins: np.ndarray,
+    fixed: np.ndarray,
+    xr: np.ndarray,
+    lo: np.ndarray,
+    up: np.ndarray,
+    itol: float,
+    solved: bool,
+) -> bool:
+    """A fixed binary that DAQP's solve left off its fixed bound: no longer active at that
+    side in the working set, or (``solved``: a point came back) its value not the bound's.
+    (DAQP may move an immutable bound to the other side of the same variable: the node solved
+    is then not the one asked for.)"""
+    for k in range(bins.shape[0]):
+        if fixed[k] < 0:
+            continue
+        i = bins[k]
+        if lo[i] >= up[i]:
+            continue
+        at_lower = fixed[k] == 0
+        if not sense[i] & 1 or bool(sense[i] & 2) != at_lower:
+            return True
+        if solved and abs(xr[i] - (lo[i] if at_lower else up[i])) > itol:
+            return True
+    return False
+
+
+@_jit
+def _narrowed(
+    sI: np.ndarray,
+    rres: np.ndarray,
+    sense: np.ndarray,
+    wsi: np.ndarray,
+    bins: np.ndarray,
+    fixed: np.ndarray,
+    lo: np.ndarray,
+    up: np.ndarray,
+    bl: np.ndarray,
+    bu: np.ndarray,
+) -> tuple[int, float, int, float]:
+    """The node solved again from a cold start with each fixed binary's bounds narrowed to
+    within 1e-10 of its value (DAQP refuses equal bounds on a plain bound), so that no solve
+    can move it; the bounds put back (and DAQP told) after. Returns :func:`_relaxation`'s
+    four, or ``UPDATE_FAILED``."""
+    w = 1e-10
+    for k in range(bins.shape[0]):
+        i = bins[k]
+        if fixed[k] >= 0 and lo[i] < up[i]:
+            if fixed[k] == 0:
+                bu[i] = lo[i] + w
+            else:
+                bl[i] = up[i] - w
+    out = (UPDATE_FAILED, np.nan, 0, 0.0)
+    if _cold(sI, sense, wsi, bins, fixed):
+        uf: int = c_update(sI[S_UPDATE], np.int32(_UPDATE_VD), sI[S_WORK], sI[S_QP])  # type: ignore[call-arg]
+        if uf >= 0 or uf == -6:
+            out = _relaxation(sI, rres, 0)
+    for k in range(bins.shape[0]):
+        i = bins[k]
+        bl[i] = lo[i]
+        bu[i] = up[i]
+    uf = c_update(sI[S_UPDATE], np.int32(_UPDATE_VD), sI[S_WORK], sI[S_QP])  # type: ignore[call-arg]
+    if uf < 0 and uf != -6:
+        return UPDATE_FAILED, np.nan, 0, 0.0
+    return out
+
+
+@_jit
 def _rounded(
     sI: np.ndarray,
     rres: np.ndarray,
@@ -389,6 +458,13 @@ def search(
             if flag != 1 and flag != 2 and flag != -1:
                 sset[sI[S_FVB]] = fvb0
                 return flag, np.nan, nodes, iters, t
+        if _flipped(sense, bins, fixed, xr, lo, up, itol, flag != -1):
+            flag, fval, it, dt = _narrowed(sI, rres, sense, wsi, bins, fixed, lo, up, bl, bu)
+            iters += it
+            t += dt
+            if flag != 1 and flag != 2 and flag != -1:
+                sset[sI[S_FVB]] = fvb0
+                return flag, np.nan, nodes, iters, t
         if seqs[node] == 0:
             _save(rootws, sense, wsi, WS, sI)
         if flag == -1:  # infeasible
@@ -474,6 +550,10 @@ def search(
                 n_open += 1
         if seqs[node] == 0 and rounding and not found:
             flag, fval, it, dt = _rounded(sI, rres, sense, wsi, bins, fixed, xr, lo, up, fvb0, sset)
+            if flag != UPDATE_FAILED and _flipped(sense, bins, fixed, xr, lo, up, itol, flag != -1):
+                flag, fval, it2, dt2 = _narrowed(sI, rres, sense, wsi, bins, fixed, lo, up, bl, bu)
+                it += it2
+                dt += dt2
             last = -1
             nodes += 1
             iters += it

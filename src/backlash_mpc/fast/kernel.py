@@ -65,7 +65,7 @@ from .capi import _jit, c_solve, c_update
 
 #: sha256 of :mod:`.capi` and :mod:`.bnb` (in that order): numba's disk cache keys these kernels
 #: on this file alone, so a change there must change this line (a test checks it)
-PARTS_DIGEST = "a4b8ce9790a160f9d01ae0330733cad7f39a62e245bb6f4245a11571c9f8e214"
+PARTS_DIGEST = "f12b04db5f8d9d514c0c29ead227f993da9cc2b445cf3b300b3e4c8167b1403a"
 
 HOLD_TOLERANCE = 1e-9  # (the hybrid's: a first move at most this large is a hold)
 
