@@ -102,7 +102,7 @@ def test_no_reference_to_documents_outside_the_repository():
     paths = [p for p in paths if "_build" not in p.parts and "auto_tutorials" not in p.parts]
     for path in paths:
         text = path.read_text(encoding="utf-8")
-        for needle in ("DESIGN.md", "DESIGN §", "../shared", "shared/DESIGN"):
+        for needle in ("DESIGN.md", "DESIGN §", "../shared", "shared/DESIGN", "/work/shared"):
             assert needle not in text, f"{path.relative_to(ROOT)} cites {needle!r}"
 
 
