@@ -404,11 +404,15 @@ def correlation_time(residuals: FloatArray, max_lag: int = 50) -> float:
     return max(1.0, float(np.mean(taus))) if taus else 1.0
 
 
-def _threshold(sse_min: float, n_res: float, n_par: int, scale: float) -> float:
+def _threshold(
+    sse_min: float, n_res: float, n_par: int, scale: float, critical: float | None = None
+) -> float:
+    """The bound on the SSE of an interval: the F quantile at :data:`LEVEL`, or ``critical``
+    in its place (:func:`_band_threshold`)."""
     from scipy import stats
 
     dof = max(n_res - n_par, 1.0)
-    f = float(stats.f.ppf(LEVEL, 1, dof))
+    f = float(stats.f.ppf(LEVEL, 1, dof)) if critical is None else critical
     return sse_min * (1 + f / dof) + 1e-20 * max(scale, 1.0)
 
 
@@ -444,8 +448,7 @@ def _band_threshold(sse_min: float, n_res: float, n_par: int, scale: float) -> f
     """The bound on the SSE for ``f_s``'s interval: as :func:`_threshold`, with the
     threshold parameter's critical value (:func:`threshold_critical`) in place of the F
     quantile."""
-    dof = max(n_res - n_par, 1.0)
-    return sse_min * (1 + threshold_critical() / dof) + 1e-20 * max(scale, 1.0)
+    return _threshold(sse_min, n_res, n_par, scale, threshold_critical())
 
 
 def _summarise(
