@@ -381,11 +381,10 @@ def stiction_horizons(
     >>> stiction_horizons(model, np.array([0.05]), np.array([0.05]), 1, 20)  # backlash: as asked
     {}
     """
-    sticky = np.flatnonzero(f_s > f_d)
-    if not sticky.size or not isinstance(control, int) or not isinstance(prediction, int):
+    if not isinstance(control, int) or not isinstance(prediction, int) or not np.any(f_s > f_d):
         return {}
     out: dict[str, int] = {}
-    settle = settling_samples(model, sticky)
+    settle = _sticky_settling(model, f_s, f_d)
     P = prediction if settle is None else max(prediction, settle)
     if P > prediction:
         out["prediction_horizon"] = P
@@ -426,9 +425,15 @@ def settled_tail(model: Any, f_s: FloatArray, f_d: FloatArray) -> int:
     >>> settled_tail(model, fs, np.array([0.02])), settled_tail(model, fs, fs)  # stick-slip, backlash
     (215, 0)
     """
-    sticky = np.flatnonzero(f_s > f_d)
-    settle = settling_samples(model, sticky) if sticky.size else None
+    settle = _sticky_settling(model, f_s, f_d)
     return 0 if settle is None else SETTLED_TAIL * settle
+
+
+def _sticky_settling(model: Any, f_s: FloatArray, f_d: FloatArray) -> int | None:
+    """:func:`settling_samples` after a step of the stick-slip valves (``f̂_s > f̂_d``); None
+    without one or where the plant does not settle."""
+    sticky = np.flatnonzero(f_s > f_d)
+    return settling_samples(model, sticky) if sticky.size else None
 
 
 def stiction_estimates_from(
