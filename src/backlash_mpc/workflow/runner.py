@@ -473,14 +473,11 @@ def _hybrid_bands_identified(scenario: Scenario, result: SimulationResult) -> tu
     record: dict[str, Any] = {}
     for j, est in enumerate(found.estimates):
         static = est.intervals.get("stiction_static")
-        if static is not None and static[0] <= 0.0:
-            pass  # the record does not show that it sticks (the interval reaches 0): an ordinary input
-        elif est.identifiable and est.values.get("stiction_static") is not None:
+        sticks = static is None or static[0] > 0.0  # (an interval reaching 0: an ordinary input)
+        if sticks and est.identifiable and est.values.get("stiction_static") is not None:
             f_s[j] = float(est.values["stiction_static"])
             f_d[j] = min(float(est.values.get("stiction_dynamic") or 0.0), f_s[j])
-            slack[j] = _slip_margin(
-                f_s[j], est.intervals.get("stiction_static"), est.intervals.get("stiction_dynamic")
-            )
+            slack[j] = _slip_margin(f_s[j], static, est.intervals.get("stiction_dynamic"))
         record[f"{est.name}.stiction_static"] = float(f_s[j])
         record[f"{est.name}.stiction_dynamic"] = float(f_d[j])
     own = {**scenario.strategy_options.get("hybrid", {}), "stiction_static_estimate": f_s}
