@@ -69,9 +69,10 @@ def test_c_path_gives_daqp_models_answers_on_random_mpc_problems() -> None:
             a, b = c.solve(), m.solve()
             assert a.raw_status == b.raw_status and a.status == b.status
             assert np.isnan(a.objective) == np.isnan(b.objective) == (a.raw_status <= 0)
-            # On this machine the two give the same bits on every one of 2,000 problems; on
-            # one CI machine an infeasible MIQP was proved in 3 nodes on one binding and 5 on
-            # the other (x 4e-8 apart, the cause not found). So the infeasible ones' search
+            # On the machine this was written on the two gave the same bits on all of this
+            # test's problems (it compared them exactly); on one CI machine an infeasible MIQP
+            # was proved in 3 nodes on one binding and 5 on the other (x 4e-8 apart, the
+            # cause not found). So the infeasible ones' search
             # paths are not compared, and the solved ones' answers to 1e-9, with at most 2 %
             # of them allowed another path (a layout read wrong gives garbage on all of them)
             if a.raw_status <= 0:
