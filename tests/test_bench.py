@@ -59,6 +59,10 @@ def test_bench_writes_both_files_with_the_documented_structure(bench: tuple[Path
     assert on_disk == doc
     assert {"machine", "versions", "paper_size", "scaling", "closed_loop", "targets"} <= set(doc)
     assert doc["machine"]["cores"] >= 1 and doc["machine"]["cpu"]
+    # the load between sections as well as at the start: the largest of them is reported
+    most = doc["machine"]["load_average_1min_most"]
+    assert most is not None and most >= 0.0
+    assert f"at most {most:.2g} between its sections" in (out / "bench.md").read_text(encoding="utf-8")
     for lib in ("python", "numpy", "daqp", "gurobipy", "cplex", "pyscipopt", "cvxpy"):
         assert lib in doc["versions"]
     ps = doc["paper_size"]

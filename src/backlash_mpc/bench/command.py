@@ -62,7 +62,7 @@ from ..workflow.scenario import Scenario, ScenarioError, load_scenario
 from .hybrid import hybrid_markdown, hybrid_section
 from .instances import CASE
 from .measure import profile_step
-from .report import clean, machine, markdown, targets, versions
+from .report import clean, load_average, machine, markdown, targets, versions
 from .sections import FULL, QUICK, closed_loop, paper_size, scaling
 from .stiction import stiction_markdown, stiction_section
 
@@ -158,7 +158,16 @@ def run_bench(
     base = bench_case(case)
     check_output_directory(out, force)
     plan = QUICK if quick else FULL
-    say = progress or (lambda _msg: None)
+    loads: list[float] = []
+
+    def say(msg: str) -> None:
+        # the load between sections too: processes started during the run show only there
+        load = load_average()
+        if load is not None:
+            loads.append(load)
+        if progress is not None:
+            progress(msg)
+
     t0 = time.perf_counter()
     doc: dict[str, Any] = {
         "command": "backlash-mpc bench --out DIR"
@@ -180,6 +189,10 @@ def run_bench(
     doc["profile"] = profile_step(base, plan.paper_steps)
     doc["budget_s"] = plan.budget_s
     doc["elapsed_s"] = time.perf_counter() - t0
+    end = load_average()
+    doc["machine"]["load_average_1min_most"] = max(
+        [*loads, *([end] if end is not None else [])], default=None
+    )
     doc["targets"] = targets(doc)
     doc = clean(doc)
     with atomic_directory(out, force=force) as tmp:

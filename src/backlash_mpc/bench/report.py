@@ -61,6 +61,18 @@ def versions() -> dict[str, Any]:
     return out
 
 
+def load_average() -> float | None:
+    """The machine's 1-minute load average now (``None`` where the system does not say).
+
+    Examples
+    --------
+    >>> load = load_average()
+    >>> load is None or load >= 0.0
+    True
+    """
+    return os.getloadavg()[0] if hasattr(os, "getloadavg") else None
+
+
 def machine() -> dict[str, Any]:
     """The machine the bench ran on: platform, CPU, cores (all and available to us), the load
     at the start and the timer.
@@ -90,7 +102,7 @@ def machine() -> dict[str, Any]:
         available = len(os.sched_getaffinity(0))
     except AttributeError:  # pragma: no cover - not Linux
         available = os.cpu_count()
-    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
+    load = load_average()
     return {
         "platform": platform.platform(),
         "machine": platform.machine(),
@@ -341,7 +353,13 @@ def markdown(doc: dict[str, Any]) -> str:
         f"`{doc['command']}` — {doc['mode']} run, {doc['elapsed_s']:.0f} s, {doc['date']}.",
         "",
         f"Machine: {mc['cpu']} ({mc['cores']} cores, {mc['cores_available']} available; load "
-        f"{_f(mc['load_average_1min_at_start'], '', 2)} at start), {mc['platform']}. ",
+        f"{_f(mc['load_average_1min_at_start'], '', 2)} at start"
+        + (
+            f", at most {_f(mc['load_average_1min_most'], '', 2)} between its sections"
+            if mc.get("load_average_1min_most") is not None
+            else ""
+        )
+        + f"), {mc['platform']}. ",
         "Versions: "
         + ", ".join(f"{k} {v}" for k, v in vs.items() if v is not None)
         + ". Every solver runs single-threaded.",
