@@ -50,11 +50,22 @@ SHIPPED: list[tuple[str, str, float, float, int, dict[str, Any]]] = [
 
 
 def scenario(
-    case: str, f_s: float, ratio: float, j: int, tuning: dict[str, Any], planning: bool, tail: bool = False
+    case: str,
+    f_s: float,
+    ratio: float,
+    j: int,
+    tuning: dict[str, Any],
+    planning: bool,
+    tail: bool = False,
+    measured: bool = False,
 ) -> Any:
     """The case with valve ``j`` sticky (``f_s``, ``f_d = ratio·f_s``), the others ideal, the
-    true bands, no noise; ``tuning`` for every strategy."""
+    true bands, no noise; ``tuning`` for every strategy; with ``measured`` every disturbance
+    channel of the plant is measured (the controllers feed it forward)."""
     data = copy.deepcopy(read_toml(resolve_case_path(case), "scenario"))
+    if measured:
+        channels = data["plant"]["disturbances"]
+        channels["measured"] = list(channels["names"])
     m = len(data["plant"]["inputs"])
     data["valves"]["backlash"] = [0.0] * m
     data["valves"]["stiction_static"] = [f_s if i == j else 0.0 for i in range(m)]
