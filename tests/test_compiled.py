@@ -202,16 +202,16 @@ def test_kernel_failures_hold_the_last_command(flag: int) -> None:
     for _ in range(3):
         mpc.step(np.array([0.2, -0.1]))
     before = mpc.last_command
-    kernel = mpc._fast.kernel
+    kernel = mpc._fast.entry
 
     def failing(*a: Any) -> Any:
         return flag, np.nan, 1e-6, 3, 1
 
-    mpc._fast.kernel = failing
+    mpc._fast.entry = failing
     res = mpc.step(np.array([0.2, -0.1]))
     assert res.status == "failed" and not res.success
     np.testing.assert_array_equal(res.command, before)
-    mpc._fast.kernel = kernel
+    mpc._fast.entry = kernel
     assert mpc.step(np.array([0.2, -0.1])).success
 
 
@@ -229,3 +229,32 @@ def test_an_infeasible_miqp_step_holds_alike_and_keeps_the_direction() -> None:
     ys = [np.zeros(1)] * 4 + [np.full(1, -5.0)] * 3 + [np.zeros(1)] * 4
     run_pair(fast, slow, ys, [None] * 4 + [[3.0]] * 3 + [None] * 4)  # setpoint 3: out of reach
     assert fast._fast is not None
+
+
+def test_the_entrys_table_refuses_an_array_it_would_misread() -> None:
+    """The entries rebuild the kernel's arrays from their addresses with fixed dtypes: an
+    array of another dtype, shape or layout at a place is refused, not reinterpreted."""
+    from backlash_mpc.fast.layout import address_table, no_search
+
+    base = [np.zeros(3), np.zeros(2), np.zeros(4), np.zeros(1), np.zeros(5, np.int64), np.zeros(2, np.int32)]
+    t = address_table(base + list(no_search()))
+    assert t[0] == base[0].ctypes.data and t[1] == 3 and t[2] == 0
+    wrong = [*base[:4], np.zeros(5, np.int32), base[5]]  # int32 where the entries read int64
+    with pytest.raises(TypeError, match="array 4 is int32"):
+        address_table(wrong + list(no_search()))
+    strided = [np.zeros(6)[::2], *base[1:]]
+    with pytest.raises(TypeError, match="array 0"):
+        address_table(strided + list(no_search()))
+
+
+def test_the_step_calls_the_entry_on_the_kernels_own_arrays() -> None:
+    """The table holds the addresses of the step's own arrays (θ, v, …): the entry works on
+    the controller's buffers, not on copies."""
+    sc = load_scenario("wood-berry-e3")
+    mpc = MIQPMPC(sc.model(), sc.settings, backlash_estimate=sc.backlash)
+    mpc.ensure_prepared()
+    fast = mpc._fast
+    assert fast.table[0] == mpc._theta.ctypes.data and fast.table[3] == mpc._v.ctypes.data
+    before = mpc._theta.copy()
+    mpc.step(np.array([0.2, -0.1]))
+    assert not np.array_equal(before, mpc._theta)  # (y and x̂ written in place)

@@ -41,21 +41,21 @@ class Counting:
         ctrl.prepare()
         assert ctrl._fast is not None, "the hybrid's compiled step did not set up"
         self.calls = self.convex_calls = 0
-        mixed, convex = ctrl._fast.kernel, None
+        mixed, convex = ctrl._fast.entry, None
 
         def count_mixed(*args: Any) -> Any:
             self.calls += 1
             return mixed(*args)
 
-        ctrl._fast.kernel = count_mixed
+        ctrl._fast.entry = count_mixed
         if ctrl.play.fast_convex is not None:
-            convex = ctrl.play.fast_convex.kernel
+            convex = ctrl.play.fast_convex.entry
 
             def count_convex(*args: Any) -> Any:
                 self.convex_calls += 1
                 return convex(*args)
 
-            ctrl.play.fast_convex.kernel = count_convex
+            ctrl.play.fast_convex.entry = count_convex
 
 
 def pair(make: Any) -> tuple[HybridMPC, HybridMPC, Counting]:
@@ -216,17 +216,17 @@ def test_kernel_failures_hold_the_last_command(flag: int) -> None:
         ctrl.step(y)
     assert ctrl.runs_compiled
     before, plan = ctrl.last_command, ctrl.last_plan()
-    kernel = ctrl._fast.kernel
+    kernel = ctrl._fast.entry
 
     def failing(*a: Any) -> Any:
         return flag, np.nan, 1e-6, 3, 1
 
-    ctrl._fast.kernel = failing
+    ctrl._fast.entry = failing
     res = ctrl.step(y)
     assert res.status == "failed" and not res.success
     np.testing.assert_array_equal(res.command, before)
     np.testing.assert_array_equal(ctrl.last_plan()[1], plan[1])  # the plan of the last applied step
-    ctrl._fast.kernel = kernel
+    ctrl._fast.entry = kernel
     assert ctrl.step(y).success
 
 

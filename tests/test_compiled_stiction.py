@@ -145,15 +145,15 @@ def test_kernel_failures_hold_the_last_command(flag: int) -> None:
         ctrl.step(y)
     assert ctrl.runs_compiled and ctrl.stiction
     before, plan = ctrl.last_command, ctrl.last_plan()
-    kernel = ctrl._fast.kernel
+    kernel = ctrl._fast.entry
 
     def failing(*a: Any) -> Any:
         return flag, np.nan, 1e-6, 3, 1
 
-    ctrl._fast.kernel = failing
+    ctrl._fast.entry = failing
     res = ctrl.step(y)
     assert not res.success and "held" in res.message
     np.testing.assert_array_equal(res.command, before)
     np.testing.assert_array_equal(ctrl.last_plan()[1], plan[1])
-    ctrl._fast.kernel = kernel
+    ctrl._fast.entry = kernel
     assert ctrl.step(y).success

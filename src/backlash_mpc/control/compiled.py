@@ -60,9 +60,15 @@ class CompiledStep:
         """Set up the compiled step now rather than at the first step (which then takes the
         time of loading numba's cached kernel, or compiling it on a new machine). Call it
         again after wrapping or replacing the solver adapter."""
+        from .valve_models.base import ValveModel
+
         self._fast = self._compiled_step()
         self._fast_for = self._solver
         self._fast_seen: list[Any] = [None, None]  # the command and direction the kernel holds
+        # the valve model's kernel is the packed one every step (no select_kernel to ask)
+        self._fast_plain = type(self._vm).select_kernel is ValveModel.select_kernel
+        nz, m = self._nv, self._m  # where the command and u are in the kernel's out
+        self._out_views = (slice(nz, nz + m), slice(nz + m, nz + 2 * m), slice(0, self._nz), (self.M, m))
         self._vm.prepared(self, self._fast)
 
     def ensure_prepared(self) -> None:
@@ -133,13 +139,28 @@ class CompiledStep:
     def _step_compiled(self, fast: Any, y: FloatArray, r: FloatArray) -> StepResult | None:
         """One step through the compiled kernel; ``None`` (nothing changed) when the
         measurement or setpoint is not finite, which the numpy path then reports."""
-        fast = self._vm.select_kernel(self, fast, y)  # (the valve model's choice this step)
-        if fast is None:
-            return None  # (the numpy path)
-        self._hand_over(fast)
+        if not self._fast_plain:
+            fast = self._vm.select_kernel(self, fast, y)  # (the valve model's choice this step)
+            if fast is None:
+                return None  # (the numpy path)
+        seen = self._fast_seen
+        if self._c is not seen[0] or self._sud is not seen[1]:
+            self._hand_over(fast)
         out = np.empty(fast.out_size)  # fresh: the command and u are handed out as its views
-        flag, objective, solve_time, iterations, nodes = fast.kernel(y, r, out, *fast.args)
-        return self._kernel_result(out, flag, objective, solve_time, iterations, nodes)
+        flag, objective, solve_time, iterations, nodes = fast.entry(y, r, out, fast.table)
+        if flag != 1:
+            return self._kernel_result(out, flag, objective, solve_time, iterations, nodes)
+        # optimal, the usual case: _kernel_result's, written out (a call less on the hot path)
+        out.setflags(write=False)  # (faster than the flags attribute)
+        sc, su, sz, shape = self._out_views
+        command, u_new = out[sc], out[su]
+        self._kernel_out = out
+        self._kernel_u_prev = self._u
+        self._u = u_new
+        self._c = seen[0] = command
+        self._k += 1
+        moves = out[sz].reshape(shape)
+        return StepResult(command, u_new, moves, _OPTIMAL, True, objective, solve_time, "", nodes, iterations)
 
     def _hand_over(self, fast: Any) -> None:
         """The kernel keeps the last command and the engaged direction in its scratch; the
@@ -217,6 +238,7 @@ class CompiledStep:
     #: the last applied step) and u before that step
     _kernel_out: FloatArray | None = None
     _kernel_u_prev: FloatArray | None = None
+    _fast_plain = False  # (prepare decides)
 
 
 __all__ = ["CompiledStep"]

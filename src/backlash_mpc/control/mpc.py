@@ -30,7 +30,7 @@ from ..errors import ModelError, ValidationError, ValidationTypeError
 from ..plant.models import LinearModel, rest_state
 from ..plant.valves import Valve
 from . import reference
-from .base import Measurement, MPCSettings, StepResult, all_finite, floats
+from .base import Measurement, MPCSettings, StepResult, all_finite
 from .compiled import CompiledStep
 from .condense import (
     check_memory,
@@ -60,6 +60,7 @@ from .tuning import refuse_backlash_keyword, resolve_tuning, with_valve_limits
 from .valve_models.base import IdealValve, ValveModel
 
 STATUS_HELD_BAD_MEASUREMENT = "bad_measurement"
+_NOTHING = np.zeros(0)  # (what floats() gives for what is not numbers)
 
 
 class MPC(CompiledStep):
@@ -147,6 +148,7 @@ class MPC(CompiledStep):
         self._measured_states, self._disturbance_states, self._plant_states = im.kept(keep)
         self.n_inputs = m = model.n_inputs
         self.n_outputs = p = model.n_outputs
+        self._p_shape = (p,)
         n = self._A.shape[0]
         t = resolve_tuning(settings, m, p, model.n_states, keep)
         check_memory(t.P, t.M, n, m, p, settings.memory_limit)  # before allocating anything P-sized
@@ -441,14 +443,21 @@ class MPC(CompiledStep):
                 self._vm.take_position(self, measurement.positions)
             measured_disturbance = measurement.measured_disturbances
             measurement = measurement.outputs
-        y = floats(measurement)
-        if y.shape != (p,):  # (as_vector names the field, for a string too)
+        shape = self._p_shape
+        try:  # (floats(), written out on the hot path)
+            y = np.asarray(measurement, dtype=float)
+        except (TypeError, ValueError):
+            y = _NOTHING
+        if y.shape != shape:  # (as_vector names the field, for a string too)
             y = as_vector("measurement", measurement, p, finite=False, allow_nan=True)
         if setpoint is None:
             r = self.default_setpoint
         else:
-            r = floats(setpoint)
-            if r.shape != (p,):
+            try:
+                r = np.asarray(setpoint, dtype=float)
+            except (TypeError, ValueError):
+                r = _NOTHING
+            if r.shape != shape:
                 r = as_vector("setpoint", setpoint, p)
         wm = self._measured_states
         if wm.size and not feed_measured(self._x, wm, measured_disturbance):

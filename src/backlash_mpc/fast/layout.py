@@ -17,7 +17,7 @@ import numpy as np
 
 from . import abi as C
 from . import daqp_c
-from .loader import step_kernel
+from .loader import step_entry, step_kernel
 
 
 @dataclass(frozen=True)
@@ -140,6 +140,12 @@ class CompiledStep:
         floats, DAQP's point and a temporary.
     out_size : int
         The length of the ``out`` each step passes: ``[z; c; u]`` and the kind's tail.
+    entry : numba dispatcher
+        The kernel's entry (:func:`~backlash_mpc.fast.loader.step_entry`): the same step
+        called as ``entry(y, r, out, table)``.
+    table : ndarray of int64
+        The addresses and shapes of ``args``' arrays (:func:`address_table`), the entry's
+        last argument.
 
     Examples
     --------
@@ -158,6 +164,70 @@ class CompiledStep:
     args: tuple[Any, ...]  # (θ, v, mats, F, ints, result's integers, the search's arrays)
     scratch: np.ndarray  # F: [last command | engaged direction | next state | floats | x | tmp]
     out_size: int  # the length of the fresh ``out`` each step passes: [z; c; u; the kind's tail]
+    entry: Any = None  # the kernel's entry: entry(y, r, out, table)
+    table: Any = None  # args' arrays' addresses and shapes (address_table)
+
+    def __post_init__(self) -> None:
+        if self.table is None:
+            self.table = address_table(_flat(self.args))
+
+
+def _flat(args: tuple[Any, ...]) -> list[np.ndarray]:
+    """``args``' arrays in order, the search's tuple opened in its place."""
+    out: list[np.ndarray] = []
+    for a in args:
+        out.extend(a if isinstance(a, tuple) else (a,))
+    return out
+
+
+#: What the entries unpack (``fast.kernel._unpack``, ``_unpack_search``): each array's dtype
+#: and number of dimensions, the base arguments, the search's, a paired step's base arguments
+_BASE = [("float64", 1)] * 4 + [("int64", 1), ("int32", 1)]
+_SEARCH = [("float64", 1), ("int64", 1), ("int8", 2)] + [("int32", 1)] * 4 + [("int32", 2)]
+_SEARCH += [("float64", 1)] * 2
+_TABLE = _BASE + _SEARCH + _BASE
+
+
+def address_table(arrays: list[np.ndarray]) -> np.ndarray:
+    """The entries' table of ``arrays``: per array its address, rows and columns (0 for a
+    vector), as int64.
+
+    Parameters
+    ----------
+    arrays : list of ndarray
+        The kernel's arrays in order (each C-contiguous, of the dtype and dimensions the
+        entries unpack there).
+
+    Returns
+    -------
+    ndarray of int64, shape (3 len(arrays),)
+        The table.
+
+    Raises
+    ------
+    TypeError
+        An array not C-contiguous, or not of the dtype or dimensions the entries unpack at
+        its place (the search's arrays changed without the entries).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> a = [np.zeros(3), np.zeros(2), np.zeros(4), np.zeros(1), np.zeros(5, np.int64), np.zeros(2, np.int32)]
+    >>> t = address_table(a + list(no_search()))
+    >>> t.shape, t[1], t[2]
+    ((48,), 3, 0)
+    """
+    t = np.zeros(3 * len(arrays), dtype=np.int64)
+    for i, a in enumerate(arrays):
+        want = _TABLE[i] if i < len(_TABLE) else None
+        if want != (a.dtype.name, a.ndim) or not a.flags.c_contiguous:
+            raise TypeError(
+                f"the kernel's array {i} is {a.dtype.name} with {a.ndim} dimensions; the entries take {want}"
+            )
+        t[3 * i] = a.ctypes.data
+        t[3 * i + 1] = a.shape[0]
+        t[3 * i + 2] = a.shape[1] if a.ndim == 2 else 0
+    return t
 
 
 def no_search() -> tuple[np.ndarray, ...]:
@@ -286,7 +356,7 @@ def pack(
         search.point_f(spec.f)
     sx = no_search() if search is None else search.args
     args = (spec.theta, spec.v, mats, F, ints, res_i, sx)
-    return CompiledStep(owner, ws, kernel, args, F, nv + 2 * m + spec.out_tail)
+    return CompiledStep(owner, ws, kernel, args, F, nv + 2 * m + spec.out_tail, step_entry(spec.kind))
 
 
 def pair(outer: CompiledStep, inner: CompiledStep, kind: str) -> CompiledStep:
@@ -323,6 +393,7 @@ def pair(outer: CompiledStep, inner: CompiledStep, kind: str) -> CompiledStep:
         outer.args + inner.args[:BASE_ARGS],
         outer.scratch,
         outer.out_size,
+        step_entry(kind),
     )
 
 

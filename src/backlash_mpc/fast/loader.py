@@ -27,6 +27,7 @@ from .abi import NOT_FINITE_INPUT, NOT_FINITE_POINT, UPDATE_FAILED  # noqa: F401
 _numba: Any = None
 _reason: str | None = None
 _kernels: dict[str, Any] = {}
+_entries: dict[str, Any] = {}
 
 
 def available() -> tuple[bool, str | None]:
@@ -98,4 +99,35 @@ def step_kernel(kind: str = "mpc") -> Any:
             hybrid_convex=kernel.hybrid_convex_kernel,
             stiction=kernel.stiction_kernel,
         )
+        _entries.update(
+            mpc=kernel.kernel_entry,
+            hybrid=kernel.hybrid_entry,
+            hybrid_convex=kernel.hybrid_convex_entry,
+            stiction=kernel.stiction_entry,
+        )
     return _kernels[kind]
+
+
+def step_entry(kind: str = "mpc") -> Any:
+    """The entry of :func:`step_kernel`'s kernel ``kind``: the same step, called with the
+    measurement, the setpoint, ``out`` and one table of the other arguments' addresses
+    (``fast.layout.address_table``), which costs a fraction of the kernel's own call from
+    Python (numba unboxes four arrays instead of nineteen).
+
+    Parameters
+    ----------
+    kind : {"mpc", "hybrid", "hybrid_convex", "stiction"}, default "mpc"
+        Which kernel.
+
+    Returns
+    -------
+    numba dispatcher
+        The compiled entry.
+
+    Examples
+    --------
+    >>> if available()[0]:
+    ...     assert step_entry("mpc") is step_entry("mpc")
+    """
+    step_kernel(kind)
+    return _entries[kind]
