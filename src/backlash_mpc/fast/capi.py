@@ -11,8 +11,9 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 from llvmlite import ir
-from numba import njit, types
+from numba import carray, njit, types
 from numba.extending import intrinsic
 
 i8p = ir.IntType(8).as_pointer()
@@ -74,3 +75,64 @@ def c_add(typingctx: Any, addr: Any, work: Any, index: Any, lam: Any) -> Any:
 
 
 _jit = njit(cache=True, nogil=True)
+
+
+# --- the kernels' arrays from one table of addresses (the entries of :mod:`.kernel`) -----------
+#
+# Numba's dispatcher types and unboxes every argument of a call from Python, about 0.12 µs an
+# array: the kernels' 19 arrays cost more than DAQP's own solve at the paper's size. An entry
+# takes the step's y, r and out and one int64 table of the other arrays' addresses and shapes
+# (``fast.layout.address_table``: three entries an array, address, rows, columns), makes
+# the arrays again over the same memory (no copy) and calls the kernel: the same compiled
+# kernel on the same data, four arguments to unbox. The table's owner keeps the arrays alive.
+
+
+@intrinsic
+def _pointer_of(typingctx: Any, addr: Any, dtype: Any) -> Any:
+    """The address ``addr`` (int64) as a pointer to ``dtype`` (a numpy scalar type)."""
+    sig = types.CPointer(dtype.instance_type)(addr, dtype)
+
+    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+        return builder.inttoptr(args[0], context.get_value_type(signature.return_type))
+
+    return sig, codegen
+
+
+_pointer: Any = _pointer_of  # (called as _pointer(addr, dtype) in compiled code)
+
+
+@_jit
+def unpack(t: np.ndarray, a: int) -> tuple[Any, ...]:
+    """θ, v, mats, F, ints and the result's integers from table entries ``a, a + 1, …``."""
+    i = 3 * a
+    return (
+        carray(_pointer(t[i], np.float64), t[i + 1]),
+        carray(_pointer(t[i + 3], np.float64), t[i + 4]),
+        carray(_pointer(t[i + 6], np.float64), t[i + 7]),
+        carray(_pointer(t[i + 9], np.float64), t[i + 10]),
+        carray(_pointer(t[i + 12], np.int64), t[i + 13]),
+        carray(_pointer(t[i + 15], np.int32), t[i + 16]),
+    )
+
+
+@_jit
+def unpack_search(t: np.ndarray, a: int) -> tuple[Any, ...]:
+    """The search's arrays (``SearchSpace.args``, their types as ``.layout.no_search``'s)
+    from table entries ``a, a + 1, …``."""
+    i = 3 * a
+    return (
+        carray(_pointer(t[i], np.float64), t[i + 1]),
+        carray(_pointer(t[i + 3], np.int64), t[i + 4]),
+        carray(_pointer(t[i + 6], np.int8), (t[i + 7], t[i + 8])),
+        carray(_pointer(t[i + 9], np.int32), t[i + 10]),
+        carray(_pointer(t[i + 12], np.int32), t[i + 13]),
+        carray(_pointer(t[i + 15], np.int32), t[i + 16]),
+        carray(_pointer(t[i + 18], np.int32), t[i + 19]),
+        carray(_pointer(t[i + 21], np.int32), (t[i + 22], t[i + 23])),
+        carray(_pointer(t[i + 24], np.float64), t[i + 25]),
+        carray(_pointer(t[i + 27], np.float64), t[i + 28]),
+    )
+
+
+#: the table's entries: the base arrays (6), the search's (10), a paired step's base arrays (6)
+SEARCH_AT, PAIRED_AT = 6, 16

@@ -13,8 +13,6 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from numba import carray, types
-from numba.extending import intrinsic
 
 from .abi import (
     HYB_NBIN,
@@ -63,11 +61,11 @@ from .abi import (
     UPDATE_FAILED,
 )
 from .bnb import search
-from .capi import _jit, c_solve, c_update
+from .capi import PAIRED_AT, SEARCH_AT, _jit, c_solve, c_update, unpack, unpack_search
 
 #: sha256 of :mod:`.capi` and :mod:`.bnb` (in that order): numba's disk cache keys these kernels
 #: on this file alone, so a change there must change this line (a test checks it)
-PARTS_DIGEST = "f12b04db5f8d9d514c0c29ead227f993da9cc2b445cf3b300b3e4c8167b1403a"
+PARTS_DIGEST = "e05668705bcdcd2d398f47fe596bd83112b0ba1493d1078c482441b71c9c9f7e"
 
 HOLD_TOLERANCE = 1e-9  # (the hybrid's: a first move at most this large is a hold)
 
@@ -627,103 +625,33 @@ hybrid_convex_kernel = _jit(_hybrid_convex_kernel)
 stiction_kernel = _jit(_stiction_kernel)
 
 
-# --- the entries: one array of addresses in place of the arguments ----------------------------
-#
-# Numba's dispatcher types and unboxes every argument of a call from Python, about 0.12 µs an
-# array: the kernels' 19 arrays cost more than DAQP's own solve at the paper's size. An entry
-# takes the step's y, r and out and one int64 table of the other arrays' addresses and shapes
-# (``fast.layout.address_table``: three entries an array, address, rows, columns), makes
-# the arrays again over the same memory (no copy) and calls the kernel: the same compiled
-# kernel on the same data, four arguments to unbox. The table's owner keeps the arrays alive.
+# --- the entries (:func:`.capi.unpack`: one table of addresses for the kernels' arrays) -------
 
-
-@intrinsic
-def _pointer_of(typingctx: Any, addr: Any, dtype: Any) -> Any:
-    """The address ``addr`` (int64) as a pointer to ``dtype`` (a numpy scalar type)."""
-    sig = types.CPointer(dtype.instance_type)(addr, dtype)
-
-    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
-        return builder.inttoptr(args[0], context.get_value_type(signature.return_type))
-
-    return sig, codegen
-
-
-_pointer: Any = _pointer_of  # (called as _pointer(addr, dtype) in compiled code)
+Arr = np.ndarray
+Answer = tuple[int, float, float, int, int]
 
 
 @_jit
-def _unpack(t: np.ndarray, a: int) -> tuple[Any, ...]:
-    """θ, v, mats, F, ints and the result's integers from table entries ``a, a + 1, …``."""
-    i = 3 * a
-    return (
-        carray(_pointer(t[i], np.float64), t[i + 1]),
-        carray(_pointer(t[i + 3], np.float64), t[i + 4]),
-        carray(_pointer(t[i + 6], np.float64), t[i + 7]),
-        carray(_pointer(t[i + 9], np.float64), t[i + 10]),
-        carray(_pointer(t[i + 12], np.int64), t[i + 13]),
-        carray(_pointer(t[i + 15], np.int32), t[i + 16]),
-    )
-
-
-@_jit
-def _unpack_search(t: np.ndarray, a: int) -> tuple[Any, ...]:
-    """The search's arrays (``SearchSpace.args``, their types as ``fast.layout.no_search``'s)
-    from table entries ``a, a + 1, …``."""
-    i = 3 * a
-    return (
-        carray(_pointer(t[i], np.float64), t[i + 1]),
-        carray(_pointer(t[i + 3], np.int64), t[i + 4]),
-        carray(_pointer(t[i + 6], np.int8), (t[i + 7], t[i + 8])),
-        carray(_pointer(t[i + 9], np.int32), t[i + 10]),
-        carray(_pointer(t[i + 12], np.int32), t[i + 13]),
-        carray(_pointer(t[i + 15], np.int32), t[i + 16]),
-        carray(_pointer(t[i + 18], np.int32), t[i + 19]),
-        carray(_pointer(t[i + 21], np.int32), (t[i + 22], t[i + 23])),
-        carray(_pointer(t[i + 24], np.float64), t[i + 25]),
-        carray(_pointer(t[i + 27], np.float64), t[i + 28]),
-    )
-
-
-#: the table's entries: the base arrays (6), the search's (10), a paired step's base arrays (6)
-SEARCH_AT, PAIRED_AT = 6, 16
-
-
-@_jit
-def kernel_entry(
-    y: np.ndarray, r: np.ndarray, out: np.ndarray, t: np.ndarray
-) -> tuple[int, float, float, int, int]:
+def kernel_entry(y: Arr, r: Arr, out: Arr, t: Arr) -> Answer:
     """:func:`kernel` on the arrays of the address table ``t``."""
-    theta, v, mats, F, ints, res_i = _unpack(t, 0)
-    return kernel(y, r, out, theta, v, mats, F, ints, res_i, _unpack_search(t, SEARCH_AT))
+    return kernel(y, r, out, *unpack(t, 0), unpack_search(t, SEARCH_AT))  # type: ignore[call-arg]
 
 
 @_jit
-def hybrid_entry(
-    y: np.ndarray, r: np.ndarray, out: np.ndarray, t: np.ndarray
-) -> tuple[int, float, float, int, int]:
+def hybrid_entry(y: Arr, r: Arr, out: Arr, t: Arr) -> Answer:
     """:func:`hybrid_kernel` on the arrays of the address table ``t``."""
-    theta, v, mats, F, ints, res_i = _unpack(t, 0)
-    return hybrid_kernel(y, r, out, theta, v, mats, F, ints, res_i, _unpack_search(t, SEARCH_AT))
+    return hybrid_kernel(y, r, out, *unpack(t, 0), unpack_search(t, SEARCH_AT))  # type: ignore[call-arg]
 
 
 @_jit
-def stiction_entry(
-    y: np.ndarray, r: np.ndarray, out: np.ndarray, t: np.ndarray
-) -> tuple[int, float, float, int, int]:
+def stiction_entry(y: Arr, r: Arr, out: Arr, t: Arr) -> Answer:
     """:func:`stiction_kernel` on the arrays of the address table ``t``."""
-    theta, v, mats, F, ints, res_i = _unpack(t, 0)
-    return stiction_kernel(y, r, out, theta, v, mats, F, ints, res_i, _unpack_search(t, SEARCH_AT))
+    return stiction_kernel(y, r, out, *unpack(t, 0), unpack_search(t, SEARCH_AT))  # type: ignore[call-arg]
 
 
 @_jit
-def hybrid_convex_entry(
-    y: np.ndarray, r: np.ndarray, out: np.ndarray, t: np.ndarray
-) -> tuple[int, float, float, int, int]:
-    """:func:`hybrid_convex_kernel` on the arrays of the address table ``t`` (the hybrid's, then
-    the convex QP's)."""
-    theta, v, mats, F, ints, res_i = _unpack(t, 0)
-    q_theta, q_v, q_mats, q_F, q_ints, q_res_i = _unpack(t, PAIRED_AT)
-    sx = _unpack_search(t, SEARCH_AT)
-    return hybrid_convex_kernel(
-        y, r, out, theta, v, mats, F, ints, res_i, sx, q_theta, q_v, q_mats, q_F, q_ints, q_res_i
-    )
+def hybrid_convex_entry(y: Arr, r: Arr, out: Arr, t: Arr) -> Answer:
+    """:func:`hybrid_convex_kernel` on the arrays of the address table ``t`` (the hybrid's,
+    then the convex QP's)."""
+    sx = unpack_search(t, SEARCH_AT)
+    return hybrid_convex_kernel(y, r, out, *unpack(t, 0), sx, *unpack(t, PAIRED_AT))  # type: ignore[call-arg]

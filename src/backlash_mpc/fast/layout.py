@@ -214,7 +214,7 @@ def address_table(arrays: list[np.ndarray]) -> np.ndarray:
     >>> import numpy as np
     >>> a = [np.zeros(3), np.zeros(2), np.zeros(4), np.zeros(1), np.zeros(5, np.int64), np.zeros(2, np.int32)]
     >>> t = address_table(a + list(no_search()))
-    >>> t.shape, t[1], t[2]
+    >>> t.shape, int(t[1]), int(t[2])
     ((48,), 3, 0)
     """
     t = np.zeros(3 * len(arrays), dtype=np.int64)
