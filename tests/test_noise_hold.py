@@ -103,8 +103,8 @@ def test_the_held_offset_is_worked_out_again_at_the_same_step() -> None:
         assert twice.at(i, b) == once.at(i, b)
 
 
-def closed_loop(name: str, noise: float, **options) -> tuple[float, int, bool]:
-    plant = Plant(PLANT, Valve([D_TRUE, 0.0], -1, 1))
+def closed_loop(name: str, noise: float, valve: Valve | None = None, **options) -> tuple[float, int, bool]:
+    plant = Plant(PLANT, Valve([D_TRUE, 0.0], -1, 1) if valve is None else valve)
     settings = MPCSettings(prediction_horizon=20, control_horizon=2, move_weight=0.3, irv_weight=0.0)
     strategy = build_strategy(name, plant, settings, **options)
     res = strategy.run(
@@ -147,7 +147,8 @@ def test_the_settings_are_checked_and_say_what_is_wrong() -> None:
         HybridMPC(PLANT, valve=Valve([D_TRUE, 0.0], -1, 1), noise_hold=3.0, noise_hold_std=[0.1])
     sticky = Valve([0.0, 0.0], -1, 1, stiction_static=[0.03, 0.0], stiction_dynamic=[0.01, 0.0])
     with pytest.raises(ValidationError, match="noise_hold"):
-        HybridMPC(PLANT, valve=sticky, noise_hold=3.0)
+        HybridMPC(PLANT, valve=sticky, noise_hold=-1.0)
+    assert HybridMPC(PLANT, valve=sticky, noise_hold=3.0).noise_hold == 3.0  # (the stiction rule's too)
     hybrid = HybridMPC(PLANT, valve=Valve([D_TRUE, 0.0], -1, 1), noise_hold=2.0)
     assert hybrid.noise_hold == 2.0
     text = TINY_TOML.replace("[controller]\n", "[controller]\nnoise_hold = -1\n")
@@ -160,8 +161,30 @@ def test_the_settings_are_checked_and_say_what_is_wrong() -> None:
     assert scenario.noise_hold == 2.5 and list(scenario.noise_hold_std) == [0.001, 0.002]
 
 
+def sticky_valve(f_d: float) -> Valve:
+    """The first valve sticky (``f_s = 0.03``), the second ideal."""
+    return Valve([0.0, 0.0], -1, 1, stiction_static=[0.03, 0.0], stiction_dynamic=[f_d, 0.0])
+
+
+@pytest.mark.parametrize("f_d", [0.0, 0.015])
+def test_under_noise_the_sticky_hybrid_does_not_slip_for_noise(f_d: float) -> None:
+    """The stiction rule's hold (on by default): under noise the sticky valve slips far less
+    often than without the hold (each slip an out-and-back pair that noise asked for) and the
+    IAE is no higher; without noise the hold changes nothing (numpy path against the compiled
+    step)."""
+    valve = sticky_valve(f_d)
+    iae, rev, _ = closed_loop("hybrid", 0.002, valve)
+    free_iae, free_rev, _ = closed_loop("hybrid", 0.002, valve, noise_hold=0.0)
+    assert rev < free_rev / 2, (rev, free_rev)
+    assert iae <= 1.05 * free_iae, (iae, free_iae)
+    quiet = closed_loop("hybrid", 0.0, valve)
+    quiet_free = closed_loop("hybrid", 0.0, valve, noise_hold=0.0)
+    assert quiet[0] == pytest.approx(quiet_free[0], rel=1e-6) and quiet[1] == quiet_free[1]
+
+
 def test_the_hold_defaults_by_valve_state() -> None:
     plant = Plant(PLANT, Valve([D_TRUE, 0.0], -1, 1))
+    assert build_strategy("hybrid", Plant(PLANT, sticky_valve(0.01))).info["noise_hold"] == 3.0
     assert build_strategy("hybrid", plant, valve_state="estimated").info["noise_hold"] == 3.0
     assert build_strategy("hybrid", plant, valve_state="measured").info["noise_hold"] == 0.0
     assert build_strategy("hybrid", plant, noise_hold=1.5).info["noise_hold"] == 1.5

@@ -152,10 +152,6 @@ class HybridMPC(MPC):
         bands = (stiction_static_estimate, stiction_dynamic_estimate)
         play: PlayOperator
         if uses_stiction_rule(backlash_estimate, *bands, valve):
-            if noise_hold not in (None, 0, 0.0):
-                raise ValidationError(
-                    "noise_hold", "0 with the stiction rule (the hold is the play operator's)", noise_hold
-                )
             f_s, f_d = stiction_estimates_from(*bands, valve, m)
             given = MPCSettings.checked(settings)
             asked = overrides.get("control_horizon", given.control_horizon)
@@ -178,6 +174,8 @@ class HybridMPC(MPC):
                 slips_in_move_limit=2 if stick_slip_planning else 1,
                 settled_tail=tail_samples(model, f_s, f_d) if stick_slip_planning and settled_tail else 0,
                 slip_margin=slip_margin,
+                noise_hold=noise_hold,
+                noise_hold_std=noise_hold_std,
             )
         else:
             if slip_margin is not None:

@@ -508,7 +508,7 @@ def build_hybrid(
         move_penalty=move_penalty,
         command_rate_max=command_rate_max,
         measured_position=state != "tracked",
-        noise_hold=(3.0 if state == "estimated" else 0.0) if noise_hold is None else noise_hold,
+        noise_hold=(3.0 if state == "estimated" or sticky else 0.0) if noise_hold is None else noise_hold,
         noise_hold_std=noise_hold_std,
         stick_slip_planning=stick_slip_planning,
         settled_tail=settled_tail,

@@ -200,6 +200,8 @@ class StictionOperator(PlayOperator):
         slips_in_move_limit: int = 2,
         settled_tail: int = 0,
         slip_margin: Any = None,
+        noise_hold: Any = 0.0,
+        noise_hold_std: Any = None,
     ) -> None:
         f_s = as_vector("stiction_static_estimate", stiction_static, None, minimum=0.0)
         f_d = as_vector("stiction_dynamic_estimate", stiction_dynamic, len(f_s), minimum=0.0)
@@ -220,6 +222,8 @@ class StictionOperator(PlayOperator):
             measured_position,
             detect_convex=False,
             regularisation=regularisation,
+            noise_hold=noise_hold,
+            noise_hold_std=noise_hold_std,
         )
         self.fs_bl = f_s[self.bl]  # f̂_s of the sticky valves, for the per-step hooks
         self.case_moves = case_moves  # the control horizon asked for (None: the MPC's own)
@@ -426,10 +430,28 @@ class StictionOperator(PlayOperator):
         ndarray
         """
         self.gaps(mpc)
+        bias = mpc._theta[mpc._sl_y] - mpc._C @ mpc._x
+        if self.holding:
+            self.hold.decide(mpc._theta, bias)
         if not self.settled_tail:
             return self.xtheta
-        bias = mpc._theta[mpc._sl_y] - mpc._C @ mpc._x
         return np.concatenate([self.xtheta, self.held_offset(mpc, bias)])
+
+    def step_bounds(self, mpc: Any, lower: FloatArray, upper: FloatArray) -> None:
+        """The noise hold: a held sticky valve's first move is zero (it stays stuck). Unlike
+        the play operator's, a valve that passes the test after a hold makes the plan's own
+        move: a sticky valve cannot make an arbitrary one (nothing below its slip).
+
+        Parameters
+        ----------
+        mpc : HybridMPC
+            The controller.
+        lower, upper : ndarray
+            The step's bounds (in place).
+        """
+        for j, move in self.hold.fixed_moves(self.blj):
+            if move == 0.0:
+                lower[j] = upper[j] = min(max(0.0, lower[j]), upper[j])
 
     def select_kernel(self, mpc: Any, fast: Any, y: FloatArray) -> Any:
         """The play operator's choice (the kernel tracks the last command, or θ's block is
@@ -554,6 +576,7 @@ class StictionOperator(PlayOperator):
             Empty (the kernel tracks the valve from the command and the position).
         """
         self.xtheta = np.zeros(len(self.bl))
+        self.hold.reset()
         if self.offset is not None:
             self.offset.reset()
         self.last_numpy: tuple[Any, ...] | None = None
@@ -652,6 +675,8 @@ class StictionOperator(PlayOperator):
             v = stiction_rule(v_prev, c, fs, fd)
             u_new[j] = v
             du[j] = v - v_prev
+            if self.holding and v != v_prev:
+                self.hold.moved(b)
 
     def kernel_part(self, mpc: Any) -> KernelPart | None:
         """The stiction kernel's block (:mod:`~...fast.abi`, ``STI_*``) and floats; its ``out``
@@ -665,8 +690,11 @@ class StictionOperator(PlayOperator):
         Returns
         -------
         KernelPart
-            The ``"stiction"`` kernel's part.
+            The ``"stiction"`` kernel's part, or ``None`` with the noise hold (the kernels
+            have none: the numpy path runs).
         """
+        if self.holding:
+            return None
         ints = [0 if self.measured_position else 1, len(self.bin_list), 1 if self.preload else 0]
         ints += self.blj + self.up0 + self.dn0
         for cs in self.c_list:
