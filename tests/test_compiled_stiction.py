@@ -75,7 +75,8 @@ def test_closed_loop_on_the_sticky_column_is_the_numpy_paths(ratio: float) -> No
     for compiled in (True, False):
         valve = Valve(0.0, sc.command_min, sc.command_max, stiction_static=[0.03, 0.0],
                       stiction_dynamic=[0.03 * ratio, 0.0])
-        ctrl = build_strategy("hybrid", Plant(model, valve), sc.settings).controller
+        # (the noise hold, the strategy's default on a sticky valve, has no kernel: off here)
+        ctrl = build_strategy("hybrid", Plant(model, valve), sc.settings, noise_hold=0.0).controller
         assert ctrl.stiction
         ctrl.compiled = compiled
         if compiled:
@@ -103,7 +104,7 @@ def test_the_settled_tail_under_noise_is_the_numpy_paths(measured: bool) -> None
         )
         plant = Plant(model, valve)
         ctrl = build_strategy(
-            "hybrid", plant, sc.settings, settled_tail=True, measured_position=measured
+            "hybrid", plant, sc.settings, settled_tail=True, measured_position=measured, noise_hold=0.0
         ).controller
         assert ctrl.valve_model.settled_tail > 0
         ctrl.compiled = compiled
@@ -139,7 +140,7 @@ def test_kernel_failures_hold_the_last_command(flag: int) -> None:
     """A failed compiled step (a non-finite point, a refused update, DAQP infeasible) holds the
     last command and says so; the next step runs again."""
     sc = load_scenario("wood-berry-stiction")
-    ctrl = build_strategy("hybrid", Plant(sc.model(), sc.valve()), sc.settings).controller
+    ctrl = build_strategy("hybrid", Plant(sc.model(), sc.valve()), sc.settings, noise_hold=0.0).controller
     y = np.full(sc.model().n_outputs, 0.05)
     for _ in range(3):
         ctrl.step(y)

@@ -68,10 +68,11 @@ class HybridMPC(MPC):
     regularisation : float
         Relative size of ``ε`` (scaled by the largest diagonal entry of the move Hessian).
     noise_hold : float, default 0
-        ``κ ≥ 0``: a backlash valve is not moved for what ``κ`` standard deviations of the
-        measurement noise would ask (a sequential test on the plan's demands,
+        ``κ ≥ 0``: a backlash or sticky valve is not moved for what ``κ`` standard deviations
+        of the measurement noise would ask (a sequential test on the plan's demands,
         :class:`~.valve_models.noise_hold.NoiseHold`); 0 switches it off. With it on, the numpy path runs
-        the step (the compiled kernels have no hold). Must be 0 with the stiction rule.
+        the step (the compiled kernels have no hold). With the stiction rule a held valve stays
+        stuck, and one that passes makes the plan's own move.
     noise_hold_std : array_like, shape (p,), optional
         The measurement noise's standard deviation per output for the hold; default
         estimated from the measurements.

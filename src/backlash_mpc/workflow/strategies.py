@@ -447,9 +447,10 @@ def build_hybrid(
         commands and measured outputs, with ``d̂`` as its start
         (:class:`~backlash_mpc.control.valve_state.ValveStateEstimator`, "estimated").
     noise_hold : float, optional
-        ``κ ≥ 0``: a backlash valve is not moved for what ``κ`` standard deviations of the
-        measurement noise would ask (:class:`~backlash_mpc.control.valve_models.noise_hold.NoiseHold`);
-        default 3 with ``valve_state="estimated"``, else 0 (off).
+        ``κ ≥ 0``: a backlash or sticky valve is not moved for what ``κ`` standard deviations
+        of the measurement noise would ask
+        (:class:`~backlash_mpc.control.valve_models.noise_hold.NoiseHold`); default 3 with
+        ``valve_state="estimated"`` or the stiction rule (a sticky valve), else 0 (off).
     noise_hold_std : float or array_like, shape (p,), optional
         The noise's standard deviation per output for the hold; default estimated from the
         measurements.
@@ -494,7 +495,7 @@ def build_hybrid(
     sticky = uses_stiction_rule(
         backlash_estimate, stiction_static_estimate, stiction_dynamic_estimate, plant.valve
     )
-    if state == "estimated" and sticky:  # (the estimator and the noise hold know backlash only)
+    if state == "estimated" and sticky:  # (the valve-state estimator knows backlash only)
         raise ValidationError(
             "valve_state", "'tracked' or 'measured' with the stiction rule (a sticky valve)", state
         )

@@ -27,7 +27,10 @@ passes at once, the move is the hybrid's own plan's. Until the noise level is es
 first samples, see :class:`NoiseLevel`) the test cannot tell noise from need, and the valves
 are held; their demands' sums start then.
 
-``κ`` is the ``noise_hold`` setting (default 3 for ``valve_state = "estimated"``, else 0: off).
+On the stiction rule (:class:`~.stiction.StictionOperator`) the same test holds a sticky valve
+stuck; one that passes makes the plan's own move, since a sticky valve cannot make an arbitrary
+one (nothing below its slip). ``κ`` is the ``noise_hold`` setting (the ``hybrid`` strategy's
+default 3 for ``valve_state = "estimated"`` and for the stiction rule, else 0: off).
 ``σ`` is given (``noise_hold_std``) or estimated from the output bias (:class:`NoiseLevel`), so
 a plant without noise has ``s = 0``, every test passes and the hybrid keeps its exact plan
 (after the first six samples, while the estimate is made).

@@ -67,6 +67,15 @@ gap is free within the band, so this term moves no position optimum within a mod
 it keeps the command where it was while the valve sticks). The reported objective subtracts
 both.
 
+**Noise hold.** With ``noise_hold = κ > 0`` (the ``hybrid`` strategy's default on a sticky
+valve: 3) the play operator's sequential test (:class:`~.noise_hold.NoiseHold`) holds each
+sticky valve stuck while what the plans ask of it since it last slipped is within ``κ``
+standard deviations of what measurement noise alone would ask: under noise every sample's
+noise reads as a new disturbance, and a valve whose slips are cheap (a small band) otherwise
+makes out-and-back pairs for it. One that passes makes the plan's own move (a fixed move of
+the mean demand, as the play operator's, may be below the slip). Without noise the estimate is
+0 and nothing is held (after the estimate's first samples). With it on the numpy path runs.
+
 **Valve state.** The model is memoryless beyond ``v(k−1)`` and ``c(k−1)``: the position is
 tracked by the rule with ``f̂_s, f̂_d`` on the commands sent (default) or, with
 ``measured_position=True``, read from a positioner (``step(..., position=...)``), the internal
@@ -161,6 +170,11 @@ class StictionOperator(PlayOperator):
         band's uncertainty, so that a valve whose ``f_s`` is up to ``f̂_s + slip_margin``
         slips where the plan says; at least the built-in margin ``μ``, at most ``f̂_s``
         (default: ``μ``). Used on stick-slip valves (``f̂_s > f̂_d``) only.
+    noise_hold : float, default 0
+        ``κ`` of the noise hold (:class:`~.noise_hold.NoiseHold`; 0: off; see the module's
+        docstring).
+    noise_hold_std : array_like, shape (p,), optional
+        The noise per output for the hold (default: estimated from the measurements).
 
     Raises
     ------
