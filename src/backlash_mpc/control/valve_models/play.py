@@ -203,6 +203,8 @@ class PlayOperator(ValveModel):
     """
 
     name = "play"
+    #: the noise hold fixes the first move of a valve that passes after a hold at the demands' mean
+    fixes_mean_move = True
 
     def __init__(
         self,
@@ -608,7 +610,8 @@ class PlayOperator(ValveModel):
         return self.xtheta
 
     def step_bounds(self, mpc: Any, lower: FloatArray, upper: FloatArray) -> None:
-        """The noise hold: the first move of each held backlash valve is zero.
+        """The noise hold: the first move of each held valve is zero, and (where
+        ``fixes_mean_move``) that of one passing the test after a hold the demands' mean.
 
         Parameters
         ----------
@@ -618,7 +621,8 @@ class PlayOperator(ValveModel):
             The step's bounds (in place).
         """
         for j, move in self.hold.fixed_moves(self.blj):
-            lower[j] = upper[j] = min(max(move, lower[j]), upper[j])
+            if move == 0.0 or self.fixes_mean_move:
+                lower[j] = upper[j] = min(max(move, lower[j]), upper[j])
 
     def take_position(self, mpc: Any, position: Any) -> None:
         """A measured ``v(k−1)``: correct the model's last state update and the engagement.

@@ -201,6 +201,9 @@ class StictionOperator(PlayOperator):
     """
 
     name = "stiction"
+    #: the noise hold fixes a held valve's first move at 0 (stuck) only: one that passes makes
+    #: the plan's own move, since a sticky valve cannot make the demands' mean below its slip
+    fixes_mean_move = False
 
     def __init__(
         self,
@@ -451,21 +454,6 @@ class StictionOperator(PlayOperator):
             return self.xtheta
         return np.concatenate([self.xtheta, self.held_offset(mpc, bias)])
 
-    def step_bounds(self, mpc: Any, lower: FloatArray, upper: FloatArray) -> None:
-        """The noise hold: a held sticky valve's first move is zero (it stays stuck). Unlike
-        the play operator's, a valve that passes the test after a hold makes the plan's own
-        move: a sticky valve cannot make an arbitrary one (nothing below its slip).
-
-        Parameters
-        ----------
-        mpc : HybridMPC
-            The controller.
-        lower, upper : ndarray
-            The step's bounds (in place).
-        """
-        for j, move in self.hold.fixed_moves(self.blj):
-            if move == 0.0:
-                lower[j] = upper[j] = min(max(0.0, lower[j]), upper[j])
 
     def select_kernel(self, mpc: Any, fast: Any, y: FloatArray) -> Any:
         """The play operator's choice (the kernel tracks the last command, or θ's block is
