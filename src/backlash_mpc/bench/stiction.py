@@ -8,7 +8,8 @@ static band ``f_s = 2d`` (on ``shell-strong-irv`` 0.05, the stiction-true study'
 and the dynamic band ``f_d = r f_s`` for each ratio ``r`` of :data:`BAND_RATIOS`: pure
 stick-slip and ``f_d = f_s/2``. The hybrid strategy runs as a study runs it (default options:
 the true bands, the ``Δv`` move penalty, the stick-slip planning rules, which raise the
-control horizon to two moves and the prediction horizon to the plant's settling time), and
+control horizon to two moves and the prediction horizon to the plant's settling time), but
+for the noise hold (off, :data:`DEFAULTS`), and
 before each step :meth:`~backlash_mpc.control.mpc.MPC.current_problem` gives the problem that
 step solves. As for the backlash hybrid (:mod:`.hybrid`) the objectives are compared on the
 problem as solved, regularisation included, ours from the step's own point; our step and
@@ -40,8 +41,10 @@ BAND_RATIOS = (0.0, 0.5)
 #: The backends whose objectives the agreement target takes (as the MIQP's: CPLEX and SCIP,
 #: at their own tolerances, are reported beside them).
 AGREEMENT = ("gurobi", "enumeration")
-#: The hybrid strategy's options: the study's defaults (nothing set).
-DEFAULTS: dict[str, Any] = {}
+#: The hybrid strategy's options: the study's defaults but the noise hold, off (it has no
+#: compiled step, which the rows time; in the bench's noise-free loop it holds nothing after
+#: its first samples, and those it holds by a step bound the problem as compared leaves out).
+DEFAULTS: dict[str, Any] = {"noise_hold": 0.0}
 
 
 def sticky_case(base: Scenario, ratio: float) -> tuple[Scenario, str]:
