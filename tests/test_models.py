@@ -526,3 +526,17 @@ def test_missing_control_gives_install_hint(monkeypatch: pytest.MonkeyPatch) -> 
     model = LinearModel(**_LM)  # type: ignore[arg-type]
     with pytest.raises(ImportError, match=r"pip install 'backlash-mpc\[control\]'"):
         model.to_control()
+
+
+def test_a_transfer_matrix_discretises_once_per_sample_time() -> None:
+    """The model is made once per sample time and handed out again (it is immutable: its
+    arrays are read-only), so a study's runs and strategies do not discretise the same plant
+    again and again; another sample time is another model."""
+    plant = TransferMatrix([[2.0, 1.0]], [[10.0, 5.0]], [[1.5, 0.0]])
+    a, b, c = plant.discretize(1.0), plant.discretize(1), plant.discretize(0.5)
+    assert a is b and c is not a
+    assert not a.A.flags.writeable and not a.B.flags.writeable
+    fresh = TransferMatrix([[2.0, 1.0]], [[10.0, 5.0]], [[1.5, 0.0]]).discretize(1.0)
+    np.testing.assert_array_equal(a.A, fresh.A)
+    np.testing.assert_array_equal(a.B, fresh.B)
+    assert c.A.shape != a.A.shape or not np.array_equal(c.A, a.A)

@@ -936,3 +936,27 @@ def test_stiction_keys_load_and_build_the_valve() -> None:
 def test_stiction_and_identify_errors_name_the_path(changes: dict[str, str], message: str) -> None:
     with pytest.raises(ScenarioError, match=message):
         loads_scenario(_stiction_text(**changes))
+
+
+def test_the_same_plant_table_gives_the_same_plant_and_another_table_another() -> None:
+    """plant_from_table keeps the plants it made by their table: a study's runs (the same
+    [plant] every run) share one, and a table that differs in any value is read afresh."""
+    from backlash_mpc.workflow.scenario_plant import plant_from_table
+
+    table = {
+        "sample_time": 1.0,
+        "inputs": ["u"],
+        "outputs": ["y"],
+        "gain": [[2.0]],
+        "tau": [[5.0]],
+        "delay": [[1.0]],
+    }
+    p1, ts1 = plant_from_table(table)
+    p2, ts2 = plant_from_table(copy.deepcopy(table))
+    assert p1 is p2 and ts1 == ts2 == 1.0
+    p3, _ = plant_from_table({**table, "gain": [[3.0]]})
+    assert p3 is not p1 and p3.gain.tolist() == [[3.0]] and p1.gain.tolist() == [[2.0]]
+    with pytest.raises(ScenarioError, match="plant.tau"):
+        plant_from_table({**table, "tau": [[-1.0]]})  # (refused every time, never kept)
+    with pytest.raises(ScenarioError, match="plant.tau"):
+        plant_from_table({**table, "tau": [[-1.0]]})

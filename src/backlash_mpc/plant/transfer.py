@@ -92,7 +92,7 @@ class TransferMatrix(Signals):
     3
     """
 
-    __slots__ = ("_u", "_w", "_sample_time_unit")
+    __slots__ = ("_u", "_w", "_sample_time_unit", "_discretized")
 
     def __init__(
         self,
@@ -156,6 +156,7 @@ class TransferMatrix(Signals):
         if not isinstance(sample_time_unit, str) or not sample_time_unit:
             raise ValidationTypeError("sample_time_unit", "a non-empty string, e.g. 'min'", sample_time_unit)
         self._sample_time_unit = sample_time_unit
+        self._discretized: dict[float, LinearModel] = {}  # (the matrix is immutable)
 
     # -- properties ---------------------------------------------------------------------
 
@@ -283,6 +284,12 @@ class TransferMatrix(Signals):
         ('u1_lag1', 'u1_lag2', 'u1_lag3', 'x_y1_u1')
         """
         ts = as_scalar("sample_time", sample_time, minimum=0.0, strict_minimum=True)
+        known = self._discretized.get(ts)
+        if known is None:  # (a model is immutable: one per sample time, made once)
+            known = self._discretized[ts] = self._discretize(ts)
+        return known
+
+    def _discretize(self, ts: float) -> LinearModel:
         p, m, nd = self.n_outputs, self.n_inputs, self.n_disturbances
         plan_u = self._u.plan(ts)
         plan_w = None if self._w is None else self._w.plan(ts)

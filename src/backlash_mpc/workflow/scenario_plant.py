@@ -104,8 +104,16 @@ def _field(path: str, name: str) -> str:
     return f"{path}.{name}"
 
 
+#: plant_from_table's plants by their table (a study reads the same [plant] in every run; a
+#: TransferMatrix is immutable and keeps its discretisations, so the runs share them too)
+_PLANTS: dict[tuple[str, str], tuple[TransferMatrix, float]] = {}
+_PLANTS_KEPT = 16
+
+
 def plant_from_table(pl_raw: Any, path: str = "plant") -> tuple[TransferMatrix, float]:
     """The plant of a ``[plant]`` table (or a merged ``[controller.model]``) and its sample time.
+
+    The same table (by its ``repr``) gives the same plant object: it is made once per process.
 
     Parameters
     ----------
@@ -140,6 +148,17 @@ def plant_from_table(pl_raw: Any, path: str = "plant") -> tuple[TransferMatrix, 
     ...
     backlash_mpc.workflow.scenario_checks.ScenarioError: plant.tau[0][0]: expected a value >= 0, got -1.0
     """
+    key = (repr(pl_raw), path)
+    known = _PLANTS.get(key)
+    if known is None:
+        known = _plant_from_table(pl_raw, path)
+        if len(_PLANTS) >= _PLANTS_KEPT:
+            _PLANTS.pop(next(iter(_PLANTS)))
+        _PLANTS[key] = known
+    return known
+
+
+def _plant_from_table(pl_raw: Any, path: str) -> tuple[TransferMatrix, float]:
     sc = _helpers()
     pl = sc._table(pl_raw, path)
     sc._keys(pl, path, PLANT_KEYS, {"sample_time", "inputs", "outputs"})

@@ -23,7 +23,7 @@ from ..control.solvers import BRANCH_AND_BOUND
 from ..control.valve_state import VALVE_STATES
 from . import compensator_strategies as _compensator_strategies  # noqa: F401  (registers them)
 from .scenario_checks import ScenarioError, _integer, _keys, _number, _vector
-from .strategies import STRATEGIES, strategy_options
+from .strategies import STRATEGIES, parameters, strategy_options
 
 
 class _Marker:
@@ -98,7 +98,7 @@ class Key:
             :data:`OPTIONAL` come back as they are).
         """
         if self.default is SETTING:
-            return inspect.signature(MPCSettings).parameters[self.name].default
+            return parameters(MPCSettings)[self.name].default
         if self.default is BUILDER:
             return builder_default(self.name)
         return self.default
@@ -173,7 +173,7 @@ def builder_default(option: str) -> Any:
     ('auto', False)
     """
     for builder in STRATEGIES.values():
-        param = inspect.signature(builder).parameters.get(option)
+        param = parameters(builder).get(option)
         if param is not None and param.kind is inspect.Parameter.KEYWORD_ONLY:
             return param.default
     raise KeyError(option)  # pragma: no cover - a schema error

@@ -27,6 +27,7 @@ controller's internal model) and its own options as keyword-only parameters (no
 from __future__ import annotations
 
 import dataclasses
+import functools
 import inspect
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -644,5 +645,28 @@ def strategy_options(name: str) -> set[str]:
     """
     if name not in STRATEGIES:
         raise ValidationError("strategy", f"one of {sorted(STRATEGIES)}", name)
-    params = inspect.signature(STRATEGIES[name]).parameters
+    params = parameters(STRATEGIES[name])
     return {k for k, p in params.items() if p.kind is inspect.Parameter.KEYWORD_ONLY}
+
+
+@functools.cache
+def parameters(fn: Callable[..., Any]) -> Any:
+    """``inspect.signature(fn).parameters``, read once per function (a study reads the
+    builders' and the settings' signatures for every run).
+
+    Parameters
+    ----------
+    fn : callable
+        A function or class.
+
+    Returns
+    -------
+    mapping
+        Its parameters by name.
+
+    Examples
+    --------
+    >>> parameters(MPCSettings)["control_horizon"].default
+    1
+    """
+    return inspect.signature(fn).parameters
