@@ -30,7 +30,6 @@ from typing import Any
 
 import numpy as np
 import scipy.linalg
-import scipy.signal
 
 from .._validation import FloatArray, as_matrix, as_scalar, ndim
 from ..errors import ValidationError, ValidationTypeError
@@ -240,6 +239,8 @@ def realise(num: FloatArray, den: FloatArray) -> tuple[FloatArray, FloatArray, F
     """
     if len(den) == 1:
         return np.zeros((0, 0)), np.zeros(0), np.zeros(0), float(num[-1] / den[0])
+    import scipy.signal  # (here: the package imports faster without it)
+
     a, b, c, d = scipy.signal.tf2ss(num, den)
     return (
         np.asarray(a, float),
