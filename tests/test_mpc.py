@@ -142,7 +142,10 @@ def test_condensed_objective_equals_simulated_cost(seed: int, m: int, p: int, so
         z[nz:] = np.abs(z[nz:])
         condensed = quadratic(prob, z) + const
         simulated = mpc.cost(z[:nz].reshape(mpc.M, m), y, r, z[nz : nz + ns] if ns else None)
-        assert condensed == pytest.approx(simulated, rel=1e-8, abs=1e-10)
+        # the condensed cost is a sum of terms that can cancel (seed 155: 146 - 243 + 106 = 9.8),
+        # so its rounding error scales with the terms, not with the sum
+        terms = abs(0.5 * z @ prob.H @ z) + abs(prob.f @ z) + abs(const)
+        assert abs(condensed - simulated) <= 1e-8 * terms + 1e-10, (condensed, simulated, terms)
         # the constant is the cost of doing nothing
         zero = mpc.cost(np.zeros((mpc.M, m)), y, r, np.zeros(ns) if ns else None)
         assert const == pytest.approx(zero, rel=1e-10, abs=1e-12)

@@ -62,7 +62,12 @@ def versions() -> dict[str, Any]:
 
 
 def load_average() -> float | None:
-    """The machine's 1-minute load average now (``None`` where the system does not say).
+    """The machine's 1-minute load average now.
+
+    Returns
+    -------
+    float or None
+        The load average, ``None`` where the system does not say.
 
     Examples
     --------
