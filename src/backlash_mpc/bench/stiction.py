@@ -267,9 +267,10 @@ def stiction_markdown(doc: dict[str, Any]) -> str:
         "## Stiction hybrid MPC (the stiction rule in the prediction)",
         "",
         f"Closed loop of {first['case']} with {first['valve']} sticky instead of backlashed "
-        f"(f_s = {first['f_s']:g}, twice its backlash), the hybrid strategy with its defaults (the "
-        "stick-slip planning rules: the control horizon raised from "
-        f"{first['case_M']} to {first['M']}, the prediction horizon to {first['P']}); every solver "
+        f"(f_s = {first['f_s']:g}, twice its backlash), the hybrid strategy with its defaults but "
+        "the noise hold, off (it has no compiled step, and the noise-free loop gives it nothing to "
+        "hold); the stick-slip planning rules raise the control horizon from "
+        f"{first['case_M']} to {first['M']}, the prediction horizon to {first['P']}. Every solver "
         "gets the problem each step solved (regularisation included) and objectives are compared "
         f"on it. Our step: {first['path']}. {doc['elapsed_s']:.0f} s.",
         "",
