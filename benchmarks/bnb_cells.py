@@ -25,16 +25,16 @@ import contextlib
 import dataclasses
 import json
 import os
-from functools import partial
 from collections.abc import Iterator
+from functools import partial
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from backlash_mpc.bench.backends import GurobiBackend
 from backlash_mpc.bench.hybrid import _retime, collect_hybrid
 from backlash_mpc.bench.instances import backlash_inputs, collect
-import numpy as np
-
 from backlash_mpc.bench.measure import ours_summary, rel_diff, run_backend, run_interleaved
 from backlash_mpc.control.hybrid import HybridMPC
 from backlash_mpc.control.miqp import MIQPMPC
@@ -52,7 +52,7 @@ def search_knobs(knobs: str) -> Iterator[None]:
         key, _, value = knob.partition("=")
         if key not in defaults:
             raise SystemExit(f"--searches: {key!r} is not one of {sorted(defaults)}")
-        defaults[key] = int(value)
+        defaults[key] = type(before[key])(value)  # (int or float, as the default)
     try:
         yield
     finally:
@@ -147,7 +147,12 @@ def main() -> None:
                         flush=True,
                     )
     Path(args.out).mkdir(parents=True, exist_ok=True)
-    doc = {"regularisation": args.regularisation, "steps": args.steps, "searches": args.searches, "cells": rows}
+    doc = {
+        "regularisation": args.regularisation,
+        "steps": args.steps,
+        "searches": args.searches,
+        "cells": rows,
+    }
     (Path(args.out) / "bnb_cells.json").write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
 
 

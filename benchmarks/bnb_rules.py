@@ -32,7 +32,7 @@ from backlash_mpc.fast.search import SearchSpace
 from backlash_mpc.workflow.scenario import load_scenario
 
 
-def variant(S: Instances, settings: dict[str, int]) -> dict[str, Any]:
+def variant(S: Instances, settings: dict[str, float]) -> dict[str, Any]:
     """The instances of ``S`` in order on one search space with these settings."""
     sense = np.array([DAQP_SENSE[int(x)] for x in S.kind], dtype=np.intc)
     space = SearchSpace(
@@ -81,7 +81,10 @@ def main() -> None:
                     S = collect_hybrid(base, M, valves, args.steps)[0]
                 ref = None
                 for name in variants:
-                    settings = {k: int(x) for k, x in (kv.split("=") for kv in name.split("+"))}
+                    settings = {
+                        k: float(x) if k == "scale" else int(x)
+                        for k, x in (kv.split("=") for kv in name.split("+"))
+                    }
                     r = variant(S, settings)
                     obj = np.array(r["objective"])
                     ref = obj if ref is None else ref

@@ -225,6 +225,61 @@ def test_the_kernels_file_names_the_digest_of_the_parts_it_compiles_in() -> None
     assert kernel.PARTS_DIGEST == digest, "update PARTS_DIGEST in fast/kernel.py to " + digest
 
 
+@pytest.mark.parametrize("scale", [1.0, 0.1])
+def test_infeasible_steps_then_feasible_ones_keep_daqps_working_set_in_bounds(scale: float) -> None:
+    """An infeasible relaxation leaves ``n + 1`` constraints in DAQP's working set (its arrays
+    hold no more). A search that started its next solve from there, or added a fixed binary to
+    it, wrote past DAQP's arrays: the controller's teardown then aborted in ``free()`` (found
+    with the relaxation's scaled regularisation; the search now starts such a node cold).
+    Steps infeasible then feasible again, our search against DAQP's own, numpy and compiled
+    paths, then the controllers freed."""
+    from backlash_mpc import MPCSettings, TransferMatrix
+
+    model = TransferMatrix([[2.0, 1.0]], [[4.0, 6.0]], [[0.0, 1.0]]).discretize(1.0)
+    s = MPCSettings(
+        prediction_horizon=8,
+        control_horizon=2,
+        input_min=-0.3,
+        input_max=0.3,
+        terminal="output",
+        setpoint=[0.2],
+    )
+    ys = [np.zeros(1)] * 4 + [np.full(1, -5.0)] * 3 + [np.zeros(1)] * 4
+    rs: list[Any] = [None] * 4 + [[3.0]] * 3 + [None] * 4  # setpoint 3: out of reach
+    from backlash_mpc.fast.search import SearchSpace
+
+    defaults = SearchSpace.__init__.__kwdefaults__
+    before = dict(defaults)
+    defaults["scale"] = scale  # (the relaxations' regularisation of ours, both paths)
+    runs = {}
+    try:
+        _infeasible_then_feasible(model, s, ys, rs, runs)
+    finally:
+        defaults.update(before)
+    statuses, u = runs["daqp"]
+    assert "infeasible" in statuses and statuses[-1] == "optimal"
+    for name in ("ours", "ours compiled"):
+        assert runs[name][0] == statuses, name
+        np.testing.assert_allclose(runs[name][1], u, atol=1e-6, err_msg=name)
+
+
+def _infeasible_then_feasible(model: Any, s: Any, ys: list[Any], rs: list[Any], runs: dict[str, Any]) -> None:
+    import gc
+
+    for name, options, compiled in (
+        ("daqp", SolverOptions(branch_and_bound="daqp"), False),
+        ("ours", BEST_FIRST, False),
+        ("ours compiled", BEST_FIRST, True),
+    ):
+        mpc = MIQPMPC(model, s, backlash_estimate=[0.05, 0.0], solver_options=options)
+        mpc.compiled = compiled
+        out = [mpc.step(y, r) for y, r in zip(ys, rs, strict=True)]
+        assert mpc.solver.branch_and_bound == options.branch_and_bound  # type: ignore[attr-defined]
+        runs[name] = ([o.status for o in out], np.array([o.command for o in out]))
+        del mpc, out
+        gc.collect()
+
+
 def test_the_first_step_of_test_hybrids_instance_320_is_daqps_optimum() -> None:
     """A wrong optimum found by running ``test_hybrid``'s instances through best first: the
     first step of its instance 320 (seed 20261215: one valve, ``move_penalty = "command"``,

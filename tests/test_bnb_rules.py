@@ -15,7 +15,7 @@ import daqp
 import numpy as np
 import pytest
 
-from backlash_mpc.fast import abi, daqp_c
+from backlash_mpc.fast import daqp_c
 from backlash_mpc.fast.search import SearchSpace
 
 EPS = 1e-4
@@ -124,8 +124,8 @@ def test_pseudo_costs_are_learnt_and_kept_from_search_to_search() -> None:
     counts = []
     for branching in (0, 1):
         space = SearchSpace(lib, H, f, A, upper, lower, sense, {}, branching=branching)
-        cap = int(space.sI[abi.S_CAP])
-        pc = space.sF[-(4 * nb + cap) : -cap]  # (sums and counts per binary)
+        pc = space.pseudo_costs  # (sums and counts per binary)
+        assert pc.shape == (4 * nb,)
         seen = []
         for _ in range(3):
             x = np.zeros(len(f))

@@ -41,7 +41,9 @@ STI_TRACK, STI_NBIN, STI_PRELOAD, STI_VALVES = 0, 1, 2, 3
 # tolerance, ε per binary (nb), then the node's lower and upper bounds (what DAQP reads), the
 # relaxation's point (what DAQP writes), the nodes' keys (cap), the pseudo-costs (per binary:
 # the sum and count of the down branches' gains per unit moved, then the up branches': 4 nb,
-# kept from search to search) and per node how far its branching moved its binary (cap).
+# kept from search to search), per node how far its branching moved its binary (cap), the
+# relaxation's linear term (what DAQP reads: the step's, the binaries' raised by δ) and δ per
+# binary (nb; the relaxation's regularisation is the problem's less δ, see :mod:`.search`).
 S_UPDATE, S_SOLVE, S_WORK, S_QP, S_RES, S_FLAG, S_FVAL, S_ITER, S_TIME = range(9)
 S_NB, S_NALL, S_NV, S_CAP, S_TIES = range(9, 14)
 S_CLEANUP, S_ADD, S_NACTIVE, S_SING = range(14, 18)  # DAQP's working-set calls and fields

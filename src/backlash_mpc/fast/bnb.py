@@ -111,6 +111,8 @@ def _restore(
     two is kept (and its factorisation), the rest emptied and added again; False when the
     working set became singular."""
     na, count = wsi[sI[S_NACTIVE]], ws[0]
+    if count > sI[S_NV]:  # (an infeasible solve's n + 1: no start)
+        return False
     p = 0
     while p < na and p < count:
         a = WS[p]
@@ -142,7 +144,10 @@ def _restore(
 @_jit
 def _add(sI: np.ndarray, sense: np.ndarray, wsi: np.ndarray, a: int, low: bool) -> bool:
     """Constraint ``a`` into DAQP's working set at its lower (or upper) bound; False when
-    that made the working set singular (the caller then starts the node cold)."""
+    that made the working set singular or it is full (``n`` active: DAQP's arrays hold no
+    more, so the caller then starts the node cold)."""
+    if wsi[sI[S_NACTIVE]] >= sI[S_NV]:
+        return False
     if low:
         sense[a] |= 2
         c_add(sI[S_ADD], sI[S_WORK], np.int32(a), -1.0)  # type: ignore[call-arg]
@@ -339,6 +344,7 @@ def search(
     saved: np.ndarray,
     vv: np.ndarray,
     sset: np.ndarray,
+    fsrc: np.ndarray,
 ) -> tuple[int, float, int, int, float]:
     """Our branch and bound over the binaries (``sI``'s indices into the simple bounds, each
     to sit at its ``lo`` or its ``up``) of the QP whose continuous relaxation DAQP solves in
@@ -354,7 +360,10 @@ def search(
     solved shows, kept in ``sF`` from one search to the next. A node's bound is its
     relaxation's objective plus ``Σ ε_b dist(z_b, {lo_b, up_b})²`` over its free binaries
     (valid when the Hessian less ``2ε_b`` on the binaries' diagonal is positive semidefinite:
-    every integral point of the node costs at least that), and its children inherit it; a
+    every integral point of the node costs at least that; the relaxations' own ``ε_b`` is the
+    problem's times :class:`~.search.SearchSpace`'s ``scale``, their linear term the step's
+    ``fsrc`` with the binaries' raised to match, so the cost of an integral point is the
+    problem's), and its children inherit it; a
     node whose bound is not below the incumbent's cost (less the relative tolerance) is
     pruned.
 
@@ -386,9 +395,15 @@ def search(
     moved = sF[p0 + 4 * nb : p0 + 4 * nb + cap]
     pseudo = sI[S_BRANCH] == 1
     bins = sI[S_BINS : S_BINS + nb]
+    f0 = p0 + 4 * nb + cap
+    frel, delta = sF[f0 : f0 + nv], sF[f0 + nv : f0 + nv + nb]
+    for i in range(nv):  # the step's linear term, the binaries' raised by ε − ε' (see SearchSpace)
+        frel[i] = fsrc[i]
+    for k in range(nb):
+        frel[bins[k]] += delta[k]
     h0 = S_BINS + nb
     heap, seqs, freel = sI[h0 : h0 + cap], sI[h0 + cap : h0 + 2 * cap], sI[h0 + 2 * cap : h0 + 3 * cap]
-    rootws = saved[saved.shape[0] - 1]  # the last search's root working set (length 0: none)
+    rootws = saved[saved.shape[0] - 1]  # the last search's root working set (0: none; −1: start cold)
     saved = saved[: saved.shape[0] - 1]
     for i in range(nall):
         bl[i] = lo[i]
@@ -431,10 +446,12 @@ def search(
             k = saved[node, 1]
             sense[bins[k]] |= 4
             ok = _add(sI, sense, wsi, bins[k], fixed[k] == 0)
+        elif seqs[node] == 0 and rootws[0] < 0:  # (the last root was infeasible: its working set is no start)
+            ok = False
         elif seqs[node] != 0 or rootws[0] > 0:
             ok = _restore(sI, sense, wsi, WS, bins, fixed, saved[node, 2:] if seqs[node] else rootws)
         else:  # (the first search: DAQP's set-up's working set, the step's fixed binaries)
-            ok = True
+            ok = wsi[sI[S_NACTIVE]] <= nv
             for k in range(nb):
                 if fixed[k] >= 0 and ok:
                     sense[bins[k]] |= 4
@@ -466,7 +483,10 @@ def search(
                 sset[sI[S_FVB]] = fvb0
                 return flag, np.nan, nodes, iters, t
         if seqs[node] == 0:
-            _save(rootws, sense, wsi, WS, sI)
+            if flag == -1:
+                rootws[0] = -1
+            else:
+                _save(rootws, sense, wsi, WS, sI)
         if flag == -1:  # infeasible
             freel[n_free] = node
             n_free += 1

@@ -131,8 +131,9 @@ def unpack_search(t: np.ndarray, a: int) -> tuple[Any, ...]:
         carray(_pointer(t[i + 21], np.int32), (t[i + 22], t[i + 23])),
         carray(_pointer(t[i + 24], np.float64), t[i + 25]),
         carray(_pointer(t[i + 27], np.float64), t[i + 28]),
+        carray(_pointer(t[i + 30], np.float64), t[i + 31]),
     )
 
 
-#: the table's entries: the base arrays (6), the search's (10), a paired step's base arrays (6)
-SEARCH_AT, PAIRED_AT = 6, 16
+#: the table's entries: the base arrays (6), the search's (11), a paired step's base arrays (6)
+SEARCH_AT, PAIRED_AT = 6, 17

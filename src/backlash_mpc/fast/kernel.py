@@ -65,7 +65,7 @@ from .capi import PAIRED_AT, SEARCH_AT, _jit, c_solve, c_update, unpack, unpack_
 
 #: sha256 of :mod:`.capi` and :mod:`.bnb` (in that order): numba's disk cache keys these kernels
 #: on this file alone, so a change there must change this line (a test checks it)
-PARTS_DIGEST = "e05668705bcdcd2d398f47fe596bd83112b0ba1493d1078c482441b71c9c9f7e"
+PARTS_DIGEST = "4c5e2262e3829d402709b67735137804f6e2109faac284a629c75a7c5906362a"
 
 HOLD_TOLERANCE = 1e-9  # (the hybrid's: a first move at most this large is a hold)
 

@@ -184,7 +184,7 @@ def _flat(args: tuple[Any, ...]) -> list[np.ndarray]:
 #: and number of dimensions, the base arguments, the search's, a paired step's base arguments
 _BASE = [("float64", 1)] * 4 + [("int64", 1), ("int32", 1)]
 _SEARCH = [("float64", 1), ("int64", 1), ("int8", 2)] + [("int32", 1)] * 4 + [("int32", 2)]
-_SEARCH += [("float64", 1)] * 2
+_SEARCH += [("float64", 1)] * 3
 _TABLE = _BASE + _SEARCH + _BASE
 
 
@@ -215,7 +215,7 @@ def address_table(arrays: list[np.ndarray]) -> np.ndarray:
     >>> a = [np.zeros(3), np.zeros(2), np.zeros(4), np.zeros(1), np.zeros(5, np.int64), np.zeros(2, np.int32)]
     >>> t = address_table(a + list(no_search()))
     >>> t.shape, int(t[1]), int(t[2])
-    ((48,), 3, 0)
+    ((51,), 3, 0)
     """
     t = np.zeros(3 * len(arrays), dtype=np.int64)
     for i, a in enumerate(arrays):
@@ -253,6 +253,7 @@ def no_search() -> tuple[np.ndarray, ...]:
         i4.copy(),
         i4.copy(),
         np.zeros((1, 1), dtype=np.int32),
+        np.zeros(1),
         np.zeros(1),
         np.zeros(1),
     )

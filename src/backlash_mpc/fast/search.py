@@ -18,6 +18,10 @@ from . import daqp_c
 
 #: nodes the arrays hold at first (the search doubles them when it needs more)
 CAPACITY = 256
+#: the relaxations' regularisation of the binaries, relative to the problem's (``ε' = SCALE·ε``):
+#: the problem's own by default; 0.1 explores fewer nodes on most cells but fails a proof test
+#: (an optimum missed where DAQP's relaxations become inexact; ``docs/bench/bnb.md``)
+SCALE = 1.0
 #: the relaxation's DAQP sense per kind of bound (a binary is a plain bound in the relaxation)
 _RELAXED = {0: 0, 5: 5, 16: 0}
 
@@ -93,11 +97,16 @@ class SearchSpace:
         in the dive, then by pseudo-costs (the largest product of the two children's expected
         gains in bound, learnt from every child solved and kept from one search to the next,
         so that a controller's closed loop keeps learning them).
+    scale : float, default :data:`SCALE`
+        The relaxation's regularisation of the binaries, relative to the problem's: each
+        binary's ``ε (b² − b)`` is ``scale·ε (b² − b)`` in the relaxations (the same cost at
+        every integral point, so the optimum and its objective are the problem's), which
+        lifts the relaxations' bounds towards the unregularised ones; in ``(0, 1]``.
 
     Raises
     ------
     ValueError
-        A binary on a general row, or DAQP refused the relaxation.
+        A binary on a general row, ``scale`` out of range, or DAQP refused the relaxation.
 
     Examples
     --------
@@ -131,25 +140,41 @@ class SearchSpace:
         *,
         rounding: int = 1,
         branching: int = 1,
+        scale: float = SCALE,
     ) -> None:
         n = len(f)
         nall = len(upper)
         bins = np.flatnonzero(np.asarray(sense) == 16)
         if np.any(bins >= n):
             raise ValueError("our branch and bound takes binaries on simple bounds only")
+        if not 0.0 < scale <= 1.0:
+            raise ValueError(f"scale must be in (0, 1], got {scale}")
         relaxed = np.array([_RELAXED.get(int(s), int(s)) for s in sense], dtype=np.intc)
-        self.ws = daqp_c.CWorkspace(lib, H, f, A, upper, lower, relaxed, settings)
+        nb, cap = len(bins), CAPACITY
+        eps_b = np.zeros(nb) + (binary_regularisation(H, bins) if eps is None else eps)
+        # the relaxation's own regularisation of the binaries, ε' = scale·ε: H's diagonal 2ε'
+        # there and the linear term raised by δ = ε − ε' (the same cost at every integral point)
+        delta = eps_b * (1.0 - scale)
+        Hr = np.array(H, dtype=float)
+        Hr[bins, bins] -= 2.0 * delta
+        b0 = C.SF_EPS + nb
+        f0 = b0 + 2 * nall + n + cap + 4 * nb + cap
+        self.sF = np.zeros(f0 + n + nb)
+        self.sF[[C.SF_INT_TOL, C.SF_REL_TOL]] = int_tol, rel_tol
+        self.sF[C.SF_EPS : b0] = eps_b - delta
+        self.pseudo_costs = self.sF[b0 + 2 * nall + n + cap : b0 + 2 * nall + n + cap + 4 * nb]
+        self.frel = self.sF[f0 : f0 + n]  # (the search writes it from the step's f)
+        self.sF[f0 + n :] = delta
+        self.frel[:] = f
+        self.frel[bins] += delta
+        self.ws = daqp_c.CWorkspace(lib, Hr, self.frel.copy(), A, upper, lower, relaxed, settings)
         if self.ws.setup_flag < 0:
             raise ValueError(f"DAQP refused the relaxation (exit flag {self.ws.setup_flag})")
-        nb, cap = len(bins), CAPACITY
-        b0 = C.SF_EPS + nb
-        self.sF = np.zeros(b0 + 2 * nall + n + cap + 4 * nb + cap)
-        self.sF[[C.SF_INT_TOL, C.SF_REL_TOL]] = int_tol, rel_tol
-        self.sF[C.SF_EPS : b0] = binary_regularisation(H, bins) if eps is None else eps
+        self.fsrc = np.ascontiguousarray(f, dtype=float)
         self.bl = self.sF[b0 : b0 + nall]
         self.bu = self.sF[b0 + nall : b0 + 2 * nall]
         self.bl[:], self.bu[:] = lower, upper
-        self.ws.point(self.ws.f, self.bl, self.bu)
+        self.ws.point(self.frel, self.bl, self.bu)
         self.ws.bind_point(self.sF[b0 + 2 * nall : b0 + 2 * nall + n])
         self.ws.result.lam = None  # (no multipliers: DAQP then does not write m of them per node)
         R = daqp_c.Result
@@ -219,6 +244,7 @@ class SearchSpace:
             self.saved,
             self.vv,
             self.sset,
+            self.fsrc,
         )
 
     def point_f(self, f: np.ndarray) -> None:
@@ -230,7 +256,7 @@ class SearchSpace:
         f : ndarray, shape (n,)
             The linear term.
         """
-        self.ws.point(f, self.bl, self.bu)
+        self.fsrc = f
 
     def run(
         self, f: np.ndarray, lower: np.ndarray, upper: np.ndarray, x: np.ndarray
@@ -254,7 +280,7 @@ class SearchSpace:
         """
         from .bnb import search
 
-        if self.ws.sources()[0] is not f:
+        if self.fsrc is not f:
             self.point_f(f)
         return search(lower, upper, x, *self.args)  # type: ignore[no-any-return,unused-ignore]
 
@@ -263,4 +289,4 @@ class SearchSpace:
         self.ws.close()
 
 
-__all__ = ["CAPACITY", "SearchSpace", "binary_regularisation"]
+__all__ = ["CAPACITY", "SCALE", "SearchSpace", "binary_regularisation"]
