@@ -310,3 +310,30 @@ def test_the_first_step_of_test_hybrids_instance_320_is_daqps_optimum() -> None:
         h.reset(case.u0)
         objective[name] = h.step(*sig[-1]).objective
     assert rel_diff(objective["best-first"], objective["daqp"]) <= REL, objective
+
+
+def test_the_noise_hold_fixes_its_moves_through_our_search_too() -> None:
+    """The noise hold fixes a held valve's first move through its bounds (``lower = upper`` on a
+    continuous variable). Our relaxation keeps such a bound a plain one, and DAQP's update of
+    the bounds does not put it into a working set the search restores: the held moves were
+    ignored (held hybrid 167 reversals, the hybrid without the hold 176; DAQP's own search 4).
+    The search now pins every variable the step fixed into the root's working set."""
+    import dataclasses
+
+    from backlash_mpc import MPCSettings
+    from test_noise_hold import D_TRUE, closed_loop
+
+    real = MPCSettings.__init__
+
+    def ours(self: Any, *args: Any, **kwargs: Any) -> None:  # every MPCSettings with our search
+        real(self, *args, **kwargs)
+        object.__setattr__(
+            self, "solver_options", dataclasses.replace(self.solver_options, branch_and_bound="best-first")
+        )
+
+    d_hat = [D_TRUE, 0.0]
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(MPCSettings, "__init__", ours)
+        held = closed_loop("hybrid", 0.002, backlash_estimate=d_hat, valve_state="estimated")
+        free = closed_loop("hybrid", 0.002, backlash_estimate=d_hat, valve_state="estimated", noise_hold=0.0)
+    assert held[1] < free[1] / 3, (held, free)

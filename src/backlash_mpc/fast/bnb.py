@@ -168,11 +168,42 @@ def _save(ws: np.ndarray, sense: np.ndarray, wsi: np.ndarray, WS: np.ndarray, sI
 
 
 @_jit
-def _cold(sI: np.ndarray, sense: np.ndarray, wsi: np.ndarray, bins: np.ndarray, fixed: np.ndarray) -> bool:
-    """DAQP's working set from scratch: its equalities (DAQP's update of the senses), then the
-    node's fixed binaries; False when even that is singular."""
+def _pin(
+    sI: np.ndarray, sense: np.ndarray, wsi: np.ndarray, lo: np.ndarray, up: np.ndarray, isbin: np.ndarray
+) -> bool:
+    """Every variable (not a binary) whose bounds the step made equal (a move the caller fixed,
+    e.g. the noise hold's) active at its bound in DAQP's working set, marked so that DAQP may
+    not drop it; the mark taken off the others. False when the working set became singular."""
+    for i in range(sI[S_NV]):
+        if isbin[i]:
+            continue
+        if lo[i] < up[i]:
+            sense[i] &= ~4
+        elif not sense[i] & 1:
+            sense[i] |= 4
+            if not _add(sI, sense, wsi, i, True):
+                return False
+    return True
+
+
+@_jit
+def _cold(
+    sI: np.ndarray,
+    sense: np.ndarray,
+    wsi: np.ndarray,
+    bins: np.ndarray,
+    fixed: np.ndarray,
+    lo: np.ndarray,
+    up: np.ndarray,
+    isbin: np.ndarray,
+) -> bool:
+    """DAQP's working set from scratch: its equalities (DAQP's update of the senses), the
+    variables the step fixed (:func:`_pin`), then the node's fixed binaries; False when even
+    that is singular."""
     uf: int = c_update(sI[S_UPDATE], np.int32(_UPDATE_SENSE), sI[S_WORK], sI[S_QP])  # type: ignore[call-arg]
     if uf < 0 and uf != -6:
+        return False
+    if not _pin(sI, sense, wsi, lo, up, isbin):
         return False
     for k in range(bins.shape[0]):
         if fixed[k] >= 0:
@@ -267,6 +298,7 @@ def _narrowed(
     up: np.ndarray,
     bl: np.ndarray,
     bu: np.ndarray,
+    isbin: np.ndarray,
 ) -> tuple[int, float, int, float]:
     """The node solved again from a cold start with each fixed binary's bounds narrowed to
     within 1e-10 of its value (DAQP refuses equal bounds on a plain bound), so that no solve
@@ -281,7 +313,7 @@ def _narrowed(
             else:
                 bl[i] = up[i] - w
     out = (UPDATE_FAILED, np.nan, 0, 0.0)
-    if _cold(sI, sense, wsi, bins, fixed):
+    if _cold(sI, sense, wsi, bins, fixed, lo, up, isbin):
         uf: int = c_update(sI[S_UPDATE], np.int32(_UPDATE_VD), sI[S_WORK], sI[S_QP])  # type: ignore[call-arg]
         if uf >= 0 or uf == -6:
             out = _relaxation(sI, rres, 0)
@@ -308,6 +340,7 @@ def _rounded(
     up: np.ndarray,
     fvb0: float,
     sset: np.ndarray,
+    isbin: np.ndarray,
 ) -> tuple[int, float, int, float]:
     """The root's relaxation rounded: every binary it leaves free fixed at its nearer end
     (at its lower one unless clearly nearer the upper: a binary the regularisation holds at ½
@@ -323,7 +356,7 @@ def _rounded(
         sense[i] |= 4
         if ok:
             ok = _add(sI, sense, wsi, i, fixed[k] == 0)
-    if not ok and not _cold(sI, sense, wsi, bins, fixed):
+    if not ok and not _cold(sI, sense, wsi, bins, fixed, lo, up, isbin):
         return UPDATE_FAILED, np.nan, 0, 0.0
     sset[sI[S_FVB]] = fvb0
     return _relaxation(sI, rres, 0)
@@ -401,6 +434,9 @@ def search(
         frel[i] = fsrc[i]
     for k in range(nb):
         frel[bins[k]] += delta[k]
+    isbin = np.zeros(nv, dtype=np.bool_)
+    for k in range(nb):
+        isbin[bins[k]] = True
     h0 = S_BINS + nb
     heap, seqs, freel = sI[h0 : h0 + cap], sI[h0 + cap : h0 + 2 * cap], sI[h0 + 2 * cap : h0 + 3 * cap]
     rootws = saved[saved.shape[0] - 1]  # the last search's root working set (0: none; −1: start cold)
@@ -456,7 +492,9 @@ def search(
                 if fixed[k] >= 0 and ok:
                     sense[bins[k]] |= 4
                     ok = _add(sI, sense, wsi, bins[k], True)
-        if not ok and not _cold(sI, sense, wsi, bins, fixed):
+        if ok and seqs[node] == 0:  # (the variables the step fixed, into the root's working set)
+            ok = _pin(sI, sense, wsi, lo, up, isbin)
+        if not ok and not _cold(sI, sense, wsi, bins, fixed, lo, up, isbin):
             sset[sI[S_FVB]] = fvb0
             return UPDATE_FAILED, np.nan, nodes, iters, t
         sset[sI[S_FVB]] = cut + half_vv if found else fvb0
@@ -466,7 +504,7 @@ def search(
         iters += it
         t += dt
         if flag != 1 and flag != 2 and flag != -1:  # failed: once more from a cold start
-            if not _cold(sI, sense, wsi, bins, fixed):
+            if not _cold(sI, sense, wsi, bins, fixed, lo, up, isbin):
                 sset[sI[S_FVB]] = fvb0
                 return UPDATE_FAILED, np.nan, nodes, iters, t
             flag, fval, it, dt = _relaxation(sI, rres, 0)
@@ -476,7 +514,7 @@ def search(
                 sset[sI[S_FVB]] = fvb0
                 return flag, np.nan, nodes, iters, t
         if _flipped(sense, bins, fixed, xr, lo, up, itol, flag != -1):
-            flag, fval, it, dt = _narrowed(sI, rres, sense, wsi, bins, fixed, lo, up, bl, bu)
+            flag, fval, it, dt = _narrowed(sI, rres, sense, wsi, bins, fixed, lo, up, bl, bu, isbin)
             iters += it
             t += dt
             if flag != 1 and flag != 2 and flag != -1:
@@ -569,9 +607,9 @@ def search(
                 heap[n_open] = c
                 n_open += 1
         if seqs[node] == 0 and rounding and not found:
-            flag, fval, it, dt = _rounded(sI, rres, sense, wsi, bins, fixed, xr, lo, up, fvb0, sset)
+            flag, fval, it, dt = _rounded(sI, rres, sense, wsi, bins, fixed, xr, lo, up, fvb0, sset, isbin)
             if flag != UPDATE_FAILED and _flipped(sense, bins, fixed, xr, lo, up, itol, flag != -1):
-                flag, fval, it2, dt2 = _narrowed(sI, rres, sense, wsi, bins, fixed, lo, up, bl, bu)
+                flag, fval, it2, dt2 = _narrowed(sI, rres, sense, wsi, bins, fixed, lo, up, bl, bu, isbin)
                 it += it2
                 dt += dt2
             last = -1

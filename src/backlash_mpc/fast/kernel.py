@@ -65,7 +65,7 @@ from .capi import PAIRED_AT, SEARCH_AT, _jit, c_solve, c_update, unpack, unpack_
 
 #: sha256 of :mod:`.capi` and :mod:`.bnb` (in that order): numba's disk cache keys these kernels
 #: on this file alone, so a change there must change this line (a test checks it)
-PARTS_DIGEST = "4c5e2262e3829d402709b67735137804f6e2109faac284a629c75a7c5906362a"
+PARTS_DIGEST = "9b01a72ffc0e71432da7f8169c1071480bff32581a8e8a94f2582bbb4c059824"
 
 HOLD_TOLERANCE = 1e-9  # (the hybrid's: a first move at most this large is a hold)
 
