@@ -233,21 +233,10 @@ def test_infeasible_steps_then_feasible_ones_keep_daqps_working_set_in_bounds(sc
     with the relaxation's scaled regularisation; the search now starts such a node cold).
     Steps infeasible then feasible again, our search against DAQP's own, numpy and compiled
     paths, then the controllers freed."""
-    from backlash_mpc import MPCSettings, TransferMatrix
-
-    model = TransferMatrix([[2.0, 1.0]], [[4.0, 6.0]], [[0.0, 1.0]]).discretize(1.0)
-    s = MPCSettings(
-        prediction_horizon=8,
-        control_horizon=2,
-        input_min=-0.3,
-        input_max=0.3,
-        terminal="output",
-        setpoint=[0.2],
-    )
-    ys = [np.zeros(1)] * 4 + [np.full(1, -5.0)] * 3 + [np.zeros(1)] * 4
-    rs: list[Any] = [None] * 4 + [[3.0]] * 3 + [None] * 4  # setpoint 3: out of reach
     from backlash_mpc.fast.search import SearchSpace
+    from test_compiled import infeasible_case
 
+    model, s, ys, rs = infeasible_case()
     defaults = SearchSpace.__init__.__kwdefaults__
     before = dict(defaults)
     defaults["scale"] = scale  # (the relaxations' regularisation of ours, both paths)

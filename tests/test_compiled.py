@@ -215,7 +215,9 @@ def test_kernel_failures_hold_the_last_command(flag: int) -> None:
     assert mpc.step(np.array([0.2, -0.1])).success
 
 
-def test_an_infeasible_miqp_step_holds_alike_and_keeps_the_direction() -> None:
+def infeasible_case() -> tuple[Any, MPCSettings, list[np.ndarray], list[Any]]:
+    """A two-input plant, its MIQP settings, and measurements and setpoints that make three
+    steps infeasible (setpoint 3: out of reach) between feasible ones."""
     model = TransferMatrix([[2.0, 1.0]], [[4.0, 6.0]], [[0.0, 1.0]]).discretize(1.0)
     s = MPCSettings(
         prediction_horizon=8,
@@ -225,9 +227,14 @@ def test_an_infeasible_miqp_step_holds_alike_and_keeps_the_direction() -> None:
         terminal="output",
         setpoint=[0.2],
     )
-    fast, slow = pair(lambda: MIQPMPC(model, s, backlash_estimate=[0.05, 0.0]))
     ys = [np.zeros(1)] * 4 + [np.full(1, -5.0)] * 3 + [np.zeros(1)] * 4
-    run_pair(fast, slow, ys, [None] * 4 + [[3.0]] * 3 + [None] * 4)  # setpoint 3: out of reach
+    return model, s, ys, [None] * 4 + [[3.0]] * 3 + [None] * 4
+
+
+def test_an_infeasible_miqp_step_holds_alike_and_keeps_the_direction() -> None:
+    model, s, ys, rs = infeasible_case()
+    fast, slow = pair(lambda: MIQPMPC(model, s, backlash_estimate=[0.05, 0.0]))
+    run_pair(fast, slow, ys, rs)
     assert fast._fast is not None
 
 
