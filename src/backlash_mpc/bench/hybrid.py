@@ -359,8 +359,12 @@ def hybrid_targets(doc: dict[str, Any]) -> list[dict[str, Any]]:
     >>> import json, pathlib, backlash_mpc
     >>> root = pathlib.Path(backlash_mpc.__file__).resolve().parents[2]  # (a source checkout)
     >>> doc = json.loads((root / "docs" / "bench" / "bench.json").read_text())["hybrid"]
-    >>> [row["target"] for row in hybrid_targets(doc)]
-    ['hybrid_gurobi_speedup', 'hybrid_scaling_vs_gurobi', 'hybrid_objective_agreement']
+    >>> for row in hybrid_targets(doc):  # (the shipped run measured the estimator too)
+    ...     print(row["target"])
+    hybrid_gurobi_speedup
+    hybrid_scaling_vs_gurobi
+    valve_state_estimator_s
+    hybrid_objective_agreement
     >>> hybrid_targets(doc) == doc["targets"]  # judged again, the same verdicts
     True
     """
