@@ -206,6 +206,15 @@ def _require(module: str) -> Any:
         raise Skip(f"{module} is not installed ({exc}); pip install 'backlash-mpc[bench]'") from None
 
 
+def _quiet_env(gp: Any) -> Any:
+    """A Gurobi environment started with its output off: Gurobi prints its licence banner
+    when an environment starts, unless it is told not to first."""
+    env = gp.Env(empty=True)
+    env.setParam("OutputFlag", 0)
+    env.start()
+    return env
+
+
 class GurobiBackend(Backend):
     """Gurobi on one persistent model, updated per instance (with a MIP start).
 
@@ -246,9 +255,7 @@ class GurobiBackend(Backend):
         self.gp = gp = _require("gurobipy")
         self.tight = tight
         try:
-            self.env = gp.Env(empty=True)
-            self.env.setParam("OutputFlag", 0)
-            self.env.start()
+            self.env = _quiet_env(gp)
             self.model, self.x, self.cons = self._build(0)
         except gp.GurobiError as exc:
             raise Skip(f"Gurobi: {exc}") from None
@@ -642,6 +649,12 @@ class CvxpyBackend(Backend):
             "SCIP": {"scip_params": {"limits/gap": 0.0, "numerics/feastol": TOL}},
         }
         self.kwargs = options[choice]
+        if choice == "GUROBI":  # an environment of its own, started quietly (no licence banner)
+            gp = _require("gurobipy")
+            try:
+                self.kwargs = {**self.kwargs, "env": _quiet_env(gp)}
+            except gp.GurobiError as exc:
+                raise Skip(f"cvxpy's Gurobi: {exc}") from None
         self.timing += f" (solver {choice})"
         n = S.n
         bins, cont = np.flatnonzero(self.binary), np.flatnonzero(~self.binary)
