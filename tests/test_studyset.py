@@ -184,3 +184,64 @@ def test_a_set_s_studies_share_one_local_cluster(quick_map, tmp_path: Path, monk
     b = serial.frame.sort_values(keys).reset_index(drop=True)
     assert a["limit_cycle"].tolist() == b["limit_cycle"].tolist()
     assert a["iae_total"].tolist() == b["iae_total"].tolist()
+
+
+def _two_studies(tmp_path: Path) -> Path:
+    for label, base in (("cycle", "wood-berry-cycle"), ("e1", "wood-berry-e1")):
+        (tmp_path / f"{label}.toml").write_text(
+            f'name = "{label}"\nbase = "{base}"\nstrategies = ["standard"]\n[set]\n"simulation.steps" = 30\n'
+            '[grid]\n"valves.backlash[0]" = [0.0125, 0.025]\n',
+            encoding="utf-8",
+        )
+    path = tmp_path / "two.toml"
+    path.write_text('name = "two"\n[studies]\ncycle = "cycle.toml"\ne1 = "e1.toml"\n', encoding="utf-8")
+    return path
+
+
+def test_a_study_s_results_are_written_while_the_next_runs(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
+    """Each study's results and plots are drawn in a thread while the next study runs: both
+    studies' files are complete when the set returns, an error writing one is raised, and a
+    set whose later study fails keeps the earlier study's files whole (no combined files)."""
+    import threading
+
+    import backlash_mpc.workflow.sweep as sweep_mod
+
+    path = _two_studies(tmp_path)
+    real_plot, real_task = sweep_mod.plot_metric, sweep_mod.run_task
+    where = []
+
+    def plot(*args, **kwargs):
+        where.append(threading.current_thread() is threading.main_thread())
+        return real_plot(*args, **kwargs)
+
+    monkeypatch.setattr(sweep_mod, "plot_metric", plot)
+    res = run_study_set(path, tmp_path / "ok", workers=1, progress=False)
+    assert res.complete and where == [False, False]
+    for label in ("cycle", "e1"):
+        part = res.parts[label]
+        assert part.summary.startswith("# Sweep: ") and [p.name for p in part.figures] == [
+            "iae_total-vs-valves.backlash-0.png"
+        ]
+        assert (tmp_path / "ok" / label / "summary.md").read_text(encoding="utf-8") == part.summary
+
+    def broken(*args, **kwargs):
+        raise OSError("no space left on device")
+
+    monkeypatch.setattr(sweep_mod, "plot_metric", broken)
+    with pytest.raises(OSError, match="no space left"):
+        run_study_set(path, tmp_path / "full", workers=1, progress=False)
+    assert not (tmp_path / "full" / "results.parquet").exists()
+
+    def failing(spec):
+        if "e1" in json.dumps(spec["data"]):
+            raise ScenarioError("valves.backlash[0]", "a value >= 0", -1.0)
+        return real_task(spec)
+
+    monkeypatch.setattr(sweep_mod, "plot_metric", real_plot)
+    monkeypatch.setattr(sweep_mod, "run_task", failing)
+    with pytest.raises(Exception, match="valves.backlash"):
+        run_study_set(path, tmp_path / "half", workers=1, progress=False)
+    first = tmp_path / "half" / "cycle"
+    assert (first / "results.parquet").is_file() and (first / "summary.md").is_file()
+    assert (first / "plots" / "iae_total-vs-valves.backlash-0.png").read_bytes().startswith(b"\x89PNG")
+    assert not (tmp_path / "half" / "results.parquet").exists()

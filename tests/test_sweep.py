@@ -5,6 +5,7 @@ sweeps equal to uninterrupted ones, outputs, and the command line."""
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import re
@@ -346,6 +347,42 @@ def test_bad_metric_and_busy_directory(tmp_path: Path):
     with pytest.raises(SweepError, match="not a sweep output directory"):
         run_sweep(_study(), tmp_path / "busy", workers=1, progress=False, resume=True)
 
+
+@pytest.mark.parametrize("case", ["wood-berry-cycle", "wood-berry-stiction", "shell-e1"])
+def test_metric_names_are_those_of_a_real_run(case: str):
+    """The metric names a sweep checks ``--metric`` against, known without running anything,
+    are the numeric columns of a real run of each strategy (a backlash valve, a sticky one,
+    three valves), in the same order, and those of the trial run that found them before."""
+    from backlash_mpc.workflow.strategies import STRATEGIES
+
+    study = _study(f'name = "names"\nbase = "{case}"\nstrategies = ["standard"]\n')
+    derived = sweep_mod.metric_names(study)
+    sc = scenario_from_dict(study.runs[0].data)
+    last = max(e.at_sample for e in (*sc.disturbances, *sc.setpoint_changes))
+    # (with strategies.identify, a strategy's identification adds its identified.… columns)
+    sc = dataclasses.replace(sc, steps=last + 20, identify="none")
+    assert {"ideal", "retuned", "inverse", "miqp", "hybrid", "knocker", "two_move"} <= set(STRATEGIES)
+    for name in sorted(STRATEGIES):
+        row = flatten_metrics(run_scenario(sc, [name]).metrics[name])
+        real = [k for k, v in row.items() if not isinstance(v, str) and not k.startswith("fallback_statuses.")]
+        assert derived == real, name
+    assert derived == sweep_mod.trial_metric_names(study)
+
+
+def test_only_a_metric_not_derived_needs_a_trial_run(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
+    asked = []
+
+    def trial(study: Any) -> list[str]:
+        asked.append(study.name)
+        return [*sweep_mod.metric_names(study), "fallback_statuses.infeasible"]
+
+    monkeypatch.setattr(sweep_mod, "trial_metric_names", trial)
+    study = _study(SMALL.replace('"standard", "inverse", "miqp"', '"standard"').replace("[0.75, 1.25]", "[1.0]"))
+    res = run_sweep(study, tmp_path / "a", workers=1, progress=False, metric="valve_reversals.steam")
+    assert res.complete and asked == []
+    with pytest.raises(SweepError, match=r"^--metric: expected one of .*fallback_statuses.infeasible"):
+        run_sweep(study, tmp_path / "b", workers=1, progress=False, metric="iae.nope")
+    assert asked == ["small"] and not (tmp_path / "b").exists()
 
 # --- command line ---------------------------------------------------------------------------------
 

@@ -60,6 +60,7 @@ __all__ = [
     "detect_cycle",
     "fallback_statuses",
     "flatten",
+    "numeric_columns",
     "iae",
     "iae_weighted",
     "ise",
@@ -210,6 +211,63 @@ def flatten(metrics: Mapping[str, Any]) -> dict[str, Any]:
         else:
             row[key] = value
     return row
+
+
+#: The metrics of :class:`Metrics` that are dicts by output name, and by input name.
+PER_OUTPUT = (
+    "iae",
+    "ise",
+    "tail_peak_to_peak_output",
+    "settling_time",
+    "steady_state_offset",
+    "cycle_verdict",
+    "cycle_period",
+    "cycle_regularity",
+)
+PER_INPUT = (
+    "tail_peak_to_peak_valve",
+    "valve_reversals",
+    "valve_travel",
+    "tail_valve_reversals",
+    "valve_stuck_moves",
+    "valve_stuck_fraction",
+)
+#: Metrics whose values are text (verdicts): not numeric columns.
+TEXT_METRICS = ("limit_cycle_verdict", "cycle_verdict")
+#: Metrics keyed by what happened in the run (the statuses of held steps): their columns
+#: differ from run to run.
+RUN_DEPENDENT = ("fallback_statuses",)
+
+
+def numeric_columns(output_names: tuple[str, ...], input_names: tuple[str, ...]) -> list[str]:
+    """The numeric columns (numbers, flags or ``None``) that :func:`flatten` makes of every
+    run's :meth:`Metrics.to_dict`, in its order, known from the signal names alone (no run):
+    ``iae_total``, ``ise_total``, then each metric, a per-signal one as ``METRIC.NAME``. Left
+    out: the text verdicts (``TEXT_METRICS``) and ``fallback_statuses.STATUS``, whose
+    columns are the statuses a run held with.
+
+    Parameters
+    ----------
+    output_names, input_names : tuple of str
+        The run's outputs and inputs.
+
+    Returns
+    -------
+    list of str
+
+    Examples
+    --------
+    >>> cols = numeric_columns(("xD", "xB"), ("reflux", "steam"))
+    >>> cols[:4], "valve_reversals.steam" in cols, "limit_cycle_verdict" in cols
+    (['iae_total', 'ise_total', 'iae.xD', 'iae.xB'], True, False)
+    """
+    cols = ["iae_total", "ise_total"]
+    for key in Metrics.keys():
+        if key in TEXT_METRICS or key in RUN_DEPENDENT:
+            continue
+        names = output_names if key in PER_OUTPUT else input_names if key in PER_INPUT else None
+        cols += [key] if names is None else [f"{key}.{n}" for n in names]
+    return cols
 
 
 @dataclass(frozen=True)

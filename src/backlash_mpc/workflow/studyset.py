@@ -29,7 +29,8 @@ from __future__ import annotations
 import contextlib
 import copy
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -734,13 +735,18 @@ def run_study_set(
     write_json(out / "study-set.json", sset.describe())
     parts: dict[str, Any] = {}
     left = max_runs
-    with contextlib.ExitStack() as stack:
+    drawn: list[Future[None]] = []
+    # each study's results and plots are written in a thread while the next study runs (and
+    # the cluster shuts down); this waits for every one of them before it returns or raises
+    drawing = ThreadPoolExecutor(1, thread_name_prefix="backlash-mpc-report")
+    with drawing, contextlib.ExitStack() as stack:
         many = sum(len(st.runs) > 1 for _, st in sset.studies) > 1
         if scheduler is None and many and (workers or default_workers()) > 1:
             # one local cluster for all the studies (each would start and warm up its own)
             client, _ = stack.enter_context(dask_client(workers or default_workers(), None))
             scheduler, workers = client.scheduler.address, None
         for label, st in sset.studies:
+            reports: list[Callable[[], None]] = []
             res = run_sweep(
                 st,
                 out / label,
@@ -750,10 +756,14 @@ def run_study_set(
                 progress=progress,
                 metric=metric,
                 max_runs=left,
+                reports=reports,
             )
+            drawn += [drawing.submit(report) for report in reports]
             parts[label] = res
             if left is not None:
                 left = max(0, left - res.ran)
+    for f in drawn:
+        f.result()  # (an error writing a study's results is raised here)
     result = StudySetResult(out, parts, all(p.complete for p in parts.values()), metric)
     remove_results(out)
     if result.complete:

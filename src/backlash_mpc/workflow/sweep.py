@@ -31,7 +31,7 @@ from typing import TYPE_CHECKING, Any
 
 from .._extras import require
 from ..errors import BacklashMPCError
-from ..sim.metrics import flatten
+from ..sim.metrics import flatten, numeric_columns
 from .cluster import DASK_FEATURE, SweepError, check_scheduler, dask_client, default_workers, run_on_dask
 from .output import is_output_directory, make_output_directory, mark
 from .progress import progress as progress_report
@@ -284,8 +284,11 @@ def collect_results(study: Study, results: Path) -> tuple[pd.DataFrame, int]:
 
 
 def metric_names(study: Study) -> list[str]:
-    """Every metric column a run of this study produces (from a short trial run that reaches
-    the scenario's last event).
+    """The metric columns every run of this study produces, known from its scenario's
+    outputs and inputs without running it (:func:`~backlash_mpc.sim.metrics.numeric_columns`
+    and every strategy's ``move_weight.NAME``). A run may have more (``fallback_statuses.STATUS``,
+    ``valve_state_estimate.…``, ``identified.…``): :func:`run_sweep` looks for a metric not
+    named here in a trial run (:func:`trial_metric_names`).
 
     Parameters
     ----------
@@ -311,6 +314,40 @@ def metric_names(study: Study) -> list[str]:
     ... ''')
     >>> metric_names(study)[:4]
     ['iae_total', 'ise_total', 'iae.xD', 'iae.xB']
+    """
+    sc = scenario_from_dict(study.runs[0].data)
+    return numeric_columns(sc.output_names, sc.input_names) + [f"move_weight.{n}" for n in sc.input_names]
+
+
+def trial_metric_names(study: Study) -> list[str]:
+    """Every metric column of a short trial run of the study's first scenario (the standard
+    strategy, until the scenario's last event): :func:`metric_names` and the columns a run
+    has only by what happened in it.
+
+    Parameters
+    ----------
+    study : Study
+        The study.
+
+    Returns
+    -------
+    list of str
+        The numeric columns of the trial run, then any ``move_weight.NAME`` it lacked.
+
+    Examples
+    --------
+    >>> from backlash_mpc.workflow.study import loads_study
+    >>> study = loads_study('''
+    ... name = "backlash size"
+    ... base = "wood-berry-cycle"
+    ... strategies = ["standard"]
+    ... [set]
+    ... "simulation.steps" = 30
+    ... [grid]
+    ... "valves.backlash[0]" = [0.0125, 0.025]
+    ... ''')
+    >>> trial_metric_names(study) == metric_names(study)
+    True
     """
     sc = scenario_from_dict(study.runs[0].data)
     last = max((e.at_sample for e in (*sc.disturbances, *sc.setpoint_changes)), default=0)
@@ -420,6 +457,7 @@ def run_sweep(
     metric: str | None = None,
     max_runs: int | None = None,
     flush_seconds: float = 30.0,
+    reports: list[Callable[[], None]] | None = None,
 ) -> SweepResult:
     """Run every run of ``study`` not yet in ``out/results/`` and, once all are there, write
     ``results.parquet``, ``summary.md`` and the plots of ``metric`` (default: the study's,
@@ -457,6 +495,11 @@ def run_sweep(
         Stop after this many runs.
     flush_seconds : float, default 30.0
         Write a part at least this often, in seconds.
+    reports : list, optional
+        Where to leave the writing of ``results.parquet``, ``summary.md`` and the plots of a
+        complete sweep, as a callable that fills in the result's ``figures`` and
+        ``summary`` (:func:`~backlash_mpc.workflow.studyset.run_study_set` draws one study's
+        while the next one runs); default: written before this returns.
 
     Returns
     -------
@@ -510,6 +553,8 @@ def run_sweep(
         require("studies", DASK_FEATURE, "dask", "distributed")
     metric = metric or study.metric
     known = metric_names(study)
+    if metric not in known:  # a column a run has only by what happens in it
+        known = trial_metric_names(study)
     if metric not in known:
         raise SweepError(f"--metric: expected one of {', '.join(known)}, got {metric!r}")
 
@@ -591,13 +636,20 @@ def run_sweep(
         metric=metric,
     )
     if res.complete:
-        res.figures, res.summary = write_results(
-            out,
-            df,
-            lambda plots: plot_metric(study, df, metric, plots),
-            lambda figures: summary_markdown(study, df, metric, figures),
-        )
         res.frame = df
+
+        def report() -> None:
+            res.figures, res.summary = write_results(
+                out,
+                df,
+                lambda plots: plot_metric(study, df, metric, plots),
+                lambda figures: summary_markdown(study, df, metric, figures),
+            )
+
+        if reports is None:
+            report()
+        else:
+            reports.append(report)
     return res
 
 
@@ -689,4 +741,5 @@ __all__ = [
     "run_sweep",
     "run_task",
     "summary_markdown",
+    "trial_metric_names",
 ]
