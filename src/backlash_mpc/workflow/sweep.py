@@ -498,8 +498,8 @@ def run_sweep(
     reports : list, optional
         Where to leave the writing of ``results.parquet``, ``summary.md`` and the plots of a
         complete sweep, as a callable that fills in the result's ``figures`` and
-        ``summary`` (:func:`~backlash_mpc.workflow.studyset.run_study_set` draws one study's
-        while the next one runs); default: written before this returns.
+        ``summary`` (a study set's ``run_study_set`` draws one study's while the next
+        one runs); default: written before this returns.
 
     Returns
     -------
