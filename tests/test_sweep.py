@@ -364,7 +364,7 @@ def test_metric_names_are_those_of_a_real_run(case: str):
     assert {"ideal", "retuned", "inverse", "miqp", "hybrid", "knocker", "two_move"} <= set(STRATEGIES)
     for name in sorted(STRATEGIES):
         row = flatten_metrics(run_scenario(sc, [name]).metrics[name])
-        real = [k for k, v in row.items() if not isinstance(v, str) and not k.startswith("fallback_statuses.")]
+        real = [k for k, v in row.items() if not (isinstance(v, str) or k.startswith("fallback_statuses."))]
         assert derived == real, name
     assert derived == sweep_mod.trial_metric_names(study)
 
@@ -377,7 +377,8 @@ def test_only_a_metric_not_derived_needs_a_trial_run(tmp_path: Path, monkeypatch
         return [*sweep_mod.metric_names(study), "fallback_statuses.infeasible"]
 
     monkeypatch.setattr(sweep_mod, "trial_metric_names", trial)
-    study = _study(SMALL.replace('"standard", "inverse", "miqp"', '"standard"').replace("[0.75, 1.25]", "[1.0]"))
+    text = SMALL.replace('"standard", "inverse", "miqp"', '"standard"').replace("[0.75, 1.25]", "[1.0]")
+    study = _study(text)
     res = run_sweep(study, tmp_path / "a", workers=1, progress=False, metric="valve_reversals.steam")
     assert res.complete and asked == []
     with pytest.raises(SweepError, match=r"^--metric: expected one of .*fallback_statuses.infeasible"):

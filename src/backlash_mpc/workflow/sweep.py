@@ -327,25 +327,17 @@ def trial_metric_names(study: Study) -> list[str]:
     Parameters
     ----------
     study : Study
-        The study.
+        The study whose first run is tried.
 
     Returns
     -------
     list of str
-        The numeric columns of the trial run, then any ``move_weight.NAME`` it lacked.
+        The trial run's numeric columns, then any ``move_weight.NAME`` it lacked.
 
     Examples
     --------
-    >>> from backlash_mpc.workflow.study import loads_study
-    >>> study = loads_study('''
-    ... name = "backlash size"
-    ... base = "wood-berry-cycle"
-    ... strategies = ["standard"]
-    ... [set]
-    ... "simulation.steps" = 30
-    ... [grid]
-    ... "valves.backlash[0]" = [0.0125, 0.025]
-    ... ''')
+    >>> from backlash_mpc.workflow.study import load_study
+    >>> study = load_study("cycle-map-shell")
     >>> trial_metric_names(study) == metric_names(study)
     True
     """
