@@ -447,13 +447,14 @@ class StictionOperator(PlayOperator):
         ndarray
         """
         self.gaps(mpc)
+        if not (self.holding or self.settled_tail):
+            return self.xtheta  # (no bias needed: the default step computes none)
         bias = mpc._theta[mpc._sl_y] - mpc._C @ mpc._x
         if self.holding:
             self.hold.decide(mpc._theta, bias)
         if not self.settled_tail:
             return self.xtheta
         return np.concatenate([self.xtheta, self.held_offset(mpc, bias)])
-
 
     def select_kernel(self, mpc: Any, fast: Any, y: FloatArray) -> Any:
         """The play operator's choice (the kernel tracks the last command, or θ's block is
