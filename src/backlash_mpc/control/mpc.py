@@ -30,7 +30,7 @@ from ..errors import ModelError, ValidationError, ValidationTypeError
 from ..plant.models import LinearModel, rest_state
 from ..plant.valves import Valve
 from . import reference
-from .base import Measurement, MPCSettings, StepResult, all_finite
+from .base import Measurement, MPCSettings, StepResult, all_finite, floats
 from .compiled import CompiledStep
 from .condense import (
     check_memory,
@@ -60,7 +60,6 @@ from .tuning import refuse_backlash_keyword, resolve_tuning, with_valve_limits
 from .valve_models.base import IdealValve, ValveModel
 
 STATUS_HELD_BAD_MEASUREMENT = "bad_measurement"
-_NOTHING = np.zeros(0)  # (what floats() gives for what is not numbers)
 
 
 class MPC(CompiledStep):
@@ -444,19 +443,13 @@ class MPC(CompiledStep):
             measured_disturbance = measurement.measured_disturbances
             measurement = measurement.outputs
         shape = self._p_shape
-        try:  # (floats(), written out on the hot path)
-            y = np.asarray(measurement, dtype=float)
-        except (TypeError, ValueError):
-            y = _NOTHING
+        y = floats(measurement)
         if y.shape != shape:  # (as_vector names the field, for a string too)
             y = as_vector("measurement", measurement, p, finite=False, allow_nan=True)
         if setpoint is None:
             r = self.default_setpoint
         else:
-            try:
-                r = np.asarray(setpoint, dtype=float)
-            except (TypeError, ValueError):
-                r = _NOTHING
+            r = floats(setpoint)
             if r.shape != shape:
                 r = as_vector("setpoint", setpoint, p)
         wm = self._measured_states
