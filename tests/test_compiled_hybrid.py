@@ -250,3 +250,27 @@ def test_each_step_runs_the_kernel_of_its_case() -> None:
         assert fast._last is not None and fast._last[3] == case
     assert 0 < convex < 40
     assert counter.calls == 40 - convex and counter.convex_calls == convex
+
+
+def test_kept_results_of_both_kernels_never_change() -> None:
+    """The mixed-integer and the convex case's kernels write into the same blocks of fresh
+    rows (``OutRows``): results of both, kept over more steps than a block holds, still equal
+    the numpy path's and are read-only."""
+    from backlash_mpc.control.compiled import OutRows
+
+    sc = load_scenario("wood-berry-cycle")
+    model = sc.model()
+    fast, slow, counter = pair(
+        lambda: build_strategy("hybrid", Plant(model, sc.valve()), sc.settings).controller
+    )
+    for c in (fast, slow):
+        c.reset(u0=c.command_max - 0.5 * c.backlash_estimate)  # start-up inside the band at the limit
+    y = np.zeros(model.n_outputs)
+    n = OutRows.ROWS + 30
+    ys = [y + 0.3 * np.sin(0.2 * k) for k in range(n)]
+    kept = [(fast.step(yk), slow.step(yk)) for yk in ys]
+    assert counter.calls > 0 and counter.convex_calls > 0
+    assert counter.calls + counter.convex_calls == n
+    for k, (a, b) in enumerate(kept):
+        assert_same(a, b, k)
+        assert not (a.command.flags.writeable or a.moves.flags.writeable), k

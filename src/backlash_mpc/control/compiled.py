@@ -18,6 +18,55 @@ from .solvers import DAQP_STATUS, USABLE, SolveStatus
 _OPTIMAL = SolveStatus.OPTIMAL.value
 
 
+class OutRows:
+    """The compiled step's ``out`` arrays, fresh rows of blocks made :attr:`ROWS` at a time:
+    each step takes row :attr:`i` (then counts it), names it in the out state
+    (``fast.layout.CompiledStep.out_state``, through :attr:`cell`), the kernel writes it and
+    the step hands out read-only views of it (its command, u and moves). No row is written
+    twice, so a result's arrays never change; a block lives as long as a result that shares
+    it. (A fresh array a step, made read-only and cut into views, cost about 1.2 µs at the
+    paper's size, more than half of DAQP's solve.)
+
+    Parameters
+    ----------
+    state : ndarray of int64, shape (3,)
+        The step's out state (block address, row length, row), written here.
+    size : int
+        A row's length (``out_size``).
+    nv, m, nz, M : int
+        The QP's variables (the command and u follow them), the inputs, the moves (``M m``)
+        and the control horizon.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> rows = OutRows(np.zeros(3, dtype=np.int64), 4, 2, 1, 2, 2)
+    >>> rows.block[0] = [0.1, 0.2, 0.3, 0.4]  # (what the kernel writes into row 0: z, c, u)
+    >>> rows.moves[0].tolist(), rows.commands[0].tolist(), rows.outs.flags.writeable
+    ([[0.1], [0.2]], [0.3], False)
+    """
+
+    ROWS = 64
+
+    def __init__(self, state: Any, size: int, nv: int, m: int, nz: int, M: int) -> None:
+        self.state, self.size, self._at = state, size, (nv, m, nz, M)
+        self.state[1] = size
+        self.cell = memoryview(state)  # (its items set in a third of numpy's time)
+        self.refill()
+
+    def refill(self) -> None:
+        """A new block (the old one stays with the results that share it)."""
+        nv, m, nz, M = self._at
+        n = self.ROWS
+        self.block = block = np.zeros((n, self.size))
+        self.state[0] = block.ctypes.data
+        self.outs = ro = block.view()  # (read-only views of the block the kernel writes)
+        ro.setflags(write=False)
+        self.commands, self.intended = ro[:, nv : nv + m], ro[:, nv + m : nv + 2 * m]
+        self.moves = ro[:, :nz].reshape(n, M, m)  # (a view: each row's moves are contiguous)
+        self.i = 0
+
+
 class CompiledStep:
     """The compiled step of a controller (mixed into :class:`~.mpc.MPC`, whose state it reads).
 
@@ -67,9 +116,10 @@ class CompiledStep:
         self._fast_seen: list[Any] = [None, None]  # the command and direction the kernel holds
         # the valve model's kernel is the packed one every step (no select_kernel to ask)
         self._fast_plain = type(self._vm).select_kernel is ValveModel.select_kernel
-        nz, m = self._nv, self._m  # where the command and u are in the kernel's out
-        self._out_views = (slice(nz, nz + m), slice(nz + m, nz + 2 * m), slice(0, self._nz), (self.M, m))
-        self._vm.prepared(self, self._fast)
+        fast = self._fast
+        if fast is not None:  # (the command and u follow the QP's variables in out)
+            self._rows = OutRows(fast.out_state, fast.out_size, self._nv, self._m, self._nz, self.M)
+        self._vm.prepared(self, fast)
 
     def ensure_prepared(self) -> None:
         """:meth:`prepare` if the next step would (nothing set up yet, or a new solver
@@ -146,20 +196,24 @@ class CompiledStep:
         seen = self._fast_seen
         if self._c is not seen[0] or self._sud is not seen[1]:
             self._hand_over(fast)
-        out = np.empty(fast.out_size)  # fresh: the command and u are handed out as its views
-        flag, objective, solve_time, iterations, nodes = fast.entry(y, r, out, fast.table)
+        rows = self._rows
+        i = rows.i  # a fresh row (OutRows): the command and u are handed out as its views
+        if i == OutRows.ROWS:
+            rows.refill()
+            i = 0
+        rows.i = i + 1
+        rows.cell[2] = i
+        flag, objective, solve_time, iterations, nodes = fast.entry(y, r, fast.table)
         if flag != 1:
-            return self._kernel_result(out, flag, objective, solve_time, iterations, nodes)
+            return self._kernel_result(rows.outs[i], flag, objective, solve_time, iterations, nodes)
         # optimal, the usual case: _kernel_result's, written out (a call less on the hot path)
-        out.setflags(write=False)  # (faster than the flags attribute)
-        sc, su, sz, shape = self._out_views
-        command, u_new = out[sc], out[su]
-        self._kernel_out = out
+        command, u_new = rows.commands[i], rows.intended[i]
+        self._kernel_at = (rows.outs, i)
         self._kernel_u_prev = self._u
         self._u = u_new
         self._c = seen[0] = command
         self._k += 1
-        moves = out[sz].reshape(shape)
+        moves = rows.moves[i]
         return StepResult(command, u_new, moves, _OPTIMAL, True, objective, solve_time, "", nodes, iterations)
 
     def _hand_over(self, fast: Any) -> None:
@@ -197,7 +251,6 @@ class CompiledStep:
                 return self._hold(status._value_, why, solve_time, nodes, iterations)
             value = status._value_
         nz, m = self._nv, self._m
-        out.setflags(write=False)  # (faster than the flags attribute)
         command, u_new = out[nz : nz + m], out[nz + m : nz + 2 * m]
         moves = out[: self._nz].reshape(self.M, m)
         self._kernel_out = out
@@ -234,10 +287,19 @@ class CompiledStep:
         self._fast_seen[0] = self._c
         self._k += k - k0
 
-    #: The kernel's ``[z; c; u; …]`` of the last step it applied (None: the numpy path's was
-    #: the last applied step) and u before that step
-    _kernel_out: FloatArray | None = None
-    _kernel_u_prev: FloatArray | None = None
+    @property
+    def _kernel_out(self) -> FloatArray | None:
+        """The kernel's ``[z; c; u; …]`` of the last step it applied (None: the numpy path's
+        was the last applied step), read-only."""
+        at = self._kernel_at
+        return None if at is None else at[0][at[1]]
+
+    @_kernel_out.setter
+    def _kernel_out(self, out: FloatArray | None) -> None:
+        self._kernel_at = None if out is None else (out[None], 0)
+
+    _kernel_at: tuple[FloatArray, int] | None = None  # (its block, its row)
+    _kernel_u_prev: FloatArray | None = None  # u before that step
     _fast_plain = False  # (prepare decides)
 
 

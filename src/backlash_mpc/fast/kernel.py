@@ -13,6 +13,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+from numba import carray
 
 from .abi import (
     HYB_NBIN,
@@ -61,7 +62,7 @@ from .abi import (
     UPDATE_FAILED,
 )
 from .bnb import search
-from .capi import PAIRED_AT, SEARCH_AT, _jit, c_solve, c_update, unpack, unpack_search
+from .capi import PAIRED_AT, SEARCH_AT, _jit, _pointer, c_solve, c_update, unpack, unpack_search
 
 #: sha256 of :mod:`.capi` and :mod:`.bnb` (in that order): numba's disk cache keys these kernels
 #: on this file alone, so a change there must change this line (a test checks it)
@@ -626,32 +627,46 @@ stiction_kernel = _jit(_stiction_kernel)
 
 
 # --- the entries (:func:`.capi.unpack`: one table of addresses for the kernels' arrays) -------
+#
+# An entry is called as ``entry(y, r, t)``: the step's ``out`` is a row of a block the caller
+# owns (``control.compiled.OutRows``), named by the out state whose address is the table's
+# last entry: [block's address, row length, row]. Each row is written by one step only, and
+# the caller hands out read-only views of it (no array is made or unboxed for ``out``).
 
 Arr = np.ndarray
 Answer = tuple[int, float, float, int, int]
 
 
 @_jit
-def kernel_entry(y: Arr, r: Arr, out: Arr, t: Arr) -> Answer:
-    """:func:`kernel` on the arrays of the address table ``t``."""
-    return kernel(y, r, out, *unpack(t, 0), unpack_search(t, SEARCH_AT))  # type: ignore[call-arg]
+def _out_row(t: Arr) -> Arr:
+    """The step's ``out``: the row of the block that the out state (table entry ``-1``) names."""
+    state = carray(_pointer(t[t.shape[0] - 3], np.int64), 3)
+    return carray(_pointer(state[0] + 8 * state[1] * state[2], np.float64), state[1])
 
 
 @_jit
-def hybrid_entry(y: Arr, r: Arr, out: Arr, t: Arr) -> Answer:
+def kernel_entry(y: Arr, r: Arr, t: Arr) -> Answer:
+    """:func:`kernel` on the arrays of the address table ``t``."""
+    return kernel(y, r, _out_row(t), *unpack(t, 0), unpack_search(t, SEARCH_AT))  # type: ignore[call-arg]
+
+
+@_jit
+def hybrid_entry(y: Arr, r: Arr, t: Arr) -> Answer:
     """:func:`hybrid_kernel` on the arrays of the address table ``t``."""
+    out = _out_row(t)
     return hybrid_kernel(y, r, out, *unpack(t, 0), unpack_search(t, SEARCH_AT))  # type: ignore[call-arg]
 
 
 @_jit
-def stiction_entry(y: Arr, r: Arr, out: Arr, t: Arr) -> Answer:
+def stiction_entry(y: Arr, r: Arr, t: Arr) -> Answer:
     """:func:`stiction_kernel` on the arrays of the address table ``t``."""
+    out = _out_row(t)
     return stiction_kernel(y, r, out, *unpack(t, 0), unpack_search(t, SEARCH_AT))  # type: ignore[call-arg]
 
 
 @_jit
-def hybrid_convex_entry(y: Arr, r: Arr, out: Arr, t: Arr) -> Answer:
+def hybrid_convex_entry(y: Arr, r: Arr, t: Arr) -> Answer:
     """:func:`hybrid_convex_kernel` on the arrays of the address table ``t`` (the hybrid's,
     then the convex QP's)."""
-    sx = unpack_search(t, SEARCH_AT)
+    sx, out = unpack_search(t, SEARCH_AT), _out_row(t)
     return hybrid_convex_kernel(y, r, out, *unpack(t, 0), sx, *unpack(t, PAIRED_AT))  # type: ignore[call-arg]

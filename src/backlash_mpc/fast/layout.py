@@ -142,10 +142,13 @@ class CompiledStep:
         The length of the ``out`` each step passes: ``[z; c; u]`` and the kind's tail.
     entry : numba dispatcher
         The kernel's entry (:func:`~backlash_mpc.fast.loader.step_entry`): the same step
-        called as ``entry(y, r, out, table)``.
+        called as ``entry(y, r, table)``, into the row of ``out`` that ``out_state`` names.
     table : ndarray of int64
-        The addresses and shapes of ``args``' arrays (:func:`address_table`), the entry's
-        last argument.
+        The addresses and shapes of ``args``' arrays (:func:`address_table`), then the
+        address of ``out_state``: the entry's last argument.
+    out_state : ndarray of int64, shape (3,)
+        Where the entry writes its ``out``: the address of a block of rows, a row's length
+        (``out_size``) and the row (the caller sets them; a paired step shares its outer's).
 
     Examples
     --------
@@ -164,12 +167,17 @@ class CompiledStep:
     args: tuple[Any, ...]  # (θ, v, mats, F, ints, result's integers, the search's arrays)
     scratch: np.ndarray  # F: [last command | engaged direction | next state | floats | x | tmp]
     out_size: int  # the length of the fresh ``out`` each step passes: [z; c; u; the kind's tail]
-    entry: Any = None  # the kernel's entry: entry(y, r, out, table)
-    table: Any = None  # args' arrays' addresses and shapes (address_table)
+    entry: Any = None  # the kernel's entry: entry(y, r, table)
+    table: Any = None  # args' arrays' addresses and shapes (address_table), then out_state's
+    out_state: Any = None  # [block address, row length, row]: the entry's out
 
     def __post_init__(self) -> None:
+        if self.out_state is None:
+            self.out_state = np.zeros(3, dtype=np.int64)
+            self.out_state[1] = self.out_size
         if self.table is None:
-            self.table = address_table(_flat(self.args))
+            state = [self.out_state.ctypes.data, 3, 0]
+            self.table = np.concatenate([address_table(_flat(self.args)), state]).astype(np.int64)
 
 
 def _flat(args: tuple[Any, ...]) -> list[np.ndarray]:
@@ -395,6 +403,7 @@ def pair(outer: CompiledStep, inner: CompiledStep, kind: str) -> CompiledStep:
         outer.scratch,
         outer.out_size,
         step_entry(kind),
+        out_state=outer.out_state,  # (one block of outs for both kernels)
     )
 
 

@@ -856,7 +856,10 @@ class PlayOperator(ValveModel):
             convex = self.convex is not None and self.convex_now(mpc)
         elif self.convex is not None:  # tracked: the gaps are d̂, the box decides
             ul = mpc._u.tolist()
-            convex = all(lo <= ul[j] <= hi for j, lo, hi in self.box_l)
+            for j, lo, hi in self.box_l:  # (a loop: a third of all()'s time on a generator)
+                if not lo <= ul[j] <= hi:
+                    return fast
+            convex = True
         return self.fast_convex if convex else fast  # (None: the numpy path)
 
     def last(self, mpc: Any) -> tuple[Any, ...] | None:
