@@ -230,16 +230,23 @@ def test_kernel_failures_hold_the_last_command(flag: int) -> None:
     assert ctrl.step(y).success
 
 
-def test_each_step_runs_the_kernel_of_its_case() -> None:
+def cycle_pair_at_the_limit() -> tuple[HybridMPC, HybridMPC, Counting]:
+    """Two hybrids of the Wood–Berry cycle case (the first compiled, its kernels counted), both
+    started inside the band at the command limit: their steps go through both kernels."""
     sc = load_scenario("wood-berry-cycle")
     model = sc.model()
     fast, slow, counter = pair(
         lambda: build_strategy("hybrid", Plant(model, sc.valve()), sc.settings).controller
     )
     for c in (fast, slow):
-        c.reset(u0=c.command_max - 0.5 * c.backlash_estimate)  # start-up inside the band at the limit
+        c.reset(u0=c.command_max - 0.5 * c.backlash_estimate)
+    return fast, slow, counter
+
+
+def test_each_step_runs_the_kernel_of_its_case() -> None:
+    fast, slow, counter = cycle_pair_at_the_limit()
     convex = 0
-    y = np.zeros(model.n_outputs)
+    y = np.zeros(fast.n_outputs)
     for k in range(40):
         case = fast.convex_case
         assert case == slow.convex_case
@@ -258,14 +265,8 @@ def test_kept_results_of_both_kernels_never_change() -> None:
     the numpy path's and are read-only."""
     from backlash_mpc.control.compiled import OutRows
 
-    sc = load_scenario("wood-berry-cycle")
-    model = sc.model()
-    fast, slow, counter = pair(
-        lambda: build_strategy("hybrid", Plant(model, sc.valve()), sc.settings).controller
-    )
-    for c in (fast, slow):
-        c.reset(u0=c.command_max - 0.5 * c.backlash_estimate)  # start-up inside the band at the limit
-    y = np.zeros(model.n_outputs)
+    fast, slow, counter = cycle_pair_at_the_limit()
+    y = np.zeros(fast.n_outputs)
     n = OutRows.ROWS + 30
     ys = [y + 0.3 * np.sin(0.2 * k) for k in range(n)]
     kept = [(fast.step(yk), slow.step(yk)) for yk in ys]

@@ -435,23 +435,22 @@ class MPC(CompiledStep):
         >>> mpc.step([0.0], [0.5]).status, mpc.step([np.nan], [0.5]).status
         ('optimal', 'bad_measurement')
         """
-        p = self._p
         measured_disturbance = None
         if type(measurement) is Measurement:
-            if measurement.positions is not None and self.uses_position:
+            if measurement.positions is not None and self._vm.uses_position:
                 self._vm.take_position(self, measurement.positions)
             measured_disturbance = measurement.measured_disturbances
             measurement = measurement.outputs
         shape = self._p_shape
         y = floats(measurement)
         if y.shape != shape:  # (as_vector names the field, for a string too)
-            y = as_vector("measurement", measurement, p, finite=False, allow_nan=True)
+            y = as_vector("measurement", measurement, self._p, finite=False, allow_nan=True)
         if setpoint is None:
             r = self.default_setpoint
         else:
             r = floats(setpoint)
             if r.shape != shape:
-                r = as_vector("setpoint", setpoint, p)
+                r = as_vector("setpoint", setpoint, self._p)
         wm = self._measured_states
         if wm.size and not feed_measured(self._x, wm, measured_disturbance):
             msg = "measured disturbance is not finite; held the last command"
@@ -469,7 +468,7 @@ class MPC(CompiledStep):
         # the rest of θ (state, u, direction) is finite: one test covers y and r
         if not all_finite(self._theta):
             if not all_finite(r):
-                as_vector("setpoint", setpoint, p)  # raises, naming the field
+                as_vector("setpoint", setpoint, self._p)  # raises, naming the field
             return self._hold(
                 STATUS_HELD_BAD_MEASUREMENT, "measurement is not finite; held the last command", 0.0
             )
