@@ -267,23 +267,24 @@ def test_the_step_calls_the_entry_on_the_kernels_own_arrays() -> None:
     assert not np.array_equal(before, mpc._theta)  # (y and x̂ written in place)
 
 
-def test_kept_results_never_change_and_stay_the_numpy_paths() -> None:
+def test_kept_results_never_change_and_stay_the_numpy_paths(monkeypatch: pytest.MonkeyPatch) -> None:
     """The compiled step writes each step's ``out`` into a fresh row of a block of rows
-    (``OutRows``) and hands out read-only views of it: results kept over more steps than a
-    block holds (two blocks made since) still equal the numpy path's, each its own step's,
-    and none of their arrays is writable or shared with another step's."""
+    (``OutRows``, here of its fewest rows) and hands out read-only views of it: results kept
+    over more steps than a block holds (two blocks made since) still equal the numpy path's,
+    each its own step's, and none of their arrays is writable or shared with another step's."""
     from backlash_mpc.control.compiled import OutRows
 
+    monkeypatch.setattr(OutRows, "BYTES", 0)
     sc = load_scenario("shell-e1")
     d = np.array([0.025, 0.025, 0.0])
     s = sc.settings.replace(control_horizon=2, command_min=sc.command_min, command_max=sc.command_max)
     fast, slow = pair(lambda: MIQPMPC(sc.model(), s, backlash_estimate=d))
     rng = np.random.default_rng(3)
-    n = 2 * OutRows.ROWS + 9
+    n = 2 * OutRows.MIN_ROWS + 9
     ys = [rng.normal(0, 0.3, 7) for _ in range(n)]
     ys[70] = np.full(7, np.nan)  # a hold in between (the numpy path's, no row of a block)
     kept = [(fast.step(y), slow.step(y)) for y in ys]
-    assert fast.runs_compiled and fast._rows.block is not None
+    assert fast.runs_compiled and fast._rows.rows == OutRows.MIN_ROWS
     blocks = {id(a.command.base) for a, _ in kept if a.success}  # (the block owning them)
     assert len(blocks) == 3  # the steps ran in three blocks of rows
     for k, (a, b) in enumerate(kept):

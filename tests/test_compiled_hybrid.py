@@ -259,15 +259,16 @@ def test_each_step_runs_the_kernel_of_its_case() -> None:
     assert counter.calls == 40 - convex and counter.convex_calls == convex
 
 
-def test_kept_results_of_both_kernels_never_change() -> None:
+def test_kept_results_of_both_kernels_never_change(monkeypatch: pytest.MonkeyPatch) -> None:
     """The mixed-integer and the convex case's kernels write into the same blocks of fresh
-    rows (``OutRows``): results of both, kept over more steps than a block holds, still equal
-    the numpy path's and are read-only."""
+    rows (``OutRows``, here of its fewest rows): results of both, kept over more steps than a
+    block holds, still equal the numpy path's and are read-only."""
     from backlash_mpc.control.compiled import OutRows
 
+    monkeypatch.setattr(OutRows, "BYTES", 0)
     fast, slow, counter = cycle_pair_at_the_limit()
     y = np.zeros(fast.n_outputs)
-    n = OutRows.ROWS + 30
+    n = OutRows.MIN_ROWS + 30
     ys = [y + 0.3 * np.sin(0.2 * k) for k in range(n)]
     kept = [(fast.step(yk), slow.step(yk)) for yk in ys]
     assert counter.calls > 0 and counter.convex_calls > 0

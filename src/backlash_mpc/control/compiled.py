@@ -19,13 +19,17 @@ _OPTIMAL = SolveStatus.OPTIMAL.value
 
 
 class OutRows:
-    """The compiled step's ``out`` arrays, fresh rows of blocks made :attr:`ROWS` at a time:
-    each step takes row :attr:`i` (then counts it), names it in the out state
-    (``fast.layout.CompiledStep.out_state``, through :attr:`cell`), the kernel writes it and
-    the step hands out read-only views of it (its command, u and moves). No row is written
-    twice, so a result's arrays never change; a block lives as long as a result that shares
-    it. (A fresh array a step, made read-only and cut into views, cost about 1.2 µs at the
-    paper's size, more than half of DAQP's solve.)
+    """The compiled step's ``out`` arrays, fresh rows of blocks of about :attr:`BYTES` (at
+    least :attr:`MIN_ROWS` rows; :attr:`rows` of them): each step takes row :attr:`i` (then
+    counts it), names it in the out state (``fast.layout.CompiledStep.out_state``, through
+    :attr:`cell`), the kernel writes it and the step hands out read-only views of it (its
+    command, u and moves). No row is written twice, so a result's arrays never change; a
+    block lives as long as a result that shares it. (A fresh array a step, made read-only and
+    cut into views, cost about 1.2 µs at the paper's size, more than half of DAQP's solve.
+    A new block costs 60–90 µs in a long closed loop on a busy machine, its allocation,
+    address and views made with the caches cold: blocks of 64 rows added about 1 µs a step
+    on average; one of 256 kB takes 2,730 of the paper's steps. A block is not zeroed: the
+    kernel writes every row it hands out.)
 
     Parameters
     ----------
@@ -44,12 +48,16 @@ class OutRows:
     >>> rows.block[0] = [0.1, 0.2, 0.3, 0.4]  # (what the kernel writes into row 0: z, c, u)
     >>> rows.moves[0].tolist(), rows.commands[0].tolist(), rows.outs.flags.writeable
     ([[0.1], [0.2]], [0.3], False)
+    >>> rows.rows  # (256 kB of rows of four)
+    8192
     """
 
-    ROWS = 64
+    BYTES = 1 << 18
+    MIN_ROWS = 64
 
     def __init__(self, state: Any, size: int, nv: int, m: int, nz: int, M: int) -> None:
         self.state, self.size, self._at = state, size, (nv, m, nz, M)
+        self.rows = max(self.MIN_ROWS, self.BYTES // (8 * size))
         self.state[1] = size
         self.cell = memoryview(state)  # (its items set in a third of numpy's time)
         self.refill()
@@ -57,8 +65,8 @@ class OutRows:
     def refill(self) -> None:
         """A new block (the old one stays with the results that share it)."""
         nv, m, nz, M = self._at
-        n = self.ROWS
-        self.block = block = np.zeros((n, self.size))
+        n = self.rows
+        self.block = block = np.empty((n, self.size))
         self.state[0] = block.ctypes.data
         self.outs = ro = block.view()  # (read-only views of the block the kernel writes)
         ro.setflags(write=False)
@@ -198,7 +206,7 @@ class CompiledStep:
             self._hand_over(fast)
         rows = self._rows
         i = rows.i  # a fresh row (OutRows): the command and u are handed out as its views
-        if i == OutRows.ROWS:
+        if i == rows.rows:
             rows.refill()
             i = 0
         rows.i = i + 1
