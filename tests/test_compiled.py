@@ -295,3 +295,28 @@ def test_kept_results_never_change_and_stay_the_numpy_paths(monkeypatch: pytest.
     for k in range(1, n):  # each step's arrays its own
         assert not np.shares_memory(commands[k], commands[k - 1])
         assert not np.shares_memory(kept[k][0].moves, kept[k - 1][0].moves)
+
+
+def test_inputs_of_other_types_step_as_their_float64_values() -> None:
+    """The step takes a native float64 array of the right shape as it is and converts
+    anything else (another byte order or dtype, a list, a tuple) as ``floats`` does: the
+    same steps as from native arrays, and a wrong shape named."""
+    sc = load_scenario("wood-berry-e3")
+    make = lambda: MIQPMPC(sc.model(), sc.settings, backlash_estimate=sc.backlash)  # noqa: E731
+    native, other = make(), make()
+    rng = np.random.default_rng(4)
+    kinds = [
+        lambda a: a.astype(">f8"),  # (numba takes no other byte order: it must be converted)
+        lambda a: a.astype(np.float32),  # (of values that float32 holds exactly)
+        lambda a: a.tolist(),
+        lambda a: tuple(a.tolist()),
+    ]
+    for k in range(12):
+        y, r = (rng.normal(0, 0.2, 2).astype(np.float32).astype(np.float64) for _ in range(2))
+        conv = kinds[k % len(kinds)]
+        assert_same(other.step(conv(y), conv(r)), native.step(y, r), k)
+    assert other.runs_compiled and native.runs_compiled
+    with pytest.raises(ValidationError, match="measurement"):
+        other.step(np.zeros(3))
+    with pytest.raises(ValidationError, match="setpoint"):
+        other.step(np.zeros(2), np.zeros((2, 1)))

@@ -60,6 +60,7 @@ from .tuning import refuse_backlash_keyword, resolve_tuning, with_valve_limits
 from .valve_models.base import IdealValve, ValveModel
 
 STATUS_HELD_BAD_MEASUREMENT = "bad_measurement"
+_FLOAT = np.dtype(float)  # (the float64 of arrays made as usual, compared by identity)
 
 
 class MPC(CompiledStep):
@@ -442,15 +443,19 @@ class MPC(CompiledStep):
             measured_disturbance = measurement.measured_disturbances
             measurement = measurement.outputs
         shape = self._p_shape
-        y = floats(measurement)
-        if y.shape != shape:  # (as_vector names the field, for a string too)
-            y = as_vector("measurement", measurement, self._p, finite=False, allow_nan=True)
+        y = measurement  # (a float64 array of the shape as it is, as floats would give it)
+        if type(y) is not np.ndarray or y.dtype is not _FLOAT or y.shape != shape:
+            y = floats(measurement)
+            if y.shape != shape:  # (as_vector names the field, for a string too)
+                y = as_vector("measurement", measurement, self._p, finite=False, allow_nan=True)
         if setpoint is None:
             r = self.default_setpoint
         else:
-            r = floats(setpoint)
-            if r.shape != shape:
-                r = as_vector("setpoint", setpoint, self._p)
+            r = setpoint
+            if type(r) is not np.ndarray or r.dtype is not _FLOAT or r.shape != shape:
+                r = floats(setpoint)
+                if r.shape != shape:
+                    r = as_vector("setpoint", setpoint, self._p)
         wm = self._measured_states
         if wm.size and not feed_measured(self._x, wm, measured_disturbance):
             msg = "measured disturbance is not finite; held the last command"
