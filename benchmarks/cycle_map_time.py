@@ -1,15 +1,21 @@
-"""The cycle-map study's wall time with the closed loop compiled end to end against sample
-by sample (issue 25), in one run:
+"""The cycle-map study's wall time (issue 25), in one run:
 
-    python benchmarks/cycle_map_time.py [--workers 2] [--quick] [--out DIR] [--order compiled,reference]
+    python benchmarks/cycle_map_time.py [--workers 2] [--quick] [--out DIR]
+        [--order compiled,reference] [--baseline SRC] [--repeat N]
 
 Runs ``backlash-mpc sweep cycle-map`` (504 runs of 3000 samples, three strategies each: 4.5
 million closed-loop steps) in a fresh process per variant, with ``--workers`` worker
-processes: the default (compiled loop) and with ``BACKLASH_MPC_COMPILED_LOOP=0`` (each sample
-through ``MPC.step``, the compiled step included: the reference). Prints each variant's wall
-time and CPU time (its processes and theirs), the ratio, the load average before and after,
-and whether the two ``results.parquet`` hold the same metrics (every column; the solve-time
-columns, which differ run to run, left out).
+processes. The variants: ``compiled`` (the default: the closed loop compiled end to end),
+``reference`` (``BACKLASH_MPC_COMPILED_LOOP=0``: each sample through ``MPC.step``, the
+compiled step included) and, with ``--baseline SRC``, ``baseline``: the package from another
+source tree (``SRC`` holds ``backlash_mpc/``, e.g. ``git archive COMMIT src | tar -x -C DIR``
+gives ``DIR/src``; first put on ``PYTHONPATH``, so that this run and its workers import it).
+``--repeat N`` runs the order N times, interleaved (``baseline,compiled,baseline,compiled``…),
+so that the machine's load falls on both alike. Prints each run's wall time and CPU time (its
+processes and theirs) with the load average, each variant's median, the ratios of the medians
+against ``compiled``, and whether each variant's last ``results.parquet`` holds the same
+metrics as ``compiled``'s (every column; the solve-time columns, which differ run to run, left
+out).
 """
 
 from __future__ import annotations
@@ -18,6 +24,7 @@ import argparse
 import os
 import resource
 import shutil
+import statistics
 import subprocess
 import sys
 import time
@@ -29,11 +36,15 @@ import pandas as pd
 TIMING = ("solve_time", "time_s", "wall", "seconds")
 
 
-def run(variant: str, out: Path, workers: int, quick: bool) -> dict[str, float]:
+def run(variant: str, out: Path, workers: int, quick: bool, baseline: Path | None) -> dict[str, float]:
     """One sweep in a fresh process; its wall and CPU time (children included)."""
     env = dict(os.environ)
     if variant == "reference":
         env["BACKLASH_MPC_COMPILED_LOOP"] = "0"
+    if variant == "baseline":
+        if baseline is None:
+            raise SystemExit("the baseline variant needs --baseline SRC")
+        env["PYTHONPATH"] = os.pathsep.join(p for p in (str(baseline), env.get("PYTHONPATH", "")) if p)
     if out.exists():
         shutil.rmtree(out)
     cli = str(Path(sys.executable).parent / "backlash-mpc")  # (the venv's command)
@@ -52,7 +63,7 @@ def run(variant: str, out: Path, workers: int, quick: bool) -> dict[str, float]:
 def same_metrics(a: Path, b: Path) -> tuple[bool, str]:
     """Whether two sweeps' results hold the same metrics (timing columns left out)."""
     fa, fb = pd.read_parquet(a / "results.parquet"), pd.read_parquet(b / "results.parquet")
-    keys = [c for c in ("run_id", "strategy") if c in fa.columns]
+    keys = [c for c in ("study", "run_id", "strategy") if c in fa.columns]
     fa, fb = fa.sort_values(keys).reset_index(drop=True), fb.sort_values(keys).reset_index(drop=True)
     cols = [c for c in fa.columns if not any(t in c for t in TIMING)]
     if list(fa.columns) != list(fb.columns) or len(fa) != len(fb):
@@ -72,29 +83,40 @@ def same_metrics(a: Path, b: Path) -> tuple[bool, str]:
 
 
 def main() -> None:
-    """Both variants, then their ratio."""
+    """Every variant (interleaved when repeated), then the ratios of their medians."""
     ap = argparse.ArgumentParser()
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--quick", action="store_true", help="the study set's quick version")
     ap.add_argument("--out", type=Path, default=Path("out/cycle-map-time"))
     ap.add_argument("--order", default="compiled,reference")
+    ap.add_argument("--baseline", type=Path, default=None, help="a source tree holding backlash_mpc/")
+    ap.add_argument("--repeat", type=int, default=1)
     args = ap.parse_args()
     print(f"load before {os.getloadavg()}")
-    times = {}
-    for variant in args.order.split(","):
-        times[variant] = run(variant, args.out / variant, args.workers, args.quick)
-        t = times[variant]
-        print(
-            f"{variant:9s}: wall {t['wall_s']:.1f} s, CPU {t['cpu_s']:.1f} s, load {os.getloadavg()}",
-            flush=True,
-        )
-    if {"compiled", "reference"} <= set(times):
-        c, r = times["compiled"], times["reference"]
-        ok, how = same_metrics(args.out / "compiled", args.out / "reference")
-        print(
-            f"reference / compiled: wall {r['wall_s'] / c['wall_s']:.2f}x,"
-            f" CPU {r['cpu_s'] / c['cpu_s']:.2f}x; the same metrics: {ok} ({how})"
-        )
+    variants = args.order.split(",")
+    times: dict[str, list[dict[str, float]]] = {v: [] for v in variants}
+    for i in range(args.repeat):
+        for variant in variants:
+            t = run(variant, args.out / variant, args.workers, args.quick, args.baseline)
+            times[variant].append(t)
+            load = ", ".join(f"{x:.2f}" for x in os.getloadavg())
+            wall, cpu = t["wall_s"], t["cpu_s"]
+            print(f"{i + 1}. {variant:9s}: wall {wall:.1f} s, CPU {cpu:.1f} s, load ({load})", flush=True)
+    med = {
+        v: {k: statistics.median(t[k] for t in ts) for k in ("wall_s", "cpu_s")} for v, ts in times.items()
+    }
+    for v, m in med.items():
+        print(f"{v:9s}: median wall {m['wall_s']:.1f} s, CPU {m['cpu_s']:.1f} s over {len(times[v])} runs")
+    if "compiled" in med:
+        c = med["compiled"]
+        for v in variants:
+            if v == "compiled":
+                continue
+            ok, how = same_metrics(args.out / "compiled", args.out / v)
+            print(
+                f"{v} / compiled: wall {med[v]['wall_s'] / c['wall_s']:.2f}x,"
+                f" CPU {med[v]['cpu_s'] / c['cpu_s']:.2f}x; the same metrics: {ok} ({how})"
+            )
     print(f"load after {os.getloadavg()}")
 
 
