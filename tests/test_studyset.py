@@ -178,6 +178,9 @@ def test_a_set_s_studies_share_one_local_cluster(quick_map, tmp_path: Path, monk
     res = run_study_set("cycle-map", tmp_path / "out", workers=2, progress=False, quick=True)
     assert started == [2]
     assert res.complete and res.ran == 4
+    for label, part in res.parts.items():  # (drawn in a process of their own, beside the cluster)
+        assert (tmp_path / "out" / label / "summary.md").read_text(encoding="utf-8") == part.summary
+        assert part.figures and all(p.read_bytes().startswith(b"\x89PNG") for p in part.figures)
     _, serial = quick_map
     keys = [STUDY_COLUMN, "run_id", "strategy"]
     a = res.frame.sort_values(keys).reset_index(drop=True)

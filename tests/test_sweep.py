@@ -5,6 +5,7 @@ sweeps equal to uninterrupted ones, outputs, and the command line."""
 from __future__ import annotations
 
 import argparse
+import copy
 import dataclasses
 import json
 import logging
@@ -12,6 +13,7 @@ import re
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -413,3 +415,95 @@ def test_cli_sweep_end_to_end(tmp_path: Path, capsys: pytest.CaptureFixture[str]
     bad.write_text(HEAD + '[grid]\n"valves.backlash[5]" = [0.01]\n')
     assert cli.main(["sweep", str(bad), "--out", str(tmp_path / "out2")]) == 2
     assert 'grid."valves.backlash[5]"' in capsys.readouterr().err
+
+
+# --- the ideal loop shared by runs that differ only in their valves' bands -----------------------
+
+# 3 backlash sizes x 2 disturbances on the Shell column, short runs: 2 groups of 3 runs.
+SHARED = """\
+name = "shared ideal"
+base = "shell-e1"
+strategies = ["ideal", "standard", "miqp"]
+[set]
+"simulation.steps" = 200
+[grid]
+"valves.backlash[1]" = [0.01, 0.025, 0.05]
+"simulation.disturbance[0].value" = [-0.025, 0.025]
+"""
+
+
+def _same_result(a: Any, b: Any) -> None:
+    """Every signal and statistic of two runs the same (the solve times left out)."""
+    for f in dataclasses.fields(a):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if f.name == "solve_time":
+            continue
+        if isinstance(x, np.ndarray):  # (NaN where the other has NaN counts as equal)
+            assert x.dtype == y.dtype, f.name
+            np.testing.assert_array_equal(x, y, err_msg=f.name, strict=True)
+        else:
+            assert x == y, f.name
+
+
+@pytest.mark.parametrize("case", ["shell-e1", "wood-berry-stiction", "wood-berry-wear", "wood-berry-e1"])
+def test_the_ideal_loop_on_its_view_is_the_scenario_s(case: str):
+    """The ideal loop does not read the valves' backlash or stiction: on the scenario's
+    ideal_view (the bands removed) it is the same loop, sample for sample, so runs with equal
+    views may share it."""
+    from backlash_mpc.workflow.runner import simulate_scenario
+    from backlash_mpc.workflow.scenario import load_scenario
+
+    data = copy.deepcopy(load_scenario(case).data)
+    data["simulation"]["steps"] = 300
+    view = sweep_mod.ideal_view(data)
+    assert view is not None and view["valves"] != data["valves"]
+    own = simulate_scenario(scenario_from_dict(data), "ideal")
+    shared = simulate_scenario(scenario_from_dict(view), "ideal")  # (a valid scenario: shared)
+    _same_result(own, shared)
+
+
+def test_a_group_runs_its_ideal_loop_once_and_equals_its_runs_alone(monkeypatch: pytest.MonkeyPatch):
+    """The runs of a group (the same ideal_view) get one ideal loop; every metric of every
+    strategy is the one of each run alone on its own scenario (run_scenario: the ideal on
+    the scenario as given)."""
+    study = _study(SHARED)
+    groups = sweep_mod.task_groups(study, study.runs)
+    assert sorted(len(g) for g in groups) == [3, 3]
+    calls = []
+    real = sweep_mod.simulate_scenario
+    monkeypatch.setattr(sweep_mod, "simulate_scenario", lambda sc, name: calls.append(name) or real(sc, name))
+    group = groups[0]
+    rows, error = sweep_mod.run_group({"runs": [{"run_id": r.run_id, "data": r.data} for r in group]})
+    assert error is None and calls == ["ideal"] and len(rows) == 3
+    for run, got in zip(group, rows, strict=True):
+        alone = run_scenario(scenario_from_dict(run.data))
+        assert [row["strategy"] for row in got] == list(alone.metrics)
+        for row, me in zip(got, alone.metrics.values(), strict=True):
+            want = flatten_metrics(me)
+            assert set(row) - {"run_id", "strategy"} == set(want)
+            for key, value in want.items():
+                if key not in TIMING_COLUMNS:
+                    assert row[key] == value or (value != value and row[key] != row[key]), key
+
+
+def test_a_failed_run_in_a_group_is_named_after_the_runs_before_it(monkeypatch: pytest.MonkeyPatch):
+    study = _study(SHARED)
+    group = sweep_mod.task_groups(study, study.runs)[0]
+    real = sweep_mod.run_task
+
+    def second_fails(spec: dict[str, Any]) -> list[dict[str, Any]]:
+        if spec["run_id"] == group[1].run_id:
+            raise ScenarioError("valves.backlash[1]", "a value >= 0", -1.0)
+        return real(spec)
+
+    monkeypatch.setattr(sweep_mod, "run_task", second_fails)
+    rows, error = sweep_mod.run_group({"runs": [{"run_id": r.run_id, "data": r.data} for r in group]})
+    assert len(rows) == 1 and error == "valves.backlash[1]: expected a value >= 0, got -1.0"
+
+
+def test_a_shared_sweep_on_the_cluster_equals_the_serial_one(cluster: Any, tmp_path: Path):
+    study = _study(SHARED)
+    serial = run_sweep(study, tmp_path / "serial", workers=1, progress=False)
+    res = run_sweep(study, tmp_path / "dask", scheduler=cluster.scheduler_address, progress=False)
+    assert serial.complete and res.complete and res.ran == 6
+    pd.testing.assert_frame_equal(_deterministic(res.frame), _deterministic(serial.frame))

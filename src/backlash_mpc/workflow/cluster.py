@@ -21,7 +21,7 @@ from .._extras import require
 from ..errors import BacklashMPCError
 from .study import Run
 
-__all__ = ["SweepError", "dask_client", "default_workers", "run_on_dask"]
+__all__ = ["SweepError", "dask_client", "default_workers", "run_on_dask", "workers_ignore_ctrl_c"]
 
 
 #: What needs Dask, as the error for a missing ``studies`` extra says it.
@@ -105,9 +105,23 @@ def default_workers() -> int:
 
 
 @contextlib.contextmanager
-def _workers_ignore_ctrl_c() -> Iterator[None]:
-    """Start worker processes with SIGINT ignored (an ignored signal survives exec), so that a
-    Ctrl-C reaches only this process, which then saves its runs and shuts the cluster down."""
+def workers_ignore_ctrl_c() -> Iterator[None]:
+    """Within: SIGINT ignored, so that the worker processes started here ignore it (an ignored
+    signal survives exec) and a Ctrl-C reaches only this process, which then saves its runs
+    and shuts the cluster down. Outside the main thread (which alone has signal handlers)
+    it does nothing.
+
+    Yields
+    ------
+    None
+
+    Examples
+    --------
+    >>> import signal
+    >>> with workers_ignore_ctrl_c():
+    ...     signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    True
+    """
     import signal
     import threading
 
@@ -125,8 +139,12 @@ def _workers_ignore_ctrl_c() -> Iterator[None]:
 # keep the bookkeeping small. The workers' statistical profiler samples every thread each
 # 10 ms (about half of a worker's overhead for runs of ~0.1 s, and without a dashboard nobody
 # sees it); work stealing has nothing to balance; the event-loop tick monitor and the system
-# monitor only feed the dashboard.
+# monitor only feed the dashboard. Every submitted run goes to a worker at once (the
+# scheduler's default holds back all but about one per thread, so that each worker waits for
+# a scheduler round trip after every run: a third of the sweep's time on a busy machine); the
+# sweep's own window bounds what is in flight.
 _LOCAL_CONFIG = {
+    "distributed.scheduler.worker-saturation": float("inf"),
     "distributed.worker.profile.enabled": False,
     "distributed.scheduler.work-stealing": False,
     "distributed.admin.tick.interval": "1s",
@@ -183,7 +201,7 @@ def dask_client(workers: int, scheduler: str | None) -> Iterator[tuple[Any, int]
         else:
             import dask
 
-            with dask.config.set(_LOCAL_CONFIG), _workers_ignore_ctrl_c(), warnings.catch_warnings():
+            with dask.config.set(_LOCAL_CONFIG), workers_ignore_ctrl_c(), warnings.catch_warnings():
                 # the scheduler's HTTP server falls back to a free port when 8787 is taken (by
                 # another cluster): nothing the user needs to act on
                 warnings.filterwarnings("ignore", message=r"Port \d+ is already in use", category=UserWarning)
@@ -225,35 +243,38 @@ def _quiet_teardown() -> None:
 
 def run_on_dask(
     client: Any,
-    task: Callable[[dict[str, Any]], list[dict[str, Any]]],
-    pending: list[Run],
+    task: Callable[[dict[str, Any]], tuple[list[list[dict[str, Any]]], str | None]],
+    groups: list[list[Run]],
     window: int,
     on_done: Callable[[Run, list[dict[str, Any]]], None],
     describe: Callable[[Run], str],
 ) -> None:
-    """Run ``task`` on each pending run's ``{"run_id", "data"}``, at most ``window`` at a time,
-    and hand each result to ``on_done`` as it arrives. A run that fails with a project error
-    stops the sweep with a :class:`SweepError` naming the run (``describe``).
+    """Run ``task`` on each group of runs (``{"runs": [{"run_id", "data"}, ...]}``), at most
+    ``window`` groups at a time, and hand each run's rows to ``on_done`` as its group
+    arrives. A run that failed with a project error (the task's second value, in words)
+    stops the sweep with a :class:`SweepError` naming the run (``describe``), after the rows
+    of the runs before it in its group are handed over.
 
     Parameters
     ----------
     client : distributed.Client
         The client (:func:`dask_client`).
     task : callable
-        ``task({"run_id", "data"}) -> rows``: one run, on a worker.
-    pending : list of Run
-        The runs to do.
+        ``task({"runs": [...]}) -> (rows per finished run, error or None)``: one group, on a
+        worker (:func:`~backlash_mpc.workflow.sweep.run_group`).
+    groups : list of list of Run
+        The runs to do, in groups (one task each).
     window : int
-        The most runs submitted at a time (the window is topped up as half of it finishes).
+        The most groups submitted at a time (the window is topped up as half of it finishes).
     on_done : callable
-        ``on_done(run, rows)``, called in this process as each run finishes.
+        ``on_done(run, rows)``, called in this process for each finished run.
     describe : callable
         ``describe(run) -> str``: the run in words, for the error of a failed run.
 
     Raises
     ------
     SweepError
-        A run failed with a project error (the runs still pending are cancelled).
+        A run failed with a project error (the groups still pending are cancelled).
     Exception
         A run failed with any other error (re-raised with its traceback).
 
@@ -265,29 +286,29 @@ def run_on_dask(
     >>> from backlash_mpc.workflow.study import Run
     >>> runs = [Run(0, r, r, (), {"x": r}, f"p0-r{r}") for r in range(3)]
     >>> def square(payload):
-    ...     return [{"run_id": payload["run_id"], "y": payload["data"]["x"] ** 2}]
+    ...     return [[{"y": run["data"]["x"] ** 2}] for run in payload["runs"]], None
     >>> done = {}
     >>> with Client(processes=False, n_workers=1, threads_per_worker=1, dashboard_address=None) as client:
-    ...     run_on_dask(client, square, runs, 2, lambda run, rows: done.update({run.run_id: rows[0]["y"]}),
-    ...                 lambda run: run.run_id)
+    ...     run_on_dask(client, square, [runs[:2], runs[2:]], 2,
+    ...                 lambda run, rows: done.update({run.run_id: rows[0]["y"]}), lambda run: run.run_id)
     >>> sorted(done.items())
     [('p0-r0', 0), ('p0-r1', 1), ('p0-r2', 4)]
     """
     from distributed import as_completed
 
-    by_id = {r.run_id: r for r in pending}
-    queue = iter(pending)
+    by_key = {f"backlash-run-{g[0].run_id}": g for g in groups}
+    queue = iter(groups)
 
     def submit(count: int) -> list[Any]:
-        # One client.map per batch: one graph update for the scheduler instead of one per run.
+        # One client.map per batch: one graph update for the scheduler instead of one per group.
         batch = list(itertools.islice(queue, count))
         if not batch:
             return []
         return list(
             client.map(
                 task,
-                [{"run_id": r.run_id, "data": r.data} for r in batch],
-                key=[f"backlash-run-{r.run_id}" for r in batch],
+                [{"runs": [{"run_id": r.run_id, "data": r.data} for r in g]} for g in batch],
+                key=[f"backlash-run-{g[0].run_id}" for g in batch],
             )
         )
 
@@ -299,13 +320,17 @@ def run_on_dask(
     try:
         for fut, result in ac:
             live.discard(fut)
-            run = by_id[fut.key.removeprefix("backlash-run-")]
+            group = by_key[fut.key]
             if fut.status == "error":
                 _, exc, tb = result
                 if isinstance(exc, BacklashMPCError):
-                    raise SweepError(f"{describe(run)}: {exc}") from None
+                    raise SweepError(f"{describe(group[0])}: {exc}") from None
                 raise exc.with_traceback(tb)
-            on_done(run, result)
+            rows, error = result
+            for run, one in zip(group, rows, strict=False):
+                on_done(run, one)
+            if error is not None:
+                raise SweepError(f"{describe(group[len(rows)])}: {error}")
             if len(live) <= window // 2:  # top the window up, half of it at a time
                 for f in submit(window - len(live)):
                     live.add(f)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -320,7 +320,10 @@ def retune_search(scenario: Scenario) -> tuple[np.ndarray, list[dict[str, Any]]]
 
 
 def run_scenario(
-    scenario: Scenario, strategies: list[str] | None = None, progress: Callable[[str], None] | None = None
+    scenario: Scenario,
+    strategies: list[str] | None = None,
+    progress: Callable[[str], None] | None = None,
+    given: Mapping[str, SimulationResult] | None = None,
 ) -> ScenarioRun:
     """Run every strategy of the scenario (or the given subset) and compute the metrics.
 
@@ -336,6 +339,10 @@ def run_scenario(
         A subset of the scenario's strategies; default all.
     progress : callable, optional
         Called with each strategy's name as its run starts.
+    given : mapping of str to SimulationResult, optional
+        Strategies already run on this scenario (a sweep's ideal loop, shared by runs that
+        differ only in what it does not read): their results are taken as they are and
+        their metrics computed on this scenario.
 
     Returns
     -------
@@ -363,6 +370,10 @@ def run_scenario(
         if "hybrid" in names and scenario.valve().has_stiction.any():  # its stiction rule's bands
             scenario, hybrid_record = _hybrid_bands_identified(scenario, recorded)
     for name in names:
+        if given is not None and name in given:
+            run.results[name] = given[name]
+            run.metrics[name] = _summary(scenario, given[name])
+            continue
         if name == "standard" and record is not None:  # the recorded loop
             run.results[name] = recorded
             run.metrics[name] = _summary(scenario, recorded)

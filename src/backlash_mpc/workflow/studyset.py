@@ -28,9 +28,11 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import importlib
 import math
-from collections.abc import Callable, Mapping
-from concurrent.futures import Future, ThreadPoolExecutor
+import multiprocessing
+from collections.abc import Mapping
+from concurrent.futures import Executor, Future, ProcessPoolExecutor, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -638,6 +640,13 @@ class StudySetResult:
         return sum(p.compute_s for p in self.parts.values())
 
 
+def _warm_up_drawing() -> None:
+    """The drawing process's imports, done while the first study runs."""
+    importlib.import_module("backlash_mpc.workflow.sweep")
+    importlib.import_module("matplotlib.figure")
+    importlib.import_module("pandas")
+
+
 def run_study_set(
     sset: StudySet | str | Path,
     out: str | Path,
@@ -717,8 +726,8 @@ def run_study_set(
     >>> sorted(p.name for p in (folder / "out").iterdir() if not p.name.startswith("."))
     ['cycle', 'e1', 'plots', 'results.parquet', 'study-set.json', 'summary.md']
     """
-    from .cluster import check_scheduler, dask_client, default_workers
-    from .sweep import SweepError, remove_results, run_sweep, write_results
+    from .cluster import check_scheduler, dask_client, default_workers, workers_ignore_ctrl_c
+    from .sweep import StudyReport, SweepError, remove_results, run_sweep, write_results
 
     require("studies", "backlash-mpc sweep", "pyarrow")
     if not isinstance(sset, StudySet):
@@ -735,46 +744,61 @@ def run_study_set(
     write_json(out / "study-set.json", sset.describe())
     parts: dict[str, Any] = {}
     left = max_runs
-    drawn: list[Future[None]] = []
-    # each study's results and plots are written in a thread while the next study runs (and
-    # the cluster shuts down); this waits for every one of them before it returns or raises
-    drawing = ThreadPoolExecutor(1, thread_name_prefix="backlash-mpc-report")
-    with drawing, contextlib.ExitStack() as stack:
-        many = sum(len(st.runs) > 1 for _, st in sset.studies) > 1
-        if scheduler is None and many and (workers or default_workers()) > 1:
-            # one local cluster for all the studies (each would start and warm up its own)
-            client, _ = stack.enter_context(dask_client(workers or default_workers(), None))
-            scheduler, workers = client.scheduler.address, None
-        for label, st in sset.studies:
-            reports: list[Callable[[], None]] = []
-            res = run_sweep(
-                st,
-                out / label,
-                workers=workers,
-                scheduler=scheduler,
-                resume=True,
-                progress=progress,
-                metric=metric,
-                max_runs=left,
-                reports=reports,
+    drawn: list[tuple[Any, Future[tuple[list[Path], str]]]] = []
+    many = sum(len(st.runs) > 1 for _, st in sset.studies) > 1
+    local = scheduler is None and many and (workers or default_workers()) > 1
+    # each study's results and plots are written while the next study runs (and the cluster
+    # shuts down); this waits for every one of them before it returns or raises. Beside a
+    # local cluster, whose scheduler runs in this process, in a process of their own: drawn
+    # in a thread here, they held the interpreter's lock the scheduler needs to hand out runs
+    # (the next study's sweep took twice as long)
+    drawing: Executor = (
+        ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"))
+        if local
+        else ThreadPoolExecutor(1, thread_name_prefix="backlash-mpc-report")
+    )
+    with drawing:
+        with contextlib.ExitStack() as stack:
+            if local:
+                # one local cluster for all the studies (each would start and warm up its own)
+                client, _ = stack.enter_context(dask_client(workers or default_workers(), None))
+                scheduler, workers = client.scheduler.address, None
+                with workers_ignore_ctrl_c():  # (the drawing process starts now, as the workers did)
+                    drawing.submit(_warm_up_drawing)
+            for label, st in sset.studies:
+                reports: list[StudyReport] = []
+                res = run_sweep(
+                    st,
+                    out / label,
+                    workers=workers,
+                    scheduler=scheduler,
+                    resume=True,
+                    progress=progress,
+                    metric=metric,
+                    max_runs=left,
+                    reports=reports,
+                )
+                drawn += [(res, drawing.submit(report)) for report in reports]
+                parts[label] = res
+                if left is not None:
+                    left = max(0, left - res.ran)
+        result = StudySetResult(out, parts, all(p.complete for p in parts.values()), metric)
+        remove_results(out)
+        if result.complete:  # (drawn here while the last study's report is drawn there)
+            df = combined_frame({label: p.frame for label, p in parts.items()})
+            result.figures, result.summary = write_results(
+                out,
+                df,
+                lambda plots: plot_by_study(sset, df, metric, plots),
+                lambda figures: summary_markdown(sset, df, metric, figures),
             )
-            drawn += [drawing.submit(report) for report in reports]
-            parts[label] = res
-            if left is not None:
-                left = max(0, left - res.ran)
-    for f in drawn:
-        f.result()  # (an error writing a study's results is raised here)
-    result = StudySetResult(out, parts, all(p.complete for p in parts.values()), metric)
-    remove_results(out)
-    if result.complete:
-        df = combined_frame({label: p.frame for label, p in parts.items()})
-        result.figures, result.summary = write_results(
-            out,
-            df,
-            lambda plots: plot_by_study(sset, df, metric, plots),
-            lambda figures: summary_markdown(sset, df, metric, figures),
-        )
-        result.frame = df
+            result.frame = df
+        try:
+            for res, f in drawn:
+                res.figures, res.summary = f.result()  # (an error writing a study's files is raised here)
+        except BaseException:
+            remove_results(out)  # (no combined files without every study's)
+            raise
     return result
 
 

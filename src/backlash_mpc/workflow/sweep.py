@@ -17,6 +17,7 @@ are drawn by ``sweep_report.py``.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import importlib
@@ -24,7 +25,7 @@ import json
 import re
 import shutil
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -35,9 +36,9 @@ from ..sim.metrics import flatten, numeric_columns
 from .cluster import DASK_FEATURE, SweepError, check_scheduler, dask_client, default_workers, run_on_dask
 from .output import is_output_directory, make_output_directory, mark
 from .progress import progress as progress_report
-from .runner import json_text, run_scenario, write_parquet, write_text
-from .scenario import scenario_from_dict
-from .study import Run, Study, load_study
+from .runner import json_text, run_scenario, simulate_scenario, write_parquet, write_text
+from .scenario import ScenarioError, scenario_from_dict
+from .study import Run, Study, load_study, run_id
 from .sweep_report import DERIVED_METRICS, grid_value, plot_metric, summary_markdown
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -56,11 +57,81 @@ DEFAULT_CHUNK_SIZE = 16
 flatten_metrics = flatten
 
 
+#: The valves' fields the ``ideal`` strategy does not read: it runs on the plant's valves with
+#: their backlash and stiction removed (``Plant.without_backlash``).
+IDEAL_DROPS = ("backlash", "stiction_static", "stiction_dynamic")
+
+#: The most runs one task holds (runs that share their ideal loop go in one task).
+MAX_GROUP = 8
+
+# The ideal loops run so far in this task's group (by ideal_view's run id): set by run_group
+# (and the serial sweep) around a group, read by run_task; None outside a group.
+_shared_ideal: dict[str, Any] | None = None
+
+
+def ideal_view(data: Mapping[str, Any]) -> dict[str, Any] | None:
+    """The scenario dict the ``ideal`` strategy runs on: ``data`` with the valves' backlash
+    set to zero and their stiction removed (:data:`IDEAL_DROPS`), which the ideal loop does
+    not read (its valves are the plant's without backlash and stiction); every other field
+    as given. Runs whose views are equal have the same ideal loop, so a sweep runs it once
+    for them (a test checks, for backlash, stiction and wear cases, that the ideal loop on
+    the view is the one on the scenario). None where the dict has no ``[valves]`` table.
+
+    Parameters
+    ----------
+    data : mapping
+        A scenario dict.
+
+    Returns
+    -------
+    dict or None
+
+    Examples
+    --------
+    >>> from backlash_mpc.workflow.study import load_study
+    >>> study = load_study("cycle-map-shell")
+    >>> views = [ideal_view(run.data) for run in study.runs[:8]]
+    >>> views[0]["valves"]["backlash"], study.runs[0].data["valves"]["backlash"]
+    ([0.0, 0.0, 0.0], [0.0, 0.01, 0.0])
+    >>> views[0] == views[4], study.runs[0].values[3:], study.runs[4].values[3:]  # backlash only
+    (True, (0.01, -0.025), (0.025, -0.025))
+    """
+    valves = data.get("valves")
+    if not isinstance(valves, Mapping):
+        return None
+    view = {k: v for k, v in valves.items() if k not in IDEAL_DROPS}
+    d = valves.get("backlash", 0.0)
+    view["backlash"] = [0.0] * len(d) if isinstance(d, list) else 0.0
+    return {**data, "valves": view}
+
+
+def _ideal_key(data: Mapping[str, Any]) -> str | None:
+    view = ideal_view(data)
+    return None if view is None else run_id(view)
+
+
+def _ideal_run(data: Mapping[str, Any], shared: dict[str, Any]) -> Any:
+    """The ideal loop run on the scenario's :func:`ideal_view` (once per view in ``shared``);
+    None where the view is not a valid scenario (the run then runs its own)."""
+    view = ideal_view(data)
+    if view is None:
+        return None
+    key = run_id(view)
+    if key not in shared:
+        try:
+            reduced = scenario_from_dict(view)
+        except ScenarioError:  # (e.g. a band change that needs the valves' own bands)
+            return None
+        shared[key] = simulate_scenario(reduced, "ideal")
+    return shared[key]
+
+
 def run_task(spec: Mapping[str, Any]) -> list[dict[str, Any]]:
     """Run every strategy of one run's scenario; returns one flat row per strategy.
 
-    ``spec`` holds ``run_id`` and ``data`` (the scenario dict). This is what a Dask worker
-    executes: a plain function of plain data, importable by name.
+    ``spec`` holds ``run_id`` and ``data`` (the scenario dict). The ``ideal`` strategy runs
+    on the scenario's :func:`ideal_view` (the same loop), taken from a run before it in its
+    group where :func:`run_group` runs it.
 
     Parameters
     ----------
@@ -89,13 +160,123 @@ def run_task(spec: Mapping[str, Any]) -> list[dict[str, Any]]:
     (['standard'], 'too short to tell')
     """
     scenario = scenario_from_dict(spec["data"])
-    run = run_scenario(scenario)
+    given = {}
+    if "ideal" in scenario.strategies:
+        shared = _shared_ideal if _shared_ideal is not None else {}
+        ideal = _ideal_run(spec["data"], shared)
+        if ideal is not None:
+            given["ideal"] = ideal
+    run = run_scenario(scenario, given=given)
     rows = []
     for name, me in run.metrics.items():
         row: dict[str, Any] = {"run_id": spec["run_id"], "strategy": name}
         row.update(flatten_metrics(me))
         rows.append(row)
     return rows
+
+
+@contextlib.contextmanager
+def sharing_ideal() -> Iterator[None]:
+    """Within: :func:`run_task` keeps the ideal loops it runs for the next runs (one group).
+
+    Yields
+    ------
+    None
+
+    Examples
+    --------
+    >>> with sharing_ideal():
+    ...     pass
+    """
+    global _shared_ideal
+    _shared_ideal = {}
+    try:
+        yield
+    finally:
+        _shared_ideal = None
+
+
+def run_group(spec: Mapping[str, Any]) -> tuple[list[list[dict[str, Any]]], str | None]:
+    """Run a group of runs (:func:`run_task` on each, the ideal loop shared where their
+    :func:`ideal_view` is the same); what a Dask worker executes.
+
+    Parameters
+    ----------
+    spec : mapping
+        ``{"runs": [{"run_id": str, "data": dict}, ...]}``.
+
+    Returns
+    -------
+    rows : list of list of dict
+        Per finished run, in order: its rows (as :func:`run_task`'s).
+    error : str or None
+        The project error (:class:`~backlash_mpc.errors.BacklashMPCError`) that stopped the
+        next run, in words; None when every run finished.
+
+    Examples
+    --------
+    >>> from backlash_mpc.workflow.study import loads_study
+    >>> study = loads_study('''
+    ... name = "backlash size"
+    ... base = "wood-berry-cycle"
+    ... strategies = ["ideal", "standard"]
+    ... [set]
+    ... "simulation.steps" = 30
+    ... [grid]
+    ... "valves.backlash[0]" = [0.0125, 0.025]
+    ... ''')
+    >>> rows, error = run_group({"runs": [{"run_id": r.run_id, "data": r.data} for r in study.runs]})
+    >>> [[row["strategy"] for row in run] for run in rows], error
+    ([['ideal', 'standard'], ['ideal', 'standard']], None)
+    >>> rows[0][0]["iae_total"] == rows[1][0]["iae_total"]  # one ideal loop for both
+    True
+    """
+    done: list[list[dict[str, Any]]] = []
+    with sharing_ideal():
+        for one in spec["runs"]:
+            try:
+                done.append(run_task(one))
+            except BacklashMPCError as exc:
+                return done, str(exc)
+    return done, None
+
+
+def task_groups(study: Study, runs: list[Run]) -> list[list[Run]]:
+    """The runs in tasks: those whose ideal loop is the same (:func:`ideal_view`) together,
+    at most :data:`MAX_GROUP` in one, in the order of each group's first run; one run a task
+    where the study has no ideal strategy.
+
+    Parameters
+    ----------
+    study : Study
+        The study.
+    runs : list of Run
+        Its runs to do.
+
+    Returns
+    -------
+    list of list of Run
+
+    Examples
+    --------
+    >>> from backlash_mpc.workflow.study import load_study
+    >>> study = load_study("cycle-map-shell")
+    >>> groups = task_groups(study, study.runs)
+    >>> len(study.runs), len(groups), {len(g) for g in groups}
+    (252, 84, {3})
+    >>> sorted(run.values[3] for run in groups[0])  # the three backlash sizes
+    [0.01, 0.025, 0.05]
+    """
+    if "ideal" not in study.strategies:
+        return [[r] for r in runs]
+    groups: dict[str, list[list[Run]]] = {}
+    for r in runs:
+        key = _ideal_key(r.data) or r.run_id
+        chunks = groups.setdefault(key, [[]])
+        if len(chunks[-1]) >= MAX_GROUP:
+            chunks.append([])
+        chunks[-1].append(r)
+    return [g for chunks in groups.values() for g in chunks]
 
 
 # --- frames -------------------------------------------------------------------------------------------
@@ -412,6 +593,63 @@ class SweepResult:
         return self.ran / self.compute_s if self.compute_s > 0 else float("nan")
 
 
+@dataclass(frozen=True)
+class StudyReport:
+    """The writing of a complete sweep's ``results.parquet``, ``summary.md`` and plots (of
+    ``metric``), to be done now or elsewhere (a plain object: a study set draws one study's
+    in another process while the next study runs); calling it writes them.
+
+    Parameters
+    ----------
+    out : pathlib.Path
+        The sweep's output directory.
+    frame : pandas.DataFrame
+        Its complete results.
+    study : Study
+        The study.
+    metric : str
+        The metric summarised and plotted.
+
+    Examples
+    --------
+    >>> import pathlib, tempfile
+    >>> from backlash_mpc.workflow.study import loads_study
+    >>> study = loads_study('''
+    ... name = "backlash size"
+    ... base = "wood-berry-cycle"
+    ... strategies = ["standard"]
+    ... [set]
+    ... "simulation.steps" = 30
+    ... [grid]
+    ... "valves.backlash[0]" = [0.0125, 0.025]
+    ... ''')
+    >>> tmp = tempfile.TemporaryDirectory()  # removed when the example ends
+    >>> out = pathlib.Path(tmp.name) / "sweep"
+    >>> later = []
+    >>> result = run_sweep(study, out, workers=1, progress=False, reports=later)
+    >>> result.summary, (out / "summary.md").exists()
+    ('', False)
+    >>> figures, summary = later[0]()
+    >>> [p.name for p in figures], summary.startswith("# Sweep: backlash size")
+    (['iae_total-vs-valves.backlash-0.png'], True)
+    """
+
+    out: Path
+    frame: Any
+    study: Study
+    metric: str
+
+    def __call__(self) -> tuple[list[Path], str]:
+        """Write the files; returns the figures and the summary's text."""
+        study, df, metric = self.study, self.frame, self.metric
+        return write_results(
+            self.out,
+            df,
+            lambda plots: plot_metric(study, df, metric, plots),
+            lambda figures: summary_markdown(study, df, metric, figures),
+        )
+
+
 def _prepare(out: Path, resume: bool, force: bool) -> None:
     results = out / "results"
     if resume and not force:
@@ -449,7 +687,7 @@ def run_sweep(
     metric: str | None = None,
     max_runs: int | None = None,
     flush_seconds: float = 30.0,
-    reports: list[Callable[[], None]] | None = None,
+    reports: list[StudyReport] | None = None,
 ) -> SweepResult:
     """Run every run of ``study`` not yet in ``out/results/`` and, once all are there, write
     ``results.parquet``, ``summary.md`` and the plots of ``metric`` (default: the study's,
@@ -489,9 +727,9 @@ def run_sweep(
         Write a part at least this often, in seconds.
     reports : list, optional
         Where to leave the writing of ``results.parquet``, ``summary.md`` and the plots of a
-        complete sweep, as a callable that fills in the result's ``figures`` and
-        ``summary`` (a study set's ``run_study_set`` draws one study's while the next
-        one runs); default: written before this returns.
+        complete sweep, as a :class:`StudyReport` whose call writes them and returns the
+        result's ``figures`` and ``summary`` (a study set's ``run_study_set`` draws one
+        study's while the next one runs); default: written before this returns.
 
     Returns
     -------
@@ -589,23 +827,26 @@ def run_sweep(
                 bar.update(task, advance=1, rate=f"{rate:.1f} runs/s")
 
             try:
-                n = min(workers or default_workers(), len(pending_now))
-                if pending_now and scheduler is None and n == 1:
+                groups = task_groups(study, pending_now)
+                n = min(workers or default_workers(), len(groups))
+                if groups and scheduler is None and n == 1:
                     t_ready = time.perf_counter()
-                    for run in pending_now:
-                        try:
-                            rows = run_task({"run_id": run.run_id, "data": run.data})
-                        except BacklashMPCError as exc:
-                            raise SweepError(f"{_describe_run(study, run)}: {exc}") from None
-                        on_done(run, rows)
-                elif pending_now:
+                    for group in groups:
+                        with sharing_ideal():
+                            for run in group:
+                                try:
+                                    rows = run_task({"run_id": run.run_id, "data": run.data})
+                                except BacklashMPCError as exc:
+                                    raise SweepError(f"{_describe_run(study, run)}: {exc}") from None
+                                on_done(run, rows)
+                elif groups:
                     where = scheduler or f"{n} local workers"
                     bar.update(task, rate=f"starting {where}…")
                     with dask_client(n, scheduler) as (client, n_workers):
                         window = max(16, 8 * n_workers)
                         t_ready = time.perf_counter()
                         describe = functools.partial(_describe_run, study)
-                        run_on_dask(client, run_task, pending_now, window, on_done, describe)
+                        run_on_dask(client, run_group, groups, window, on_done, describe)
             finally:
                 writer.flush()
     except BaseException:
@@ -630,16 +871,9 @@ def run_sweep(
     if res.complete:
         res.frame = df
 
-        def report() -> None:
-            res.figures, res.summary = write_results(
-                out,
-                df,
-                lambda plots: plot_metric(study, df, metric, plots),
-                lambda figures: summary_markdown(study, df, metric, figures),
-            )
-
+        report = StudyReport(out, df, study, metric)
         if reports is None:
-            report()
+            res.figures, res.summary = report()
         else:
             reports.append(report)
     return res
@@ -723,15 +957,20 @@ def write_results(
 __all__ = [
     "DERIVED_METRICS",
     "SweepError",
+    "StudyReport",
     "SweepResult",
     "TIMING_COLUMNS",
     "collect_results",
     "finished_run_ids",
     "flatten_metrics",
+    "ideal_view",
     "metric_names",
     "plot_metric",
     "run_sweep",
+    "run_group",
     "run_task",
+    "sharing_ideal",
     "summary_markdown",
+    "task_groups",
     "trial_metric_names",
 ]
