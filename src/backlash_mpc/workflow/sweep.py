@@ -1,6 +1,7 @@
 """Run a study (``study.py``) on Dask: one task per run (grid point × seed, every strategy),
-results written incrementally as parquet parts so that an interrupted sweep resumes where
-it stopped. See ``docs/studies.md``.
+or per group of runs that share their ideal loop (``task_groups``), results written
+incrementally as parquet parts so that an interrupted sweep resumes where it stopped. See
+``docs/studies.md``.
 
 Output directory::
 
@@ -727,7 +728,7 @@ def run_sweep(
         Write a part at least this often, in seconds.
     reports : list, optional
         Where to leave the writing of ``results.parquet``, ``summary.md`` and the plots of a
-        complete sweep, as a :class:`StudyReport` whose call writes them and returns the
+        complete sweep, as a ``sweep.StudyReport`` whose call writes them and returns the
         result's ``figures`` and ``summary`` (a study set's ``run_study_set`` draws one
         study's while the next one runs); default: written before this returns.
 
