@@ -363,6 +363,8 @@ def test_scenario_keys_select_and_check_the_stiction_bands() -> None:
     assert default.info["stiction_estimate"] == {"static": [0.025, 0.0], "dynamic": [0.0125, 0.0]}
     given = scenario_strategy(_stiction_scenario(stiction_static_estimate=[0.02, 0.0]), "hybrid")
     assert given.info["stiction_estimate"] == {"static": [0.02, 0.0], "dynamic": [0.0125, 0.0]}
+    estimated = scenario_strategy(_stiction_scenario(hybrid={"valve_state": "estimated"}), "hybrid")
+    assert estimated.controller.controller.stiction and estimated.info["valve_state"] == "estimated"
     own = _stiction_scenario(hybrid={"backlash_estimate": [0.02, 0.0]})  # d̂ alone: the play operator
     assert not scenario_strategy(own, "hybrid").controller.stiction
     cases = [
@@ -374,7 +376,6 @@ def test_scenario_keys_select_and_check_the_stiction_bands() -> None:
             r"strategies\.hybrid\.stiction_dynamic_estimate\[0\]",
         ),
         ({"stiction_static_estimate": [0.02, 0.0], "identify": "outputs"}, r"strategies\.identify"),
-        ({"valve_state": "estimated"}, "valve_state"),
     ]
     for keys, field in cases:
         with pytest.raises((ScenarioError, ValidationError), match=field):
@@ -385,11 +386,13 @@ def test_identify_fits_the_stiction_rule_for_the_hybrid() -> None:
     """``identify = "outputs"`` on a sticky plant: the hybrid gets the bands of a stiction fit
     of the standard loop's record (near the true 0.025 / 0.0125), the others the backlash fit's
     d̂."""
+    import copy
     import dataclasses
 
     from backlash_mpc.workflow.runner import (
         _hybrid_bands_identified,
         _identified,
+        _valve_state_given,
         identify_from_run,
         simulate_scenario,
     )
@@ -413,6 +416,15 @@ def test_identify_fits_the_stiction_rule_for_the_hybrid() -> None:
     assert f_s[1] == 0.0 and f_d[1] == 0.0 and record["steam.stiction_static"] == 0.0
     assert abs(f_s[0] - 0.025) < 0.005 and abs(f_d[0] - 0.0125) < 0.005, (f_s, f_d)
     assert 0.0125 <= d_hat[0] + 1e-3 and d_hat[0] <= 0.025 + 1e-3  # (a backlash-equivalent)
+    # the fit can miss the valve: by default the hybrid corrects its bands and position from the
+    # outputs (issue 22), unless the scenario says where its valve state comes from
+    assert with_bands.strategy_options["hybrid"]["valve_state"] == "estimated"
+    assert not _valve_state_given(scenario, {})
+    for key, value in (("valve_state", "tracked"), ("measured_position", False)):
+        data = copy.deepcopy(scenario.data)
+        data["controller"][key] = value
+        assert _valve_state_given(dataclasses.replace(scenario, data=data), {})
+        assert _valve_state_given(scenario, {key: value})
 
 
 def _identified_estimates(scenario: Any, recorded: Any) -> Any:

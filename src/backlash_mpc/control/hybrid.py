@@ -219,6 +219,39 @@ class HybridMPC(MPC):
             return self.play.stiction_static.copy(), self.play.stiction_dynamic.copy()
         return None
 
+    def set_stiction_estimates(self, stiction_static: Any, stiction_dynamic: Any) -> None:
+        """Plan with new bands ``f̂_s, f̂_d`` from the next step on (an estimate from the
+        outputs, :class:`~.valve_state.EstimatedValveState`), keeping the controller's state: the
+        internal model, the positions and commands, the disturbance estimate and the noise
+        hold's statistics. The problem is built again for the new bands (the move limit
+        raised from the case's for them); the horizons stay those chosen at construction.
+
+        Parameters
+        ----------
+        stiction_static, stiction_dynamic : array_like, shape (m,)
+            The new bands, the same valves sticky as before.
+
+        Raises
+        ------
+        ValidationError
+            With the play operator (no stiction rule), or bands the stiction rule refuses
+            (:meth:`~.valve_models.stiction.StictionOperator.set_bands`).
+        """
+        play = self.play
+        if not isinstance(play, StictionOperator):
+            raise ValidationError(
+                "stiction_static_estimate", "a controller with the stiction rule", "the play operator"
+            )
+        play.set_bands(stiction_static, stiction_dynamic)
+        x, u = self._x.copy(), self._u
+        self._build_problem()  # (a new θ: the state is put back into it below)
+        self._solver.setup(self._problem)
+        play.ready(self)
+        self._x = self._theta[self._sl_x]
+        self._x[:] = x
+        self._theta[self._sl_u] = u
+        self._fast_for = None  # the compiled step is set up again at the next step
+
     @property
     def blocked_moves(self) -> FloatArray:
         """Which planned moves are held at zero, shape (M, m): with the stiction rule the

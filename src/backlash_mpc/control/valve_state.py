@@ -27,6 +27,23 @@ outputs):
 What it needs: the valve must move (a command that crosses the dead band) and reverse for the
 band to show in the outputs; until then the initial ``d̂`` stands. The cost is one small
 matrix product per hypothesis and sample (about 0.1–0.5 ms per step at paper size).
+
+**Sticky valves.** Given stiction estimates ``f̂_s, f̂_d`` (the hybrid MPC's stiction rule), each
+valve with ``f̂_s > 0`` is tested the same way on pairs of bands: the static band on a grid
+from ``0.5 f̂_s`` to ``2 f̂_s`` (25 values, geometric, and ``f̂_s``), the dynamic band at 0,
+0.1, …, 1 times it (and ``f̂_d``), each pair running the stiction rule (stuck while
+``|c − v| ≤ f_s``, else a slip to ``f_d`` behind the command) on the commands sent. A fit
+that put ``f̂_d`` on a pure stick-slip valve then no longer moves the position it hands on by
+``f̂_d`` at every slip: the pair that explains the outputs does, and the next break-away is
+reckoned from where the valve is. Two things differ from the backlash bank: the estimate
+switches only when the current pair's accumulated error is twice the best's (the bank is about
+five times larger, so noise alone makes some pair look 10 % better far more often, and each
+switch changes the controller's plan); and a pair whose error has grown past four times the
+current one's (it once took a slip the valve did not make, or missed one, and its predictor
+state carries that for a long time) restarts from the current pair's position and predictor
+state with twice its error, so that it is judged again on the slips that follow.
+:class:`EstimatedValveState` hands a new pair to the controller
+(``HybridMPC.set_stiction_estimates``), which then plans with it.
 """
 
 from __future__ import annotations
@@ -39,6 +56,7 @@ from .._validation import FloatArray, as_scalar, as_vector
 from ..errors import ModelError, ValidationError
 from ..plant.models import LinearModel
 from .base import Measurement, StepResult, outputs_of
+from .valve_models.stiction import stiction_rule
 
 __all__ = ["EstimatedValveState", "ValveStateEstimator", "VALVE_STATES"]
 
@@ -48,6 +66,11 @@ VALVE_STATES = ("tracked", "measured", "estimated")
 
 _GRID_POINTS = 60
 _GRID_SPAN = (0.1, 6.0)  # the candidate bands, as multiples of the initial d̂
+_STATIC_POINTS = 25
+_STATIC_SPAN = (0.5, 2.0)  # a sticky valve's candidate static bands, as multiples of f̂_s
+_DYNAMIC_RATIOS = np.linspace(0.0, 1.0, 11)  # its candidate f_d / f_s
+_STICKY_MARGIN = 1.0  # a sticky valve's: its bank is five times the size, so noise alone finds more
+_RESEED = 4.0  # a sticky valve's hypothesis this many times worse restarts from the current one
 _SWITCH_MARGIN = 0.1  # switch only when the current hypothesis' error is 10 % above the best
 _DISTURBANCE_Q = 1.0  # random-walk variance of the model's disturbance channels (per noise variance)
 _INPUT_Q = 1e-2  # of the disturbances at the band valves' inputs
@@ -147,11 +170,20 @@ class ValveStateEstimator:
         The command limits (a band stays below half the range).
     forgetting : float, default 0.98
         The forgetting factor ``λ`` of the accumulated prediction errors, ``0 < λ < 1``.
+    stiction_static_estimate, stiction_dynamic_estimate : array_like, shape (m,), optional
+        ``f̂_s ≥ f̂_d ≥ 0`` per valve, given together: the valves with ``f̂_s > 0`` follow the
+        stiction rule, tested on pairs of bands around these (see the module's docstring;
+        their ``backlash_estimate`` is then not used). Default: none (every valve a backlash
+        valve).
 
     Attributes
     ----------
     backlash : ndarray, shape (m,)
-        The current band estimate.
+        The current band estimate (a sticky valve's: the backlash-equivalent
+        ``(f_s + f_d)/2`` of its pair).
+    stiction_static, stiction_dynamic : ndarray, shape (m,), or None
+        The current pair of bands per valve (0 on the valves without stiction); None without
+        stiction estimates.
     position : ndarray, shape (m,)
         The current position estimate ``v(k−1)``.
     switches : int
@@ -160,7 +192,8 @@ class ValveStateEstimator:
     Raises
     ------
     ValidationError
-        Vectors of the wrong length, a negative ``d̂``, or ``forgetting`` outside ``(0, 1)``.
+        Vectors of the wrong length, a negative ``d̂``, ``forgetting`` outside ``(0, 1)``, one
+        stiction estimate without the other, or ``f̂_d > f̂_s``.
     ModelError
         No steady-state predictor exists for the model.
 
@@ -182,6 +215,23 @@ class ValveStateEstimator:
     ...     _ = est.update(c, model.C @ x)
     >>> bool(abs(est.backlash[0] - 0.1) < 0.01), bool(abs(est.position[0] - valve.position[0]) < 0.01)
     (True, True)
+
+    A pure stick-slip valve (``f_s = 0.1``, ``f_d = 0``) that the estimator is told slips to
+    ``f̂_d = 0.04`` behind the command: the position it hands on is the valve's, and so is the
+    dynamic band:
+
+    >>> valve = Valve(0.0, -2, 2, stiction_static=0.1, stiction_dynamic=0.0)
+    >>> est = ValveStateEstimator(model, [0.07], [-2], [2], stiction_static_estimate=[0.1],
+    ...                           stiction_dynamic_estimate=[0.04])
+    >>> x = np.zeros(model.n_states)
+    >>> est.reset(valve.reset(), y)
+    >>> for k in range(200):
+    ...     c = np.array([0.5 * np.sign(np.sin(k / 8))])
+    ...     v = valve.step(c)
+    ...     x = model.A @ x + model.B @ v
+    ...     _ = est.update(c, model.C @ x)
+    >>> float(est.stiction_dynamic[0]), bool(abs(est.position[0] - valve.position[0]) < 1e-9)
+    (0.0, True)
     """
 
     def __init__(
@@ -192,6 +242,8 @@ class ValveStateEstimator:
         command_max: Any,
         *,
         forgetting: float = 0.98,
+        stiction_static_estimate: Any = None,
+        stiction_dynamic_estimate: Any = None,
     ) -> None:
         m = model.n_inputs
         self.model = model
@@ -201,22 +253,38 @@ class ValveStateEstimator:
         self.forgetting = as_scalar("forgetting", forgetting, minimum=0.0, strict_minimum=True)
         if not self.forgetting < 1.0:
             raise ValidationError("forgetting", "a value in (0, 1)", self.forgetting)
+        fs0, fd0 = _stiction_pair(stiction_static_estimate, stiction_dynamic_estimate, m)
         half = (cmax - cmin) / 2
+        self.stiction_initial = None if fs0 is None or fd0 is None else (fs0, fd0)
+        sticky = np.zeros(m, dtype=bool) if fs0 is None else fs0 > 0
+        if fs0 is not None and fd0 is not None:  # a sticky valve's d̂: its backlash-equivalent
+            d0 = np.where(sticky, (fs0 + fd0) / 2, d0)
         self.backlash_initial = d0
-        self.valves = [j for j in range(m) if d0[j] > 0]
+        self.valves = [j for j in range(m) if d0[j] > 0 or sticky[j]]
         self._Aa, self._Ba, self._Ca, self._K, self._nd = _predictor_gain(model, self.valves)
-        owner, bands = [], []
+        owner, statics, dynamics = [], [], []
         for j in self.valves:
             top = 0.999 * half[j] if np.isfinite(half[j]) else np.inf
-            grid = np.minimum(d0[j] * np.geomspace(*_GRID_SPAN, _GRID_POINTS), top)
-            grid = np.unique(np.concatenate([[0.0, d0[j]], grid]))
-            owner += [j] * grid.size
-            bands.append(grid)
+            if sticky[j] and fs0 is not None and fd0 is not None:
+                fs_grid, fd_grid = _stiction_grid(float(fs0[j]), float(fd0[j]), top)
+            else:  # a backlash valve: f_s = f_d = d
+                fs_grid = np.minimum(d0[j] * np.geomspace(*_GRID_SPAN, _GRID_POINTS), top)
+                fs_grid = fd_grid = np.unique(np.concatenate([[0.0, d0[j]], fs_grid]))
+            owner += [j] * fs_grid.size
+            statics.append(fs_grid)
+            dynamics.append(fd_grid)
         self._owner = np.array(owner, dtype=int)
         self._rows_of = {j: np.flatnonzero(self._owner == j) for j in self.valves}  # each valve's hypotheses
-        self._band = np.concatenate(bands) if bands else np.zeros(0)
+        self._band = np.concatenate(statics) if statics else np.zeros(0)  # f_s (a backlash valve's d)
+        self._dynamic = np.concatenate(dynamics) if dynamics else np.zeros(0)  # f_d (= d)
+        self._sticky = sticky
+        self._sticky_rows = (
+            np.flatnonzero(sticky[self._owner]) if self._owner.size else np.zeros(0, dtype=int)
+        )
         self._rows = np.arange(self._owner.size)
         self.backlash: FloatArray = d0.copy()
+        self.stiction_static: FloatArray | None = None
+        self.stiction_dynamic: FloatArray | None = None
         self.position: FloatArray = np.zeros(m)
         self.switches = 0
 
@@ -250,13 +318,21 @@ class ValveStateEstimator:
         self._V = np.tile(v0, (H, 1))  # each hypothesis' valve positions
         self._X = np.tile(xa, (H, 1))  # and its predictor's state
         self._S = np.zeros(H)  # its accumulated prediction error
-        self._current = {
-            j: int(rows[np.flatnonzero(self._band[rows] == self.backlash_initial[j])[0]])
-            for j, rows in self._rows_of.items()
-        }
+        self._current = {j: self._initial_row(j, rows) for j, rows in self._rows_of.items()}
         self.backlash = self.backlash_initial.copy()
+        if self.stiction_initial is not None:
+            self.stiction_static, self.stiction_dynamic = (b.copy() for b in self.stiction_initial)
         self.position = v0.copy()
         self.switches = 0
+
+    def _initial_row(self, j: int, rows: Any) -> int:
+        """Valve ``j``'s hypothesis with the initial band (or pair of bands)."""
+        if self._sticky[j] and self.stiction_initial is not None:
+            fs0, fd0 = self.stiction_initial
+            hit = (self._band[rows] == fs0[j]) & (self._dynamic[rows] == fd0[j])
+        else:
+            hit = self._band[rows] == self.backlash_initial[j]
+        return int(rows[np.flatnonzero(hit)[0]])
 
     def update(self, command: Any, outputs: Any) -> FloatArray:
         """One sample: the command ``c(k−1)`` that was applied and the outputs ``y(k)`` it led to.
@@ -281,11 +357,21 @@ class ValveStateEstimator:
         V = np.tile(c, (own.size, 1))  # valves without a band follow their command
         best = self.position.copy()
         for j in self.valves:  # the others at their best estimate, moved by its own band
-            d = self.backlash[j]
-            best[j] = max(c[j] - d, min(c[j] + d, best[j]))
+            if self._sticky[j]:
+                cur = self._current[j]
+                best[j] = stiction_rule(best[j], c[j], self._band[cur], self._dynamic[cur])
+            else:
+                d = self.backlash[j]
+                best[j] = max(c[j] - d, min(c[j] + d, best[j]))
             V[:, j] = best[j]
         mine = self._V[rows, own]
-        V[rows, own] = np.maximum(c[own] - self._band, np.minimum(c[own] + self._band, mine))
+        moved = np.maximum(c[own] - self._band, np.minimum(c[own] + self._band, mine))
+        if self._sticky_rows.size:  # the stiction rule on the sticky valves' pairs
+            k = self._sticky_rows
+            gap = c[own[k]] - mine[k]
+            slip = np.abs(gap) > self._band[k]
+            moved[k] = np.where(slip, c[own[k]] - np.sign(gap) * self._dynamic[k], mine[k])
+        V[rows, own] = moved
         Xp = self._X @ self._Aa.T + V @ self._Ba.T
         E = y[None, :] - Xp @ self._Ca.T
         self._X = Xp + E @ self._K.T
@@ -295,14 +381,63 @@ class ValveStateEstimator:
         for j, idx in self._rows_of.items():
             i = int(idx[np.argmin(self._S[idx])])
             cur = self._current[j]
-            if self._S[cur] > (1.0 + _SWITCH_MARGIN) * self._S[i] + 1e-14:
+            margin = _STICKY_MARGIN if self._sticky[j] else _SWITCH_MARGIN
+            if self._S[cur] > (1.0 + margin) * self._S[i] + 1e-14:
+                changed = self._band[i] != self._band[cur] or self._dynamic[i] != self._dynamic[cur]
                 self._current[j], cur = i, i
-                if self._band[i] != self.backlash[j]:
-                    self.switches += 1
-            self.backlash[j] = self._band[cur]
+                self.switches += int(changed)
+            if self._sticky[j] and self.stiction_static is not None and self.stiction_dynamic is not None:
+                self.stiction_static[j], self.stiction_dynamic[j] = self._band[cur], self._dynamic[cur]
+                self.backlash[j] = (self._band[cur] + self._dynamic[cur]) / 2
+            else:
+                self.backlash[j] = self._band[cur]
             position[j] = V[cur, j]
+            if self._sticky[j] and _RESEED > 0:
+                self._reseed(idx, cur)
         self.position = position
         return position.copy()
+
+    def _reseed(self, idx: Any, cur: int) -> None:
+        """A sticky valve's hypotheses whose accumulated error has grown past :data:`_RESEED`
+        times the current one's restart from its position and predictor state (their own
+        bands kept), with twice its error."""
+        S = self._S
+        lost = idx[S[idx] > _RESEED * S[cur] + 1e-14]
+        if lost.size:
+            self._X[lost] = self._X[cur]
+            self._V[lost] = self._V[cur]
+            S[lost] = 2.0 * S[cur]
+
+
+def _stiction_pair(static: Any, dynamic: Any, m: int) -> tuple[FloatArray | None, FloatArray | None]:
+    """The stiction estimates, checked: both or neither, ``0 ≤ f̂_d ≤ f̂_s``."""
+    if static is None and dynamic is None:
+        return None, None
+    if static is None or dynamic is None:
+        missing = "stiction_static_estimate" if static is None else "stiction_dynamic_estimate"
+        raise ValidationError(missing, "given with the other stiction estimate", None)
+    fs = as_vector("stiction_static_estimate", static, m, minimum=0.0)
+    fd = as_vector("stiction_dynamic_estimate", dynamic, m, minimum=0.0)
+    for j in range(m):
+        if not fd[j] <= fs[j]:
+            raise ValidationError(
+                f"stiction_dynamic_estimate[{j}]",
+                f"a value <= stiction_static_estimate[{j}] = {fs[j]:g}",
+                float(fd[j]),
+            )
+    return fs, fd
+
+
+def _stiction_grid(f_s: float, f_d: float, top: float) -> tuple[FloatArray, FloatArray]:
+    """A sticky valve's hypotheses ``(f_s, f_d)``: the static bands around ``f̂_s`` (below
+    ``top``), each with the dynamic bands at :data:`_DYNAMIC_RATIOS` of it, and the initial pair."""
+    statics = np.unique(
+        np.minimum(np.concatenate([[f_s], f_s * np.geomspace(*_STATIC_SPAN, _STATIC_POINTS)]), top)
+    )
+    fs_grid = np.repeat(statics, _DYNAMIC_RATIOS.size)
+    fd_grid = fs_grid * np.tile(_DYNAMIC_RATIOS, statics.size)
+    keep = ~((fs_grid == f_s) & (fd_grid == f_d))  # (the initial pair once, first)
+    return np.concatenate([[f_s], fs_grid[keep]]), np.concatenate([[f_d], fd_grid[keep]])
 
 
 class EstimatedValveState:
@@ -363,6 +498,18 @@ class EstimatedValveState:
             )
         self.controller = controller
         self.estimator = estimator
+        # with the stiction rule, the pair of bands the controller plans with follows the estimate
+        own = getattr(controller, "stiction_estimates", None)
+        if estimator.stiction_initial is not None and own is None:
+            raise ValidationError(
+                "controller",
+                "a controller with the stiction rule (the estimator has stiction estimates)",
+                controller,
+            )
+        self._bands_initial: tuple[FloatArray, FloatArray] | None = (
+            own if estimator.stiction_initial is not None else None
+        )
+        self._bands = self._bands_initial
         self.n_inputs = controller.n_inputs
         self.n_outputs = controller.n_outputs
         self.band_history: list[FloatArray] = []
@@ -388,6 +535,10 @@ class EstimatedValveState:
         self._u0 = np.zeros(self.n_inputs) if u0 is None else np.asarray(u0, dtype=float).copy()
         self._last = None
         self.band_history = []
+        if self._bands is not None and self._bands_initial is not None:  # the controller's own again
+            if not all(np.array_equal(a, b) for a, b in zip(self._bands, self._bands_initial, strict=True)):
+                self.controller.set_stiction_estimates(*self._bands_initial)
+            self._bands = self._bands_initial
 
     def step(self, measurement: Any, setpoint: Any = None) -> StepResult:
         """One sample: estimate ``v(k−1)``, then step the wrapped controller with it.
@@ -411,6 +562,11 @@ class EstimatedValveState:
         else:
             position = self.estimator.update(self._last, y)
         self.band_history.append(self.estimator.backlash.copy())
+        bands = (self.estimator.stiction_static, self.estimator.stiction_dynamic)
+        if self._bands is not None and bands[0] is not None and bands[1] is not None:
+            if not (np.array_equal(bands[0], self._bands[0]) and np.array_equal(bands[1], self._bands[1])):
+                self._bands = (bands[0].copy(), bands[1].copy())
+                self.controller.set_stiction_estimates(*self._bands)  # the plan's bands follow
         disturbances = getattr(measurement, "measured_disturbances", None)
         result = self.controller.step(Measurement(y, position, disturbances), setpoint)
         self._last = np.asarray(result.command, dtype=float).copy()
@@ -424,12 +580,19 @@ class EstimatedValveState:
         -------
         dict
             ``backlash_initial``, ``backlash_final`` (lists), ``switches`` (int) and
-            ``informative`` (False: the initial band was kept throughout).
+            ``informative`` (False: the initial band was kept throughout); with stiction
+            estimates also ``stiction_initial`` and ``stiction_final`` (``[f_s, f_d]``, each a
+            list per valve).
         """
         est = self.estimator
-        return {
+        out: dict[str, Any] = {
             "backlash_initial": est.backlash_initial.tolist(),
             "backlash_final": est.backlash.tolist(),
             "switches": est.switches,
             "informative": est.switches > 0,
         }
+        static, dynamic = est.stiction_static, est.stiction_dynamic
+        if est.stiction_initial is not None and static is not None and dynamic is not None:
+            out["stiction_initial"] = [band.tolist() for band in est.stiction_initial]
+            out["stiction_final"] = [static.tolist(), dynamic.tolist()]
+        return out

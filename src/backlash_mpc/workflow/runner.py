@@ -203,6 +203,10 @@ def _summary(scenario: Scenario, result: SimulationResult) -> dict[str, Any]:
             "switches": estimate["switches"],
             "informative": estimate["informative"],
         }
+        for key in ("stiction_initial", "stiction_final"):  # (the stiction rule's pairs of bands)
+            if key in estimate:
+                static, dynamic = (dict(zip(names, band, strict=True)) for band in estimate[key])
+                out["valve_state_estimate"][key] = {"static": static, "dynamic": dynamic}
     return out
 
 
@@ -470,13 +474,23 @@ def _slip_margin(f_s: float, static: Any, dynamic: Any) -> float:
     return max(float(static[1]) - f_s, 0.0)
 
 
+def _valve_state_given(scenario: Scenario, own: dict[str, Any]) -> bool:
+    """Whether the scenario says where the hybrid's valve state comes from: ``valve_state`` or
+    ``measured_position`` in its ``[controller]`` table or in the hybrid's own options ``own``."""
+    given = {**scenario.data.get("controller", {}), **own}
+    return bool({"valve_state", "measured_position"} & set(given))
+
+
 def _hybrid_bands_identified(scenario: Scenario, result: SimulationResult) -> tuple[Scenario, dict[str, Any]]:
     """The stiction bands ``f̂_s, f̂_d`` fitted to the recorded run (``identify = "outputs"`` or
     ``"position"``, with the stiction model) as the ``hybrid``'s own options, so that its
     stiction rule plans with them (the other strategies keep the backlash fit's ``d̂``); a valve
     the record cannot identify, or whose ``f_s`` interval reaches 0 (the record does not show
     that it sticks), gets 0 (an ordinary input), and planned slips clear the interval
-    (:func:`_slip_margin`). Returns the scenario and the
+    (:func:`_slip_margin`). Unless the scenario says where the hybrid's valve state comes from
+    (``valve_state`` or ``measured_position``, in ``[controller]`` or ``[strategies.hybrid]``),
+    it is ``"estimated"`` on a sticky valve: the bands and position are corrected from the
+    outputs, starting from the fit's. Returns the scenario and the
     record (``NAME.stiction_static``, ``NAME.stiction_dynamic`` per valve)."""
     found = _identified(scenario, result, scenario.identify, "stiction")
     m = len(found.estimates)
@@ -494,5 +508,7 @@ def _hybrid_bands_identified(scenario: Scenario, result: SimulationResult) -> tu
     own = {**scenario.strategy_options.get("hybrid", {}), "stiction_static_estimate": f_s}
     own["stiction_dynamic_estimate"] = f_d
     own.setdefault("slip_margin", slack)
+    if np.any(f_s > 0) and not _valve_state_given(scenario, own):
+        own["valve_state"] = "estimated"  # a fit can miss the valve: the outputs correct it
     options = {**scenario.strategy_options, "hybrid": own}
     return dataclasses.replace(scenario, strategy_options=options), record

@@ -445,7 +445,8 @@ def build_hybrid(
     valve_state : {"tracked", "measured", "estimated"}, default "tracked"
         Where ``v(k−1)`` comes from: the play operator with ``d̂`` ("tracked"), the
         positioners ("measured"), or an estimate of each valve's band and position from the
-        commands and measured outputs, with ``d̂`` as its start
+        commands and measured outputs, with ``d̂`` as its start (with the stiction rule: of each
+        sticky valve's pair of bands and its position, with ``f̂_s, f̂_d`` as the start)
         (:class:`~backlash_mpc.control.valve_state.ValveStateEstimator`, "estimated").
     noise_hold : float, optional
         ``κ ≥ 0``: a backlash or sticky valve is not moved for what ``κ`` standard deviations
@@ -475,8 +476,7 @@ def build_hybrid(
     Raises
     ------
     ValidationError
-        An unknown ``valve_state``, ``"estimated"`` given with ``measured_position=True`` or
-        with the stiction rule (the estimator knows backlash only).
+        An unknown ``valve_state``, or ``"estimated"`` given with ``measured_position=True``.
 
     Examples
     --------
@@ -496,10 +496,6 @@ def build_hybrid(
     sticky = uses_stiction_rule(
         backlash_estimate, stiction_static_estimate, stiction_dynamic_estimate, plant.valve
     )
-    if state == "estimated" and sticky:  # (the valve-state estimator knows backlash only)
-        raise ValidationError(
-            "valve_state", "'tracked' or 'measured' with the stiction rule (a sticky valve)", state
-        )
     ctrl = HybridMPC(
         model,
         settings,
@@ -533,8 +529,16 @@ def build_hybrid(
         noise_hold=ctrl.noise_hold,
         **extra,
     )
-    if state == "estimated":
-        estimator = ValveStateEstimator(model, ctrl.backlash_estimate, ctrl.command_min, ctrl.command_max)
+    if state == "estimated":  # (with the stiction rule: pairs of bands around f̂_s, f̂_d)
+        f_s, f_d = bands if bands is not None else (None, None)
+        estimator = ValveStateEstimator(
+            model,
+            ctrl.backlash_estimate,
+            ctrl.command_min,
+            ctrl.command_max,
+            stiction_static_estimate=f_s,
+            stiction_dynamic_estimate=f_d,
+        )
         strategy = dataclasses.replace(strategy, controller=EstimatedValveState(ctrl, estimator))
     return strategy
 

@@ -254,6 +254,42 @@ class StictionOperator(PlayOperator):
         self.slip_margin = (
             None if slip_margin is None else as_vector("slip_margin", slip_margin, len(f_s), minimum=0.0)
         )
+        self.move_max_asked: FloatArray | None = None  # (set by the first configure)
+
+    def set_bands(self, stiction_static: Any, stiction_dynamic: Any) -> None:
+        """New bands ``f̂_s, f̂_d`` for the next :meth:`configure` (the controller's rebuild,
+        ``HybridMPC.set_stiction_estimates``): checked as the constructor's, and the same valves
+        sticky (``f̂_s > 0`` where it was and only there).
+
+        Parameters
+        ----------
+        stiction_static, stiction_dynamic : array_like, shape (m,)
+            The new bands.
+
+        Raises
+        ------
+        ValidationError
+            A band of the wrong length or negative, ``f̂_d > f̂_s``, or a valve whose ``f̂_s``
+            changes between zero and nonzero.
+        """
+        m = len(self.stiction_static)
+        f_s = as_vector("stiction_static_estimate", stiction_static, m, minimum=0.0)
+        f_d = as_vector("stiction_dynamic_estimate", stiction_dynamic, m, minimum=0.0)
+        for j in range(m):
+            if (f_s[j] > 0) != (self.stiction_static[j] > 0):
+                what = "> 0" if self.stiction_static[j] > 0 else "0"
+                raise ValidationError(
+                    f"stiction_static_estimate[{j}]", f"{what} (as the controller's)", float(f_s[j])
+                )
+            if not f_d[j] <= f_s[j]:
+                raise ValidationError(
+                    f"stiction_dynamic_estimate[{j}]",
+                    f"a value <= stiction_static_estimate[{j}] = {f_s[j]:g}",
+                    float(f_d[j]),
+                )
+        self.stiction_static, self.stiction_dynamic = f_s, f_d
+        self.backlash_estimate = np.where(f_s > 0, (f_s + f_d) / 2, 0.0)
+        self.fs_bl = f_s[self.bl]
 
     def configure(self, mpc: Any) -> None:
         """The bands' checks (``f̂_s`` below half the command range), the margin ``μ``, a move
@@ -286,6 +322,9 @@ class StictionOperator(PlayOperator):
                     float(self.stiction_static[j]),
                 )
         fs, fd, crange = self.stiction_static, self.stiction_dynamic, cmax - cmin
+        if self.move_max_asked is None:  # (the limit before it is raised: new bands start from it)
+            self.move_max_asked = np.array(mpc.move_max, dtype=float)
+        mpc.move_max = self.move_max_asked.copy()
         with np.errstate(invalid="ignore"):  # (infinite limits: refused by the checks below)
             self.margin = np.where(fs > 0, np.minimum(MARGIN * crange, fs - fd), 0.0)
         if self.slip_margin is not None:  # the band's uncertainty, on the stick-slip valves
