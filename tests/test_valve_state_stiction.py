@@ -201,3 +201,22 @@ def test_the_backlash_estimate_is_unchanged() -> None:
     summary = info["valve_state_estimate"]
     assert summary["backlash_final"][0] == pytest.approx(0.029305068913531147, rel=1e-9)
     assert summary["switches"] == 3 and "stiction_final" not in summary
+
+
+def test_the_seeds_benchmark_runs_the_study_on_the_seeds_asked() -> None:
+    """``benchmarks/stiction_seeds.py``: the shipped study's 9 points on the seeds given, in
+    stretches of consecutive seeds, ideal and hybrid only, the valve state as asked."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "stiction_seeds.py"
+    spec = importlib.util.spec_from_file_location("_bench_stiction_seeds", path)
+    assert spec is not None and spec.loader is not None
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    assert bench.stretches([5, 2, 3, 3]) == [(2, 2), (5, 1)]
+    study = bench.study_for(2, 2, "tracked")
+    assert sorted({run.seed for run in study.runs}) == [2, 3] and len(study.runs) == 18
+    assert study.strategies == ("ideal", "hybrid")
+    assert study.runs[0].data["strategies"]["hybrid"]["valve_state"] == "tracked"
+    assert "valve_state" not in bench.study_for(4, 1, None).runs[0].data["strategies"].get("hybrid", {})

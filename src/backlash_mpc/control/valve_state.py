@@ -35,13 +35,10 @@ from ``0.5 f̂_s`` to ``2 f̂_s`` (25 values, geometric, and ``f̂_s``), the dyn
 ``|c − v| ≤ f_s``, else a slip to ``f_d`` behind the command) on the commands sent. A fit
 that put ``f̂_d`` on a pure stick-slip valve then no longer moves the position it hands on by
 ``f̂_d`` at every slip: the pair that explains the outputs does, and the next break-away is
-reckoned from where the valve is. Two things differ from the backlash bank: the estimate
+reckoned from where the valve is. One thing differs from the backlash bank: the estimate
 switches only when the current pair's accumulated error is twice the best's (the bank is about
 five times larger, so noise alone makes some pair look 10 % better far more often, and each
-switch changes the controller's plan); and a pair whose error has grown past four times the
-current one's (it once took a slip the valve did not make, or missed one, and its predictor
-state carries that for a long time) restarts from the current pair's position and predictor
-state with twice its error, so that it is judged again on the slips that follow.
+switch changes the controller's plan).
 :class:`EstimatedValveState` hands a new pair to the controller
 (``HybridMPC.set_stiction_estimates``), which then plans with it.
 """
@@ -70,7 +67,6 @@ _STATIC_POINTS = 25
 _STATIC_SPAN = (0.5, 2.0)  # a sticky valve's candidate static bands, as multiples of f̂_s
 _DYNAMIC_RATIOS = np.linspace(0.0, 1.0, 11)  # its candidate f_d / f_s
 _STICKY_MARGIN = 1.0  # a sticky valve's: its bank is five times the size, so noise alone finds more
-_RESEED = 4.0  # a sticky valve's hypothesis this many times worse restarts from the current one
 _SWITCH_MARGIN = 0.1  # switch only when the current hypothesis' error is 10 % above the best
 _DISTURBANCE_Q = 1.0  # random-walk variance of the model's disturbance channels (per noise variance)
 _INPUT_Q = 1e-2  # of the disturbances at the band valves' inputs
@@ -392,21 +388,8 @@ class ValveStateEstimator:
             else:
                 self.backlash[j] = self._band[cur]
             position[j] = V[cur, j]
-            if self._sticky[j] and _RESEED > 0:
-                self._reseed(idx, cur)
         self.position = position
         return position.copy()
-
-    def _reseed(self, idx: Any, cur: int) -> None:
-        """A sticky valve's hypotheses whose accumulated error has grown past :data:`_RESEED`
-        times the current one's restart from its position and predictor state (their own
-        bands kept), with twice its error."""
-        S = self._S
-        lost = idx[S[idx] > _RESEED * S[cur] + 1e-14]
-        if lost.size:
-            self._X[lost] = self._X[cur]
-            self._V[lost] = self._V[cur]
-            S[lost] = 2.0 * S[cur]
 
 
 def _stiction_pair(static: Any, dynamic: Any, m: int) -> tuple[FloatArray | None, FloatArray | None]:
