@@ -53,7 +53,7 @@ from .._validation import FloatArray, as_scalar, as_vector
 from ..errors import ModelError, ValidationError
 from ..plant.models import LinearModel
 from .base import Measurement, StepResult, outputs_of
-from .valve_models.stiction import stiction_rule
+from .valve_models.stiction import checked_bands, stiction_rule
 
 __all__ = ["EstimatedValveState", "ValveStateEstimator", "VALVE_STATES"]
 
@@ -399,16 +399,7 @@ def _stiction_pair(static: Any, dynamic: Any, m: int) -> tuple[FloatArray | None
     if static is None or dynamic is None:
         missing = "stiction_static_estimate" if static is None else "stiction_dynamic_estimate"
         raise ValidationError(missing, "given with the other stiction estimate", None)
-    fs = as_vector("stiction_static_estimate", static, m, minimum=0.0)
-    fd = as_vector("stiction_dynamic_estimate", dynamic, m, minimum=0.0)
-    for j in range(m):
-        if not fd[j] <= fs[j]:
-            raise ValidationError(
-                f"stiction_dynamic_estimate[{j}]",
-                f"a value <= stiction_static_estimate[{j}] = {fs[j]:g}",
-                float(fd[j]),
-            )
-    return fs, fd
+    return checked_bands(static, dynamic, m)
 
 
 def _stiction_grid(f_s: float, f_d: float, top: float) -> tuple[FloatArray, FloatArray]:

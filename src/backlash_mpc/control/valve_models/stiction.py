@@ -136,6 +136,43 @@ def stiction_rule(v_prev: float, c: float, f_s: float, f_d: float) -> float:
     return c - f_d if gap > 0 else c + f_d
 
 
+def checked_bands(static: Any, dynamic: Any, m: int | None) -> tuple[FloatArray, FloatArray]:
+    """The bands ``f̂_s, f̂_d`` per valve as vectors of length ``m`` (None: the first's),
+    ``0 ≤ f̂_d ≤ f̂_s``.
+
+    Parameters
+    ----------
+    static, dynamic : array_like
+        ``stiction_static_estimate`` and ``stiction_dynamic_estimate``.
+    m : int or None
+        Their length.
+
+    Returns
+    -------
+    f_s, f_d : ndarray
+
+    Raises
+    ------
+    ValidationError
+        A band of the wrong length or negative, or ``f̂_d > f̂_s`` (naming the index).
+
+    Examples
+    --------
+    >>> checked_bands([0.05, 0.0], [0.02, 0.0], 2)[1].tolist()
+    [0.02, 0.0]
+    """
+    f_s = as_vector("stiction_static_estimate", static, m, minimum=0.0)
+    f_d = as_vector("stiction_dynamic_estimate", dynamic, len(f_s), minimum=0.0)
+    for j in range(len(f_s)):
+        if not f_d[j] <= f_s[j]:
+            raise ValidationError(
+                f"stiction_dynamic_estimate[{j}]",
+                f"a value <= stiction_static_estimate[{j}] = {f_s[j]:g}",
+                float(f_d[j]),
+            )
+    return f_s, f_d
+
+
 class StictionOperator(PlayOperator):
     """The stiction rule of the sticky valves (``f̂_s > 0``) in the prediction (see the
     module's docstring): per move and valve the command and two binaries (variable block
@@ -220,15 +257,7 @@ class StictionOperator(PlayOperator):
         noise_hold: Any = 0.0,
         noise_hold_std: Any = None,
     ) -> None:
-        f_s = as_vector("stiction_static_estimate", stiction_static, None, minimum=0.0)
-        f_d = as_vector("stiction_dynamic_estimate", stiction_dynamic, len(f_s), minimum=0.0)
-        for j in range(len(f_s)):
-            if not f_d[j] <= f_s[j]:
-                raise ValidationError(
-                    f"stiction_dynamic_estimate[{j}]",
-                    f"a value <= stiction_static_estimate[{j}] = {f_s[j]:g}",
-                    float(f_d[j]),
-                )
+        f_s, f_d = checked_bands(stiction_static, stiction_dynamic, None)
         self.stiction_static, self.stiction_dynamic = f_s, f_d
         # the play operator's layout and checks on the valves with f̂_s > 0 (its d̂: the
         # backlash-equivalent, which is only their marker and the half-range check)
@@ -272,20 +301,12 @@ class StictionOperator(PlayOperator):
             A band of the wrong length or negative, ``f̂_d > f̂_s``, or a valve whose ``f̂_s``
             changes between zero and nonzero.
         """
-        m = len(self.stiction_static)
-        f_s = as_vector("stiction_static_estimate", stiction_static, m, minimum=0.0)
-        f_d = as_vector("stiction_dynamic_estimate", stiction_dynamic, m, minimum=0.0)
-        for j in range(m):
+        f_s, f_d = checked_bands(stiction_static, stiction_dynamic, len(self.stiction_static))
+        for j in range(len(f_s)):
             if (f_s[j] > 0) != (self.stiction_static[j] > 0):
                 what = "> 0" if self.stiction_static[j] > 0 else "0"
                 raise ValidationError(
                     f"stiction_static_estimate[{j}]", f"{what} (as the controller's)", float(f_s[j])
-                )
-            if not f_d[j] <= f_s[j]:
-                raise ValidationError(
-                    f"stiction_dynamic_estimate[{j}]",
-                    f"a value <= stiction_static_estimate[{j}] = {f_s[j]:g}",
-                    float(f_d[j]),
                 )
         self.stiction_static, self.stiction_dynamic = f_s, f_d
         self.backlash_estimate = np.where(f_s > 0, (f_s + f_d) / 2, 0.0)
@@ -767,4 +788,4 @@ class StictionOperator(PlayOperator):
         return np.asarray(last[0])[self.bl] == mpc._u[self.bl]
 
 
-__all__ = ["MARGIN", "StictionOperator", "stiction_rule"]
+__all__ = ["MARGIN", "StictionOperator", "checked_bands", "stiction_rule"]
