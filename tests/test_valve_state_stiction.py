@@ -139,10 +139,11 @@ class RebuildAt:
         return self.controller.step(measurement, setpoint)
 
 
-def test_a_rebuild_with_the_same_bands_leaves_the_loop_as_it_was() -> None:
+@pytest.mark.parametrize("hold", [3.0, 0.0])
+def test_a_rebuild_with_the_same_bands_leaves_the_loop_as_it_was(hold: float) -> None:
     """The rebuild keeps every state the loop depends on (the internal model, the valve, the
     disturbance estimate, the noise hold's sums): with the same bands the commands are those of
-    the loop without it (to rounding)."""
+    the loop without it (to rounding), on the numpy path (the hold) and the compiled one."""
     from backlash_mpc import simulate
 
     settings = MPCSettings(prediction_horizon=20, control_horizon=2, move_weight=0.3, irv_weight=0.0)
@@ -152,7 +153,7 @@ def test_a_rebuild_with_the_same_bands_leaves_the_loop_as_it_was() -> None:
     ]
     runs = []
     for at in (-1, 40):
-        hybrid = HybridMPC(PLANT, settings, valve=sticky_valve(), noise_hold=3.0)
+        hybrid = HybridMPC(PLANT, settings, valve=sticky_valve(), noise_hold=hold)
         res = simulate(
             PLANT, sticky_valve(), RebuildAt(hybrid, at), 120, setpoint_changes=changes, noise_std=0.002
         )
