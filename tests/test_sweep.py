@@ -507,3 +507,32 @@ def test_a_shared_sweep_on_the_cluster_equals_the_serial_one(cluster: Any, tmp_p
     res = run_sweep(study, tmp_path / "dask", scheduler=cluster.scheduler_address, progress=False)
     assert serial.complete and res.complete and res.ran == 6
     pd.testing.assert_frame_equal(_deterministic(res.frame), _deterministic(serial.frame))
+
+
+def test_groups_in_threads_of_one_worker_keep_their_own_ideal_loops():
+    """A worker with several threads runs several groups at once: a group that ends in one
+    thread leaves the other thread's shared ideal loops in place (failed with a module
+    global, which the ending group reset to None)."""
+    import threading
+
+    inside, ended, kept = threading.Event(), threading.Event(), []
+
+    def long_group() -> None:
+        with sweep_mod.sharing_ideal():
+            mine = sweep_mod._shared_ideal.get()
+            inside.set()
+            ended.wait(10)
+            kept.append(mine is not None and sweep_mod._shared_ideal.get() is mine)
+
+    def short_group() -> None:
+        inside.wait(10)
+        with sweep_mod.sharing_ideal():
+            pass
+        ended.set()
+
+    threads = [threading.Thread(target=f) for f in (long_group, short_group)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(20)
+    assert kept == [True] and sweep_mod._shared_ideal.get() is None

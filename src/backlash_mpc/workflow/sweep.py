@@ -19,6 +19,7 @@ are drawn by ``sweep_report.py``.
 from __future__ import annotations
 
 import contextlib
+import contextvars
 import dataclasses
 import functools
 import importlib
@@ -66,8 +67,11 @@ IDEAL_DROPS = ("backlash", "stiction_static", "stiction_dynamic")
 MAX_GROUP = 8
 
 # The ideal loops run so far in this task's group (by ideal_view's run id): set by run_group
-# (and the serial sweep) around a group, read by run_task; None outside a group.
-_shared_ideal: dict[str, Any] | None = None
+# (and the serial sweep) around a group, read by run_task; None outside a group. A context
+# variable, not a module global: a worker with several threads runs several groups at once.
+_shared_ideal: contextvars.ContextVar[dict[str, Any] | None] = contextvars.ContextVar(
+    "backlash_mpc_shared_ideal", default=None
+)
 
 
 def ideal_view(data: Mapping[str, Any]) -> dict[str, Any] | None:
@@ -163,7 +167,9 @@ def run_task(spec: Mapping[str, Any]) -> list[dict[str, Any]]:
     scenario = scenario_from_dict(spec["data"])
     given = {}
     if "ideal" in scenario.strategies:
-        shared = _shared_ideal if _shared_ideal is not None else {}
+        shared = _shared_ideal.get()
+        if shared is None:
+            shared = {}
         ideal = _ideal_run(spec["data"], shared)
         if ideal is not None:
             given["ideal"] = ideal
@@ -189,12 +195,11 @@ def sharing_ideal() -> Iterator[None]:
     >>> with sharing_ideal():
     ...     pass
     """
-    global _shared_ideal
-    _shared_ideal = {}
+    token = _shared_ideal.set({})
     try:
         yield
     finally:
-        _shared_ideal = None
+        _shared_ideal.reset(token)
 
 
 def run_group(spec: Mapping[str, Any]) -> tuple[list[list[dict[str, Any]]], str | None]:
