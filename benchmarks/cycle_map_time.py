@@ -41,9 +41,7 @@ def run(variant: str, out: Path, workers: int, quick: bool, baseline: Path | Non
     env = dict(os.environ)
     if variant == "reference":
         env["BACKLASH_MPC_COMPILED_LOOP"] = "0"
-    if variant == "baseline":
-        if baseline is None:
-            raise SystemExit("the baseline variant needs --baseline SRC")
+    if variant == "baseline" and baseline is not None:
         env["PYTHONPATH"] = os.pathsep.join(p for p in (str(baseline), env.get("PYTHONPATH", "")) if p)
     if out.exists():
         shutil.rmtree(out)
@@ -94,6 +92,8 @@ def main() -> None:
     args = ap.parse_args()
     print(f"load before {os.getloadavg()}")
     variants = args.order.split(",")
+    if "baseline" in variants and args.baseline is None:  # (before any variant has run)
+        ap.error("the baseline variant needs --baseline SRC")
     times: dict[str, list[dict[str, float]]] = {v: [] for v in variants}
     for i in range(args.repeat):
         for variant in variants:
