@@ -837,6 +837,8 @@ def run_sweep(
                 n = min(workers or default_workers(), len(groups))
                 if groups and scheduler is None and n == 1:
                     t_ready = time.perf_counter()
+                    # run_group's loop, but each run handed over as it finishes: run_group
+                    # returns a group's rows at its end, and a Ctrl-C would lose them
                     for group in groups:
                         with sharing_ideal():
                             for run in group:
