@@ -387,6 +387,7 @@ def test_only_a_metric_not_derived_needs_a_trial_run(tmp_path: Path, monkeypatch
         run_sweep(study, tmp_path / "b", workers=1, progress=False, metric="iae.nope")
     assert asked == ["small"] and not (tmp_path / "b").exists()
 
+
 # --- command line ---------------------------------------------------------------------------------
 
 
@@ -536,3 +537,32 @@ def test_groups_in_threads_of_one_worker_keep_their_own_ideal_loops():
     for t in threads:
         t.join(20)
     assert kept == [True] and sweep_mod._shared_ideal.get() is None
+
+
+def test_a_failed_run_on_dask_stops_the_sweep_named_after_the_runs_before_it_are_saved():
+    """run_on_dask hands over the rows of a group's runs before its failed one, then raises
+    a SweepError naming the failed run (not the group's first)."""
+    distributed = pytest.importorskip("distributed")
+    from backlash_mpc.workflow.cluster import run_on_dask
+    from backlash_mpc.workflow.study import Run
+
+    runs = [Run(0, i, i, (), {"x": i}, f"p0-r{i}") for i in range(3)]
+
+    def second_fails(payload: dict[str, Any]) -> tuple[list[list[dict[str, Any]]], str | None]:
+        first = payload["runs"][0]
+        return [[{"y": first["data"]["x"]}]], "valves.backlash[1]: expected a value >= 0, got -1.0"
+
+    done = []
+    with distributed.Client(
+        processes=False, n_workers=1, threads_per_worker=1, dashboard_address=None
+    ) as client:
+        with pytest.raises(SweepError, match=r"^p0-r1: valves\.backlash\[1\]: expected"):
+            run_on_dask(
+                client,
+                second_fails,
+                [runs],
+                2,
+                lambda run, rows: done.append(run.run_id),
+                lambda run: run.run_id,
+            )
+    assert done == ["p0-r0"]
