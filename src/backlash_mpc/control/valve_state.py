@@ -53,7 +53,7 @@ from .._validation import FloatArray, as_scalar, as_vector
 from ..errors import ModelError, ValidationError
 from ..plant.models import LinearModel
 from .base import Measurement, StepResult, outputs_of
-from .valve_models.stiction import checked_bands, stiction_rule
+from .valve_models.stiction import backlash_equivalent, checked_bands, stiction_rule
 
 __all__ = ["EstimatedValveState", "ValveStateEstimator", "VALVE_STATES"]
 
@@ -254,7 +254,7 @@ class ValveStateEstimator:
         self.stiction_initial = None if fs0 is None or fd0 is None else (fs0, fd0)
         sticky = np.zeros(m, dtype=bool) if fs0 is None else fs0 > 0
         if fs0 is not None and fd0 is not None:  # a sticky valve's d̂: its backlash-equivalent
-            d0 = np.where(sticky, (fs0 + fd0) / 2, d0)
+            d0 = np.where(sticky, backlash_equivalent(fs0, fd0), d0)
         self.backlash_initial = d0
         self.valves = [j for j in range(m) if d0[j] > 0 or sticky[j]]
         self._Aa, self._Ba, self._Ca, self._K, self._nd = _predictor_gain(model, self.valves)

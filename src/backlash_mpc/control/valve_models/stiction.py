@@ -173,6 +173,27 @@ def checked_bands(static: Any, dynamic: Any, m: int | None) -> tuple[FloatArray,
     return f_s, f_d
 
 
+def backlash_equivalent(static: FloatArray, dynamic: FloatArray) -> FloatArray:
+    """The band ``(f̂_s + f̂_d)/2`` of the backlash that a sticky valve's bands stand for (0 on
+    the valves without stiction, ``f̂_s = 0``).
+
+    Parameters
+    ----------
+    static, dynamic : ndarray, shape (m,)
+        ``f̂_s`` and ``f̂_d`` (checked: :func:`checked_bands`).
+
+    Returns
+    -------
+    ndarray, shape (m,)
+
+    Examples
+    --------
+    >>> backlash_equivalent(np.array([0.5, 0.0]), np.array([0.25, 0.0])).tolist()
+    [0.375, 0.0]
+    """
+    return np.where(static > 0, (static + dynamic) / 2, 0.0)
+
+
 class StictionOperator(PlayOperator):
     """The stiction rule of the sticky valves (``f̂_s > 0``) in the prediction (see the
     module's docstring): per move and valve the command and two binaries (variable block
@@ -262,7 +283,7 @@ class StictionOperator(PlayOperator):
         # the play operator's layout and checks on the valves with f̂_s > 0 (its d̂: the
         # backlash-equivalent, which is only their marker and the half-range check)
         super().__init__(
-            np.where(f_s > 0, (f_s + f_d) / 2, 0.0),
+            backlash_equivalent(f_s, f_d),
             move_penalty,
             command_rate_max,
             measured_position,
@@ -309,7 +330,7 @@ class StictionOperator(PlayOperator):
                     f"stiction_static_estimate[{j}]", f"{what} (as the controller's)", float(f_s[j])
                 )
         self.stiction_static, self.stiction_dynamic = f_s, f_d
-        self.backlash_estimate = np.where(f_s > 0, (f_s + f_d) / 2, 0.0)
+        self.backlash_estimate = backlash_equivalent(f_s, f_d)
         self.fs_bl = f_s[self.bl]
 
     def configure(self, mpc: Any) -> None:
@@ -788,4 +809,4 @@ class StictionOperator(PlayOperator):
         return np.asarray(last[0])[self.bl] == mpc._u[self.bl]
 
 
-__all__ = ["MARGIN", "StictionOperator", "checked_bands", "stiction_rule"]
+__all__ = ["MARGIN", "StictionOperator", "backlash_equivalent", "checked_bands", "stiction_rule"]
