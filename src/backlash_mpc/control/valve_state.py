@@ -509,10 +509,8 @@ class EstimatedValveState:
         self._u0 = np.zeros(self.n_inputs) if u0 is None else np.asarray(u0, dtype=float).copy()
         self._last = None
         self.band_history = []
-        if self._bands is not None and self._bands_initial is not None:  # the controller's own again
-            if not all(np.array_equal(a, b) for a, b in zip(self._bands, self._bands_initial, strict=True)):
-                self.controller.set_stiction_estimates(*self._bands_initial)
-            self._bands = self._bands_initial
+        if self._bands_initial is not None:  # the controller's own bands again
+            self._plan_with(*self._bands_initial)
 
     def step(self, measurement: Any, setpoint: Any = None) -> StepResult:
         """One sample: estimate ``v(k−1)``, then step the wrapped controller with it.
@@ -536,15 +534,22 @@ class EstimatedValveState:
         else:
             position = self.estimator.update(self._last, y)
         self.band_history.append(self.estimator.backlash.copy())
-        bands = (self.estimator.stiction_static, self.estimator.stiction_dynamic)
-        if self._bands is not None and bands[0] is not None and bands[1] is not None:
-            if not (np.array_equal(bands[0], self._bands[0]) and np.array_equal(bands[1], self._bands[1])):
-                self._bands = (bands[0].copy(), bands[1].copy())
-                self.controller.set_stiction_estimates(*self._bands)  # the plan's bands follow
+        static, dynamic = self.estimator.stiction_static, self.estimator.stiction_dynamic
+        if static is not None and dynamic is not None:  # the plan's bands follow the estimate
+            self._plan_with(static, dynamic)
         disturbances = getattr(measurement, "measured_disturbances", None)
         result = self.controller.step(Measurement(y, position, disturbances), setpoint)
         self._last = np.asarray(result.command, dtype=float).copy()
         return result
+
+    def _plan_with(self, static: FloatArray, dynamic: FloatArray) -> None:
+        """Have the controller plan with the bands ``static, dynamic`` (rebuilt only when they
+        differ from those it plans with; nothing without stiction estimates)."""
+        if self._bands is None:
+            return
+        if not (np.array_equal(static, self._bands[0]) and np.array_equal(dynamic, self._bands[1])):
+            self._bands = (static.copy(), dynamic.copy())
+            self.controller.set_stiction_estimates(*self._bands)
 
     def summary(self) -> dict[str, Any]:
         """What the estimate did over the run: the initial and final band, how often it changed,
