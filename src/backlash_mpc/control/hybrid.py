@@ -244,9 +244,7 @@ class HybridMPC(MPC):
             )
         play.set_bands(stiction_static, stiction_dynamic)
         x, u = self._x.copy(), self._u
-        self._build_problem()  # (a new θ: the state is put back into it below)
-        self._solver.setup(self._problem)
-        play.ready(self)
+        self._set_up_problem()  # (a new θ: the state is put back into it below)
         self._x = self._theta[self._sl_x]
         self._x[:] = x
         self._theta[self._sl_u] = u

@@ -177,10 +177,8 @@ class MPC(CompiledStep):
             s.estimator, self._A, self._C, s, self._measured_states, self._disturbance_states
         )
         self._build_prediction()
-        self._build_problem()
         self._solver: QPSolver = make_solver(s.solver, s.solver_options)
-        self._solver.setup(self._problem)
-        self._vm.ready(self)
+        self._set_up_problem()
         self._compiled = True
         self._fast: Any = None  # the compiled step's set-up (None: the numpy path) ...
         self._fast_for: Any = None  # ... made for this solver adapter
@@ -200,6 +198,13 @@ class MPC(CompiledStep):
         )
         self._pred = pr
         self._CPhi, self._CGu, self._G, self._T, self._Xss = pr.CPhi, pr.CGu, pr.G, pr.T, pr.Xss
+
+    def _set_up_problem(self) -> None:
+        """Build the QP, hand it to the solver and let the valve model finish its set-up (at
+        construction, and when a controller plans with new valve estimates)."""
+        self._build_problem()
+        self._solver.setup(self._problem)
+        self._vm.ready(self)
 
     def _build_problem(self) -> None:
         """Describe the QP (:class:`.problem.QPDescription`): θ = [x̂; u_prev; b; r; the valve
