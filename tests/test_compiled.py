@@ -320,3 +320,19 @@ def test_inputs_of_other_types_step_as_their_float64_values() -> None:
         other.step(np.zeros(3))
     with pytest.raises(ValidationError, match="setpoint"):
         other.step(np.zeros(2), np.zeros((2, 1)))
+
+
+@pytest.mark.parametrize("flag", [1, 5])  # (optimal; DAQP stopped early: feasible, usable)
+def test_a_result_from_a_writable_out_is_read_only_too(flag: int) -> None:
+    """The simulator's compiled closed loop hands the step where it stopped to
+    ``_kernel_result`` as a writable copy of its row: that result, and the controller's state
+    it shares (its last command and u), are read-only as every other step's."""
+    sc = load_scenario("wood-berry-e3")
+    mpc = MIQPMPC(sc.model(), sc.settings, backlash_estimate=sc.backlash)
+    mpc.step(np.array([0.2, -0.1]))
+    out = np.array(mpc._kernel_out)  # (a writable copy of the last step's row)
+    assert out.flags.writeable
+    res = mpc._kernel_result(out, flag, 1.0, 1e-6, 3, 1)
+    assert res is not None and res.success
+    assert not (res.command.flags.writeable or res.intended.flags.writeable or res.moves.flags.writeable)
+    assert not (mpc._c.flags.writeable or mpc._u.flags.writeable)

@@ -259,6 +259,7 @@ class CompiledStep:
                 return self._hold(status._value_, why, solve_time, nodes, iterations)
             value = status._value_
         nz, m = self._nv, self._m
+        out.setflags(write=False)  # (a block's row is already; the simulator's copy is not)
         command, u_new = out[nz : nz + m], out[nz + m : nz + 2 * m]
         moves = out[: self._nz].reshape(self.M, m)
         self._kernel_out = out
