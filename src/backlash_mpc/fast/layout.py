@@ -188,7 +188,7 @@ def _flat(args: tuple[Any, ...]) -> list[np.ndarray]:
     return out
 
 
-#: What the entries unpack (``fast.kernel._unpack``, ``_unpack_search``): each array's dtype
+#: What the entries unpack (``fast.capi.unpack``, ``unpack_search``): each array's dtype
 #: and number of dimensions, the base arguments, the search's, a paired step's base arguments
 _BASE = [("float64", 1)] * 4 + [("int64", 1), ("int32", 1)]
 _SEARCH = [("float64", 1), ("int64", 1), ("int8", 2)] + [("int32", 1)] * 4 + [("int32", 2)]
