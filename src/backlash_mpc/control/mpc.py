@@ -547,7 +547,7 @@ class MPC(CompiledStep):
             return None
         if kind._step_compiled is not CompiledStep._step_compiled:
             return None
-        if type(self._vm).select_kernel is not ValveModel.select_kernel or self.uses_position:
+        if not self._fast_plain or self.uses_position:  # (prepare's: no select_kernel of its own)
             return None
         if self._measured_states.size or self.estimator.corrects:
             return None
