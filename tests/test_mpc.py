@@ -764,3 +764,93 @@ def test_step_validates_shapes() -> None:
     with pytest.raises(ValidationError) as info:
         mpc.cost(np.zeros((2, 3)), np.zeros(2))
     assert info.value.field == "moves"
+
+
+# --- the kept predictions (condense.prediction) ---------------------------------------------------
+
+
+def _prediction_arrays(pr: Any) -> list[np.ndarray]:
+    import dataclasses
+
+    return [getattr(pr, f.name) for f in dataclasses.fields(pr)]
+
+
+def test_kept_prediction_is_the_computed_one_and_read_only() -> None:
+    from backlash_mpc.control import condense
+
+    rng = np.random.default_rng(3)
+    A, B, C = 0.3 * rng.standard_normal((4, 4)), rng.standard_normal((4, 2)), rng.standard_normal((3, 4))
+    first = condense.prediction(A, B, C, 6, 2, 6, True)
+    again = condense.prediction(A.copy(), B.copy(), C.copy(), 6, 2, 6, True)
+    assert again is first  # (kept: equal bytes, equal scalars)
+    fresh = condense._compute_prediction(A, B, C, 6, 2, 6, True)
+    for kept, new in zip(_prediction_arrays(first), _prediction_arrays(fresh), strict=True):
+        assert np.array_equal(kept, new)
+        assert not kept.flags.writeable
+        with pytest.raises(ValueError):
+            kept[...] = 0.0
+
+
+@pytest.mark.parametrize(
+    "change",
+    ["A", "B", "C", "P", "M", "terminal_step", "steady_state", "A shape"],
+)
+def test_kept_prediction_not_reused_for_another_problem(change: str) -> None:
+    """Each thing the prediction depends on is in the key: after the first problem is kept,
+    a problem that differs from it in one of them (by one entry of a matrix by 1e-9) gets its
+    own prediction, the one computed afresh."""
+    from backlash_mpc.control import condense
+
+    rng = np.random.default_rng(11)
+    A, B, C = 0.3 * rng.standard_normal((4, 4)), rng.standard_normal((4, 2)), rng.standard_normal((3, 4))
+    args: dict[str, Any] = dict(A=A, B=B, C=C, P=6, M=2, terminal_step=5, steady_state=False)
+    condense.prediction(**args)  # kept
+    other = dict(args)
+    if change in ("A", "B", "C"):
+        X = args[change].copy()
+        X[1, 1] += 1e-9
+        other[change] = X
+    elif change == "A shape":  # the same bytes in another shape (and B, C to fit it)
+        other.update(A=A.reshape(2, 8)[:, :2].copy(), B=B[:2].copy(), C=C[:, :2].copy())
+    elif change == "steady_state":
+        other["steady_state"] = True
+    else:
+        other[change] = args[change] - 1
+    got = condense.prediction(**other)
+    want = condense._compute_prediction(**other)
+    for g, w in zip(_prediction_arrays(got), _prediction_arrays(want), strict=True):
+        assert g.shape == w.shape and np.array_equal(g, w)
+    base = condense._compute_prediction(**args)
+    assert any(
+        g.shape != b.shape or not np.array_equal(g, b)
+        for g, b in zip(_prediction_arrays(got), _prediction_arrays(base), strict=True)
+    )
+
+
+def test_kept_predictions_bounded() -> None:
+    from backlash_mpc.control import condense
+
+    rng = np.random.default_rng(5)
+    B, C = rng.standard_normal((3, 1)), rng.standard_normal((1, 3))
+    for k in range(condense.PREDICTION_CACHE_SIZE + 3):
+        condense.prediction(0.1 * (k + 1) * np.eye(3), B, C, 4, 1, 4, False)
+    assert len(condense._predictions) <= condense.PREDICTION_CACHE_SIZE
+
+
+def test_controllers_on_one_model_step_as_if_each_alone() -> None:
+    """Two controllers on plants that differ in one gain, built one after the other, step as
+    each built in a fresh process would (its prediction computed afresh)."""
+    from backlash_mpc.control import condense
+
+    def make(gain: float) -> MPC:
+        plant = TransferMatrix([[gain, 1.0]], [[10.0, 5.0]], [[1.0, 2.0]]).discretize(1.0)
+        return MPC(plant, prediction_horizon=12, move_weight=0.1, input_min=-1, input_max=1)
+
+    def steps(mpc: MPC) -> list[np.ndarray]:
+        return [mpc.step(np.array([0.1 * k]), setpoint=np.array([0.5])).command for k in range(5)]
+
+    first, second = steps(make(2.0)), steps(make(2.5))
+    condense._predictions.clear()
+    alone = steps(make(2.5))
+    assert all(np.array_equal(a, b) for a, b in zip(second, alone, strict=True))
+    assert not all(np.array_equal(a, b) for a, b in zip(first, second, strict=True))

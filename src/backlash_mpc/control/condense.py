@@ -15,7 +15,9 @@ Pure functions of arrays (no controller state), used by :class:`~.mpc.MPC` at co
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import threading
+from collections import OrderedDict
+from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
@@ -170,11 +172,44 @@ def check_memory(P: int, M: int, n: int, m: int, p: int, limit: Any) -> None:
         )
 
 
+#: How many predictions :func:`prediction` keeps, and their largest total size (bytes).
+PREDICTION_CACHE_SIZE = 8
+PREDICTION_CACHE_BYTES = 64 * 2**20
+
+_predictions: OrderedDict[tuple[Any, ...], Prediction] = OrderedDict()
+_predictions_lock = threading.Lock()
+
+
+def _prediction_key(
+    A: FloatArray, B: FloatArray, C: FloatArray, P: int, M: int, terminal_step: int, steady_state: bool
+) -> tuple[Any, ...]:
+    """Everything :func:`prediction`'s result depends on: the three matrices' shapes and
+    bytes (as float64, C order) and the four scalars."""
+    mats = [np.ascontiguousarray(X, dtype=np.float64) for X in (A, B, C)]
+    return (
+        *(X.shape for X in mats),
+        *(X.tobytes() for X in mats),
+        int(P),
+        int(M),
+        int(terminal_step),
+        bool(steady_state),
+    )
+
+
+def _nbytes(pr: Prediction) -> int:
+    return sum(getattr(pr, f.name).nbytes for f in fields(pr))
+
+
 def prediction(
     A: FloatArray, B: FloatArray, C: FloatArray, P: int, M: int, terminal_step: int, steady_state: bool
 ) -> Prediction:
     """The condensed prediction of ``x(k+1) = A x(k) + B u(k)``, ``y = C x`` over ``P``
     samples with ``M`` moves.
+
+    The last :data:`PREDICTION_CACHE_SIZE` predictions (at most
+    :data:`PREDICTION_CACHE_BYTES` in all) are kept, keyed on the matrices' shapes and
+    bytes and on the four scalars: a study's controllers on one plant model and horizon
+    (whatever their weights and valves) share one, computed once. Its arrays are read-only.
 
     Parameters
     ----------
@@ -210,6 +245,30 @@ def prediction(
     ...
     backlash_mpc.errors.ModelError: ... needs a model without integrators (I − A singular)
     """
+    key = _prediction_key(A, B, C, P, M, terminal_step, steady_state)
+    with _predictions_lock:
+        kept = _predictions.get(key)
+        if kept is not None:
+            _predictions.move_to_end(key)
+            return kept
+    pr = _compute_prediction(A, B, C, P, M, terminal_step, steady_state)
+    for f in fields(pr):
+        getattr(pr, f.name).flags.writeable = False
+    size = _nbytes(pr)
+    if size <= PREDICTION_CACHE_BYTES:
+        with _predictions_lock:
+            _predictions[key] = pr
+            total = sum(_nbytes(p) for p in _predictions.values())
+            while len(_predictions) > PREDICTION_CACHE_SIZE or total > PREDICTION_CACHE_BYTES:
+                _, old = _predictions.popitem(last=False)
+                total -= _nbytes(old)
+    return pr
+
+
+def _compute_prediction(
+    A: FloatArray, B: FloatArray, C: FloatArray, P: int, M: int, terminal_step: int, steady_state: bool
+) -> Prediction:
+    """:func:`prediction` computed (not looked up)."""
     n, m = B.shape
     powers = [np.eye(n)]
     for _ in range(P):
