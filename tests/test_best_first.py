@@ -213,15 +213,16 @@ def test_scenario_key_reaches_the_solver() -> None:
 
 def test_the_kernels_file_names_the_digest_of_the_parts_it_compiles_in() -> None:
     """Numba's disk cache keys a kernel on its own file: a change to the parts it compiles in
-    (``fast/capi.py``, ``fast/bnb.py``) must change ``fast/kernel.py`` too (its digest line),
-    or a stale kernel would run."""
+    (``fast/capi.py``, ``fast/bnb.py``, and the layout constants of ``fast/abi.py``) must change
+    ``fast/kernel.py`` too (its digest line), or a stale kernel would run."""
     import hashlib
     from pathlib import Path
 
     from backlash_mpc.fast import kernel
 
     here = Path(kernel.__file__).parent
-    digest = hashlib.sha256((here / "capi.py").read_bytes() + (here / "bnb.py").read_bytes()).hexdigest()
+    parts = (here / "capi.py", here / "bnb.py", here / "abi.py")
+    digest = hashlib.sha256(b"".join(p.read_bytes() for p in parts)).hexdigest()
     assert kernel.PARTS_DIGEST == digest, "update PARTS_DIGEST in fast/kernel.py to " + digest
 
 

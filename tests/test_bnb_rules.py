@@ -15,6 +15,7 @@ import daqp
 import numpy as np
 import pytest
 
+from backlash_mpc.fast import abi as C
 from backlash_mpc.fast import daqp_c
 from backlash_mpc.fast.search import SearchSpace
 
@@ -92,12 +93,23 @@ def enumerate_binaries(
 
 @pytest.mark.parametrize(("rounding", "branching"), [(0, 0), (1, 0), (0, 1), (1, 1)])
 def test_every_rule_finds_the_enumerations_optimum(rounding: int, branching: int) -> None:
+    assert proved_against_the_enumeration(rounding=rounding, branching=branching) >= 60
+
+
+@pytest.mark.parametrize(("restore", "plunge"), [(0, 0), (1, 30), (1, 100), (0, 100)])
+def test_every_jump_and_plunge_finds_the_enumerations_optimum(restore: int, plunge: int) -> None:
+    assert proved_against_the_enumeration(restore=restore, plunge=plunge) >= 60
+
+
+def proved_against_the_enumeration(**settings: int) -> int:
+    """30 random problems, 3 linear terms each, with these settings: each optimum against the
+    enumeration's; the number of feasible ones compared."""
     rng = np.random.default_rng(20261221)
     lib = daqp_c.library()
     compared = 0
     for inst in range(30):
         H, f, A, upper, lower, sense = random_problem(rng, moves=3 + inst % 2)
-        space = SearchSpace(lib, H, f, A, upper, lower, sense, {}, rounding=rounding, branching=branching)
+        space = SearchSpace(lib, H, f, A, upper, lower, sense, {}, **settings)
         for trial in range(3):  # a few linear terms on one space: the pseudo-costs carry over
             ft = np.ascontiguousarray(f + (rng.normal(size=len(f)) * (np.arange(len(f)) < 4) if trial else f))
             x = np.zeros(len(f))
@@ -113,7 +125,69 @@ def test_every_rule_finds_the_enumerations_optimum(rounding: int, branching: int
             assert abs(0.5 * x @ H @ x + ft @ x - fval) <= 1e-8 * max(1.0, abs(fval))
             compared += 1
         space.close()
-    assert compared >= 60, compared
+    return compared
+
+
+def test_a_jump_by_the_difference_keeps_what_daqps_working_set_shares() -> None:
+    """A node's working set rebuilt from DAQP's present one: by the difference (the default)
+    the constraints the two share stay where they are (not one removed and added again), so a
+    target with the same constraints in another order leaves DAQP's working set as it is; the
+    old rule (the common start kept in order) empties it and adds them all again. Either way
+    the working set is then the target's constraints, each at its side."""
+    from backlash_mpc.fast.bnb import _restore
+
+    rng = np.random.default_rng(3)
+    lib = daqp_c.library()
+    H, f, A, upper, lower, sense = random_problem(rng, moves=4)
+    nall = len(upper)
+    for restore in (1, 0):
+        space = SearchSpace(lib, H, f, A, upper, lower, sense, {}, restore=restore)
+        x = np.zeros(len(f))
+        assert space.run(np.ascontiguousarray(f), lower.copy(), upper.copy(), x)[0] == 1
+        na = int(space.wsi[space.sI[C.S_NACTIVE]])
+        assert na >= 3, na
+        before = [int(a) for a in space.WS[:na]]
+        signed = [-a - 1 if space.sense[a] & 2 else a for a in before]
+        nb = int(space.sI[C.S_NB])
+        bins = space.sI[C.S_BINS : C.S_BINS + nb]
+        free = np.full(nb, -1, dtype=np.int8)
+        mark = np.zeros(nall, dtype=np.int8)
+        for target in (signed[::-1], signed[1:]):
+            ws = np.zeros(len(f) + 2, dtype=np.int32)
+            ws[0] = len(target)
+            ws[1 : 1 + len(target)] = target
+            start = [int(a) for a in space.WS[: space.wsi[space.sI[C.S_NACTIVE]]]]
+            assert _restore(space.sI, space.sense, space.wsi, space.WS, bins, free, ws, mark)
+            now = int(space.wsi[space.sI[C.S_NACTIVE]])
+            after = [int(a) for a in space.WS[:now]]
+            assert sorted(-a - 1 if space.sense[a] & 2 else a for a in after) == sorted(target)
+            assert all(space.sense[a] & 1 for a in after)
+            assert not mark.any()
+            kept_in_place = after == [a for a in start if (-a - 1 if space.sense[a] & 2 else a) in target]
+            assert kept_in_place == (restore == 1), (restore, start, after)
+        space.close()
+
+
+def test_plunging_starts_more_nodes_from_their_parents_working_set() -> None:
+    """With the plunge, a node's nearer child is solved right after it (one bound added to
+    DAQP's working set) instead of waiting in the queue: more such starts on the same
+    problems than best first throughout, and the same optima (the enumeration test above)."""
+    rng = np.random.default_rng(11)
+    lib = daqp_c.library()
+    warm = {0: 0, 100: 0}
+    nodes = {0: 0, 100: 0}
+    for _ in range(12):
+        H, f, A, upper, lower, sense = random_problem(rng, moves=5)
+        for plunge in (0, 100):
+            space = SearchSpace(lib, H, f, A, upper, lower, sense, {}, plunge=plunge)
+            x = np.zeros(len(f))
+            flag, _, n, _, _ = space.run(np.ascontiguousarray(f), lower.copy(), upper.copy(), x)
+            assert flag in (1, -1)
+            warm[plunge] += space.warm_starts
+            nodes[plunge] += n
+            space.close()
+    assert nodes[0] > 30, nodes  # (problems that branch after their first incumbent)
+    assert warm[100] > warm[0], (warm, nodes)
 
 
 def test_pseudo_costs_are_learnt_and_kept_from_search_to_search() -> None:

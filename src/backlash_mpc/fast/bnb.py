@@ -22,21 +22,25 @@ from .abi import (
     S_NALL,
     S_NB,
     S_NV,
+    S_PLUNGE,
     S_QP,
+    S_REMOVE,
     S_RES,
+    S_RESTORE,
     S_ROOT,
     S_SING,
     S_SOLVE,
     S_TIES,
     S_TIME,
     S_UPDATE,
+    S_WARM,
     S_WORK,
     SF_EPS,
     SF_INT_TOL,
     SF_REL_TOL,
     UPDATE_FAILED,
 )
-from .capi import _jit, c_add, c_cleanup, c_solve, c_update
+from .capi import _jit, c_add, c_cleanup, c_remove, c_solve, c_update
 
 _UPDATE_VD = 12  # the linear term and the bounds
 _UPDATE_SENSE = 16  # the senses copied back from the problem: a cold start
@@ -104,23 +108,50 @@ def _restore(
     bins: np.ndarray,
     fixed: np.ndarray,
     ws: np.ndarray,
+    mark: np.ndarray,
 ) -> bool:
     """DAQP's working set made ``ws`` (a saved one: its length, then each constraint, ``−i − 1``
     for one active at its lower bound), then the node's fixed binaries (``fixed[k] ≥ 0``: at
-    ``lo`` or ``up``) that it lacks, as equalities DAQP may not drop: the common start of the
-    two is kept (and its factorisation), the rest emptied and added again; False when the
-    working set became singular."""
+    ``lo`` or ``up``) that it lacks, as equalities DAQP may not drop; False when the working
+    set became singular. ``sI``'s restore rule says how: 0, the start the two share is kept
+    (and its factorisation), the rest emptied and added again; 1, by the difference: what
+    DAQP's working set holds and the target does not (or at its other side) removed, from the
+    last one back, then what the target lacks added (``mark``: zeros of one per bound, left
+    zero)."""
     na, count = wsi[sI[S_NACTIVE]], ws[0]
     if count > sI[S_NV]:  # (an infeasible solve's n + 1: no start)
         return False
-    p = 0
-    while p < na and p < count:
-        a = WS[p]
-        if ws[1 + p] != (-a - 1 if sense[a] & 2 else a):
-            break
-        p += 1
-    c_cleanup(sI[S_CLEANUP], np.int32(p), sI[S_WORK])  # type: ignore[call-arg]
     nb = bins.shape[0]
+    if sI[S_RESTORE] == 1:
+        for j in range(count):
+            a = ws[1 + j]
+            if a < 0:
+                mark[-a - 1] = 1
+            else:
+                mark[a] = 2
+        for k in range(nb):
+            if fixed[k] >= 0:
+                mark[bins[k]] = 1 if fixed[k] == 0 else 2
+        for q in range(na - 1, -1, -1):
+            a = WS[q]
+            if mark[a] != (1 if sense[a] & 2 else 2):
+                c_remove(sI[S_REMOVE], sI[S_WORK], np.int32(q))  # type: ignore[call-arg]
+        for j in range(count):
+            a = ws[1 + j]
+            mark[-a - 1 if a < 0 else a] = 0
+        for k in range(nb):
+            mark[bins[k]] = 0
+        if wsi[sI[S_SING]] != -1:
+            return False
+        p = 0
+    else:
+        p = 0
+        while p < na and p < count:
+            a = WS[p]
+            if ws[1 + p] != (-a - 1 if sense[a] & 2 else a):
+                break
+            p += 1
+        c_cleanup(sI[S_CLEANUP], np.int32(p), sI[S_WORK])  # type: ignore[call-arg]
     for k in range(nb):
         i = bins[k]
         if fixed[k] >= 0:
@@ -132,6 +163,8 @@ def _restore(
         low = a < 0
         if low:
             a = -a - 1
+        if sense[a] & 1:  # (kept by the difference, at its side)
+            continue
         if not _add(sI, sense, wsi, a, low):
             return False
     for k in range(nb):
@@ -404,8 +437,11 @@ def search(
     set, marked so that DAQP may not drop it (the bounds themselves do not change, so DAQP's
     data is updated once per search). A child solved right after its parent starts from the
     parent's working set plus its fixing; any other node from its parent's working set, saved
-    when the parent branched and rebuilt through DAQP's own calls (the start the two share is
-    kept, with its factorisation); the root from the last search's root. Once there is an
+    when the parent branched and rebuilt through DAQP's own calls (``sI``'s restore rule: by the
+    difference, or the start the two share kept, each with its factorisation); the root from
+    the last search's root. With ``sI``'s plunge, once there is an incumbent a node's nearer
+    child is solved next while the node's bound is within that share of the gap between the
+    best open bound and the incumbent. Once there is an
     incumbent, DAQP stops a relaxation as soon as its objective passes the incumbent's
     (DAQP's ``fval_bound``, in its own terms ``J + ½ vᵀv`` with ``v`` of its workspace).
 
@@ -434,6 +470,7 @@ def search(
         frel[i] = fsrc[i]
     for k in range(nb):
         frel[bins[k]] += delta[k]
+    mark = np.zeros(nall, dtype=np.int8)
     isbin = np.zeros(nv, dtype=np.bool_)
     for k in range(nb):
         isbin[bins[k]] = True
@@ -466,12 +503,17 @@ def search(
     best, have, found = np.inf, False, False
     nodes, iters, t = 0, 0, 0.0
     flag_out = -1
-    while n_open > 0:
-        if have:
+    plunge, nxt = sI[S_PLUNGE] / 100.0, -1
+    sI[S_WARM] = 0
+    while n_open > 0 or nxt >= 0:
+        if nxt >= 0:  # (a near child taken at once: its parent's working set is DAQP's)
+            node, nxt = nxt, -1
+        elif have:
             node = _heap_pop(heap, n_open, keys, seqs, lifo)
+            n_open -= 1
         else:
             node = heap[n_open - 1]
-        n_open -= 1
+            n_open -= 1
         cut = best - rtol * max(abs(best), 1e-3) if found else np.inf
         if keys[node] >= cut:
             freel[n_free] = node
@@ -482,10 +524,11 @@ def search(
             k = saved[node, 1]
             sense[bins[k]] |= 4
             ok = _add(sI, sense, wsi, bins[k], fixed[k] == 0)
+            sI[S_WARM] += 1
         elif seqs[node] == 0 and rootws[0] < 0:  # (the last root was infeasible: its working set is no start)
             ok = False
         elif seqs[node] != 0 or rootws[0] > 0:
-            ok = _restore(sI, sense, wsi, WS, bins, fixed, saved[node, 2:] if seqs[node] else rootws)
+            ok = _restore(sI, sense, wsi, WS, bins, fixed, saved[node, 2:] if seqs[node] else rootws, mark)
         else:  # (the first search: DAQP's set-up's working set, the step's fixed binaries)
             ok = wsi[sI[S_NACTIVE]] <= nv
             for k in range(nb):
@@ -601,7 +644,11 @@ def search(
             saved[c, 0] = last
             saved[c, 1] = br
             _save(saved[c, 2:], sense, wsi, WS, sI)
-            if have:
+            if have and child == 1 and plunge > 0.0 and (
+                n_open == 0 or bound - keys[heap[0]] <= plunge * (best - keys[heap[0]])
+            ):
+                nxt = c
+            elif have:
                 n_open = _heap_push(heap, n_open, c, keys, seqs, lifo)
             else:
                 heap[n_open] = c

@@ -3,8 +3,9 @@ packing finds at run time, so that the compiled code can be cached on disk), and
 settings every compiled part shares.
 
 Numba's disk cache keys a function on its own file only: :mod:`.kernel`, which compiles this
-module's and :mod:`.bnb`'s functions into its kernels, carries a digest of both files
-(``PARTS_DIGEST``), which a test checks, so that a change here changes the kernel's file too.
+module's and :mod:`.bnb`'s functions (and :mod:`.abi`'s constants) into its kernels, carries a
+digest of the three files (``PARTS_DIGEST``), which a test checks, so that a change here
+changes the kernel's file too.
 """
 
 from __future__ import annotations
@@ -55,6 +56,20 @@ def c_cleanup(typingctx: Any, addr: Any, n_clean: Any, work: Any) -> Any:
         fnty = ir.FunctionType(ir.VoidType(), [ir.IntType(32), i8p])
         fn = builder.inttoptr(args[0], fnty.as_pointer())
         builder.call(fn, [args[1], builder.inttoptr(args[2], i8p)])
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@intrinsic
+def c_remove(typingctx: Any, addr: Any, work: Any, index: Any) -> Any:
+    """``void daqp_remove_constraint(DAQPWorkspace*, int)`` at ``addr``."""
+    sig = types.void(types.int64, types.int64, types.int32)
+
+    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+        fnty = ir.FunctionType(ir.VoidType(), [i8p, ir.IntType(32)])
+        fn = builder.inttoptr(args[0], fnty.as_pointer())
+        builder.call(fn, [builder.inttoptr(args[1], i8p), args[2]])
         return context.get_dummy_value()
 
     return sig, codegen

@@ -64,9 +64,9 @@ from .abi import (
 from .bnb import search
 from .capi import PAIRED_AT, SEARCH_AT, _jit, _pointer, c_solve, c_update, unpack, unpack_search
 
-#: sha256 of :mod:`.capi` and :mod:`.bnb` (in that order): numba's disk cache keys these kernels
-#: on this file alone, so a change there must change this line (a test checks it)
-PARTS_DIGEST = "9b01a72ffc0e71432da7f8169c1071480bff32581a8e8a94f2582bbb4c059824"
+#: sha256 of :mod:`.capi`, :mod:`.bnb` and :mod:`.abi` (in that order): numba's disk cache keys
+#: these kernels on this file alone, so a change there must change this line (a test checks it)
+PARTS_DIGEST = "8fabc255243cddba25289a4098906bb78be1be4837c511bcad8729ca78371932"
 
 HOLD_TOLERANCE = 1e-9  # (the hybrid's: a first move at most this large is a hold)
 

@@ -102,6 +102,17 @@ class SearchSpace:
         binary's ``ε (b² − b)`` is ``scale·ε (b² − b)`` in the relaxations (the same cost at
         every integral point, so the optimum and its objective are the problem's), which
         lifts the relaxations' bounds towards the unregularised ones; in ``(0, 1]``.
+    restore : int, default 1
+        How a node that is not its predecessor's child gets its parent's working set back in
+        DAQP: 1 by the difference (what DAQP's working set holds and the parent's does not
+        removed, then what it lacks added: the constraints the two share keep their
+        factorisation wherever they sit); 0 the start the two share in order kept and the rest
+        emptied and added again.
+    plunge : int, default 0
+        After the first incumbent, a node's nearer child is solved next (from the node's
+        working set, as DAQP holds it) when the node's bound is within this percentage of the
+        gap between the best open bound and the incumbent; 0 never (best first throughout),
+        100 always (down to a leaf or a pruned node).
 
     Raises
     ------
@@ -141,6 +152,8 @@ class SearchSpace:
         rounding: int = 1,
         branching: int = 1,
         scale: float = SCALE,
+        restore: int = 1,
+        plunge: int = 0,
     ) -> None:
         n = len(f)
         nall = len(upper)
@@ -149,6 +162,10 @@ class SearchSpace:
             raise ValueError("our branch and bound takes binaries on simple bounds only")
         if not 0.0 < scale <= 1.0:
             raise ValueError(f"scale must be in (0, 1], got {scale}")
+        if restore not in (0, 1):
+            raise ValueError(f"restore must be 0 or 1, got {restore}")
+        if not 0 <= plunge <= 100:
+            raise ValueError(f"plunge must be a percentage in [0, 100], got {plunge}")
         relaxed = np.array([_RELAXED.get(int(s), int(s)) for s in sense], dtype=np.intc)
         nb, cap = len(bins), CAPACITY
         eps_b = np.zeros(nb) + (binary_regularisation(H, bins) if eps is None else eps)
@@ -197,6 +214,9 @@ class SearchSpace:
             C.S_BRANCH: int(branching),
             C.S_CLEANUP: _address(lib, "daqp_node_cleanup_workspace"),
             C.S_ADD: _address(lib, "daqp_add_constraint"),
+            C.S_REMOVE: _address(lib, "daqp_remove_constraint"),
+            C.S_RESTORE: int(restore),
+            C.S_PLUNGE: int(plunge),
             C.S_NACTIVE: daqp_c.Workspace.n_active.offset // 4,
             C.S_SING: daqp_c.Workspace.sing_ind.offset // 4,
             C.S_FVB: daqp_c.Settings.fval_bound.offset // 8,
@@ -229,6 +249,12 @@ class SearchSpace:
             memoryview(self.ws.settings), dtype=np.float64, count=ctypes.sizeof(daqp_c.Settings) // 8
         )
         self.saved = np.zeros((cap + 1, n + 4), dtype=np.int32)  # (the last row: the root's)
+
+    @property
+    def warm_starts(self) -> int:
+        """The last search's nodes solved from their parent's working set as DAQP held it (the
+        cheapest start: one bound added)."""
+        return int(self.sI[C.S_WARM])
 
     @property
     def args(self) -> tuple[np.ndarray, ...]:
