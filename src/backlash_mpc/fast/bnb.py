@@ -644,8 +644,11 @@ def search(
             saved[c, 0] = last
             saved[c, 1] = br
             _save(saved[c, 2:], sense, wsi, WS, sI)
-            if have and child == 1 and plunge > 0.0 and (
-                n_open == 0 or bound - keys[heap[0]] <= plunge * (best - keys[heap[0]])
+            if (
+                have
+                and child == 1
+                and plunge > 0.0
+                and (n_open == 0 or bound - keys[heap[0]] <= plunge * (best - keys[heap[0]]))
             ):
                 nxt = c
             elif have:

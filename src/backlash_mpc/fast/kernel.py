@@ -66,7 +66,7 @@ from .capi import PAIRED_AT, SEARCH_AT, _jit, _pointer, c_solve, c_update, unpac
 
 #: sha256 of :mod:`.capi`, :mod:`.bnb` and :mod:`.abi` (in that order): numba's disk cache keys
 #: these kernels on this file alone, so a change there must change this line (a test checks it)
-PARTS_DIGEST = "8fabc255243cddba25289a4098906bb78be1be4837c511bcad8729ca78371932"
+PARTS_DIGEST = "2a1e39f8c4a7fe5d90ff15d08fa2a4313e3129352b4e3a03767f4ce7e5e1f563"
 
 HOLD_TOLERANCE = 1e-9  # (the hybrid's: a first move at most this large is a hold)
 
