@@ -12,8 +12,10 @@ controllers' default ``ε`` (for the study of its size in ``docs/bench/bnb.md``)
 ``--searches`` lists the branch and bounds to measure (``SolverOptions.branch_and_bound``),
 each on its own closed loop of the cell, in the same run; Gurobi runs on the last one's
 instances, and each other search's objectives are compared with the last one's step by step.
-A search may carry settings of ours after ``@`` (``best-first@rounding=0``: the keyword-only
-arguments of ``SearchSpace``, joined by ``+``), to compare variants of it in one run.
+Every search's loop runs twice, each step keeping its fastest time: the last one's second run
+between Gurobi's two passes, the others' right after all are recorded. A search may carry
+settings of ours after ``@`` (``best-first@rounding=0``: the keyword-only arguments of
+``SearchSpace``, joined by ``+``), to compare variants of it in one run.
 Writes ``bnb_cells.json`` into ``--out`` and prints a row per cell and search with the load
 average.
 """
@@ -34,7 +36,7 @@ import numpy as np
 
 from backlash_mpc.bench.backends import GurobiBackend
 from backlash_mpc.bench.hybrid import _retime, collect_hybrid
-from backlash_mpc.bench.instances import backlash_inputs, collect
+from backlash_mpc.bench.instances import backlash_inputs, collect, retime
 from backlash_mpc.bench.measure import ours_summary, rel_diff, run_backend, run_interleaved
 from backlash_mpc.control.hybrid import HybridMPC
 from backlash_mpc.control.miqp import MIQPMPC
@@ -79,6 +81,12 @@ def row(case: str, kind: str, M: int, v: int, steps: int, searches: list[str]) -
             else:
                 S, reported, _ = collect_hybrid(sc, M, valves, steps)
         runs.append((search, sc, S, reported, os.getloadavg()))
+    for search, sc, S, reported, _ in runs[:-1]:  # (the last is re-timed between Gurobi's passes)
+        with search_knobs(search.partition("@")[2]):
+            if kind == "miqp":
+                retime(sc, S)
+            else:
+                _retime(sc, S, reported)
     search, sc, S, reported, _ = runs[-1]
     if kind == "miqp":
         g = run_interleaved(partial(GurobiBackend, S), sc, S, every, 0, 60.0, 2)
