@@ -116,19 +116,15 @@ def _restore(
     set became singular. ``sI``'s restore rule says how: 0, the start the two share is kept
     (and its factorisation), the rest emptied and added again; 1, by the difference: what
     DAQP's working set holds and the target does not (or at its other side) removed, from the
-    last one back, then what the target lacks added (``mark``: zeros of one per bound, left
-    zero)."""
+    last one back, then what the target lacks added (``mark``: one per bound, zeroed after)."""
     na, count = wsi[sI[S_NACTIVE]], ws[0]
     if count > sI[S_NV]:  # (an infeasible solve's n + 1: no start)
         return False
-    nb = bins.shape[0]
+    nb, p = bins.shape[0], 0
     if sI[S_RESTORE] == 1:
         for j in range(count):
             a = ws[1 + j]
-            if a < 0:
-                mark[-a - 1] = 1
-            else:
-                mark[a] = 2
+            mark[-a - 1 if a < 0 else a] = 1 if a < 0 else 2
         for k in range(nb):
             if fixed[k] >= 0:
                 mark[bins[k]] = 1 if fixed[k] == 0 else 2
@@ -136,16 +132,10 @@ def _restore(
             a = WS[q]
             if mark[a] != (1 if sense[a] & 2 else 2):
                 c_remove(sI[S_REMOVE], sI[S_WORK], np.int32(q))  # type: ignore[call-arg]
-        for j in range(count):
-            a = ws[1 + j]
-            mark[-a - 1 if a < 0 else a] = 0
-        for k in range(nb):
-            mark[bins[k]] = 0
+        mark[:] = 0
         if wsi[sI[S_SING]] != -1:
             return False
-        p = 0
     else:
-        p = 0
         while p < na and p < count:
             a = WS[p]
             if ws[1 + p] != (-a - 1 if sense[a] & 2 else a):

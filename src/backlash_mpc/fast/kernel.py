@@ -66,7 +66,7 @@ from .capi import PAIRED_AT, SEARCH_AT, _jit, _pointer, c_solve, c_update, unpac
 
 #: sha256 of :mod:`.capi`, :mod:`.bnb` and :mod:`.abi` (in that order): numba's disk cache keys
 #: these kernels on this file alone, so a change there must change this line (a test checks it)
-PARTS_DIGEST = "2a1e39f8c4a7fe5d90ff15d08fa2a4313e3129352b4e3a03767f4ce7e5e1f563"
+PARTS_DIGEST = "b6bc2a8eeb2919241ff1d2d0e1da32b4d95b8726894f512a255a4ff3ed521b06"
 
 HOLD_TOLERANCE = 1e-9  # (the hybrid's: a first move at most this large is a hold)
 
