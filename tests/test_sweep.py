@@ -487,6 +487,62 @@ def test_a_group_runs_its_ideal_loop_once_and_equals_its_runs_alone(monkeypatch:
                     assert row[key] == value or (value != value and row[key] != row[key]), key
 
 
+def test_a_group_computes_its_ideal_loop_s_metrics_once_where_the_scenarios_agree(
+    monkeypatch: pytest.MonkeyPatch,
+):
+    """The three backlash sizes judge the same valve: the shared ideal loop's metrics are
+    computed once for the group (each run gets its own copy), and are those of each run
+    alone (the test above)."""
+    from backlash_mpc.workflow import runner
+
+    study = _study(SHARED)
+    group = sweep_mod.task_groups(study, study.runs)[0]
+    summaries = []
+    real = runner._summary
+    monkeypatch.setattr(runner, "_summary", lambda sc, res: summaries.append(1) or real(sc, res))
+    rows, error = sweep_mod.run_group({"runs": [{"run_id": r.run_id, "data": r.data} for r in group]})
+    assert error is None and len(rows) == 3
+    assert len(summaries) == 1 + 2 * 3  # the ideal's once, the standard's and the MIQP's per run
+    ideal = [got[0] for got in rows]
+    assert [row["strategy"] for row in ideal] == ["ideal"] * 3
+    assert all(row["iae_total"] == ideal[0]["iae_total"] for row in ideal)
+
+
+@pytest.mark.parametrize(
+    "change",
+    ["tail_fraction", "reversal_deadband", "oscillation_threshold", "cycle_window", "cycle_valves", "output_weight"],
+)
+def test_kept_metrics_of_a_given_run_only_for_an_equal_summary_key(change: str):
+    """run_scenario's given_metrics: a scenario that differs from the one whose metrics were
+    kept in anything the metrics read (summary_key) gets its own, those computed afresh."""
+    from backlash_mpc.workflow.runner import simulate_scenario, summary_key
+    from backlash_mpc.workflow.scenario import load_scenario
+
+    sc = dataclasses.replace(load_scenario("wood-berry-cycle"), steps=300)
+    other = {
+        "tail_fraction": dataclasses.replace(sc, tail_fraction=0.5),
+        "reversal_deadband": dataclasses.replace(sc, reversal_deadband=0.01),
+        "oscillation_threshold": dataclasses.replace(sc, oscillation_threshold=1.0),
+        "cycle_window": dataclasses.replace(sc, cycle_window=0.3),
+        "cycle_valves": dataclasses.replace(sc, cycle_valves_given=("steam",)),
+        "output_weight": dataclasses.replace(sc, settings=sc.settings.replace(output_weight=[1.0, 0.0])),
+    }[change]
+    assert summary_key(other) != summary_key(sc)
+    res = simulate_scenario(sc, "standard")
+    kept: dict[Any, Any] = {}
+    first = run_scenario(sc, ["standard"], given={"standard": res}, given_metrics=kept).metrics["standard"]
+    got = run_scenario(other, ["standard"], given={"standard": res}, given_metrics=kept).metrics["standard"]
+    want = run_scenario(other, ["standard"], given={"standard": res}).metrics["standard"]
+    assert json.dumps(got, sort_keys=True, default=str) == json.dumps(want, sort_keys=True, default=str)
+    if change != "cycle_valves":  # (the same metrics on this run: the key still tells them apart)
+        assert json.dumps(got, sort_keys=True, default=str) != json.dumps(first, sort_keys=True, default=str)
+    before = json.dumps(first, sort_keys=True, default=str)
+    for _ in range(2):  # a copy each time: the kept metrics are not changed through it
+        again = run_scenario(sc, ["standard"], given={"standard": res}, given_metrics=kept).metrics["standard"]
+        assert json.dumps(again, sort_keys=True, default=str) == before
+        again["iae"]["xD"] = -1.0
+
+
 def test_a_failed_run_in_a_group_is_named_after_the_runs_before_it(monkeypatch: pytest.MonkeyPatch):
     study = _study(SHARED)
     group = sweep_mod.task_groups(study, study.runs)[0]

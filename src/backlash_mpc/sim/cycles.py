@@ -392,6 +392,22 @@ def signal_cycle(
         cmd = cmd.reshape(L, -1) if cmd.size else np.zeros((L, 0))
         if cmd.shape[0] != L:
             raise ValidationError("commands", f"{L} rows (one per sample of the error)", f"<{cmd.shape[0]}>")
+    return _signal_cycle(x, thr, cmd, db, keep, judged, {})
+
+
+def _signal_cycle(
+    x: FloatArray,
+    thr: float,
+    cmd: FloatArray | None,
+    db: float,
+    keep: float,
+    judged: bool,
+    seen: dict[int, IntArray],
+) -> OutputCycle:
+    """:func:`signal_cycle` on checked values: ``x`` the error (float, 1-D), ``cmd`` the
+    judged valves' commands (L, n) or None, the rest as there; ``seen`` keeps each valve's
+    :func:`reversal_samples` for the next output judged on the same commands."""
+    L = x.shape[0]
 
     def result(verdict: str, reason: str, **kw: Any) -> OutputCycle:
         return OutputCycle(
@@ -412,8 +428,9 @@ def signal_cycle(
             return None
         best = 0
         for j in range(cmd.shape[1]):
-            pos = reversal_samples(cmd[:, j], db)
-            best = max(best, int(np.count_nonzero(pos >= first)))
+            if j not in seen:
+                seen[j] = reversal_samples(cmd[:, j], db)
+            best = max(best, int(np.count_nonzero(seen[j] >= first)))
         return best
 
     if L < 4 or not np.all(np.isfinite(x)):
@@ -640,13 +657,14 @@ def detect_cycle(
     thr = np.full(p, 1e-3) if threshold is None else as_vector("threshold", threshold, p, minimum=0.0)
     w = np.ones(p) if weights is None else as_vector("weights", weights, p, minimum=0.0)
     vidx = judged_valves(result, valves)
+    keep = as_scalar("keep_ratio", keep_ratio, minimum=0.0, maximum=1.0)
+    db = as_scalar("deadband", deadband, minimum=0.0)
     k0 = n - tail_length(n, frac)
     c = np.asarray(result.c, dtype=float).reshape(n, -1)[k0:, list(vidx)]
+    seen: dict[int, IntArray] = {}  # each valve's reversals, found once for every output
     outs: dict[str, OutputCycle] = {}
     for i, name in enumerate(result.output_names):
-        outs[name] = signal_cycle(
-            e[k0:, i], float(thr[i]), c, deadband=deadband, keep_ratio=keep_ratio, judged=bool(w[i] > 0)
-        )
+        outs[name] = _signal_cycle(e[k0:, i], float(thr[i]), c, db, keep, bool(w[i] > 0), seen)
     judged = [o.verdict for o in outs.values() if o.judged]
     verdict = next((v for v in VERDICTS if v in judged), NO_CYCLE)
     names = tuple(result.input_names[j] for j in vidx)

@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+import copy
 import dataclasses
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, MutableMapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -181,6 +182,64 @@ def simulate_scenario(scenario: Scenario, name: str, **options: Any) -> Simulati
     )
 
 
+def summary_key(scenario: Scenario) -> tuple[Any, ...]:
+    """Everything the metrics of a run (``_summary``) read of its scenario: the outputs' and
+    inputs' names, the oscillation thresholds, the reversal deadband, the tail fraction, the
+    output weights, the detector's valves and window. One run's metrics are the same under
+    two scenarios with equal keys.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario.
+
+    Returns
+    -------
+    tuple
+
+    Examples
+    --------
+    >>> import dataclasses
+    >>> from backlash_mpc.workflow.scenario import load_scenario
+    >>> scenario = load_scenario("wood-berry-cycle")
+    >>> summary_key(scenario) == summary_key(dataclasses.replace(scenario, steps=60))
+    True
+    >>> summary_key(scenario) == summary_key(dataclasses.replace(scenario, tail_fraction=0.5))
+    False
+    """
+    w = scenario.settings.output_weight
+    weights = None if w is None else (np.shape(w), np.asarray(w, dtype=float).tobytes())
+    thr = scenario.thresholds()
+    return (
+        scenario.output_names,
+        scenario.input_names,
+        thr.shape,
+        np.ascontiguousarray(thr).tobytes(),
+        float(scenario.reversal_deadband),
+        float(scenario.tail_fraction),
+        weights,
+        tuple(scenario.cycle_valves),
+        float(scenario.cycle_window),
+    )
+
+
+def _given_summary(
+    scenario: Scenario,
+    name: str,
+    result: SimulationResult,
+    kept: MutableMapping[tuple[Any, ...], tuple[SimulationResult, dict[str, Any]]] | None,
+) -> dict[str, Any]:
+    """``_summary`` of a given run, kept in ``kept`` (by the strategy and :func:`summary_key`)
+    for the next scenario that is given the same run; a copy each time."""
+    if kept is None:
+        return _summary(scenario, result)
+    key = (name, summary_key(scenario))
+    hit = kept.get(key)
+    if hit is None or hit[0] is not result:
+        hit = kept[key] = (result, _summary(scenario, result))
+    return copy.deepcopy(hit[1])
+
+
 def _summary(scenario: Scenario, result: SimulationResult) -> dict[str, Any]:
     out = mt.summary(
         result,
@@ -328,6 +387,7 @@ def run_scenario(
     strategies: list[str] | None = None,
     progress: Callable[[str], None] | None = None,
     given: Mapping[str, SimulationResult] | None = None,
+    given_metrics: MutableMapping[tuple[Any, ...], Any] | None = None,
 ) -> ScenarioRun:
     """Run every strategy of the scenario (or the given subset) and compute the metrics.
 
@@ -347,6 +407,10 @@ def run_scenario(
         Strategies already run on this scenario (a sweep's ideal loop, shared by runs that
         differ only in what it does not read): their results are taken as they are and
         their metrics computed on this scenario.
+    given_metrics : mutable mapping, optional
+        Where the given runs' metrics are kept for the next scenarios given the same runs
+        (a sweep's group): a scenario whose :func:`summary_key` is one seen before takes a
+        copy of those metrics instead of computing them again. Left empty by the caller.
 
     Returns
     -------
@@ -376,7 +440,7 @@ def run_scenario(
     for name in names:
         if given is not None and name in given:
             run.results[name] = given[name]
-            run.metrics[name] = _summary(scenario, given[name])
+            run.metrics[name] = _given_summary(scenario, name, given[name], given_metrics)
             continue
         if name == "standard" and record is not None:  # the recorded loop
             run.results[name] = recorded

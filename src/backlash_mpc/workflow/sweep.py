@@ -69,9 +69,13 @@ MAX_GROUP = 8
 # The ideal loops run so far in this task's group (by ideal_view's run id): set by run_group
 # (and the serial sweep) around a group, read by run_task; None outside a group. A context
 # variable, not a module global: a worker with several threads runs several groups at once.
-_shared_ideal: contextvars.ContextVar[dict[str, Any] | None] = contextvars.ContextVar(
+_shared_ideal: contextvars.ContextVar[dict[Any, Any] | None] = contextvars.ContextVar(
     "backlash_mpc_shared_ideal", default=None
 )
+
+# The key, in a group's shared dict, of the ideal loops' metrics kept by run_scenario
+# (``given_metrics``): not a string, so never an ideal view's run id.
+_METRICS = ("metrics",)
 
 
 def ideal_view(data: Mapping[str, Any]) -> dict[str, Any] | None:
@@ -115,7 +119,7 @@ def _ideal_key(data: Mapping[str, Any]) -> str | None:
     return None if view is None else run_id(view)
 
 
-def _ideal_run(data: Mapping[str, Any], shared: dict[str, Any]) -> Any:
+def _ideal_run(data: Mapping[str, Any], shared: dict[Any, Any]) -> Any:
     """The ideal loop run on the scenario's :func:`ideal_view` (once per view in ``shared``);
     None where the view is not a valid scenario (the run then runs its own)."""
     view = ideal_view(data)
@@ -166,6 +170,7 @@ def run_task(spec: Mapping[str, Any]) -> list[dict[str, Any]]:
     """
     scenario = scenario_from_dict(spec["data"])
     given = {}
+    kept = None
     if "ideal" in scenario.strategies:
         shared = _shared_ideal.get()
         if shared is None:
@@ -173,7 +178,8 @@ def run_task(spec: Mapping[str, Any]) -> list[dict[str, Any]]:
         ideal = _ideal_run(spec["data"], shared)
         if ideal is not None:
             given["ideal"] = ideal
-    run = run_scenario(scenario, given=given)
+            kept = shared.setdefault(_METRICS, {})  # (its metrics too, where the scenarios agree)
+    run = run_scenario(scenario, given=given, given_metrics=kept)
     rows = []
     for name, me in run.metrics.items():
         row: dict[str, Any] = {"run_id": spec["run_id"], "strategy": name}
