@@ -960,3 +960,28 @@ def test_the_same_plant_table_gives_the_same_plant_and_another_table_another() -
         plant_from_table({**table, "tau": [[-1.0]]})  # (refused every time, never kept)
     with pytest.raises(ScenarioError, match="plant.tau"):
         plant_from_table({**table, "tau": [[-1.0]]})
+
+
+def test_copy_data_is_a_deep_copy_of_file_data() -> None:
+    """The scenario and study loaders' copy of parsed data: equal to copy.deepcopy's, and no
+    dict or list shared with the original (a change to the copy leaves the file's data)."""
+    import copy
+
+    from backlash_mpc.workflow.scenario import load_scenario
+    from backlash_mpc.workflow.scenario_checks import copy_data
+
+    data = {**load_scenario("shell-e1").data, "extra": ({"a": [1]}, 2)}
+    got = copy_data(data)
+    assert got == copy.deepcopy(data)
+
+    def containers(x: object) -> list[object]:
+        if isinstance(x, dict):
+            return [x, *(c for v in x.values() for c in containers(v))]
+        if isinstance(x, (list, tuple)):
+            return [x, *(c for v in x for c in containers(v))]
+        return []
+
+    mine = {id(c) for c in containers(data) if not isinstance(c, tuple)}
+    assert not mine & {id(c) for c in containers(got)}
+    got["valves"]["backlash"][1] = 99.0
+    assert data["valves"]["backlash"][1] != 99.0

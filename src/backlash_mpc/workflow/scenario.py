@@ -32,6 +32,7 @@ from .compensator_strategies import COMPENSATOR_STRATEGIES
 from .scenario_checks import (
     ScenarioError,
     _integer,
+    copy_data,
     _keys,
     _number,
     _str,
@@ -647,7 +648,7 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "", base_dir: Path
         input_units=input_units,
         output_units=output_units,
         source=source,
-        data=copy.deepcopy(dict(top)),
+        data=copy_data(dict(top)),
         profiles=dist_profiles,
         setpoint_profiles=setpoint_profiles,
         controller_plant=ctrl_plant,

@@ -4,6 +4,7 @@ what was given."""
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Mapping
 from typing import Any
 
@@ -31,6 +32,42 @@ class ScenarioError(ValidationError):
     >>> str(error), error.field
     ('valves.backlash[0]: expected a value >= 0, got -1.0', 'valves.backlash[0]')
     """
+
+
+_SCALARS = (str, int, float, bool, type(None))
+
+
+def copy_data(value: Any) -> Any:
+    """A deep copy of parsed file data: dicts and lists copied, strings and numbers as they
+    are (immutable), anything else through :func:`copy.deepcopy`. What ``copy.deepcopy``
+    gives for such data, several times faster (a study's runs copy their scenario dicts
+    several times each).
+
+    Parameters
+    ----------
+    value : object
+        The data (as TOML gives it, or a scenario dict built from it).
+
+    Returns
+    -------
+    object
+        An equal value that shares no dict or list with ``value``.
+
+    Examples
+    --------
+    >>> data = {"valves": {"backlash": [0.0, 0.01]}, "name": "x"}
+    >>> copied = copy_data(data)
+    >>> copied == data, copied["valves"]["backlash"] is data["valves"]["backlash"]
+    (True, False)
+    """
+    kind = type(value)
+    if kind is dict:
+        return {k: copy_data(v) for k, v in value.items()}
+    if kind is list:
+        return [copy_data(v) for v in value]
+    if kind in _SCALARS:
+        return value
+    return copy.deepcopy(value)
 
 
 def _table(data: Any, path: str) -> Mapping[str, Any]:

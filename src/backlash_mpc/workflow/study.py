@@ -42,6 +42,7 @@ from .scenario import (
     read_toml,
     scenario_from_dict,
 )
+from .scenario_checks import copy_data
 from .scenario_plant import inline_profiles
 
 _STUDY = {"name", "description", "base", "repetitions", "seed", "strategies", "metric", "set", "grid"}
@@ -441,7 +442,7 @@ def _runs(
     runs: list[Run] = []
     for point, idx in enumerate(itertools.product(*(range(len(k.values)) for k in grid))):
         chosen = {k.name: i for k, i in zip(grid, idx, strict=True)}
-        d = copy.deepcopy(base)
+        d = copy_data(base)
         for k in order:
             k.apply(d, k.values[chosen[k.name]], labels[k.name])
         if len(grid) > 1:
@@ -454,7 +455,7 @@ def _runs(
         seed0 = int(d.get("simulation", {}).get("seed", 0))
         values = tuple(k.values[chosen[k.name]] for k in grid)
         for rep in range(repetitions):
-            dr = copy.deepcopy(d)
+            dr = copy_data(d)
             dr["simulation"]["seed"] = seed0 + rep
             runs.append(Run(point, rep, seed0 + rep, values, dr, run_id(dr)))
     return runs
