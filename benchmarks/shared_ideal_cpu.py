@@ -7,7 +7,8 @@ Every EVERY-th task group of each study of the cycle map (default 6: 14 groups o
 per plant): the group through ``sweep.run_group`` (one ideal loop for its runs, as a sweep
 runs it) and its runs one by one through ``run_scenario`` on their own scenarios (the ideal
 loop run for each, as before), alternately; prints the CPU time per run of each and their
-ratio.
+ratio. BLAS runs on one thread, as in a Dask worker (``OPENBLAS_NUM_THREADS=1``): with its
+threads, the process's CPU time also counts what they spin after a large product.
 """
 
 from __future__ import annotations
@@ -15,6 +16,8 @@ from __future__ import annotations
 import sys
 import time
 from typing import Any
+
+from threadpoolctl import threadpool_limits
 
 from backlash_mpc.workflow.runner import run_scenario
 from backlash_mpc.workflow.scenario import scenario_from_dict
@@ -51,4 +54,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    with threadpool_limits(1, user_api="blas"):
+        main()

@@ -510,7 +510,14 @@ def test_a_group_computes_its_ideal_loop_s_metrics_once_where_the_scenarios_agre
 
 @pytest.mark.parametrize(
     "change",
-    ["tail_fraction", "reversal_deadband", "oscillation_threshold", "cycle_window", "cycle_valves", "output_weight"],
+    [
+        "tail_fraction",
+        "reversal_deadband",
+        "oscillation_threshold",
+        "cycle_window",
+        "cycle_valves",
+        "output_weight",
+    ],
 )
 def test_kept_metrics_of_a_given_run_only_for_an_equal_summary_key(change: str):
     """run_scenario's given_metrics: a scenario that differs from the one whose metrics were
@@ -519,6 +526,7 @@ def test_kept_metrics_of_a_given_run_only_for_an_equal_summary_key(change: str):
     from backlash_mpc.workflow.scenario import load_scenario
 
     sc = dataclasses.replace(load_scenario("wood-berry-cycle"), steps=300)
+    given = {"standard": simulate_scenario(sc, "standard")}
     other = {
         "tail_fraction": dataclasses.replace(sc, tail_fraction=0.5),
         "reversal_deadband": dataclasses.replace(sc, reversal_deadband=0.01),
@@ -528,17 +536,16 @@ def test_kept_metrics_of_a_given_run_only_for_an_equal_summary_key(change: str):
         "output_weight": dataclasses.replace(sc, settings=sc.settings.replace(output_weight=[1.0, 0.0])),
     }[change]
     assert summary_key(other) != summary_key(sc)
-    res = simulate_scenario(sc, "standard")
     kept: dict[Any, Any] = {}
-    first = run_scenario(sc, ["standard"], given={"standard": res}, given_metrics=kept).metrics["standard"]
-    got = run_scenario(other, ["standard"], given={"standard": res}, given_metrics=kept).metrics["standard"]
-    want = run_scenario(other, ["standard"], given={"standard": res}).metrics["standard"]
+    first = run_scenario(sc, ["standard"], given=given, given_metrics=kept).metrics["standard"]
+    got = run_scenario(other, ["standard"], given=given, given_metrics=kept).metrics["standard"]
+    want = run_scenario(other, ["standard"], given=given).metrics["standard"]
     assert json.dumps(got, sort_keys=True, default=str) == json.dumps(want, sort_keys=True, default=str)
     if change != "cycle_valves":  # (the same metrics on this run: the key still tells them apart)
         assert json.dumps(got, sort_keys=True, default=str) != json.dumps(first, sort_keys=True, default=str)
     before = json.dumps(first, sort_keys=True, default=str)
     for _ in range(2):  # a copy each time: the kept metrics are not changed through it
-        again = run_scenario(sc, ["standard"], given={"standard": res}, given_metrics=kept).metrics["standard"]
+        again = run_scenario(sc, ["standard"], given=given, given_metrics=kept).metrics["standard"]
         assert json.dumps(again, sort_keys=True, default=str) == before
         again["iae"]["xD"] = -1.0
 

@@ -7,7 +7,6 @@ and every error names its path in the file (``valves.backlash[1]``, ``plant.gain
 
 from __future__ import annotations
 
-import copy
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from importlib import resources
@@ -32,13 +31,13 @@ from .compensator_strategies import COMPENSATOR_STRATEGIES
 from .scenario_checks import (
     ScenarioError,
     _integer,
-    copy_data,
     _keys,
     _number,
     _str,
     _table,
     _text,
     _vector,
+    copy_data,
 )
 from .scenario_schema import IDENTIFY_SOURCES
 from .strategies import STRATEGIES
