@@ -404,11 +404,14 @@ def test_identify_fits_the_stiction_rule_for_the_hybrid() -> None:
     f_s = with_bands.strategy_options["hybrid"]["stiction_static_estimate"]
     f_d = with_bands.strategy_options["hybrid"]["stiction_dynamic_estimate"]
     assert record["reflux.stiction_static"] == f_s[0]
-    # planned slips clear the static band's whole interval
+    # planned slips clear the static band's whole interval, and at least a step of the
+    # valve-state estimate's grid
+    from backlash_mpc.control.valve_state import BREAKAWAY_MARGIN
+
     fit = _identified_estimates(scenario, recorded)
     hi = fit.intervals["stiction_static"][1]
     margin = with_bands.strategy_options["hybrid"]["slip_margin"]
-    assert margin[0] == pytest.approx(max(hi - f_s[0], 0.0)) and margin[0] > 0.0
+    assert margin[0] == pytest.approx(max(hi - f_s[0], BREAKAWAY_MARGIN * f_s[0], 0.0)) and margin[0] > 0.0
     # the steam valve has no stiction: its fit's interval of f_s reaches 0, so it is an
     # ordinary input for the hybrid (it would be a stick-slip valve of f̂_s > 0 otherwise)
     steam = _identified(scenario, recorded, "outputs", "stiction").estimates[1]
@@ -425,6 +428,24 @@ def test_identify_fits_the_stiction_rule_for_the_hybrid() -> None:
         data["controller"][key] = value
         assert _valve_state_given(dataclasses.replace(scenario, data=data), {})
         assert _valve_state_given(scenario, {key: value})
+
+
+def test_planned_slips_clear_more_than_a_narrow_interval_of_the_static_band() -> None:
+    """A stick-slip fit's slip margin is its static band's interval, but at least a step of the
+    estimate's grid of static bands: a fit 1.5 % low whose interval is ±0.06 % (the
+    ``stiction`` study's seed 8, ``f_s = 0.05``) would otherwise plan break-aways the valve does
+    not take. A wide interval still gives its upper end; intervals that overlap (the record
+    cannot tell the valve from backlash) and no interval give 0."""
+    from backlash_mpc.control.valve_state import BREAKAWAY_MARGIN
+    from backlash_mpc.workflow.runner import _slip_margin
+
+    assert 0.03 < BREAKAWAY_MARGIN < 0.1
+    narrow = _slip_margin(0.0492, (0.0490, 0.0495), (0.0248, 0.0257))
+    assert narrow == pytest.approx(BREAKAWAY_MARGIN * 0.0492)
+    assert 0.0492 + narrow > 0.05  # (the valve's f_s: the planned slip clears it)
+    assert _slip_margin(0.0492, (0.045, 0.06), (0.0, 0.001)) == pytest.approx(0.06 - 0.0492)
+    assert _slip_margin(0.0492, (0.0490, 0.0495), (0.047, 0.0492)) == 0.0
+    assert _slip_margin(0.0492, None, None) == 0.0
 
 
 def _identified_estimates(scenario: Any, recorded: Any) -> Any:

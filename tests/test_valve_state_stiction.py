@@ -57,6 +57,85 @@ def test_a_wrong_dynamic_band_is_found_and_the_position_follows_the_valve() -> N
     assert est.switches >= 1
 
 
+def test_the_state_correction_replays_the_estimates_own_past_positions() -> None:
+    """With ``follow_state``, the state of a model run on the positions handed on, plus every
+    correction, is at each sample the state run on the current pair's own positions (the
+    stiction rule with it over all the commands so far): where the estimate changed its mind
+    about past samples, the correction rewrites them. Without the corrections it is not."""
+    commands = square_waves(300, 3)
+    est = ValveStateEstimator(
+        PLANT,
+        [0.0, 0.0],
+        [-1, -1],
+        [1, 1],
+        stiction_static_estimate=[0.9 * F_S, 0.0],
+        stiction_dynamic_estimate=[F_D_WRONG, 0.0],
+    )
+    A, B = PLANT.A, PLANT.B
+    est.follow_state(A, B)
+    replays: dict[tuple[float, float], list[np.ndarray]] = {}
+
+    def replayed(pair: tuple[float, float], k: int) -> np.ndarray:
+        """The state after ``k + 1`` commands, the sticky valve run by the rule with ``pair``."""
+        if pair not in replays:
+            xs, z, v = [], np.zeros(PLANT.n_states), 0.0
+            for c in commands:
+                v = stiction_rule(v, float(c[0]), *pair)
+                z = A @ z + B @ np.array([v, c[1]])
+                xs.append(z)
+            replays[pair] = xs
+        return replays[pair][k]
+
+    valve = sticky_valve()
+    x = np.zeros(PLANT.n_states)
+    est.reset(valve.reset(), PLANT.C @ x)
+    handed, plain = np.zeros(PLANT.n_states), np.zeros(PLANT.n_states)
+    v_hat = np.zeros(2)
+    worst_handed = worst_plain = 0.0
+    for k, c in enumerate(commands):
+        x = A @ x + B @ valve.step(c)
+        handed, plain = A @ handed + B @ v_hat, A @ plain + B @ v_hat
+        v_new = est.update(c, PLANT.C @ x)
+        assert est.state_correction is not None
+        handed += est.state_correction + B @ (v_new - v_hat)  # (as the controller takes v(k−1))
+        plain += B @ (v_new - v_hat)
+        v_hat = v_new
+        assert est.stiction_static is not None and est.stiction_dynamic is not None
+        truth = replayed((float(est.stiction_static[0]), float(est.stiction_dynamic[0])), k)
+        worst_handed = max(worst_handed, float(np.max(np.abs(handed - truth))))
+        worst_plain = max(worst_plain, float(np.max(np.abs(plain - truth))))
+    assert est.switches >= 1 and len(replays) >= 2
+    assert worst_handed < 1e-9
+    assert worst_plain > 1e-3
+    with pytest.raises(ValidationError, match="B"):
+        est.follow_state(A, B[:, :1])
+
+
+def test_the_estimating_hybrid_corrects_its_model_on_sticky_valves_only() -> None:
+    """``EstimatedValveState`` has the estimator follow the hybrid's internal model with the
+    stiction rule (its DMC model runs open loop on the positions); the backlash path does not
+    (its numbers are those its study measured)."""
+    sticky = HybridMPC(PLANT, MPCSettings(), valve=sticky_valve(), measured_position=True)
+    est = ValveStateEstimator(
+        PLANT,
+        [0.0, 0.0],
+        [-1, -1],
+        [1, 1],
+        stiction_static_estimate=[F_S, 0.0],
+        stiction_dynamic_estimate=[0.0, 0.0],
+    )
+    EstimatedValveState(sticky, est)
+    assert est.state_correction is not None
+    response = sticky.position_response
+    assert response is not None and response[0].shape == (sticky._n, sticky._n)
+    play = HybridMPC(PLANT, MPCSettings(), valve=Valve([D_TRUE, 0.0], -1, 1), measured_position=True)
+    backlash = ValveStateEstimator(PLANT, [D_TRUE, 0.0], [-1, -1], [1, 1])
+    EstimatedValveState(play, backlash)
+    assert backlash.state_correction is None
+    with pytest.raises(ValidationError, match="correction"):
+        sticky.correct_state(np.zeros(sticky._n + 1))
+
+
 def sticky_loop(valve_state: str) -> tuple[float, float, dict]:
     """The hybrid on the sticky valve, told f̂_d = 0.02: mean |planned − actual position| of the
     sticky valve over the run, the IAE, and what the estimate did."""

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from .._validation import FloatArray
+from .._validation import FloatArray, as_vector
 from ..errors import ValidationError, ValidationTypeError
 from ..plant.models import LinearModel
 from ..plant.valves import Valve
@@ -249,6 +249,39 @@ class HybridMPC(MPC):
         self._x[:] = x
         self._theta[self._sl_u] = u
         self._fast_for = None  # the compiled step is set up again at the next step
+
+    @property
+    def position_response(self) -> tuple[FloatArray, FloatArray] | None:
+        """``(A, B)`` of the internal model the valve positions drive (``x̂⁺ = A x̂ + B v``), for
+        :meth:`correct_state`; None where the estimator corrects ``x̂`` from the outputs itself
+        (a Kalman filter: only the DMC bias runs the model open loop on the positions).
+
+        Returns
+        -------
+        (ndarray, ndarray) or None
+        """
+        if self.estimator.corrects:
+            return None
+        return self._A.copy(), self._B.copy()
+
+    def correct_state(self, correction: Any) -> None:
+        """Add ``correction`` to the internal model's state ``x̂``: the response to positions
+        that have since been found to be other than it was told
+        (:class:`~.valve_state.EstimatedValveState`, with
+        :meth:`~.valve_state.ValveStateEstimator.follow_state` on :attr:`position_response`).
+
+        Parameters
+        ----------
+        correction : array_like, shape (n,)
+            The state's correction (``n``: the internal model's states).
+
+        Raises
+        ------
+        ValidationError
+            A correction of the wrong length or not finite.
+        """
+        dx = as_vector("correction", correction, self._n)
+        self._x += dx
 
     @property
     def blocked_moves(self) -> FloatArray:

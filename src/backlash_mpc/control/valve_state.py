@@ -40,7 +40,11 @@ switches only when the current pair's accumulated error is twice the best's (the
 five times larger, so noise alone makes some pair look 10 % better far more often, and each
 switch changes the controller's plan).
 :class:`EstimatedValveState` hands a new pair to the controller
-(``HybridMPC.set_stiction_estimates``), which then plans with it.
+(``HybridMPC.set_stiction_estimates``), which then plans with it, and corrects the controller's
+internal model for the positions the new pair says the valve had in the past
+(:meth:`ValveStateEstimator.follow_state`): the hybrid's model runs open loop on the positions
+it is handed, so a break-away it was told of and that did not happen stays in its state as a
+response the plant never gave, which the output bias then reads as a disturbance that stays.
 """
 
 from __future__ import annotations
@@ -66,6 +70,10 @@ _GRID_SPAN = (0.1, 6.0)  # the candidate bands, as multiples of the initial d̂
 _STATIC_POINTS = 25
 _STATIC_SPAN = (0.5, 2.0)  # a sticky valve's candidate static bands, as multiples of f̂_s
 _DYNAMIC_RATIOS = np.linspace(0.0, 1.0, 11)  # its candidate f_d / f_s
+#: One step of the static bands' grid, relative (about 5.9 %): the least a failed break-away
+#: moves the estimate of ``f_s`` up by, and the least margin a planned slip of a stick-slip
+#: valve with identified bands clears ``f̂_s`` by (``workflow.runner``).
+BREAKAWAY_MARGIN = float((_STATIC_SPAN[1] / _STATIC_SPAN[0]) ** (1 / (_STATIC_POINTS - 1)) - 1)
 _STICKY_MARGIN = 1.0  # a sticky valve's: its bank is five times the size, so noise alone finds more
 _SWITCH_MARGIN = 0.1  # switch only when the current hypothesis' error is 10 % above the best
 _DISTURBANCE_Q = 1.0  # random-walk variance of the model's disturbance channels (per noise variance)
@@ -184,6 +192,10 @@ class ValveStateEstimator:
         The current position estimate ``v(k−1)``.
     switches : int
         How often the band estimate has changed since :meth:`reset`.
+    state_correction : ndarray or None
+        After :meth:`follow_state`: what the last :meth:`update` adds to the state of that
+        model driven by the positions handed on, so that it is the state driven by the
+        current estimate's own past positions (nonzero only when the estimate changed).
 
     Raises
     ------
@@ -283,6 +295,44 @@ class ValveStateEstimator:
         self.stiction_dynamic: FloatArray | None = None
         self.position: FloatArray = np.zeros(m)
         self.switches = 0
+        self._state_map: tuple[FloatArray, FloatArray] | None = None
+        self.state_correction: FloatArray | None = None
+
+    def follow_state(self, A: Any, B: Any) -> None:
+        """Keep, per hypothesis, how the state of the model ``x⁺ = A x + B v`` driven by its own
+        past positions differs from the one driven by the positions handed on; :meth:`update`
+        then gives the difference of the estimate it hands on as :attr:`state_correction`.
+
+        A controller whose internal model runs on the positions it is handed (the hybrid MPC
+        with the DMC bias) has that model's state wrong by the response to the positions it
+        was told while the estimate was another: a failed break-away it believed, say. The
+        output bias then takes the wrong response's opposite as a disturbance that stays,
+        and the plan waits for a transient that is not there. Added to its state when the
+        estimate changes, the correction makes the state the one the new estimate's history
+        gives (exactly, the model being linear).
+
+        Parameters
+        ----------
+        A : array_like, shape (n, n)
+            The model's state matrix.
+        B : array_like, shape (n, m)
+            Its input matrix (the valves' positions).
+
+        Raises
+        ------
+        ValidationError
+            Matrices of the wrong shape.
+        """
+        a = np.asarray(A, dtype=float)
+        b = np.asarray(B, dtype=float)
+        n = a.shape[0] if a.ndim == 2 else -1
+        if a.shape != (n, n):
+            raise ValidationError("A", "a square matrix", f"<shape {a.shape}>")
+        if b.shape != (n, self.model.n_inputs):
+            raise ValidationError("B", f"shape ({n}, {self.model.n_inputs})", f"<shape {b.shape}>")
+        self._state_map = (a, b)
+        self._D = np.zeros((self._owner.size, n))
+        self.state_correction = np.zeros(n)
 
     @property
     def hypotheses(self) -> int:
@@ -320,6 +370,9 @@ class ValveStateEstimator:
             self.stiction_static, self.stiction_dynamic = (b.copy() for b in self.stiction_initial)
         self.position = v0.copy()
         self.switches = 0
+        if self._state_map is not None:
+            self._D = np.zeros((H, self._state_map[0].shape[0]))
+            self.state_correction = np.zeros(self._D.shape[1])
 
     def _initial_row(self, j: int, rows: Any) -> int:
         """Valve ``j``'s hypothesis with the initial band (or pair of bands)."""
@@ -348,6 +401,12 @@ class ValveStateEstimator:
         c = np.asarray(command, dtype=float)
         y = np.asarray(outputs, dtype=float)
         if not (np.all(np.isfinite(c)) and np.all(np.isfinite(y))):
+            if self._state_map is not None:  # (the model runs on, every position held)
+                A, B = self._state_map
+                own = self._owner
+                held = (self._V[self._rows, own] - self.position[own])[:, None] * B[:, own].T
+                self._D = self._D @ A.T + held
+                self.state_correction = np.zeros(A.shape[0])
             return self.position.copy()  # a lost sample: keep the estimate, learn nothing
         own, rows = self._owner, self._rows
         V = np.tile(c, (own.size, 1))  # valves without a band follow their command
@@ -389,6 +448,15 @@ class ValveStateEstimator:
                 self.backlash[j] = self._band[cur]
             position[j] = V[cur, j]
         self.position = position
+        if self._state_map is not None:  # each hypothesis' past positions against those handed on
+            A, B = self._state_map
+            D = self._D @ A.T + (V[rows, own] - position[own])[:, None] * B[:, own].T
+            correction = np.zeros(A.shape[0])
+            for j, idx in self._rows_of.items():
+                here = D[self._current[j]].copy()  # (0 but where the estimate changed)
+                correction += here
+                D[idx] -= here
+            self._D, self.state_correction = D, correction
         return position.copy()
 
 
@@ -421,7 +489,11 @@ class EstimatedValveState:
     into ``v̂(k−1)`` and a band estimate, and the wrapped controller (one that reads
     positions, e.g. ``HybridMPC(..., measured_position=True)``) is stepped with them as if a
     positioner had measured them. Positions in the measurement are ignored: this is for
-    valves without a positioner.
+    valves without a positioner. With stiction estimates the controller plans with the
+    estimate's bands, and a controller with ``position_response`` (the hybrid MPC with the
+    DMC bias) has its internal model's state corrected whenever the estimate changes its
+    mind about past positions (:meth:`ValveStateEstimator.follow_state`); on backlash valves
+    the state is left as the controller keeps it.
 
     Parameters
     ----------
@@ -484,6 +556,12 @@ class EstimatedValveState:
             own if estimator.stiction_initial is not None else None
         )
         self._bands = self._bands_initial
+        # with the stiction rule, a controller whose model runs open loop on the positions: its
+        # state follows the estimate (the backlash path is left as its study measured it)
+        response = getattr(controller, "position_response", None)
+        self._corrects_state = self._bands is not None and response is not None
+        if self._bands is not None and response is not None:
+            estimator.follow_state(response[0], response[1])
         self.n_inputs = controller.n_inputs
         self.n_outputs = controller.n_outputs
         self.band_history: list[FloatArray] = []
@@ -537,6 +615,9 @@ class EstimatedValveState:
         static, dynamic = self.estimator.stiction_static, self.estimator.stiction_dynamic
         if static is not None and dynamic is not None:  # the plan's bands follow the estimate
             self._plan_with(static, dynamic)
+        correction = self.estimator.state_correction
+        if self._corrects_state and correction is not None and np.any(correction):
+            self.controller.correct_state(correction)  # (the past positions the estimate now gives)
         disturbances = getattr(measurement, "measured_disturbances", None)
         result = self.controller.step(Measurement(y, position, disturbances), setpoint)
         self._last = np.asarray(result.command, dtype=float).copy()

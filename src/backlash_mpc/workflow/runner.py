@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from ..control.valve_state import BREAKAWAY_MARGIN
 from ..errors import BacklashMPCError, ValidationError, ValidationTypeError
 from ..plant.plant import Plant
 from ..sim import metrics as mt
@@ -525,17 +526,22 @@ def _identified(scenario: Scenario, result: SimulationResult, source: str, valve
 
 def _slip_margin(f_s: float, static: Any, dynamic: Any) -> float:
     """How far past ``f̂_s`` the hybrid's planned slips go, from the fit's 95 % intervals of the
-    bands: to the static band's upper end, so that a valve whose ``f_s`` the fit put too low
-    still breaks away where the plan says (else it sticks, and the tracked position parts
-    from the valve's by a whole slip). Where the intervals overlap the record cannot tell the
-    valve from a backlash one, which moves as soon as the command passes its band, and a
-    missed break-away costs at most the bands' difference: 0 there (the built-in margin), and
-    0 without an interval."""
+    bands: to the static band's upper end, and at least one step of the valve-state
+    estimate's grid of static bands (:data:`~..control.valve_state.BREAKAWAY_MARGIN` of
+    ``f̂_s``), so that a valve whose ``f_s`` the fit put too low still breaks away where the
+    plan says (else it sticks, and the position the hybrid plans from parts from the valve's
+    by a whole slip until the outputs show it). The interval alone is not enough: it is the
+    fit's curvature, and the record bounds ``f_s`` only between the widest gap the valve
+    stuck at and the narrowest it slipped at, which the fit's path can miss by more (a fit
+    1.5 % low with an interval of ±0.06 % on the ``stiction`` study's seed 8). Where the
+    intervals overlap the record cannot tell the valve from a backlash one, which moves as
+    soon as the command passes its band, and a missed break-away costs at most the bands'
+    difference: 0 there (the built-in margin), and 0 without an interval."""
     if static is None or not np.isfinite(static[1]):
         return 0.0
     if dynamic is not None and dynamic[1] >= static[0]:
         return 0.0
-    return max(float(static[1]) - f_s, 0.0)
+    return max(float(static[1]) - f_s, BREAKAWAY_MARGIN * f_s, 0.0)
 
 
 def _valve_state_given(scenario: Scenario, own: dict[str, Any]) -> bool:

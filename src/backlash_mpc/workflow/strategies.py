@@ -467,7 +467,8 @@ def build_hybrid(
     slip_margin : float or array_like, shape (m,), optional
         With the stiction rule, how far past ``f̂_s`` a planned slip's command goes (the
         static band's uncertainty; ``HybridMPC``). With ``strategies.identify`` the fit's
-        interval gives it: its upper end less ``f̂_s``.
+        interval gives it: its upper end less ``f̂_s``, and at least one step of the valve-state
+        estimate's grid of static bands (about 5.9 % of ``f̂_s``) on a stick-slip fit.
 
     Returns
     -------
