@@ -221,8 +221,10 @@ class RebuildAt:
 @pytest.mark.parametrize("hold", [3.0, 0.0])
 def test_a_rebuild_with_the_same_bands_leaves_the_loop_as_it_was(hold: float) -> None:
     """The rebuild keeps every state the loop depends on (the internal model, the valve, the
-    disturbance estimate, the noise hold's sums): with the same bands the commands are those of
-    the loop without it (to rounding), on the numpy path (the hold) and the compiled one."""
+    disturbance estimate): with the same bands the commands are those of the loop without it
+    (to rounding), on the numpy path (the hold) and the compiled one. (The noise hold starts
+    again at the rebuild; here, with the valve at rest while it estimates the noise, that
+    changes no command.)"""
     from backlash_mpc import simulate
 
     settings = MPCSettings(prediction_horizon=20, control_horizon=2, move_weight=0.3, irv_weight=0.0)

@@ -222,9 +222,11 @@ class HybridMPC(MPC):
     def set_stiction_estimates(self, stiction_static: Any, stiction_dynamic: Any) -> None:
         """Plan with new bands ``f̂_s, f̂_d`` from the next step on (an estimate from the
         outputs, :class:`~.valve_state.EstimatedValveState`), keeping the controller's state: the
-        internal model, the positions and commands, the disturbance estimate and the noise
-        hold's statistics. The problem is built again for the new bands (the move limit
-        raised from the case's for them); the horizons stay those chosen at construction.
+        internal model, the positions and commands and the disturbance estimate. The problem is
+        built again for the new bands (the move limit raised from the case's for them); the
+        horizons stay those chosen at construction. The noise hold starts again with it: it
+        holds the valves until it has estimated the noise anew (about five samples; keeping it was
+        measured worse on the ``stiction`` study's seeds, ``docs/findings/studies.md``).
 
         Parameters
         ----------
