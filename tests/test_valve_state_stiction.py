@@ -23,13 +23,9 @@ def sticky_valve() -> Valve:
     return Valve([0.0, 0.0], -1, 1, stiction_static=[F_S, 0.0], stiction_dynamic=[0.0, 0.0])
 
 
-def test_a_wrong_dynamic_band_is_found_and_the_position_follows_the_valve() -> None:
-    """Told f̂_d = 0.02 (and f̂_s 10 % low) on a pure stick-slip valve: the tracked path (the
-    rule with the estimates on the commands) is f̂_d off after every slip to the end; the
-    estimate finds f_d = 0 and its position is the valve's (but where a command's gap lands
-    between two candidate static bands, for that sample)."""
-    commands = square_waves(300, 3)
-    est = ValveStateEstimator(
+def misled_estimator() -> ValveStateEstimator:
+    """The estimator told f̂_s 10 % low and f̂_d = 0.02 on the first valve (the second is smooth)."""
+    return ValveStateEstimator(
         PLANT,
         [0.0, 0.0],
         [-1, -1],
@@ -37,6 +33,15 @@ def test_a_wrong_dynamic_band_is_found_and_the_position_follows_the_valve() -> N
         stiction_static_estimate=[0.9 * F_S, 0.0],
         stiction_dynamic_estimate=[F_D_WRONG, 0.0],
     )
+
+
+def test_a_wrong_dynamic_band_is_found_and_the_position_follows_the_valve() -> None:
+    """Told f̂_d = 0.02 (and f̂_s 10 % low) on a pure stick-slip valve: the tracked path (the
+    rule with the estimates on the commands) is f̂_d off after every slip to the end; the
+    estimate finds f_d = 0 and its position is the valve's (but where a command's gap lands
+    between two candidate static bands, for that sample)."""
+    commands = square_waves(300, 3)
+    est = misled_estimator()
     errors = run_open_loop(sticky_valve(), est, commands)
     valve = sticky_valve()
     valve.reset()
@@ -63,14 +68,7 @@ def test_the_state_correction_replays_the_estimates_own_past_positions() -> None
     stiction rule with it over all the commands so far): where the estimate changed its mind
     about past samples, the correction rewrites them. Without the corrections it is not."""
     commands = square_waves(300, 3)
-    est = ValveStateEstimator(
-        PLANT,
-        [0.0, 0.0],
-        [-1, -1],
-        [1, 1],
-        stiction_static_estimate=[0.9 * F_S, 0.0],
-        stiction_dynamic_estimate=[F_D_WRONG, 0.0],
-    )
+    est = misled_estimator()
     A, B = PLANT.A, PLANT.B
     est.follow_state(A, B)
     replays: dict[tuple[float, float], list[np.ndarray]] = {}
