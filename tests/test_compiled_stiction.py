@@ -73,8 +73,13 @@ def test_closed_loop_on_the_sticky_column_is_the_numpy_paths(ratio: float) -> No
     runs = []
     counter = None
     for compiled in (True, False):
-        valve = Valve(0.0, sc.command_min, sc.command_max, stiction_static=[0.03, 0.0],
-                      stiction_dynamic=[0.03 * ratio, 0.0])
+        valve = Valve(
+            0.0,
+            sc.command_min,
+            sc.command_max,
+            stiction_static=[0.03, 0.0],
+            stiction_dynamic=[0.03 * ratio, 0.0],
+        )
         # (the noise hold, the strategy's default on a sticky valve, has no kernel: off here)
         ctrl = build_strategy("hybrid", Plant(model, valve), sc.settings, noise_hold=0.0).controller
         assert ctrl.stiction

@@ -214,4 +214,3 @@ def test_the_static_band_has_the_threshold_parameters_bound_the_others_chi_squar
     assert fd_lo < 1.0 < fd_hi < 1.25  # the first only
     plain = _summarise("v", "m", "stiction", bank, profile, thr, positions, 4, top=10.0)
     assert (plain.intervals["stiction_static"] or (0.0, 9.0))[1] < 2.5
-
