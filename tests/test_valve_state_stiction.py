@@ -285,7 +285,8 @@ def test_the_backlash_estimate_is_unchanged() -> None:
 
 def test_the_seeds_benchmark_runs_the_study_on_the_seeds_asked() -> None:
     """``benchmarks/stiction_seeds.py``: the shipped study's 9 points on the seeds given, in
-    stretches of consecutive seeds, ideal and hybrid only, the valve state as asked."""
+    stretches of consecutive seeds, ideal and hybrid only, the valve state and the bands'
+    source as asked."""
     import importlib.util
     from pathlib import Path
 
@@ -300,3 +301,5 @@ def test_the_seeds_benchmark_runs_the_study_on_the_seeds_asked() -> None:
     assert study.strategies == ("ideal", "hybrid")
     assert study.runs[0].data["strategies"]["hybrid"]["valve_state"] == "tracked"
     assert "valve_state" not in bench.study_for(4, 1, None).runs[0].data["strategies"].get("hybrid", {})
+    assert study.runs[0].data["strategies"]["identify"] == "outputs"  # (the study's own)
+    assert bench.study_for(2, 1, None, "none").runs[0].data["strategies"]["identify"] == "none"
