@@ -330,7 +330,7 @@ class ValveStateEstimator:
             raise ValidationError("A", "a square matrix", f"<shape {a.shape}>")
         if b.shape != (n, self.model.n_inputs):
             raise ValidationError("B", f"shape ({n}, {self.model.n_inputs})", f"<shape {b.shape}>")
-        self._state_map = (a, b)
+        self._state_map = (a, b[:, self._owner].T.copy())  # (B's column of each hypothesis' valve)
         self._D = np.zeros((self._owner.size, n))
         self.state_correction = np.zeros(n)
 
@@ -402,11 +402,8 @@ class ValveStateEstimator:
         y = np.asarray(outputs, dtype=float)
         if not (np.all(np.isfinite(c)) and np.all(np.isfinite(y))):
             if self._state_map is not None:  # (the model runs on, every position held)
-                A, B = self._state_map
-                own = self._owner
-                held = (self._V[self._rows, own] - self.position[own])[:, None] * B[:, own].T
-                self._D = self._D @ A.T + held
-                self.state_correction = np.zeros(A.shape[0])
+                self._D = self._offsets_on(self._V, self._state_map)
+                self.state_correction = np.zeros(self._D.shape[1])
             return self.position.copy()  # a lost sample: keep the estimate, learn nothing
         own, rows = self._owner, self._rows
         V = np.tile(c, (own.size, 1))  # valves without a band follow their command
@@ -449,15 +446,22 @@ class ValveStateEstimator:
             position[j] = V[cur, j]
         self.position = position
         if self._state_map is not None:  # each hypothesis' past positions against those handed on
-            A, B = self._state_map
-            D = self._D @ A.T + (V[rows, own] - position[own])[:, None] * B[:, own].T
-            correction = np.zeros(A.shape[0])
+            D = self._offsets_on(V, self._state_map)
+            correction = np.zeros(D.shape[1])
             for j, idx in self._rows_of.items():
                 here = D[self._current[j]].copy()  # (0 but where the estimate changed)
                 correction += here
                 D[idx] -= here
             self._D, self.state_correction = D, correction
         return position.copy()
+
+    def _offsets_on(self, V: FloatArray, state_map: tuple[FloatArray, FloatArray]) -> FloatArray:
+        """:meth:`follow_state`'s offsets one sample on: each hypothesis' state offset moved by
+        the model and driven by its valve's position in ``V`` against the one handed on
+        (:attr:`position`)."""
+        A, B_own = state_map
+        own = self._owner
+        return self._D @ A.T + (V[self._rows, own] - self.position[own])[:, None] * B_own
 
 
 def _stiction_pair(static: Any, dynamic: Any, m: int) -> tuple[FloatArray | None, FloatArray | None]:
