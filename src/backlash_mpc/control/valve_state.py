@@ -440,9 +440,7 @@ class ValveStateEstimator:
                 self.switches += int(changed)
             if self._sticky[j] and self.stiction_static is not None and self.stiction_dynamic is not None:
                 self.stiction_static[j], self.stiction_dynamic[j] = self._band[cur], self._dynamic[cur]
-                self.backlash[j] = (self._band[cur] + self._dynamic[cur]) / 2
-            else:
-                self.backlash[j] = self._band[cur]
+            self.backlash[j] = (self._band[cur] + self._dynamic[cur]) / 2  # (f_s = f_d = d: a backlash valve)
             position[j] = V[cur, j]
         self.position = position
         if self._state_map is not None:  # each hypothesis' past positions against those handed on
