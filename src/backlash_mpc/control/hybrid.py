@@ -246,10 +246,8 @@ class HybridMPC(MPC):
             )
         play.set_bands(stiction_static, stiction_dynamic)
         x, u = self._x.copy(), self._u
-        self._set_up_problem()  # (a new θ: the state is put back into it below)
-        self._x = self._theta[self._sl_x]
-        self._x[:] = x
-        self._theta[self._sl_u] = u
+        self._set_up_problem()  # (a new θ: the state is put back into it)
+        self._state_into_theta(x, u)
         self._fast_for = None  # the compiled step is set up again at the next step
 
     @property

@@ -379,14 +379,18 @@ class MPC(CompiledStep):
         if np.any(self._u != 0):  # the plant states at rest under u0 (held states at 0)
             ps = self._plant_states
             x[ps] = rest_state(self._A[np.ix_(ps, ps)], self._B[ps], self._u)
-        # the state x̂ and u live in θ, where each step's product reads them
-        self._x = self._theta[self._sl_x]
-        self._x[:] = x
+        self._state_into_theta(x, self._u)
         self.estimator.reset()
-        self._theta[self._sl_u] = self._u
         self._u.flags.writeable = False
         self._k = 0
         self._sud = self._vm.reset(self)  # the valve state the compiled kernel holds
+
+    def _state_into_theta(self, x: FloatArray, u: FloatArray) -> None:
+        """The state ``x̂`` and ``u`` put into θ, where each step's product reads them (``x̂``
+        then a view of θ, which the steps update in place)."""
+        self._x = self._theta[self._sl_x]
+        self._x[:] = x
+        self._theta[self._sl_u] = u
 
     @property
     def last_command(self) -> FloatArray:
