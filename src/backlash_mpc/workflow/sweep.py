@@ -138,9 +138,9 @@ def _ideal_run(data: Mapping[str, Any], shared: dict[Any, Any]) -> Any:
 def run_task(spec: Mapping[str, Any]) -> list[dict[str, Any]]:
     """Run every strategy of one run's scenario; returns one flat row per strategy.
 
-    ``spec`` holds ``run_id`` and ``data`` (the scenario dict). The ``ideal`` strategy runs
-    on the scenario's :func:`ideal_view` (the same loop), taken from a run before it in its
-    group where :func:`run_group` runs it.
+    ``spec`` holds ``run_id`` and ``data`` (the scenario dict). Within a group
+    (:func:`sharing_ideal`, as :func:`run_group` runs it) the ``ideal`` strategy runs on the
+    scenario's :func:`ideal_view` (the same loop), taken from a run before it in the group.
 
     Parameters
     ----------
@@ -171,10 +171,8 @@ def run_task(spec: Mapping[str, Any]) -> list[dict[str, Any]]:
     scenario = scenario_from_dict(spec["data"])
     given = {}
     kept = None
-    if "ideal" in scenario.strategies:
-        shared = _shared_ideal.get()
-        if shared is None:
-            shared = {}
+    shared = _shared_ideal.get()
+    if shared is not None and "ideal" in scenario.strategies:  # (alone: nothing to share it with)
         ideal = _ideal_run(spec["data"], shared)
         if ideal is not None:
             given["ideal"] = ideal
