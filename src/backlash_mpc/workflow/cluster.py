@@ -296,8 +296,8 @@ def run_on_dask(
     """
     from distributed import as_completed
 
-    by_key = {f"backlash-run-{g[0].run_id}": g for g in groups}
-    queue = iter(groups)
+    by_key = {f"backlash-run-{g[0].run_id}": g for g in groups}  # (a group's task key: its first run's)
+    queue = iter(by_key.items())
 
     def submit(count: int) -> list[Any]:
         # One client.map per batch: one graph update for the scheduler instead of one per group.
@@ -307,8 +307,8 @@ def run_on_dask(
         return list(
             client.map(
                 task,
-                [{"runs": [{"run_id": r.run_id, "data": r.data} for r in g]} for g in batch],
-                key=[f"backlash-run-{g[0].run_id}" for g in batch],
+                [{"runs": [{"run_id": r.run_id, "data": r.data} for r in g]} for _, g in batch],
+                key=[k for k, _ in batch],
             )
         )
 
