@@ -66,16 +66,13 @@ IDEAL_DROPS = ("backlash", "stiction_static", "stiction_dynamic")
 #: The most runs one task holds (runs that share their ideal loop go in one task).
 MAX_GROUP = 8
 
-# The ideal loops run so far in this task's group (by ideal_view's run id): set by run_group
-# (and the serial sweep) around a group, read by run_task; None outside a group. A context
-# variable, not a module global: a worker with several threads runs several groups at once.
-_shared_ideal: contextvars.ContextVar[dict[Any, Any] | None] = contextvars.ContextVar(
+# The ideal loops run so far in this task's group (by ideal_view's run id) and their metrics
+# kept by run_scenario (``given_metrics``): set by run_group (and the serial sweep) around a
+# group, read by run_task; None outside a group. A context variable, not a module global: a
+# worker with several threads runs several groups at once.
+_shared_ideal: contextvars.ContextVar[tuple[dict[str, Any], dict[Any, Any]] | None] = contextvars.ContextVar(
     "backlash_mpc_shared_ideal", default=None
 )
-
-# The key, in a group's shared dict, of the ideal loops' metrics kept by run_scenario
-# (``given_metrics``): not a string, so never an ideal view's run id.
-_METRICS = ("metrics",)
 
 
 def ideal_view(data: Mapping[str, Any]) -> dict[str, Any] | None:
@@ -119,7 +116,7 @@ def _ideal_key(data: Mapping[str, Any]) -> str | None:
     return None if view is None else run_id(view)
 
 
-def _ideal_run(data: Mapping[str, Any], shared: dict[Any, Any]) -> Any:
+def _ideal_run(data: Mapping[str, Any], shared: dict[str, Any]) -> Any:
     """The ideal loop run on the scenario's :func:`ideal_view` (once per view in ``shared``);
     None where the view is not a valid scenario (the run then runs its own)."""
     view = ideal_view(data)
@@ -173,10 +170,10 @@ def run_task(spec: Mapping[str, Any]) -> list[dict[str, Any]]:
     kept = None
     shared = _shared_ideal.get()
     if shared is not None and "ideal" in scenario.strategies:  # (alone: nothing to share it with)
-        ideal = _ideal_run(spec["data"], shared)
+        loops, kept = shared  # (the ideal's metrics kept too, for the runs whose scenarios agree)
+        ideal = _ideal_run(spec["data"], loops)
         if ideal is not None:
             given["ideal"] = ideal
-            kept = shared.setdefault(_METRICS, {})  # (its metrics too, where the scenarios agree)
     run = run_scenario(scenario, given=given, given_metrics=kept)
     rows = []
     for name, me in run.metrics.items():
@@ -199,7 +196,7 @@ def sharing_ideal() -> Iterator[None]:
     >>> with sharing_ideal():
     ...     pass
     """
-    token = _shared_ideal.set({})
+    token = _shared_ideal.set(({}, {}))
     try:
         yield
     finally:
