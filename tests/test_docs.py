@@ -71,8 +71,33 @@ def test_shipped_experiment_results_are_what_reproduce_gives(tmp_path):
     fresh = (tmp_path / "rep" / "report.md").read_text(encoding="utf-8")
     committed = (ROOT / "docs" / "results" / "report.md").read_text(encoding="utf-8")
     rendered = _results_pages().experiments_table()
-    assert _summary_rows(committed) == _summary_rows(fresh)
-    assert _summary_rows(rendered) == _summary_rows(fresh)
+    _rows_agree(_summary_rows(committed), _summary_rows(fresh))
+    _rows_agree(_summary_rows(rendered), _summary_rows(fresh))
+
+
+def _reversals(cell: str) -> dict[str, int] | None:
+    """A cell of valve reversal counts, ``"u2: 26"`` or ``"reflux: 3, steam: 0"``, as a dict
+    (None for any other cell)."""
+    parts = [p.split(": ") for p in cell.split(", ")]
+    if not all(len(p) == 2 and p[1].isdigit() for p in parts):
+        return None
+    return {name: int(count) for name, count in parts}
+
+
+def _rows_agree(shipped: list[list[str]], fresh: list[list[str]]) -> None:
+    """The same rows, cell for cell, but a valve's reversal count may differ by one: a
+    reversal decided by a move at the detector's dead band flips with the last bits of the
+    arithmetic, which OpenBLAS's kernels (chosen by the CPU) change from one machine to
+    another (Shell E2's two-move compensator: 26 on one machine, 27 on another)."""
+    assert len(shipped) == len(fresh)
+    for a, b in zip(shipped, fresh, strict=True):
+        assert len(a) == len(b), (a, b)
+        for x, y in zip(a, b, strict=True):
+            ra, rb = _reversals(x), _reversals(y)
+            if ra is not None and rb is not None and ra.keys() == rb.keys():
+                assert all(abs(ra[k] - rb[k]) <= 1 for k in ra), (a, b)
+            else:
+                assert x == y, (a, b)
 
 
 def test_readme_is_a_short_front_door():

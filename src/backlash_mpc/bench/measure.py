@@ -30,7 +30,10 @@ from .instances import (
 
 #: Objectives agree when |J_a − J_b| ≤ REL_TOL · max(|J_a|, |J_b|, OBJ_FLOOR).
 REL_TOL = 1e-6
-OBJ_FLOOR = 1e-6  # costs below this (the loop at rest) are compared absolutely, to 1e-12
+# costs below this (the loop at rest) are compared absolutely, to REL_TOL · OBJ_FLOOR = 1e-9:
+# the feasibility tolerance every external solver is given (TOL); SCIP, whose cost is an
+# epigraph variable over ½ zᵀHz, may leave its point's cost that far above a zero optimum
+OBJ_FLOOR = 1e-3
 
 
 def rel_diff(a: float, b: float) -> float:
@@ -48,8 +51,8 @@ def rel_diff(a: float, b: float) -> float:
 
     Examples
     --------
-    >>> rel_diff(2.0, 2.000002) <= REL_TOL, rel_diff(0.0, 1e-9)  # near 0: against the floor
-    (True, 0.001)
+    >>> rel_diff(2.0, 2.000002) <= REL_TOL, rel_diff(0.0, 2e-9) <= REL_TOL  # near 0: 1e-9 absolute
+    (True, False)
     """
     return abs(a - b) / max(abs(a), abs(b), OBJ_FLOOR)
 
