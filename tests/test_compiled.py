@@ -336,3 +336,25 @@ def test_a_result_from_a_writable_out_is_read_only_too(flag: int) -> None:
     assert res is not None and res.success
     assert not (res.command.flags.writeable or res.intended.flags.writeable or res.moves.flags.writeable)
     assert not (mpc._c.flags.writeable or mpc._u.flags.writeable)
+
+
+def test_a_strided_or_read_only_measurement_compiles_nothing_new() -> None:
+    """The step calls the entry's one compiled signature (y and r float64 vectors of any
+    strides, read-only or not) without numba's dispatcher: a measurement or setpoint that is
+    a strided or read-only view steps as its contiguous copy and adds no signature."""
+    from backlash_mpc.fast import kernel
+
+    sc = load_scenario("wood-berry-e3")
+    make = lambda: MIQPMPC(sc.model(), sc.settings, backlash_estimate=sc.backlash)  # noqa: E731
+    views, native = make(), make()
+    views.step(np.zeros(2))
+    before = list(kernel.kernel_entry.signatures)
+    rng = np.random.default_rng(5)
+    for k in range(8):
+        y, r = rng.normal(0, 0.2, 2), rng.normal(0, 0.2, 2)
+        wide = np.zeros((2, 3))
+        wide[:, 1] = y
+        ro = r.copy()
+        ro.setflags(write=False)
+        assert_same(views.step(wide[:, 1], ro), native.step(y, r), k)
+    assert views.runs_compiled and list(kernel.kernel_entry.signatures) == before

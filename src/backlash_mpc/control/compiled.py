@@ -16,6 +16,7 @@ from .base import StepResult
 from .solvers import DAQP_STATUS, USABLE, SolveStatus
 
 _OPTIMAL = SolveStatus.OPTIMAL.value
+_new = object.__new__
 
 
 class OutRows:
@@ -72,6 +73,10 @@ class OutRows:
         ro.setflags(write=False)
         self.commands, self.intended = ro[:, nv : nv + m], ro[:, nv + m : nv + 2 * m]
         self.moves = ro[:, :nz].reshape(n, M, m)  # (a view: each row's moves are contiguous)
+        # row i's views, in the order of the rows: each step takes the next of each (numpy's
+        # item of an iterator skips the index parsing of commands[i], about a fifth of its cost)
+        self.next_command, self.next_intended = iter(self.commands), iter(self.intended)
+        self.next_moves = iter(self.moves)
         self.i = 0
 
 
@@ -211,18 +216,31 @@ class CompiledStep:
             i = 0
         rows.i = i + 1
         rows.cell[2] = i
+        # (row i's views: the next of each of the block's iterators, which follow i)
+        command, u_new, moves = next(rows.next_command), next(rows.next_intended), next(rows.next_moves)
         flag, objective, solve_time, iterations, nodes = fast.entry(y, r, fast.table)
         if flag != 1:
             return self._kernel_result(rows.outs[i], flag, objective, solve_time, iterations, nodes)
         # optimal, the usual case: _kernel_result's, written out (a call less on the hot path)
-        command, u_new = rows.commands[i], rows.intended[i]
-        self._kernel_at = (rows.outs, i)
+        self._kernel_at, self._kernel_row = rows.outs, i
         self._kernel_u_prev = self._u
         self._u = u_new
         self._c = seen[0] = command
         self._k += 1
-        moves = rows.moves[i]
-        return StepResult(command, u_new, moves, _OPTIMAL, True, objective, solve_time, "", nodes, iterations)
+        # the result made and its slots set here: StepResult(...) costs about twice as much
+        # (Python 3.11 calls a class's __init__ through its generic path)
+        res = _new(StepResult)
+        res.command = command
+        res.intended = u_new
+        res.moves = moves
+        res.status = _OPTIMAL
+        res.success = True
+        res.objective = objective
+        res.solve_time = solve_time
+        res.message = ""
+        res.nodes = nodes
+        res.iterations = iterations
+        return res
 
     def _hand_over(self, fast: Any) -> None:
         """The kernel keeps the last command and the engaged direction in its scratch; the
@@ -301,13 +319,14 @@ class CompiledStep:
         """The kernel's ``[z; c; u; …]`` of the last step it applied (None: the numpy path's
         was the last applied step), read-only."""
         at = self._kernel_at
-        return None if at is None else at[0][at[1]]
+        return None if at is None else at[self._kernel_row]
 
     @_kernel_out.setter
     def _kernel_out(self, out: FloatArray | None) -> None:
-        self._kernel_at = None if out is None else (out[None], 0)
+        self._kernel_at, self._kernel_row = (None, 0) if out is None else (out[None], 0)
 
-    _kernel_at: tuple[FloatArray, int] | None = None  # (its block, its row)
+    _kernel_at: FloatArray | None = None  # (its block of rows, or None)
+    _kernel_row = 0  # (its row in that block)
     _kernel_u_prev: FloatArray | None = None  # u before that step
     _fast_plain = False  # (prepare decides)
 

@@ -146,6 +146,7 @@ class MPC(CompiledStep):
         self._A, self._B, self._C = im.A[np.ix_(keep, keep)], im.B[keep], im.C[:, keep]
         self._states_kept = keep
         self._measured_states, self._disturbance_states, self._plant_states = im.kept(keep)
+        self._n_measured = len(self._measured_states)  # (read each step: a numpy attribute costs more)
         self.n_inputs = m = model.n_inputs
         self.n_outputs = p = model.n_outputs
         self._p_shape = (p,)
@@ -465,8 +466,7 @@ class MPC(CompiledStep):
                 r = floats(setpoint)
                 if r.shape != shape:
                     r = as_vector("setpoint", setpoint, self._p)
-        wm = self._measured_states
-        if wm.size and not feed_measured(self._x, wm, measured_disturbance):
+        if self._n_measured and not feed_measured(self._x, self._measured_states, measured_disturbance):
             msg = "measured disturbance is not finite; held the last command"
             return self._hold(STATUS_HELD_BAD_MEASUREMENT, msg, 0.0)
         if self.estimator.corrects and all_finite(y):  # (a bad measurement corrects nothing)

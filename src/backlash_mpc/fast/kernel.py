@@ -82,8 +82,11 @@ def _views(
     flts = F[ints[I_F_FLTS] : ints[I_F_X]]
     xsol = F[ints[I_F_X] : ints[I_F_TMP]]
     tmp = F[ints[I_F_TMP] : ints[I_F_TMP] + nvr]
-    K = mats[: nvr * nth].reshape((nvr, nth))
-    AB = mats[nvr * nth :].reshape((n, n + m))
+    # (carrays over mats' memory: a reshape calls numba's helper each step, about 600
+    # instructions for the two; mats is contiguous)
+    at = mats.ctypes.data
+    K = carray(_pointer(at, np.float64), (nvr, nth))
+    AB = carray(_pointer(at + 8 * nvr * nth, np.float64), (n, n + m))
     return scratch, flts, xsol, tmp, K, AB
 
 

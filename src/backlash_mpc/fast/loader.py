@@ -110,9 +110,17 @@ def step_kernel(kind: str = "mpc") -> Any:
 
 def step_entry(kind: str = "mpc") -> Any:
     """The entry of :func:`step_kernel`'s kernel ``kind``: the same step, called with the
-    measurement, the setpoint, ``out`` and one table of the other arguments' addresses
+    measurement, the setpoint and one table of the other arguments' addresses
     (``fast.layout.address_table``), which costs a fraction of the kernel's own call from
-    Python (numba unboxes four arrays instead of nineteen).
+    Python (numba unboxes three arrays instead of nineteen).
+
+    What is returned is the compiled entry's own function (numba's wrapper of the one
+    signature it is compiled for: y and r float64 vectors of any strides, read-only or not,
+    aligned or not; the table int64), not the dispatcher: a call skips the dispatcher's
+    typing of the arguments and its choice of a signature (about 1,200 instructions of a
+    step's 60,000 at the paper's size). The wrapper checks only that each argument is an
+    array of 8-byte items: the caller passes y and r as float64 vectors (any strides, read
+    only or not) and the entry's table, nothing else.
 
     Parameters
     ----------
@@ -121,8 +129,8 @@ def step_entry(kind: str = "mpc") -> Any:
 
     Returns
     -------
-    numba dispatcher
-        The compiled entry.
+    callable
+        The compiled entry, ``entry(y, r, table)``.
 
     Examples
     --------
@@ -130,4 +138,13 @@ def step_entry(kind: str = "mpc") -> Any:
     ...     assert step_entry("mpc") is step_entry("mpc")
     """
     step_kernel(kind)
-    return _entries[kind]
+    call = _calls.get(kind)
+    if call is None:
+        from numba import types
+
+        vector = types.Array(types.float64, 1, "A", readonly=True, aligned=False)
+        call = _calls[kind] = _entries[kind].compile((vector, vector, types.Array(types.int64, 1, "C")))
+    return call
+
+
+_calls: dict[str, Any] = {}  # the entries' compiled functions, by kind
