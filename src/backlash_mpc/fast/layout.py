@@ -140,9 +140,10 @@ class CompiledStep:
         floats, DAQP's point and a temporary.
     out_size : int
         The length of the ``out`` each step passes: ``[z; c; u]`` and the kind's tail.
-    entry : numba dispatcher
-        The kernel's entry (:func:`~backlash_mpc.fast.loader.step_entry`): the same step
-        called as ``entry(y, r, table)``, into the row of ``out`` that ``out_state`` names.
+    entry : callable
+        The kernel's entry (:func:`~backlash_mpc.fast.loader.step_entry`, its compiled
+        function): the same step called as ``entry(y, r, table)`` with y and r float64
+        vectors, into the row of ``out`` that ``out_state`` names.
     table : ndarray of int64
         The addresses and shapes of ``args``' arrays (:func:`address_table`), then the
         address of ``out_state``: the entry's last argument.
