@@ -27,6 +27,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from scipy import linalg
@@ -53,6 +54,7 @@ from .valve_profile import (
     _threshold,
     _top,
     _unidentifiable,
+    _walk_bank,
     command_reversals,
     correlation_time,
     valve_positions,
@@ -73,6 +75,12 @@ __all__ = [
 #: Output-disturbance to noise variance ratios tried by the output-based fit.
 DISTURBANCE_RATIOS = (0.0, 1e-3, 1e-2, 1e-1, 1.0, 10.0)
 
+#: Rounds of walks along the stiction fit's slip patterns (``valve_profile._walk_bank``),
+#: stopped early when a round finds nothing better; and the walked candidates kept per
+#: valve and round (the best with the other valves at their best).
+WALK_ROUNDS = 3
+WALK_KEEP = 100
+
 
 # --- the profile fit -----------------------------------------------------------------------------
 
@@ -87,7 +95,8 @@ def _joint_fit(z: FloatArray, responses: list[FloatArray]) -> tuple[float, list[
     m = len(responses)
     zs = [z @ S for S in responses]
     ss = [np.einsum("ij,ij->j", S, S) for S in responses]
-    cross = {(j, k): responses[j].T @ responses[k] for j in range(m) for k in range(m) if j != k}
+    cross = {(j, k): responses[j].T @ responses[k] for j in range(m) for k in range(j + 1, m)}
+    cross.update({(k, j): cross[(j, k)].T for j in range(m) for k in range(j + 1, m)})
     zz = float(z @ z)
 
     def sse_of(choice: list[np.ndarray]) -> FloatArray:
@@ -463,9 +472,9 @@ def _fit_from_outputs(
     # Inputs that are not fitted (no information) enter with their command as the position.
     fixed = [j for j in range(m) if j not in active]
 
-    def residual_parts(
-        pred: _Predictor, weights: FloatArray, pos: dict[int, FloatArray]
-    ) -> tuple[FloatArray, list[FloatArray], int]:
+    def basis(pred: _Predictor, weights: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, int]:
+        """The initial state's responses' basis ``Q``, the weights, the projected residual
+        of the outputs alone and the basis' rank."""
         e0 = pred.e_y.copy()
         for j in fixed:
             e0 += _convolve(pred.h[:, :, j], drive[:, j][:, None])[:, :, 0]
@@ -474,12 +483,18 @@ def _fit_from_outputs(
         Q, R, _ = linalg.qr(phi, mode="economic", pivoting=True)
         rank = int(np.sum(np.abs(np.diag(R)) > 1e-10 * max(abs(R[0, 0]), 1e-300)))
         Q = Q[:, :rank]
-        z = _project(Q, (e0 * W).reshape(-1, 1))[:, 0]
-        S = []
-        for j in active:
-            conv = _convolve(pred.h[:, :, j], pos[j])  # (N, p, K)
-            S.append(-_project(Q, (conv * W[:, :, None]).reshape(N * p, -1)))
-        return z, S, rank
+        return Q, W, _project(Q, (e0 * W).reshape(-1, 1))[:, 0], rank
+
+    def responses(pred: _Predictor, Q: FloatArray, W: FloatArray, j: int, pos: FloatArray) -> FloatArray:
+        """Valve ``j``'s candidates' projected responses, one column per candidate."""
+        conv = _convolve(pred.h[:, :, j], pos)  # (N, p, K)
+        return -_project(Q, (conv * W[:, :, None]).reshape(N * p, -1))
+
+    def residual_parts(
+        pred: _Predictor, weights: FloatArray, pos: dict[int, FloatArray]
+    ) -> tuple[FloatArray, list[FloatArray], int]:
+        Q, W, z, rank = basis(pred, weights)
+        return z, [responses(pred, Q, W, j, pos[j]) for j in active], rank
 
     if not active:
         return estimates, None
@@ -515,23 +530,83 @@ def _fit_from_outputs(
             banks[j] = banks[j].concat(steps)
     n_extra = len(active) * (1 + (valve_model == "stiction"))
 
+    fitted: dict[str, Any] = {}  # the last stage's projected outputs, responses and best candidates
+
     def stage() -> tuple[float, list[FloatArray], float, float, int]:
         for j in active:
             positions[j] = banks[j].positions(c[:, j], vmin[j], vmax[j])
         z, S, rank = residual_parts(pred, weights, positions)
         sse, profiles, best = _joint_fit(z, S)
+        fitted.update(z=z, S=S, best=best)
         tau = correlation_time((z - sum(S[i][:, best[i]] for i in range(len(active)))).reshape(N, p))
         thr = _threshold(sse, N * p / tau, rank + n_extra, float(z @ z))
         return sse, profiles, thr, tau, rank
 
-    sse, profiles, thr, tau, rank = stage()
-    for _ in range(2):
+    def near(i: int, at: tuple[float, list[FloatArray], float, float, int]) -> np.ndarray:
+        """Valve ``i``'s candidates near the optimum of the stage ``at`` (and its 300 best):
+        kept as the bank grows."""
+        best, prof, bound = at[0], at[1][i], at[2]
+        return (prof <= best + 20 * (bound - best)) | (np.argsort(np.argsort(prof)) < 300)
+
+    def refine(
+        at: tuple[float, list[FloatArray], float, float, int],
+    ) -> tuple[float, list[FloatArray], float, float, int]:
         for i, j in enumerate(active):
-            # keep the candidates near the optimum (and the 300 best), add finer ones
-            keep = (profiles[i] <= sse + 20 * (thr - sse)) | (np.argsort(np.argsort(profiles[i])) < 300)
-            refined = _refine(valve_model, banks[j], profiles[i], tops[j])
-            banks[j] = banks[j].subset(keep).concat(refined)
-        sse, profiles, thr, tau, rank = stage()
+            refined = _refine(valve_model, banks[j], at[1][i], tops[j])
+            banks[j] = banks[j].subset(near(i, at)).concat(refined)
+        return stage()
+
+    def walk(
+        at: tuple[float, list[FloatArray], float, float, int],
+    ) -> tuple[float, list[FloatArray], float, float, int]:
+        """The grid in ``(f_s, f_d/f_s)`` can miss the valve's slip pattern: walk the patterns'
+        own coordinates through the best candidates (:func:`~.valve_profile._walk_bank`) and
+        keep the walked candidates that fit best with the other valves at their best, as
+        points (a stretch of a line has one pattern, but the positions move with ``f_d``
+        along it); rounds until one finds nothing better, then the usual fine cells around
+        the best stretches (``_refine``), for the optimum within its pattern and its interval."""
+        Q, W, _, _ = basis(pred, weights)
+        found: dict[int, list[tuple[_Bank, FloatArray]]] = {j: [] for j in active}
+        lines: dict[int, set[tuple[str, float, float]]] = {j: set() for j in active}
+        result = at
+        for _ in range(WALK_ROUNDS):
+            before = result[0]
+            for i, j in enumerate(active):
+                walked = _walk_bank(
+                    c[:, j], banks[j], result[1][i], tops[j], vmin[j], vmax[j], walked=lines[j]
+                )
+                if walked.size == 0:
+                    continue
+                Sw = responses(pred, Q, W, j, walked.positions(c[:, j], vmin[j], vmax[j]))
+                S, best = fitted["S"], fitted["best"]
+                rest = fitted["z"] - sum(S[k][:, best[k]] for k in range(len(active)) if k != i)
+                r = rest[:, None] - Sw
+                score = np.einsum("ij,ij->j", r, r)
+                pick = np.argsort(score, kind="stable")[:WALK_KEEP]
+                found[j].append((walked.subset(pick), score[pick]))
+                banks[j] = banks[j].subset(near(i, result)).concat(walked.subset(pick).points())
+            result = stage()
+            if not result[0] < before:
+                break
+        if result[0] < at[0]:
+            for i, j in enumerate(active):
+                if found[j]:
+                    seeds = found[j][0][0]
+                    for part, _score in found[j][1:]:
+                        seeds = seeds.concat(part)
+                    scores = np.concatenate([score for _part, score in found[j]])
+                    banks[j] = (
+                        banks[j].subset(near(i, result)).concat(_refine(valve_model, seeds, scores, tops[j]))
+                    )
+            result = stage()
+        return result
+
+    at = stage()
+    for _ in range(2):
+        at = refine(at)
+    if valve_model == "stiction":
+        at = walk(at)
+    sse, profiles, thr, tau, rank = at
     n_par = rank + n_extra
     for i, j in enumerate(active):
         estimates[j] = _summarise(

@@ -219,6 +219,10 @@ class _Bank:
     def subset(self, keep: np.ndarray) -> _Bank:
         return _Bank(*(getattr(self, k)[keep] for k in ("fs", "ratio", "gap", "dfs", "dratio")))
 
+    def points(self) -> _Bank:
+        """The same candidates with no cell: each stands for itself in an interval."""
+        return _Bank(self.fs, self.ratio, self.gap, np.zeros_like(self.dfs), np.zeros_like(self.dratio))
+
     def quantity(self, name: str) -> FloatArray:
         if name == "stiction_static":
             return self.fs
@@ -325,6 +329,187 @@ def _slip_bank(
     dr = _steps(np.asarray(ratios, dtype=float)) if len(ratios) > 1 else np.zeros(1)
     dratio = np.array([dr[list(ratios).index(r)] for r in r_out]) if n else np.zeros(0)
     return _Bank(np.array(fs_out), np.array(r_out), np.array(g_out), np.array(d_out), dratio)
+
+
+def _pattern_box(
+    cl: list[float], fs: float, fd: float, gap: float, vmin: float, vmax: float
+) -> tuple[float, float, float, float, float, float]:
+    """Where the stiction rule slips at the same samples as with ``(fs, fd)`` and the initial gap
+    fraction ``gap``: ``(s_lo, s_hi, j_lo, j_hi, f_lo, f_hi)``, the pattern holding for
+    ``s_lo ≤ s < s_hi``, ``j_lo ≤ j < j_hi`` and ``f_lo ≤ f_s < f_hi``, in ``s = f_s + f_d`` and
+    ``j = f_s − f_d``.
+
+    After a slip at ``c_i`` in direction ``σ_i`` the valve is at ``c_i − σ_i f_d``, so at a later
+    sample whose gap points the same way its size is ``σ_i (c_k − c_i) + f_d`` against ``f_s``:
+    it slips where ``σ_i (c_k − c_i) > j``; one that points back has size ``σ_k (c_k − c_i) −
+    f_d`` and slips where ``σ_k (c_k − c_i) > s``. Every sample after the first slip bounds ``s``
+    or ``j`` alone, so a pattern's region in ``(s, j)`` is a rectangle. Before the first slip
+    the valve is at ``c_0 + gap·f_s``, and those samples bound ``f_s`` (``f``). A stroke limit
+    the valve meets is not accounted for (its bounds are then approximate)."""
+    c0 = cl[0]
+    v = min(max(c0 + gap * fs, vmin), vmax)
+    moved, cs, ss = False, 0.0, 0.0
+    inf = float("inf")
+    s_lo, s_hi, j_lo, j_hi, f_lo, f_hi = -inf, inf, -inf, inf, -inf, inf
+    for ck in cl:
+        d = ck - v
+        slip = abs(d) > fs
+        if not moved:
+            dc = ck - c0  # |c_k − c_0 − gap·f_s| > f_s: dc > (1 + gap) f_s or −dc > (1 − gap) f_s
+            den = (1 + gap) if dc > 0 else (1 - gap)
+            t = (abs(dc) / den if den > 0 else inf) if dc != 0 else (-inf if slip else 0.0)
+            if slip:
+                if t < f_hi:
+                    f_hi = t
+            elif t > f_lo:
+                f_lo = t
+        else:  # (comparisons, not min/max: this loop is the walk's cost)
+            sk = 1.0 if d > 0 else -1.0
+            size = sk * (ck - cs)
+            if sk == ss:
+                if slip:
+                    if size < j_hi:
+                        j_hi = size
+                elif size > j_lo:
+                    j_lo = size
+            elif slip:
+                if size < s_hi:
+                    s_hi = size
+            elif size > s_lo:
+                s_lo = size
+        if slip:
+            ss = 1.0 if d > 0 else -1.0
+            cs, moved = ck, True
+            v = ck - ss * fd
+            v = vmin if v < vmin else vmax if v > vmax else v
+    return s_lo, s_hi, j_lo, j_hi, f_lo, f_hi
+
+
+def _pattern_walk(
+    cl: list[float],
+    s: float,
+    j: float,
+    gap: float,
+    axis: str,
+    top: float,
+    vmin: float,
+    vmax: float,
+    cap: int,
+    span: float = np.inf,
+) -> list[tuple[float, float, float]]:
+    """Every slip pattern along the line through ``(s, j)`` in ``axis`` (``"j"``: ``s`` fixed,
+    ``"s"``: ``j`` fixed) within ``0 ≤ f_d ≤ f_s ≤ top`` (and, along ``s``, within a factor
+    ``span`` of the point's), walked both ways from the point by :func:`_pattern_box`: per
+    pattern ``(s, j, half length)`` of the middle of its stretch. At most ``cap`` patterns
+    each way."""
+    if axis == "j":
+        lo, hi = 0.0, min(s, 2 * top - s)
+    else:
+        lo, hi = max(j, s / span), min(2 * top - j, s * span)
+    if not hi > lo:
+        return []
+
+    def stretch(x: float) -> tuple[float, float]:
+        ss, jj = (s, x) if axis == "j" else (x, j)
+        s_lo, s_hi, j_lo, j_hi, f_lo, f_hi = _pattern_box(cl, (ss + jj) / 2, (ss - jj) / 2, gap, vmin, vmax)
+        other = s if axis == "j" else j  # f_s = (x + other)/2
+        a = max(j_lo if axis == "j" else s_lo, 2 * f_lo - other, lo)
+        b = min(j_hi if axis == "j" else s_hi, 2 * f_hi - other, hi)
+        return min(a, x), max(b, x)
+
+    out: list[tuple[float, float, float]] = []
+
+    def emit(a: float, b: float) -> None:
+        m = (a + b) / 2
+        out.append((s, m, (b - a) / 2) if axis == "j" else (m, j, (b - a) / 2))
+
+    first = stretch(min(max(j if axis == "j" else s, lo), hi))
+    emit(*first)
+    a, b = first
+    for _ in range(cap):  # down: just below the stretch, the stuck sample at its end slips
+        if a <= lo:
+            break
+        x = a - 1e-9 * max(a, 1e-12)
+        a, _ = stretch(x)
+        emit(a, x)
+    a, b = first
+    for _ in range(cap):  # up: at the stretch's end, the slip there sticks
+        if b >= hi:
+            break
+        _, nb = stretch(b)
+        if nb <= b:
+            break
+        emit(b, nb)
+        b = nb
+    return out
+
+
+def _walk_bank(
+    c: FloatArray,
+    bank: _Bank,
+    score: FloatArray,
+    top: float,
+    vmin: float,
+    vmax: float,
+    count: int = 6,
+    gaps: Sequence[float] = (-1.0, 0.0, 1.0),
+    cap: int = 100,
+    bands: int = 11,
+    span: float = 1.5,
+    walked: set[tuple[str, float, float]] | None = None,
+) -> _Bank:
+    """Stiction candidates along the slip patterns' own coordinates through the ``count`` best
+    distinct candidates of ``bank``: in ``s = f_s + f_d`` (the command's travel between two
+    slips that reverse, which the reversals bound) and ``j = f_s − f_d`` (the jump of a slip
+    that follows one the same way, which those bound) a pattern's region is a rectangle
+    (:func:`_pattern_box`), so a walk along ``j`` with ``s`` fixed, and along ``s`` with ``j``
+    fixed, finds every pattern on each line, however narrow. A grid in ``(f_s, f_d/f_s)``
+    crosses those thin rectangles diagonally and can miss the right one by a grid step in
+    both (a valve of ``0.05/0.025`` fitted as ``0.0465/0.0279``, with the right ``s`` but a
+    ``j`` 26 % low). Each line is walked from each initial gap of ``gaps``; at most ``cap``
+    patterns each way along a line. The lines in ``walked`` (``(axis, the fixed coordinate,
+    gap)``) are not walked again, and those walked are added to it."""
+    cl = np.asarray(c, dtype=float).tolist()
+    order = np.argsort(score, kind="stable")
+    seen: set[tuple[float, float]] = set()
+    fs_out: list[float] = []
+    r_out: list[float] = []
+    g_out: list[float] = []
+    d_out: list[float] = []
+    dr_out: list[float] = []
+    starts: list[int] = []
+    for i in order:  # the best distinct candidates
+        key = (float(bank.fs[i]), float(bank.ratio[i]))
+        if key in seen or bank.fs[i] <= 0:
+            continue
+        seen.add(key)
+        starts.append(int(i))
+        if len(starts) == count:
+            break
+    band = np.minimum((bank.ratio * bands).astype(int), bands - 1)
+    for b in range(bands):  # and the best of each band of f_d/f_s
+        inside = order[(band[order] == b) & (bank.fs[order] > 0)]
+        if inside.size and int(inside[0]) not in starts:
+            starts.append(int(inside[0]))
+    for i in starts:
+        f, d = float(bank.fs[i]), float(bank.fd[i])
+        for axis in ("j", "s"):
+            for g in gaps:
+                line = (axis, f + d if axis == "j" else f - d, g)
+                if walked is not None:
+                    if line in walked:
+                        continue
+                    walked.add(line)
+                for s, j, h in _pattern_walk(cl, f + d, f - d, g, axis, top, vmin, vmax, cap, span):
+                    fs, fd = (s + j) / 2, (s - j) / 2
+                    if not fs > 0:
+                        continue
+                    fs_out.append(fs)
+                    r_out.append(min(max(fd / fs, 0.0), 1.0))
+                    g_out.append(g)
+                    d_out.append(h / 2)  # along either line, f_s and f_d move by half of s or j
+                    dr_out.append(h / 2 * (fs + fd) / fs**2)  # the ratio's change with them
+    return _Bank(np.array(fs_out), np.array(r_out), np.array(g_out), np.array(d_out), np.array(dr_out))
 
 
 def _coarse_ratios(valve_model: str) -> tuple[float, ...]:
