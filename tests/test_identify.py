@@ -249,9 +249,10 @@ def test_an_integrating_plant_is_identified_from_its_outputs(tmp_path: Path) -> 
     assert np.all(np.isfinite(pred.e_y))
 
 
-def _stick_slip_loop(f_s: float, seed: int) -> tuple[object, np.ndarray, np.ndarray]:
+def _stick_slip_loop(f_s: float, seed: int, f_d: float = 0.0) -> tuple[object, np.ndarray, np.ndarray]:
     """A record of this test's own: an integrating controller on a first-order plant through a
-    pure stick-slip valve (f_d = 0), load steps every 80 samples, measurement noise."""
+    stick-slip valve (default pure stick-slip, f_d = 0), load steps every 80 samples,
+    measurement noise."""
     from backlash_mpc import TransferMatrix
 
     model = TransferMatrix([[1.5]], [[8.0]], [[2.0]]).discretize(1.0)
@@ -263,8 +264,8 @@ def _stick_slip_loop(f_s: float, seed: int) -> tuple[object, np.ndarray, np.ndar
             load = rng.uniform(-0.05, 0.05)
         y = float((model.C @ x)[0]) + load + 0.001 * rng.standard_normal()
         c -= 0.08 * y
-        if abs(c - v) > f_s:  # the valve slips onto the command
-            v = c
+        if abs(c - v) > f_s:  # the valve slips, to f_d short of the command
+            v = c - np.sign(c - v) * f_d
         x = model.A @ x + model.B[:, 0] * v
         cs.append(c)
         ys.append(y)
@@ -281,3 +282,16 @@ def test_pure_stick_slip_is_fitted_from_the_outputs(f_s: float) -> None:
     assert est.identifiable
     assert abs(est.values["stiction_static"] - f_s) < 0.05 * f_s
     assert est.values["stiction_dynamic"] < 0.1 * f_s
+
+
+@pytest.mark.parametrize(("f_s", "f_d", "seed"), [(0.03, 0.0075, 0), (0.03, 0.0075, 5), (0.045, 0.01125, 4)])
+def test_a_slip_pattern_off_the_grid_is_found_from_the_outputs(f_s: float, f_d: float, seed: int) -> None:
+    """A slip pattern's region is a thin rectangle in (f_s + f_d, f_s − f_d), crossed
+    diagonally by the grid in (f_s, f_d/f_s): the walks along those coordinates find it. (The
+    grid and its refinement alone fitted these records as 0.0184/0.0111, 0.0180/0.0127 and
+    0.0282/0.0219, near-backlash pairs.)"""
+    model, c, y = _stick_slip_loop(f_s, seed, f_d)
+    (est,), _ = fit_from_outputs(model, c, y, ["u1"], valve_model="stiction")
+    assert est.identifiable
+    assert abs(est.values["stiction_static"] - f_s) < 0.05 * f_s
+    assert abs(est.values["stiction_dynamic"] - f_d) < 0.1 * f_s

@@ -433,12 +433,10 @@ def _pattern_walk(
         a, _ = stretch(x)
         emit(a, x)
     a, b = first
-    for _ in range(cap):  # up: at the stretch's end, the slip there sticks
+    for _ in range(cap):  # up: at the stretch's end (just past it: rounding), the slip there sticks
         if b >= hi:
             break
-        _, nb = stretch(b)
-        if nb <= b:
-            break
+        _, nb = stretch(b + 1e-9 * max(b, 1e-12))
         emit(b, nb)
         b = nb
     return out
