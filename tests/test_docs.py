@@ -4,6 +4,8 @@ import importlib.util
 import re
 from pathlib import Path
 
+import pytest
+
 from backlash_mpc.workflow.scenario import loads_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -98,6 +100,22 @@ def _rows_agree(shipped: list[list[str]], fresh: list[list[str]]) -> None:
                 assert all(abs(ra[k] - rb[k]) <= 1 for k in ra), (a, b)
             else:
                 assert x == y, (a, b)
+
+
+def test_rows_agree_allows_one_reversal_and_nothing_else():
+    """The shipped summary's check: a valve's reversal count may differ by one between
+    machines; two, another valve's name or any other cell is a difference."""
+    _rows_agree([["shell", "u2: 26", "16.6"]], [["shell", "u2: 27", "16.6"]])
+    _rows_agree([["wb", "reflux: 3, steam: 0"]], [["wb", "reflux: 2, steam: 1"]])
+    for fresh in (
+        [["shell", "u2: 29", "16.6"]],
+        [["shell", "u3: 27", "16.6"]],
+        [["shell", "u2: 27", "16.7"]],
+        [["wood-berry", "u2: 27", "16.6"]],
+        [],
+    ):
+        with pytest.raises(AssertionError):
+            _rows_agree([["shell", "u2: 27", "16.6"]], fresh)
 
 
 def test_readme_is_a_short_front_door():
