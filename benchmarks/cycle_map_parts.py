@@ -25,6 +25,7 @@ from threadpoolctl import threadpool_limits
 
 from backlash_mpc.sim import simulation
 from backlash_mpc.workflow import runner
+from backlash_mpc.workflow.cluster import group_spec
 from backlash_mpc.workflow.studyset import load_study_set
 from backlash_mpc.workflow.sweep import run_group, task_groups
 
@@ -57,7 +58,7 @@ def main() -> None:
     with threadpool_limits(1, user_api="blas"):
         for study_label, st in load_study_set("cycle-map").studies:
             groups = task_groups(st, list(st.runs))
-            specs = [{"runs": [{"run_id": r.run_id, "data": r.data} for r in g]} for g in groups]
+            specs = [group_spec(g) for g in groups]
             run_group(specs[0])  # (warm: the kernels loaded, the plant read)
             spent.clear()
             t = time.process_time()

@@ -15,19 +15,14 @@ from __future__ import annotations
 
 import sys
 import time
-from typing import Any
 
 from threadpoolctl import threadpool_limits
 
+from backlash_mpc.workflow.cluster import group_spec
 from backlash_mpc.workflow.runner import run_scenario
 from backlash_mpc.workflow.scenario import scenario_from_dict
 from backlash_mpc.workflow.studyset import load_study_set
 from backlash_mpc.workflow.sweep import run_group, task_groups
-
-
-def spec(group: list[Any]) -> dict[str, Any]:
-    """A group's task: its runs' ids and scenario dicts."""
-    return {"runs": [{"run_id": r.run_id, "data": r.data} for r in group]}
 
 
 def main() -> None:
@@ -35,7 +30,7 @@ def main() -> None:
     every = int(sys.argv[1]) if len(sys.argv) > 1 else 6
     for label, st in load_study_set("cycle-map").studies:
         groups = task_groups(st, list(st.runs))[::every]
-        run_group(spec(groups[0]))  # (warm: the kernels loaded)
+        run_group(group_spec(groups[0]))  # (warm: the kernels loaded)
         alone = grouped = 0.0
         n = 0
         for g in groups:
@@ -44,7 +39,7 @@ def main() -> None:
                 run_scenario(scenario_from_dict(r.data))
             alone += time.process_time() - t
             t = time.process_time()
-            run_group(spec(g))
+            run_group(group_spec(g))
             grouped += time.process_time() - t
             n += len(g)
         print(

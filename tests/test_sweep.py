@@ -19,6 +19,7 @@ import pytest
 
 import backlash_mpc.workflow.sweep as sweep_mod
 from backlash_mpc.errors import BacklashMPCError
+from backlash_mpc.workflow.cluster import group_spec
 from backlash_mpc.workflow.runner import run_scenario
 from backlash_mpc.workflow.scenario import ScenarioError, scenario_from_dict
 from backlash_mpc.workflow.study import load_study, loads_study, study_names
@@ -433,11 +434,6 @@ strategies = ["ideal", "standard", "miqp"]
 """
 
 
-def _group_spec(group: list[Any]) -> dict[str, Any]:
-    """A group's task, as run_on_dask hands it to run_group: its runs' ids and scenario dicts."""
-    return {"runs": [{"run_id": r.run_id, "data": r.data} for r in group]}
-
-
 def _same_result(a: Any, b: Any) -> None:
     """Every signal and statistic of two runs the same (the solve times left out)."""
     for f in dataclasses.fields(a):
@@ -479,7 +475,7 @@ def test_a_group_runs_its_ideal_loop_once_and_equals_its_runs_alone(monkeypatch:
     real = sweep_mod.simulate_scenario
     monkeypatch.setattr(sweep_mod, "simulate_scenario", lambda sc, name: calls.append(name) or real(sc, name))
     group = groups[0]
-    rows, error = sweep_mod.run_group(_group_spec(group))
+    rows, error = sweep_mod.run_group(group_spec(group))
     assert error is None and calls == ["ideal"] and len(rows) == 3
     for run, got in zip(group, rows, strict=True):
         alone = run_scenario(scenario_from_dict(run.data))
@@ -505,7 +501,7 @@ def test_a_group_computes_its_ideal_loop_s_metrics_once_where_the_scenarios_agre
     summaries = []
     real = runner._summary
     monkeypatch.setattr(runner, "_summary", lambda sc, res: summaries.append(1) or real(sc, res))
-    rows, error = sweep_mod.run_group(_group_spec(group))
+    rows, error = sweep_mod.run_group(group_spec(group))
     assert error is None and len(rows) == 3
     assert len(summaries) == 1 + 2 * 3  # the ideal's once, the standard's and the MIQP's per run
     ideal = [got[0] for got in rows]
@@ -566,7 +562,7 @@ def test_a_failed_run_in_a_group_is_named_after_the_runs_before_it(monkeypatch: 
         return real(spec)
 
     monkeypatch.setattr(sweep_mod, "run_task", second_fails)
-    rows, error = sweep_mod.run_group(_group_spec(group))
+    rows, error = sweep_mod.run_group(group_spec(group))
     assert len(rows) == 1 and error == "valves.backlash[1]: expected a value >= 0, got -1.0"
 
 

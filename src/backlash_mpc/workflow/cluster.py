@@ -21,7 +21,14 @@ from .._extras import require
 from ..errors import BacklashMPCError
 from .study import Run
 
-__all__ = ["SweepError", "dask_client", "default_workers", "run_on_dask", "workers_ignore_ctrl_c"]
+__all__ = [
+    "SweepError",
+    "dask_client",
+    "default_workers",
+    "group_spec",
+    "run_on_dask",
+    "workers_ignore_ctrl_c",
+]
 
 
 #: What needs Dask, as the error for a missing ``studies`` extra says it.
@@ -241,6 +248,29 @@ def _quiet_teardown() -> None:
         logging.getLogger(name).setLevel(logging.CRITICAL)
 
 
+def group_spec(group: list[Run]) -> dict[str, Any]:
+    """A group's task as :func:`run_on_dask` hands it to the task function
+    (``sweep.run_group``): its runs' ids and scenario dicts, in order.
+
+    Parameters
+    ----------
+    group : list of Run
+        The group's runs.
+
+    Returns
+    -------
+    dict
+        ``{"runs": [{"run_id": ..., "data": ...}, ...]}``.
+
+    Examples
+    --------
+    >>> from backlash_mpc.workflow.study import Run
+    >>> group_spec([Run(0, 0, 0, (), {"x": 1}, "p0-r0")])
+    {'runs': [{'run_id': 'p0-r0', 'data': {'x': 1}}]}
+    """
+    return {"runs": [{"run_id": r.run_id, "data": r.data} for r in group]}
+
+
 def run_on_dask(
     client: Any,
     task: Callable[[dict[str, Any]], tuple[list[list[dict[str, Any]]], str | None]],
@@ -307,7 +337,7 @@ def run_on_dask(
         return list(
             client.map(
                 task,
-                [{"runs": [{"run_id": r.run_id, "data": r.data} for r in g]} for _, g in batch],
+                [group_spec(g) for _, g in batch],
                 key=[k for k, _ in batch],
             )
         )

@@ -222,6 +222,7 @@ def run_group(spec: Mapping[str, Any]) -> tuple[list[list[dict[str, Any]]], str 
 
     Examples
     --------
+    >>> from backlash_mpc.workflow.cluster import group_spec
     >>> from backlash_mpc.workflow.study import loads_study
     >>> study = loads_study('''
     ... name = "backlash size"
@@ -232,7 +233,7 @@ def run_group(spec: Mapping[str, Any]) -> tuple[list[list[dict[str, Any]]], str 
     ... [grid]
     ... "valves.backlash[0]" = [0.0125, 0.025]
     ... ''')
-    >>> rows, error = run_group({"runs": [{"run_id": r.run_id, "data": r.data} for r in study.runs]})
+    >>> rows, error = run_group(group_spec(study.runs))
     >>> [[row["strategy"] for row in run] for run in rows], error
     ([['ideal', 'standard'], ['ideal', 'standard']], None)
     >>> rows[0][0]["iae_total"] == rows[1][0]["iae_total"]  # one ideal loop for both
