@@ -358,3 +358,22 @@ def test_a_strided_or_read_only_measurement_compiles_nothing_new() -> None:
         ro.setflags(write=False)
         assert_same(views.step(wide[:, 1], ro), native.step(y, r), k)
     assert views.runs_compiled and list(kernel.kernel_entry.signatures) == before
+
+
+def test_a_default_setpoint_set_as_integers_or_a_list_steps_as_its_floats() -> None:
+    """The compiled entry takes float64 vectors unchecked (an int64 one would be read as
+    floats' bits): ``default_setpoint`` is made one when set, and a wrong length raises,
+    naming it."""
+    model = TransferMatrix([[2.0]], [[10.0]], [[1.0]]).discretize(1.0)
+    given, floats = MPC(model), MPC(model)
+    floats.default_setpoint = np.array([1.0])
+    for value in (np.array([1]), [1]):
+        given.default_setpoint = value
+        assert given.default_setpoint.dtype == np.float64
+        given.reset()
+        floats.reset()
+        for k in range(3):
+            assert_same(given.step([0.0]), floats.step([0.0]), k)
+        assert given.runs_compiled
+    with pytest.raises(ValidationError, match="default_setpoint"):
+        given.default_setpoint = [1.0, 2.0]

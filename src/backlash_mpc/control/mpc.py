@@ -169,7 +169,7 @@ class MPC(CompiledStep):
         self.rho1 = t.rho1
         self.rho2 = t.rho2
         self.Qf = t.Qf
-        self.default_setpoint = t.default_setpoint
+        self._default_setpoint = t.default_setpoint  # (as_vector's already: see the property)
         self.terminal = t.terminal
         self.terminal_step = t.terminal_step
         self._n, self._m, self._p = n, m, p
@@ -394,6 +394,22 @@ class MPC(CompiledStep):
         self._theta[self._sl_u] = u
 
     @property
+    def default_setpoint(self) -> FloatArray:
+        """The setpoint a step without one tracks, shape (p,): made a float vector when set,
+        as the compiled step reads it as one (its entry takes float64 vectors unchecked).
+
+        Raises
+        ------
+        ValidationError
+            A value that is not ``p`` finite numbers.
+        """
+        return self._default_setpoint
+
+    @default_setpoint.setter
+    def default_setpoint(self, value: Any) -> None:
+        self._default_setpoint = as_vector("default_setpoint", value, self._p)
+
+    @property
     def last_command(self) -> FloatArray:
         return self._c.copy()
 
@@ -459,7 +475,7 @@ class MPC(CompiledStep):
             if y.shape != shape:  # (as_vector names the field, for a string too)
                 y = as_vector("measurement", measurement, self._p, finite=False, allow_nan=True)
         if setpoint is None:
-            r = self.default_setpoint
+            r = self._default_setpoint
         else:
             r = setpoint
             if type(r) is not np.ndarray or r.dtype is not _FLOAT or r.shape != shape:
