@@ -377,3 +377,19 @@ def test_a_default_setpoint_set_as_integers_or_a_list_steps_as_its_floats() -> N
         assert given.runs_compiled
     with pytest.raises(ValidationError, match="default_setpoint"):
         given.default_setpoint = [1.0, 2.0]
+
+
+def test_the_compiled_steps_optimal_result_has_every_field_of_a_step_result() -> None:
+    """``_step_compiled`` makes its optimal result without ``StepResult.__init__`` (its slots
+    set one by one): a field added to StepResult and not set there would be missing from the
+    compiled step's results alone."""
+    import dataclasses
+
+    from backlash_mpc.control.base import StepResult
+
+    mpc = MPC(TransferMatrix([[2.0]], [[10.0]], [[1.0]]).discretize(1.0))
+    mpc.reset()
+    res = mpc.step([0.0], [0.5])
+    assert mpc.runs_compiled and res.success and res.message == ""
+    missing = [f.name for f in dataclasses.fields(StepResult) if not hasattr(res, f.name)]
+    assert missing == []
