@@ -530,14 +530,16 @@ def _fit_from_outputs(
             banks[j] = banks[j].concat(steps)
     n_extra = len(active) * (1 + (valve_model == "stiction"))
 
-    fitted: dict[str, Any] = {}  # the last stage's projected outputs, responses and best candidates
+    # the predictor and the weights are fixed from here: one basis for every stage
+    Q, W, z, rank = basis(pred, weights)
+    fitted: dict[str, Any] = {}  # the last stage's responses and best candidates
 
     def stage() -> tuple[float, list[FloatArray], float, float, int]:
         for j in active:
             positions[j] = banks[j].positions(c[:, j], vmin[j], vmax[j])
-        z, S, rank = residual_parts(pred, weights, positions)
+        S = [responses(pred, Q, W, j, positions[j]) for j in active]
         sse, profiles, best = _joint_fit(z, S)
-        fitted.update(z=z, S=S, best=best)
+        fitted.update(S=S, best=best)
         tau = correlation_time((z - sum(S[i][:, best[i]] for i in range(len(active)))).reshape(N, p))
         thr = _threshold(sse, N * p / tau, rank + n_extra, float(z @ z))
         return sse, profiles, thr, tau, rank
@@ -565,7 +567,6 @@ def _fit_from_outputs(
         points (a stretch of a line has one pattern, but the positions move with ``f_d``
         along it); rounds until one finds nothing better, then the usual fine cells around
         the best stretches (``_refine``), for the optimum within its pattern and its interval."""
-        Q, W, _, _ = basis(pred, weights)
         found: dict[int, list[tuple[_Bank, FloatArray]]] = {j: [] for j in active}
         lines: dict[int, set[tuple[str, float, float]]] = {j: set() for j in active}
         result = at
@@ -579,12 +580,13 @@ def _fit_from_outputs(
                     continue
                 Sw = responses(pred, Q, W, j, walked.positions(c[:, j], vmin[j], vmax[j]))
                 S, best = fitted["S"], fitted["best"]
-                rest = fitted["z"] - sum(S[k][:, best[k]] for k in range(len(active)) if k != i)
+                rest = z - sum(S[k][:, best[k]] for k in range(len(active)) if k != i)
                 r = rest[:, None] - Sw
                 score = np.einsum("ij,ij->j", r, r)
                 pick = np.argsort(score, kind="stable")[:WALK_KEEP]
-                found[j].append((walked.subset(pick), score[pick]))
-                banks[j] = banks[j].subset(near(i, result)).concat(walked.subset(pick).points())
+                kept = walked.subset(pick)
+                found[j].append((kept, score[pick]))
+                banks[j] = banks[j].subset(near(i, result)).concat(kept.points())
             result = stage()
             if not result[0] < before:
                 break
