@@ -449,12 +449,12 @@ def _walk_bank(
     top: float,
     vmin: float,
     vmax: float,
+    walked: set[tuple[str, float, float]],
     count: int = 6,
     gaps: Sequence[float] = (-1.0, 0.0, 1.0),
     cap: int = 100,
     bands: int = 11,
     span: float = 1.5,
-    walked: set[tuple[str, float, float]] | None = None,
 ) -> _Bank:
     """Stiction candidates along the slip patterns' own coordinates through the ``count`` best
     distinct candidates of ``bank``: in ``s = f_s + f_d`` (the command's travel between two
@@ -494,10 +494,9 @@ def _walk_bank(
         for axis in ("j", "s"):
             for g in gaps:
                 line = (axis, f + d if axis == "j" else f - d, g)
-                if walked is not None:
-                    if line in walked:
-                        continue
-                    walked.add(line)
+                if line in walked:
+                    continue
+                walked.add(line)
                 for s, j, h in _pattern_walk(cl, f + d, f - d, g, axis, top, vmin, vmax, cap, span):
                     fs, fd = (s + j) / 2, (s - j) / 2
                     if not fs > 0:
