@@ -39,11 +39,14 @@ def test_a_patterns_region_is_the_rectangle_of_its_box(seed: int, gap: float) ->
 
     here = slips(fs + fd, fs - fd)
     rng = np.random.default_rng(seed)
+    inside = 0
     for _ in range(20):
         s = rng.uniform(max(s_lo, fs + fd - 0.01), min(s_hi, fs + fd + 0.01))
         j = rng.uniform(max(j_lo, fs - fd - 0.01, 0.0), min(j_hi, fs - fd + 0.01, s))
         if f_lo <= (s + j) / 2 < f_hi:
             assert np.array_equal(slips(s, j), here)
+            inside += 1
+    assert inside > 0  # (the draws are not all outside the box's f_s range, which checks nothing)
     bounds = [(s_hi, "s"), (j_hi, "j")] + [(x, a) for x, a in ((s_lo, "s"), (j_lo, "j")) if x > 0]
     checked = 0
     for x, axis in bounds:
