@@ -402,7 +402,7 @@ class ValveStateEstimator:
         y = np.asarray(outputs, dtype=float)
         if not (np.all(np.isfinite(c)) and np.all(np.isfinite(y))):
             if self._state_map is not None:  # (the model runs on, every position held)
-                self._D = self._offsets_on(self._V, self._state_map)
+                self._D = self._offsets_on(self._V[self._rows, self._owner], self._state_map)
                 self.state_correction = np.zeros(self._D.shape[1])
             return self.position.copy()  # a lost sample: keep the estimate, learn nothing
         own, rows = self._owner, self._rows
@@ -444,7 +444,7 @@ class ValveStateEstimator:
             position[j] = V[cur, j]
         self.position = position
         if self._state_map is not None:  # each hypothesis' past positions against those handed on
-            D = self._offsets_on(V, self._state_map)
+            D = self._offsets_on(moved, self._state_map)
             correction = np.zeros(D.shape[1])
             for j, idx in self._rows_of.items():
                 here = D[self._current[j]].copy()  # (0 but where the estimate changed)
@@ -453,13 +453,12 @@ class ValveStateEstimator:
             self._D, self.state_correction = D, correction
         return position.copy()
 
-    def _offsets_on(self, V: FloatArray, state_map: tuple[FloatArray, FloatArray]) -> FloatArray:
+    def _offsets_on(self, mine: FloatArray, state_map: tuple[FloatArray, FloatArray]) -> FloatArray:
         """:meth:`follow_state`'s offsets one sample on: each hypothesis' state offset moved by
-        the model and driven by its valve's position in ``V`` against the one handed on
-        (:attr:`position`)."""
+        the model and driven by its own valve's position ``mine`` (one per hypothesis) against
+        the one handed on (:attr:`position`)."""
         A, B_own = state_map
-        own = self._owner
-        return self._D @ A.T + (V[self._rows, own] - self.position[own])[:, None] * B_own
+        return self._D @ A.T + (mine - self.position[self._owner])[:, None] * B_own
 
 
 def _stiction_pair(static: Any, dynamic: Any, m: int) -> tuple[FloatArray | None, FloatArray | None]:
