@@ -430,6 +430,38 @@ def test_identify_fits_the_stiction_rule_for_the_hybrid() -> None:
         assert _valve_state_given(scenario, {key: value})
 
 
+def test_a_valve_whose_record_does_not_show_sticking_is_an_ordinary_input(monkeypatch: Any) -> None:
+    """A free valve's stiction fit can put ``f̂_s > 0`` with an interval that leaves out 0 (on
+    the ``stiction`` study's steam valve, 5 of 18 records): the search over the bands finds a
+    drop of the sum of squares that a profile interval reads as sticking. The hybrid plans a
+    valve as sticky only where the fit's bootstrap refuses the free valve at 5 %; the p-value
+    is in the record. (Planned sticky, that steam valve was held by the noise hold: 1.61 →
+    2.05 on one of those runs.)"""
+    import dataclasses
+    from types import SimpleNamespace
+
+    from backlash_mpc.sim.valve_profile import ValveEstimate
+    from backlash_mpc.workflow import runner
+
+    def fit(p_steam: float) -> SimpleNamespace:
+        def valve(name: str, f_s: float, f_d: float, p: float) -> ValveEstimate:
+            values = {"backlash": (f_s + f_d) / 2, "stiction_static": f_s, "stiction_dynamic": f_d}
+            intervals = {k: (0.8 * v, 1.2 * v) for k, v in values.items()}
+            return ValveEstimate(name, "outputs", "stiction", True, values, intervals, stiction_p_value=p)
+
+        return SimpleNamespace(
+            estimates=[valve("reflux", 0.025, 0.0125, 0.005), valve("steam", 4e-4, 1.5e-4, p_steam)]
+        )
+
+    scenario = dataclasses.replace(_stiction_scenario(), identify="outputs")
+    for p_steam, sticky in ((0.3, False), (0.055, False), (0.01, True)):
+        monkeypatch.setattr(runner, "_identified", lambda *_a, p=p_steam: fit(p))
+        with_bands, record = runner._hybrid_bands_identified(scenario, None)  # type: ignore[arg-type]
+        f_s = with_bands.strategy_options["hybrid"]["stiction_static_estimate"]
+        assert f_s[0] == 0.025 and (f_s[1] == 4e-4) == sticky, (p_steam, f_s)
+        assert record["steam.stiction_p_value"] == p_steam and record["reflux.stiction_p_value"] == 0.005
+
+
 def test_planned_slips_clear_more_than_a_narrow_interval_of_the_static_band() -> None:
     """A stick-slip fit's slip margin is its static band's interval, but at least a step of the
     estimate's grid of static bands: a fit 1.5 % low whose interval is ±0.06 % (the

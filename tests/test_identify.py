@@ -295,3 +295,73 @@ def test_a_slip_pattern_off_the_grid_is_found_from_the_outputs(f_s: float, f_d: 
     assert est.identifiable
     assert abs(est.values["stiction_static"] - f_s) < 0.05 * f_s
     assert abs(est.values["stiction_dynamic"] - f_d) < 0.1 * f_s
+
+
+def _noise_and_patterns(seed: int, signal: float) -> tuple[np.ndarray, ...]:
+    """A bootstrap test's inputs of this test's own: 3,000 candidate responses beyond the free
+    valve's (300 random directions, each at ten sizes about the noise's), data that are noise
+    around the free valve's response, plus ``signal`` times candidate 7's departure."""
+    rng = np.random.default_rng(seed)
+    n = 400
+    directions = rng.standard_normal((n, 300))
+    directions /= np.linalg.norm(directions, axis=0)
+    sizes = np.geomspace(0.0005, 0.005, 10)
+    free = np.sin(np.arange(n) / 30.0)
+    candidates = free[:, None] + (directions[:, :, None] * sizes).reshape(n, -1)
+    data = free + 0.001 * rng.standard_normal(n) + signal * (candidates[:, 7] - free)
+    best = int(np.argmin(((data[:, None] - candidates) ** 2).sum(axis=0)))
+    return data, free, candidates, data - candidates[:, best]
+
+
+def test_the_stiction_test_allows_for_the_search_over_the_bands() -> None:
+    """A free valve's record fitted over 3,000 candidate responses: the best one always
+    lowers the sum of squares, by more than a threshold parameter's 95 % law allows in most
+    records (the profile interval would leave out 0 and call the valve sticky); the bootstrap
+    over the same candidates refuses the free valve in few of them. A record with a pattern in
+    it is refused at the test's smallest p-value."""
+    from backlash_mpc.sim.identification import STICTION_DRAWS, _stiction_p_value
+    from backlash_mpc.sim.valve_profile import threshold_critical
+
+    no_basis = np.zeros((400, 0))
+    naive = refused = 0
+    for seed in range(20):
+        data, free, cand, resid = _noise_and_patterns(seed, 0.0)
+        sse0 = float(((data - free) ** 2).sum())
+        sse = float((resid**2).sum())
+        naive += (sse0 - sse) / sse * 400 > threshold_critical()
+        refused += _stiction_p_value(data, free, cand, resid, no_basis, 1) < 0.05
+    assert naive >= 10 and refused <= 3, (naive, refused)
+    data, free, cand, resid = _noise_and_patterns(0, 10.0)
+    assert _stiction_p_value(data, free, cand, resid, no_basis, 1) == 1 / (1 + STICTION_DRAWS)
+
+
+def test_the_fit_from_the_outputs_tests_the_free_valve() -> None:
+    """The stiction fit from the outputs carries the bootstrap's p-value: the smallest one for
+    a valve that sticks clearly, and well above 5 % for a free valve."""
+    from backlash_mpc.sim.identification import STICTION_DRAWS
+
+    model, c, y = _stick_slip_loop(0.03, 2)
+    (sticky,), _ = fit_from_outputs(model, c, y, ["u1"], valve_model="stiction")
+    assert sticky.stiction_p_value == 1 / (1 + STICTION_DRAWS)
+    model, c, y = _stick_slip_loop(0.0, 2)
+    (free,), _ = fit_from_outputs(model, c, y, ["u1"], valve_model="stiction")
+    assert free.stiction_p_value is not None and free.stiction_p_value > 0.2
+    (backlash,), _ = fit_from_outputs(model, c, y, ["u1"], valve_model="backlash")
+    assert backlash.stiction_p_value is None
+
+
+def test_the_fit_from_the_position_tests_the_free_valve() -> None:
+    """The same test on a positioner's record: a free valve's readback (a random-walk
+    command, readback noise) is not refused, a valve with a band a few times the readback's
+    noise is, at the smallest p-value."""
+    from backlash_mpc.sim.identification import STICTION_DRAWS
+    from backlash_mpc.sim.valve_profile import valve_positions
+
+    rng = np.random.default_rng(3)
+    c = np.cumsum(0.01 * rng.standard_normal(400))
+    noise = 0.002 * rng.standard_normal(400)
+    free, _ = fit_from_position("u", c, c + noise, valve_model="stiction")
+    assert free.stiction_p_value is not None and free.stiction_p_value > 0.1
+    v = valve_positions(c, np.array([0.005]), np.array([0.0]), np.array([0.0]))[:, 0]
+    sticky, _ = fit_from_position("u", c, v + noise, valve_model="stiction")
+    assert sticky.stiction_p_value == 1 / (1 + STICTION_DRAWS)

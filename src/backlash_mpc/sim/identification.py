@@ -25,6 +25,7 @@ reported as not identifiable, never with a number.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -81,8 +82,74 @@ DISTURBANCE_RATIOS = (0.0, 1e-3, 1e-2, 1e-1, 1.0, 10.0)
 WALK_ROUNDS = 3
 WALK_KEEP = 100
 
+#: The draws of the bootstrap that tells whether a record shows stiction at all
+#: (:func:`_stiction_p_value`), and their seed (the same record gives the same answer).
+STICTION_DRAWS = 199
+STICTION_SEED = 20260
+
 
 # --- the profile fit -----------------------------------------------------------------------------
+
+
+def _stiction_p_value(
+    rest: FloatArray, free: FloatArray, candidates: FloatArray, residual: FloatArray, Q: FloatArray, p: int
+) -> float:
+    """The bootstrap p-value of the free valve (``f_s = f_d = 0``) against the stiction fit:
+    whether the record shows that the valve sticks at all.
+
+    The statistic is the fit's relative drop of the sum of squares from the free valve to the
+    best candidate, ``(SSE₀ − SSE_min) / SSE_min``. Under the free valve the band and the
+    slip's other parameters are not identified, and the search over them finds a drop larger
+    than any fixed-parameter law allows (a threshold's likelihood ratio, or χ², would call a
+    free valve sticky far more often than 5 %). So its law is drawn instead, with the
+    candidates held fixed (Hansen's fixed-regressor bootstrap, "Inference when a nuisance
+    parameter is not identified under the null hypothesis", Econometrica 64, 1996): the
+    record as the free valve would give it, plus the best fit's residual with a random sign
+    per sample (the same for every output, so their cross-correlation is kept), projected as
+    the data are; each draw fitted over the candidates of the search's first, fixed grid, as
+    the statistic is (the refined candidates follow the record's own optimum, which a draw
+    does not have). Whole residuals shifted in time would keep its autocorrelation, but the
+    fit's residual lacks just what the best candidates took out, and shifted copies of it
+    fit staircase-shaped candidates (the shape slips give) less well than noise does: over
+    random staircases (a throwaway check, 20 records of noise) a free valve was refused in
+    7 of 20 records with shifts, in 0 with the signs.
+
+    Parameters
+    ----------
+    rest : ndarray, shape (n,)
+        The projected record less the other valves' best responses.
+    free : ndarray, shape (n,)
+        The free valve's projected response.
+    candidates : ndarray, shape (n, K)
+        The projected responses of the candidates of the fixed grid.
+    residual : ndarray, shape (n,)
+        The best candidate's residual.
+    Q : ndarray, shape (n, r)
+        The basis projected out.
+    p : int
+        Outputs per sample (``n = N p``).
+
+    Returns
+    -------
+    float
+        ``(1 + #{draws at least as large}) / (1 + draws)``.
+    """
+    G = candidates - free[:, None]  # each candidate's response beyond the free valve's
+    gg = np.einsum("ij,ij->j", G, G)
+
+    def drops(E: FloatArray) -> FloatArray:
+        """The statistic for each column of noise ``E`` around the free valve's response."""
+        ee = np.einsum("ij,ij->j", E, E)
+        best = np.minimum((ee[None, :] - 2 * (G.T @ E) + gg[:, None]).min(axis=0), ee)
+        return (ee - best) / np.maximum(best, 1e-300 * np.maximum(ee, 1.0))
+
+    observed = float(drops((rest - free)[:, None])[0])
+    rng = np.random.default_rng(STICTION_SEED)
+    r = residual.reshape(-1, p)
+    signs = rng.choice([-1.0, 1.0], (r.shape[0], 1, STICTION_DRAWS))
+    E = (r[:, :, None] * signs).reshape(-1, STICTION_DRAWS)
+    drawn = drops(_project(Q, E))
+    return float((1 + np.count_nonzero(drawn >= observed)) / (1 + STICTION_DRAWS))
 
 
 def _joint_fit(z: FloatArray, responses: list[FloatArray]) -> tuple[float, list[FloatArray], list[int]]:
@@ -221,7 +288,7 @@ def fit_from_position(
         return np.einsum("ij,ij->j", r, r), V
 
     bank = _bank(valve_model, _grid(top, 48), _coarse_ratios(valve_model))
-    sse, _ = fit(bank)
+    sse, grid = fit(bank)
     k = 2 + (valve_model == "stiction")
     for _ in range(2):
         bank = bank.concat(_refine(valve_model, bank, sse, top))
@@ -231,6 +298,11 @@ def fit_from_position(
     tau = correlation_time(resid)
     thr = _threshold(float(sse.min()), n / tau, k, scale)
     est = _summarise(name, method, valve_model, bank, sse, thr, V, rev)
+    if valve_model == "stiction" and est.identifiable:  # does the record show it sticks at all?
+        free = _project(ones, np.clip(c, position_min, position_max)[:, None])[:, 0]
+        fitted = _project(ones, V[:, best : best + 1])[:, 0]
+        p_value = _stiction_p_value(z, free, _project(ones, grid), z - fitted, ones, 1)
+        est = dataclasses.replace(est, stiction_p_value=p_value)
     return est, FitDiagnostics(float(sse.min()), n, k, thr, correlation_time=tau)
 
 
@@ -604,16 +676,26 @@ def _fit_from_outputs(
         return result
 
     at = stage()
+    searched = list(fitted["S"])  # the coarse candidates (the bootstrap's, with the last ones)
     for _ in range(2):
         at = refine(at)
     if valve_model == "stiction":
         at = walk(at)
     sse, profiles, thr, tau, rank = at
     n_par = rank + n_extra
+    S, best = fitted["S"], fitted["best"]
     for i, j in enumerate(active):
-        estimates[j] = _summarise(
+        est = _summarise(
             names[j], method, valve_model, banks[j], profiles[i], thr, positions[j], revs[j], tops[j]
         )
+        estimates[j] = est
+        if valve_model == "stiction" and est.identifiable:
+            rest = z - sum(S[k][:, best[k]] for k in range(len(active)) if k != i)
+            free = responses(pred, Q, W, j, np.clip(c[:, j], vmin[j], vmax[j])[:, None])[:, 0]
+            estimates[j] = dataclasses.replace(
+                est,
+                stiction_p_value=_stiction_p_value(rest, free, searched[i], rest - S[i][:, best[i]], Q, p),
+            )
     diag = FitDiagnostics(sse, N * p, n_par, thr, tau, best_ratio, tuple(float(w) for w in weights))
     return estimates, diag
 

@@ -63,6 +63,11 @@ class ValveEstimate:
         Where the data bound a parameter from below only: that bound.
     position : ndarray, shape (N,), optional
         The fitted valve's reconstructed position.
+    stiction_p_value : float, optional
+        With the stiction model: the p-value of the free valve against the fit, a test of
+        whether the record shows the valve sticks at all that allows for the search over the
+        bands (``identification._stiction_p_value``); none for a backlash fit or a valve not
+        identifiable.
 
     Examples
     --------
@@ -86,6 +91,41 @@ class ValveEstimate:
     reversals: int = 0
     lower_bounds: dict[str, float] = field(default_factory=dict)
     position: FloatArray | None = None  # the fitted valve's position (reconstructed), shape (N,)
+    stiction_p_value: float | None = None
+
+
+def shows_stiction(estimate: ValveEstimate) -> bool:
+    """Whether a stiction fit shows that the valve sticks: its ``f_s`` interval does not reach
+    0 and, where the fit tested the free valve against the search over the bands
+    (``stiction_p_value``), the test refuses it at the 5 % level (``1 − LEVEL``).
+    A profile interval alone is not such a test: it is drawn around the best of thousands of
+    candidates, and on a valve that does not stick it leaves out 0 far more often than 5 %.
+
+    Parameters
+    ----------
+    estimate : ValveEstimate
+        A stiction fit's estimate.
+
+    Returns
+    -------
+    bool
+        False also where the valve is not identifiable or has no ``f_s`` value.
+
+    Examples
+    --------
+    >>> import dataclasses
+    >>> est = ValveEstimate("u1", "outputs", "stiction", True, {"stiction_static": 4e-4},
+    ...                     {"stiction_static": (3e-4, 5e-4)}, stiction_p_value=0.3)
+    >>> shows_stiction(est), shows_stiction(dataclasses.replace(est, stiction_p_value=0.005))
+    (False, True)
+    """
+    static = estimate.intervals.get("stiction_static")
+    if not estimate.identifiable or estimate.values.get("stiction_static") is None:
+        return False
+    if static is not None and not static[0] > 0.0:
+        return False
+    p = estimate.stiction_p_value
+    return p is None or p <= 1.0 - LEVEL
 
 
 @dataclass(frozen=True)

@@ -30,6 +30,7 @@ from ..sim.identification import (
     fit_from_outputs,
     fit_from_position,
 )
+from ..sim.valve_profile import shows_stiction
 from .files import read_csv
 from .io import write_json, write_text
 from .scenario import Scenario
@@ -298,6 +299,8 @@ class Identification:
                 for key in ("stiction_static", "stiction_dynamic"):
                     entry[key] = _num(est.values.get(key))
                     entry[f"{key}_interval"] = _pair(est.intervals.get(key))
+                entry["stiction_p_value"] = est.stiction_p_value
+                entry["shows_stiction"] = shows_stiction(est)
             if est.lower_bounds:
                 entry["lower_bounds"] = {k: float(v) for k, v in est.lower_bounds.items()}
             valves[est.name] = entry

@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from ..sim.valve_profile import shows_stiction
 from .identify import PlantData, identify
 from .runner import simulate_scenario
 from .scenario import Scenario
@@ -125,6 +126,13 @@ def accuracy_rows(
                 row[f"{key}.lo"] = None if iv is None else iv[0]
                 row[f"{key}.hi"] = None if iv is None else iv[1]
                 row[f"{key}.covered"] = iv is not None and iv[0] <= truth <= iv[1]
+                if valve_model == "stiction":
+                    static = est.intervals.get("stiction_static")
+                    row[f"{key}.stiction_p_value"] = est.stiction_p_value
+                    row[f"{key}.shows_stiction"] = shows_stiction(est)
+                    row[f"{key}.interval_sticks"] = bool(
+                        est.identifiable and static is not None and static[0] > 0
+                    )
                 if valve_model == "stiction" and j == 0:
                     for q in ("stiction_static", "stiction_dynamic"):
                         iq = est.intervals.get(q)
@@ -206,6 +214,18 @@ def accuracy_markdown(rows: list[dict[str, Any]]) -> str:
             fs = np.mean([r["valve.stiction_static.covered"] for r in sel])
             fd = np.mean([r["valve.stiction_dynamic.covered"] for r in sel])
             bands = f"; the f_s interval holds the true f_s in {fs:.0%}, the f_d interval f_d in {fd:.0%}"
+            sticky = [r for r in sel if r["stiction_static"] > 0]
+            free = [
+                (r, k[: -len(".shows_stiction")]) for r in sel for k in r if k.endswith(".shows_stiction")
+            ]
+            free = [(r, k) for r, k in free if k != "valve"]  # (the valves without a band)
+            if sticky and free:
+                bands += (
+                    f"; the fit shows stiction (its bootstrap test at 5 %) for "
+                    f"{sum(r['valve.shows_stiction'] for r in sticky)} of {len(sticky)} sticky valves and "
+                    f"{sum(r[k + '.shows_stiction'] for r, k in free)} of {len(free)} valves without it "
+                    f"(the f_s interval alone: {sum(r[k + '.interval_sticks'] for r, k in free)})"
+                )
         lines.append(
             f"- {source}: the interval holds the truth in {cov:.0%} of {len(sel)} records; "
             f"relative error of d̂ median {np.median(errs):.1%}, max {np.max(errs):.1%}"

@@ -15,6 +15,7 @@ from ..errors import BacklashMPCError, ValidationError, ValidationTypeError
 from ..plant.plant import Plant
 from ..sim import metrics as mt
 from ..sim.results import SimulationResult
+from ..sim.valve_profile import shows_stiction
 from .io import (  # noqa: F401  (re-exported: the place callers have always found them)
     NONFINITE_STRINGS,
     OutputExistsError,
@@ -555,26 +556,29 @@ def _hybrid_bands_identified(scenario: Scenario, result: SimulationResult) -> tu
     """The stiction bands ``f̂_s, f̂_d`` fitted to the recorded run (``identify = "outputs"`` or
     ``"position"``, with the stiction model) as the ``hybrid``'s own options, so that its
     stiction rule plans with them (the other strategies keep the backlash fit's ``d̂``); a valve
-    the record cannot identify, or whose ``f_s`` interval reaches 0 (the record does not show
-    that it sticks), gets 0 (an ordinary input), and planned slips clear the interval
+    the record does not show sticking (:func:`~..sim.valve_profile.shows_stiction`: its ``f_s``
+    interval reaches 0, or the free valve passes the fit's bootstrap test) gets 0 (an
+    ordinary input), and planned slips clear the interval
     (:func:`_slip_margin`). Unless the scenario says where the hybrid's valve state comes from
     (``valve_state`` or ``measured_position``, in ``[controller]`` or ``[strategies.hybrid]``),
     it is ``"estimated"`` on a sticky valve: the bands and position are corrected from the
     outputs, starting from the fit's. Returns the scenario and the
-    record (``NAME.stiction_static``, ``NAME.stiction_dynamic`` per valve)."""
+    record (``NAME.stiction_static``, ``NAME.stiction_dynamic`` and
+    ``NAME.stiction_p_value`` per valve)."""
     found = _identified(scenario, result, scenario.identify, "stiction")
     m = len(found.estimates)
     f_s, f_d, slack = np.zeros(m), np.zeros(m), np.zeros(m)
     record: dict[str, Any] = {}
     for j, est in enumerate(found.estimates):
         static = est.intervals.get("stiction_static")
-        sticks = static is None or static[0] > 0.0  # (an interval reaching 0: an ordinary input)
-        if sticks and est.identifiable and est.values.get("stiction_static") is not None:
+        if shows_stiction(est):  # (else an ordinary input: the record does not show it sticks)
             f_s[j] = float(est.values["stiction_static"])
             f_d[j] = min(float(est.values.get("stiction_dynamic") or 0.0), f_s[j])
             slack[j] = _slip_margin(f_s[j], static, est.intervals.get("stiction_dynamic"))
         record[f"{est.name}.stiction_static"] = float(f_s[j])
         record[f"{est.name}.stiction_dynamic"] = float(f_d[j])
+        if est.stiction_p_value is not None:
+            record[f"{est.name}.stiction_p_value"] = est.stiction_p_value
     own = {**scenario.strategy_options.get("hybrid", {}), "stiction_static_estimate": f_s}
     own["stiction_dynamic_estimate"] = f_d
     own.setdefault("slip_margin", slack)
