@@ -109,6 +109,26 @@ def test_random_controllers_step_alike() -> None:
     assert compiled >= 50  # the paper encoding and the others run the numpy path
 
 
+def test_the_state_advances_alike_bit_for_bit() -> None:
+    """Shell's delays make most rows of ``[A B]`` shifts: both paths sum each row over its
+    nonzeros (``update_slots``) in one order, so x̂ is the same to the last bit on both after
+    every step (a sum in another order on one side alone moves DAQP's iterations on the
+    random controllers above)."""
+    from backlash_mpc.control.mpc import update_slots
+
+    sc = load_scenario("shell-e1")
+    d = np.array([0.025, 0.025, 0.0])
+    s = sc.settings.replace(control_horizon=2, command_min=sc.command_min, command_max=sc.command_max)
+    fast, slow = pair(lambda: MIQPMPC(sc.model(), s, backlash_estimate=d))
+    assert fast._update_slots is not None and update_slots(np.ones((2, 9))) is None
+    rng = np.random.default_rng(3)
+    for k in range(60):
+        y, r = rng.normal(0, 0.3, 7), rng.normal(0, 0.2, 7)
+        assert_same(fast.step(y, r), slow.step(y, r), k)
+        assert np.array_equal(fast._x, slow._x), k
+    assert fast.runs_compiled and not slow.runs_compiled
+
+
 def test_holds_resets_and_bad_measurements_keep_both_paths_alike() -> None:
     sc = load_scenario("shell-e1")
     d = np.array([0.025, 0.025, 0.0])

@@ -190,6 +190,7 @@ class CompiledStep:
             cu_min=self._cu_min,
             cu_max=self._cu_max,
             AB=self._AB,
+            update_slots=self._update_slots,
             backlash_ints=list(part.ints),
             backlash_d=list(part.floats),
             eps0=part.eps,

@@ -63,6 +63,58 @@ STATUS_HELD_BAD_MEASUREMENT = "bad_measurement"
 _FLOAT = np.dtype(float)  # (the float64 of arrays made as usual, compared by identity)
 
 
+#: The widest rows (nonzeros of ``[A B]``) the state update sums by its rows' nonzeros; wider
+#: ones take the dense product (the numpy path then adds a ufunc call per column)
+UPDATE_WIDTH = 4
+
+
+def update_slots(AB: FloatArray, width: int = UPDATE_WIDTH) -> tuple[Any, FloatArray] | None:
+    """``[A B]`` by its rows' nonzeros, for the state update ``x̂⁺ = [A B] [x̂; u]``: each row's
+    columns and values (``(n, w)`` each, ``w`` the most nonzeros of a row; a shorter row's
+    tail is column 0 with value 0, which adds an exact zero), or None where ``w`` exceeds
+    ``width`` (the dense product then). An internal model's delays make most of its rows
+    shifts: ``[A B]`` at the paper's size has 77 nonzeros of 1,890, at most 3 a row, and the
+    sum over them costs the compiled step a tenth of BLAS's product.
+
+    Both steps sum row ``i`` as ``((0 + p₀) + p₁) …`` with ``pₛ = values[i, s] ·
+    [x̂; u][columns[i, s]]`` (the compiled step over the nonzero values alone: a partial sum
+    from 0 is never −0, to which a ±0 adds nothing), so the numpy path and the compiled step
+    advance x̂ alike, bit for bit.
+
+    Parameters
+    ----------
+    AB : ndarray, shape (n, n + m)
+        ``[A B]``.
+    width : int, default UPDATE_WIDTH
+        The widest rows taken.
+
+    Returns
+    -------
+    (columns, values) or None
+        ``columns`` int64 and ``values`` float64, shape ``(n, w)``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> cols, vals = update_slots(np.array([[0.0, 1.0, 0.0], [0.5, 0.0, 2.0]]))
+    >>> cols.tolist(), vals.tolist()
+    ([[1, 0], [0, 2]], [[1.0, 0.0], [0.5, 2.0]])
+    >>> update_slots(np.ones((2, 6))) is None
+    True
+    """
+    nz = AB != 0
+    w = max(1, int(nz.sum(axis=1).max(initial=0)))
+    if w > width:
+        return None
+    cols = np.zeros((AB.shape[0], w), dtype=np.int64)
+    vals = np.zeros((AB.shape[0], w))
+    for i in range(AB.shape[0]):
+        c = np.flatnonzero(nz[i])
+        cols[i, : len(c)] = c
+        vals[i, : len(c)] = AB[i, c]
+    return cols, vals
+
+
 class MPC(CompiledStep):
     """Standard MPC with move suppression, IRVs, input/move limits and soft output limits.
 
@@ -347,6 +399,10 @@ class MPC(CompiledStep):
         self._cu_min = np.concatenate([self.command_min, self.input_min])
         self._cu_max = np.concatenate([self.command_max, self.input_max])
         self._AB = np.ascontiguousarray(np.hstack([self._A, self._B]))
+        self._update_slots = update_slots(self._AB)
+        if self._update_slots is not None:  # (the products' buffer, and its columns)
+            self._update_p = np.empty(self._update_slots[0].shape)
+            self._update_cols = [self._update_p[:, s] for s in range(self._update_p.shape[1])]
         self._sl_extra = slice(rs.stop, lay["one"].start)  # the valve model's blocks of θ
         self._has_extra_theta = lay["one"].start > rs.stop
 
@@ -615,7 +671,16 @@ class MPC(CompiledStep):
         self._vm.advanced(self)
         xu = self._xu
         xu[self._n :] = u_new
-        np.matmul(self._AB, xu, out=self._x)  # (numpy buffers the overlap of out and xu)
+        slots = self._update_slots
+        if slots is None:
+            np.matmul(self._AB, xu, out=self._x)  # (numpy buffers the overlap of out and xu)
+        else:  # each row's nonzeros, summed in order (the compiled step's sum, bit for bit)
+            p, x = self._update_p, self._x
+            np.take(xu, slots[0], out=p)
+            np.multiply(p, slots[1], out=p)
+            x.fill(0.0)
+            for col in self._update_cols:
+                np.add(x, col, out=x)
         u_new.setflags(write=False)  # results share them
         command.setflags(write=False)
         self._u = u_new

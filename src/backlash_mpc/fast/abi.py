@@ -15,8 +15,12 @@ I_FVAL, I_TIME, I_FLAG, I_ITER, I_NODES, I_CONST0, I_NCONST, I_BINARY, I_MOVES =
 I_NVR, I_F_FLTS, I_F_X, I_F_TMP = range(27, 31)  # rows of K that change; offsets into F
 I_ROWS = 31  # where the rows of K that change start in the integers
 I_SEARCH = 32  # 1: our best-first search (:func:`.bnb.search`) instead of DAQP's own
-N_INTS = 33
-# after the integers: the controller's backlash block, then the rows of K that change. The
+I_AB = 33  # where the state update's block starts in the integers (see below)
+N_INTS = 34
+# after the integers: the controller's backlash block, the rows of K that change, then the
+# state update's block: the number of nonzeros of [A B] it sums, then their rows and their
+# columns (row by row, in the order of the columns; their values follow K's rows in ``mats``),
+# or −1: ``[A B]`` itself there, its product by BLAS. The
 # float parameters: eps0, then move_max (m), cu_min (2m), cu_max (2m), the backlash floats.
 #
 # The MPC / MIQP kernel's blocks: the backlash inputs' j, up, down (nb each); d̂ per input.

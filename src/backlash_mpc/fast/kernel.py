@@ -19,6 +19,7 @@ from .abi import (
     HYB_NBIN,
     HYB_TRACK,
     HYB_VALVES,
+    I_AB,
     I_BINARY,
     I_CLAMP,
     I_CONST0,
@@ -66,7 +67,7 @@ from .capi import PAIRED_AT, SEARCH_AT, _jit, _pointer, c_solve, c_update, unpac
 
 #: sha256 of :mod:`.capi`, :mod:`.bnb` and :mod:`.abi` (in that order): numba's disk cache keys
 #: these kernels on this file alone, so a change there must change this line (a test checks it)
-PARTS_DIGEST = "b6bc2a8eeb2919241ff1d2d0e1da32b4d95b8726894f512a255a4ff3ed521b06"
+PARTS_DIGEST = "ad474229dc1404c5d94c5ccfd90bec822c0ee6c03358965f5deb391535a856c8"
 
 HOLD_TOLERANCE = 1e-9  # (the hybrid's: a first move at most this large is a hold)
 
@@ -76,8 +77,10 @@ def _views(
     theta: np.ndarray, mats: np.ndarray, F: np.ndarray, ints: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The views the kernels work on: of ``F`` the scratch, the floats, DAQP's point and the
-    product's rows; of ``mats`` the changing rows of ``K`` and ``[A B]``."""
+    product's rows; of ``mats`` the changing rows of ``K`` and ``[A B]`` (or the nonzeros
+    that the state update sums, where their number is not −1)."""
     m, n, nth, nvr = ints[I_M], ints[I_N], theta.shape[0], ints[I_NVR]
+    nnz = ints[ints[I_AB]]
     scratch = F[: ints[I_F_FLTS]]
     flts = F[ints[I_F_FLTS] : ints[I_F_X]]
     xsol = F[ints[I_F_X] : ints[I_F_TMP]]
@@ -86,7 +89,7 @@ def _views(
     # instructions for the two; mats is contiguous)
     at = mats.ctypes.data
     K = carray(_pointer(at, np.float64), (nvr, nth))
-    AB = carray(_pointer(at + 8 * nvr * nth, np.float64), (n, n + m))
+    AB = carray(_pointer(at + 8 * nvr * nth, np.float64), (n, n + m) if nnz < 0 else (1, nnz))
     return scratch, flts, xsol, tmp, K, AB
 
 
@@ -124,9 +127,10 @@ def _product(
 ) -> None:
     """``v = K θ`` on the rows that change and the first move's box ∩ [−Δu_max, Δu_max]."""
     np.dot(K, theta, tmp)
-    rows = ints[I_ROWS]
-    for i in range(tmp.shape[0]):
-        v[ints[rows + i]] = tmp[i]
+    r0 = ints[I_ROWS]
+    rows = ints[r0 : r0 + tmp.shape[0]]
+    for i in range(tmp.shape[0]):  # (an unsigned index: numba checks none for a negative one)
+        v[np.uint64(rows[i])] = tmp[i]
     if ints[I_CLAMP]:
         lo0, hi0 = ints[I_LO0], ints[I_HI0]
         for j in range(ints[I_M]):
@@ -227,7 +231,18 @@ def _finish(
         scratch[j] = out[cz + j]
         theta[u0 + j] = out[uz + j]
     xn = scratch[m + 2 * nb : m + 2 * nb + n]
-    np.dot(AB, theta[x0 : x0 + n + m], xn)
+    xu = theta[x0 : x0 + n + m]
+    ab = ints[I_AB]
+    nnz = ints[ab]
+    if nnz < 0:
+        np.dot(AB, xu, xn)
+    else:  # the nonzeros alone, each row's summed from 0 in the order of its columns: the
+        # numpy path's sum (MPC._advance), bit for bit, at a tenth of BLAS's instructions
+        at, col, val = ints[ab + 1 : ab + 1 + nnz], ints[ab + 1 + nnz : ab + 1 + 2 * nnz], AB[0]
+        for i in range(n):
+            xn[i] = 0.0
+        for k in range(nnz):  # (unsigned indices: numba checks none for a negative one)
+            xn[np.uint64(at[k])] += val[k] * xu[np.uint64(col[k])]
     for i in range(n):
         theta[x0 + i] = xn[i]
 
@@ -249,7 +264,8 @@ def _kernel(
     flag (or ours), the objective, DAQP's solve time, its iterations and nodes. Nothing of
     ``out`` is to be used after a flag that is not a solution.
 
-    θ holds x̂ and u. ``mats`` = the rows of ``K`` that change, then ``[A B]``, both flat.
+    θ holds x̂ and u. ``mats`` = the rows of ``K`` that change, then ``[A B]`` (or its rows'
+    nonzeros: the integers' state update block, :mod:`.abi`), both flat.
     ``F`` = ``[scratch | flts | DAQP's point | the changing rows of v]`` with scratch =
     ``[last command (m) | engaged direction (s_up, s_down per backlash input) | next state
     (n)]`` and flts as laid out in :mod:`.abi`."""

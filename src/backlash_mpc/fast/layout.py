@@ -58,6 +58,9 @@ class KernelSpec:
         ``[command_min; input_min]`` and ``[command_max; input_max]``.
     AB : ndarray, shape (n, n + m)
         ``[A B]``, contiguous.
+    update_slots : tuple of ndarray or None
+        ``[A B]`` by its rows' nonzeros (``control.mpc.update_slots``: columns and values,
+        ``(n, w)`` each), or None (the product of ``[A B]`` itself).
     backlash_ints : list of int
         The kernel's backlash block (its layout: :mod:`backlash_mpc.fast.abi`).
     backlash_d : list of float
@@ -111,6 +114,7 @@ class KernelSpec:
     n_backlash: int
     kind: str = "mpc"  # which kernel: "mpc" (standard and MIQP) or "hybrid"
     out_tail: int = 0  # what the kernel's out holds after [z; c; u] (the hybrid's: 4 nb + 1)
+    update_slots: tuple[np.ndarray, np.ndarray] | None = None  # [A B] by its rows' nonzeros
 
 
 #: The kernel's own arguments before the search's tuple (θ, v, mats, F, ints, res_i)
@@ -351,14 +355,23 @@ def pack(
     fields[C.I_F_TMP] = n_scratch + len(flts) + nv
     F[n_scratch : n_scratch + len(flts)] = flts
     fields[C.I_ROWS] = C.N_INTS + len(spec.backlash_ints)
-    ints = np.zeros(C.N_INTS + len(spec.backlash_ints) + len(changing), dtype=np.int64)
+    fields[C.I_AB] = fields[C.I_ROWS] + len(changing)
+    slots = spec.update_slots
+    if slots is None:  # (the dense product)
+        ab_ints, ab_vals = np.array([-1]), spec.AB.ravel()
+    else:  # the nonzeros of the slots, row by row (a slot's zero adds nothing to the sum)
+        at, s = np.nonzero(slots[1])
+        ab_ints = np.concatenate([[len(at)], at, slots[0][at, s]])
+        ab_vals = slots[1][at, s]
+    ints = np.zeros(fields[C.I_AB] + len(ab_ints), dtype=np.int64)
     for k, val in fields.items():
         ints[k] = val
     ints[C.N_INTS : C.N_INTS + len(spec.backlash_ints)] = spec.backlash_ints
-    ints[C.N_INTS + len(spec.backlash_ints) :] = changing
+    ints[fields[C.I_ROWS] : fields[C.I_AB]] = changing
+    ints[fields[C.I_AB] :] = ab_ints
     xs = fields[C.I_F_X]
     ws.bind_point(F[xs : xs + nv])  # DAQP writes its point into F (the adapter reads it there too)
-    mats = np.concatenate([K[changing].ravel(), spec.AB.ravel()])
+    mats = np.concatenate([K[changing].ravel(), ab_vals])
     res_i = np.frombuffer(
         memoryview((ctypes.c_char * ctypes.sizeof(R)).from_buffer(ws.result)), dtype=np.int32
     )
