@@ -400,7 +400,7 @@ def test_a_default_setpoint_set_as_integers_or_a_list_steps_as_its_floats() -> N
 
 
 def test_the_compiled_steps_optimal_result_has_every_field_of_a_step_result() -> None:
-    """``_step_compiled`` makes its optimal result without ``StepResult.__init__`` (its slots
+    """``MPC.step`` makes its optimal result without ``StepResult.__init__`` (its slots
     set one by one): a field added to StepResult and not set there would be missing from the
     compiled step's results alone."""
     import dataclasses

@@ -16,7 +16,6 @@ from .base import StepResult
 from .solvers import DAQP_STATUS, USABLE, SolveStatus
 
 _OPTIMAL = SolveStatus.OPTIMAL.value
-_new = object.__new__
 
 
 class OutRows:
@@ -199,49 +198,6 @@ class CompiledStep:
             kind=part.kind,
             out_tail=part.out_tail,
         )
-
-    def _step_compiled(self, fast: Any, y: FloatArray, r: FloatArray) -> StepResult | None:
-        """One step through the compiled kernel; ``None`` (nothing changed) when the
-        measurement or setpoint is not finite, which the numpy path then reports."""
-        if not self._fast_plain:
-            fast = self._vm.select_kernel(self, fast, y)  # (the valve model's choice this step)
-            if fast is None:
-                return None  # (the numpy path)
-        seen = self._fast_seen
-        if self._c is not seen[0] or self._sud is not seen[1]:
-            self._hand_over(fast)
-        rows = self._rows
-        i = rows.i  # a fresh row (OutRows): the command and u are handed out as its views
-        if i == rows.rows:
-            rows.refill()
-            i = 0
-        rows.i = i + 1
-        rows.cell[2] = i
-        # (row i's views: the next of each of the block's iterators, which follow i)
-        command, u_new, moves = next(rows.next_command), next(rows.next_intended), next(rows.next_moves)
-        flag, objective, solve_time, iterations, nodes = fast.entry(y, r, fast.table)
-        if flag != 1:
-            return self._kernel_result(rows.outs[i], flag, objective, solve_time, iterations, nodes)
-        # optimal, the usual case: _kernel_result's, written out (a call less on the hot path)
-        self._kernel_at, self._kernel_row = rows.outs, i
-        self._kernel_u_prev = self._u
-        self._u = u_new
-        self._c = seen[0] = command
-        self._k += 1
-        # the result made and its slots set here: StepResult(...) costs about twice as much
-        # (Python 3.11 calls a class's __init__ through its generic path)
-        res = _new(StepResult)
-        res.command = command
-        res.intended = u_new
-        res.moves = moves
-        res.status = _OPTIMAL
-        res.success = True
-        res.objective = objective
-        res.solve_time = solve_time
-        res.message = ""
-        res.nodes = nodes
-        res.iterations = iterations
-        return res
 
     def _hand_over(self, fast: Any) -> None:
         """The kernel keeps the last command and the engaged direction in its scratch; the

@@ -61,6 +61,9 @@ from .valve_models.base import IdealValve, ValveModel
 
 STATUS_HELD_BAD_MEASUREMENT = "bad_measurement"
 _FLOAT = np.dtype(float)  # (the float64 of arrays made as usual, compared by identity)
+_NDARRAY = np.ndarray  # (a global: Python 3.11 looks np.ndarray up in numpy's module generically)
+_OPTIMAL = SolveStatus.OPTIMAL.value
+_new = object.__new__
 
 
 #: The widest rows (nonzeros of ``[A B]``) the state update sums by its rows' nonzeros; wider
@@ -524,20 +527,21 @@ class MPC(CompiledStep):
                 self._vm.take_position(self, measurement.positions)
             measured_disturbance = measurement.measured_disturbances
             measurement = measurement.outputs
-        shape = self._p_shape
-        y = measurement  # (a float64 array of the shape as it is, as floats would give it)
-        if type(y) is not np.ndarray or y.dtype is not _FLOAT or y.shape != shape:
+        shape, p = self._p_shape, self._p
+        y = measurement  # (a float64 array of the shape as it is, as floats would give it;
+        # ndim and len cost less than the shape's tuple and its comparison)
+        if type(y) is not _NDARRAY or y.dtype is not _FLOAT or y.ndim != 1 or len(y) != p:
             y = floats(measurement)
             if y.shape != shape:  # (as_vector names the field, for a string too)
-                y = as_vector("measurement", measurement, self._p, finite=False, allow_nan=True)
+                y = as_vector("measurement", measurement, p, finite=False, allow_nan=True)
         if setpoint is None:
             r = self._default_setpoint
         else:
             r = setpoint
-            if type(r) is not np.ndarray or r.dtype is not _FLOAT or r.shape != shape:
+            if type(r) is not _NDARRAY or r.dtype is not _FLOAT or r.ndim != 1 or len(r) != p:
                 r = floats(setpoint)
                 if r.shape != shape:
-                    r = as_vector("setpoint", setpoint, self._p)
+                    r = as_vector("setpoint", setpoint, p)
         if self._n_measured and not feed_measured(self._x, self._measured_states, measured_disturbance):
             msg = "measured disturbance is not finite; held the last command"
             return self._hold(STATUS_HELD_BAD_MEASUREMENT, msg, 0.0)
@@ -546,10 +550,46 @@ class MPC(CompiledStep):
         if self._fast_for is not self._solver:  # first step, or a new solver adapter
             self.prepare()
         fast = self._fast
-        if fast is not None:
-            res = self._step_compiled(fast, y, r)
-            if res is not None:
+        if fast is not None and not self._fast_plain:
+            fast = self._vm.select_kernel(self, fast, y)  # (the valve model's choice this step)
+        if fast is not None:  # the compiled step (written out here: a call less a step)
+            seen = self._fast_seen
+            if self._c is not seen[0] or self._sud is not seen[1]:
+                self._hand_over(fast)
+            rows = self._rows
+            i = rows.i  # a fresh row (OutRows): the command and u are handed out as its views
+            if i == rows.rows:
+                rows.refill()
+                i = 0
+            rows.i = i + 1
+            rows.cell[2] = i
+            # (row i's views: the next of each of the block's iterators, which follow i)
+            command, u_new, moves = next(rows.next_command), next(rows.next_intended), next(rows.next_moves)
+            entry, table = fast.entry, fast.table  # (fast.entry(...) would look entry up generically)
+            flag, objective, solve_time, iterations, nodes = entry(y, r, table)
+            if flag == 1:  # optimal, the usual case: _kernel_result's, written out
+                self._kernel_at, self._kernel_row = rows.outs, i
+                self._kernel_u_prev = self._u
+                self._u = u_new
+                self._c = seen[0] = command
+                self._k += 1
+                # the result made and its slots set here: StepResult(...) costs about twice
+                # as much (Python 3.11 calls a class's __init__ through its generic path)
+                res = _new(StepResult)
+                res.command = command
+                res.intended = u_new
+                res.moves = moves
+                res.status = _OPTIMAL
+                res.success = True
+                res.objective = objective
+                res.solve_time = solve_time
+                res.message = ""
+                res.nodes = nodes
+                res.iterations = iterations
                 return res
+            held = self._kernel_result(rows.outs[i], flag, objective, solve_time, iterations, nodes)
+            if held is not None:
+                return held  # (None: a measurement or setpoint not finite, reported below)
         self._fill_theta(y, r)
         # the rest of θ (state, u, direction) is finite: one test covers y and r
         if not all_finite(self._theta):
@@ -620,8 +660,6 @@ class MPC(CompiledStep):
             return None
         kind = type(self)  # (a subclass's own step or kernel call: not the kernel's alone)
         if getattr(kind, "step", None) is not MPC.step:
-            return None
-        if kind._step_compiled is not CompiledStep._step_compiled:
             return None
         if not self._fast_plain or self.uses_position:  # (prepare's: no select_kernel of its own)
             return None
