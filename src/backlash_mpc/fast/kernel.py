@@ -13,7 +13,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from numba import carray
+from numba import carray, njit
 
 from .abi import (
     HYB_NBIN,
@@ -69,10 +69,12 @@ from .capi import PAIRED_AT, SEARCH_AT, _jit, _pointer, c_solve, c_update, unpac
 #: these kernels on this file alone, so a change there must change this line (a test checks it)
 PARTS_DIGEST = "ad474229dc1404c5d94c5ccfd90bec822c0ee6c03358965f5deb391535a856c8"
 
+_inline = njit(cache=True, nogil=True, inline="always")  # (a part compiled into its caller)
+
 HOLD_TOLERANCE = 1e-9  # (the hybrid's: a first move at most this large is a hold)
 
 
-@_jit
+@_inline
 def _views(
     theta: np.ndarray, mats: np.ndarray, F: np.ndarray, ints: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -93,7 +95,7 @@ def _views(
     return scratch, flts, xsol, tmp, K, AB
 
 
-@_jit
+@_inline
 def _load(theta: np.ndarray, y: np.ndarray, r: np.ndarray, ints: np.ndarray) -> bool:
     """Measurement and setpoint into θ; False (nothing else done) when one is not finite."""
     y0, r0 = ints[I_Y0], ints[I_R0]
@@ -105,7 +107,7 @@ def _load(theta: np.ndarray, y: np.ndarray, r: np.ndarray, ints: np.ndarray) -> 
     return True
 
 
-@_jit
+@_inline
 def _product_and_solve(
     theta: np.ndarray, v: np.ndarray, K: np.ndarray, tmp: np.ndarray, flts: np.ndarray, ints: np.ndarray
 ) -> int:
@@ -121,7 +123,7 @@ def _product_and_solve(
     return 0
 
 
-@_jit
+@_inline
 def _product(
     theta: np.ndarray, v: np.ndarray, K: np.ndarray, tmp: np.ndarray, flts: np.ndarray, ints: np.ndarray
 ) -> None:
@@ -141,7 +143,7 @@ def _product(
                 v[hi0 + j] = mm
 
 
-@_jit
+@_inline
 def _result(res_i: np.ndarray, ints: np.ndarray) -> tuple[int, float, int, int, float]:
     """DAQP's exit flag, solve time, iterations, nodes (an MIQP's) and objective."""
     res_f = res_i.view(np.float64)
@@ -149,12 +151,12 @@ def _result(res_i: np.ndarray, ints: np.ndarray) -> tuple[int, float, int, int, 
     return res_i[ints[I_FLAG]], res_f[ints[I_TIME]], res_i[ints[I_ITER]], nodes, res_f[ints[I_FVAL]]
 
 
-@_jit
+@_inline
 def _usable(flag: int) -> bool:
     return flag == 1 or flag == 2 or flag == 4 or flag == 5
 
 
-@_jit
+@_inline
 def _point(xsol: np.ndarray, out: np.ndarray) -> bool:
     """DAQP's point into the start of ``out``; False when it is not finite."""
     zz = 0.0
@@ -164,7 +166,7 @@ def _point(xsol: np.ndarray, out: np.ndarray) -> bool:
     return bool(np.isfinite(zz))
 
 
-@_jit
+@_inline
 def _solve(
     theta: np.ndarray,
     v: np.ndarray,
@@ -199,7 +201,7 @@ def _solve(
     return True, flag, solve_time, iterations, nodes, fval
 
 
-@_jit
+@_inline
 def _constant(v: np.ndarray, ints: np.ndarray) -> float:
     """The cost's constant: the squared norm of ``Lc θ``, the last rows of the product."""
     k0 = ints[I_CONST0]
@@ -207,7 +209,7 @@ def _constant(v: np.ndarray, ints: np.ndarray) -> float:
     return float(np.dot(cres, cres))
 
 
-@_jit
+@_inline
 def _finish(
     out: np.ndarray,
     theta: np.ndarray,
@@ -468,8 +470,9 @@ def _hybrid_convex_kernel(
     _hybrid_extras(theta, scratch, flts, ints)
     for i in range(ints[I_R0] + y.shape[0]):  # x̂, u, y, r
         q_theta[i] = theta[i]
-    q = (q_theta, q_v, q_K, q_tmp, q_flts, q_ints, q_res_i, q_xsol)
-    ok, flag, solve_time, iterations, nodes, fval = _solve(*q, out, sx)
+    ok, flag, solve_time, iterations, nodes, fval = _solve(
+        q_theta, q_v, q_K, q_tmp, q_flts, q_ints, q_res_i, q_xsol, out, sx
+    )  # (its arguments written out: numba inlines no call with *args)
     if not ok:
         return flag, np.nan, solve_time, iterations, nodes
     for i in range(q_xsol.shape[0], ints[I_F_TMP] - ints[I_F_X]):
@@ -656,7 +659,7 @@ Arr = np.ndarray
 Answer = tuple[int, float, float, int, int]
 
 
-@_jit
+@_inline
 def _out_row(t: Arr) -> Arr:
     """The step's ``out``: the row of the block that the out state (table entry ``-1``) names."""
     state = carray(_pointer(t[t.shape[0] - 3], np.int64), 3)
