@@ -174,8 +174,6 @@ class CompiledStep:
             lower=self._v_lower,
             upper=self._v_upper,
             K=self._K_step,
-            columns=self._K_cols,
-            K_packed=self._K_packed,
             one=qp.param("one").start,
             y0=qp.param("b").start,  # (the step map carries y in b's slot)
             r0=qp.param("r").start,

@@ -66,37 +66,6 @@ _OPTIMAL = SolveStatus.OPTIMAL.value
 _new = object.__new__
 
 
-def product_columns(K: FloatArray) -> Any:
-    """The columns of the step map ``K`` that the product ``v = K θ`` takes (both paths): those
-    with a nonzero, then repeats of the first until their number is a multiple of four
-    (OpenBLAS's kernels take four columns at a time; a repeat's column of the packed map is
-    zero, so it adds nothing). The paper's map has 21 of its 60 columns zero (θ's parts that
-    only the constant rows or none read); the packed product costs the compiled step about
-    500 instructions less. Each row's sum then runs over the same columns in the same order
-    on both paths, so they agree bit for bit.
-
-    Parameters
-    ----------
-    K : ndarray, shape (rows, n_theta)
-        The step map.
-
-    Returns
-    -------
-    ndarray of int64
-        θ's indices, in order.
-
-    Examples
-    --------
-    >>> import numpy as np
-    >>> product_columns(np.array([[1.0, 0.0, 2.0, 0.0, 0.0, 3.0]])).tolist()
-    [0, 2, 5, 0]
-    """
-    cols = np.flatnonzero(np.any(K != 0, axis=0))
-    if not len(cols):
-        cols = np.zeros(1, dtype=np.int64)
-    return np.concatenate([cols, np.full(-len(cols) % 4, cols[0])]).astype(np.int64)
-
-
 #: The widest rows (nonzeros of ``[A B]``) the state update sums by its rows' nonzeros; wider
 #: ones take the dense product (the numpy path then adds a ufunc call per column)
 UPDATE_WIDTH = 4
@@ -419,11 +388,6 @@ class MPC(CompiledStep):
         self._step_bounds = self._vm.has_step_bounds
         K = step_map(self._F, (Klo, clo, Khi, chi), self._Lc, one, xs, bs, self._C)
         self._K_step = K
-        # the product on K's nonzero columns alone, θ gathered there (product_columns)
-        self._K_cols = cols = product_columns(K)
-        self._K_packed = Kp = np.ascontiguousarray(K[:, cols])
-        Kp[:, len(np.unique(cols)) :] = 0.0  # (a repeat of the first column adds nothing)
-        self._theta_at = np.empty(len(cols))
         self._v = np.zeros(K.shape[0])
         v = self._v
         self._v_f = v[:nv]
@@ -718,8 +682,7 @@ class MPC(CompiledStep):
         They are views of one buffer that the next call overwrites (copy to keep them).
         """
         theta = self._theta
-        np.take(theta, self._K_cols, out=self._theta_at)
-        np.matmul(self._K_packed, self._theta_at, out=self._v)  # (K θ: the compiled step's sums)
+        np.matmul(self._K_step, theta, out=self._v)
         lower, upper = self._v_lower, self._v_upper
         if self._clamp_moves:  # the first move's box ∩ [−Δu_max, Δu_max]
             lo_m, hi_m = self._v_lo_m, self._v_hi_m

@@ -16,12 +16,8 @@ I_NVR, I_F_FLTS, I_F_X, I_F_TMP = range(27, 31)  # rows of K that change; offset
 I_ROWS = 31  # where the rows of K that change start in the integers
 I_SEARCH = 32  # 1: our best-first search (:func:`.bnb.search`) instead of DAQP's own
 I_AB = 33  # where the state update's block starts in the integers (see below)
-# the product's columns (``control.mpc.product_columns``): how many, and where their θ indices
-# start in the integers (θ is gathered there into F's tail, K packed at them in ``mats``)
-I_NKC, I_KCOLS = 34, 35
-N_INTS = 36
-# after the integers: the controller's backlash block, the rows of K that change, the
-# product's columns, then the
+N_INTS = 34
+# after the integers: the controller's backlash block, the rows of K that change, then the
 # state update's block: the number of nonzeros of [A B] it sums, then their rows and their
 # columns (row by row, in the order of the columns; their values follow K's rows in ``mats``),
 # or −1: ``[A B]`` itself there, its product by BLAS. The

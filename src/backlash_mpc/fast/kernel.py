@@ -32,7 +32,6 @@ from .abi import (
     I_HAS_S,
     I_HI0,
     I_ITER,
-    I_KCOLS,
     I_LO0,
     I_M,
     I_MASK,
@@ -40,7 +39,6 @@ from .abi import (
     I_N,
     I_NB,
     I_NCONST,
-    I_NKC,
     I_NODES,
     I_NVR,
     I_QP,
@@ -69,7 +67,7 @@ from .capi import PAIRED_AT, SEARCH_AT, _jit, _pointer, c_solve, c_update, unpac
 
 #: sha256 of :mod:`.capi`, :mod:`.bnb` and :mod:`.abi` (in that order): numba's disk cache keys
 #: these kernels on this file alone, so a change there must change this line (a test checks it)
-PARTS_DIGEST = "62bd63b1881e1214871ff67f0df29b9cd80f3176a749c2b952fcf80788ad06d4"
+PARTS_DIGEST = "ad474229dc1404c5d94c5ccfd90bec822c0ee6c03358965f5deb391535a856c8"
 
 _inline = njit(cache=True, nogil=True, inline="always")  # (a part compiled into its caller)
 
@@ -83,12 +81,12 @@ def _views(
     """The views the kernels work on: of ``F`` the scratch, the floats, DAQP's point and the
     product's rows; of ``mats`` the changing rows of ``K`` and ``[A B]`` (or the nonzeros
     that the state update sums, where their number is not −1)."""
-    m, n, nth, nvr = ints[I_M], ints[I_N], ints[I_NKC], ints[I_NVR]
+    m, n, nth, nvr = ints[I_M], ints[I_N], theta.shape[0], ints[I_NVR]
     nnz = ints[ints[I_AB]]
     scratch = F[: ints[I_F_FLTS]]
     flts = F[ints[I_F_FLTS] : ints[I_F_X]]
     xsol = F[ints[I_F_X] : ints[I_F_TMP]]
-    tmp = F[ints[I_F_TMP] : ints[I_F_TMP] + nvr + nth]  # (the product's rows, θ at its columns)
+    tmp = F[ints[I_F_TMP] : ints[I_F_TMP] + nvr]
     # (carrays over mats' memory: a reshape calls numba's helper each step, about 600
     # instructions for the two; mats is contiguous)
     at = mats.ctypes.data
@@ -129,16 +127,12 @@ def _product_and_solve(
 def _product(
     theta: np.ndarray, v: np.ndarray, K: np.ndarray, tmp: np.ndarray, flts: np.ndarray, ints: np.ndarray
 ) -> None:
-    """``v = K θ`` on the rows that change (K packed at the product's columns) and the first
-    move's box ∩ [−Δu_max, Δu_max]."""
-    nvr, nkc, kc, r0 = ints[I_NVR], ints[I_NKC], ints[I_KCOLS], ints[I_ROWS]
-    cols, rows = ints[kc : kc + nkc], ints[r0 : r0 + nvr]
-    at, pr = tmp[nvr:], tmp[:nvr]  # (θ at the product's columns: K is packed at them)
-    for j in range(nkc):  # (unsigned indices: numba checks none for a negative one)
-        at[j] = theta[np.uint64(cols[j])]
-    np.dot(K, at, pr)
-    for i in range(nvr):
-        v[np.uint64(rows[i])] = pr[i]
+    """``v = K θ`` on the rows that change and the first move's box ∩ [−Δu_max, Δu_max]."""
+    np.dot(K, theta, tmp)
+    r0 = ints[I_ROWS]
+    rows = ints[r0 : r0 + tmp.shape[0]]
+    for i in range(tmp.shape[0]):  # (an unsigned index: numba checks none for a negative one)
+        v[np.uint64(rows[i])] = tmp[i]
     if ints[I_CLAMP]:
         lo0, hi0 = ints[I_LO0], ints[I_HI0]
         for j in range(ints[I_M]):

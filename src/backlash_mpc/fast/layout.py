@@ -58,10 +58,6 @@ class KernelSpec:
         ``[command_min; input_min]`` and ``[command_max; input_max]``.
     AB : ndarray, shape (n, n + m)
         ``[A B]``, contiguous.
-    columns : ndarray of int64 or None
-        The product's columns (``control.mpc.product_columns``; None: all of θ's).
-    K_packed : ndarray or None
-        ``K`` at those columns (zero at a repeated one), as the numpy path multiplies it.
     update_slots : tuple of ndarray or None
         ``[A B]`` by its rows' nonzeros (``control.mpc.update_slots``: columns and values,
         ``(n, w)`` each), or None (the product of ``[A B]`` itself).
@@ -119,8 +115,6 @@ class KernelSpec:
     kind: str = "mpc"  # which kernel: "mpc" (standard and MIQP) or "hybrid"
     out_tail: int = 0  # what the kernel's out holds after [z; c; u] (the hybrid's: 4 nb + 1)
     update_slots: tuple[np.ndarray, np.ndarray] | None = None  # [A B] by its rows' nonzeros
-    columns: np.ndarray | None = None  # the product's columns of θ (None: all)
-    K_packed: np.ndarray | None = None  # K at them
 
 
 #: The kernel's own arguments before the search's tuple (θ, v, mats, F, ints, res_i)
@@ -354,21 +348,14 @@ def pack(
         float
     )
     n_scratch = m + 2 * nb + n  # [last command | engaged direction | next state]
-    if spec.columns is None or spec.K_packed is None:
-        cols, Kp = np.arange(K.shape[1], dtype=np.int64), K
-    else:
-        cols, Kp = spec.columns, spec.K_packed
-    # F's tail: the product's rows, then θ gathered at its columns
-    F = np.zeros(n_scratch + len(flts) + nv + len(changing) + len(cols))
+    F = np.zeros(n_scratch + len(flts) + nv + len(changing))
     fields[C.I_NVR] = len(changing)
     fields[C.I_F_FLTS] = n_scratch
     fields[C.I_F_X] = n_scratch + len(flts)
     fields[C.I_F_TMP] = n_scratch + len(flts) + nv
     F[n_scratch : n_scratch + len(flts)] = flts
     fields[C.I_ROWS] = C.N_INTS + len(spec.backlash_ints)
-    fields[C.I_KCOLS] = fields[C.I_ROWS] + len(changing)
-    fields[C.I_NKC] = len(cols)
-    fields[C.I_AB] = fields[C.I_KCOLS] + len(cols)
+    fields[C.I_AB] = fields[C.I_ROWS] + len(changing)
     slots = spec.update_slots
     if slots is None:  # (the dense product)
         ab_ints, ab_vals = np.array([-1]), spec.AB.ravel()
@@ -380,12 +367,11 @@ def pack(
     for k, val in fields.items():
         ints[k] = val
     ints[C.N_INTS : C.N_INTS + len(spec.backlash_ints)] = spec.backlash_ints
-    ints[fields[C.I_ROWS] : fields[C.I_KCOLS]] = changing
-    ints[fields[C.I_KCOLS] : fields[C.I_AB]] = cols
+    ints[fields[C.I_ROWS] : fields[C.I_AB]] = changing
     ints[fields[C.I_AB] :] = ab_ints
     xs = fields[C.I_F_X]
     ws.bind_point(F[xs : xs + nv])  # DAQP writes its point into F (the adapter reads it there too)
-    mats = np.concatenate([Kp[changing].ravel(), ab_vals])
+    mats = np.concatenate([K[changing].ravel(), ab_vals])
     res_i = np.frombuffer(
         memoryview((ctypes.c_char * ctypes.sizeof(R)).from_buffer(ws.result)), dtype=np.int32
     )
