@@ -79,10 +79,11 @@ def update_slots(AB: FloatArray, width: int = UPDATE_WIDTH) -> tuple[Any, FloatA
     shifts: ``[A B]`` at the paper's size has 77 nonzeros of 1,890, at most 3 a row, and the
     sum over them costs the compiled step a tenth of BLAS's product.
 
-    Both steps sum row ``i`` as ``((0 + p₀) + p₁) …`` with ``pₛ = values[i, s] ·
-    [x̂; u][columns[i, s]]`` (the compiled step over the nonzero values alone: a partial sum
-    from 0 is never −0, to which a ±0 adds nothing), so the numpy path and the compiled step
-    advance x̂ alike, bit for bit.
+    Both steps sum row ``i`` as ``((p₀ + p₁) + p₂) …`` with ``pₛ = values[i, s] ·
+    [x̂; u][columns[i, s]]`` (the numpy path by ``np.add.reduce`` over the slots, which adds
+    them one after the other; the compiled step over the nonzero values alone, from 0, which
+    a ±0 leaves as it is), so the numpy path and the compiled step advance x̂ alike, bit for
+    bit (the sign of a sum that is zero aside).
 
     Parameters
     ----------
@@ -403,9 +404,9 @@ class MPC(CompiledStep):
         self._cu_max = np.concatenate([self.command_max, self.input_max])
         self._AB = np.ascontiguousarray(np.hstack([self._A, self._B]))
         self._update_slots = update_slots(self._AB)
-        if self._update_slots is not None:  # (the products' buffer, and its columns)
-            self._update_p = np.empty(self._update_slots[0].shape)
-            self._update_cols = [self._update_p[:, s] for s in range(self._update_p.shape[1])]
+        if self._update_slots is not None:  # (slot by slot, (w, n): the products' buffer)
+            self._update_t = tuple(np.ascontiguousarray(a.T) for a in self._update_slots)
+            self._update_p = np.empty(self._update_t[1].shape)
         self._sl_extra = slice(rs.stop, lay["one"].start)  # the valve model's blocks of θ
         self._has_extra_theta = lay["one"].start > rs.stop
 
@@ -712,13 +713,12 @@ class MPC(CompiledStep):
         slots = self._update_slots
         if slots is None:
             np.matmul(self._AB, xu, out=self._x)  # (numpy buffers the overlap of out and xu)
-        else:  # each row's nonzeros, summed in order (the compiled step's sum, bit for bit)
-            p, x = self._update_p, self._x
-            np.take(xu, slots[0], out=p)
-            np.multiply(p, slots[1], out=p)
-            x.fill(0.0)
-            for col in self._update_cols:
-                np.add(x, col, out=x)
+        else:  # each row's nonzeros, summed in order (the compiled step's sums, bit for bit)
+            cols, vals = self._update_t
+            p = self._update_p
+            np.take(xu, cols, out=p)
+            np.multiply(p, vals, out=p)
+            np.add.reduce(p, axis=0, out=self._x)  # ((p₀ + p₁) + p₂) …, row by row
         u_new.setflags(write=False)  # results share them
         command.setflags(write=False)
         self._u = u_new
