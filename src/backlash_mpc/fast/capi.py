@@ -17,6 +17,8 @@ from llvmlite import ir
 from numba import carray, njit, types
 from numba.extending import intrinsic
 
+from .abi import I_BINARY, I_FLAG, I_FVAL, I_ITER, I_NODES, I_TIME
+
 i8p = ir.IntType(8).as_pointer()
 
 
@@ -90,6 +92,15 @@ def c_add(typingctx: Any, addr: Any, work: Any, index: Any, lam: Any) -> Any:
 
 
 _jit = njit(cache=True, nogil=True)
+
+
+@njit(cache=True, nogil=True, inline="always")  # (compiled into its caller)
+def _result(res_i: np.ndarray, ints: np.ndarray) -> tuple[int, float, int, int, float]:
+    """DAQP's exit flag, solve time, iterations, nodes (an MIQP's) and objective, from its
+    result struct (``res_i``, its int32 words)."""
+    res_f = res_i.view(np.float64)
+    nodes = res_i[ints[I_NODES]] if ints[I_BINARY] else 0
+    return res_i[ints[I_FLAG]], res_f[ints[I_TIME]], res_i[ints[I_ITER]], nodes, res_f[ints[I_FVAL]]
 
 
 # --- the kernels' arrays from one table of addresses (the entries of :mod:`.kernel`) -----------

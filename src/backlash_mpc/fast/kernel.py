@@ -20,18 +20,14 @@ from .abi import (
     HYB_TRACK,
     HYB_VALVES,
     I_AB,
-    I_BINARY,
     I_CLAMP,
     I_CONST0,
     I_EXT0,
     I_F_FLTS,
     I_F_TMP,
     I_F_X,
-    I_FLAG,
-    I_FVAL,
     I_HAS_S,
     I_HI0,
-    I_ITER,
     I_LO0,
     I_M,
     I_MASK,
@@ -39,7 +35,6 @@ from .abi import (
     I_N,
     I_NB,
     I_NCONST,
-    I_NODES,
     I_NVR,
     I_QP,
     I_R0,
@@ -48,7 +43,6 @@ from .abi import (
     I_S0,
     I_SEARCH,
     I_SOLVE,
-    I_TIME,
     I_UPDATE,
     I_WORK,
     I_X0,
@@ -63,14 +57,13 @@ from .abi import (
     UPDATE_FAILED,
 )
 from .bnb import search
-from .capi import PAIRED_AT, SEARCH_AT, _jit, _pointer, c_solve, c_update, unpack, unpack_search
+from .capi import PAIRED_AT, SEARCH_AT, _jit, _pointer, _result, c_solve, c_update, unpack, unpack_search
 
 #: sha256 of :mod:`.capi`, :mod:`.bnb` and :mod:`.abi` (in that order): numba's disk cache keys
 #: these kernels on this file alone, so a change there must change this line (a test checks it)
-PARTS_DIGEST = "ad474229dc1404c5d94c5ccfd90bec822c0ee6c03358965f5deb391535a856c8"
+PARTS_DIGEST = "420e72737e92ec354cb627d0d25fbc9dca8804aa2a979b22f3b7304393f6d7d5"
 
-_inline = njit(cache=True, nogil=True, inline="always")  # (a part compiled into its caller)
-
+_inline = njit(cache=True, nogil=True, inline="always")  # (a small part: compiled into its caller)
 HOLD_TOLERANCE = 1e-9  # (the hybrid's: a first move at most this large is a hold)
 
 
@@ -129,8 +122,7 @@ def _product(
 ) -> None:
     """``v = K θ`` on the rows that change and the first move's box ∩ [−Δu_max, Δu_max]."""
     np.dot(K, theta, tmp)
-    r0 = ints[I_ROWS]
-    rows = ints[r0 : r0 + tmp.shape[0]]
+    rows = ints[ints[I_ROWS] : ints[I_ROWS] + tmp.shape[0]]
     for i in range(tmp.shape[0]):  # (an unsigned index: numba checks none for a negative one)
         v[np.uint64(rows[i])] = tmp[i]
     if ints[I_CLAMP]:
@@ -141,14 +133,6 @@ def _product(
                 v[lo0 + j] = -mm
             if v[hi0 + j] > mm:
                 v[hi0 + j] = mm
-
-
-@_inline
-def _result(res_i: np.ndarray, ints: np.ndarray) -> tuple[int, float, int, int, float]:
-    """DAQP's exit flag, solve time, iterations, nodes (an MIQP's) and objective."""
-    res_f = res_i.view(np.float64)
-    nodes = res_i[ints[I_NODES]] if ints[I_BINARY] else 0
-    return res_i[ints[I_FLAG]], res_f[ints[I_TIME]], res_i[ints[I_ITER]], nodes, res_f[ints[I_FVAL]]
 
 
 @_inline
@@ -219,7 +203,10 @@ def _finish(
     ints: np.ndarray,
 ) -> None:
     """Clip ``[command; u]`` (after z in ``out``) to their limits, keep them as the last
-    command (in scratch) and u (in θ), then the state update ``x̂⁺ = [A B] [x̂; u]`` in θ."""
+    command (in scratch) and u (in θ), then the state update ``x̂⁺ = [A B] [x̂; u]`` in θ:
+    by BLAS, or (the usual case, ``control.mpc.update_slots``) on the nonzeros alone, each
+    row's summed from 0 in the order of its columns, the numpy path's sums (``MPC._advance``)
+    bit for bit, at a fifth of BLAS's instructions."""
     m, n, x0, nb = ints[I_M], ints[I_N], ints[I_X0], ints[I_NB]
     nz = ints[I_F_TMP] - ints[I_F_X]
     cz, uz, u0 = nz, nz + m, x0 + n
@@ -234,15 +221,12 @@ def _finish(
         theta[u0 + j] = out[uz + j]
     xn = scratch[m + 2 * nb : m + 2 * nb + n]
     xu = theta[x0 : x0 + n + m]
-    ab = ints[I_AB]
-    nnz = ints[ab]
+    ab, nnz = ints[I_AB], ints[ints[I_AB]]
     if nnz < 0:
         np.dot(AB, xu, xn)
-    else:  # the nonzeros alone, each row's summed from 0 in the order of its columns: the
-        # numpy path's sum (MPC._advance), bit for bit, at a tenth of BLAS's instructions
+    else:  # (the nonzeros alone: see the docstring)
         at, col, val = ints[ab + 1 : ab + 1 + nnz], ints[ab + 1 + nnz : ab + 1 + 2 * nnz], AB[0]
-        for i in range(n):
-            xn[i] = 0.0
+        xn[:] = 0.0
         for k in range(nnz):  # (unsigned indices: numba checks none for a negative one)
             xn[np.uint64(at[k])] += val[k] * xu[np.uint64(col[k])]
     for i in range(n):
@@ -470,9 +454,8 @@ def _hybrid_convex_kernel(
     _hybrid_extras(theta, scratch, flts, ints)
     for i in range(ints[I_R0] + y.shape[0]):  # x̂, u, y, r
         q_theta[i] = theta[i]
-    ok, flag, solve_time, iterations, nodes, fval = _solve(
-        q_theta, q_v, q_K, q_tmp, q_flts, q_ints, q_res_i, q_xsol, out, sx
-    )  # (its arguments written out: numba inlines no call with *args)
+    got = _solve(q_theta, q_v, q_K, q_tmp, q_flts, q_ints, q_res_i, q_xsol, out, sx)  # (no *args: inlined)
+    ok, flag, solve_time, iterations, nodes, fval = got
     if not ok:
         return flag, np.nan, solve_time, iterations, nodes
     for i in range(q_xsol.shape[0], ints[I_F_TMP] - ints[I_F_X]):
