@@ -1,7 +1,9 @@
 """The compiled step's side of the controllers (:class:`CompiledStep`, a base of
 :class:`~.mpc.MPC`): whether it applies, the controller described for it
-(:class:`~..fast.layout.KernelSpec`), and one step through it with the status handling and
-holds of the numpy path (:meth:`~.mpc.MPC.step`, the reference the tests compare it with).
+(:class:`~..fast.layout.KernelSpec`), its rows of results (:class:`OutRows`) and the status
+handling and holds of the numpy path for a step through it that is not optimal
+(:meth:`~.mpc.MPC.step` runs the step itself, and its optimal case, on its hot path; the numpy
+path is the reference the tests compare it with).
 """
 
 from __future__ import annotations
