@@ -109,6 +109,26 @@ def test_random_controllers_step_alike() -> None:
     assert compiled >= 50  # the paper encoding and the others run the numpy path
 
 
+def test_the_state_advances_alike_bit_for_bit() -> None:
+    """Shell's delays make most rows of ``[A B]`` shifts: both paths sum each row over its
+    nonzeros (``update_slots``) in one order, so x̂ is the same to the last bit on both after
+    every step (a sum in another order on one side alone moves DAQP's iterations on the
+    random controllers above)."""
+    from backlash_mpc.control.mpc import update_slots
+
+    sc = load_scenario("shell-e1")
+    d = np.array([0.025, 0.025, 0.0])
+    s = sc.settings.replace(control_horizon=2, command_min=sc.command_min, command_max=sc.command_max)
+    fast, slow = pair(lambda: MIQPMPC(sc.model(), s, backlash_estimate=d))
+    assert fast._update_slots is not None and update_slots(np.ones((2, 9))) is None
+    rng = np.random.default_rng(3)
+    for k in range(60):
+        y, r = rng.normal(0, 0.3, 7), rng.normal(0, 0.2, 7)
+        assert_same(fast.step(y, r), slow.step(y, r), k)
+        assert np.array_equal(fast._x, slow._x), k
+    assert fast.runs_compiled and not slow.runs_compiled
+
+
 def test_holds_resets_and_bad_measurements_keep_both_paths_alike() -> None:
     sc = load_scenario("shell-e1")
     d = np.array([0.025, 0.025, 0.0])
@@ -380,7 +400,7 @@ def test_a_default_setpoint_set_as_integers_or_a_list_steps_as_its_floats() -> N
 
 
 def test_the_compiled_steps_optimal_result_has_every_field_of_a_step_result() -> None:
-    """``_step_compiled`` makes its optimal result without ``StepResult.__init__`` (its slots
+    """``MPC.step`` makes its optimal result without ``StepResult.__init__`` (its slots
     set one by one): a field added to StepResult and not set there would be missing from the
     compiled step's results alone."""
     import dataclasses

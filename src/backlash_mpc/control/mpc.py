@@ -61,6 +61,62 @@ from .valve_models.base import IdealValve, ValveModel
 
 STATUS_HELD_BAD_MEASUREMENT = "bad_measurement"
 _FLOAT = np.dtype(float)  # (the float64 of arrays made as usual, compared by identity)
+_NDARRAY = np.ndarray  # (a global: Python 3.11 looks np.ndarray up in numpy's module generically)
+_OPTIMAL = SolveStatus.OPTIMAL.value
+_new = object.__new__
+
+
+#: The widest rows (nonzeros of ``[A B]``) the state update sums by its rows' nonzeros; wider
+#: ones take the dense product (the numpy path then adds a ufunc call per column)
+UPDATE_WIDTH = 4
+
+
+def update_slots(AB: FloatArray, width: int = UPDATE_WIDTH) -> tuple[Any, FloatArray] | None:
+    """``[A B]`` by its rows' nonzeros, for the state update ``x̂⁺ = [A B] [x̂; u]``: each row's
+    columns and values (``(n, w)`` each, ``w`` the most nonzeros of a row; a shorter row's
+    tail is column 0 with value 0, which adds an exact zero), or None where ``w`` exceeds
+    ``width`` (the dense product then). An internal model's delays make most of its rows
+    shifts: ``[A B]`` at the paper's size has 77 nonzeros of 1,890, at most 3 a row, and the
+    sum over them costs the compiled step a tenth of BLAS's product.
+
+    Both steps sum row ``i`` as ``((p₀ + p₁) + p₂) …`` with ``pₛ = values[i, s] ·
+    [x̂; u][columns[i, s]]`` (the numpy path by ``np.add.reduce`` over the slots, which adds
+    them one after the other; the compiled step over the nonzero values alone, from 0, which
+    a ±0 leaves as it is), so the numpy path and the compiled step advance x̂ alike, bit for
+    bit (the sign of a sum that is zero aside).
+
+    Parameters
+    ----------
+    AB : ndarray, shape (n, n + m)
+        ``[A B]``.
+    width : int, default UPDATE_WIDTH
+        The widest rows taken.
+
+    Returns
+    -------
+    (columns, values) or None
+        ``columns`` int64 and ``values`` float64, shape ``(n, w)``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> cols, vals = update_slots(np.array([[0.0, 1.0, 0.0], [0.5, 0.0, 2.0]]))
+    >>> cols.tolist(), vals.tolist()
+    ([[1, 0], [0, 2]], [[1.0, 0.0], [0.5, 2.0]])
+    >>> update_slots(np.ones((2, 6))) is None
+    True
+    """
+    nz = AB != 0
+    w = max(1, int(nz.sum(axis=1).max(initial=0)))
+    if w > width:
+        return None
+    cols = np.zeros((AB.shape[0], w), dtype=np.int64)
+    vals = np.zeros((AB.shape[0], w))
+    for i in range(AB.shape[0]):
+        c = np.flatnonzero(nz[i])
+        cols[i, : len(c)] = c
+        vals[i, : len(c)] = AB[i, c]
+    return cols, vals
 
 
 class MPC(CompiledStep):
@@ -347,6 +403,10 @@ class MPC(CompiledStep):
         self._cu_min = np.concatenate([self.command_min, self.input_min])
         self._cu_max = np.concatenate([self.command_max, self.input_max])
         self._AB = np.ascontiguousarray(np.hstack([self._A, self._B]))
+        self._update_slots = update_slots(self._AB)
+        if self._update_slots is not None:  # (slot by slot, (w, n): the products' buffer)
+            self._update_t = tuple(np.ascontiguousarray(a.T) for a in self._update_slots)
+            self._update_p = np.empty(self._update_t[1].shape)
         self._sl_extra = slice(rs.stop, lay["one"].start)  # the valve model's blocks of θ
         self._has_extra_theta = lay["one"].start > rs.stop
 
@@ -468,20 +528,21 @@ class MPC(CompiledStep):
                 self._vm.take_position(self, measurement.positions)
             measured_disturbance = measurement.measured_disturbances
             measurement = measurement.outputs
-        shape = self._p_shape
-        y = measurement  # (a float64 array of the shape as it is, as floats would give it)
-        if type(y) is not np.ndarray or y.dtype is not _FLOAT or y.shape != shape:
+        shape, p = self._p_shape, self._p
+        y = measurement  # (a float64 array of the shape as it is, as floats would give it;
+        # ndim and len cost less than the shape's tuple and its comparison)
+        if type(y) is not _NDARRAY or y.dtype is not _FLOAT or y.ndim != 1 or len(y) != p:
             y = floats(measurement)
             if y.shape != shape:  # (as_vector names the field, for a string too)
-                y = as_vector("measurement", measurement, self._p, finite=False, allow_nan=True)
+                y = as_vector("measurement", measurement, p, finite=False, allow_nan=True)
         if setpoint is None:
             r = self._default_setpoint
         else:
             r = setpoint
-            if type(r) is not np.ndarray or r.dtype is not _FLOAT or r.shape != shape:
+            if type(r) is not _NDARRAY or r.dtype is not _FLOAT or r.ndim != 1 or len(r) != p:
                 r = floats(setpoint)
                 if r.shape != shape:
-                    r = as_vector("setpoint", setpoint, self._p)
+                    r = as_vector("setpoint", setpoint, p)
         if self._n_measured and not feed_measured(self._x, self._measured_states, measured_disturbance):
             msg = "measured disturbance is not finite; held the last command"
             return self._hold(STATUS_HELD_BAD_MEASUREMENT, msg, 0.0)
@@ -490,10 +551,46 @@ class MPC(CompiledStep):
         if self._fast_for is not self._solver:  # first step, or a new solver adapter
             self.prepare()
         fast = self._fast
-        if fast is not None:
-            res = self._step_compiled(fast, y, r)
-            if res is not None:
+        if fast is not None and not self._fast_plain:
+            fast = self._vm.select_kernel(self, fast, y)  # (the valve model's choice this step)
+        if fast is not None:  # the compiled step (written out here: a call less a step)
+            seen = self._fast_seen
+            if self._c is not seen[0] or self._sud is not seen[1]:
+                self._hand_over(fast)
+            rows = self._rows
+            i = rows.i  # a fresh row (OutRows): the command and u are handed out as its views
+            if i == rows.rows:
+                rows.refill()
+                i = 0
+            rows.i = i + 1
+            rows.cell[2] = i
+            # (row i's views: the next of each of the block's iterators, which follow i)
+            command, u_new, moves = next(rows.next_command), next(rows.next_intended), next(rows.next_moves)
+            entry, table = fast.entry, fast.table  # (fast.entry(...) would look entry up generically)
+            flag, objective, solve_time, iterations, nodes = entry(y, r, table)
+            if flag == 1:  # optimal, the usual case: _kernel_result's, written out
+                self._kernel_at, self._kernel_row = rows.outs, i
+                self._kernel_u_prev = self._u
+                self._u = u_new
+                self._c = seen[0] = command
+                self._k += 1
+                # the result made and its slots set here: StepResult(...) costs about twice
+                # as much (Python 3.11 calls a class's __init__ through its generic path)
+                res = _new(StepResult)
+                res.command = command
+                res.intended = u_new
+                res.moves = moves
+                res.status = _OPTIMAL
+                res.success = True
+                res.objective = objective
+                res.solve_time = solve_time
+                res.message = ""
+                res.nodes = nodes
+                res.iterations = iterations
                 return res
+            held = self._kernel_result(rows.outs[i], flag, objective, solve_time, iterations, nodes)
+            if held is not None:
+                return held  # (None: a measurement or setpoint not finite, reported below)
         self._fill_theta(y, r)
         # the rest of θ (state, u, direction) is finite: one test covers y and r
         if not all_finite(self._theta):
@@ -565,8 +662,6 @@ class MPC(CompiledStep):
         kind = type(self)  # (a subclass's own step or kernel call: not the kernel's alone)
         if getattr(kind, "step", None) is not MPC.step:
             return None
-        if kind._step_compiled is not CompiledStep._step_compiled:
-            return None
         if not self._fast_plain or self.uses_position:  # (prepare's: no select_kernel of its own)
             return None
         if self._measured_states.size or self.estimator.corrects:
@@ -615,7 +710,15 @@ class MPC(CompiledStep):
         self._vm.advanced(self)
         xu = self._xu
         xu[self._n :] = u_new
-        np.matmul(self._AB, xu, out=self._x)  # (numpy buffers the overlap of out and xu)
+        slots = self._update_slots
+        if slots is None:
+            np.matmul(self._AB, xu, out=self._x)  # (numpy buffers the overlap of out and xu)
+        else:  # each row's nonzeros, summed in order (the compiled step's sums, bit for bit)
+            cols, vals = self._update_t
+            p = self._update_p
+            np.take(xu, cols, out=p)
+            np.multiply(p, vals, out=p)
+            np.add.reduce(p, axis=0, out=self._x)  # ((p₀ + p₁) + p₂) …, row by row
         u_new.setflags(write=False)  # results share them
         command.setflags(write=False)
         self._u = u_new

@@ -13,24 +13,21 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from numba import carray
+from numba import carray, njit
 
 from .abi import (
     HYB_NBIN,
     HYB_TRACK,
     HYB_VALVES,
-    I_BINARY,
+    I_AB,
     I_CLAMP,
     I_CONST0,
     I_EXT0,
     I_F_FLTS,
     I_F_TMP,
     I_F_X,
-    I_FLAG,
-    I_FVAL,
     I_HAS_S,
     I_HI0,
-    I_ITER,
     I_LO0,
     I_M,
     I_MASK,
@@ -38,7 +35,6 @@ from .abi import (
     I_N,
     I_NB,
     I_NCONST,
-    I_NODES,
     I_NVR,
     I_QP,
     I_R0,
@@ -47,7 +43,6 @@ from .abi import (
     I_S0,
     I_SEARCH,
     I_SOLVE,
-    I_TIME,
     I_UPDATE,
     I_WORK,
     I_X0,
@@ -62,22 +57,25 @@ from .abi import (
     UPDATE_FAILED,
 )
 from .bnb import search
-from .capi import PAIRED_AT, SEARCH_AT, _jit, _pointer, c_solve, c_update, unpack, unpack_search
+from .capi import PAIRED_AT, SEARCH_AT, _jit, _pointer, _result, c_solve, c_update, unpack, unpack_search
 
 #: sha256 of :mod:`.capi`, :mod:`.bnb` and :mod:`.abi` (in that order): numba's disk cache keys
 #: these kernels on this file alone, so a change there must change this line (a test checks it)
-PARTS_DIGEST = "b6bc2a8eeb2919241ff1d2d0e1da32b4d95b8726894f512a255a4ff3ed521b06"
+PARTS_DIGEST = "420e72737e92ec354cb627d0d25fbc9dca8804aa2a979b22f3b7304393f6d7d5"
 
+_inline = njit(cache=True, nogil=True, inline="always")  # (a small part: compiled into its caller)
 HOLD_TOLERANCE = 1e-9  # (the hybrid's: a first move at most this large is a hold)
 
 
-@_jit
+@_inline
 def _views(
     theta: np.ndarray, mats: np.ndarray, F: np.ndarray, ints: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The views the kernels work on: of ``F`` the scratch, the floats, DAQP's point and the
-    product's rows; of ``mats`` the changing rows of ``K`` and ``[A B]``."""
+    product's rows; of ``mats`` the changing rows of ``K`` and ``[A B]`` (or the nonzeros
+    that the state update sums, where their number is not −1)."""
     m, n, nth, nvr = ints[I_M], ints[I_N], theta.shape[0], ints[I_NVR]
+    nnz = ints[ints[I_AB]]
     scratch = F[: ints[I_F_FLTS]]
     flts = F[ints[I_F_FLTS] : ints[I_F_X]]
     xsol = F[ints[I_F_X] : ints[I_F_TMP]]
@@ -86,11 +84,11 @@ def _views(
     # instructions for the two; mats is contiguous)
     at = mats.ctypes.data
     K = carray(_pointer(at, np.float64), (nvr, nth))
-    AB = carray(_pointer(at + 8 * nvr * nth, np.float64), (n, n + m))
+    AB = carray(_pointer(at + 8 * nvr * nth, np.float64), (n, n + m) if nnz < 0 else (1, nnz))
     return scratch, flts, xsol, tmp, K, AB
 
 
-@_jit
+@_inline
 def _load(theta: np.ndarray, y: np.ndarray, r: np.ndarray, ints: np.ndarray) -> bool:
     """Measurement and setpoint into θ; False (nothing else done) when one is not finite."""
     y0, r0 = ints[I_Y0], ints[I_R0]
@@ -102,7 +100,7 @@ def _load(theta: np.ndarray, y: np.ndarray, r: np.ndarray, ints: np.ndarray) -> 
     return True
 
 
-@_jit
+@_inline
 def _product_and_solve(
     theta: np.ndarray, v: np.ndarray, K: np.ndarray, tmp: np.ndarray, flts: np.ndarray, ints: np.ndarray
 ) -> int:
@@ -118,15 +116,15 @@ def _product_and_solve(
     return 0
 
 
-@_jit
+@_inline
 def _product(
     theta: np.ndarray, v: np.ndarray, K: np.ndarray, tmp: np.ndarray, flts: np.ndarray, ints: np.ndarray
 ) -> None:
     """``v = K θ`` on the rows that change and the first move's box ∩ [−Δu_max, Δu_max]."""
     np.dot(K, theta, tmp)
-    rows = ints[I_ROWS]
-    for i in range(tmp.shape[0]):
-        v[ints[rows + i]] = tmp[i]
+    rows = ints[ints[I_ROWS] : ints[I_ROWS] + tmp.shape[0]]
+    for i in range(tmp.shape[0]):  # (an unsigned index: numba checks none for a negative one)
+        v[np.uint64(rows[i])] = tmp[i]
     if ints[I_CLAMP]:
         lo0, hi0 = ints[I_LO0], ints[I_HI0]
         for j in range(ints[I_M]):
@@ -137,20 +135,12 @@ def _product(
                 v[hi0 + j] = mm
 
 
-@_jit
-def _result(res_i: np.ndarray, ints: np.ndarray) -> tuple[int, float, int, int, float]:
-    """DAQP's exit flag, solve time, iterations, nodes (an MIQP's) and objective."""
-    res_f = res_i.view(np.float64)
-    nodes = res_i[ints[I_NODES]] if ints[I_BINARY] else 0
-    return res_i[ints[I_FLAG]], res_f[ints[I_TIME]], res_i[ints[I_ITER]], nodes, res_f[ints[I_FVAL]]
-
-
-@_jit
+@_inline
 def _usable(flag: int) -> bool:
     return flag == 1 or flag == 2 or flag == 4 or flag == 5
 
 
-@_jit
+@_inline
 def _point(xsol: np.ndarray, out: np.ndarray) -> bool:
     """DAQP's point into the start of ``out``; False when it is not finite."""
     zz = 0.0
@@ -160,7 +150,7 @@ def _point(xsol: np.ndarray, out: np.ndarray) -> bool:
     return bool(np.isfinite(zz))
 
 
-@_jit
+@_inline
 def _solve(
     theta: np.ndarray,
     v: np.ndarray,
@@ -195,7 +185,7 @@ def _solve(
     return True, flag, solve_time, iterations, nodes, fval
 
 
-@_jit
+@_inline
 def _constant(v: np.ndarray, ints: np.ndarray) -> float:
     """The cost's constant: the squared norm of ``Lc θ``, the last rows of the product."""
     k0 = ints[I_CONST0]
@@ -203,7 +193,7 @@ def _constant(v: np.ndarray, ints: np.ndarray) -> float:
     return float(np.dot(cres, cres))
 
 
-@_jit
+@_inline
 def _finish(
     out: np.ndarray,
     theta: np.ndarray,
@@ -213,7 +203,10 @@ def _finish(
     ints: np.ndarray,
 ) -> None:
     """Clip ``[command; u]`` (after z in ``out``) to their limits, keep them as the last
-    command (in scratch) and u (in θ), then the state update ``x̂⁺ = [A B] [x̂; u]`` in θ."""
+    command (in scratch) and u (in θ), then the state update ``x̂⁺ = [A B] [x̂; u]`` in θ:
+    by BLAS, or (the usual case, ``control.mpc.update_slots``) on the nonzeros alone, each
+    row's summed from 0 in the order of its columns, the numpy path's sums (``MPC._advance``)
+    bit for bit, at a fifth of BLAS's instructions."""
     m, n, x0, nb = ints[I_M], ints[I_N], ints[I_X0], ints[I_NB]
     nz = ints[I_F_TMP] - ints[I_F_X]
     cz, uz, u0 = nz, nz + m, x0 + n
@@ -227,7 +220,15 @@ def _finish(
         scratch[j] = out[cz + j]
         theta[u0 + j] = out[uz + j]
     xn = scratch[m + 2 * nb : m + 2 * nb + n]
-    np.dot(AB, theta[x0 : x0 + n + m], xn)
+    xu = theta[x0 : x0 + n + m]
+    ab, nnz = ints[I_AB], ints[ints[I_AB]]
+    if nnz < 0:
+        np.dot(AB, xu, xn)
+    else:  # (the nonzeros alone: see the docstring)
+        at, col, val = ints[ab + 1 : ab + 1 + nnz], ints[ab + 1 + nnz : ab + 1 + 2 * nnz], AB[0]
+        xn[:] = 0.0
+        for k in range(nnz):  # (unsigned indices: numba checks none for a negative one)
+            xn[np.uint64(at[k])] += val[k] * xu[np.uint64(col[k])]
     for i in range(n):
         theta[x0 + i] = xn[i]
 
@@ -249,7 +250,8 @@ def _kernel(
     flag (or ours), the objective, DAQP's solve time, its iterations and nodes. Nothing of
     ``out`` is to be used after a flag that is not a solution.
 
-    θ holds x̂ and u. ``mats`` = the rows of ``K`` that change, then ``[A B]``, both flat.
+    θ holds x̂ and u. ``mats`` = the rows of ``K`` that change, then ``[A B]`` (or its rows'
+    nonzeros: the integers' state update block, :mod:`.abi`), both flat.
     ``F`` = ``[scratch | flts | DAQP's point | the changing rows of v]`` with scratch =
     ``[last command (m) | engaged direction (s_up, s_down per backlash input) | next state
     (n)]`` and flts as laid out in :mod:`.abi`."""
@@ -452,8 +454,8 @@ def _hybrid_convex_kernel(
     _hybrid_extras(theta, scratch, flts, ints)
     for i in range(ints[I_R0] + y.shape[0]):  # x̂, u, y, r
         q_theta[i] = theta[i]
-    q = (q_theta, q_v, q_K, q_tmp, q_flts, q_ints, q_res_i, q_xsol)
-    ok, flag, solve_time, iterations, nodes, fval = _solve(*q, out, sx)
+    got = _solve(q_theta, q_v, q_K, q_tmp, q_flts, q_ints, q_res_i, q_xsol, out, sx)  # (no *args: inlined)
+    ok, flag, solve_time, iterations, nodes, fval = got
     if not ok:
         return flag, np.nan, solve_time, iterations, nodes
     for i in range(q_xsol.shape[0], ints[I_F_TMP] - ints[I_F_X]):
@@ -640,7 +642,7 @@ Arr = np.ndarray
 Answer = tuple[int, float, float, int, int]
 
 
-@_jit
+@_inline
 def _out_row(t: Arr) -> Arr:
     """The step's ``out``: the row of the block that the out state (table entry ``-1``) names."""
     state = carray(_pointer(t[t.shape[0] - 3], np.int64), 3)
