@@ -76,8 +76,7 @@ class OutRows:
         self.moves = ro[:, :nz].reshape(n, M, m)  # (a view: each row's moves are contiguous)
         # row i's views, in the order of the rows: each step takes the next of each (numpy's
         # item of an iterator skips the index parsing of commands[i], about a fifth of its cost)
-        self.next_command, self.next_intended = iter(self.commands), iter(self.intended)
-        self.next_moves = iter(self.moves)
+        self.next_views = zip(self.commands, self.intended, self.moves, strict=True)
         self.i = 0
 
 
@@ -219,7 +218,7 @@ class CompiledStep:
         """The step's result from the kernel's answer (``out`` and what it returned), with the
         holds of the numpy path; ``None`` (nothing changed) for a measurement or setpoint
         that is not finite."""
-        if flag == 1:  # optimal: the usual case, decided first
+        if flag == 1:  # optimal (MPC.step handles it itself; the closed loop stops on others)
             value, message = _OPTIMAL, ""
         else:
             if flag == NOT_FINITE_INPUT:

@@ -31,7 +31,7 @@ from ..plant.models import LinearModel, rest_state
 from ..plant.valves import Valve
 from . import reference
 from .base import Measurement, MPCSettings, StepResult, all_finite, floats
-from .compiled import CompiledStep
+from .compiled import _OPTIMAL, CompiledStep
 from .condense import (
     check_memory,
     condense_cost,
@@ -62,7 +62,6 @@ from .valve_models.base import IdealValve, ValveModel
 STATUS_HELD_BAD_MEASUREMENT = "bad_measurement"
 _FLOAT = np.dtype(float)  # (the float64 of arrays made as usual, compared by identity)
 _NDARRAY = np.ndarray  # (a global: Python 3.11 looks np.ndarray up in numpy's module generically)
-_OPTIMAL = SolveStatus.OPTIMAL.value
 _new = object.__new__
 
 
@@ -528,12 +527,12 @@ class MPC(CompiledStep):
                 self._vm.take_position(self, measurement.positions)
             measured_disturbance = measurement.measured_disturbances
             measurement = measurement.outputs
-        shape, p = self._p_shape, self._p
+        p = self._p
         y = measurement  # (a float64 array of the shape as it is, as floats would give it;
         # ndim and len cost less than the shape's tuple and its comparison)
         if type(y) is not _NDARRAY or y.dtype is not _FLOAT or y.ndim != 1 or len(y) != p:
             y = floats(measurement)
-            if y.shape != shape:  # (as_vector names the field, for a string too)
+            if y.shape != self._p_shape:  # (as_vector names the field, for a string too)
                 y = as_vector("measurement", measurement, p, finite=False, allow_nan=True)
         if setpoint is None:
             r = self._default_setpoint
@@ -541,7 +540,7 @@ class MPC(CompiledStep):
             r = setpoint
             if type(r) is not _NDARRAY or r.dtype is not _FLOAT or r.ndim != 1 or len(r) != p:
                 r = floats(setpoint)
-                if r.shape != shape:
+                if r.shape != self._p_shape:
                     r = as_vector("setpoint", setpoint, p)
         if self._n_measured and not feed_measured(self._x, self._measured_states, measured_disturbance):
             msg = "measured disturbance is not finite; held the last command"
@@ -565,7 +564,7 @@ class MPC(CompiledStep):
             rows.i = i + 1
             rows.cell[2] = i
             # (row i's views: the next of each of the block's iterators, which follow i)
-            command, u_new, moves = next(rows.next_command), next(rows.next_intended), next(rows.next_moves)
+            command, u_new, moves = next(rows.next_views)
             entry, table = fast.entry, fast.table  # (fast.entry(...) would look entry up generically)
             flag, objective, solve_time, iterations, nodes = entry(y, r, table)
             if flag == 1:  # optimal, the usual case: _kernel_result's, written out
@@ -574,8 +573,8 @@ class MPC(CompiledStep):
                 self._u = u_new
                 self._c = seen[0] = command
                 self._k += 1
-                # the result made and its slots set here: StepResult(...) costs about twice
-                # as much (Python 3.11 calls a class's __init__ through its generic path)
+                # the result made and its slots set here: StepResult(...) costs about a third
+                # more (Python 3.11 calls a class's __init__ through its generic path)
                 res = _new(StepResult)
                 res.command = command
                 res.intended = u_new
