@@ -110,9 +110,8 @@ def _stiction_p_value(
     the statistic is (the refined candidates follow the record's own optimum, which a draw
     does not have). Whole residuals shifted in time would keep its autocorrelation, but the
     fit's residual lacks just what the best candidates took out, and shifted copies of it
-    fit staircase-shaped candidates (the shape slips give) less well than noise does: over
-    random staircases (a throwaway check, 20 records of noise) a free valve was refused in
-    7 of 20 records with shifts, in 0 with the signs.
+    fit staircase-shaped candidates (the shape slips give) less well than noise does, which
+    makes the test refuse free valves too often.
 
     Parameters
     ----------
@@ -616,6 +615,11 @@ def _fit_from_outputs(
         thr = _threshold(sse, N * p / tau, rank + n_extra, float(z @ z))
         return sse, profiles, thr, tau, rank
 
+    def rest_of(i: int) -> FloatArray:
+        """The outputs less every other valve's response at the last stage's best."""
+        S, best = fitted["S"], fitted["best"]
+        return z - sum(S[k][:, best[k]] for k in range(len(active)) if k != i)
+
     def near(i: int, at: tuple[float, list[FloatArray], float, float, int]) -> np.ndarray:
         """Valve ``i``'s candidates near the optimum of the stage ``at`` (and its 300 best):
         kept as the bank grows."""
@@ -651,9 +655,7 @@ def _fit_from_outputs(
                 if walked.size == 0:
                     continue
                 Sw = responses(pred, Q, W, j, walked.positions(c[:, j], vmin[j], vmax[j]))
-                S, best = fitted["S"], fitted["best"]
-                rest = z - sum(S[k][:, best[k]] for k in range(len(active)) if k != i)
-                r = rest[:, None] - Sw
+                r = rest_of(i)[:, None] - Sw
                 score = np.einsum("ij,ij->j", r, r)
                 pick = np.argsort(score, kind="stable")[:WALK_KEEP]
                 kept = walked.subset(pick)
@@ -676,7 +678,7 @@ def _fit_from_outputs(
         return result
 
     at = stage()
-    searched = list(fitted["S"])  # the coarse candidates (the bootstrap's, with the last ones)
+    searched = list(fitted["S"]) if valve_model == "stiction" else []  # (the test's candidates)
     for _ in range(2):
         at = refine(at)
     if valve_model == "stiction":
@@ -690,7 +692,7 @@ def _fit_from_outputs(
         )
         estimates[j] = est
         if valve_model == "stiction" and est.identifiable:
-            rest = z - sum(S[k][:, best[k]] for k in range(len(active)) if k != i)
+            rest = rest_of(i)
             free = responses(pred, Q, W, j, np.clip(c[:, j], vmin[j], vmax[j])[:, None])[:, 0]
             estimates[j] = dataclasses.replace(
                 est,

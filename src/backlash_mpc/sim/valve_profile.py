@@ -94,7 +94,7 @@ class ValveEstimate:
     stiction_p_value: float | None = None
 
 
-def shows_stiction(estimate: ValveEstimate) -> bool:
+def shows_stiction(estimate: ValveEstimate, test: bool = True) -> bool:
     """Whether a stiction fit shows that the valve sticks: its ``f_s`` interval does not reach
     0 and, where the fit tested the free valve against the search over the bands
     (``stiction_p_value``), the test refuses it at the 5 % level (``1 − LEVEL``).
@@ -105,6 +105,8 @@ def shows_stiction(estimate: ValveEstimate) -> bool:
     ----------
     estimate : ValveEstimate
         A stiction fit's estimate.
+    test : bool, default True
+        False: the interval's verdict alone (what the fit said before the test).
 
     Returns
     -------
@@ -118,6 +120,8 @@ def shows_stiction(estimate: ValveEstimate) -> bool:
     ...                     {"stiction_static": (3e-4, 5e-4)}, stiction_p_value=0.3)
     >>> shows_stiction(est), shows_stiction(dataclasses.replace(est, stiction_p_value=0.005))
     (False, True)
+    >>> shows_stiction(est, test=False)  # the interval alone leaves out 0
+    True
     """
     static = estimate.intervals.get("stiction_static")
     if not estimate.identifiable or estimate.values.get("stiction_static") is None:
@@ -125,7 +129,7 @@ def shows_stiction(estimate: ValveEstimate) -> bool:
     if static is not None and not static[0] > 0.0:
         return False
     p = estimate.stiction_p_value
-    return p is None or p <= 1.0 - LEVEL
+    return not test or p is None or p <= 1.0 - LEVEL
 
 
 @dataclass(frozen=True)

@@ -127,12 +127,9 @@ def accuracy_rows(
                 row[f"{key}.hi"] = None if iv is None else iv[1]
                 row[f"{key}.covered"] = iv is not None and iv[0] <= truth <= iv[1]
                 if valve_model == "stiction":
-                    static = est.intervals.get("stiction_static")
                     row[f"{key}.stiction_p_value"] = est.stiction_p_value
                     row[f"{key}.shows_stiction"] = shows_stiction(est)
-                    row[f"{key}.interval_sticks"] = bool(
-                        est.identifiable and static is not None and static[0] > 0
-                    )
+                    row[f"{key}.interval_sticks"] = shows_stiction(est, test=False)
                 if valve_model == "stiction" and j == 0:
                     for q in ("stiction_static", "stiction_dynamic"):
                         iq = est.intervals.get(q)
@@ -215,10 +212,8 @@ def accuracy_markdown(rows: list[dict[str, Any]]) -> str:
             fd = np.mean([r["valve.stiction_dynamic.covered"] for r in sel])
             bands = f"; the f_s interval holds the true f_s in {fs:.0%}, the f_d interval f_d in {fd:.0%}"
             sticky = [r for r in sel if r["stiction_static"] > 0]
-            free = [
-                (r, k[: -len(".shows_stiction")]) for r in sel for k in r if k.endswith(".shows_stiction")
-            ]
-            free = [(r, k) for r, k in free if k != "valve"]  # (the valves without a band)
+            others = sorted({k.split(".")[0] for r in sel for k in r if k.startswith("other")})
+            free = [(r, k) for r in sel for k in others if f"{k}.shows_stiction" in r]  # (no band)
             if sticky and free:
                 bands += (
                     f"; the fit shows stiction (its bootstrap test at 5 %) for "
