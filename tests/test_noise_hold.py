@@ -182,6 +182,33 @@ def test_under_noise_the_sticky_hybrid_does_not_slip_for_noise(f_d: float) -> No
     assert quiet[0] == pytest.approx(quiet_free[0], rel=1e-6) and quiet[1] == quiet_free[1]
 
 
+def test_a_valve_whose_smallest_move_is_within_what_noise_asks_is_not_held() -> None:
+    """``least_move``: the hold is for valves that cannot follow what noise asks (a slip larger
+    than ``κ s``); one that can is left to the plan, and one that cannot is held as before."""
+    hold = NoiseHold(3.0, [0.01], 1)
+    hold.gains(np.array([[1.0, 0.0], [1.0, 0.0]]), np.array([[1.0], [1.0]]))  # s = 0.01 for both
+    hold.least_move = np.array([0.02, 0.05])  # κ s = 0.03: the first can follow noise
+    hold.decide(np.array([0.005, 1.0]), np.zeros(1))
+    assert hold.fixed_moves([0, 1]) == [(1, 0.0)]
+    hold.least_move = None  # (the play operator's: any move)
+    hold.reset()
+    hold.decide(np.array([0.005, 1.0]), np.zeros(1))
+    assert hold.fixed_moves([0, 1]) == [(0, 0.0), (1, 0.0)]
+
+
+@pytest.mark.parametrize("f_s, f_d", [(0.03, 0.03), (0.005, 0.004)])
+def test_under_noise_a_sticky_valve_whose_slip_is_below_the_noise_is_not_held(f_s: float, f_d: float) -> None:
+    """A sticky valve whose slip ``f_s − f_d`` is within what noise asks of it (backlash under the
+    stiction rule; a small band) can follow the plan as a free valve does, so the hold leaves
+    it alone: about the reversals of the loop without the hold, at no higher IAE than 1.05 of
+    it."""
+    valve = Valve([0.0, 0.0], -1, 1, stiction_static=[f_s, 0.0], stiction_dynamic=[f_d, 0.0])
+    iae, rev, _ = closed_loop("hybrid", 0.002, valve)
+    free_iae, free_rev, _ = closed_loop("hybrid", 0.002, valve, noise_hold=0.0)
+    assert rev > free_rev / 2, (rev, free_rev)
+    assert iae <= 1.05 * free_iae, (iae, free_iae)
+
+
 def test_the_hold_defaults_by_valve_state() -> None:
     plant = Plant(PLANT, Valve([D_TRUE, 0.0], -1, 1))
     assert build_strategy("hybrid", Plant(PLANT, sticky_valve(0.01))).info["noise_hold"] == 3.0

@@ -29,8 +29,11 @@ are held; their demands' sums start then.
 
 On the stiction rule (:class:`~.stiction.StictionOperator`) the same test holds a sticky valve
 stuck; one that passes makes the plan's own move, since a sticky valve cannot make an arbitrary
-one (nothing below its slip). ``κ`` is the ``noise_hold`` setting (the ``hybrid`` strategy's
-default 3 for ``valve_state = "estimated"`` and for the stiction rule, else 0: off).
+one (nothing below its slip), and a sticky valve whose smallest move (its slip) is at most
+``κ s`` is not held at all: it can make the small moves a free valve makes for noise, so
+holding it only delays a real need (``least_move``). ``κ`` is the ``noise_hold`` setting (the
+``hybrid`` strategy's default 3 for ``valve_state = "estimated"`` and for the stiction rule,
+else 0: off).
 ``σ`` is given (``noise_hold_std``) or estimated from the output bias (:class:`NoiseLevel`), so
 a plant without noise has ``s = 0``, every test passes and the hybrid keeps its exact plan
 (after the first six samples, while the estimate is made).
@@ -166,6 +169,10 @@ class NoiseHold:
         self.kappa = as_scalar("noise_hold", kappa, minimum=0.0)
         self.fixed = None if noise_std is None else as_vector("noise_hold_std", noise_std, p, minimum=0.0)
         self.level = NoiseLevel(p)
+        #: per backlash valve, the smallest move it can make (a sticky valve's slip), or None
+        #: (any move: the play operator's); a valve whose smallest move is within ``κ s`` is
+        #: not held (:meth:`decide`)
+        self.least_move: FloatArray | None = None
         self.gains(np.zeros((0, 1)), np.zeros((0, p)))
 
     @property
@@ -237,6 +244,8 @@ class NoiseHold:
             self.hold[:] = True
         else:
             self.hold &= s > 0
+            if self.least_move is not None:  # a valve that can follow what noise asks: not held
+                self.hold &= self.least_move > self.kappa * s
         # the need has changed since the hold began: this sample's demand is off their mean
         self.changed = np.abs(a - self.total / self.count) > self.kappa * s
 

@@ -73,7 +73,9 @@ sticky valve stuck while what the plans ask of it since it last slipped is withi
 standard deviations of what measurement noise alone would ask: under noise every sample's
 noise reads as a new disturbance, and a valve whose slips are cheap (a small band) otherwise
 makes out-and-back pairs for it. One that passes makes the plan's own move (a fixed move of
-the mean demand, as the play operator's, may be below the slip). Without noise the estimate is
+the mean demand, as the play operator's, may be below the slip). A valve whose smallest
+planned move (``f̂_s − f̂_d`` and the margin ``μ``) is at most ``κ s`` can follow what noise
+asks as a free valve does and is not held (``NoiseHold.least_move``). Without noise the estimate is
 0 and nothing is held (after the estimate's first samples). With it on the numpy path runs.
 
 **Valve state.** The model is memoryless beyond ``v(k−1)`` and ``c(k−1)``: the position is
@@ -376,6 +378,7 @@ class StictionOperator(PlayOperator):
         least = self.slips_in_move_limit * (fs - fd) + self.margin
         mpc.move_max = np.where(fs > 0, np.maximum(mpc.move_max, least), mpc.move_max)
         super().configure(mpc)
+        self.hold.least_move = (fs - fd + self.margin)[self.bl]  # (the smallest planned slip)
         self.bigm = np.where(fs > 0, 2 * crange + 2 * fs, 0.0)  # ≥ |g⁻| + f_s
         # the moves beyond the control horizon asked for are the stick-slip valves' only
         # (two-move planning): the other inputs' are held at zero
