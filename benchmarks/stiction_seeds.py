@@ -4,13 +4,14 @@ the sweep machinery, with the ratio of their mean ``iae_weighted`` and the limit
 verdicts. The shipped study runs seeds 0 and 1; any others are runs it does not ship.
 
     python benchmarks/stiction_seeds.py --seeds 2 3 [--workers 2] [--valve-state tracked]
-                                        [--identify none] [--out DIR] [--runs]
+                                        [--noise-hold K] [--identify none] [--out DIR] [--runs]
 
 ``--valve-state`` sets the hybrid's ``valve_state`` (default: the strategy's own default), so
 that the tracked stick-slip position and the one estimated from the outputs can be compared on
-the same seeds; ``--identify none`` gives the hybrid the valve's true bands (no fit from the
-record: the reference the identified bands are measured against); ``--runs`` prints one line
-per run as well. The seeds are run as one study per
+the same seeds; ``--noise-hold`` sets the hybrid's ``noise_hold`` (0: off); ``--identify
+none`` gives the hybrid the valve's true bands (no fit from the record: the reference the
+identified bands are measured against); ``--runs`` prints one line per run as well. The seeds
+are run as one study per
 stretch of consecutive seeds (``seed`` and ``repetitions`` of the study file), into ``--out``
 (default a temporary directory, removed afterwards).
 """
@@ -42,29 +43,30 @@ def stretches(seeds: list[int]) -> list[tuple[int, int]]:
     return out
 
 
-def study_for(first: int, count: int, valve_state: str | None, identify: str | None = None) -> Any:
+def study_for(first: int, count: int, hybrid: dict[str, Any], identify: str | None = None) -> Any:
     """The shipped ``stiction`` study on seeds ``first … first + count − 1``, ideal and hybrid
-    only; ``valve_state`` and ``identify`` (the base's ``[strategies]``) as given, else the study's."""
+    only; the hybrid's options ``hybrid`` (``valve_state``, ``noise_hold``) and ``identify`` (the
+    base's ``[strategies]``) as given, else the study's."""
     shipped = load_study("stiction")
     data: dict[str, Any] = copy.deepcopy(shipped.data)
     data["base"] = copy.deepcopy(shipped.base)  # (the resolved base scenario, not its name)
     data["seed"], data["repetitions"], data["strategies"] = first, count, STRATEGIES
-    if valve_state is not None:
-        data["base"].setdefault("strategies", {}).setdefault("hybrid", {})["valve_state"] = valve_state
+    if hybrid:
+        data["base"].setdefault("strategies", {}).setdefault("hybrid", {}).update(hybrid)
     if identify is not None:
         data["base"].setdefault("strategies", {})["identify"] = identify
     return study_from_dict(data, source=f"stiction, seeds {first}-{first + count - 1}")
 
 
 def run(
-    seeds: list[int], workers: int, valve_state: str | None, identify: str | None, out: Path
+    seeds: list[int], workers: int, hybrid: dict[str, Any], identify: str | None, out: Path
 ) -> pd.DataFrame:
     """Every stretch's sweep into ``out/seeds-FIRST-LAST``; their frames, concatenated."""
     frames = []
     for first, count in stretches(seeds):
         where = out / f"seeds-{first}-{first + count - 1}"
         result = run_sweep(
-            study_for(first, count, valve_state, identify), where, workers=workers, progress=False, force=True
+            study_for(first, count, hybrid, identify), where, workers=workers, progress=False, force=True
         )
         frames.append(result.frame)
     return pd.concat(frames, ignore_index=True)
@@ -105,6 +107,7 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, nargs="+", required=True, help="the noise seeds (0 and 1: shipped)")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--valve-state", choices=["tracked", "estimated"], default=None)
+    ap.add_argument("--noise-hold", type=float, default=None, help="the hybrid's noise_hold (0: off)")
     ap.add_argument(
         "--identify",
         choices=["outputs", "none"],
@@ -118,11 +121,18 @@ def main() -> None:
     args = ap.parse_args()
     if any(s < 0 for s in args.seeds):
         ap.error(f"--seeds: whole numbers >= 0, got {args.seeds}")
+    if args.noise_hold is not None and not args.noise_hold >= 0:
+        ap.error(f"--noise-hold: a number >= 0, got {args.noise_hold}")
+    hybrid: dict[str, Any] = {}
+    if args.valve_state is not None:
+        hybrid["valve_state"] = args.valve_state
+    if args.noise_hold is not None:
+        hybrid["noise_hold"] = args.noise_hold
     if args.out is not None:
-        frame = run(args.seeds, args.workers, args.valve_state, args.identify, args.out)
+        frame = run(args.seeds, args.workers, hybrid, args.identify, args.out)
     else:
         with tempfile.TemporaryDirectory() as tmp:
-            frame = run(args.seeds, args.workers, args.valve_state, args.identify, Path(tmp))
+            frame = run(args.seeds, args.workers, hybrid, args.identify, Path(tmp))
     print(report(frame, args.runs))
 
 

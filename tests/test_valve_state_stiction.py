@@ -285,8 +285,8 @@ def test_the_backlash_estimate_is_unchanged() -> None:
 
 def test_the_seeds_benchmark_runs_the_study_on_the_seeds_asked() -> None:
     """``benchmarks/stiction_seeds.py``: the shipped study's 9 points on the seeds given, in
-    stretches of consecutive seeds, ideal and hybrid only, the valve state and the bands'
-    source as asked."""
+    stretches of consecutive seeds, ideal and hybrid only, the hybrid's options (valve state,
+    noise hold) and the bands' source as asked."""
     import importlib.util
     from pathlib import Path
 
@@ -296,10 +296,12 @@ def test_the_seeds_benchmark_runs_the_study_on_the_seeds_asked() -> None:
     bench = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(bench)
     assert bench.stretches([5, 2, 3, 3]) == [(2, 2), (5, 1)]
-    study = bench.study_for(2, 2, "tracked")
+    study = bench.study_for(2, 2, {"valve_state": "tracked"})
     assert sorted({run.seed for run in study.runs}) == [2, 3] and len(study.runs) == 18
     assert study.strategies == ("ideal", "hybrid")
     assert study.runs[0].data["strategies"]["hybrid"]["valve_state"] == "tracked"
-    assert "valve_state" not in bench.study_for(4, 1, None).runs[0].data["strategies"].get("hybrid", {})
+    assert "valve_state" not in bench.study_for(4, 1, {}).runs[0].data["strategies"].get("hybrid", {})
     assert study.runs[0].data["strategies"]["identify"] == "outputs"  # (the study's own)
-    assert bench.study_for(2, 1, None, "none").runs[0].data["strategies"]["identify"] == "none"
+    held = bench.study_for(2, 1, {"noise_hold": 0.0}).runs[0].data["strategies"]["hybrid"]
+    assert held["noise_hold"] == 0.0 and "valve_state" not in held
+    assert bench.study_for(2, 1, {}, "none").runs[0].data["strategies"]["identify"] == "none"
