@@ -365,3 +365,23 @@ def test_the_fit_from_the_position_tests_the_free_valve() -> None:
     v = valve_positions(c, np.array([0.005]), np.array([0.0]), np.array([0.0]))[:, 0]
     sticky, _ = fit_from_position("u", c, v + noise, valve_model="stiction")
     assert sticky.stiction_p_value == 1 / (1 + STICTION_DRAWS)
+
+
+@pytest.mark.parametrize("m", [2, 3])
+def test_the_joint_fit_s_best_is_where_every_profile_has_its_minimum(m: int) -> None:
+    """Coordinate descent from each valve's best alone can stop where a profile finds better
+    (the profiles then went below the best, and an interval could accept no candidate at all:
+    a three-valve record failed so). The returned best attains the returned minimum and is
+    the minimum of every profile, on small instances of integer responses."""
+    from backlash_mpc.sim.identification import _joint_fit
+
+    rng = np.random.default_rng(m)
+    for _ in range(300):
+        responses = [rng.integers(-3, 4, (4, 3)).astype(float) for _ in range(m)]
+        z = rng.integers(-3, 4, 4).astype(float)
+        sse, profiles, best = _joint_fit(z, responses)
+        r = z - sum(S[:, b] for S, b in zip(responses, best, strict=True))
+        assert float(r @ r) == pytest.approx(sse, abs=1e-9)
+        for j, profile in enumerate(profiles):
+            assert float(profile.min()) == pytest.approx(sse, abs=1e-9)
+            assert float(profile[best[j]]) == pytest.approx(sse, abs=1e-9)

@@ -156,7 +156,10 @@ def _joint_fit(z: FloatArray, responses: list[FloatArray]) -> tuple[float, list[
 
     Returns the minimum, per valve the profile (the minimum over the other valves with its
     own candidate fixed, exact for two valves, by coordinate descent beyond) and the joint
-    best candidates.
+    best candidates. Coordinate descent from each valve's best alone can stop at a point
+    that a profile beats (a valve's candidates at the grid's top fit together); the best is
+    then the profile's point, descended again, and the profiles are made from it, until none
+    beats it, so that every profile's minimum is the returned minimum, at the best.
     """
     m = len(responses)
     zs = [z @ S for S in responses]
@@ -182,27 +185,37 @@ def _joint_fit(z: FloatArray, responses: list[FloatArray]) -> tuple[float, list[
                 lin = lin + 2 * cross[(k, j)][choice[k], :]
         return np.asarray(np.argmin(lin, axis=1))
 
-    choice = [np.array([int(np.argmin(ss[j] - 2 * zs[j]))]) for j in range(m)]
-    for _ in range(30):
-        before = [int(c[0]) for c in choice]
+    def descend(choice: list[np.ndarray]) -> list[np.ndarray]:
+        for _ in range(30):
+            before = [int(c[0]) for c in choice]
+            for j in range(m):
+                choice[j] = best_given(j, choice)
+            if [int(c[0]) for c in choice] == before:
+                break
+        return choice
+
+    choice = descend([np.array([int(np.argmin(ss[j] - 2 * zs[j]))]) for j in range(m)])
+    while True:  # (each round lowers the minimum by more than its rounding: it ends)
+        best = [int(c[0]) for c in choice]
+        sse_min = float(sse_of(choice)[0])
+        lower = sse_min - 1e-12 * max(abs(sse_min), zz)  # (a tie's rounding is no better point)
+        profiles, beaten = [], None
         for j in range(m):
-            choice[j] = best_given(j, choice)
-        if [int(c[0]) for c in choice] == before:
-            break
-    best = [int(c[0]) for c in choice]
-    sse_min = float(sse_of(choice)[0])
-    profiles = []
-    for j in range(m):
-        K = responses[j].shape[1]
-        vec = [np.full(K, best[k]) for k in range(m)]
-        vec[j] = np.arange(K)
-        for _ in range(2 if m > 2 else 1):
-            for k in range(m):
-                if k != j:
-                    vec[k] = best_given(k, vec)
-        profiles.append(sse_of(vec))
-    sse_min = min(sse_min, *(float(p.min()) for p in profiles))
-    return sse_min, profiles, best
+            K = responses[j].shape[1]
+            vec = [np.full(K, best[k]) for k in range(m)]
+            vec[j] = np.arange(K)
+            for _ in range(2 if m > 2 else 1):
+                for k in range(m):
+                    if k != j:
+                        vec[k] = best_given(k, vec)
+            profile = sse_of(vec)
+            profiles.append(profile)
+            a = int(np.argmin(profile))
+            if profile[a] < lower and (beaten is None or profile[a] < beaten[0]):
+                beaten = (float(profile[a]), [v[a : a + 1].copy() for v in vec])
+        if beaten is None:
+            return sse_min, profiles, best
+        choice = descend(beaten[1])
 
 
 # --- with the position ----------------------------------------------------------------------------
