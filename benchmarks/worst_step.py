@@ -11,7 +11,9 @@ this machine (timer interrupts, the hypervisor, other processes) adds to any com
 that length; a tail of the step beyond the floor's is ours. Each step's involuntary context
 switches and page faults (``getrusage`` of the thread) and the garbage collector's runs
 (``gc.callbacks``) are counted, and the steps over 5x the median are put down to each. Prints
-the median, p99, p99.9, worst and worst / median of both (``--out``: also as JSON). Then
+the median, p99, p99.9, worst and worst / median of both (``--out``: also as JSON), by the
+wall clock, by the thread's CPU time, and by the wall clock over the steps (floors) that had
+no involuntary context switch ("unswitched": the tail without the scheduler's time slices). Then
 DAQP's own solve time per step (its clock) in the closed loop compiled end to end, with no
 Python between the steps, against sample by sample: whether the tail follows the Python
 around the solve.
@@ -166,15 +168,20 @@ class Floor(Timed):
         return res
 
 
-def _stats(values: list[float]) -> dict[str, float]:
+def _stats(values: list[float], kept: Any = None) -> dict[str, float]:
+    """Median, p99, p99.9 and worst (µs); with ``kept`` (a mask), the tail of those values
+    alone against the median of all (``worst_step``: its index among all)."""
     t = np.array(values) * 1e6
     med = float(np.median(t))
+    at = np.arange(t.size)
+    if kept is not None:
+        t, at = t[kept], at[kept]
     return {
         "median_us": med,
         "p99_us": float(np.percentile(t, 99)),
         "p99_9_us": float(np.percentile(t, 99.9)),
         "worst_us": float(t.max()),
-        "worst_step": int(t.argmax()),
+        "worst_step": int(at[t.argmax()]),
         "worst_over_median": float(t.max() / med),
         "p99_over_median": float(np.percentile(t, 99) / med),
         "over_5x": int(np.sum(t > 5 * med)),
@@ -231,6 +238,11 @@ def tail(sc: Any, steps: int) -> dict[str, Any]:
     t = np.array(rec.times)
     slow = t > 5 * np.median(t)
     sw, fl, gcs = (np.array(v) > 0 for v in (rec.switches, rec.faults, rec.collected))
+    fsw = np.array(rec.floor_switches) > 0
+    # the tails without the scheduler's share: the steps (floors) that had no involuntary
+    # context switch, against the median of all
+    out["step_wall_unswitched"] = _stats(rec.times, ~sw)
+    out["floor_wall_unswitched"] = _stats(rec.floor, ~fsw)
     out["step_over_5x"] = {
         "all": int(slow.sum()),
         "context_switch": int(np.sum(slow & sw)),
@@ -241,6 +253,9 @@ def tail(sc: Any, steps: int) -> dict[str, Any]:
     }
     out["slow_steps_spacing"] = on_the_tick(np.array(rec.starts), t > 3 * np.median(t))
     out["steps_with_context_switch"] = int(sw.sum())
+    out["steps_with_page_fault"] = int(fl.sum())
+    rows = getattr(getattr(rec.mpc, "_rows", None), "rows", 0)  # (a block of the step's out rows)
+    out["new_block_steps_us"] = [float(t[k] * 1e6) for k in range(rows, steps, rows)] if rows else []
     out["floors_with_context_switch"] = int(np.sum(np.array(rec.floor_switches) > 0))
     out["daqp_solve"] = daqp_tails(sc, steps)
     out["hiccups"] = hiccups()
@@ -310,7 +325,8 @@ def print_tail(out: dict[str, Any]) -> None:
     print(f"tail over {out['steps']} steps, each followed by the floor ({out['floor_reps']} products):")
     print("| | median | p99 | p99.9 | worst | worst / median | p99 / median | over 5x the median |")
     print("|---|---|---|---|---|---|---|---|")
-    for name in ("step_wall", "floor_wall", "step_cpu", "floor_cpu"):
+    unswitched = ("step_wall_unswitched", "floor_wall_unswitched")
+    for name in ("step_wall", "floor_wall", "step_cpu", "floor_cpu", *unswitched):
         s = out[name]
         print(
             f"| {name.replace('_', ' ')} | {s['median_us']:.1f} us | {s['p99_us']:.1f} us"
@@ -324,8 +340,12 @@ def print_tail(out: dict[str, Any]) -> None:
         f" {o['context_switch']}, page faults {o['page_faults']}, a garbage collection {o['collection']},"
         f" none of these {o['none_of_these']}"
         f" (the first step among them: {o['first_step']}); steps with a context switch"
-        f" {out['steps_with_context_switch']}, floors with one {out['floors_with_context_switch']}"
+        f" {out['steps_with_context_switch']}, floors with one {out['floors_with_context_switch']};"
+        f" steps with a page fault {out['steps_with_page_fault']}"
     )
+    if out["new_block_steps_us"]:
+        at = ", ".join(f"{v:.0f}" for v in out["new_block_steps_us"])
+        print(f"the steps that began a block of out rows (OutRows): {at} us")
     g = out["slow_steps_spacing"]
     print(
         f"the {g['slow']} steps over 3x the median: {g['on_the_tick']:.0%} of the gaps between them within"

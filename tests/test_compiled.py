@@ -317,6 +317,42 @@ def test_kept_results_never_change_and_stay_the_numpy_paths(monkeypatch: pytest.
         assert not np.shares_memory(kept[k][0].moves, kept[k - 1][0].moves)
 
 
+def test_a_block_no_result_shares_is_written_again(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The rows' blocks take turns: a loop that keeps no result steps through two blocks
+    (``OutRows``, here of its fewest rows) over five blocks' worth of steps, each step as the
+    numpy path's; a result kept from one step leaves its block to it (a new one is made) and
+    never changes."""
+    import weakref
+
+    from backlash_mpc.control.compiled import OutRows
+
+    monkeypatch.setattr(OutRows, "BYTES", 0)
+    sc = load_scenario("shell-e1")
+    d = np.array([0.025, 0.025, 0.0])
+    s = sc.settings.replace(control_horizon=2, command_min=sc.command_min, command_max=sc.command_max)
+    fast, slow = pair(lambda: MIQPMPC(sc.model(), s, backlash_estimate=d))
+    fast.ensure_prepared()
+    rng = np.random.default_rng(5)
+    blocks: list[Any] = []  # (weak references: a reference would keep a block from a turn)
+    n = 5 * OutRows.MIN_ROWS
+    for k in range(n):
+        y = rng.normal(0, 0.3, 7)
+        assert_same(fast.step(y), slow.step(y), k)
+        if not any(b() is fast._rows.block for b in blocks):
+            blocks.append(weakref.ref(fast._rows.block))
+    assert fast.runs_compiled and fast._rows.rows == OutRows.MIN_ROWS
+    assert len(blocks) == 2 and all(b() is not None for b in blocks)
+    kept = fast.step(np.zeros(7))
+    copy = (kept.command.copy(), kept.intended.copy(), kept.moves.copy())
+    made = fast._rows.made
+    for _ in range(3 * OutRows.MIN_ROWS):
+        fast.step(rng.normal(0, 0.3, 7))
+    assert fast._rows.made == made + 1  # (the kept result's block left to it, once)
+    np.testing.assert_array_equal(kept.command, copy[0])
+    np.testing.assert_array_equal(kept.intended, copy[1])
+    np.testing.assert_array_equal(kept.moves, copy[2])
+
+
 def test_inputs_of_other_types_step_as_their_float64_values() -> None:
     """The step takes a native float64 array of the right shape as it is and converts
     anything else (another byte order or dtype, a list, a tuple) as ``floats`` does: the

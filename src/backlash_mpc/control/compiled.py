@@ -8,6 +8,7 @@ path is the reference the tests compare it with).
 
 from __future__ import annotations
 
+import sys
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -25,13 +26,21 @@ class OutRows:
     least :attr:`MIN_ROWS` rows; :attr:`rows` of them): each step takes row :attr:`i` (then
     counts it), names it in the out state (``fast.layout.CompiledStep.out_state``, through
     :attr:`cell`), the kernel writes it and the step hands out read-only views of it (its
-    command, u and moves). No row is written twice, so a result's arrays never change; a
-    block lives as long as a result that shares it. (A fresh array a step, made read-only and
-    cut into views, cost about 1.2 µs at the paper's size, more than half of DAQP's solve.
-    A new block costs 60–90 µs in a long closed loop on a busy machine, its allocation,
-    address and views made with the caches cold: blocks of 64 rows added about 1 µs a step
-    on average; one of 256 kB takes 2,730 of the paper's steps. A block is not zeroed: the
-    kernel writes every row it hands out.)
+    command, u and moves). No row is written twice while a result may share it, so a
+    result's arrays never change; a block lives as long as a result that shares it. (A fresh
+    array a step, made read-only and cut into views, cost about 1.2 µs at the paper's size,
+    more than half of DAQP's solve.)
+
+    Two blocks take turns: at a refill the block retired at the refill before is written
+    again when nothing but this object refers to it (its reference count shows no result's
+    view, nor the controller's), else it is left to the results that share it and a new block
+    is made. Both blocks are made, and each of their pages written once, here (off the step;
+    512 kB at the default size). With a new block made in the step, the step that began it
+    took about 90–160 µs in a long closed loop at the paper's size (a median step 11–23 µs;
+    the allocation, address and views with the caches cold), and a page fault followed each
+    4 kB the kernel reached (one step in about 43); beginning a block written again, 30–70 µs
+    (what a refill still does, its code cold after thousands of steps). A block is not
+    zeroed between uses: the kernel writes every row it hands out.
 
     Parameters
     ----------
@@ -52,6 +61,14 @@ class OutRows:
     ([[0.1], [0.2]], [0.3], False)
     >>> rows.rows  # (256 kB of rows of four)
     8192
+    >>> first = id(rows.block)
+    >>> rows.refill(); rows.refill()  # (no result shares the first block: it is written again)
+    >>> id(rows.block) == first, rows.made
+    (True, 2)
+    >>> kept = rows.commands[0]  # (a result's view of one of its rows)
+    >>> rows.refill(); rows.refill()  # (now the first block is left to it: a new one)
+    >>> id(rows.block) == first, rows.made
+    (False, 3)
     """
 
     BYTES = 1 << 18
@@ -62,22 +79,68 @@ class OutRows:
         self.rows = max(self.MIN_ROWS, self.BYTES // (8 * size))
         self.state[1] = size
         self.cell = memoryview(state)  # (its items set in a third of numpy's time)
-        self.refill()
+        self.made = 0  # (blocks made)
+        self._spare = self._block(touch=True)  # (the next refill's block)
+        self._use(self._block(touch=True))
 
-    def refill(self) -> None:
-        """A new block (the old one stays with the results that share it)."""
+    def _block(self, touch: bool) -> tuple[Any, ...]:
+        """A new block (``touch``: each of its pages written now), its views and address."""
         nv, m, nz, M = self._at
         n = self.rows
-        self.block = block = np.empty((n, self.size))
-        self.state[0] = block.ctypes.data
-        self.outs = ro = block.view()  # (read-only views of the block the kernel writes)
+        block = np.empty((n, self.size))
+        if touch:  # (each page faulted in now, not when the kernel first reaches it)
+            block.fill(0.0)
+        ro = block.view()  # (read-only views of the block the kernel writes)
         ro.setflags(write=False)
-        self.commands, self.intended = ro[:, nv : nv + m], ro[:, nv + m : nv + 2 * m]
-        self.moves = ro[:, :nz].reshape(n, M, m)  # (a view: each row's moves are contiguous)
+        commands, intended = ro[:, nv : nv + m], ro[:, nv + m : nv + 2 * m]
+        moves = ro[:, :nz].reshape(n, M, m)  # (a view: each row's moves are contiguous)
+        made = (block, ro, commands, intended, moves, block.ctypes.data)
+        del block
+        self.made += 1
+        # the block's references while only this object refers to it: the tuple, the bases of
+        # the four views (a view's base is the block itself) and getrefcount's argument
+        self._refs = sys.getrefcount(made[0])
+        return made
+
+    def _use(self, made: tuple[Any, ...]) -> None:
+        """Write the rows of this block from its first (what a refill does: little, the code
+        of a step in thousands, with the caches cold)."""
+        self._used, self.outs = made, made[1]
+        self.cell[0] = made[5]
         # row i's views, in the order of the rows: each step takes the next of each (numpy's
         # item of an iterator skips the index parsing of commands[i], about a fifth of its cost)
-        self.next_views = zip(self.commands, self.intended, self.moves, strict=True)
+        self.next_views = zip(made[2], made[3], made[4], strict=True)
         self.i = 0
+
+    def refill(self) -> None:
+        """The next block: the spare when nothing else refers to it (no result's view, nor
+        the controller's), else a new one (the spare is left to the results that share it);
+        the block in use becomes the spare."""
+        spare = self._spare
+        if sys.getrefcount(spare[0]) != self._refs:
+            spare = self._block(touch=False)  # (faulted page by page as the kernel writes it)
+        self._spare = self._used
+        self._use(spare)
+
+    @property
+    def block(self) -> FloatArray:
+        """The block in use (the kernel writes its rows)."""
+        return self._used[0]
+
+    @property
+    def commands(self) -> FloatArray:
+        """Its rows' commands (read-only views)."""
+        return self._used[2]
+
+    @property
+    def intended(self) -> FloatArray:
+        """Its rows' u (read-only views)."""
+        return self._used[3]
+
+    @property
+    def moves(self) -> FloatArray:
+        """Its rows' moves, shape ``(rows, M, m)`` (read-only views)."""
+        return self._used[4]
 
 
 class CompiledStep:
