@@ -60,6 +60,11 @@ class OutputBias:
     corrects = False  # the step applies no measurement update
     compiled = True  # the compiled step reproduces it
 
+    def __init__(self) -> None:
+        # (each instance's own too: MPC.step reads it every step, and Python 3.11 specialises
+        # the load of an instance's attribute, not of its class's; about 250 instructions)
+        self.corrects = False
+
     def reset(self) -> None:
         """Nothing to forget."""
 

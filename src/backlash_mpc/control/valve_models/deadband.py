@@ -194,6 +194,9 @@ class DeadbandMoves(ValveModel):
         self.reg_rel = float(regularisation)
         self.binary_horizon_setting = binary_horizon
         self.binary_horizon = 0
+        # (the class's, as the instance's own: MPC.step reads it every step with a measured
+        # position, and Python 3.11 specialises only the load of an instance's attribute)
+        self.uses_position = False
 
     # --- building -------------------------------------------------------------------------
 
