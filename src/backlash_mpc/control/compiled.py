@@ -103,8 +103,8 @@ class OutRows:
         return made
 
     def _use(self, made: tuple[Any, ...]) -> None:
-        """Write the rows of this block from its first (what a refill does: little, the code
-        of a step in thousands, with the caches cold)."""
+        """Take this block's rows from its first (all a refill does besides the reference
+        count; it runs once in thousands of steps, with the caches cold)."""
         self._used, self.outs = made, made[1]
         self.cell[0] = made[5]
         # row i's views, in the order of the rows: each step takes the next of each (numpy's
