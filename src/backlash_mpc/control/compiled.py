@@ -36,9 +36,9 @@ class OutRows:
     view, nor the controller's), else it is left to the results that share it and a new block
     is made. Both blocks are made, and each of their pages written once, here (off the step;
     512 kB at the default size). With a new block made in the step, the step that began it
-    took about 90–160 µs in a long closed loop at the paper's size (a median step 11–23 µs;
+    took about 70–160 µs in a long closed loop at the paper's size (a median step 10–23 µs;
     the allocation, address and views with the caches cold), and a page fault followed each
-    4 kB the kernel reached (one step in about 43); beginning a block written again, 30–70 µs
+    4 kB the kernel reached (one step in about 43); beginning a block written again, 25–70 µs
     (what a refill still does, its code cold after thousands of steps). A block is not
     zeroed between uses: the kernel writes every row it hands out.
 
