@@ -385,3 +385,14 @@ def test_the_joint_fit_s_best_is_where_every_profile_has_its_minimum(m: int) -> 
         for j, profile in enumerate(profiles):
             assert float(profile.min()) == pytest.approx(sse, abs=1e-9)
             assert float(profile[best[j]]) == pytest.approx(sse, abs=1e-9)
+
+
+def test_the_accuracy_summary_of_stiction_fits_reports_the_free_valves_test() -> None:
+    """The stiction section of the accuracy campaign (``benchmarks/identification_accuracy.py``):
+    its summary line names the valve without backlash's largest d̂ and the bootstrap test's
+    verdicts (a name of the free valves once took the place of their estimates there)."""
+    base = dataclasses.replace(load_scenario("wood-berry-cycle"), steps=200)
+    case = AccuracyCase(stiction_static=0.03, stiction_dynamic=0.015, noise=1e-4, seed=1)
+    text = accuracy_markdown(accuracy_rows(base, [case], valve_model="stiction"))
+    assert "the valve without backlash: d̂ at most 0.0" in text
+    assert "valves without it" in text and "sticky valves" in text

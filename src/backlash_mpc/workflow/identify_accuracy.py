@@ -212,8 +212,8 @@ def accuracy_markdown(rows: list[dict[str, Any]]) -> str:
             fd = np.mean([r["valve.stiction_dynamic.covered"] for r in sel])
             bands = f"; the f_s interval holds the true f_s in {fs:.0%}, the f_d interval f_d in {fd:.0%}"
             sticky = [r for r in sel if r["stiction_static"] > 0]
-            others = sorted({k.split(".")[0] for r in sel for k in r if k.startswith("other")})
-            free = [(r, k) for r in sel for k in others if f"{k}.shows_stiction" in r]  # (no band)
+            other_keys = sorted({k.split(".")[0] for r in sel for k in r if k.startswith("other")})
+            free = [(r, k) for r in sel for k in other_keys if f"{k}.shows_stiction" in r]  # (no band)
             if sticky and free:
                 bands += (
                     f"; the fit shows stiction (its bootstrap test at 5 %) for "
