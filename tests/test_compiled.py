@@ -338,13 +338,13 @@ def test_a_block_no_result_shares_is_written_again(monkeypatch: pytest.MonkeyPat
     for k in range(n):
         y = rng.normal(0, 0.3, 7)
         assert_same(fast.step(y), slow.step(y), k)
-        if not any(b() is fast._rows.block for b in blocks):
-            blocks.append(weakref.ref(fast._rows.block))
+        if not any(b() is fast._rows.current.block for b in blocks):
+            blocks.append(weakref.ref(fast._rows.current.block))
     assert fast.runs_compiled and fast._rows.rows == OutRows.MIN_ROWS
     assert len(blocks) == 2 and all(b() is not None for b in blocks)
     kept = fast.step(np.zeros(7))
     assert kept.success  # (a row's views, each with the block itself as its base: what the count sees)
-    assert kept.command.base is kept.intended.base is kept.moves.base is fast._rows.block
+    assert kept.command.base is kept.intended.base is kept.moves.base is fast._rows.current.block
     copy = (kept.command.copy(), kept.intended.copy(), kept.moves.copy())
     made = fast._rows.made
     for _ in range(3 * OutRows.MIN_ROWS):

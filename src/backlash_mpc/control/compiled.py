@@ -9,7 +9,7 @@ path is the reference the tests compare it with).
 from __future__ import annotations
 
 import sys
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
@@ -19,6 +19,17 @@ from .base import StepResult
 from .solvers import DAQP_STATUS, USABLE, SolveStatus
 
 _OPTIMAL = SolveStatus.OPTIMAL.value
+
+
+class _Block(NamedTuple):
+    """A block of rows and what is made of it once: its read-only views and its address."""
+
+    block: FloatArray  # (the kernel writes its rows)
+    outs: FloatArray  # (read-only)
+    commands: FloatArray
+    intended: FloatArray
+    moves: FloatArray  # (rows, M, m)
+    address: int
 
 
 class OutRows:
@@ -56,18 +67,18 @@ class OutRows:
     --------
     >>> import numpy as np
     >>> rows = OutRows(np.zeros(3, dtype=np.int64), 4, 2, 1, 2, 2)
-    >>> rows.block[0] = [0.1, 0.2, 0.3, 0.4]  # (what the kernel writes into row 0: z, c, u)
-    >>> rows.moves[0].tolist(), rows.commands[0].tolist(), rows.outs.flags.writeable
+    >>> rows.current.block[0] = [0.1, 0.2, 0.3, 0.4]  # (what the kernel writes into row 0: z, c, u)
+    >>> rows.current.moves[0].tolist(), rows.current.commands[0].tolist(), rows.outs.flags.writeable
     ([[0.1], [0.2]], [0.3], False)
     >>> rows.rows  # (256 kB of rows of four)
     8192
-    >>> first = id(rows.block)
+    >>> first = id(rows.current.block)
     >>> rows.refill(); rows.refill()  # (no result shares the first block: it is written again)
-    >>> id(rows.block) == first, rows.made
+    >>> id(rows.current.block) == first, rows.made
     (True, 2)
-    >>> kept = rows.commands[0]  # (a result's view of one of its rows)
+    >>> kept = rows.current.commands[0]  # (a result's view of one of its rows)
     >>> rows.refill(); rows.refill()  # (now the first block is left to it: a new one)
-    >>> id(rows.block) == first, rows.made
+    >>> id(rows.current.block) == first, rows.made
     (False, 3)
     """
 
@@ -83,7 +94,7 @@ class OutRows:
         self._spare = self._block(touch=True)  # (the next refill's block)
         self._use(self._block(touch=True))
 
-    def _block(self, touch: bool) -> tuple[Any, ...]:
+    def _block(self, touch: bool) -> _Block:
         """A new block (``touch``: each of its pages written now), its views and address."""
         nv, m, nz, M = self._at
         n = self.rows
@@ -94,22 +105,22 @@ class OutRows:
         ro.setflags(write=False)
         commands, intended = ro[:, nv : nv + m], ro[:, nv + m : nv + 2 * m]
         moves = ro[:, :nz].reshape(n, M, m)  # (a view: each row's moves are contiguous)
-        made = (block, ro, commands, intended, moves, block.ctypes.data)
+        made = _Block(block, ro, commands, intended, moves, block.ctypes.data)
         del block
         self.made += 1
         # the block's references while only this object refers to it: the tuple, the bases of
         # the four views (a view's base is the block itself) and getrefcount's argument
-        self._refs = sys.getrefcount(made[0])
+        self._refs = sys.getrefcount(made.block)
         return made
 
-    def _use(self, made: tuple[Any, ...]) -> None:
+    def _use(self, made: _Block) -> None:
         """Take this block's rows from its first (all a refill does besides the reference
         count; it runs once in thousands of steps, with the caches cold)."""
-        self._used, self.outs = made, made[1]
-        self.cell[0] = made[5]
+        self.current, self.outs = made, made.outs
+        self.cell[0] = made.address
         # row i's views, in the order of the rows: each step takes the next of each (numpy's
         # item of an iterator skips the index parsing of commands[i], about a fifth of its cost)
-        self.next_views = zip(made[2], made[3], made[4], strict=True)
+        self.next_views = zip(made.commands, made.intended, made.moves, strict=True)
         self.i = 0
 
     def refill(self) -> None:
@@ -117,30 +128,10 @@ class OutRows:
         the controller's), else a new one (the spare is left to the results that share it);
         the block in use becomes the spare."""
         spare = self._spare
-        if sys.getrefcount(spare[0]) != self._refs:
+        if sys.getrefcount(spare.block) != self._refs:
             spare = self._block(touch=False)  # (faulted page by page as the kernel writes it)
-        self._spare = self._used
+        self._spare = self.current
         self._use(spare)
-
-    @property
-    def block(self) -> FloatArray:
-        """The block in use (the kernel writes its rows)."""
-        return self._used[0]
-
-    @property
-    def commands(self) -> FloatArray:
-        """Its rows' commands (read-only views)."""
-        return self._used[2]
-
-    @property
-    def intended(self) -> FloatArray:
-        """Its rows' u (read-only views)."""
-        return self._used[3]
-
-    @property
-    def moves(self) -> FloatArray:
-        """Its rows' moves, shape ``(rows, M, m)`` (read-only views)."""
-        return self._used[4]
 
 
 class CompiledStep:
