@@ -6,6 +6,7 @@ error format is the same everywhere: ``field: expected …, got …``.
 
 from __future__ import annotations
 
+import math
 import re
 from collections.abc import Sequence
 from typing import Any
@@ -98,6 +99,18 @@ def check_values(
 ) -> None:
     """Check finiteness and range of every element, naming the first bad index."""
     flat = arr.reshape(-1)
+    if flat.size:
+        # the common case in two reductions: the least and the largest element (NaN where
+        # any is NaN) settle every check when all pass; otherwise the element-wise search
+        # below finds the first bad one (and where NaN is allowed, it decides)
+        lo, hi = float(flat.min()), float(flat.max())
+        if (
+            lo == lo
+            and (not finite or (lo != -math.inf and hi != math.inf))
+            and (minimum is None or (lo > minimum if strict_minimum else lo >= minimum))
+            and (maximum is None or hi <= maximum)
+        ):
+            return
     idx_shape = arr.shape
     bad_nan = np.isnan(flat)
     if bad_nan.any() and not allow_nan:
