@@ -42,7 +42,7 @@ from .output import make_output_directory
 from .runner import write_json
 from .scenario import ScenarioError, _keys, _str, _table, _text, read_toml
 from .study import Study, resolve_study_path, study_from_dict, study_names
-from .sweep_report import _numeric, _slug
+from .sweep_report import _numeric, _slug, place_heatmaps
 
 if TYPE_CHECKING:  # pragma: no cover
     import pandas as pd
@@ -560,7 +560,7 @@ def plot_by_study(sset: StudySet, df: pd.DataFrame, metric: str, directory: Path
             continue
         norm = Normalize(0.0, 1.0) if flag else Normalize(float(finite.min()), float(finite.max()))
         n = len(strategies)
-        fig = Figure(figsize=(0.55 * len(vals) * n + 2.4, 0.5 * len(sset.labels) + 2.2), layout="constrained")
+        fig = Figure(figsize=(0.55 * len(vals) * n + 2.4, 0.5 * len(sset.labels) + 2.2))
         axes = np.atleast_1d(fig.subplots(1, n, sharey=True))
         im = None
         for ax, s, g in zip(axes, strategies, grids, strict=True):
@@ -577,13 +577,9 @@ def plot_by_study(sset: StudySet, df: pd.DataFrame, metric: str, directory: Path
                         colour = ("k" if light else "w") if flag else ("w" if light else "k")
                         text = f"{100 * g[i, j]:.0f}%" if flag else f"{g[i, j]:.3g}"
                         ax.text(j, i, text, ha="center", va="center", fontsize=7, color=colour)
-        if im is not None:
-            label = f"share of runs with {metric}" if flag else f"mean {metric}"
-            fig.colorbar(im, ax=list(axes), label=label, shrink=0.9)
-        fig.suptitle(
-            f"{sset.name}: {'share of runs with ' if flag else 'mean '}{metric} by study and {key}",
-            fontsize=10,
-        )
+        label = f"share of runs with {metric}" if flag else f"mean {metric}"
+        title = f"{sset.name}: {'share of runs with ' if flag else 'mean '}{metric} by study and {key}"
+        place_heatmaps(fig, axes.reshape(1, -1), n, im, label, title, shrink=0.9)
         path = directory / f"{_slug(metric)}-by-study-x-{_slug(key)}.png"
         fig.savefig(path, dpi=110)
         paths.append(path)
@@ -782,17 +778,19 @@ def run_study_set(
                 parts[label] = res
                 if left is not None:
                     left = max(0, left - res.ran)
-        result = StudySetResult(out, parts, all(p.complete for p in parts.values()), metric)
-        remove_results(out)
-        if result.complete:  # (drawn here while the last study's report is drawn there)
-            df = combined_frame({label: p.frame for label, p in parts.items()})
-            result.figures, result.summary = write_results(
-                out,
-                df,
-                lambda plots: plot_by_study(sset, df, metric, plots),
-                lambda figures: summary_markdown(sset, df, metric, figures),
-            )
-            result.frame = df
+            result = StudySetResult(out, parts, all(p.complete for p in parts.values()), metric)
+            remove_results(out)
+            if result.complete:
+                # drawn here while the last study's report is drawn there; a local cluster
+                # shuts down after it, while that report is still being drawn
+                df = combined_frame({label: p.frame for label, p in parts.items()})
+                result.figures, result.summary = write_results(
+                    out,
+                    df,
+                    lambda plots: plot_by_study(sset, df, metric, plots),
+                    lambda figures: summary_markdown(sset, df, metric, figures),
+                )
+                result.frame = df
         try:
             for res, f in drawn:
                 res.figures, res.summary = f.result()  # (an error writing a study's files is raised here)

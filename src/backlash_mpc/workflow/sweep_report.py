@@ -177,6 +177,121 @@ def _log_scale(values: Any) -> bool:
     return bool(v.size) and bool(np.all(v > 0)) and float(v.max() / v.min()) > 20.0
 
 
+#: Margins of :func:`place_heatmaps`, in inches: the figure's edge, between panels, and the
+#: colour bar's width and its distance from the panels.
+EDGE, PANEL_GAP, BAR_WIDTH, BAR_GAP = 0.06, 0.12, 0.15, 0.15
+
+
+def place_heatmaps(
+    fig: Any, grid: Any, shown: int, image: Any, label: str, title: str, *, shrink: float = 1.0
+) -> Any:
+    """Lay out a figure of heat-map panels; add their colour bar on the right and the title.
+
+    The margins are measured from the figure's own texts (tick labels, axis labels, titles,
+    the colour bar's ticks and label), as constrained layout would find them, without its
+    passes over every artist of every panel (which cost half of drawing these figures). Where
+    the texts leave a panel less than half an inch, constrained layout takes over.
+
+    Parameters
+    ----------
+    fig : matplotlib.figure.Figure
+        The figure (its size is kept).
+    grid : numpy.ndarray of Axes, shape (rows, cols)
+        The panels, sharing their y axis; the panels after the first ``shown`` are hidden.
+    shown : int
+        The panels in use.
+    image : matplotlib.image.AxesImage or None
+        What the colour bar shows (None: no colour bar).
+    label : str
+        The colour bar's label.
+    title : str
+        The figure's title (fontsize 10), over the panels.
+    shrink : float, default 1.0
+        The colour bar's height, as a fraction of the panels'.
+
+    Returns
+    -------
+    matplotlib.colorbar.Colorbar or None
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from matplotlib.figure import Figure
+    >>> fig = Figure(figsize=(6.0, 3.0))
+    >>> grid = np.atleast_2d(fig.subplots(1, 2, sharey=True, squeeze=False))
+    >>> im = [ax.imshow(np.eye(2)) for ax in grid.ravel()][-1]
+    >>> bar = place_heatmaps(fig, grid, 2, im, "share", "two panels")
+    >>> left, right = grid[0, 0].get_position(), grid[0, 1].get_position()
+    >>> bool(0 < left.x0 < left.x1 < right.x0 < right.x1 < bar.ax.get_position().x0 < 1)
+    True
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    renderer = FigureCanvasAgg(fig).get_renderer()
+    dpi = fig.dpi
+
+    def extent(text: Any) -> tuple[float, float]:
+        if not text.get_visible() or not text.get_text():
+            return 0.0, 0.0
+        box = text.get_window_extent(renderer)
+        return box.width / dpi, box.height / dpi
+
+    def widest(texts: Iterable[Any]) -> float:
+        return max((extent(t)[0] for t in texts), default=0.0)
+
+    def tallest(texts: Iterable[Any]) -> float:
+        return max((extent(t)[1] for t in texts), default=0.0)
+
+    from matplotlib import rcParams
+
+    tick = (rcParams["ytick.major.size"] + rcParams["ytick.major.pad"]) / 72.0
+    labelpad = rcParams["axes.labelpad"] / 72.0
+    rows, cols = grid.shape
+    axes = list(grid.ravel()[:shown])
+    width, height = fig.get_size_inches()
+    # vertically: the title over the panels, then per row its title, panel, ticks and label
+    heading = fig.suptitle(title, fontsize=10, y=1.0 - EDGE / height, va="top")
+    top = EDGE + tallest([heading]) + labelpad
+    above = tallest(ax.title for ax in axes) + rcParams["axes.titlepad"] / 72.0
+    below = max((tallest(ax.get_xticklabels()) for ax in axes), default=0.0) + tick
+    below += labelpad + tallest(ax.xaxis.label for ax in axes)
+    panel_h = (height - top - EDGE - rows * (above + below)) / rows
+    # horizontally: the y labels and ticks of the first column, the panels, the colour bar
+    left = EDGE + max(extent(ax.yaxis.label)[0] for ax in grid[:, 0]) + labelpad
+    left += max(widest(ax.get_yticklabels()) for ax in grid[:, 0]) + tick
+    low = EDGE + below
+    span = rows * panel_h + (rows - 1) * (above + below)
+    bar_h = shrink * span
+    bar = cax = None
+    right = EDGE
+    if image is not None:
+        cax = fig.add_axes(
+            (0.0, (low + (span - bar_h) / 2) / height, BAR_WIDTH / width, max(bar_h, 0.1) / height)
+        )
+        bar = fig.colorbar(image, cax=cax, label=label)
+        right += (
+            BAR_GAP
+            + BAR_WIDTH
+            + tick
+            + widest(cax.get_yticklabels(which="both"))
+            + labelpad
+            + extent(cax.yaxis.label)[0]
+        )
+    panel_w = (width - left - right - (cols - 1) * PANEL_GAP) / cols
+    if min(panel_w, panel_h) < 0.5:  # texts too large for the figure: let the layout engine try
+        fig.set_layout_engine("constrained")
+        return bar
+    for r in range(rows):
+        y0 = low + (rows - 1 - r) * (panel_h + above + below)
+        for c in range(cols):
+            x0 = left + c * (panel_w + PANEL_GAP)
+            grid[r, c].set_position((x0 / width, y0 / height, panel_w / width, panel_h / height))
+    if cax is not None:
+        x_bar = left + cols * panel_w + (cols - 1) * PANEL_GAP + BAR_GAP
+        cax.set_position((x_bar / width, cax.get_position().y0, BAR_WIDTH / width, cax.get_position().height))
+    return bar
+
+
 def plot_metric(study: Study, df: pd.DataFrame, metric: str, directory: Path) -> list[Path]:
     """PNG figures of ``metric``: against each swept parameter (mean per strategy over the
     other parameters and seeds, with the interquartile band), and a heat map of the mean for
@@ -276,7 +391,7 @@ def plot_metric(study: Study, df: pd.DataFrame, metric: str, directory: Path) ->
         n = len(strategies)
         cols = min(n, 4)  # rows of four panels at most
         rows = -(-n // cols)
-        fig = Figure(figsize=(3.2 * cols + 1.2, 3.1 * rows + 0.3), layout="constrained")
+        fig = Figure(figsize=(3.2 * cols + 1.2, 3.1 * rows + 0.3))
         grid = np.atleast_2d(fig.subplots(rows, cols, sharey=True, squeeze=False))
         for ax in grid.ravel()[n:]:
             ax.set_visible(False)
@@ -296,9 +411,8 @@ def plot_metric(study: Study, df: pd.DataFrame, metric: str, directory: Path) ->
                         ax.text(j, i, f"{g[i, j]:.3g}", ha="center", va="center", fontsize=7, color=colour)
         for ax in grid[:, 0]:
             ax.set_ylabel(b, fontsize=8)
-        if im is not None:
-            fig.colorbar(im, ax=list(grid.ravel()), label=f"mean {metric}")
-        fig.suptitle(f"{study.name}: mean {metric} over the other parameters and seeds", fontsize=10)
+        title = f"{study.name}: mean {metric} over the other parameters and seeds"
+        place_heatmaps(fig, grid, n, im, f"mean {metric}", title)
         path = directory / f"{_slug(metric)}-{_slug(a)}-x-{_slug(b)}.png"
         fig.savefig(path, dpi=110)
         paths.append(path)
