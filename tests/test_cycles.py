@@ -141,3 +141,17 @@ def test_per_output_thresholds():
         detect_cycle(res, valves=["nope"])
     with pytest.raises(ValidationError, match="window"):
         detect_cycle(res, window=0.0)
+
+
+def test_the_detrending_is_polyfit_s_straight_line_bit_for_bit() -> None:
+    """The kept basis of each length gives what ``np.polyfit(t, x, 1)`` gives, to the last
+    bit, on lengths met once and again and on signals of any size."""
+    from backlash_mpc.sim.cycles import _detrend
+
+    rng = np.random.default_rng(11)
+    for n in (2, 3, 17, 400, 3000, 17, 3000, 3001):
+        for _ in range(40):
+            x = rng.standard_normal(n) * rng.choice([1e-6, 1.0, 1e3]) + rng.standard_normal() * np.arange(n)
+            t = np.arange(n, dtype=float)
+            slope, intercept = np.polyfit(t, x, 1)
+            assert np.array_equal(_detrend(x), x - (slope * t + intercept))

@@ -54,6 +54,7 @@ loops", *Journal of Process Control* 13(1), 91–100, 2003.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -216,13 +217,29 @@ class CycleReport:
 # ----------------------------------------------------------------------------- one signal
 
 
+@functools.lru_cache(maxsize=8)
+def _line_basis(n: int) -> tuple[FloatArray, FloatArray, FloatArray, float]:
+    """For :func:`_detrend` of ``n`` samples: the times ``0 … n−1``, their straight-line
+    basis ``[t, 1]`` with its columns scaled to unit norm, the scales and the cut-off of the
+    singular values, as ``np.polyfit(t, x, 1)`` makes them (read-only: shared by every call)."""
+    t = np.arange(n, dtype=float)
+    basis = np.vander(t, 2)
+    scale = np.sqrt((basis * basis).sum(axis=0))
+    basis /= scale
+    for a in (t, basis, scale):
+        a.flags.writeable = False
+    return t, basis, scale, n * float(np.finfo(float).eps)
+
+
 def _detrend(x: FloatArray) -> FloatArray:
-    """``x`` minus its least-squares straight line."""
+    """``x`` minus its least-squares straight line: ``np.polyfit(t, x, 1)``'s, the same
+    least-squares solve on the same scaled basis (kept for each length), bit for bit."""
     n = x.shape[0]
     if n < 2:
         return x - x.mean()
-    t = np.arange(n, dtype=float)
-    slope, intercept = np.polyfit(t, x, 1)
+    t, basis, scale, rcond = _line_basis(n)
+    coef = np.linalg.lstsq(basis, x, rcond)[0] / scale
+    slope, intercept = coef
     return np.asarray(x - (slope * t + intercept), dtype=float)
 
 
