@@ -31,6 +31,7 @@ import copy
 import importlib
 import math
 import multiprocessing
+import threading
 from collections.abc import Mapping
 from concurrent.futures import Executor, Future, ProcessPoolExecutor, ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -778,19 +779,27 @@ def run_study_set(
                 parts[label] = res
                 if left is not None:
                     left = max(0, left - res.ran)
-            result = StudySetResult(out, parts, all(p.complete for p in parts.values()), metric)
-            remove_results(out)
-            if result.complete:
-                # drawn here while the last study's report is drawn there; a local cluster
-                # shuts down after it, while that report is still being drawn
-                df = combined_frame({label: p.frame for label, p in parts.items()})
-                result.figures, result.summary = write_results(
-                    out,
-                    df,
-                    lambda plots: plot_by_study(sset, df, metric, plots),
-                    lambda figures: summary_markdown(sset, df, metric, figures),
-                )
-                result.frame = df
+            # the runs are done: a local cluster shuts down (in a thread: it waits on its
+            # processes) while the combined files are drawn here and the last study's report
+            # there
+            closing = threading.Thread(target=stack.close, name="backlash-mpc-cluster-close")
+            if local:
+                closing.start()
+            try:
+                result = StudySetResult(out, parts, all(p.complete for p in parts.values()), metric)
+                remove_results(out)
+                if result.complete:
+                    df = combined_frame({label: p.frame for label, p in parts.items()})
+                    result.figures, result.summary = write_results(
+                        out,
+                        df,
+                        lambda plots: plot_by_study(sset, df, metric, plots),
+                        lambda figures: summary_markdown(sset, df, metric, figures),
+                    )
+                    result.frame = df
+            finally:
+                if closing.ident is not None:  # (started)
+                    closing.join()
         try:
             for res, f in drawn:
                 res.figures, res.summary = f.result()  # (an error writing a study's files is raised here)
