@@ -43,7 +43,7 @@ from .output import make_output_directory
 from .runner import write_json
 from .scenario import ScenarioError, _keys, _str, _table, _text, read_toml
 from .study import Study, resolve_study_path, study_from_dict, study_names
-from .sweep_report import _numeric, _slug, place_heatmaps
+from .sweep_report import _numeric, _slug, place_panels
 
 if TYPE_CHECKING:  # pragma: no cover
     import pandas as pd
@@ -580,7 +580,7 @@ def plot_by_study(sset: StudySet, df: pd.DataFrame, metric: str, directory: Path
                         ax.text(j, i, text, ha="center", va="center", fontsize=7, color=colour)
         label = f"share of runs with {metric}" if flag else f"mean {metric}"
         title = f"{sset.name}: {'share of runs with ' if flag else 'mean '}{metric} by study and {key}"
-        place_heatmaps(fig, axes.reshape(1, -1), n, im, label, title, shrink=0.9)
+        place_panels(fig, axes.reshape(1, -1), n, im, label, title, shrink=0.9)
         path = directory / f"{_slug(metric)}-by-study-x-{_slug(key)}.png"
         fig.savefig(path, dpi=110)
         paths.append(path)

@@ -177,20 +177,30 @@ def _log_scale(values: Any) -> bool:
     return bool(v.size) and bool(np.all(v > 0)) and float(v.max() / v.min()) > 20.0
 
 
-#: Margins of :func:`place_heatmaps`, in inches: the figure's edge, between panels, and the
+#: Margins of :func:`place_panels`, in inches: the figure's edge, between panels, and the
 #: colour bar's width and its distance from the panels.
 EDGE, PANEL_GAP, BAR_WIDTH, BAR_GAP = 0.06, 0.12, 0.15, 0.15
 
 
-def place_heatmaps(
-    fig: Any, grid: Any, shown: int, image: Any, label: str, title: str, *, shrink: float = 1.0
+def place_panels(
+    fig: Any,
+    grid: Any,
+    shown: int,
+    image: Any = None,
+    label: str = "",
+    title: str = "",
+    *,
+    shrink: float = 1.0,
+    legend: Any = None,
 ) -> Any:
-    """Lay out a figure of heat-map panels; add their colour bar on the right and the title.
+    """Lay out a figure of panels (heat maps, or one plot); add the colour bar of ``image``
+    on the right, or place ``legend`` there, and the title over them.
 
     The margins are measured from the figure's own texts (tick labels, axis labels, titles,
-    the colour bar's ticks and label), as constrained layout would find them, without its
-    passes over every artist of every panel (which cost half of drawing these figures). Where
-    the texts leave a panel less than half an inch, constrained layout takes over.
+    the colour bar's ticks and label, the legend), as constrained layout would find them,
+    without its passes over every artist of every panel (which cost half of drawing these
+    figures). Where the texts leave a panel less than half an inch, constrained layout takes
+    over.
 
     Parameters
     ----------
@@ -200,14 +210,17 @@ def place_heatmaps(
         The panels, sharing their y axis; the panels after the first ``shown`` are hidden.
     shown : int
         The panels in use.
-    image : matplotlib.image.AxesImage or None
-        What the colour bar shows (None: no colour bar).
-    label : str
+    image : matplotlib.image.AxesImage, optional
+        What the colour bar shows (none without it).
+    label : str, default ""
         The colour bar's label.
-    title : str
-        The figure's title (fontsize 10), over the panels.
+    title : str, default ""
+        The figure's title (fontsize 10), over the panels (none when empty).
     shrink : float, default 1.0
         The colour bar's height, as a fraction of the panels'.
+    legend : matplotlib.legend.Legend, optional
+        A figure legend, placed right of the panels at their top (where there is no colour
+        bar).
 
     Returns
     -------
@@ -220,7 +233,7 @@ def place_heatmaps(
     >>> fig = Figure(figsize=(6.0, 3.0))
     >>> grid = np.atleast_2d(fig.subplots(1, 2, sharey=True, squeeze=False))
     >>> im = [ax.imshow(np.eye(2)) for ax in grid.ravel()][-1]
-    >>> bar = place_heatmaps(fig, grid, 2, im, "share", "two panels")
+    >>> bar = place_panels(fig, grid, 2, im, "share", "two panels")
     >>> left, right = grid[0, 0].get_position(), grid[0, 1].get_position()
     >>> bool(0 < left.x0 < left.x1 < right.x0 < right.x1 < bar.ax.get_position().x0 < 1)
     True
@@ -250,15 +263,16 @@ def place_heatmaps(
     axes = list(grid.ravel()[:shown])
     width, height = fig.get_size_inches()
     # vertically: the title over the panels, then per row its title, panel, ticks and label
-    heading = fig.suptitle(title, fontsize=10, y=1.0 - EDGE / height, va="top")
-    top = EDGE + tallest([heading]) + labelpad
+    top = EDGE
+    if title:
+        top += tallest([fig.suptitle(title, fontsize=10, y=1.0 - EDGE / height, va="top")]) + labelpad
     above = tallest(ax.title for ax in axes) + rcParams["axes.titlepad"] / 72.0
-    below = max((tallest(ax.get_xticklabels()) for ax in axes), default=0.0) + tick
+    below = max((tallest(ax.get_xticklabels(which="both")) for ax in axes), default=0.0) + tick
     below += labelpad + tallest(ax.xaxis.label for ax in axes)
     panel_h = (height - top - EDGE - rows * (above + below)) / rows
     # horizontally: the y labels and ticks of the first column, the panels, the colour bar
     left = EDGE + max(extent(ax.yaxis.label)[0] for ax in grid[:, 0]) + labelpad
-    left += max(widest(ax.get_yticklabels()) for ax in grid[:, 0]) + tick
+    left += max(widest(ax.get_yticklabels(which="both")) for ax in grid[:, 0]) + tick
     low = EDGE + below
     span = rows * panel_h + (rows - 1) * (above + below)
     bar_h = shrink * span
@@ -277,6 +291,8 @@ def place_heatmaps(
             + labelpad
             + extent(cax.yaxis.label)[0]
         )
+    elif legend is not None:
+        right += BAR_GAP + legend.get_window_extent(renderer).width / dpi
     panel_w = (width - left - right - (cols - 1) * PANEL_GAP) / cols
     if min(panel_w, panel_h) < 0.5:  # texts too large for the figure: let the layout engine try
         fig.set_layout_engine("constrained")
@@ -286,9 +302,12 @@ def place_heatmaps(
         for c in range(cols):
             x0 = left + c * (panel_w + PANEL_GAP)
             grid[r, c].set_position((x0 / width, y0 / height, panel_w / width, panel_h / height))
+    x_bar = left + cols * panel_w + (cols - 1) * PANEL_GAP + BAR_GAP
     if cax is not None:
-        x_bar = left + cols * panel_w + (cols - 1) * PANEL_GAP + BAR_GAP
         cax.set_position((x_bar / width, cax.get_position().y0, BAR_WIDTH / width, cax.get_position().height))
+    elif legend is not None:
+        legend.set_loc("upper left")
+        legend.set_bbox_to_anchor((x_bar / width, (low + span) / height), transform=fig.transFigure)
     return bar
 
 
@@ -345,7 +364,7 @@ def plot_metric(study: Study, df: pd.DataFrame, metric: str, directory: Path) ->
         numeric = all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in vals)
         xs = np.asarray(vals, dtype=float) if numeric else np.arange(len(vals), dtype=float)
         many = len(strategies) > 4  # the legend beside the axes, not over the data
-        fig = Figure(figsize=(8.4 if many else 6.4, 4.2), layout="constrained")
+        fig = Figure(figsize=(8.4 if many else 6.4, 4.2))
         ax = fig.subplots()
         for n_s, s in enumerate(strategies):
             sub = df[df["strategy"] == s]
@@ -366,9 +385,10 @@ def plot_metric(study: Study, df: pd.DataFrame, metric: str, directory: Path) ->
         ax.set_title(f"{study.name}: {metric} (mean, band: interquartile)", fontsize=10)
         ax.grid(True, alpha=0.3)
         if many:
-            fig.legend(loc="outside right upper", fontsize=8)
+            place_panels(fig, np.array([[ax]]), 1, legend=fig.legend(fontsize=8))
         else:
             ax.legend()
+            place_panels(fig, np.array([[ax]]), 1)
         path = directory / f"{_slug(metric)}-vs-{_slug(key)}.png"
         fig.savefig(path, dpi=110)
         paths.append(path)
@@ -412,7 +432,7 @@ def plot_metric(study: Study, df: pd.DataFrame, metric: str, directory: Path) ->
         for ax in grid[:, 0]:
             ax.set_ylabel(b, fontsize=8)
         title = f"{study.name}: mean {metric} over the other parameters and seeds"
-        place_heatmaps(fig, grid, n, im, f"mean {metric}", title)
+        place_panels(fig, grid, n, im, f"mean {metric}", title)
         path = directory / f"{_slug(metric)}-{_slug(a)}-x-{_slug(b)}.png"
         fig.savefig(path, dpi=110)
         paths.append(path)

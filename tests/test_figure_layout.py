@@ -1,6 +1,7 @@
-"""The heat maps' own layout (``sweep_report.place_heatmaps``): every text inside the figure,
-none over a panel it does not belong to, on panels in rows, with long labels and a
-logarithmic colour bar whose minor ticks are labelled too."""
+"""The figures' own layout (``sweep_report.place_panels``): every text inside the figure,
+none over a panel it does not belong to: heat maps in rows, with long labels and a
+logarithmic colour bar whose minor ticks are labelled too, and a plot with its legend beside
+it."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ from matplotlib.colors import LogNorm, Normalize
 from matplotlib.figure import Figure
 from matplotlib.transforms import Bbox
 
-from backlash_mpc.workflow.sweep_report import place_heatmaps
+from backlash_mpc.workflow.sweep_report import place_panels
 
 
 def heatmaps(rows: int, cols: int, shown: int, norm, xlabel: str, ylabel: str, yticks: list[str]):
@@ -29,7 +30,7 @@ def heatmaps(rows: int, cols: int, shown: int, norm, xlabel: str, ylabel: str, y
         ax.set_title(f"strategy {k}", fontsize=10)
     for ax in grid[:, 0]:
         ax.set_ylabel(ylabel, fontsize=8)
-    bar = place_heatmaps(fig, grid, shown, im, "mean valve_reversals.reflux", "a study: mean over the seeds")
+    bar = place_panels(fig, grid, shown, im, "mean valve_reversals.reflux", "a study: mean over the seeds")
     return fig, grid, bar
 
 
@@ -77,3 +78,33 @@ def test_texts_too_large_for_the_figure_leave_it_to_the_layout_engine() -> None:
     long = "a very long parameter name " * 6
     fig, _, _ = heatmaps(1, 3, 3, Normalize(0.0, 1.0), "x", "y", [long, "b", "c"])
     assert fig.get_layout_engine() is not None
+
+
+@pytest.mark.parametrize("log", [False, True])
+def test_a_plot_s_legend_beside_it_is_inside_the_figure_and_off_the_panel(log: bool) -> None:
+    fig = Figure(figsize=(8.4, 4.2))
+    ax = fig.subplots()
+    for k in range(8):
+        ax.plot(
+            [0.0, 0.5, 1.0], [1.7 + k, 2.0 + 3 * k, 45.8 - k], marker="o", label=f"constant_reinforcement {k}"
+        )
+    if log:
+        ax.set_yscale("log")
+    ax.set_xlabel("valves.stiction_dynamic[0] / valves.stiction_static[0]")
+    ax.set_ylabel("iae_weighted")
+    ax.set_title("stiction: iae_weighted (mean, band: interquartile)", fontsize=10)
+    legend = fig.legend(fontsize=8)
+    place_panels(fig, np.array([[ax]]), 1, legend=legend)
+    assert fig.get_layout_engine() is None
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()
+    renderer = canvas.get_renderer()
+    everything = fig.get_tightbbox(renderer)
+    w, h = fig.get_size_inches()
+    assert min(everything.x0, everything.y0) >= -0.01
+    assert everything.x1 <= w + 0.01 and everything.y1 <= h + 0.01
+    panel = inside(ax.get_window_extent(renderer))
+    for box in (legend.get_window_extent(renderer), ax.title.get_window_extent(renderer)):
+        assert not box.overlaps(panel), box
+    for axis in (ax.xaxis, ax.yaxis):
+        assert not axis.get_tightbbox(renderer).overlaps(panel)
