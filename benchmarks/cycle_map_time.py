@@ -45,8 +45,9 @@ def run(variant: str, out: Path, workers: int, quick: bool, baseline: Path | Non
         env["PYTHONPATH"] = os.pathsep.join(p for p in (str(baseline), env.get("PYTHONPATH", "")) if p)
     if out.exists():
         shutil.rmtree(out)
-    cli = str(Path(sys.executable).parent / "backlash-mpc")  # (the venv's command)
-    cmd = [cli, "sweep", "cycle-map", "--out", str(out), "--workers", str(workers)]
+    # each tree's own command (``python -m backlash_mpc.cli`` runs what ``backlash-mpc`` runs)
+    cmd = [sys.executable, "-m", "backlash_mpc.cli", "sweep", "cycle-map", "--out", str(out)]
+    cmd += ["--workers", str(workers)]
     if quick:
         cmd.append("--quick")
     before = resource.getrusage(resource.RUSAGE_CHILDREN)

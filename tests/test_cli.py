@@ -409,3 +409,21 @@ def test_absurd_dead_time_is_a_bad_input(tmp_path: Path, capsys: pytest.CaptureF
     )
     assert main(["simulate", str(scenario), "--out", str(tmp_path / "out")]) == 2
     assert "plant.delay" in capsys.readouterr().err
+
+
+def test_the_command_runs_main_then_sets_its_objects_aside_from_the_collector(tmp_path: Path) -> None:
+    """``backlash-mpc`` is ``cli.run``: ``main``'s exit status, then ``gc.freeze`` (in a
+    process of its own: this one's collector is left alone)."""
+    import subprocess
+    import sys
+    from importlib.metadata import entry_points
+
+    (script,) = [e for e in entry_points(group="console_scripts") if e.name == "backlash-mpc"]
+    assert script.value == "backlash_mpc.cli:run"
+    code = (
+        "import gc, sys; from backlash_mpc.cli import run; sys.argv = ['backlash-mpc'] + sys.argv[1:]; "
+        "status = run(); print(status, gc.get_freeze_count() > 0)"
+    )
+    for args, status in ((["cases"], 0), (["simulate", "no-such-case", "--out", str(tmp_path / "o")], 2)):
+        out = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True, check=True)
+        assert out.stdout.strip().splitlines()[-1] == f"{status} True", out.stderr
