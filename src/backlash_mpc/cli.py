@@ -325,6 +325,17 @@ def run() -> int:
     -------
     int
         The exit status.
+
+    Examples
+    --------
+    It ends its process's collection of cycles, so it runs in a process of its own:
+
+    >>> import subprocess, sys
+    >>> code = "import sys; from backlash_mpc.cli import run; raise SystemExit(run())"
+    >>> args = ["simulate", "no-such-case", "--out", "out"]
+    >>> done = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True)
+    >>> done.returncode, done.stderr.startswith("backlash-mpc: error:")
+    (2, True)
     """
     status = main()
     import gc
