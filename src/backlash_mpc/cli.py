@@ -317,7 +317,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 def run() -> int:
     """The ``backlash-mpc`` command: :func:`main` on the process's arguments, then the
     objects it leaves set aside from the garbage collector (``gc.freeze``), so that the
-    interpreter's exit does not search them for cycles (about 0.2 s of every command's end,
+    interpreter's exit does not search them for cycles (about 0.4 s of every command's end,
     with numpy, pandas, matplotlib and Dask loaded). Everything is written by then; the
     modules' and ``atexit``'s clean-up still runs.
 
