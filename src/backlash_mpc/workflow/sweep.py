@@ -364,10 +364,13 @@ def finished_run_ids(results: Path) -> set[str]:
     >>> finished_run_ids(out / "results") == {run.run_id for run in study.runs}
     True
     """
+    done: set[str] = set()
+    parts = _parts(results)
+    if not parts:  # (a fresh sweep: pandas is imported when its first part is written)
+        return done
     import pandas as pd
 
-    done: set[str] = set()
-    for p in _parts(results):
+    for p in parts:
         try:
             done.update(pd.read_parquet(p, columns=["run_id"])["run_id"].tolist())
         except Exception as exc:  # a part that cannot be read: name it, never guess
