@@ -798,7 +798,7 @@ def run_study_set(
                     )
                     result.frame = df
             finally:
-                if closing.ident is not None:  # (started)
+                if local:
                     closing.join()
         try:
             for res, f in drawn:
