@@ -105,7 +105,7 @@ def check_values(
         # below finds the first bad one (and where NaN is allowed, it decides)
         lo, hi = float(flat.min()), float(flat.max())
         if (
-            lo == lo
+            not math.isnan(lo)
             and (not finite or (lo != -math.inf and hi != math.inf))
             and (minimum is None or (lo > minimum if strict_minimum else lo >= minimum))
             and (maximum is None or hi <= maximum)
