@@ -13,11 +13,21 @@ from typing import Any
 import numpy as np
 import pytest
 
-from backlash_mpc import MIQPMPC, MPC, SolverOptions, StepChange, TransferMatrix, Valve, ValveChange
+from backlash_mpc import (
+    MIQPMPC,
+    MPC,
+    LinearModel,
+    SolverOptions,
+    StepChange,
+    TransferMatrix,
+    Valve,
+    ValveChange,
+)
 from backlash_mpc.fast import daqp_c as _daqp_c
 from backlash_mpc.fast import loader as _compiled
+from backlash_mpc.fast.kernel import _plant_product
 from backlash_mpc.sim import simulation as sim_module
-from backlash_mpc.sim.simulation import simulate
+from backlash_mpc.sim.simulation import PLANT_WIDTH, PlantRows, PlantSimulator, simulate
 from backlash_mpc.workflow.runner import scenario_strategy
 from backlash_mpc.workflow.scenario import scenario_from_dict
 from backlash_mpc.workflow.studyset import load_study_set
@@ -137,6 +147,70 @@ def test_steps_that_are_not_optimal_are_finished_as_step_would_and_the_loop_goes
     a, b = fast.step(y, [0.0, 0.0]), slow.step(y, [0.0, 0.0])
     assert a.status == b.status
     np.testing.assert_allclose(a.command, b.command, rtol=0, atol=1e-12)
+
+
+def _matrices(rng: np.random.Generator) -> list[np.ndarray]:
+    """Stacked plant matrices: a delay chain's (shifts, a few full rows), sparse rows of up
+    to PLANT_WIDTH nonzeros, and one row wider (BLAS then), with an empty row and column."""
+    chain = np.eye(12, 15, k=-1)
+    chain[0, :3], chain[5, 12:] = rng.standard_normal(3), rng.standard_normal(3)
+    sparse = np.zeros((9, 30))
+    for i in (0, 1, 2, 5, 6, 7, 8):  # (row 3 empty)
+        cols = rng.choice([c for c in range(30) if c != 7], rng.integers(1, PLANT_WIDTH), replace=False)
+        sparse[i, cols] = rng.standard_normal(len(cols))  # (column 7 empty)
+    sparse[4, 8 : 8 + PLANT_WIDTH] = rng.standard_normal(PLANT_WIDTH)
+    wide = sparse.copy()
+    wide[4, 8 : 9 + PLANT_WIDTH] = rng.standard_normal(PLANT_WIDTH + 1)
+    return [chain, sparse, wide]
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_the_plant_s_products_are_the_same_on_both_paths(seed: int) -> None:
+    """PlantRows' product (the sample-by-sample path's) is M z to round-off, and the compiled
+    loop's product of the same rows is the same bit for bit, on the nonzeros up to
+    PLANT_WIDTH a row and by BLAS beyond."""
+    rng = np.random.default_rng(seed)
+    for M, dense in zip(_matrices(rng), [False, False, True], strict=True):
+        rows = PlantRows(M)
+        assert rows.dense == dense
+        z = rows.buffer()
+        for _ in range(20):
+            z[:-1] = rng.standard_normal(M.shape[1]) * 10.0 ** rng.integers(-3, 4, M.shape[1])
+            ours = rows.product(z)
+            np.testing.assert_allclose(ours, M @ z[:-1], rtol=1e-13, atol=1e-13 * np.abs(z).max())
+            compiled = np.full(M.shape[0], np.nan)
+            _plant_product(rows.M, rows.dense, rows.nonzeros, z, compiled)
+            np.testing.assert_array_equal(compiled, ours)
+            assert z[-1] == 0.0
+
+
+def test_a_dense_plant_s_loop_is_the_same_compiled() -> None:
+    """A plant whose rows are wider than PLANT_WIDTH (a dense state-space model, with
+    disturbance channels): the compiled loop and the sample-by-sample path alike, bit for
+    bit in the commands."""
+    rng = np.random.default_rng(7)
+    n = PLANT_WIDTH + 4
+    q, _ = np.linalg.qr(rng.standard_normal((n, n)))
+    A = q @ np.diag(rng.uniform(0.5, 0.95, n)) @ q.T
+    B, C, Bd, Cd = (rng.standard_normal(shape) for shape in ((n, 2), (2, n), (n, 1), (2, 1)))
+    model = LinearModel(A, B, C, 1.0, B_d=Bd, C_d=Cd)
+    sim = PlantSimulator(model, Valve([0.02, 0.0], -1.0, 1.0), 5)
+    assert sim._rows.dense
+
+    def make() -> tuple[Any, Any, Any]:
+        valve = Valve([0.02, 0.0], -1.0, 1.0)
+        return model, valve, MIQPMPC(model, valve=valve, prediction_horizon=10, control_horizon=2)
+
+    kwargs = dict(
+        setpoint=[0.2, -0.1],
+        disturbances=[StepChange(model.disturbance_names[0], at_sample=20, value=0.3)],
+        noise_std=0.001,
+        seed=1,
+    )
+    result, reference, fast, slow = both(make, 80, **kwargs)
+    assert_same_runs(result, reference)
+    np.testing.assert_array_equal(result.y, reference.y)
+    np.testing.assert_array_equal(fast.last_command, slow.last_command)
 
 
 def test_the_loop_runs_sample_by_sample_where_it_does_not_apply(monkeypatch: pytest.MonkeyPatch) -> None:

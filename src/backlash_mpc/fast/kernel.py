@@ -545,6 +545,20 @@ def _stiction_kernel(
     return flag, objective, solve_time, iterations, nodes
 
 
+@_inline
+def _plant_product(M: np.ndarray, dense: bool, nonzeros: Any, z: np.ndarray, out: np.ndarray) -> None:
+    """``out = M z[:q]`` as ``sim.simulation.PlantRows.product`` takes it: by BLAS where
+    ``dense``, else over the nonzeros (rows, columns, values), each row's summed from 0 in
+    the order of its columns."""
+    if dense:
+        np.dot(M, z[: M.shape[1]], out)
+        return
+    at, col, val = nonzeros
+    out[:] = 0.0
+    for q in range(at.shape[0]):  # (unsigned indices: numba checks none for a negative one)
+        out[at[q]] += val[q] * z[col[q]]
+
+
 def _closed_loop(
     k0: int,
     outs: np.ndarray,
@@ -555,7 +569,7 @@ def _closed_loop(
     ints: np.ndarray,
     res_i: np.ndarray,
     sx: Any,
-    plant: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    plant: tuple[np.ndarray, np.ndarray, np.ndarray, bool, Any],
     schedules: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
     valve: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray],
     sticky: bool,
@@ -571,25 +585,26 @@ def _closed_loop(
     limits, the play operator, or the stiction rule where ``sticky``, clip to the stroke), then
     ``x ← A x + B (v + d_in[k]) + B_d w[k]``.
 
-    ``plant`` = (A, B, C, B_d, C_d); ``schedules`` = (w, d_in, r, noise), one row per sample;
-    ``valve`` = (command and position, in place; c_min, c_max, v_min, v_max; the backlash, or
-    ``f_s`` and ``f_d`` as rows 0 and 1 where sticky), the first two rows of one array
-    ``valve[0]``; ``record`` = (y, y measured, u, c, v) and ``stats`` = (objective, solve time)
-    per sample. Returns the sample it stopped at (the run's length at the end), then the
-    stopping step's flag, objective, solve time, iterations and nodes (nothing recorded of it
-    but y; the caller finishes that sample)."""
-    A, B, C, Bd, Cd = plant
+    ``plant`` = (``[A B B_d]``, C, C_d (no column where all zeros), dense, and the nonzeros
+    of ``[A B B_d]``: its ``PlantRows`` of ``sim.simulation``, whose sums these are);
+    ``schedules`` = (w, d_in, r, noise), one row per sample; ``valve`` = (command and
+    position, in place; c_min, c_max, v_min, v_max; the backlash, or ``f_s`` and ``f_d`` as
+    rows 0 and 1 where sticky), the first two rows of one array ``valve[0]``; ``record`` =
+    (y, y measured, u, c, v) and ``stats`` = (objective, solve time) per sample. Returns the
+    sample it stopped at (the run's length at the end), then the stopping step's flag,
+    objective, solve time, iterations and nodes (nothing recorded of it but y; the caller
+    finishes that sample)."""
+    M, C, Cd, dense, nonzeros = plant
     w, din, r, noise = schedules
     cv, cmin, cmax, vmin, vmax, band, band_d = valve
     Y, YM, U, Cc, V = record
-    N, m = r.shape[0], B.shape[1]
+    N, m, nw = r.shape[0], din.shape[1], w.shape[1]
     nz = ints[I_F_TMP] - ints[I_F_X]
-    has_w = Bd.shape[1] > 0
-    n, p = A.shape[0], C.shape[0]
-    yb, wb, xb, tb, ub = np.empty(p), np.empty(p), np.empty(n), np.empty(n), np.empty(m)
-    for k in range(k0, N):  # (the products into buffers: the same sums as numpy's, no allocation)
+    n, p = M.shape[0], C.shape[0]
+    yb, wb, xb, z = np.empty(p), np.empty(p), np.empty(n), np.zeros(n + m + nw + 1)  # (z = [x; v + d_in; w])
+    for k in range(k0, N):  # (the products into buffers: the sample-by-sample path's sums)
         np.dot(C, x, yb)
-        if has_w:
+        if Cd.shape[1]:  # (else C_d is all zeros, its product left out on both paths)
             np.dot(Cd, w[k], wb)
             for i in range(p):
                 yb[i] += wb[i]
@@ -609,16 +624,13 @@ def _closed_loop(
             else:
                 vj = max(c - band[j], min(c + band[j], pos[j]))
             cv[0, j], pos[j] = c, min(max(vj, vmin[j]), vmax[j])
-            ub[j] = pos[j] + din[k, j]
+            z[n + j] = pos[j] + din[k, j]
             V[k, j], U[k, j], Cc[k, j] = pos[j], out[nz + m + j], out[nz + j]
-        np.dot(A, x, xb)
-        np.dot(B, ub, tb)
         for i in range(n):
-            xb[i] += tb[i]
-        if has_w:
-            np.dot(Bd, w[k], tb)
-            for i in range(n):
-                xb[i] += tb[i]
+            z[i] = x[i]
+        for i in range(nw):
+            z[n + m + i] = w[k, i]
+        _plant_product(M, dense, nonzeros, z, xb)
         x[:] = xb
         stats[k, 0], stats[k, 1], nodes[k] = objective, solve_time, nd
     return N, 1, 0.0, 0.0, 0, 0

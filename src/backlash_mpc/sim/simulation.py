@@ -209,6 +209,89 @@ def _apply_profiles(
         levels[kind][:, idx] = prof.sample(instants)
 
 
+#: The widest rows (nonzeros of ``[A B B_d]``) that the plant's state update sums by their
+#: rows' nonzeros; a plant with wider rows takes BLAS's dense product (on both paths)
+PLANT_WIDTH = 16
+
+
+class PlantRows:
+    """The plant's state update ``x⁺ = M z``, ``M = [A B B_d]`` on ``z = [x; v + d_in; w]``,
+    as the sample-by-sample path (:meth:`product`) and the compiled loop
+    (``fast.kernel.closed_loop``, on :attr:`nonzeros`) both take it, bit for bit alike (the
+    sign of a sum that is zero aside). (The outputs' ``C x + C_d w`` are BLAS's on both.)
+
+    A model's delays make most of its rows shifts: shell-e1's plant's ``[A B B_d]`` has 123
+    nonzeros of 5,250, at most 3 a row. Where no row has more than :data:`PLANT_WIDTH`, row
+    ``i`` is summed over its nonzeros in the order of their columns, ``((p₀ + p₁) + p₂) …``
+    with ``pₛ`` the ``s``-th nonzero's product: here by ``np.add.reduce`` over slots (a
+    shorter row's tail reads the zero kept after ``z``, which adds an exact zero), there over
+    the nonzeros alone, from 0. A wider plant is multiplied by BLAS on both paths.
+
+    Parameters
+    ----------
+    M : ndarray, shape (n, q)
+        The stacked matrix.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> rows = PlantRows(np.array([[0.0, 2.0, 0.0], [1.0, 0.0, 3.0]]))
+    >>> z = rows.buffer()
+    >>> z[:3] = [1.0, 2.0, 3.0]
+    >>> rows.product(z).tolist()
+    [4.0, 10.0]
+    >>> [a.tolist() for a in rows.nonzeros]
+    [[0, 1, 1], [1, 0, 2], [2.0, 1.0, 3.0]]
+    """
+
+    __slots__ = ("M", "dense", "nonzeros", "_cols", "_vals", "_p")
+
+    def __init__(self, M: FloatArray) -> None:
+        M = np.ascontiguousarray(M, dtype=float)
+        n, q = M.shape
+        at, col = np.nonzero(M)  # (row by row, each row's in the order of its columns)
+        count = np.bincount(at, minlength=n)
+        width = max(1, int(count.max(initial=0)))
+        self.M = M
+        #: True where BLAS multiplies (a row wider than PLANT_WIDTH)
+        self.dense = width > PLANT_WIDTH
+        val = M[at, col]
+        #: the nonzeros row by row (rows and columns unsigned, values): the compiled loop's
+        self.nonzeros = (at.astype(np.uint64), col.astype(np.uint64), val)
+        slot = np.arange(len(at)) - (np.cumsum(count) - count)[at]  # (each one's place in its row)
+        cols, vals = np.full((width, n), q, dtype=np.intp), np.zeros((width, n))
+        cols[slot, at], vals[slot, at] = col, val
+        self._cols, self._vals, self._p = cols, vals, np.empty((width, n))
+
+    def buffer(self) -> FloatArray:
+        """A ``z`` for :meth:`product`: ``q + 1`` zeros (the last stays 0).
+
+        Returns
+        -------
+        ndarray, shape (q + 1,)
+        """
+        return np.zeros(self.M.shape[1] + 1)
+
+    def product(self, z: FloatArray) -> FloatArray:
+        """``M z[:q]``, a new array.
+
+        Parameters
+        ----------
+        z : ndarray, shape (q + 1,)
+            The vector, then a zero (:meth:`buffer`).
+
+        Returns
+        -------
+        ndarray, shape (n,)
+        """
+        if self.dense:
+            return self.M @ z[:-1]
+        p = self._p
+        np.take(z, self._cols, out=p)
+        np.multiply(p, self._vals, out=p)
+        return np.add.reduce(p, axis=0)  # ((p₀ + p₁) + p₂) …, row by row
+
+
 class PlantSimulator:
     """The plant side of the closed loop, one sample at a time: the true plant, its
     valves, the disturbance and setpoint schedules and the measurement noise of a run of
@@ -306,9 +389,14 @@ class PlantSimulator:
         #: setpoints and measurement noise
         self.w, self.input_disturbance, self.r = W, Din, R
         self.noise = rng.standard_normal((N, p)) * noise if np.any(noise > 0) else np.zeros((N, p))
-        self._A, self._B, self._C = plant.A, plant.B, plant.C
-        self._Bd = plant.B_d if plant.B_d is not None else np.zeros((plant.n_states, 0))
-        self._Cd = plant.C_d if plant.C_d is not None else np.zeros((p, 0))
+        Bd = plant.B_d if plant.B_d is not None else np.zeros((plant.n_states, 0))
+        Cd = plant.C_d if plant.C_d is not None else np.zeros((p, 0))
+        #: the outputs' ``C`` and ``C_d`` (``C_d`` with no column where it is all zeros: both
+        #: paths then leave its product out)
+        self._C, self._Cd = plant.C, Cd if np.any(Cd) else np.zeros((p, 0))
+        #: the state update's ``[A B B_d]`` and its ``z``
+        self._rows = PlantRows(np.hstack([plant.A, plant.B, Bd]))
+        self._z = self._rows.buffer()
         self._x0 = None if x0 is None else as_vector("x0", x0, plant.n_states)
         measured = plant.measured_index
         # the measured disturbance channels, fed forward: selected once, not per sample
@@ -337,7 +425,9 @@ class PlantSimulator:
     def _observe(self) -> None:
         k = self.k
         if k < self.steps:
-            y = self._C @ self.x + self._Cd @ self.w[k]
+            y = self._C @ self.x
+            if self._Cd.shape[1]:
+                y = y + self._Cd @ self.w[k]
             self.y: FloatArray = y
             self.y_measured: FloatArray = y + self.noise[k]
             self.setpoint: FloatArray = self.r[k]
@@ -381,7 +471,10 @@ class PlantSimulator:
         if k >= self.steps:
             raise ValidationError("PlantSimulator.step", f"at most {self.steps} steps", k + 1)
         v = self.valve.step(command)
-        self.x = self._A @ self.x + self._B @ (v + self.input_disturbance[k]) + self._Bd @ self.w[k]
+        z, n = self._z, self.x.shape[0]
+        z[:n], z[n + v.shape[0] : -1] = self.x, self.w[k]
+        np.add(v, self.input_disturbance[k], out=z[n : n + v.shape[0]])
+        self.x = self._rows.product(z)
         self.position = v
         self.k = k + 1
         self._observe()
@@ -412,7 +505,8 @@ def _compiled_samples(
     cv = np.stack([valve.command, valve.position])
     N, x = sim.steps, sim.x.copy()
     outs = np.empty((N, fast.out_size))
-    plant = (sim._A, sim._B, sim._C, sim._Bd, sim._Cd)
+    rows = sim._rows
+    plant = (rows.M, sim._C, sim._Cd, rows.dense, rows.nonzeros)
     schedules = (sim.w, sim.input_disturbance, sim.r, sim.noise)
     valves = (cv, valve.command_min, valve.command_max, valve.position_min, valve.position_max, band, band_d)
     loop: Any = closed_loop
