@@ -552,11 +552,11 @@ def _plant_product(M: np.ndarray, dense: bool, nonzeros: Any, z: np.ndarray, out
     the order of its columns."""
     if dense:
         np.dot(M, z[: M.shape[1]], out)
-        return
-    at, col, val = nonzeros
-    out[:] = 0.0
-    for q in range(at.shape[0]):  # (unsigned indices: numba checks none for a negative one)
-        out[at[q]] += val[q] * z[col[q]]
+    else:
+        at, col, val = nonzeros
+        out[:] = 0.0
+        for q in range(at.shape[0]):  # (unsigned indices: numba checks none for a negative one)
+            out[at[q]] += val[q] * z[col[q]]
 
 
 def _closed_loop(
@@ -595,12 +595,10 @@ def _closed_loop(
     objective, solve time, iterations and nodes (nothing recorded of it but y; the caller
     finishes that sample)."""
     M, C, Cd, dense, nonzeros = plant
-    w, din, r, noise = schedules
+    (w, din, r, noise), (Y, YM, U, Cc, V) = schedules, record
     cv, cmin, cmax, vmin, vmax, band, band_d = valve
-    Y, YM, U, Cc, V = record
-    N, m, nw = r.shape[0], din.shape[1], w.shape[1]
+    N, m, nw, n, p = r.shape[0], din.shape[1], w.shape[1], M.shape[0], C.shape[0]
     nz = ints[I_F_TMP] - ints[I_F_X]
-    n, p = M.shape[0], C.shape[0]
     yb, wb, xb, z = np.empty(p), np.empty(p), np.empty(n), np.zeros(n + m + nw + 1)  # (z = [x; v + d_in; w])
     for k in range(k0, N):  # (the products into buffers: the sample-by-sample path's sums)
         np.dot(C, x, yb)
