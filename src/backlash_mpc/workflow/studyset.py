@@ -43,7 +43,7 @@ from .output import make_output_directory
 from .runner import write_json
 from .scenario import ScenarioError, _keys, _str, _table, _text, read_toml
 from .study import Study, resolve_study_path, study_from_dict, study_names
-from .sweep_report import _numeric, _slug, place_panels
+from .sweep_report import _columns_of, _numeric, _slug, place_panels
 
 if TYPE_CHECKING:  # pragma: no cover
     import pandas as pd
@@ -447,6 +447,7 @@ def summary_markdown(sset: StudySet, df: pd.DataFrame, metric: str, figures: lis
     >>> summary_markdown(sset, result.frame, "iae_total", []).splitlines()[0]
     '# Study set: two cases'
     """
+    df = _columns_of(df, STUDY_COLUMN, "strategy", metric, *sset.shared_keys)
     flag = _is_flag(df[metric])
     what = f"share of runs with `{metric}`" if flag else f"mean of `{metric}`"
     strategies = _strategies(sset)
@@ -542,6 +543,7 @@ def plot_by_study(sset: StudySet, df: pd.DataFrame, metric: str, directory: Path
     from matplotlib.figure import Figure
 
     directory.mkdir(parents=True, exist_ok=True)
+    df = _columns_of(df, STUDY_COLUMN, "strategy", metric, *sset.shared_keys)
     flag = _is_flag(df[metric])
     strategies = _strategies(sset)
     paths = []

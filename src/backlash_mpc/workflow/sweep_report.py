@@ -67,6 +67,31 @@ def _values(study: Study, key: str) -> list[Any]:
     return vals
 
 
+def _columns_of(df: pd.DataFrame, *names: str) -> pd.DataFrame:
+    """``df`` cut to the named columns that it has, each once: a report's selections then take
+    a few columns, not every metric of a run (a cycle map's frame has over 250).
+
+    Parameters
+    ----------
+    df : pandas.DataFrame
+        The results.
+    *names : str
+        The columns a report reads.
+
+    Returns
+    -------
+    pandas.DataFrame
+
+    Examples
+    --------
+    >>> import pandas as pd
+    >>> df = pd.DataFrame({"strategy": ["a"], "iae": [1.0], "other": [2.0]})
+    >>> list(_columns_of(df, "strategy", "iae", "iae", "absent").columns)
+    ['strategy', 'iae']
+    """
+    return df[[c for c in dict.fromkeys(names) if c in df.columns]]
+
+
 def _numeric(df: pd.DataFrame, metric: str) -> pd.Series:
     import pandas as pd
 
@@ -111,6 +136,7 @@ def summary_markdown(study: Study, df: pd.DataFrame, metric: str, figures: Itera
     >>> summary_markdown(study, frame, "iae_total").splitlines()[0]
     '# Sweep: backlash size'
     """
+    df = _columns_of(df, "strategy", metric, "limit_cycle", "limit_cycle_verdict", *study.swept)
     df = df.assign(_m=_numeric(df, metric))
     strategies = [s for s in study.strategies if s in set(df["strategy"])]
     what = DERIVED_METRICS.get(metric, "")
@@ -356,7 +382,7 @@ def plot_metric(study: Study, df: pd.DataFrame, metric: str, directory: Path) ->
     from matplotlib.figure import Figure
 
     directory.mkdir(parents=True, exist_ok=True)
-    df = df.assign(_m=_numeric(df, metric))
+    df = _columns_of(df, "strategy", metric, *study.swept).assign(_m=lambda d: _numeric(d, metric))
     strategies = [s for s in study.strategies if s in set(df["strategy"])]
     paths: list[Path] = []
     for key in study.swept:
