@@ -70,19 +70,20 @@ _new = object.__new__
 UPDATE_WIDTH = 4
 
 
-def update_slots(AB: FloatArray, width: int = UPDATE_WIDTH) -> tuple[Any, FloatArray] | None:
+def update_slots(AB: FloatArray, width: int = UPDATE_WIDTH, pad: int = 0) -> tuple[Any, FloatArray] | None:
     """``[A B]`` by its rows' nonzeros, for the state update ``x̂⁺ = [A B] [x̂; u]``: each row's
     columns and values (``(n, w)`` each, ``w`` the most nonzeros of a row; a shorter row's
-    tail is column 0 with value 0, which adds an exact zero), or None where ``w`` exceeds
-    ``width`` (the dense product then). An internal model's delays make most of its rows
-    shifts: ``[A B]`` at the paper's size has 77 nonzeros of 1,890, at most 3 a row, and the
-    sum over them costs the compiled step a tenth of BLAS's product.
+    tail is column ``pad`` with value 0, which adds an exact zero), or None where ``w``
+    exceeds ``width`` (the dense product then). An internal model's delays make most of its
+    rows shifts: ``[A B]`` at the paper's size has 77 nonzeros of 1,890, at most 3 a row, and
+    the sum over them costs the compiled step a tenth of BLAS's product. (The plant's own
+    update, ``sim.simulation.PlantRows``, takes its slots from here too.)
 
     Both steps sum row ``i`` as ``((p₀ + p₁) + p₂) …`` with ``pₛ = values[i, s] ·
     [x̂; u][columns[i, s]]`` (the numpy path by ``np.add.reduce`` over the slots, which adds
-    them one after the other; the compiled step over the nonzero values alone, from 0, which
-    a ±0 leaves as it is), so the numpy path and the compiled step advance x̂ alike, bit for
-    bit (the sign of a sum that is zero aside).
+    them one after the other; the compiled step over the nonzero values alone
+    (:func:`slot_nonzeros`), from 0, which a ±0 leaves as it is), so the numpy path and the
+    compiled step advance x̂ alike, bit for bit (the sign of a sum that is zero aside).
 
     Parameters
     ----------
@@ -90,6 +91,8 @@ def update_slots(AB: FloatArray, width: int = UPDATE_WIDTH) -> tuple[Any, FloatA
         ``[A B]``.
     width : int, default UPDATE_WIDTH
         The widest rows taken.
+    pad : int, default 0
+        The column a shorter row's tail reads.
 
     Returns
     -------
@@ -105,17 +108,41 @@ def update_slots(AB: FloatArray, width: int = UPDATE_WIDTH) -> tuple[Any, FloatA
     >>> update_slots(np.ones((2, 6))) is None
     True
     """
-    nz = AB != 0
-    w = max(1, int(nz.sum(axis=1).max(initial=0)))
+    at, col = np.nonzero(AB)  # (row by row, each row's in the order of its columns)
+    count = np.bincount(at, minlength=AB.shape[0])
+    w = max(1, int(count.max(initial=0)))
     if w > width:
         return None
-    cols = np.zeros((AB.shape[0], w), dtype=np.int64)
+    slot = np.arange(len(at)) - (np.cumsum(count) - count)[at]  # (each one's place in its row)
+    cols = np.full((AB.shape[0], w), pad, dtype=np.int64)
     vals = np.zeros((AB.shape[0], w))
-    for i in range(AB.shape[0]):
-        c = np.flatnonzero(nz[i])
-        cols[i, : len(c)] = c
-        vals[i, : len(c)] = AB[i, c]
+    cols[at, slot], vals[at, slot] = col, AB[at, col]
     return cols, vals
+
+
+def slot_nonzeros(slots: tuple[Any, FloatArray]) -> tuple[Any, Any, FloatArray]:
+    """The nonzeros of :func:`update_slots`' slots, row by row and in each row in the order of
+    its columns: what the compiled steps sum (the slots' padding left out).
+
+    Parameters
+    ----------
+    slots : (columns, values)
+        :func:`update_slots`' result.
+
+    Returns
+    -------
+    (rows, columns, values)
+        int64, int64 and float64, one entry per nonzero.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> rows, cols, vals = slot_nonzeros(update_slots(np.array([[0.0, 1.0, 0.0], [0.5, 0.0, 2.0]])))
+    >>> rows.tolist(), cols.tolist(), vals.tolist()
+    ([0, 1, 1], [1, 0, 2], [1.0, 0.5, 2.0])
+    """
+    at, s = np.nonzero(slots[1])
+    return at, slots[0][at, s], slots[1][at, s]
 
 
 class MPC(CompiledStep):

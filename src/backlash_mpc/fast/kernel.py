@@ -194,6 +194,15 @@ def _constant(v: np.ndarray, ints: np.ndarray) -> float:
 
 
 @_inline
+def _nonzeros_product(at: Arr, col: Arr, val: Arr, x: Arr, out: Arr) -> None:
+    """``out = M x`` over the nonzeros of ``M`` (rows ``at``, columns ``col``, values ``val``, row
+    by row), each row's summed from 0 in the order of its columns."""
+    out[:] = 0.0
+    for k in range(at.shape[0]):  # (unsigned indices: numba checks none for a negative one)
+        out[np.uint64(at[k])] += val[k] * x[np.uint64(col[k])]
+
+
+@_inline
 def _finish(
     out: np.ndarray,
     theta: np.ndarray,
@@ -225,10 +234,7 @@ def _finish(
     if nnz < 0:
         np.dot(AB, xu, xn)
     else:  # (the nonzeros alone: see the docstring)
-        at, col, val = ints[ab + 1 : ab + 1 + nnz], ints[ab + 1 + nnz : ab + 1 + 2 * nnz], AB[0]
-        xn[:] = 0.0
-        for k in range(nnz):  # (unsigned indices: numba checks none for a negative one)
-            xn[np.uint64(at[k])] += val[k] * xu[np.uint64(col[k])]
+        _nonzeros_product(ints[ab + 1 : ab + 1 + nnz], ints[ab + 1 + nnz : ab + 1 + 2 * nnz], AB[0], xu, xn)
     for i in range(n):
         theta[x0 + i] = xn[i]
 
@@ -553,10 +559,7 @@ def _plant_product(M: np.ndarray, dense: bool, nonzeros: Any, z: np.ndarray, out
     if dense:
         np.dot(M, z[: M.shape[1]], out)
     else:
-        at, col, val = nonzeros
-        out[:] = 0.0
-        for q in range(at.shape[0]):  # (unsigned indices: numba checks none for a negative one)
-            out[at[q]] += val[q] * z[col[q]]
+        _nonzeros_product(nonzeros[0], nonzeros[1], nonzeros[2], z, out)
 
 
 def _closed_loop(
@@ -594,8 +597,7 @@ def _closed_loop(
     sample it stopped at (the run's length at the end), then the stopping step's flag,
     objective, solve time, iterations and nodes (nothing recorded of it but y; the caller
     finishes that sample)."""
-    M, C, Cd, dense, nonzeros = plant
-    (w, din, r, noise), (Y, YM, U, Cc, V) = schedules, record
+    (M, C, Cd, dense, nonzeros), (w, din, r, noise), (Y, YM, U, Cc, V) = plant, schedules, record
     cv, cmin, cmax, vmin, vmax, band, band_d = valve
     N, m, nw, n, p = r.shape[0], din.shape[1], w.shape[1], M.shape[0], C.shape[0]
     nz = ints[I_F_TMP] - ints[I_F_X]

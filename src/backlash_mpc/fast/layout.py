@@ -359,7 +359,7 @@ def pack(
     slots = spec.update_slots
     if slots is None:  # (the dense product)
         ab_ints, ab_vals = np.array([-1]), spec.AB.ravel()
-    else:  # the nonzeros of the slots, row by row (a slot's zero adds nothing to the sum)
+    else:  # the nonzeros of the slots, row by row (control.mpc.slot_nonzeros; fast is below control)
         at, s = np.nonzero(slots[1])
         ab_ints = np.concatenate([[len(at)], at, slots[0][at, s]])
         ab_vals = slots[1][at, s]

@@ -223,9 +223,11 @@ class PlantRows:
     A model's delays make most of its rows shifts: shell-e1's plant's ``[A B B_d]`` has 123
     nonzeros of 5,250, at most 3 a row. Where no row has more than :data:`PLANT_WIDTH`, row
     ``i`` is summed over its nonzeros in the order of their columns, ``((p₀ + p₁) + p₂) …``
-    with ``pₛ`` the ``s``-th nonzero's product: here by ``np.add.reduce`` over slots (a
-    shorter row's tail reads the zero kept after ``z``, which adds an exact zero), there over
-    the nonzeros alone, from 0. A wider plant is multiplied by BLAS on both paths.
+    with ``pₛ`` the ``s``-th nonzero's product, as the MPC's own state update sums its model's
+    rows (``control.mpc.update_slots``, whose slots these are): here by ``np.add.reduce`` over
+    the slots (a shorter row's tail reads the zero kept after ``z``, which adds an exact zero
+    even where the state is not finite), there over the nonzeros alone, from 0. A wider plant
+    is multiplied by BLAS on both paths.
 
     Parameters
     ----------
@@ -247,21 +249,21 @@ class PlantRows:
     __slots__ = ("M", "dense", "nonzeros", "_cols", "_vals", "_p")
 
     def __init__(self, M: FloatArray) -> None:
-        M = np.ascontiguousarray(M, dtype=float)
-        n, q = M.shape
-        at, col = np.nonzero(M)  # (row by row, each row's in the order of its columns)
-        count = np.bincount(at, minlength=n)
-        width = max(1, int(count.max(initial=0)))
-        self.M = M
+        from ..control.mpc import slot_nonzeros, update_slots
+
+        self.M = M = np.ascontiguousarray(M, dtype=float)
+        slots = update_slots(M, PLANT_WIDTH, pad=M.shape[1])  # (the pads read z's last entry, 0)
         #: True where BLAS multiplies (a row wider than PLANT_WIDTH)
-        self.dense = width > PLANT_WIDTH
-        val = M[at, col]
-        #: the nonzeros row by row (rows and columns unsigned, values): the compiled loop's
-        self.nonzeros = (at.astype(np.uint64), col.astype(np.uint64), val)
-        slot = np.arange(len(at)) - (np.cumsum(count) - count)[at]  # (each one's place in its row)
-        cols, vals = np.full((width, n), q, dtype=np.intp), np.zeros((width, n))
-        cols[slot, at], vals[slot, at] = col, val
-        self._cols, self._vals, self._p = cols, vals, np.empty((width, n))
+        self.dense = slots is None
+        #: the nonzeros row by row (rows, columns, values): the compiled loop's
+        self.nonzeros = (
+            (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))
+            if slots is None
+            else slot_nonzeros(slots)
+        )
+        if slots is not None:  # (slot by slot, (w, n), and the products' buffer)
+            self._cols, self._vals = (np.ascontiguousarray(a.T) for a in slots)
+            self._p = np.empty(self._vals.shape)
 
     def buffer(self) -> FloatArray:
         """A ``z`` for :meth:`product`: ``q + 1`` zeros (the last stays 0).
