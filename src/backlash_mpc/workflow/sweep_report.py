@@ -382,7 +382,8 @@ def plot_metric(study: Study, df: pd.DataFrame, metric: str, directory: Path) ->
     from matplotlib.figure import Figure
 
     directory.mkdir(parents=True, exist_ok=True)
-    df = _columns_of(df, "strategy", metric, *study.swept).assign(_m=lambda d: _numeric(d, metric))
+    df = _columns_of(df, "strategy", metric, *study.swept)
+    df = df.assign(_m=_numeric(df, metric))
     strategies = [s for s in study.strategies if s in set(df["strategy"])]
     paths: list[Path] = []
     for key in study.swept:
