@@ -5,8 +5,8 @@
 
 Draws, from the finished results in ``DIR``, each study's figures (``plot_metric``, as its
 report does) and the set's combined heat maps (``plot_by_study``) into a temporary directory,
-after one warm-up drawing; prints the least CPU time of ``--repeat`` drawings of each. To
-compare two trees, run it with ``PYTHONPATH=SRC`` for the other (``SRC`` from
+after one warm-up drawing; prints the least CPU time of ``--repeat`` drawings of each, and of
+writing each one's ``summary.md`` text. To compare two trees, run it with ``PYTHONPATH=SRC`` for the other (``SRC`` from
 ``git archive COMMIT src | tar -x -C DIR``), alternately.
 """
 
@@ -20,8 +20,9 @@ from pathlib import Path
 
 import pandas as pd
 
-from backlash_mpc.workflow.studyset import load_study_set, plot_by_study
+from backlash_mpc.workflow.studyset import load_study_set, plot_by_study, summary_markdown
 from backlash_mpc.workflow.sweep_report import plot_metric
+from backlash_mpc.workflow.sweep_report import summary_markdown as study_summary
 
 
 def least_cpu(draw, repeat: int) -> float:
@@ -52,12 +53,14 @@ def main() -> None:
             n = len(plot_metric(study, frame, metric, plots))  # (warm: fonts, the first figure)
             cpu = least_cpu(lambda: plot_metric(study, frame, metric, plots), args.repeat)  # noqa: B023
             total += cpu
-            print(f"{label}: {n} figures, {cpu:.2f} s of CPU")
+            text = least_cpu(lambda: study_summary(study, frame, metric), args.repeat)  # noqa: B023
+            print(f"{label}: {n} figures, {cpu:.2f} s of CPU; its summary.md {text * 1e3:.0f} ms")
         combined = pd.read_parquet(args.results / "results.parquet")
         n = len(plot_by_study(sset, combined, metric, Path(tmp) / "set"))
         cpu = least_cpu(lambda: plot_by_study(sset, combined, metric, Path(tmp) / "set"), args.repeat)
         total += cpu
-        print(f"the set: {n} figures, {cpu:.2f} s of CPU")
+        text = least_cpu(lambda: summary_markdown(sset, combined, metric, []), args.repeat)
+        print(f"the set: {n} figures, {cpu:.2f} s of CPU; its summary.md {text * 1e3:.0f} ms")
         print(f"all: {total:.2f} s of CPU")
 
 
